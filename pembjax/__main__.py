@@ -1,0 +1,5 @@
+import sys
+
+from pembjax.cli import main
+
+sys.exit(main())

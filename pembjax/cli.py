@@ -1,0 +1,44 @@
+"""Command-line entry point: ``pembjax <command> ...``.
+
+Each command lives beside the code it drives and registers itself through a ``register(subparsers)``
+function; this module only collects them. The CLI enables float64 explicitly (see
+:mod:`pembjax.precision`) unless ``--float32`` is given.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# modules that provide ``register(subparsers)``; each adds one or more sub-commands
+COMMAND_MODULES = [
+    "pembjax.scenes.demo",
+    "pembjax.arching.cli",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pembjax", description=__doc__.splitlines()[0])
+    p.add_argument("--float32", action="store_true",
+                   help="run in float32 (default: float64; DEM positions need it)")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # precision must be chosen before any array exists
+    from pembjax.precision import enable_x64
+    enable_x64("--float32" not in argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
