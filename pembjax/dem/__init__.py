@@ -1,0 +1,27 @@
+"""2D disk DEM engine (PFC2D conventions), jit-compiled, vmap-able and differentiable.
+
+Layers:
+
+- :mod:`~pembjax.dem.types`      static :class:`Config`, traced :class:`Params`, evolving :class:`State`
+- :mod:`~pembjax.dem.contact`    linear contact law with Coulomb friction and shear history
+- :mod:`~pembjax.dem.walls`      segment/plane walls, prescribed and servo motion
+- :mod:`~pembjax.dem.neighbors`  cell list -> id-sorted Verlet neighbour list, history remapping
+- :mod:`~pembjax.dem.engine`     the cycle: ``make_step`` / ``init_state`` / ``make_params`` / scans
+- :mod:`~pembjax.dem.timestep`   critical time-step estimate and check
+- :mod:`~pembjax.dem.runner`     host chunk runner: checks, re-allocation, progress, checkpoints
+- :mod:`~pembjax.dem.scene`      numpy-facing builder for scripting
+- :mod:`~pembjax.dem.observables` energies, contact lists, stresses
+"""
+from pembjax.dem.types import (FIXED, PLANE, SEGMENT, SERVO, VELOCITY, Config, Params, State,
+                               WallSpec)
+from pembjax.dem.engine import (init_state, make_batched_step, make_params, make_step, physics_step,
+                                rebuild, reallocate, scan_observe, scan_steps)
+from pembjax.dem.timestep import TimeStepError, check_timestep, critical_timestep
+from pembjax.dem.runner import RunResult, SimulationError, run
+from pembjax.dem.scene import Scene
+from pembjax.dem import observables
+
+__all__ = ["Config", "Params", "State", "WallSpec", "FIXED", "VELOCITY", "SERVO", "SEGMENT", "PLANE",
+           "init_state", "make_params", "make_step", "make_batched_step", "physics_step", "rebuild",
+           "reallocate", "scan_steps", "scan_observe", "TimeStepError", "check_timestep",
+           "critical_timestep", "RunResult", "SimulationError", "run", "Scene", "observables"]

@@ -1,0 +1,317 @@
+"""The DEM step: ``(init_fn, step_fn)`` for one static :class:`~pembjax.dem.types.Config`.
+
+One step (PFC's cycle, a central-difference / leapfrog scheme, equivalent in positions to LAMMPS's
+velocity Verlet):
+
+1. rebuild the neighbour list if a particle moved more than skin/2 since the last build
+   (or every ``rebuild_every`` steps), carrying shear history by partner id;
+2. contact forces at x_n from the half-step velocities v_{n-1/2} (shear increments vt dt);
+3. body force m g (if compiled in);
+4. local damping per degree of freedom, F_d = -alpha |F| sign(v_{n-1/2});
+5. v_{n+1/2} = v_{n-1/2} + (F + F_d) dt / m,  x_{n+1} = x_n + v_{n+1/2} dt (and the same for rotation);
+6. walls move with their prescribed or servo velocity.
+
+Only what the Config asks for is traced: no gravity term without gravity, no wall kernel without walls,
+no servo without servo walls, no dashpots unless enabled, no rotation if frozen.
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pembjax.dem import neighbors
+from pembjax.dem.contact import pair_forces
+from pembjax.dem.types import Config, Params, State
+from pembjax.dem.walls import wall_forces, wall_velocities
+from pembjax.precision import resolve_dtype
+
+
+def needs_rebuild(config: Config, state: State):
+    if config.rebuild_every > 0:
+        return (state.step % config.rebuild_every) == 0
+    return neighbors.max_displacement(state.pos, state.pos_ref) > 0.5 * config.skin
+
+
+def rebuild(config: Config, state: State) -> State:
+    """Rebuild the neighbour list at the current positions, carrying the shear history."""
+    nbr, ovf = neighbors.build(config, state.pos, state.radius)
+    shear = neighbors.remap_history(state.nbr, state.shear, nbr, config.n)
+    fn = neighbors.remap_history(state.nbr, state.fn, nbr, config.n)
+    return state.replace(nbr=nbr, shear=shear, fn=fn, pos_ref=state.pos,
+                         overflow=state.overflow | ovf, n_rebuilds=state.n_rebuilds + 1)
+
+
+def maybe_rebuild(config: Config, state: State) -> State:
+    return jax.lax.cond(needs_rebuild(config, state), functools.partial(rebuild, config),
+                        lambda s: s, state)
+
+
+def physics_step(config: Config, state: State, params: Params) -> State:
+    """Steps 2-6 of the cycle (no neighbour-list maintenance)."""
+    force, torque, shear, fn = pair_forces(config, params, state)
+    upd = dict(shear=shear, fn=fn)
+    if config.n_walls:
+        fw, tw, wshear, wfn, wall_force, kc = wall_forces(config, params, state)
+        force = force + fw
+        torque = torque + tw
+        upd.update(wall_shear=wshear, wall_fn=wfn, wall_force=wall_force)
+    if config.gravity:
+        force = force + state.mass[:, None] * params.gravity
+    dt = params.dt
+    f_tot = force
+    t_tot = torque
+    if config.local_damping:
+        f_tot = force - params.damping * jnp.abs(force) * jnp.sign(state.vel)
+        if config.rotation:
+            t_tot = torque - params.damping * jnp.abs(torque) * jnp.sign(state.omega)
+    vel = state.vel + f_tot * (dt / state.mass)[:, None]
+    pos = state.pos + vel * dt
+    upd.update(vel=vel, pos=pos, force=force, torque=torque)
+    if config.rotation:
+        omega = state.omega + t_tot * dt / state.inertia
+        upd.update(omega=omega, angle=state.angle + omega * dt)
+    if config.n_walls:
+        wvel = wall_velocities(config, params, state, upd["wall_force"], kc)
+        upd.update(wall_vel=wvel, wall_p0=state.wall_p0 + wvel * dt,
+                   wall_p1=state.wall_p1 + wvel * dt)
+    upd.update(step=state.step + 1, time=state.time + dt)
+    return state.replace(**upd)
+
+
+def make_step(config: Config):
+    """``step_fn(state, params) -> state``: one full DEM cycle (pure, jit/vmap/grad-able)."""
+    def step_fn(state: State, params: Params) -> State:
+        return physics_step(config, maybe_rebuild(config, state), params)
+    return step_fn
+
+
+def make_batched_step(config: Config):
+    """One cycle for a batch of scenes of the same shape (leading axis on state *and* params).
+
+    The rebuild decision is taken once for the whole batch (rebuild all if any member needs it) so
+    that the rebuild stays a real branch; under a plain ``jax.vmap(step_fn)`` a conditional becomes a
+    select and the rebuild would run every step. Rebuilding a member that did not need it is harmless
+    (history is carried by partner id), so results equal the unbatched ones.
+    """
+    def bstep(states: State, params: Params) -> State:
+        need = jnp.any(jax.vmap(functools.partial(needs_rebuild, config))(states))
+        states = jax.lax.cond(need, jax.vmap(functools.partial(rebuild, config)),
+                              lambda s: s, states)
+        return jax.vmap(functools.partial(physics_step, config))(states, params)
+    return bstep
+
+
+def scan_steps(step_fn, state, params, n_steps: int, checkpoint_every: int = 0):
+    """Run ``n_steps`` steps with ``lax.scan``.
+
+    checkpoint_every > 0 nests the scan in chunks of that many steps wrapped in ``jax.checkpoint``:
+    reverse-mode memory then scales with n_steps / checkpoint_every + checkpoint_every states
+    instead of n_steps.
+    """
+    def body(s, _):
+        return step_fn(s, params), None
+
+    if checkpoint_every and n_steps > checkpoint_every:
+        n_outer, rem = divmod(n_steps, checkpoint_every)
+
+        @jax.checkpoint
+        def chunk(s):
+            return jax.lax.scan(body, s, None, length=checkpoint_every)[0]
+
+        state = jax.lax.scan(lambda s, _: (chunk(s), None), state, None, length=n_outer)[0]
+        if rem:
+            state = jax.lax.scan(body, state, None, length=rem)[0]
+        return state
+    return jax.lax.scan(body, state, None, length=n_steps)[0]
+
+
+def scan_observe(step_fn, state, params, n_records: int, every: int, observe,
+                 checkpoint: bool = False):
+    """Run ``n_records * every`` steps, recording ``observe(state)`` after every ``every`` steps.
+
+    Returns ``(final_state, records)`` with records stacked along a leading axis. With
+    ``checkpoint=True`` each block of ``every`` steps is rematerialised in reverse mode.
+    """
+    def inner(s):
+        return jax.lax.scan(lambda c, _: (step_fn(c, params), None), s, None, length=every)[0]
+
+    if checkpoint:
+        inner = jax.checkpoint(inner)
+
+    def outer(s, _):
+        s = inner(s)
+        return s, observe(s)
+
+    return jax.lax.scan(outer, state, None, length=n_records)
+
+
+# ------------------------------------------------------------------ construction helpers
+
+def make_params(config: Config, *, kn=2.25e7, ks=1.5e7, mu=0.7, damping=0.7, beta_n=0.0, beta_s=0.0,
+                gravity=(0.0, -9.81), dt=2.1e-5, wall_kn=None, wall_ks=None, wall_mu=None,
+                wall_velocity=None, servo_stress=None, servo_length=None, servo_gain=0.8,
+                servo_vmax=0.1) -> Params:
+    """Build a :class:`Params` with validated values (defaults: the study's Table 1, SI units).
+
+    Wall values default to the particle values (kn, ks, mu) for every wall. Raises ``ValueError``
+    naming the parameter for out-of-range values (negative stiffness, friction, damping outside
+    [0, 1), non-positive dt).
+    """
+    dtype = resolve_dtype(config.dtype)
+    W = config.n_walls
+
+    def arr(x, shape=None):
+        a = jnp.asarray(x, dtype=dtype)
+        return a if shape is None else jnp.broadcast_to(a, shape)
+
+    def check(name, x, lo, hi=np.inf, lo_open=False, hi_open=True):
+        try:
+            v = np.asarray(x, dtype=float)
+        except Exception:  # traced values cannot be checked
+            return
+        bad = (v <= lo) if lo_open else (v < lo)
+        bad = bad | ((v >= hi) if hi_open else (v > hi))
+        if np.any(bad):
+            lo_b = "(" if lo_open else "["
+            hi_b = ")" if hi_open else "]"
+            raise ValueError(f"{name} must be in {lo_b}{lo}, {hi}{hi_b}; got {x!r}")
+
+    if not config.uniform_stiffness:
+        for name, x in (("kn", kn), ("ks", ks), ("mu", mu)):
+            if np.ndim(x) not in (0, 1) or (np.ndim(x) == 1 and np.shape(x)[0] != config.n):
+                raise ValueError(f"{name} must be a scalar or have shape ({config.n},); got {np.shape(x)}")
+    elif any(np.ndim(x) != 0 for x in (kn, ks, mu)):
+        raise ValueError("per-particle kn/ks/mu need Config(uniform_stiffness=False)")
+    def wall_default(x, particle):
+        if x is not None:
+            return x
+        return particle if np.ndim(particle) == 0 else jnp.mean(jnp.asarray(particle))
+
+    wall_kn, wall_ks, wall_mu = (wall_default(wall_kn, kn), wall_default(wall_ks, ks),
+                                 wall_default(wall_mu, mu))
+    check("kn", kn, 0.0, lo_open=True)
+    check("ks", ks, 0.0, lo_open=True)
+    check("mu", mu, 0.0)
+    check("damping", damping, 0.0, 1.0)
+    check("beta_n", beta_n, 0.0)
+    check("beta_s", beta_s, 0.0)
+    check("dt", dt, 0.0, lo_open=True)
+    check("wall_kn", wall_kn, 0.0, lo_open=True)
+    check("wall_ks", wall_ks, 0.0, lo_open=True)
+    check("wall_mu", wall_mu, 0.0)
+    check("servo_gain", servo_gain, 0.0, 1.0, lo_open=True, hi_open=False)
+    check("servo_vmax", servo_vmax, 0.0, lo_open=True)
+    if config.dashpots is False and (np.any(np.asarray(beta_n) != 0) or np.any(np.asarray(beta_s) != 0)):
+        raise ValueError("beta_n/beta_s given but the Config has dashpots=False")
+    return Params(
+        kn=arr(kn), ks=arr(ks), mu=arr(mu), damping=arr(damping), beta_n=arr(beta_n),
+        beta_s=arr(beta_s), gravity=arr(gravity, (2,)), dt=arr(dt),
+        wall_kn=arr(wall_kn, (W,)), wall_ks=arr(wall_ks, (W,)), wall_mu=arr(wall_mu, (W,)),
+        wall_velocity=arr(0.0 if wall_velocity is None else wall_velocity, (W, 2)),
+        servo_stress=arr(0.0 if servo_stress is None else servo_stress, (W,)),
+        servo_length=arr(1.0 if servo_length is None else servo_length, (W,)),
+        servo_gain=arr(servo_gain, (W,)), servo_vmax=arr(servo_vmax, (W,)))
+
+
+def init_state(config: Config, pos, radius, *, density=None, mass=None, vel=None, omega=None,
+               wall_p0=None, wall_p1=None, max_overlap=0.05) -> State:
+    """Build the initial :class:`State` (host-side validation, then the first neighbour list).
+
+    pos (N,2) [m], radius (N,) [m], density [kg/m^3] (unit-thickness disks: m = rho pi r^2) or mass
+    (N,) [kg]; vel (N,2) [m/s] and omega (N,) [rad/s] are the half-step velocities (default 0);
+    wall_p0, wall_p1 (W,2) [m]. Raises ``ValueError`` for bad shapes, non-positive radii or density, and
+    initial overlaps larger than ``max_overlap`` times the smaller radius of a pair.
+    """
+    dtype = resolve_dtype(config.dtype)
+    pos = np.asarray(pos, dtype=np.float64)
+    radius = np.asarray(radius, dtype=np.float64)
+    n = config.n
+    if pos.shape != (n, 2):
+        raise ValueError(f"pos must have shape ({n}, 2); got {pos.shape}")
+    if radius.shape != (n,):
+        raise ValueError(f"radius must have shape ({n},); got {radius.shape}")
+    if not np.all(np.isfinite(pos)):
+        raise ValueError("pos contains NaN or inf")
+    if np.any(radius <= 0):
+        raise ValueError(f"radius must be > 0 m; smallest is {radius.min()}")
+    if mass is None:
+        if density is None:
+            raise ValueError("give density [kg/m^3] or mass [kg]")
+        if np.any(np.asarray(density) <= 0):
+            raise ValueError(f"density must be > 0 kg/m^3; got {density}")
+        mass = np.asarray(density, dtype=np.float64) * np.pi * radius ** 2
+    mass = np.broadcast_to(np.asarray(mass, dtype=np.float64), (n,))
+    if np.any(mass <= 0):
+        raise ValueError("mass must be > 0 kg")
+    xlo, xhi, ylo, yhi = config.box
+    if config.cell_size < 2 * radius.max() + config.skin - 1e-15:
+        raise ValueError(f"cell_size must be >= 2 r_max + skin = {2 * radius.max() + config.skin}; "
+                         f"got {config.cell_size}")
+    out = (pos[:, 0] < xlo) | (pos[:, 0] > xhi) | (pos[:, 1] < ylo) | (pos[:, 1] > yhi)
+    if out.any():
+        i = int(np.argmax(out))
+        raise ValueError(f"particle {i} at {pos[i]} lies outside the box {config.box}")
+    _check_overlaps(pos, radius, max_overlap)
+    W = config.n_walls
+    if W:
+        if wall_p0 is None or wall_p1 is None:
+            raise ValueError(f"the Config has {W} walls: give wall_p0 and wall_p1 of shape ({W}, 2)")
+        wall_p0 = np.asarray(wall_p0, np.float64).reshape(W, 2)
+        wall_p1 = np.asarray(wall_p1, np.float64).reshape(W, 2)
+        if np.any(np.linalg.norm(wall_p1 - wall_p0, axis=1) <= 0):
+            raise ValueError("every wall needs p1 != p0")
+    else:
+        wall_p0 = wall_p1 = np.zeros((0, 2))
+    f = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
+    K = config.nbr_capacity
+    state = State(
+        pos=f(pos), vel=f(np.zeros((n, 2)) if vel is None else vel),
+        angle=f(np.zeros(n)), omega=f(np.zeros(n) if omega is None else omega),
+        force=f(np.zeros((n, 2))), torque=f(np.zeros(n)),
+        radius=f(radius), mass=f(mass), inertia=f(0.5 * mass * radius ** 2),
+        nbr=jnp.full((n, K), n, jnp.int32), shear=f(np.zeros((n, K))), fn=f(np.zeros((n, K))),
+        pos_ref=f(pos), wall_p0=f(wall_p0), wall_p1=f(wall_p1), wall_vel=f(np.zeros((W, 2))),
+        wall_shear=f(np.zeros((n, W))), wall_fn=f(np.zeros((n, W))), wall_force=f(np.zeros((W, 2))),
+        step=jnp.asarray(0, jnp.int32), time=f(0.0), overflow=jnp.asarray(False),
+        n_rebuilds=jnp.asarray(0, jnp.int32))
+    return jax.jit(functools.partial(rebuild, config))(state)
+
+
+def _check_overlaps(pos, radius, max_overlap):
+    """Refuse initial overlaps above ``max_overlap`` x min(r_i, r_j) (host-side, O(N) cell hashing)."""
+    n = len(radius)
+    if n < 2:
+        return
+    cell = 2 * radius.max()
+    keys = np.floor(pos / cell).astype(np.int64)
+    buckets = {}
+    for i, k in enumerate(map(tuple, keys)):
+        buckets.setdefault(k, []).append(i)
+    for (cx, cy), members in buckets.items():
+        cand = []
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                cand.extend(buckets.get((cx + dx, cy + dy), ()))
+        cand = np.array(cand)
+        mem = np.array(members)
+        d = np.linalg.norm(pos[mem][:, None] - pos[cand][None], axis=-1)
+        ov = radius[mem][:, None] + radius[cand][None] - d
+        rel = ov / np.minimum(radius[mem][:, None], radius[cand][None])
+        rel[mem[:, None] == cand[None]] = -np.inf
+        if rel.max() > max_overlap:
+            a, b = np.unravel_index(np.argmax(rel), rel.shape)
+            raise ValueError(f"initial overlap of particles {mem[a]} and {cand[b]} is "
+                             f"{rel[a, b]:.3g} x the smaller radius, above max_overlap={max_overlap} "
+                             f"(separate them or raise max_overlap)")
+
+
+def reallocate(config: Config, state: State, new_config: Config) -> State:
+    """Move ``state`` to a Config with other capacities, keeping every shear history by partner id."""
+    n = config.n
+    nbr, ovf = jax.jit(functools.partial(neighbors.build, new_config))(state.pos, state.radius)
+    shear = neighbors.remap_history(state.nbr, state.shear, nbr, n)
+    fn = neighbors.remap_history(state.nbr, state.fn, nbr, n)
+    return state.replace(nbr=nbr, shear=shear, fn=fn, pos_ref=state.pos, overflow=ovf)

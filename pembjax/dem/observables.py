@@ -1,0 +1,124 @@
+"""Observables of a DEM state: energies, momenta, contact lists, coordination, stresses (SI units)."""
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from pembjax.dem.types import Config, Params, State
+
+
+def synchronous_velocity(state: State, dt):
+    """Velocities at the time of the positions, v_n = v_{n-1/2} + dt/2 F_n / m (no damping term)."""
+    v = state.vel + 0.5 * dt * state.force / state.mass[:, None]
+    w = state.omega + 0.5 * dt * state.torque / state.inertia
+    return v, w
+
+
+def kinetic_energy(state: State, dt=None):
+    """Translational + rotational kinetic energy [J] (per metre of thickness).
+
+    With ``dt`` the synchronous velocities are used (the right choice for energy balances of the
+    leapfrog scheme); without it the stored half-step velocities.
+    """
+    if dt is None:
+        v, w = state.vel, state.omega
+    else:
+        v, w = synchronous_velocity(state, dt)
+    return 0.5 * jnp.sum(state.mass * jnp.sum(v * v, axis=1)) + 0.5 * jnp.sum(state.inertia * w * w)
+
+
+def strain_energy(config: Config, state: State, params: Params):
+    """Elastic energy [J] stored in the normal and shear springs of the last force evaluation.
+
+    Pairs appear twice in the full list, hence the factor 1/4 instead of 1/2 for pair contacts.
+    """
+    if config.uniform_stiffness:
+        kn_c = 0.5 * params.kn
+        ks_c = 0.5 * params.ks
+    else:
+        kn = jnp.broadcast_to(params.kn, (config.n,))
+        ks = jnp.broadcast_to(params.ks, (config.n,))
+        j = jnp.where(state.nbr < config.n, state.nbr, 0)
+        kn_c = kn[:, None] * kn[j] / (kn[:, None] + kn[j])
+        ks_c = ks[:, None] * ks[j] / (ks[:, None] + ks[j])
+    e = 0.25 * jnp.sum(state.fn ** 2 / kn_c) + 0.25 * jnp.sum(ks_c * state.shear ** 2)
+    if config.n_walls:
+        kn_p = jnp.broadcast_to(params.kn, (config.n,))[:, None]
+        ks_p = jnp.broadcast_to(params.ks, (config.n,))[:, None]
+        kn_w = kn_p * params.wall_kn[None] / (kn_p + params.wall_kn[None])
+        ks_w = ks_p * params.wall_ks[None] / (ks_p + params.wall_ks[None])
+        e = e + 0.5 * jnp.sum(state.wall_fn ** 2 / kn_w) + 0.5 * jnp.sum(ks_w * state.wall_shear ** 2)
+    return e
+
+
+def potential_energy(state: State, params: Params):
+    """Gravitational potential energy [J] relative to the origin: -sum m g . x."""
+    return -jnp.sum(state.mass * (state.pos @ params.gravity))
+
+
+def total_energy(config: Config, state: State, params: Params):
+    return kinetic_energy(state, params.dt) + strain_energy(config, state, params) + \
+        potential_energy(state, params)
+
+
+def momentum(state: State, dt=None):
+    """Total linear momentum (2,) [kg m/s]."""
+    v = state.vel if dt is None else synchronous_velocity(state, dt)[0]
+    return jnp.sum(state.mass[:, None] * v, axis=0)
+
+
+def contacts(config: Config, state: State):
+    """Host list of active particle-particle contacts (each once, i < j).
+
+    Returns a dict of numpy arrays: i, j, fn [N], shear [m] (tangential spring displacement),
+    normal (unit vector from i to j), point [m] (contact point at the middle of the overlap).
+    """
+    nbr = np.asarray(state.nbr)
+    fn = np.asarray(state.fn)
+    n = config.n
+    ii, kk = np.nonzero((nbr < n) & (fn > 0))
+    jj = nbr[ii, kk]
+    keep = ii < jj
+    ii, jj, kk = ii[keep], jj[keep], kk[keep]
+    pos = np.asarray(state.pos)
+    r = np.asarray(state.radius)
+    d = pos[jj] - pos[ii]
+    dist = np.linalg.norm(d, axis=1)
+    nrm = d / dist[:, None]
+    overlap = r[ii] + r[jj] - dist
+    point = pos[ii] + nrm * (r[ii] - 0.5 * overlap)[:, None]
+    return dict(i=ii, j=jj, fn=fn[ii, kk], shear=np.asarray(state.shear)[ii, kk], normal=nrm,
+                point=point)
+
+
+def coordination(config: Config, state: State, include_walls: bool = False):
+    """Contacts per particle (N,) from the last force evaluation."""
+    z = jnp.sum((state.nbr < config.n) & (state.fn > 0), axis=1)
+    if include_walls and config.n_walls:
+        z = z + jnp.sum(state.wall_fn > 0, axis=1)
+    return z
+
+
+def region_stress(config: Config, state: State, params: Params, mask, area):
+    """Average stress tensor [Pa] (2,2) over the particles selected by ``mask`` (N,) bool (eq. 6).
+
+    sigma_ij = (1 - n) / sum_p S_p * sum_p sum_c (x_c - x_p)_i F_j. Since (1 - n) / sum S_p = 1 / A for a
+    region of area A [m^2] (unit thickness), this is (1 / area) * sum. The lever arm is the radius along
+    the contact normal; F is the force acting on the particle. Particle-particle contacts only (place
+    regions away from walls). Sign: compression negative (mechanics convention).
+    """
+    n = config.n
+    nbr = state.nbr
+    valid = nbr < n
+    j = jnp.where(valid, nbr, 0)
+    d = state.pos[j] - state.pos[:, None, :]
+    dist = jnp.sqrt(jnp.where(valid, jnp.sum(d * d, -1), 1.0))
+    nvec = d / dist[..., None]
+    t = jnp.stack([-nvec[..., 1], nvec[..., 0]], -1)
+    ks_c = 0.5 * params.ks if config.uniform_stiffness else \
+        0.5 * jnp.broadcast_to(params.ks, (n,))[:, None]
+    fs = jnp.where(state.fn > 0, -ks_c * state.shear, 0.0)
+    F = -state.fn[..., None] * nvec + fs[..., None] * t
+    arm = state.radius[:, None, None] * nvec
+    m = jnp.einsum("nki,nkj->nij", arm, F)
+    return jnp.sum(jnp.where(mask[:, None, None], m, 0.0), axis=0) / area

@@ -1,0 +1,235 @@
+"""Host-side chunk runner: ``lax.scan`` in chunks, with checks between chunks.
+
+Between two chunks the runner (on the host)
+
+* re-allocates and *replays the chunk* when the neighbour or cell capacity overflowed, so no step is
+  ever kept that was computed with a truncated list (shear history is carried by partner id);
+* stops with a :class:`SimulationError` naming the step, the particle and the cause when a position or
+  velocity is NaN/inf, a particle left the grid box, or an overlap exceeds ``max_overlap`` x the
+  smaller radius. The error carries the last good state and every record computed before it;
+* records observations, prints progress, and writes checkpoints from which a run resumes bit-for-bit
+  (the chunk schedule is anchored at absolute step counts).
+
+Compiled programs are cached per (Config, chunk length, observer), so parameters can change between
+runs without recompiling.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pembjax.dem import engine
+from pembjax.dem.timestep import check_timestep
+from pembjax.dem.types import Config, Params, State, WallSpec
+
+
+class SimulationError(RuntimeError):
+    """A run stopped on a failed check. ``state`` is the last good state, ``records`` all records."""
+
+    def __init__(self, message, *, cause, step, particle=None, state=None, records=None, config=None):
+        super().__init__(message)
+        self.cause = cause
+        self.step = step
+        self.particle = particle
+        self.state = state
+        self.records = records
+        self.config = config
+
+
+@dataclass
+class RunResult:
+    config: Config
+    state: State
+    records: dict = field(default_factory=dict)  # name -> np.ndarray stacked over records
+    steps: int = 0
+    wall_time_s: float = 0.0
+    reallocations: int = 0
+
+
+@functools.lru_cache(maxsize=64)
+def _advance(config: Config, n_steps: int, every: int, observe: Optional[Callable]):
+    step_fn = engine.make_step(config)
+    if observe is None:
+        return jax.jit(lambda s, p: (engine.scan_steps(step_fn, s, p, n_steps), None))
+    return jax.jit(lambda s, p: engine.scan_observe(step_fn, s, p, n_steps // every, every, observe))
+
+
+@functools.lru_cache(maxsize=64)
+def _diagnose(config: Config):
+    def diag(state: State, params: Params):
+        bad = ~(jnp.all(jnp.isfinite(state.pos), axis=1) & jnp.all(jnp.isfinite(state.vel), axis=1))
+        xlo, xhi, ylo, yhi = config.box
+        x, y = state.pos[:, 0], state.pos[:, 1]
+        out = (x < xlo) | (x > xhi) | (y < ylo) | (y > yhi)
+        kn_c = 0.5 * params.kn if config.uniform_stiffness else \
+            jnp.broadcast_to(params.kn, (config.n,))[:, None] / 2.0
+        delta = state.fn / kn_c
+        valid = state.nbr < config.n
+        rj = jnp.where(valid, state.radius[jnp.where(valid, state.nbr, 0)], jnp.inf)
+        rel = jnp.where(valid, delta / jnp.minimum(state.radius[:, None], rj), 0.0)
+        rel_p = jnp.max(rel, axis=1)
+        return bad, out, rel_p
+    return jax.jit(diag)
+
+
+def _first(mask):
+    idx = np.flatnonzero(mask)
+    return int(idx[0]) if idx.size else None
+
+
+def grow(config: Config) -> Config:
+    return config.replace(nbr_capacity=int(config.nbr_capacity * 1.5) + 2,
+                          cell_capacity=int(config.cell_capacity * 1.5) + 1)
+
+
+def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: int = 1000,
+        observe: Optional[Callable] = None, observe_every: Optional[int] = None,
+        progress: bool | Callable = False, max_overlap: float = 0.5,
+        allow_unstable_dt: bool = False, checkpoint: Optional[str] = None,
+        checkpoint_every: int = 10, label: str = "dem") -> RunResult:
+    """Advance ``state`` by ``n_steps`` steps in chunks of ``chunk`` steps.
+
+    observe: optional jax function ``state -> pytree`` recorded every ``observe_every`` steps
+        (must divide ``chunk``; default: once per chunk). Records come back stacked in
+        ``RunResult.records`` (leaf paths as keys) together with ``step``.
+    progress: True prints a line per chunk to stderr; a callable gets ``(done, total, result)``.
+    checkpoint: path of an ``.npz`` written every ``checkpoint_every`` chunks and at the end; if it
+        exists when the run starts, the run resumes from it (same Config shapes required).
+    """
+    if n_steps < 0:
+        raise ValueError(f"n_steps must be >= 0; got {n_steps}")
+    if chunk <= 0:
+        raise ValueError(f"chunk must be > 0; got {chunk}")
+    every = chunk if observe_every is None else int(observe_every)
+    if observe is not None and chunk % every:
+        raise ValueError(f"observe_every={every} must divide chunk={chunk}")
+    check_timestep(config, state, params, allow_unstable_dt)
+    t0 = time.perf_counter()
+    start_step = int(state.step)
+    target = start_step + n_steps
+    records: list = []
+    realloc = 0
+    if checkpoint and os.path.exists(checkpoint):
+        config, state, records, start_step, target = load_checkpoint(checkpoint, config, state, target)
+    done = int(state.step)
+    n_chunks = 0
+    leaves_def = None
+    while done < target:
+        m = min(chunk - (done - start_step) % chunk, target - done)
+        m_obs = m if observe is None else (m // every) * every
+        if m_obs == 0:
+            m_obs = m
+        adv = _advance(config, m_obs, every if observe is not None and m_obs % every == 0 else m_obs,
+                       observe)
+        new, obs = adv(state, params)
+        if bool(new.overflow):
+            # replay: capacity exceeded somewhere in this chunk
+            while True:
+                new_config = grow(config)
+                state = engine.reallocate(config, state, new_config)
+                config = new_config
+                realloc += 1
+                if not bool(state.overflow):
+                    break
+            continue
+        bad, out, rel = (np.asarray(a) for a in _diagnose(config)(new, params))
+        step_now = int(new.step)
+        for mask, cause in ((bad, "nan"), (out, "left_box"), (rel > max_overlap, "overlap")):
+            i = _first(mask)
+            if i is not None:
+                msg = {"nan": f"particle {i} has a NaN/inf position or velocity",
+                       "left_box": f"particle {i} left the box {config.box} (at {np.asarray(new.pos[i])})",
+                       "overlap": f"particle {i} overlaps a neighbour by {rel[i]:.3g} x the smaller "
+                                  f"radius (> max_overlap={max_overlap}); dt too large or forces too high?"}[cause]
+                raise SimulationError(
+                    f"{label}: {msg} in the chunk ending at step {step_now}; state of step {done} kept",
+                    cause=cause, step=step_now, particle=i, state=state,
+                    records=_stack(records, leaves_def), config=config)
+        state = new
+        done = step_now
+        if obs is not None:
+            flat, leaves_def = _flatten_obs(obs)
+            n_rec = next(iter(flat.values())).shape[0]
+            steps = done - m_obs + every * (1 + np.arange(n_rec))
+            records.append({"step": steps, **flat})
+        n_chunks += 1
+        if checkpoint and (n_chunks % checkpoint_every == 0 or done >= target):
+            save_checkpoint(checkpoint, config, state, records, start_step, target)
+        if progress:
+            el = time.perf_counter() - t0
+            if callable(progress):
+                progress(done - start_step, target - start_step, None)
+            else:
+                rate = (done - start_step) / max(el, 1e-9)
+                eta = (target - done) / max(rate, 1e-9)
+                print(f"[{label}] step {done}/{target} ({100 * (done - start_step) / max(n_steps, 1):.0f}%)"
+                      f"  {rate:.3g} steps/s  eta {eta:.0f} s", file=sys.stderr, flush=True)
+    return RunResult(config=config, state=state, records=_stack(records, leaves_def), steps=done - start_step,
+                     wall_time_s=time.perf_counter() - t0, reallocations=realloc)
+
+
+def _flatten_obs(obs):
+    paths, treedef = jax.tree_util.tree_flatten_with_path(obs)
+    flat = {}
+    for path, leaf in paths:
+        key = jax.tree_util.keystr(path) or "value"
+        flat[key.strip("[]'\".")] = np.asarray(leaf)
+    return flat, treedef
+
+
+def _stack(records, leaves_def):
+    if not records:
+        return {}
+    keys = records[0].keys()
+    return {k: np.concatenate([r[k] for r in records], axis=0) for k in keys}
+
+
+# ------------------------------------------------------------------ checkpoints
+
+def _config_to_json(config: Config) -> str:
+    d = dataclasses.asdict(config)
+    return json.dumps(d)
+
+
+def _config_from_json(text: str) -> Config:
+    d = json.loads(text)
+    d["walls"] = tuple(WallSpec(**{**w, "servo_length_walls": tuple(w["servo_length_walls"])
+                                   if w["servo_length_walls"] is not None else None})
+                       for w in d["walls"])
+    d["box"] = tuple(d["box"])
+    return Config(**d)
+
+
+def save_checkpoint(path: str, config: Config, state: State, records, start_step: int, target: int):
+    """Write an atomic ``.npz`` checkpoint (state leaves, config, records, schedule)."""
+    arrays = {f"state__{f.name}": np.asarray(getattr(state, f.name)) for f in dataclasses.fields(State)}
+    stacked = _stack(records, None)
+    arrays.update({f"rec__{k}": v for k, v in stacked.items()})
+    arrays["meta"] = np.array(json.dumps({"config": _config_to_json(config), "start_step": start_step,
+                                          "target": target}))
+    tmp = path + ".tmp.npz"
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str, config: Config, state: State, target: int):
+    """Read a checkpoint written by :func:`save_checkpoint`; returns (config, state, records, start, target)."""
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(str(z["meta"]))
+        ck_config = _config_from_json(meta["config"])
+        if ck_config.replace(nbr_capacity=config.nbr_capacity, cell_capacity=config.cell_capacity) != config:
+            raise ValueError(f"checkpoint {path} was written for another scene configuration")
+        leaves = {f.name: jnp.asarray(z[f"state__{f.name}"]) for f in dataclasses.fields(State)}
+        recs = {k[5:]: z[k] for k in z.files if k.startswith("rec__")}
+    records = [recs] if recs else []
+    return ck_config, State(**leaves), records, int(meta["start_step"]), int(meta["target"])

@@ -1,0 +1,152 @@
+"""A small builder that turns numpy inputs into ``(Config, State, Params)`` (the scripting surface).
+
+    from pembjax import dem
+    sc = dem.Scene(positions, radii, density=7600.0)
+    sc.add_wall((0, 0), (0.2, 0), kind="plane")             # floor, inside = left of p0->p1 = above
+    config, state, params = sc.build(mu=0.7, dt=2e-5)
+    result = dem.run(config, state, params, 10_000, progress=True)
+
+Capacities (neighbour slots, cell occupancy) are measured on the initial packing and padded, so the
+neighbour list is tight; the runner grows them if the packing densifies.
+"""
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+import numpy as np
+
+from pembjax.dem import engine
+from pembjax.dem.types import FIXED, PLANE, SEGMENT, SERVO, VELOCITY, Config, WallSpec
+
+_KINDS = {"segment": SEGMENT, "plane": PLANE}
+_MODES = {"fixed": FIXED, "velocity": VELOCITY, "servo": SERVO}
+
+
+class Scene:
+    """Collects particles and walls; :meth:`build` validates and returns (config, state, params)."""
+
+    def __init__(self, positions, radii, *, density: float = 7600.0, velocities=None, omegas=None):
+        self.positions = np.asarray(positions, dtype=np.float64)
+        self.radii = np.asarray(radii, dtype=np.float64)
+        self.density = density
+        self.velocities = velocities
+        self.omegas = omegas
+        self.walls: list[dict] = []
+
+    def add_wall(self, p0, p1, *, kind: str = "segment", mode: str = "fixed", velocity=(0.0, 0.0),
+                 kn: Optional[float] = None, ks: Optional[float] = None, mu: Optional[float] = None,
+                 servo_stress: float = 0.0, servo_length: float = 1.0,
+                 servo_length_walls: Optional[Sequence[int]] = None, name: str = "") -> int:
+        """Add a wall from p0 to p1 [m]; its inward side (and servo direction) is the left of p0->p1.
+
+        kind: "segment" or "plane"; mode: "fixed", "velocity" (moves with ``velocity`` [m/s]) or
+        "servo" (holds ``servo_stress`` [Pa] x length, the length being ``servo_length`` [m] or the gap
+        between the walls ``servo_length_walls=(a, b)``). kn/ks/mu default to the particle values.
+        Returns the wall index.
+        """
+        if kind not in _KINDS:
+            raise ValueError(f"wall kind must be one of {sorted(_KINDS)}; got {kind!r}")
+        if mode not in _MODES:
+            raise ValueError(f"wall mode must be one of {sorted(_MODES)}; got {mode!r}")
+        if servo_length_walls is not None and mode != "servo":
+            raise ValueError("servo_length_walls only applies to servo walls")
+        self.walls.append(dict(p0=np.asarray(p0, float), p1=np.asarray(p1, float), kind=_KINDS[kind],
+                               mode=_MODES[mode], velocity=np.asarray(velocity, float), kn=kn, ks=ks,
+                               mu=mu, servo_stress=servo_stress, servo_length=servo_length,
+                               servo_length_walls=None if servo_length_walls is None
+                               else tuple(int(i) for i in servo_length_walls), name=name))
+        return len(self.walls) - 1
+
+    def build(self, *, kn=2.25e7, ks=1.5e7, mu=0.7, damping=0.7, gravity=(0.0, -9.81), dt=2.1e-5,
+              beta_n=0.0, beta_s=0.0, skin: Optional[float] = None, box=None,
+              rotation: bool = True, dashpots: Optional[bool] = None, local_damping: Optional[bool] = None,
+              dtype: str = "float64", rebuild_every: int = 0, servo_gain=0.8, servo_vmax=0.1,
+              nbr_capacity: Optional[int] = None, cell_capacity: Optional[int] = None,
+              max_overlap: float = 0.05):
+        """Validate and build ``(Config, State, Params)``.
+
+        gravity=None (or zeros) compiles no gravity; damping=0 compiles no local damping; dashpots are
+        compiled in when beta_n or beta_s is non-zero. skin defaults to 0.25 x the mean diameter.
+        box defaults to the bounding box of particles and walls with a margin of one cell.
+        """
+        pos, rad = self.positions, self.radii
+        n = len(rad)
+        if n == 0:
+            raise ValueError("a scene needs at least one particle")
+        if skin is None:
+            skin = 0.5 * float(np.mean(rad))
+        if skin <= 0:
+            raise ValueError(f"skin must be > 0 m; got {skin}")
+        cell = 2.0 * float(rad.max()) + skin
+        if box is None:
+            pts = [pos]
+            pts += [np.stack([w["p0"], w["p1"]]) for w in self.walls if w["kind"] == SEGMENT]
+            pts = np.concatenate(pts)
+            lo, hi = pts.min(axis=0) - cell, pts.max(axis=0) + cell
+            box = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
+        has_gravity = gravity is not None and bool(np.any(np.asarray(gravity) != 0))
+        if dashpots is None:
+            dashpots = bool(np.any(np.asarray(beta_n) != 0) or np.any(np.asarray(beta_s) != 0))
+        if local_damping is None:
+            local_damping = bool(np.any(np.asarray(damping) != 0))
+        uniform = all(np.ndim(x) == 0 for x in (kn, ks, mu))
+        walls = tuple(WallSpec(kind=w["kind"], mode=w["mode"], servo_length_walls=w["servo_length_walls"],
+                               name=w["name"]) for w in self.walls)
+        probe = Config(n=n, nbr_capacity=1, cell_capacity=1, box=box, cell_size=cell, skin=skin,
+                       walls=walls)
+        K, C = measure_capacities(probe, pos, rad)
+        config = Config(n=n, nbr_capacity=nbr_capacity or K, cell_capacity=cell_capacity or C,
+                        box=box, cell_size=cell, skin=skin, walls=walls, gravity=has_gravity,
+                        rotation=rotation, dashpots=dashpots, local_damping=local_damping,
+                        uniform_stiffness=uniform, rebuild_every=rebuild_every, dtype=dtype)
+
+        def wall_vals(key, default):
+            return [default if w[key] is None else w[key] for w in self.walls]
+
+        params = engine.make_params(
+            config, kn=kn, ks=ks, mu=mu, damping=damping, beta_n=beta_n, beta_s=beta_s,
+            gravity=(0.0, 0.0) if gravity is None else gravity, dt=dt,
+            wall_kn=wall_vals("kn", kn if uniform else float(np.mean(kn))) if self.walls else None,
+            wall_ks=wall_vals("ks", ks if uniform else float(np.mean(ks))) if self.walls else None,
+            wall_mu=wall_vals("mu", mu if uniform else float(np.mean(mu))) if self.walls else None,
+            wall_velocity=np.array([w["velocity"] for w in self.walls]).reshape(len(self.walls), 2),
+            servo_stress=[w["servo_stress"] for w in self.walls] or None,
+            servo_length=[w["servo_length"] for w in self.walls] or None,
+            servo_gain=servo_gain, servo_vmax=servo_vmax)
+        state = engine.init_state(
+            config, pos, rad, density=self.density, vel=self.velocities, omega=self.omegas,
+            wall_p0=np.array([w["p0"] for w in self.walls]).reshape(-1, 2) if self.walls else None,
+            wall_p1=np.array([w["p1"] for w in self.walls]).reshape(-1, 2) if self.walls else None,
+            max_overlap=max_overlap)
+        return config, state, params
+
+
+def measure_capacities(config: Config, pos, rad, pad: float = 1.5):
+    """Host estimate of (neighbour capacity, cell capacity) for a packing, padded by ``pad``."""
+    xlo, xhi, ylo, yhi = config.box
+    c = config.cell_size
+    nx, ny = config.grid_shape
+    cx = np.clip(np.floor((pos[:, 0] - xlo) / c).astype(int), 0, nx - 1)
+    cy = np.clip(np.floor((pos[:, 1] - ylo) / c).astype(int), 0, ny - 1)
+    occ = np.bincount(cx * ny + cy, minlength=nx * ny)
+    cmax = int(occ.max())
+    # neighbour counts via the same grid
+    order = np.argsort(cx * ny + cy, kind="stable")
+    buckets = {}
+    for i in order:
+        buckets.setdefault((cx[i], cy[i]), []).append(i)
+    kmax = 0
+    for (a, b), members in buckets.items():
+        cand = np.array([j for dx in (-1, 0, 1) for dy in (-1, 0, 1)
+                         for j in buckets.get((a + dx, b + dy), ())])
+        mem = np.array(members)
+        d = np.linalg.norm(pos[mem][:, None] - pos[cand][None], axis=-1)
+        cut = rad[mem][:, None] + rad[cand][None] + config.skin
+        cnt = np.sum((d < cut) & (mem[:, None] != cand[None]), axis=1)
+        kmax = max(kmax, int(cnt.max()))
+    # a dilute initial state may densify: never below what a dense packing of equal disks needs
+    r_ratio = rad.max() / rad.min()
+    k_dense = int(np.ceil(6 * r_ratio))
+    K = max(int(np.ceil(pad * kmax)) + 1, k_dense, 4)
+    C = max(int(np.ceil(pad * cmax)) + 1, 4)
+    return K, C

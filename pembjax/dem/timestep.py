@@ -1,0 +1,53 @@
+"""Critical time-step estimate for the linear contact law (host-side).
+
+For every particle, with m its mass, I = m r^2 / 2, and the stiffest contact it can make
+(series combination with the stiffest particle or wall):
+
+    dt_crit = min_i min( sqrt(m_i / kn_c,max),  sqrt(I_i / (ks_c,max r_i^2)) )
+
+This is PFC's single-contact estimate. For two equal disks in contact the leapfrog scheme is stable up
+to 2 / omega with omega^2 = kn_c / m_eff (normal mode: sqrt(2) x the estimate) and
+omega^2 = ks_c (2/m + 2 r^2 / I) = 6 ks_c / m (tangential mode coupled with rotation: 1.15 x the
+estimate for ks = kn/1.5), so the estimate is 13-30 % below the single-pair limit, and a packing run at
+twice the estimate is violently unstable (``tests/test_dem_timestep.py``). Many-contact modes of a dense
+packing can lower the true limit further; use a safety factor (the study's 2.1e-5 s is 0.35 x the
+estimate of its smallest disk).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class TimeStepError(ValueError):
+    """dt above the critical time-step estimate."""
+
+
+def critical_timestep(config, state, params) -> float:
+    """The estimate above [s] for ``state``'s particles and ``params``' stiffnesses (host floats)."""
+    m = np.asarray(state.mass, dtype=np.float64)
+    r = np.asarray(state.radius, dtype=np.float64)
+    n = len(m)
+    kn = np.broadcast_to(np.asarray(params.kn, np.float64), (n,))
+    ks = np.broadcast_to(np.asarray(params.ks, np.float64), (n,))
+    series = lambda a, b: a * b / (a + b)  # noqa: E731
+    kn_c = series(kn, kn.max())
+    ks_c = series(ks, ks.max())
+    if config.n_walls:
+        kn_c = np.maximum(kn_c, series(kn, np.asarray(params.wall_kn, np.float64).max()))
+        ks_c = np.maximum(ks_c, series(ks, np.asarray(params.wall_ks, np.float64).max()))
+    dt_n = np.sqrt(m / kn_c)
+    if config.rotation:
+        dt_r = np.sqrt(0.5 * m * r ** 2 / (ks_c * r ** 2))
+        return float(min(dt_n.min(), dt_r.min()))
+    return float(dt_n.min())
+
+
+def check_timestep(config, state, params, allow_unstable: bool = False) -> float:
+    """Raise :class:`TimeStepError` when params.dt exceeds the estimate (unless allowed)."""
+    est = critical_timestep(config, state, params)
+    dt = float(np.max(np.asarray(params.dt)))
+    if dt > est and not allow_unstable:
+        raise TimeStepError(f"dt = {dt:.4g} s is above the critical time step {est:.4g} s "
+                            f"(sqrt(m_min/kn_c), sqrt(I/(ks_c r^2))); choose dt <= {est:.4g} s or pass "
+                            f"allow_unstable_dt=True")
+    return est

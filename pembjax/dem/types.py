@@ -1,0 +1,194 @@
+"""Data types of the DEM engine: static configuration, traced parameters, and the simulation state.
+
+Three kinds of data, kept apart on purpose:
+
+* :class:`Config` -- *static*, hashable: array shapes (particle count, neighbour capacity, grid),
+  which physics is compiled in (gravity, walls, servo, dashpots, rotation, local damping) and the
+  precision. One compiled program per ``Config``.
+* :class:`Params` -- *traced* pytree of physical parameters (kn, ks, mu, damping, gravity, dt,
+  wall stiffness and speeds, servo targets). Changing a value never recompiles; ``jax.vmap`` and
+  ``jax.grad`` work over any leaf.
+* :class:`State` -- *traced* pytree of everything that evolves (positions, velocities, contact
+  history, neighbour list, walls) plus per-particle constants (radius, mass, inertia).
+
+Units are SI throughout: m, s, kg, N, N/m, Pa. Disks have unit thickness (1 m) as in PFC2D, so a
+disk of radius r and density rho has mass rho*pi*r^2 [kg] and moment of inertia m r^2 / 2 [kg m^2].
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Optional, Tuple
+
+import jax
+import jax.numpy as jnp
+
+# Wall kinds (static per wall)
+SEGMENT = 0  # finite two-sided segment p0 -> p1 (contacts with its end points act as corners)
+PLANE = 1    # infinite one-sided line through p0 along p1 - p0; the inside is on its left
+
+# Wall motion modes (static per wall)
+FIXED = 0    # does not move (prescribed velocity is ignored)
+VELOCITY = 1  # moves with the prescribed velocity params.wall_velocity[w]
+SERVO = 2    # servo-controlled along its servo direction to hold a target normal force
+
+
+@dataclass(frozen=True)
+class WallSpec:
+    """Static description of one wall (geometry enters :class:`State`, numbers :class:`Params`).
+
+    kind: ``SEGMENT`` or ``PLANE``; mode: ``FIXED``, ``VELOCITY`` or ``SERVO``.
+    servo_length_walls: for a servo wall, the target force is stress x length. ``None`` uses the
+    fixed length ``params.servo_length[w]`` [m]; a pair ``(a, b)`` uses the current distance between
+    the mid-points of walls a and b measured along wall a's servo direction (e.g. the lateral walls of
+    a biaxial test use the gap between the platens).
+    """
+    kind: int = SEGMENT
+    mode: int = FIXED
+    servo_length_walls: Optional[Tuple[int, int]] = None
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class Config:
+    """Static configuration: shapes and compiled-in physics. Hashable; one program per Config.
+
+    Attributes
+    ----------
+    n: number of particles.
+    nbr_capacity: neighbour slots per particle (K); overflow is detected and the runner re-allocates.
+    cell_capacity: particles per grid cell in the neighbour search; overflow detected likewise.
+    box: (xlo, xhi, ylo, yhi) [m] of the neighbour grid; particles leaving it are reported.
+    cell_size: grid spacing [m] (>= 2 r_max + skin).
+    skin: Verlet skin [m]; the list is rebuilt when a particle moved more than skin/2.
+    walls: tuple of :class:`WallSpec`.
+    gravity, rotation, dashpots, local_damping: which physics to compile in.
+    uniform_stiffness: particle kn/ks/mu are scalars (no per-particle gathers in the pair kernel).
+    rebuild_every: 0 = rebuild by the skin criterion; k > 0 = rebuild unconditionally every k steps.
+    dtype: "float64" (default) or "float32".
+    """
+    n: int
+    nbr_capacity: int
+    cell_capacity: int
+    box: Tuple[float, float, float, float]
+    cell_size: float
+    skin: float
+    walls: Tuple[WallSpec, ...] = ()
+    gravity: bool = True
+    rotation: bool = True
+    dashpots: bool = False
+    local_damping: bool = True
+    uniform_stiffness: bool = True
+    rebuild_every: int = 0
+    dtype: str = "float64"
+
+    @property
+    def n_walls(self) -> int:
+        return len(self.walls)
+
+    @property
+    def has_servo(self) -> bool:
+        return any(w.mode == SERVO for w in self.walls)
+
+    @property
+    def grid_shape(self) -> Tuple[int, int]:
+        xlo, xhi, ylo, yhi = self.box
+        nx = max(1, int(-(-(xhi - xlo) // self.cell_size)))
+        ny = max(1, int(-(-(yhi - ylo) // self.cell_size)))
+        return nx, ny
+
+    def replace(self, **kw) -> "Config":
+        return dataclasses.replace(self, **kw)
+
+
+def _register(cls, data, meta=()):
+    return jax.tree_util.register_dataclass(cls, data_fields=list(data), meta_fields=list(meta))
+
+
+@dataclass
+class Params:
+    """Traced physical parameters (SI units). Any leaf may be batched with ``vmap`` or differentiated.
+
+    kn, ks: particle normal/shear stiffness [N/m], scalar or (N,); contact stiffness is the series
+        combination k_A k_B / (k_A + k_B) (PFC, study eq. 3).
+    mu: particle friction coefficient [-], scalar or (N,); contact friction is min(mu_A, mu_B).
+    damping: local (Cundall) damping coefficient alpha [-] (0.7 in the study).
+    beta_n, beta_s: critical-damping ratios of the optional normal/shear dashpots [-].
+    gravity: (2,) body acceleration [m/s^2].
+    dt: time step [s].
+    wall_kn, wall_ks, wall_mu: (W,) wall stiffness [N/m] (combined in series with the particle's)
+        and friction (contact friction is min(mu_particle, mu_wall)).
+    wall_velocity: (W, 2) prescribed velocity [m/s] of VELOCITY walls.
+    servo_stress: (W,) target normal stress [Pa] of SERVO walls (force = stress x length x 1 m).
+    servo_length: (W,) fixed length [m] used when a servo wall has no ``servo_length_walls``.
+    servo_gain: (W,) relaxation factor a in G = a / (K_c dt) [-].
+    servo_vmax: (W,) speed cap [m/s].
+    """
+    kn: jax.Array
+    ks: jax.Array
+    mu: jax.Array
+    damping: jax.Array
+    beta_n: jax.Array
+    beta_s: jax.Array
+    gravity: jax.Array
+    dt: jax.Array
+    wall_kn: jax.Array
+    wall_ks: jax.Array
+    wall_mu: jax.Array
+    wall_velocity: jax.Array
+    servo_stress: jax.Array
+    servo_length: jax.Array
+    servo_gain: jax.Array
+    servo_vmax: jax.Array
+
+    def replace(self, **kw) -> "Params":
+        return dataclasses.replace(self, **kw)
+
+
+_register(Params, [f.name for f in dataclasses.fields(Params)])
+
+
+@dataclass
+class State:
+    """Everything that evolves, plus per-particle constants. Velocities are half-step (leapfrog).
+
+    pos (N,2) [m], vel (N,2) [m/s] at t - dt/2, angle (N,) [rad], omega (N,) [rad/s] at t - dt/2,
+    force (N,2) [N] and torque (N,) [N m]: resultant contact + wall + body force of the last step
+    (without local damping), radius (N,) [m], mass (N,) [kg], inertia (N,) [kg m^2],
+    nbr (N,K) int32 partner ids sorted ascending, padded with N; shear (N,K) tangential spring
+    displacement [m] per slot; fn (N,K) normal contact force magnitude [N] of the last step (for
+    outputs); pos_ref (N,2) positions at the last rebuild; wall_p0, wall_p1 (W,2) [m] current wall
+    geometry; wall_vel (W,2) [m/s] wall velocity of the last step; wall_shear (N,W) [m] particle-wall
+    shear history; wall_fn (N,W) [N] particle-wall normal force; wall_force (W,2) [N] force exerted by
+    the particles on each wall; step (int), time [s]; overflow (bool, sticky: neighbour or cell
+    capacity exceeded at some rebuild since it was cleared); n_rebuilds (int).
+    """
+    pos: jax.Array
+    vel: jax.Array
+    angle: jax.Array
+    omega: jax.Array
+    force: jax.Array
+    torque: jax.Array
+    radius: jax.Array
+    mass: jax.Array
+    inertia: jax.Array
+    nbr: jax.Array
+    shear: jax.Array
+    fn: jax.Array
+    pos_ref: jax.Array
+    wall_p0: jax.Array
+    wall_p1: jax.Array
+    wall_vel: jax.Array
+    wall_shear: jax.Array
+    wall_fn: jax.Array
+    wall_force: jax.Array
+    step: jax.Array
+    time: jax.Array
+    overflow: jax.Array
+    n_rebuilds: jax.Array
+
+    def replace(self, **kw) -> "State":
+        return dataclasses.replace(self, **kw)
+
+
+_register(State, [f.name for f in dataclasses.fields(State)])
