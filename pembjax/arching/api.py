@@ -1,0 +1,36 @@
+"""One entry point for the four labelled arching models."""
+from __future__ import annotations
+
+from pembjax.arching.model import ArchingResult, inclined, inclined_closed_form
+from pembjax.arching.terzaghi import terzaghi
+
+#: model name -> short description
+MODELS = {
+    "inclined": "Liu, Xu & Zhou (2022) inclined failure surfaces, eqs. 8-16 as published (diffrax solve)",
+    "inclined-projected": "same, with the projection-consistent eq. 9 (Fn = ka cos(alpha) Ps / a1)",
+    "terzaghi": "Terzaghi as printed in the study, eqs. 17-18 (K = 1, plane of equal settlement 2(s - b))",
+    "terzaghi-classical": "Terzaghi (1943) with the attenuated surcharge term (NOTES.md item 6)",
+}
+
+
+def evaluate(model: str, s, b, h, phi, gamma, q=0.0, *, K=1.0, alpha=None, ka=None, ka_factor=1.0,
+             closed_form: bool = False, check: bool = True, **kwargs) -> ArchingResult:
+    """Evaluate ``model`` (a key of :data:`MODELS`). SI units, ``phi``/``alpha`` in radians.
+
+    ``K`` is used by the Terzaghi models only; ``alpha``, ``ka``, ``ka_factor`` and solver keywords
+    (``solver``, ``rtol``, ``atol``, ``n_profile``, ``adjoint`` ...) by the inclined ones only.
+    ``closed_form=True`` evaluates the inclined models with the exact solution instead of diffrax.
+    """
+    if model in ("inclined", "inclined-projected"):
+        variant = "published" if model == "inclined" else "projected"
+        if closed_form:
+            kwargs = {k: v for k, v in kwargs.items() if k in ("n_profile",)}
+            return inclined_closed_form(s, b, h, phi, gamma, q, alpha=alpha, ka=ka, ka_factor=ka_factor,
+                                        variant=variant, check=check, **kwargs)
+        return inclined(s, b, h, phi, gamma, q, alpha=alpha, ka=ka, ka_factor=ka_factor, variant=variant,
+                        check=check, **kwargs)
+    if model in ("terzaghi", "terzaghi-classical"):
+        form = "printed" if model == "terzaghi" else "classical"
+        kwargs = {k: v for k, v in kwargs.items() if k in ("n_profile",)}
+        return terzaghi(s, b, h, phi, gamma, q, K=K, form=form, check=check, **kwargs)
+    raise ValueError(f"model must be one of {sorted(MODELS)}; got {model!r}")

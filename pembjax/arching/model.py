@@ -1,0 +1,401 @@
+r"""The study's inclined-failure-surface arching model (Liu, Xu & Zhou 2022, section 3, eqs. 8-16).
+
+Geometry and conventions
+------------------------
+Plane strain, one repeating cell of width ``s`` (pile spacing): a pile cap of width ``b`` and a
+clear span (the "trapdoor", the soft soil) of width ``s - b``. ``z`` is the height above the pile-top
+plane (upward positive, as in the study), ``0 <= z <= h``. Two straight failure surfaces start at the cap
+edges and lean outwards by ``alpha`` from the vertical (default ``alpha = pi/4 + phi/2``), so the sliding
+soil above the clear span has the width (eq. 11)
+
+    D(z) = s - b + 2 z tan(alpha).
+
+The surfaces of neighbouring spans meet over the pile centre at ``z0 = b / (2 tan alpha)``, where the
+width is ``s``. Above ``z0`` the fill is taken as geostatic; eq. 14 is the boundary condition
+``Ps(z0) = q + gamma (h - z0)``. If ``h < z0`` (a thin embankment, NOTES.md item 5) the surfaces reach the
+ground surface first and the integration starts there, ``Ps(h) = q``. In both cases
+
+    z_start = min(h, z0),   Ps(z_start) = q + gamma (h - z_start),
+
+which is continuous in ``h`` across ``h = z0``. The slice balance is integrated *downward* from
+``z_start`` to the pile-top plane ``z = 0``; ``p_soil = Ps(0)``.
+
+The ODE (eq. 13)
+----------------
+Vertical balance of a slice (eq. 8, with the weight term's missing ``dz`` restored; the printed
+``P(z) D`` on the left is ``Ps(z) D``) and the horizontal balance (eq. 9) give ``Fn = c Ps`` with
+
+    published (eq. 10, default):        c = ka / a1
+    projection-consistent (NOTES 2):    c = ka cos(alpha) / a1
+    a1 = cos(alpha) - tan(phi) sin(alpha)
+
+(eq. 9 equates the horizontal component of the surface traction per unit *inclined length*
+``Fn (cos alpha - tan phi sin alpha)`` to ``ka Ps`` acting per unit *vertical height*; the length of the
+inclined segment is ``dz / cos(alpha)``, so a consistent balance reads
+``Fn a1 dz / cos(alpha) = ka Ps dz``.) Substitution gives eq. 13 in the linear first-order form
+
+    D(z) Ps'(z) = 2 kappa Ps(z) - gamma D(z),     kappa = c (tan alpha + tan phi) - tan alpha.
+
+Closed form (used as the test oracle)
+-------------------------------------
+With ``t = tan(alpha)``, ``D' = 2 t`` and ``n = kappa / t`` the integrating factor is ``D^-n``:
+``(Ps D^-n)' = -gamma D^-n``. Integrating from ``z_start`` (width ``Dst``) to ``z`` (width ``D``),
+``r = D / Dst``:
+
+    n != 1:  Ps(z) = Ps_st r^n + gamma / (2 t (1 - n)) (Dst r^n - D)
+    n == 1:  Ps(z) = Ps_st r   - gamma D ln(r) / (2 t)              (degenerate exponent)
+
+Both are the single expression ``Ps = Ps_st r^n - gamma D ln(r) exprel((n - 1) ln r) / (2 t)`` with
+``exprel(x) = (e^x - 1) / x`` (``= 1`` at 0), which is evaluated smoothly through ``n = 1``.
+``n = 1`` occurs inside the valid domain (at phi ~= 17.91 degrees for the published model with
+default ``ka`` and ``alpha``, 25.12 degrees for the projected one; see :func:`degenerate_phi`).
+
+Outputs (eqs. 15-16, NOTES item 7)
+----------------------------------
+With ``m = b / s`` and the total vertical load ``P = gamma h + q`` per unit area,
+``p_soil (1 - m) + p_pile m = P`` (eq. 15) and ``E = p_pile m / P = 1 - (1 - m) p_soil / P`` (eq. 16).
+
+Limits (documented and tested): ``h -> 0``: ``E -> m`` (no arching). ``h -> inf`` (q fixed):
+``E -> 1 - (1 - m)^(n + 1)`` (only the fixed height ``z0`` arches). ``b -> 0``: ``E -> 0``,
+``p_soil -> P``, ``p_pile -> (1 + n) P``. ``s - b -> 0`` (for ``n > 0``): ``p_soil -> 0``, ``E -> 1``.
+
+Precision: every function works in the active JAX precision. The 1e-10 relative agreement of the ODE
+solve with the closed form needs float64 (``pembjax.enable_x64()``); in float32 expect ~1e-6.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import diffrax
+import jax
+import jax.numpy as jnp
+
+from pembjax.precision import default_float
+from pembjax.arching import validate as _v
+
+VARIANTS = ("published", "projected")
+
+#: default solver settings, chosen from benchmarks/arching.md (work-precision study)
+DEFAULT_RTOL = 1e-12
+DEFAULT_ATOL = 1e-14
+DEFAULT_MAX_STEPS = 4096
+DEFAULT_DTMAX = 0.125  # largest step, as a fraction of the integration interval [z_start, 0]
+
+
+def default_solver():
+    """The default diffrax solver of :func:`inclined` (see benchmarks/arching.md for the choice)."""
+    return diffrax.Dopri8()
+
+
+class ArchingResult(NamedTuple):
+    """Result of an arching model (a pytree: it ``vmap``s and differentiates).
+
+    Fields (SI units; leading dimensions = broadcast shape of the inputs):
+
+    - ``efficacy``: E = p_pile m / (gamma h + q) (eq. 16), dimensionless
+    - ``p_soil``: vertical stress on the soft soil at the pile-top plane, Ps(0), Pa
+    - ``p_pile``: vertical stress on the pile cap (eq. 15), Pa
+    - ``area_ratio``: m = b / s
+    - ``z``: heights of the profile points, m, shape (..., n_profile), from 0 to h
+    - ``ps``: vertical stress profile Ps(z) over the clear span, Pa, shape (..., n_profile)
+    - ``valid``: validity mask (inputs in range and, for ODE solves, the solver succeeded); where it is
+      False every other float field is NaN
+    - ``num_steps``: accepted + rejected solver steps (0 for closed forms)
+    """
+
+    efficacy: jax.Array
+    p_soil: jax.Array
+    p_pile: jax.Array
+    area_ratio: jax.Array
+    z: jax.Array
+    ps: jax.Array
+    valid: jax.Array
+    num_steps: jax.Array
+
+
+class InclinedCoefficients(NamedTuple):
+    """Coefficients of eq. 13 (all dimensionless): ``D Ps' = 2 kappa Ps - gamma D``."""
+
+    alpha: jax.Array
+    ka: jax.Array
+    t: jax.Array  # tan(alpha)
+    a1: jax.Array  # cos(alpha) - tan(phi) sin(alpha)
+    c: jax.Array  # Fn / Ps
+    kappa: jax.Array
+    n: jax.Array  # kappa / tan(alpha), the exponent of the closed form
+
+
+def default_alpha(phi):
+    """alpha = pi/4 + phi/2 (radians)."""
+    return jnp.pi / 4 + jnp.asarray(phi) / 2
+
+
+def default_ka(phi):
+    """Rankine active coefficient ka = tan^2(pi/4 - phi/2) (phi in radians)."""
+    return jnp.tan(jnp.pi / 4 - jnp.asarray(phi) / 2) ** 2
+
+
+def inclined_coefficients(phi, alpha=None, ka=None, ka_factor=1.0, variant="published"):
+    """Coefficients of eq. 13 for friction angle ``phi`` (rad); ``alpha``/``ka`` default as published."""
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {VARIANTS}; got {variant!r}")
+    phi = jnp.asarray(phi)
+    alpha = default_alpha(phi) if alpha is None else jnp.asarray(alpha)
+    ka = (default_ka(phi) if ka is None else jnp.asarray(ka)) * ka_factor
+    t = jnp.tan(alpha)
+    tp = jnp.tan(phi)
+    a1 = jnp.cos(alpha) - tp * jnp.sin(alpha)
+    c = ka / a1 if variant == "published" else ka * jnp.cos(alpha) / a1
+    kappa = c * (t + tp) - t
+    return InclinedCoefficients(alpha, ka, t, a1, c, kappa, kappa / t)
+
+
+def degenerate_phi(variant="published"):
+    """The friction angle (rad) where the closed-form exponent n equals 1 (default ka and alpha)."""
+    import numpy as np
+    from scipy.optimize import brentq
+
+    def f(p):
+        return float(inclined_coefficients(p, variant=variant).n) - 1.0
+
+    return brentq(f, math.radians(0.5), math.radians(29.0), xtol=1e-15)
+
+
+def _exprel(x):
+    """(exp(x) - 1) / x, smooth (and differentiable) through x = 0."""
+    small = jnp.abs(x) < 1e-5
+    xs = jnp.where(small, 1.0, x)
+    return jnp.where(small, 1.0 + x / 2 + x * x / 6, jnp.expm1(xs) / xs)
+
+
+# ----------------------------------------------------------------------------------------------------
+# shared plumbing: dtype, broadcasting, validation, safe substitution, NaN masking
+# ----------------------------------------------------------------------------------------------------
+
+def _as_float(x):
+    return jnp.asarray(x, dtype=default_float())
+
+
+def _prepare(names, values, checks, safe, check):
+    """Cast, validate (eagerly or as a mask), substitute safe values for invalid entries, broadcast."""
+    vals = {k: _as_float(v) for k, v in zip(names, values)}
+    if check and _v.is_concrete(*vals.values()):
+        _v.raise_if_invalid(checks, vals)
+    shape = jnp.broadcast_shapes(*(v.shape for v in vals.values()))
+    vals = {k: jnp.broadcast_to(v, shape) for k, v in vals.items()}
+    valid = jnp.broadcast_to(_v.validity_mask(checks, vals), shape)
+    safe_vals = {k: jnp.where(valid, v, jnp.asarray(safe[k], v.dtype)) for k, v in vals.items()}
+    return safe_vals, valid, shape
+
+
+def _map(fn, vals: dict, shape, chunk_size=0):
+    """Apply a scalar function over the broadcast inputs (vmap over the flattened batch, in chunks)."""
+    if shape == ():
+        return fn(vals)
+    flat = {k: v.reshape(-1) for k, v in vals.items()}
+    size = next(iter(flat.values())).shape[0]
+    if chunk_size and size > chunk_size:
+        out = jax.lax.map(fn, flat, batch_size=chunk_size)
+    else:
+        out = jax.vmap(fn)(flat)
+    return jax.tree_util.tree_map(lambda a: a.reshape(shape + a.shape[1:]), out)
+
+
+def _finish(y0, y_prof, zgrid, s, b, h, gamma, q, valid, num_steps, ok):
+    """Build an ArchingResult from the dimensionless soil stress y = Ps / (gamma h + q)."""
+    valid = valid & ok
+    P = gamma * h + q
+    m = b / s
+    E = 1.0 - (1.0 - m) * y0
+    p_soil = P * y0
+    p_pile = P * E / m
+    nan = jnp.asarray(jnp.nan, P.dtype)
+
+    def mask(x):
+        v = valid.reshape(valid.shape + (1,) * (x.ndim - valid.ndim))
+        return jnp.where(v, x, nan)
+
+    return ArchingResult(mask(E), mask(p_soil), mask(p_pile), mask(m), mask(zgrid),
+                         mask(P[..., None] * y_prof), valid, num_steps)
+
+
+_NAMES = ("s", "b", "h", "phi", "gamma", "q", "alpha", "ka")
+_SAFE = dict(s=1.0, b=0.25, h=1.0, phi=0.4, gamma=1.0, q=0.0,
+             alpha=math.pi / 4 + 0.2, ka=math.tan(math.pi / 4 - 0.2) ** 2)
+
+
+def _inclined_inputs(s, b, h, phi, gamma, q, alpha, ka, ka_factor, check):
+    phi_ = _as_float(phi)
+    alpha_v = default_alpha(phi_) if alpha is None else alpha
+    ka_v = (default_ka(phi_) if ka is None else _as_float(ka)) * _as_float(ka_factor)
+    checks = _v.inclined_checks(alpha is not None, ka is not None)
+    return _prepare(_NAMES, (s, b, h, phi, gamma, q, alpha_v, ka_v), checks, _SAFE, check)
+
+
+def _geometry(p):
+    """Start height, start stress and the width function, all for one scalar parameter set."""
+    t = jnp.tan(p["alpha"])
+    z0 = p["b"] / (2 * t)
+    zst = jnp.minimum(p["h"], z0)
+    P = p["gamma"] * p["h"] + p["q"]
+    y_st = (p["q"] + p["gamma"] * (p["h"] - zst)) / P  # Ps(z_start) / P
+    return t, zst, P, y_st
+
+
+def _coeffs(p, variant):
+    # ka already includes ka_factor; alpha already resolved
+    return inclined_coefficients(p["phi"], alpha=p["alpha"], ka=p["ka"], variant=variant)
+
+
+def _zgrid(h, n_profile):
+    return jnp.linspace(0.0, 1.0, n_profile, dtype=h.dtype) * h
+
+
+# ----------------------------------------------------------------------------------------------------
+# closed form (eq. 13 integrated exactly)
+# ----------------------------------------------------------------------------------------------------
+
+def _closed_scalar(p, variant, n_profile):
+    co = _coeffs(p, variant)
+    t, zst, P, y_st = _geometry(p)
+    z = _zgrid(p["h"], n_profile)
+    below = z < zst
+    zz = jnp.where(below, z, 0.0)
+    Dst = p["s"] - p["b"] + 2 * zst * t
+    D = p["s"] - p["b"] + 2 * zz * t
+    lr = jnp.log(D / Dst)
+    g = p["gamma"] / P
+    y_ode = y_st * jnp.exp(co.n * lr) - g * D * lr * _exprel((co.n - 1.0) * lr) / (2 * t)
+    y_geo = (p["q"] + p["gamma"] * (p["h"] - z)) / P
+    y = jnp.where(below, y_ode, y_geo)
+    return y[0], y, z
+
+
+def inclined_closed_form(s, b, h, phi, gamma, q=0.0, *, alpha=None, ka=None, ka_factor=1.0,
+                         variant="published", n_profile=33, check=True) -> ArchingResult:
+    """Exact solution of the inclined model (eq. 13 with the boundary condition of eq. 14).
+
+    Arguments are SI: ``s``, ``b``, ``h`` in m, ``phi`` and ``alpha`` in rad, ``gamma`` in N/m^3, ``q``
+    in Pa; ``ka`` (default tan^2(pi/4 - phi/2)) is multiplied by ``ka_factor``. ``variant`` is
+    ``"published"`` (eqs. 9-10 as printed) or ``"projected"`` (projection-consistent eq. 9). All
+    continuous inputs broadcast and may be traced. See the module docstring for the derivation.
+    """
+    vals, valid, shape = _inclined_inputs(s, b, h, phi, gamma, q, alpha, ka, ka_factor, check)
+
+    def one(p):
+        y0, y, z = _closed_scalar(p, variant, n_profile)
+        return y0, y, z
+
+    y0, y, z = _map(one, vals, shape)
+    return _finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid,
+                   jnp.zeros(shape, jnp.int32), jnp.asarray(True))
+
+
+# ----------------------------------------------------------------------------------------------------
+# diffrax solve
+# ----------------------------------------------------------------------------------------------------
+
+def _adjoint(adjoint):
+    if isinstance(adjoint, diffrax.AbstractAdjoint):
+        return adjoint
+    if adjoint == "reverse":
+        return diffrax.RecursiveCheckpointAdjoint()
+    if adjoint == "forward":
+        return diffrax.ForwardMode()
+    if adjoint == "direct":
+        return diffrax.DirectAdjoint()
+    raise ValueError(f"adjoint must be 'reverse', 'forward', 'direct' or a diffrax adjoint; got {adjoint!r}")
+
+
+def _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_profile, adjoint, dt0):
+    """Integrate y = Ps / P downward from z_start to 0 in tau = (z_start - z) / z_start in [0, 1]."""
+    co = _coeffs(p, variant)
+    t, zst, P, y_st = _geometry(p)
+    L = p["s"]
+    w0 = (p["s"] - p["b"]) / L
+    g = p["gamma"] * L / P
+    u1 = zst / L
+    two_kappa = 2 * co.kappa
+
+    def rhs(tau, y, args):
+        Dt = w0 + 2 * t * u1 * (1.0 - tau)  # D(z) / s
+        return -u1 * (two_kappa * y / Dt - g)
+
+    z = _zgrid(p["h"], n_profile)
+    one = jnp.ones_like(u1)
+    if n_profile > 2:
+        # ascending in tau; points with z >= z_start are clipped to tau = 0
+        tau_save = jnp.clip((zst - z[::-1]) / zst, 0.0, 1.0)
+        saveat = diffrax.SaveAt(ts=tau_save)
+    else:
+        tau_save = None
+        saveat = diffrax.SaveAt(t0=True, t1=True)
+    if controller is None:
+        # dtmax guards against the embedded error estimate of high-order pairs vanishing by accident
+        # (seen with Dopri8 near phi = 24.66 deg: 5 steps, 5e-10 error); step_ts makes the steps land
+        # on the profile points, so that the profile consists of step end-points (full accuracy)
+        # rather than of the solver's lower-order dense interpolant
+        controller = diffrax.PIDController(rtol=rtol, atol=atol, dtmax=dtmax, step_ts=tau_save)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(rhs), solver, t0=0.0 * one, t1=one, dt0=dt0, y0=y_st, saveat=saveat,
+        stepsize_controller=controller, max_steps=max_steps, adjoint=adjoint, throw=False)
+    y_ode = sol.ys[::-1]
+    y_geo = (p["q"] + p["gamma"] * (p["h"] - z)) / P
+    y = jnp.where(z < zst, y_ode, y_geo)
+    ok = sol.result == diffrax.RESULTS.successful
+    return y[0], y, z, sol.stats["num_steps"], ok
+
+
+def inclined(s, b, h, phi, gamma, q=0.0, *, alpha=None, ka=None, ka_factor=1.0, variant="published",
+             solver=None, rtol=DEFAULT_RTOL, atol=DEFAULT_ATOL, max_steps=DEFAULT_MAX_STEPS,
+             dtmax=DEFAULT_DTMAX, stepsize_controller=None, dt0=None, n_profile=33, adjoint="reverse",
+             chunk_size=1024, check=True) -> ArchingResult:
+    """The inclined-failure-surface model, eq. 13 solved numerically with diffrax.
+
+    Parameters (SI units):
+        s: pile spacing (m); b: pile cap width (m), ``0 < b < s``; h: embankment height (m), ``> 0``;
+        phi: friction angle (rad), ``(0, pi/6)`` with the default alpha; gamma: unit weight (N/m^3);
+        q: surcharge on the embankment surface (Pa), default 0.
+        alpha: failure-surface inclination from the vertical (rad), default ``pi/4 + phi/2``; must keep
+            ``a1 = cos(alpha) - tan(phi) sin(alpha) > 0``.
+        ka: lateral earth-pressure coefficient, default ``tan^2(pi/4 - phi/2)``; ka_factor multiplies it.
+        variant: ``"published"`` (default; eqs. 9-10 as printed) or ``"projected"`` (projection-consistent
+            eq. 9, ``Fn = ka cos(alpha) Ps / a1``).
+        solver: a diffrax solver, default :func:`default_solver` (Dopri8); rtol/atol: tolerances of the
+            PID step-size controller on the dimensionless stress Ps / (gamma h + q), defaults
+            1e-12 / 1e-14 (these give ~1e-12 relative error in float64; see benchmarks/arching.md).
+            The independent variable is tau = (z_start - z) / z_start in [0, 1]; ``dtmax`` (default
+            1/8) caps the step in tau.
+            The PID controller is told to step exactly onto the profile points (``step_ts``), so the
+            profile has the accuracy of the step end-points. ``stepsize_controller`` and ``dt0``
+            override the controller (e.g. ``diffrax.ConstantStepSize()`` with a ``dt0``).
+        n_profile: number of profile points, uniformly spaced in z from 0 to h.
+        adjoint: ``"reverse"`` (RecursiveCheckpointAdjoint; jax.grad/vjp), ``"forward"`` (ForwardMode;
+            jax.jvp/jacfwd), ``"direct"`` (both, slower), or a diffrax adjoint instance.
+        chunk_size: array inputs are solved one adaptive solve per parameter set, vmapped in chunks of
+            this many sets (``lax.map(..., batch_size=chunk_size)``; cache-friendly: 1e5 sets take ~4x
+            less time than one 1e5-wide vmap on a 2-core CPU). 0 means one plain vmap.
+        check: raise ValueError for invalid concrete inputs (default). Traced inputs, or check=False,
+            give NaN plus ``valid = False`` instead (the validity mask also flags solver failures, e.g.
+            ``max_steps`` reached).
+
+    All continuous inputs broadcast against each other and may be traced, so the function jits,
+    vmaps and differentiates with respect to any of them.
+    """
+    vals, valid, shape = _inclined_inputs(s, b, h, phi, gamma, q, alpha, ka, ka_factor, check)
+    solver = default_solver() if solver is None else solver
+    adj = _adjoint(adjoint)
+
+    def one(p):
+        return _ode_scalar(p, variant, solver, stepsize_controller, rtol, atol, dtmax, max_steps, n_profile,
+                           adj, dt0)
+
+    y0, y, z, steps, ok = _map(one, vals, shape, chunk_size)
+    res = _finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid, steps, ok)
+    if check and _v.is_concrete(res.valid) and not bool(jnp.all(res.valid | ~valid)):
+        raise RuntimeError(
+            f"diffrax did not reach z = 0 within max_steps = {max_steps} for "
+            f"{int(jnp.sum(valid & ~res.valid))} parameter set(s); raise max_steps or use an implicit "
+            "solver (e.g. diffrax.Kvaerno5()) near phi = 30 degrees")
+    return res
