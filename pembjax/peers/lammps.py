@@ -474,7 +474,7 @@ def benchmark_lammps(positions, radii, density, n_steps, *, velocities=None, ome
     kw = dict(velocities=velocities, omegas=omegas, kn_contact=kn_contact, kt_contact=kt_contact, mu=mu,
               dt=dt, gravity=gravity, walls=walls, gamma_n=gamma_n, box=box, timing_only=True, threads=1,
               skin=skin, _pin_core=0 if pin else None)
-    loops, walls_s, walls0 = [], [], []
+    loops, walls_s, walls0, cpu = [], [], [], []
     wd = Path(tempfile.mkdtemp(prefix="pembjax_lmpbench_"))
     try:
         for _ in range(int(repeats)):
@@ -482,6 +482,8 @@ def benchmark_lammps(positions, radii, density, n_steps, *, velocities=None, ome
             r = run_lammps(pos, rad, density, n_steps=int(n_steps), workdir=wd / "s", **kw)
             walls_s.append(time.perf_counter() - t0)
             loops.append(r.loop_time_s)
+            m = re.search(r"([0-9.]+)% CPU use", r.log_text)
+            cpu.append(float(m.group(1)) if m else None)
             t0 = time.perf_counter()
             run_lammps(pos, rad, density, n_steps=0, workdir=wd / "z", **kw)
             walls0.append(time.perf_counter() - t0)
@@ -493,7 +495,9 @@ def benchmark_lammps(positions, radii, density, n_steps, *, velocities=None, ome
     if not return_details:
         return med
     diff = [a - b for a, b in zip(walls_s, walls0)]
-    return dict(particle_steps_per_s=med, rates=rates, loop_times_s=loops, wall_s=walls_s, wall0_s=walls0,
+    # cpu_use_percent: LAMMPS's own "% CPU use" of each timed run; well below 100 means the core was shared
+    return dict(particle_steps_per_s=med, rates=rates, loop_times_s=loops, cpu_use_percent=cpu,
+                wall_s=walls_s, wall0_s=walls0,
                 differential_particle_steps_per_s=float(statistics.median(
                     [n * int(n_steps) / d for d in diff if d > 0])) if any(d > 0 for d in diff) else None,
                 n_atoms=n, n_steps=int(n_steps), lammps=lammps_binary())
