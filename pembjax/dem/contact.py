@@ -18,11 +18,8 @@ friction the smaller of the two coefficients. The history of contacts that open 
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
-
-
-def _perp(v):
-    return jnp.stack([-v[..., 1], v[..., 0]], axis=-1)
 
 
 def series(a, b):
@@ -30,25 +27,26 @@ def series(a, b):
     return a * b / (a + b)
 
 
-def linear_contact(delta, nvec, dv, wsum, shear_old, touch, kn_c, ks_c, mu_c, dt,
+def linear_contact(delta, nx, ny, dvx, dvy, wsum, shear_old, touch, kn_c, ks_c, mu_c, dt,
                    m_eff=None, beta_n=None, beta_s=None):
-    """Evaluate the linear contact law element-wise.
+    """Evaluate the linear contact law element-wise (components kept as separate arrays, which
+    vectorises far better on CPU than trailing (...,2) axes).
 
-    delta: overlap [m]; nvec: (...,2) unit normal towards the partner; dv: (...,2) velocity of the
+    delta: overlap [m]; (nx, ny): unit normal towards the partner; (dvx, dvy): velocity of the
     particle minus that of the partner [m/s]; wsum: rotational contribution to the tangential speed
     (omega_i r_i + omega_j r_j) [m/s] or None; shear_old: stored tangential displacement [m];
-    touch: bool contact mask. Returns ``(F (...,2), fs, fn, shear_new)`` with F the force on the
-    particle [N], fs the signed tangential force along t [N], fn >= 0 the normal force [N].
+    touch: bool contact mask. Returns ``(Fx, Fy, fs, fn, shear_new)``: the force on the particle [N],
+    the signed tangential force along t = (-ny, nx) [N] and the normal force fn >= 0 [N].
     """
-    t = _perp(nvec)
-    vt = jnp.sum(dv * t, axis=-1)
+    tx, ty = -ny, nx
+    vt = dvx * tx + dvy * ty
     if wsum is not None:
         vt = vt + wsum
     zero = jnp.zeros((), delta.dtype)
     fn = kn_c * delta
     damped = m_eff is not None
     if damped:
-        vn = jnp.sum(dv * nvec, axis=-1)
+        vn = dvx * nx + dvy * ny
         fn = fn + 2.0 * beta_n * jnp.sqrt(m_eff * kn_c) * vn
     fn = jnp.where(touch, jnp.maximum(fn, zero), zero)
     s = jnp.where(touch, shear_old + vt * dt, zero)
@@ -65,10 +63,10 @@ def linear_contact(delta, nvec, dv, wsum, shear_old, touch, kn_c, ks_c, mu_c, dt
         s = jnp.where(slip, ratio * (s + off) - off, s)
     else:
         s = jnp.where(slip, ratio * s, s)
-    fs = jnp.where(slip, ratio * fs, fs)
-    fs = jnp.where(touch, fs, zero)
-    F = -fn[..., None] * nvec + fs[..., None] * t
-    return F, fs, fn, s
+    fs = jnp.where(touch, jnp.where(slip, ratio * fs, fs), zero)
+    Fx = fs * tx - fn * nx
+    Fy = fs * ty - fn * ny
+    return Fx, Fy, fs, fn, s
 
 
 def pair_forces(config, params, state):
@@ -81,47 +79,39 @@ def pair_forces(config, params, state):
     nbr = state.nbr
     valid = nbr < n
     j = jnp.where(valid, nbr, 0)
-    cols = [pos, vel, r[:, None]]
-    if config.rotation:
-        cols.append(state.omega[:, None])
-    if not config.uniform_stiffness:
-        cols += [jnp.broadcast_to(params.kn, (n,))[:, None],
-                 jnp.broadcast_to(params.ks, (n,))[:, None],
-                 jnp.broadcast_to(params.mu, (n,))[:, None]]
-    if config.dashpots:
-        cols.append(state.mass[:, None])
-    packed = jnp.concatenate(cols, axis=1)
-    g = packed[j]                                   # one gather of all partner data (N,K,F)
-    mine = packed[:, None, :]
-    dx = g[..., 0:2] - mine[..., 0:2]
-    d2 = jnp.sum(dx * dx, axis=-1)
+    x, y, vx, vy = pos[:, 0], pos[:, 1], vel[:, 0], vel[:, 1]
+    col = lambda a: a[:, None]  # noqa: E731
+    dx = x[j] - col(x)
+    dy = y[j] - col(y)
+    d2 = dx * dx + dy * dy
     ok = valid & (d2 > 0)
-    dist = jnp.sqrt(jnp.where(ok, d2, 1.0))
-    nvec = dx / dist[..., None]
-    rj = g[..., 4]
-    ri = mine[..., 4]
+    inv = jax.lax.rsqrt(jnp.where(ok, d2, 1.0))
+    dist = d2 * inv
+    nx, ny = dx * inv, dy * inv
+    rj = r[j]
+    ri = col(r)
     delta = ri + rj - dist
     touch = ok & (delta > 0)
-    dv = mine[..., 2:4] - g[..., 2:4]
-    c = 5
+    dvx = col(vx) - vx[j]
+    dvy = col(vy) - vy[j]
     wsum = None
     if config.rotation:
-        wsum = mine[..., c] * ri + g[..., c] * rj
-        c += 1
+        w = state.omega
+        wsum = col(w * r) + (w * r)[j]
     if config.uniform_stiffness:
         kn_c = 0.5 * params.kn
         ks_c = 0.5 * params.ks
         mu_c = params.mu
     else:
-        kn_c = series(mine[..., c], g[..., c])
-        ks_c = series(mine[..., c + 1], g[..., c + 1])
-        mu_c = jnp.minimum(mine[..., c + 2], g[..., c + 2])
-        c += 3
-    m_eff = None
-    if config.dashpots:
-        m_eff = series(mine[..., c], g[..., c])
-    F, fs, fn, s = linear_contact(delta, nvec, dv, wsum, state.shear, touch, kn_c, ks_c, mu_c,
-                                  params.dt, m_eff, params.beta_n, params.beta_s)
-    force = jnp.sum(F, axis=1)
+        kn = jnp.broadcast_to(params.kn, (n,))
+        ks = jnp.broadcast_to(params.ks, (n,))
+        mu = jnp.broadcast_to(params.mu, (n,))
+        kn_c = series(col(kn), kn[j])
+        ks_c = series(col(ks), ks[j])
+        mu_c = jnp.minimum(col(mu), mu[j])
+    m_eff = series(col(state.mass), state.mass[j]) if config.dashpots else None
+    Fx, Fy, fs, fn, s = linear_contact(delta, nx, ny, dvx, dvy, wsum, state.shear, touch, kn_c, ks_c,
+                                       mu_c, params.dt, m_eff, params.beta_n, params.beta_s)
+    force = jnp.stack([jnp.sum(Fx, axis=1), jnp.sum(Fy, axis=1)], axis=1)
     torque = jnp.sum(fs, axis=1) * r if config.rotation else jnp.zeros_like(r)
     return force, torque, s, fn

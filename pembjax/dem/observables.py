@@ -8,9 +8,14 @@ from pembjax.dem.types import Config, Params, State
 
 
 def synchronous_velocity(state: State, dt):
-    """Velocities at the time of the positions, v_n = v_{n-1/2} + dt/2 F_n / m (no damping term)."""
-    v = state.vel + 0.5 * dt * state.force / state.mass[:, None]
-    w = state.omega + 0.5 * dt * state.torque / state.inertia
+    """Velocities at the time of the last force evaluation.
+
+    After a step the state holds x_{n+1}, v_{n+1/2} and the forces F_n evaluated at x_n; the
+    synchronous velocity is v_n = v_{n+1/2} - dt/2 F_n / m (exact without local damping). Energies
+    built from it pair with the contact forces (fn, shear) of the same step, i.e. with x_n.
+    """
+    v = state.vel - 0.5 * dt * state.force / state.mass[:, None]
+    w = state.omega - 0.5 * dt * state.torque / state.inertia
     return v, w
 
 
@@ -52,8 +57,9 @@ def strain_energy(config: Config, state: State, params: Params):
 
 
 def potential_energy(state: State, params: Params):
-    """Gravitational potential energy [J] relative to the origin: -sum m g . x."""
-    return -jnp.sum(state.mass * (state.pos @ params.gravity))
+    """Gravitational potential energy [J] at x_n = x_{n+1} - v_{n+1/2} dt: -sum m g . x_n."""
+    x_n = state.pos - state.vel * params.dt
+    return -jnp.sum(state.mass * (x_n @ params.gravity))
 
 
 def total_energy(config: Config, state: State, params: Params):

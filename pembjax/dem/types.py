@@ -154,7 +154,8 @@ class State:
 
     pos (N,2) [m], vel (N,2) [m/s] at t - dt/2, angle (N,) [rad], omega (N,) [rad/s] at t - dt/2,
     force (N,2) [N] and torque (N,) [N m]: resultant contact + wall + body force of the last step
-    (without local damping), radius (N,) [m], mass (N,) [kg], inertia (N,) [kg m^2],
+    (without local damping), evaluated at that step's starting positions x_n = pos - vel dt (as are
+    fn, shear, wall_fn, wall_force), radius (N,) [m], mass (N,) [kg], inertia (N,) [kg m^2],
     nbr (N,K) int32 partner ids sorted ascending, padded with N; shear (N,K) tangential spring
     displacement [m] per slot; fn (N,K) normal contact force magnitude [N] of the last step (for
     outputs); pos_ref (N,2) positions at the last rebuild; wall_p0, wall_p1 (W,2) [m] current wall

@@ -52,16 +52,19 @@ def wall_forces(config, params, state):
     sd = jnp.sum(xp * nw[None], axis=-1)
     if is_plane.all():
         dist = sd
-        nvec = jnp.broadcast_to(-nw[None], xp.shape)
+        nx = jnp.broadcast_to(-nw[None, :, 0], sd.shape)
+        ny = jnp.broadcast_to(-nw[None, :, 1], sd.shape)
     elif not is_plane.any():
         dist = dseg
-        nvec = -dvec / dseg[..., None]
+        nx, ny = -dvec[..., 0] / dseg, -dvec[..., 1] / dseg
     else:
         dist = jnp.where(is_plane[None], sd, dseg)
-        nvec = jnp.where(is_plane[None, :, None], -nw[None], -dvec / dseg[..., None])
+        nx = jnp.where(is_plane[None], -nw[None, :, 0], -dvec[..., 0] / dseg)
+        ny = jnp.where(is_plane[None], -nw[None, :, 1], -dvec[..., 1] / dseg)
     delta = r[:, None] - dist
     touch = (delta > 0) & (is_plane[None] | (dseg2 > 0))
-    dv = state.vel[:, None, :] - state.wall_vel[None, :, :]
+    dvx = state.vel[:, 0:1] - state.wall_vel[None, :, 0]
+    dvy = state.vel[:, 1:2] - state.wall_vel[None, :, 1]
     wsum = (state.omega * r)[:, None] if config.rotation else None
     if config.uniform_stiffness:
         kn_p, ks_p, mu_p = params.kn, params.ks, params.mu
@@ -74,15 +77,13 @@ def wall_forces(config, params, state):
     ks_c = series(ks_p, params.wall_ks[None])
     mu_c = jnp.minimum(mu_p, params.wall_mu[None])
     m_eff = state.mass[:, None] if config.dashpots else None
-    F, fs, fn, s = linear_contact(delta, nvec, dv, wsum, state.wall_shear, touch, kn_c, ks_c, mu_c,
-                                  params.dt, m_eff, params.beta_n, params.beta_s)
-    force = jnp.sum(F, axis=1)
+    Fx, Fy, fs, fn, s = linear_contact(delta, nx, ny, dvx, dvy, wsum, state.wall_shear, touch, kn_c,
+                                       ks_c, mu_c, params.dt, m_eff, params.beta_n, params.beta_s)
+    force = jnp.stack([jnp.sum(Fx, axis=1), jnp.sum(Fy, axis=1)], axis=1)
     torque = jnp.sum(fs, axis=1) * r if config.rotation else jnp.zeros_like(r)
-    wall_force = -jnp.sum(F, axis=0)
+    wall_force = -jnp.stack([jnp.sum(Fx, axis=0), jnp.sum(Fy, axis=0)], axis=1)
     kc = jnp.sum(jnp.where(touch, jnp.broadcast_to(kn_c, touch.shape), 0.0), axis=0)
     return force, torque, s, fn, wall_force, kc
-
-
 def servo_length(config, params, state):
     """Length [m] that multiplies each servo wall's target stress."""
     lengths = []
