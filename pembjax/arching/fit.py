@@ -54,7 +54,8 @@ class FitResult:
     n_data: int
     n_steps: int
     success: bool
-    wall_s: float
+    wall_s: float  # optimiser run time after compilation
+    compile_s: float
     absolute_sigma: bool
     residuals: np.ndarray
 
@@ -138,15 +139,21 @@ def fit(data, model="inclined", params=("phi",), init=None, fixed=None, method="
     n = len(np.asarray(data["E"]))
     absolute = data.get("sigma_E") is not None
     x0 = jnp.ones(len(names))
-    t0 = time.perf_counter()
     if method.startswith("optimistix"):
         res_fn = make_residuals(data, model, names, fixed, scale, adjoint="forward", closed_form=closed_form)
         solver = (optx.LevenbergMarquardt(rtol=rtol, atol=atol) if method == "optimistix-lm"
                   else optx.GaussNewton(rtol=rtol, atol=atol))
-        sol = jax.jit(lambda x: optx.least_squares(res_fn, solver, x, max_steps=max_steps, throw=False))(x0)
-        x = sol.value
-        n_steps = int(sol.stats["num_steps"])
-        success = bool(sol.result == optx.RESULTS.successful)
+        @jax.jit
+        def run(x):
+            sol = optx.least_squares(res_fn, solver, x, max_steps=max_steps, throw=False)
+            return sol.value, sol.stats["num_steps"], sol.result == optx.RESULTS.successful
+
+        tc = time.perf_counter()
+        run = run.lower(x0).compile()
+        compile_s = time.perf_counter() - tc
+        t0 = time.perf_counter()
+        x, n_steps, success = run(x0)
+        n_steps, success = int(n_steps), bool(success)
     else:
         res_fn = make_residuals(data, model, names, fixed, scale, adjoint="reverse", closed_form=closed_form)
 
@@ -173,6 +180,10 @@ def fit(data, model="inclined", params=("phi",), init=None, fixed=None, method="
             init_carry = (x, opt.init(x), jnp.asarray(0), jnp.asarray(jnp.inf))
             return jax.lax.while_loop(cont, step, init_carry)
 
+        tc = time.perf_counter()
+        run = run.lower(x0).compile()
+        compile_s = time.perf_counter() - tc
+        t0 = time.perf_counter()
         x, _, k, gmax = run(x0)
         n_steps = int(k)
         success = bool(gmax <= atol) and bool(jnp.all(jnp.isfinite(x)))
@@ -193,4 +204,4 @@ def fit(data, model="inclined", params=("phi",), init=None, fixed=None, method="
                      values={nm: float(v) for nm, v in zip(names, theta)},
                      stderr={nm: float(math.sqrt(cov[i, i])) for i, nm in enumerate(names)},
                      cov=cov, chi2=rss, chi2_reduced=rss / dof, n_data=n, n_steps=n_steps, success=success,
-                     wall_s=wall, absolute_sigma=absolute, residuals=r)
+                     wall_s=wall, compile_s=compile_s, absolute_sigma=absolute, residuals=r)

@@ -1,0 +1,191 @@
+"""CLI sub-commands ``arching``, ``arching-sweep`` and ``arching-fit`` (registered by pembjax.cli).
+
+Angles are given in **degrees** on the command line (``--phi``, ``--alpha``); everything else is SI
+(m, Pa, N/m^3). Internally the models work in radians.
+"""
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import sys
+
+DEFAULT_OUT = "pembjax-out/arching"
+
+
+def _models():
+    from pembjax.arching.api import MODELS
+
+    return list(MODELS)
+
+
+def _floats(text):
+    return [float(x) for x in text.split(",") if x.strip()]
+
+
+def _linspace(text):
+    """'a:b:n' -> n points from a to b, or a comma-separated list."""
+    import numpy as np
+
+    if ":" in text:
+        a, b, n = text.split(":")
+        return np.linspace(float(a), float(b), int(n))
+    return np.array(_floats(text))
+
+
+def cmd_arching(args) -> int:
+    from pembjax.arching.api import evaluate
+
+    kw = {}
+    if args.model.startswith("inclined"):
+        if args.alpha is not None:
+            kw["alpha"] = math.radians(args.alpha)
+        if args.ka is not None:
+            kw["ka"] = args.ka
+        kw["closed_form"] = args.closed_form
+    else:
+        kw["K"] = args.k
+    try:
+        r = evaluate(args.model, args.s, args.b, args.h, math.radians(args.phi), args.gamma, args.q, **kw)
+    except ValueError as e:
+        print(f"pembjax arching: error: {e}", file=sys.stderr)
+        return 2
+    out = {"efficacy": float(r.efficacy), "p_soil": float(r.p_soil), "p_pile": float(r.p_pile),
+           "model": args.model, "area_ratio": float(r.area_ratio),
+           "inputs": {"s": args.s, "b": args.b, "h": args.h, "phi_deg": args.phi, "gamma": args.gamma,
+                      "q": args.q, "k": args.k if args.model.startswith("terzaghi") else None}}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"model    {args.model}")
+        print(f"E        {out['efficacy']:.10g}")
+        print(f"p_soil   {out['p_soil']:.10g} Pa")
+        print(f"p_pile   {out['p_pile']:.10g} Pa")
+        print(f"m = b/s  {out['area_ratio']:.10g}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from pembjax.arching.sweep import fig13_sweep, plot_sweep, write_sweep_csv
+
+    models = args.models.split(",")
+    bad = [m for m in models if m not in _models()]
+    if bad:
+        print(f"pembjax arching-sweep: error: unknown model(s) {bad}; choose from {_models()}", file=sys.stderr)
+        return 2
+    try:
+        data = fig13_sweep(h=_linspace(args.h), clear_spans=_floats(args.clear_spans), b=args.b,
+                           phi=math.radians(args.phi), gamma=args.gamma, models=tuple(models))
+    except ValueError as e:
+        print(f"pembjax arching-sweep: error: {e}", file=sys.stderr)
+        return 2
+    out = pathlib.Path(args.out)
+    csv_path = write_sweep_csv(out / "arching_sweep.csv", data, models)
+    png_path = plot_sweep(out / "arching_sweep.png", data, models)
+    summary = {"csv": str(csv_path), "png": str(png_path), "models": models,
+               "clear_spans": list(map(float, data["clear_span"])), "n_h": int(len(data["h"]))}
+    if args.json:
+        summary["efficacy"] = {m: data[m].tolist() for m in models}
+        summary["h"] = data["h"].tolist()
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {csv_path} and {png_path}")
+    return 0
+
+
+def cmd_fit(args) -> int:
+    from pembjax.arching.data import load_efficacy_csv
+    from pembjax.arching.fit import FIT_PARAMS, fit
+
+    try:
+        data = load_efficacy_csv(args.data)
+    except (OSError, ValueError) as e:
+        print(f"pembjax arching-fit: error: {e}", file=sys.stderr)
+        return 2
+    names = tuple(args.params.split(","))
+    bad = [n for n in names if n not in FIT_PARAMS[args.model]]
+    if bad:
+        print(f"pembjax arching-fit: error: cannot fit {bad} for {args.model}; choose from "
+              f"{FIT_PARAMS[args.model]}", file=sys.stderr)
+        return 2
+    fixed = {"phi": math.radians(args.phi), "gamma": args.gamma, "q": args.q}
+    if args.model.startswith("terzaghi"):
+        fixed["K"] = args.k
+    else:
+        fixed["ka_factor"] = args.ka_factor
+        if args.alpha is not None:
+            fixed["alpha"] = math.radians(args.alpha)
+    init = {}
+    for item in (args.init or "").split(","):
+        if item.strip():
+            k, v = item.split("=")
+            init[k.strip()] = math.radians(float(v)) if k.strip() in ("phi", "alpha") else float(v)
+    r = fit(data, args.model, names, init=init, fixed=fixed, method=args.method)
+    deg = {"phi", "alpha"}
+    out = {"model": r.model, "method": r.method, "success": r.success, "n_data": r.n_data,
+           "values": {k: (math.degrees(v) if k in deg else v) for k, v in r.values.items()},
+           "stderr": {k: (math.degrees(v) if k in deg else v) for k, v in r.stderr.items()},
+           "units": {k: ("deg" if k in deg else "-") for k in r.values},
+           "chi2": r.chi2, "chi2_reduced": r.chi2_reduced, "absolute_sigma": r.absolute_sigma,
+           "n_steps": r.n_steps, "wall_s": r.wall_s, "compile_s": r.compile_s, "data_comments": data["comments"]}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for c in data["comments"]:
+            print(f"# {c}")
+        print(f"fit of {args.model} with {args.method}: success={r.success}, {r.n_steps} steps, "
+              f"{r.wall_s:.3g} s (+ {r.compile_s:.3g} s compile), chi2_red = {r.chi2_reduced:.4g}")
+        for k in r.values:
+            print(f"  {k:10s} = {out['values'][k]:.10g} +- {out['stderr'][k]:.3g} {out['units'][k]}")
+        print("  (standard errors: Gauss-Newton approximation; "
+              + ("sigma_E taken as absolute)" if r.absolute_sigma else "scaled by the residual variance)"))
+    return 0 if r.success else 1
+
+
+def _add_common(p, with_geometry=True):
+    if with_geometry:
+        p.add_argument("--s", type=float, required=True, help="pile spacing s [m]")
+        p.add_argument("--b", type=float, required=True, help="pile cap width b [m]")
+        p.add_argument("--h", type=float, required=True, help="embankment height h [m]")
+    p.add_argument("--phi", type=float, default=24.0, help="friction angle phi in DEGREES (default 24)")
+    p.add_argument("--gamma", type=float, default=62e3, help="unit weight gamma [N/m^3] (default 62000)")
+    p.add_argument("--q", type=float, default=0.0, help="surcharge q [Pa] (default 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def register(subparsers) -> None:
+    models = _models()
+    p = subparsers.add_parser("arching", help="efficacy of one embankment by an arching model",
+                              description="Prints E, p_soil and p_pile (Pa) for one geometry.")
+    _add_common(p)
+    p.add_argument("--model", choices=models, default="inclined")
+    p.add_argument("--k", type=float, default=1.0, help="Terzaghi's K (default 1)")
+    p.add_argument("--alpha", type=float, default=None,
+                   help="failure-surface inclination in DEGREES (default 45 + phi/2)")
+    p.add_argument("--ka", type=float, default=None, help="lateral earth-pressure coefficient override")
+    p.add_argument("--closed-form", action="store_true", help="inclined models: exact solution, no ODE")
+    p.set_defaults(func=cmd_arching)
+
+    p = subparsers.add_parser("arching-sweep", help="E(h) curves for several clear spans (Fig. 13-style)",
+                              description="Writes arching_sweep.csv and arching_sweep.png to --out.")
+    _add_common(p, with_geometry=False)
+    p.add_argument("--b", type=float, default=0.10, help="pile cap width b [m] (default 0.1)")
+    p.add_argument("--clear-spans", default="0.22,0.35,0.55", help="s - b values [m], comma-separated")
+    p.add_argument("--h", default="0.05:1.2:116", help="heights [m]: 'start:stop:n' or a comma list")
+    p.add_argument("--models", default="inclined,terzaghi", help=f"comma list from {models}")
+    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    p.set_defaults(func=cmd_sweep)
+
+    p = subparsers.add_parser("arching-fit", help="least-squares fit of an arching model to efficacy data",
+                              description="DATA: CSV with columns s,b,h,E[,sigma_E] (SI; '#' comments).")
+    p.add_argument("data", help="CSV file")
+    _add_common(p, with_geometry=False)
+    p.add_argument("--model", choices=models, default="inclined")
+    p.add_argument("--params", default="phi", help="comma list: phi, ka_factor, alpha (inclined); phi, K")
+    p.add_argument("--init", default="", help="start values, e.g. 'phi=20,ka_factor=1.2' (angles in deg)")
+    p.add_argument("--k", type=float, default=1.0, help="Terzaghi's K when not fitted")
+    p.add_argument("--ka-factor", type=float, default=1.0, help="ka multiplier when not fitted")
+    p.add_argument("--alpha", type=float, default=None, help="alpha in DEGREES when not fitted")
+    p.add_argument("--method", default="optimistix-lm",
+                   choices=["optimistix-lm", "optimistix-gn", "optax-lbfgs"])
+    p.set_defaults(func=cmd_fit)
