@@ -23,27 +23,36 @@ def lattice_packing(nx, ny, *, seed=0, spacing=0.0052, jitter=0.0, radii=(0.0015
     return pos, r
 
 
-def compressed_box(nx=6, ny=6, *, seed=1, squeeze=0.004, dt=1e-5, mu=0.5, damping=0.0, gravity=None,
+def compressed_box(nx=6, ny=6, *, seed=1, solid_fraction=0.85, dt=1e-5, mu=0.5, damping=0.0, gravity=None,
                    **build_kw):
-    """Disks in a box whose top wall has been pushed down so that the packing is compressed.
+    """Disks in a box of plane walls, compressed until the packing is jammed and carries force.
 
-    Returns (config, state, params) after a short static compression (top wall placed ``squeeze`` m
-    into the packing, particles relaxed with local damping). Walls: floor, right, top, left (planes).
+    The right and top walls (VELOCITY walls) move inwards until the box's solid area fraction reaches
+    ``solid_fraction`` (above jamming for this mix), frictionless
+    with strong local damping, then stop and the packing relaxes. Returns (config, state, params)
+    with the walls at rest and the requested mu/damping/gravity. Walls: floor, right, top, left.
     """
     pos, r = lattice_packing(nx, ny, seed=seed)
     W = pos[:, 0].max() + 0.0035
     H = pos[:, 1].max() + 0.0035
     sc = dem.Scene(pos, r, density=RHO)
+    v = 0.1
+    strain = 1.0 - np.sqrt(np.sum(np.pi * r ** 2) / solid_fraction / (W * H))
+    t_move = strain * max(W, H) / v
     sc.add_wall((0, 0), (W, 0), kind="plane", name="floor")
-    sc.add_wall((W, 0), (W, H), kind="plane", name="right")
-    sc.add_wall((W, H - squeeze), (0, H - squeeze), kind="plane", name="top")
+    sc.add_wall((W, 0), (W, H), kind="plane", mode="velocity", velocity=(-v * W / max(W, H), 0), name="right")
+    sc.add_wall((W, H), (0, H), kind="plane", mode="velocity", velocity=(0, -v * H / max(W, H)), name="top")
     sc.add_wall((0, H), (0, 0), kind="plane", name="left")
-    cfg, st, pr = sc.build(kn=KN, ks=KS, mu=0.0, damping=0.7, gravity=None, dt=dt, max_overlap=10.0,
-                           box=(-0.01, W + 0.01, -0.01, H + 0.01), **build_kw)
-    # relax the squeezed packing frictionless with strong damping
-    res = dem.run(cfg, st, pr, 3000, chunk=3000, max_overlap=10.0)
-    cfg2, _, pr2 = sc.build(kn=KN, ks=KS, mu=mu, damping=damping, gravity=gravity, dt=dt,
-                            max_overlap=10.0, box=cfg.box, nbr_capacity=res.config.nbr_capacity,
-                            cell_capacity=res.config.cell_capacity, **build_kw)
-    st = res.state.replace(vel=res.state.vel * 0.0, omega=res.state.omega * 0.0)
+    box = (-0.01, W + 0.01, -0.01, H + 0.01)
+    cfg, st, pr = sc.build(kn=KN, ks=KS, mu=0.0, damping=0.7, gravity=None, dt=2e-5, box=box, **build_kw)
+    n_move = int(t_move / 2e-5)
+    res = dem.run(cfg, st, pr, n_move, chunk=n_move)
+    pr_hold = pr.replace(wall_velocity=pr.wall_velocity * 0.0)
+    res = dem.run(res.config, res.state, pr_hold, 3000, chunk=3000)
+    cfg2, _, pr2 = sc.build(kn=KN, ks=KS, mu=mu, damping=damping, gravity=gravity, dt=dt, box=box,
+                            nbr_capacity=res.config.nbr_capacity, cell_capacity=res.config.cell_capacity,
+                            **build_kw)
+    pr2 = pr2.replace(wall_velocity=pr2.wall_velocity * 0.0)
+    st = res.state.replace(vel=res.state.vel * 0.0, omega=res.state.omega * 0.0,
+                           wall_vel=res.state.wall_vel * 0.0)
     return cfg2, st, pr2

@@ -15,7 +15,8 @@ Layers:
 from pembjax.dem.types import (FIXED, PLANE, SEGMENT, SERVO, VELOCITY, Config, Params, State,
                                WallSpec)
 from pembjax.dem.engine import (init_state, make_batched_step, make_params, make_step, physics_step,
-                                rebuild, reallocate, scan_observe, scan_steps)
+                                rebuild, reallocate, scan_observe, scan_steps,
+                                start_from_synchronous)
 from pembjax.dem.timestep import TimeStepError, check_timestep, critical_timestep
 from pembjax.dem.runner import RunResult, SimulationError, run
 from pembjax.dem.scene import Scene
@@ -23,5 +24,5 @@ from pembjax.dem import observables
 
 __all__ = ["Config", "Params", "State", "WallSpec", "FIXED", "VELOCITY", "SERVO", "SEGMENT", "PLANE",
            "init_state", "make_params", "make_step", "make_batched_step", "physics_step", "rebuild",
-           "reallocate", "scan_steps", "scan_observe", "TimeStepError", "check_timestep",
+           "reallocate", "start_from_synchronous", "scan_steps", "scan_observe", "TimeStepError", "check_timestep",
            "critical_timestep", "RunResult", "SimulationError", "run", "Scene", "observables"]

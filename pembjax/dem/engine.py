@@ -49,29 +49,37 @@ def maybe_rebuild(config: Config, state: State) -> State:
                         lambda s: s, state)
 
 
-def physics_step(config: Config, state: State, params: Params) -> State:
-    """Steps 2-6 of the cycle (no neighbour-list maintenance)."""
-    force, torque, shear, fn = pair_forces(config, params, state)
+def physics_step(config: Config, state: State, params: Params, synchronous_start: bool = False) -> State:
+    """Steps 2-6 of the cycle (no neighbour-list maintenance).
+
+    synchronous_start=True performs the first step of a velocity-Verlet start instead (LAMMPS's
+    ``run`` set-up): ``state.vel``/``omega`` are the synchronous velocities v_0, the forces at x_0 are
+    evaluated without incrementing the shear history, and the kick is by dt/2 (v_{1/2} = v_0 + dt/2 a_0).
+    After it, the leapfrog steps produce the same positions as velocity Verlet.
+    """
+    inc = params if not synchronous_start else params.replace(dt=jnp.zeros_like(params.dt))
+    force, torque, shear, fn = pair_forces(config, inc, state)
     upd = dict(shear=shear, fn=fn)
     if config.n_walls:
-        fw, tw, wshear, wfn, wall_force, kc = wall_forces(config, params, state)
+        fw, tw, wshear, wfn, wall_force, kc = wall_forces(config, inc, state)
         force = force + fw
         torque = torque + tw
         upd.update(wall_shear=wshear, wall_fn=wfn, wall_force=wall_force)
     if config.gravity:
         force = force + state.mass[:, None] * params.gravity
     dt = params.dt
+    kick = 0.5 * dt if synchronous_start else dt
     f_tot = force
     t_tot = torque
     if config.local_damping:
         f_tot = force - params.damping * jnp.abs(force) * jnp.sign(state.vel)
         if config.rotation:
             t_tot = torque - params.damping * jnp.abs(torque) * jnp.sign(state.omega)
-    vel = state.vel + f_tot * (dt / state.mass)[:, None]
+    vel = state.vel + f_tot * (kick / state.mass)[:, None]
     pos = state.pos + vel * dt
     upd.update(vel=vel, pos=pos, force=force, torque=torque)
     if config.rotation:
-        omega = state.omega + t_tot * dt / state.inertia
+        omega = state.omega + t_tot * kick / state.inertia
         upd.update(omega=omega, angle=state.angle + omega * dt)
     if config.n_walls:
         wvel = wall_velocities(config, params, state, upd["wall_force"], kc)
@@ -86,6 +94,17 @@ def make_step(config: Config):
     def step_fn(state: State, params: Params) -> State:
         return physics_step(config, maybe_rebuild(config, state), params)
     return step_fn
+
+
+def start_from_synchronous(config: Config, state: State, params: Params) -> State:
+    """First step for a state whose ``vel``/``omega`` are synchronous (t = 0) velocities.
+
+    ``init_state`` takes half-step velocities v_{-1/2} (PFC's convention). Codes that start from
+    v_0, like LAMMPS, do their first step as velocity Verlet; this function does the same (see
+    ``physics_step(synchronous_start=True)``), so that a cross-check starts from the identical state.
+    """
+    return jax.jit(lambda s, p: physics_step(config, maybe_rebuild(config, s), p,
+                                             synchronous_start=True))(state, params)
 
 
 def make_batched_step(config: Config):

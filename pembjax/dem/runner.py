@@ -87,6 +87,20 @@ def _first(mask):
     return int(idx[0]) if idx.size else None
 
 
+def _failure(config: Config, state: State, params: Params, max_overlap: float):
+    """(cause, particle, message) of the first failed check on ``state``, or None."""
+    bad, out, rel = (np.asarray(a) for a in _diagnose(config)(state, params))
+    for mask, cause in ((bad, "nan"), (out, "left_box"), (rel > max_overlap, "overlap")):
+        i = _first(mask)
+        if i is not None:
+            msg = {"nan": f"particle {i} has a NaN/inf position or velocity",
+                   "left_box": f"particle {i} left the box {config.box} (at {np.asarray(state.pos[i])})",
+                   "overlap": f"particle {i} overlaps a neighbour by {rel[i]:.3g} x the smaller radius "
+                              f"(> max_overlap={max_overlap}); dt too large or forces too high?"}[cause]
+            return cause, i, msg
+    return None
+
+
 def grow(config: Config) -> Config:
     return config.replace(nbr_capacity=int(config.nbr_capacity * 1.5) + 2,
                           cell_capacity=int(config.cell_capacity * 1.5) + 1)
@@ -110,6 +124,8 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
         raise ValueError(f"n_steps must be >= 0; got {n_steps}")
     if chunk <= 0:
         raise ValueError(f"chunk must be > 0; got {chunk}")
+    if state.nbr.shape[1] != config.nbr_capacity:  # a state re-allocated by an earlier run
+        config = config.replace(nbr_capacity=int(state.nbr.shape[1]))
     every = chunk if observe_every is None else int(observe_every)
     if observe is not None and chunk % every:
         raise ValueError(f"observe_every={every} must divide chunk={chunk}")
@@ -122,6 +138,11 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
     if checkpoint and os.path.exists(checkpoint):
         config, state, records, start_step, target = load_checkpoint(checkpoint, config, state, target)
     done = int(state.step)
+    failure = _failure(config, state, params, max_overlap)
+    if failure is not None:
+        raise SimulationError(f"{label}: the initial state fails its checks: {failure[2]} "
+                              f"(step {done})", cause=failure[0], step=done, particle=failure[1],
+                              state=state, records={}, config=config)
     n_chunks = 0
     leaves_def = None
     while done < target:
@@ -142,19 +163,23 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
                 if not bool(state.overflow):
                     break
             continue
-        bad, out, rel = (np.asarray(a) for a in _diagnose(config)(new, params))
+        failure = _failure(config, new, params, max_overlap)
+        if failure is not None:
+            # replay the chunk step by step from the last good state to find the first bad step
+            s, first = state, None
+            for _ in range(m_obs):
+                s, _unused = _advance(config, 1, 1, None)(s, params)
+                first = _failure(config, s, params, max_overlap)
+                if first is not None:
+                    break
+            if first is None:  # not reproduced step by step (should not happen): report chunk end
+                s, first = new, failure
+            cause, i, msg = first
+            raise SimulationError(
+                f"{label}: {msg} at step {int(s.step)}; the state of step {done} and all records "
+                f"before it are kept", cause=cause, step=int(s.step), particle=i, state=state,
+                records=_stack(records, leaves_def), config=config)
         step_now = int(new.step)
-        for mask, cause in ((bad, "nan"), (out, "left_box"), (rel > max_overlap, "overlap")):
-            i = _first(mask)
-            if i is not None:
-                msg = {"nan": f"particle {i} has a NaN/inf position or velocity",
-                       "left_box": f"particle {i} left the box {config.box} (at {np.asarray(new.pos[i])})",
-                       "overlap": f"particle {i} overlaps a neighbour by {rel[i]:.3g} x the smaller "
-                                  f"radius (> max_overlap={max_overlap}); dt too large or forces too high?"}[cause]
-                raise SimulationError(
-                    f"{label}: {msg} in the chunk ending at step {step_now}; state of step {done} kept",
-                    cause=cause, step=step_now, particle=i, state=state,
-                    records=_stack(records, leaves_def), config=config)
         state = new
         done = step_now
         if obs is not None:

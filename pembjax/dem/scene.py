@@ -73,6 +73,8 @@ class Scene:
         n = len(rad)
         if n == 0:
             raise ValueError("a scene needs at least one particle")
+        if rad.shape != (n,) or np.any(~np.isfinite(rad)) or np.any(rad <= 0):
+            raise ValueError(f"radius must be > 0 m and finite for every particle, shape ({n},)")
         if skin is None:
             skin = 0.5 * float(np.mean(rad))
         if skin <= 0:
