@@ -128,3 +128,38 @@ def region_stress(config: Config, state: State, params: Params, mask, area):
     arm = state.radius[:, None, None] * nvec
     m = jnp.einsum("nki,nkj->nij", arm, F)
     return jnp.sum(jnp.where(mask[:, None, None], m, 0.0), axis=0) / area
+
+
+def porosity(pos, radius, window, resolution=None):
+    """Porosity (void area fraction) of the rectangle ``window = (x0, x1, y0, y1)`` [m] (host, numpy).
+
+    The disks are rasterised on a grid of pixels of size ``resolution`` [m] (default: min radius / 8,
+    i.e. an area error well below 1e-3 for the study's disks); disks crossing the window's edges are
+    clipped exactly at pixel resolution.
+    """
+    pos = np.asarray(pos, dtype=np.float64)
+    r = np.asarray(radius, dtype=np.float64)
+    x0, x1, y0, y1 = window
+    if not (x1 > x0 and y1 > y0):
+        raise ValueError(f"window must have x1 > x0 and y1 > y0; got {window}")
+    h = float(r.min()) / 8.0 if resolution is None else float(resolution)
+    nx = max(1, int(round((x1 - x0) / h)))
+    ny = max(1, int(round((y1 - y0) / h)))
+    hx, hy = (x1 - x0) / nx, (y1 - y0) / ny
+    solid = np.zeros((ny, nx), dtype=bool)
+    xc = x0 + hx * (0.5 + np.arange(nx))
+    yc = y0 + hy * (0.5 + np.arange(ny))
+    sel = np.flatnonzero((pos[:, 0] + r > x0) & (pos[:, 0] - r < x1) & (pos[:, 1] + r > y0) &
+                         (pos[:, 1] - r < y1))
+    for i in sel:
+        (px, py), ri = pos[i], r[i]
+        a = max(0, int((px - ri - x0) / hx))
+        b = min(nx, int((px + ri - x0) / hx) + 2)
+        c = max(0, int((py - ri - y0) / hy))
+        d = min(ny, int((py + ri - y0) / hy) + 2)
+        if a >= b or c >= d:
+            continue
+        dx = xc[a:b][None, :] - px
+        dy = yc[c:d][:, None] - py
+        solid[c:d, a:b] |= dx * dx + dy * dy < ri * ri
+    return 1.0 - float(solid.mean())
