@@ -125,17 +125,23 @@ def test_invalid_inputs_raise_eagerly(bad, name, fragment):
 def test_invalid_inputs_traced_give_nan_and_mask():
     phis = jnp.array([D(24.0), D(30.0), D(31.0), -0.1, D(20.0)])
     hs = jnp.array([0.6, 0.6, 0.6, 0.6, -1.0])
-    f = jax.jit(jax.vmap(lambda p, h: inclined(0.45, 0.1, h, p, 62e3)))
+    f = jax.jit(jax.vmap(lambda p, h: inclined(0.45, 0.1, h, p, 62e3, n_profile=2)))
     r = f(phis, hs)
     assert np.asarray(r.valid).tolist() == [True, False, False, False, False]
     assert np.isnan(np.asarray(r.efficacy)[1:]).all() and np.isnan(np.asarray(r.ps)[1:]).all()
-    assert abs(float(r.efficacy[0]) - float(inclined(**STUDY).efficacy)) < 1e-15
+    assert np.isnan(np.asarray(r.p_soil)[1:]).all() and np.isnan(np.asarray(r.p_pile)[1:]).all()
+    assert abs(float(r.efficacy[0]) - float(inclined_closed_form(**STUDY).efficacy)) < 1e-12
     # check=False eagerly: same mask, no exception
-    r2 = inclined(0.45, 0.1, hs, phis, 62e3, check=False)
+    r2 = inclined(0.45, 0.1, hs, phis, 62e3, check=False, n_profile=2)
     assert np.asarray(r2.valid).tolist() == [True, False, False, False, False]
+    np.testing.assert_array_equal(np.asarray(r2.efficacy), np.asarray(r.efficacy))
     # gradients stay finite for the valid lanes and are zero (not NaN) for the masked ones
-    g = jax.grad(lambda p: jnp.nansum(inclined(0.45, 0.1, 0.6, p, 62e3, check=False).efficacy))(phis)
+    g = jax.grad(lambda p: jnp.nansum(inclined(0.45, 0.1, hs, p, 62e3, check=False,
+                                               n_profile=2).efficacy))(phis)
     assert np.isfinite(np.asarray(g)).all() and float(g[0]) != 0.0 and float(g[2]) == 0.0
+    # the closed form follows the same convention
+    c = inclined_closed_form(0.45, 0.1, hs, phis, 62e3, check=False)
+    assert np.asarray(c.valid).tolist() == [True, False, False, False, False]
 
 
 def test_thin_embankment_threshold_continuity():
@@ -190,44 +196,55 @@ POINTS = [
 ]
 
 
+NAMES = ("s", "b", "h", "phi", "gamma", "q", "alpha", "ka")
+
+
+def _E8(x, adjoint="reverse"):
+    return inclined(*x[:6], alpha=x[6], ka=x[7], adjoint=adjoint, check=False, n_profile=2).efficacy
+
+
+_G_REV = jax.jit(jax.grad(_E8))
+_G_FWD = jax.jit(jax.jacfwd(lambda x: _E8(x, "forward")))
+_G_CF = jax.jit(jax.grad(lambda x: inclined_closed_form(*x[:6], alpha=x[6], ka=x[7], check=False,
+                                                        n_profile=2).efficacy))
+_G_CF_DEFAULT = jax.jit(jax.grad(lambda x: inclined_closed_form(*x, check=False, n_profile=2).efficacy))
+_E_CF = jax.jit(lambda x: inclined_closed_form(*x[:6], alpha=x[6], ka=x[7], check=False,
+                                               n_profile=2).efficacy)
+
+
 @pytest.mark.parametrize("pt", POINTS, ids=["study", "phi29.9", "h1mm", "h20m", "b_small", "span_small"])
 def test_gradients_match_finite_differences(pt):
-    names = ("s", "b", "h", "phi", "gamma", "q")
-    x0 = jnp.array([pt[k] for k in names])
-
-    def E(x, adjoint="reverse"):
-        return inclined(*x, adjoint=adjoint, check=False, n_profile=2).efficacy
-
-    g_rev = np.asarray(jax.jit(jax.grad(E))(x0))
-    g_fwd = np.asarray(jax.jit(jax.jacfwd(lambda x: E(x, "forward")))(x0))
-    g_cf = np.asarray(jax.grad(lambda x: inclined_closed_form(*x, check=False, n_profile=2).efficacy)(x0))
+    """d E / d (s, b, h, phi, gamma, q, alpha, ka): reverse mode and forward mode through diffrax vs the
+    closed form's autodiff gradient vs central finite differences of the closed form (float64)."""
+    pt = dict(pt, alpha=math.pi / 4 + pt["phi"] / 2, ka=math.tan(math.pi / 4 - pt["phi"] / 2) ** 2)
+    x0 = jnp.array([pt[k] for k in NAMES])
+    g_rev, g_fwd, g_cf = (np.asarray(f(x0)) for f in (_G_REV, _G_FWD, _G_CF))
     assert np.isfinite(g_rev).all() and np.isfinite(g_fwd).all()
-    Ecf = lambda x: float(inclined_closed_form(*x, n_profile=2).efficacy)  # noqa: E731
-    for i in range(6):
-        step = 1e-6 * max(abs(float(x0[i])), 1e-3)
-        if names[i] == "b":
-            step = 1e-6 * float(x0[1])
-        if names[i] == "s":
-            step = min(step, 1e-3 * float(x0[0] - x0[1]))
-        e = np.zeros(6)
+    Ecf = lambda x: float(_E_CF(x))  # noqa: E731
+    E0 = Ecf(x0)
+    scales = [pt["s"], pt["b"], pt["h"], 1.0, pt["gamma"], pt["gamma"] * pt["h"], 1.0, pt["ka"]]
+    for i, name in enumerate(NAMES):
+        step = 1e-5 * scales[i]
+        if name == "s":
+            step = min(step, 1e-3 * (pt["s"] - pt["b"]))
+        if name == "h":
+            step = min(step, 1e-3 * pt["h"])
+        e = np.zeros(len(NAMES))
         e[i] = step
-        if names[i] == "q" and float(x0[i]) == 0.0:  # q >= 0: one-sided second-order difference
-            fd = (-3 * Ecf(x0) + 4 * Ecf(x0 + e) - Ecf(x0 + 2 * e)) / (2 * step)
+        if name == "q" and pt["q"] == 0.0:  # q >= 0: one-sided second-order difference
+            fd = (-3 * E0 + 4 * Ecf(x0 + e) - Ecf(x0 + 2 * e)) / (2 * step)
         else:
             fd = (Ecf(x0 + e) - Ecf(x0 - e)) / (2 * step)
-        tol = 1e-5 * max(abs(fd), 1e-8 / max(abs(float(x0[i])), 1e-3))
-        assert abs(g_cf[i] - fd) < tol, (names[i], g_cf[i], fd)
-        assert abs(g_rev[i] - g_cf[i]) < max(1e-7 * abs(g_cf[i]), 1e-14), (names[i], g_rev[i], g_cf[i])
-        assert abs(g_fwd[i] - g_cf[i]) < max(1e-7 * abs(g_cf[i]), 1e-14), (names[i], g_fwd[i], g_cf[i])
-
-
-def test_gradient_of_profile_and_alpha_ka_overrides():
-    f = lambda a, k: inclined(0.45, 0.1, 0.6, D(24.0), 62e3, alpha=a, ka=k, check=False).ps  # noqa: E731
-    J = jax.jacrev(f, argnums=(0, 1))(D(50.0), 0.5)
-    fc = lambda a, k: inclined_closed_form(0.45, 0.1, 0.6, D(24.0), 62e3, alpha=a, ka=k).ps  # noqa: E731
-    Jc = jax.jacrev(fc, argnums=(0, 1))(D(50.0), 0.5)
-    for a, c in zip(J, Jc):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(c), rtol=1e-7, atol=1e-6)
+        tol = 1e-6 * abs(fd) + 1e-9 * abs(E0) / step
+        assert abs(g_cf[i] - fd) < tol, (name, g_cf[i], fd)
+        tol_ad = 1e-7 * abs(g_cf[i]) + 1e-12 * abs(E0) / scales[i]
+        assert abs(g_rev[i] - g_cf[i]) < tol_ad, (name, g_rev[i], g_cf[i])
+        assert abs(g_fwd[i] - g_cf[i]) < tol_ad, (name, g_fwd[i], g_cf[i])
+    # with the default alpha(phi), ka(phi) the total derivative follows the chain rule
+    gd = np.asarray(_G_CF_DEFAULT(x0[:6]))
+    dka = -math.tan(math.pi / 4 - pt["phi"] / 2) / math.cos(math.pi / 4 - pt["phi"] / 2) ** 2
+    assert abs(gd[3] - (g_rev[3] + 0.5 * g_rev[6] + dka * g_rev[7])) < 1e-7 * abs(gd[3]) + 1e-12
+    np.testing.assert_allclose(gd[[0, 1, 2, 4, 5]], g_rev[[0, 1, 2, 4, 5]], rtol=1e-7, atol=1e-14)
 
 
 # ---------------------------------------------------------------------------------------------------

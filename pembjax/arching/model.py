@@ -68,6 +68,7 @@ import math
 from typing import NamedTuple
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -79,7 +80,7 @@ VARIANTS = ("published", "projected")
 #: default solver settings, chosen from benchmarks/arching.md (work-precision study)
 DEFAULT_RTOL = 1e-12
 DEFAULT_ATOL = 1e-14
-DEFAULT_MAX_STEPS = 4096
+DEFAULT_MAX_STEPS = 16384
 DEFAULT_DTMAX = 0.125  # largest step, as a fraction of the integration interval [z_start, 0]
 
 
@@ -308,6 +309,17 @@ def _adjoint(adjoint):
     raise ValueError(f"adjoint must be 'reverse', 'forward', 'direct' or a diffrax adjoint; got {adjoint!r}")
 
 
+def _rhs(tau, y, args):
+    """dy/dtau of eq. 13 for y = Ps / (gamma h + q), tau = (z_start - z) / z_start (module level, so that
+    diffrax's compilation cache is hit on repeated calls)."""
+    w0, t, u1, two_kappa, g = args
+    Dt = w0 + 2 * t * u1 * (1.0 - tau)  # D(z) / s
+    return -u1 * (two_kappa * y / Dt - g)
+
+
+_TERM = diffrax.ODETerm(_rhs)
+
+
 def _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_profile, adjoint, dt0):
     """Integrate y = Ps / P downward from z_start to 0 in tau = (z_start - z) / z_start in [0, 1]."""
     co = _coeffs(p, variant)
@@ -316,12 +328,7 @@ def _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_
     w0 = (p["s"] - p["b"]) / L
     g = p["gamma"] * L / P
     u1 = zst / L
-    two_kappa = 2 * co.kappa
-
-    def rhs(tau, y, args):
-        Dt = w0 + 2 * t * u1 * (1.0 - tau)  # D(z) / s
-        return -u1 * (two_kappa * y / Dt - g)
-
+    args = (w0, t, u1, 2 * co.kappa, g)
     z = _zgrid(p["h"], n_profile)
     one = jnp.ones_like(u1)
     if n_profile > 2:
@@ -338,13 +345,24 @@ def _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_
         # rather than of the solver's lower-order dense interpolant
         controller = diffrax.PIDController(rtol=rtol, atol=atol, dtmax=dtmax, step_ts=tau_save)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(rhs), solver, t0=0.0 * one, t1=one, dt0=dt0, y0=y_st, saveat=saveat,
+        _TERM, solver, t0=0.0 * one, t1=one, dt0=dt0, y0=y_st, args=args, saveat=saveat,
         stepsize_controller=controller, max_steps=max_steps, adjoint=adjoint, throw=False)
     y_ode = sol.ys[::-1]
     y_geo = (p["q"] + p["gamma"] * (p["h"] - z)) / P
     y = jnp.where(z < zst, y_ode, y_geo)
     ok = sol.result == diffrax.RESULTS.successful
     return y[0], y, z, sol.stats["num_steps"], ok
+
+
+@eqx.filter_jit
+def _inclined_impl(vals, valid, shape, variant, solver, controller, rtol, atol, dtmax, max_steps,
+                   n_profile, adjoint, dt0, chunk_size):
+    def one(p):
+        return _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_profile,
+                           adjoint, dt0)
+
+    y0, y, z, steps, ok = _map(one, vals, shape, chunk_size)
+    return _finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid, steps, ok)
 
 
 def inclined(s, b, h, phi, gamma, q=0.0, *, alpha=None, ka=None, ka_factor=1.0, variant="published",
@@ -387,12 +405,8 @@ def inclined(s, b, h, phi, gamma, q=0.0, *, alpha=None, ka=None, ka_factor=1.0, 
     solver = default_solver() if solver is None else solver
     adj = _adjoint(adjoint)
 
-    def one(p):
-        return _ode_scalar(p, variant, solver, stepsize_controller, rtol, atol, dtmax, max_steps, n_profile,
-                           adj, dt0)
-
-    y0, y, z, steps, ok = _map(one, vals, shape, chunk_size)
-    res = _finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid, steps, ok)
+    res = _inclined_impl(vals, valid, shape, variant, solver, stepsize_controller, rtol, atol, dtmax,
+                         max_steps, n_profile, adj, dt0, chunk_size)
     if check and _v.is_concrete(res.valid) and not bool(jnp.all(res.valid | ~valid)):
         raise RuntimeError(
             f"diffrax did not reach z = 0 within max_steps = {max_steps} for "
