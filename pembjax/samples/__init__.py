@@ -1,0 +1,14 @@
+"""Sample generation for the DEM scenes (reused by the trapdoor scenes).
+
+- :mod:`~pembjax.samples.generate`    non-overlapping placement at a porosity: RSA with a cell hash
+  (numpy, :func:`random_packing`) and a jittered lattice in JAX (:func:`lattice_packing`, vmap over keys)
+- :mod:`~pembjax.samples.compaction`  radius expansion, single-platen compaction and the study's improved
+  multilayer compaction (over-compaction and release, g = 0, mu = 0), porosity profiles
+"""
+from pembjax.samples.generate import (count_for_porosity, lattice_packing, lattice_shape, min_gap,
+                                      random_packing)
+from pembjax.samples.compaction import (multilayer_compaction, porosity_profile, radius_expansion,
+                                        single_platen_compaction)
+
+__all__ = ["count_for_porosity", "lattice_packing", "lattice_shape", "min_gap", "random_packing",
+           "multilayer_compaction", "porosity_profile", "radius_expansion", "single_platen_compaction"]

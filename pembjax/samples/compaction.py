@@ -1,0 +1,361 @@
+"""Dense samples: radius expansion, single-platen compaction and the study's improved multilayer compaction.
+
+All three run the DEM (:func:`pembjax.dem.run`, chunked) as the study did: no gravity (g = 0), no
+friction (mu = 0, so rotation is not compiled), plane side walls and floor, linear contacts with the
+study's kn = 2.25e7 N/m and wall stiffness = particle stiffness.
+
+Improved multilayer compaction (paper section 2.2.6, Fig. 4), lift by lift:
+
+1. generation: the lift's disks (their count fixes the lift's solid area at the *target* porosity n_r
+   over the design thickness ``lift``) are placed without overlap (RSA, :func:`random_packing`) at the
+   initial porosity n_i in a region above the previous lifts, of height lift (1 - n_r) / (1 - n_i);
+2. over-compaction: a top platen (a VELOCITY plane wall) moves down until the lift's bulk porosity
+   (solid area / enclosed area) is the transitional n_g < n_r;
+3. release: the platen moves back up to the design height of the lift and the sample is cycled to
+   equilibrium; the platen then stays as the (two-sided segment) separator under the next lift;
+4. after the last lift every platen is removed and the whole sample is cycled to equilibrium.
+
+:func:`single_platen_compaction` compacts the whole height at once straight to n_r with one platen
+(the comparison the study makes: a dense layer forms near the moving platen).
+
+Porosity in ``info`` is measured with :func:`pembjax.dem.observables.porosity` (rasterised union of
+the disks, so overlaps count once) over windows that keep ``wall_margin`` away from every wall.
+"""
+from __future__ import annotations
+
+import time
+
+import jax.numpy as jnp
+import numpy as np
+
+from pembjax import dem
+from pembjax.dem import observables
+from pembjax.samples.generate import _check_porosity, _check_region, count_for_porosity, random_packing
+from pembjax.scenes.pour import STUDY_DIAMETERS
+
+KN = 2.25e7
+DENSITY = 7600.0
+
+
+def _eq_observe(state):
+    v2 = jnp.sum(state.vel * state.vel, axis=1)
+    return {"ke": 0.5 * jnp.sum(state.mass * v2), "vmax": jnp.sqrt(jnp.max(v2)),
+            "vrms": jnp.sqrt(jnp.mean(v2)), "wall_force": state.wall_force}
+
+
+class _Sim:
+    """A scene of the compaction (particles + walls) and its evolving state, rebuilt when walls change."""
+
+    def __init__(self, pos, rad, walls, *, box, kn, dt, damping, density, chunk, log, skin=None):
+        self.rad = np.asarray(rad, float)
+        self.box = box
+        self.kw = dict(kn=kn, ks=kn / 1.5, mu=0.0, damping=damping, gravity=None, dt=dt, rotation=False,
+                       box=box, skin=skin)
+        self.density = density
+        self.chunk = int(chunk)
+        self.log = log
+        self.steps = 0
+        self._build(np.asarray(pos, float), walls)
+
+    def _build(self, pos, walls):
+        sc = dem.Scene(pos, self.rad, density=self.density)
+        for w in walls:
+            sc.add_wall(w["p0"], w["p1"], kind=w.get("kind", "plane"), mode=w.get("mode", "fixed"),
+                        name=w.get("name", ""))
+        self.walls = walls
+        self.config, self.state, self.params = sc.build(**self.kw, max_overlap=0.5)
+
+    def rebuild(self, walls):
+        """Same particles at rest, another wall set (walls removed, added or frozen)."""
+        pos = np.asarray(self.state.pos)
+        self.rad = np.asarray(self.state.radius)
+        self._build(pos, walls)
+
+    def set_radii(self, radii):
+        """New radii (masses follow, unit-thickness disks) and a fresh neighbour list."""
+        r = jnp.asarray(radii, self.state.radius.dtype)
+        m = self.density * jnp.pi * r * r
+        st = self.state.replace(radius=r, mass=m, inertia=0.5 * m * r * r)
+        self.state = dem.rebuild(self.config, st)
+        self.rad = np.asarray(radii, float)
+
+    def wall_index(self, name):
+        return [w.get("name") for w in self.walls].index(name)
+
+    def advance(self, n_steps, velocity=None):
+        """Run ``n_steps`` with the given (W, 2) wall velocities (zeros if None)."""
+        W = self.config.n_walls
+        v = np.zeros((W, 2)) if velocity is None else np.asarray(velocity, float)
+        self.params = self.params.replace(wall_velocity=jnp.asarray(v, self.params.dt.dtype))
+        if n_steps <= 0:
+            return None
+        res = dem.run(self.config, self.state, self.params, int(n_steps), chunk=self.chunk,
+                      observe=_eq_observe, max_overlap=0.5)
+        self.config, self.state = res.config, res.state
+        self.steps += res.steps
+        return res
+
+    def platen_to(self, name, y_target, speed):
+        """Move the VELOCITY plane ``name`` vertically to ``y_target`` [m] at ``speed`` [m/s]."""
+        w = self.wall_index(name)
+        y_now = float(self.state.wall_p0[w, 1])
+        dist = y_target - y_now
+        dt = float(self.params.dt)
+        n = int(np.ceil(abs(dist) / (speed * dt)))
+        n = -(-n // self.chunk) * self.chunk      # whole chunks: one compiled program per scene
+        if n == 0:
+            return
+        v = np.zeros((self.config.n_walls, 2))
+        v[w, 1] = dist / (n * dt)
+        self.advance(n, v)
+        # remove the round-off of n steps of v dt: snap the platen to its target
+        p0 = np.asarray(self.state.wall_p0).copy()
+        p1 = np.asarray(self.state.wall_p1).copy()
+        p0[w, 1] = p1[w, 1] = y_target
+        self.state = self.state.replace(wall_p0=jnp.asarray(p0), wall_p1=jnp.asarray(p1),
+                                        wall_vel=jnp.zeros_like(self.state.wall_vel))
+        self.advance(0)
+
+    def equilibrate(self, max_steps, v_tol, min_steps=0):
+        """Cycle with fixed walls until the rms disk speed is below ``v_tol`` [m/s] (whole chunks)."""
+        done = 0
+        vrms = np.inf
+        while done < max_steps:
+            res = self.advance(self.chunk)
+            done += self.chunk
+            vrms = float(res.records["vrms"][-1])
+            if done >= min_steps and vrms < v_tol:
+                break
+        # settle: zero the residual velocities (a static sample at rest)
+        self.state = self.state.replace(vel=jnp.zeros_like(self.state.vel))
+        return done, vrms
+
+
+def porosity_profile(pos, radii, x0, x1, y0, y1, band=0.02, wall_margin=None):
+    """Porosity of the whole window and of horizontal bands of height ``band`` [m].
+
+    The window is ``[x0 + m, x1 - m] x [y0 + m, y1 - m]`` with m = ``wall_margin`` (default: the largest
+    diameter); bands tile it from the bottom (the last band may be shorter; it is kept if >= band / 2).
+    Returns ``(overall, centres (B,), porosities (B,))``.
+    """
+    r = np.asarray(radii, float)
+    m = 2.0 * float(r.max()) if wall_margin is None else float(wall_margin)
+    X0, X1, Y0, Y1 = x0 + m, x1 - m, y0 + m, y1 - m
+    if not (X1 > X0 and Y1 > Y0):
+        raise ValueError("the sample is too small for the porosity window (wall_margin too large)")
+    overall = observables.porosity(pos, r, (X0, X1, Y0, Y1))
+    edges = list(np.arange(Y0, Y1 - 0.5 * band + 1e-12, band)) + [Y1]
+    if len(edges) > 2 and edges[-1] - edges[-2] < 0.5 * band:
+        edges.pop(-2)
+    centres, values = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        centres.append(0.5 * (a + b))
+        values.append(observables.porosity(pos, r, (X0, X1, a, b)))
+    return overall, np.asarray(centres), np.asarray(values)
+
+
+# ------------------------------------------------------------------ public API
+
+def _validate(width, height, n_initial, n_target, n_transitional=None, lift=None):
+    _check_region(width, height)
+    _check_porosity("n_initial", n_initial)
+    _check_porosity("n_target", n_target)
+    if n_transitional is not None:
+        _check_porosity("n_transitional", n_transitional)
+        if not n_transitional < n_target:
+            raise ValueError(f"n_transitional must be < n_target = {n_target}; got {n_transitional!r}")
+    if lift is not None and not float(lift) > 0:
+        raise ValueError(f"lift must be > 0 m; got {lift!r}")
+    if not n_target < n_initial:
+        raise ValueError(f"n_target must be < n_initial = {n_initial}; got {n_target!r}")
+
+
+def _lift_count(width, thickness, n_target, wall_void, seed, diameters, area_fractions, n_walls_len):
+    """Disks of one lift: solid area (1 - n_r) W t less the excess void of the walls bounding it."""
+    solid = (1.0 - n_target) * width * thickness - wall_void * n_walls_len
+    return count_for_porosity(width * thickness, 1.0 - solid / (width * thickness), diameters,
+                              area_fractions, seed=seed)
+
+
+def _box_walls(width, top):
+    return [dict(p0=(0.0, 0.0), p1=(width, 0.0), name="floor"),
+            dict(p0=(width, 0.0), p1=(width, top), name="right"),
+            dict(p0=(0.0, top), p1=(0.0, 0.0), name="left")]
+
+
+def _finish(sim, pos_all, rad, width, height, band, wall_margin, t0, info):
+    pos = np.asarray(sim.state.pos)
+    overall, centres, values = porosity_profile(pos, rad, 0.0, width, 0.0, height, band=band,
+                                                wall_margin=wall_margin)
+    info.update(porosity=overall, band_centres=centres, band_porosity=values,
+                bulk_porosity=1.0 - float(np.sum(np.pi * rad ** 2)) / (width * height),
+                n_particles=len(rad), steps=sim.steps, wall_time_s=time.perf_counter() - t0,
+                top=float((pos[:, 1] + rad).max()))
+    return pos, rad, info
+
+
+def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18, n_transitional=None, *,
+                          seed=0, platen_speed=0.5, release_speed=2.0, damping=0.7, dt=2.1e-5, kn=KN,
+                          density=DENSITY, v_tol=1e-3, max_equilibrium_steps=40_000, chunk=1000,
+                          wall_void=0.25e-3, band=0.02, wall_margin=None, separators="remove",
+                          release_damping=0.0, mix_steps=5000, diameters=STUDY_DIAMETERS, area_fractions=None,
+                          progress=False):
+    """The study's improved multilayer compaction (g = 0, mu = 0) of a ``width x height`` [m] sample.
+
+    lift: design thickness of a lift [m] (the last lift takes the remainder of ``height``);
+    n_initial: porosity at generation; n_target: design porosity n_r; n_transitional: n_g < n_r of the
+    over-compaction (default n_r - 0.03); platen_speed / release_speed [m/s]: platen speed down / up;
+    damping: local damping alpha during compaction; v_tol [m/s]: rms speed that counts as equilibrium
+    (capped by max_equilibrium_steps per stage); wall_void [m]: excess void per metre of wall used to
+    size each lift (walls make a looser layer; without it the interior ends denser than n_r);
+    band [m]: height of the bands of the porosity profile.
+
+    Returns ``(positions (N, 2), radii (N,), info)``: positions at rest, floor at y = 0, side walls at
+    x = 0 and x = width. ``info`` holds porosity (interior window), band_centres / band_porosity,
+    bulk_porosity, the platen stress history of each lift, step counts and the wall time.
+    """
+    if n_transitional is None:
+        n_transitional = n_target - 0.03
+    if separators not in ("keep", "remove"):
+        raise ValueError(f"separators must be 'keep' or 'remove'; got {separators!r}")
+    _validate(width, height, n_initial, n_target, n_transitional, lift)
+    t0 = time.perf_counter()
+    n_lifts = max(1, int(np.ceil(height / lift - 1e-9)))
+    thick = [lift] * (n_lifts - 1) + [height - lift * (n_lifts - 1)]
+    ratio = (1.0 - n_target) / (1.0 - n_initial)
+    top_box = height - thick[-1] + thick[-1] * ratio * 1.05 + 0.01
+    box = (-0.01, width + 0.01, -0.01, top_box)
+    pos_all = np.zeros((0, 2))
+    rad = np.zeros(0)
+    lifts = []
+    sim = None
+    base = 0.0
+    for k, t in enumerate(thick):
+        # wall length of the final sample bounding this lift: two sides, the floor under the first
+        # lift, the (free) top of the last
+        wl = 2 * t + width * ((k == 0) + (k == n_lifts - 1))
+        n_k = _lift_count(width, t, n_target, wall_void, seed + 7919 * k, diameters, area_fractions, wl)
+        h_gen = t * ratio
+        # generation region: [base, base + h_gen] (bulk porosity ~ n_initial), a little head room
+        p_k, r_k = random_packing(width, h_gen, n_initial, seed=seed + 7919 * k, origin=(0.0, base),
+                                  n=n_k, diameters=diameters, area_fractions=area_fractions)
+        if sim is not None:
+            pos_all = np.asarray(sim.state.pos)
+        pos_all = np.concatenate([pos_all, p_k])
+        rad = np.concatenate([rad, r_k])
+        walls = _box_walls(width, top_box)
+        for j in range(k if separators == "keep" else 0):
+            y = sum(thick[:j + 1])
+            walls.append(dict(p0=(-0.01, y), p1=(width + 0.01, y), kind="segment", name=f"sep{j}"))
+        walls.append(dict(p0=(width, base + h_gen), p1=(0.0, base + h_gen), mode="velocity", name="platen"))
+        sim = _Sim(pos_all, rad, walls, box=box, kn=kn, dt=dt, damping=damping, density=density,
+                   chunk=chunk, log=None)
+        solid = float(np.sum(np.pi * r_k ** 2))
+        y_g = base + solid / ((1.0 - n_transitional) * width)
+        w = sim.wall_index("platen")
+        sim.platen_to("platen", y_g, platen_speed)
+        f_over = float(sim.state.wall_force[w, 1])
+        sim.equilibrate(max_equilibrium_steps, v_tol)
+        if release_damping is not None:
+            sim.params = sim.params.replace(damping=jnp.asarray(release_damping, sim.params.dt.dtype))
+        sim.platen_to("platen", base + t, release_speed)
+        if mix_steps:
+            sim.advance(-(-int(mix_steps) // chunk) * chunk)
+        sim.params = sim.params.replace(damping=jnp.asarray(damping, sim.params.dt.dtype))
+        n_eq, vrms = sim.equilibrate(max_equilibrium_steps, v_tol)
+        lifts.append(dict(thickness=t, n_particles=n_k, y_transitional=y_g,
+                          platen_stress_over=f_over / width,
+                          platen_stress_released=float(sim.state.wall_force[w, 1]) / width,
+                          equilibrium_steps=n_eq, vrms=vrms))
+        if progress:
+            print(f"[multilayer] lift {k + 1}/{n_lifts}: {n_k} disks, platen stress "
+                  f"{f_over / width:.3g} Pa over-compacted, {lifts[-1]['platen_stress_released']:.3g} Pa "
+                  f"released; {sim.steps} steps, {time.perf_counter() - t0:.1f} s", flush=True)
+        base += t
+    sim.rebuild(_box_walls(width, top_box))
+    n_eq, vrms = sim.equilibrate(max_equilibrium_steps, v_tol)
+    info = dict(method="multilayer", separators=separators, lifts=lifts, n_lifts=n_lifts, final_equilibrium_steps=n_eq,
+                final_vrms=vrms, n_initial=n_initial, n_target=n_target, n_transitional=n_transitional,
+                damping=damping, dt=dt)
+    return _finish(sim, pos_all, rad, width, height, band, wall_margin, t0, info)
+
+
+def single_platen_compaction(width, height, n_initial=0.59, n_target=0.18, *, seed=0, platen_speed=0.5,
+                             damping=0.7, dt=2.1e-5, kn=KN, density=DENSITY, v_tol=1e-3,
+                             max_equilibrium_steps=40_000, chunk=1000, wall_void=0.25e-3, band=0.02,
+                             wall_margin=None, remove_platen=True, diameters=STUDY_DIAMETERS,
+                             area_fractions=None):
+    """Compaction of the whole sample straight to ``n_target`` with one top platen (for comparison).
+
+    All disks are generated at ``n_initial`` in ``width x height (1 - n_r) / (1 - n_i)``, the platen
+    moves down to ``height`` at ``platen_speed``, the sample is cycled to equilibrium, the platen is
+    removed (``remove_platen``) and the sample is cycled again. Returns ``(positions, radii, info)``
+    like :func:`multilayer_compaction`.
+    """
+    _validate(width, height, n_initial, n_target)
+    t0 = time.perf_counter()
+    ratio = (1.0 - n_target) / (1.0 - n_initial)
+    h_gen = height * ratio
+    top_box = h_gen * 1.05 + 0.01
+    box = (-0.01, width + 0.01, -0.01, top_box)
+    n = _lift_count(width, height, n_target, wall_void, seed, diameters, area_fractions,
+                    2 * (width + height))
+    pos, rad = random_packing(width, h_gen, n_initial, seed=seed, n=n, diameters=diameters,
+                              area_fractions=area_fractions)
+    walls = _box_walls(width, top_box) + [dict(p0=(width, h_gen), p1=(0.0, h_gen), mode="velocity",
+                                              name="platen")]
+    sim = _Sim(pos, rad, walls, box=box, kn=kn, dt=dt, damping=damping, density=density, chunk=chunk,
+               log=None)
+    w = sim.wall_index("platen")
+    sim.platen_to("platen", height, platen_speed)
+    f_end = float(sim.state.wall_force[w, 1])
+    n_eq1, _ = sim.equilibrate(max_equilibrium_steps, v_tol)
+    f_eq = float(sim.state.wall_force[w, 1])
+    if remove_platen:
+        sim.rebuild(_box_walls(width, top_box))
+        n_eq, vrms = sim.equilibrate(max_equilibrium_steps, v_tol)
+    else:
+        n_eq, vrms = 0, float("nan")
+    info = dict(method="single_platen", platen_stress_end=f_end / width, platen_stress_equilibrium=f_eq / width,
+                equilibrium_steps=n_eq1, final_equilibrium_steps=n_eq, final_vrms=vrms, n_initial=n_initial,
+                n_target=n_target, damping=damping, dt=dt)
+    return _finish(sim, pos, rad, width, height, band, wall_margin, t0, info)
+
+
+def radius_expansion(width, height, n_initial=0.59, n_target=0.18, *, seed=0, stages=20, steps_per_stage=1000,
+                     damping=0.7, dt=2.1e-5, kn=KN, density=DENSITY, v_tol=1e-3, max_equilibrium_steps=40_000,
+                     chunk=1000, wall_void=0.25e-3, band=0.02, wall_margin=None, diameters=STUDY_DIAMETERS,
+                     area_fractions=None):
+    """Radius expansion in a closed ``width x height`` box of plane walls (g = 0, mu = 0).
+
+    The final disks are the mix (3/4/5 mm by default) sized for ``n_target`` (with the ``wall_void``
+    correction of :func:`multilayer_compaction`); they are placed by RSA shrunk by a common factor so that
+    the bulk porosity is ``n_initial``, then grown back in ``stages`` equal steps of the radius factor
+    (``steps_per_stage`` cycles each, neighbour list rebuilt at every stage) and cycled to equilibrium.
+    Returns ``(positions, radii, info)`` like :func:`multilayer_compaction`.
+    """
+    _validate(width, height, n_initial, n_target)
+    if stages < 1:
+        raise ValueError(f"stages must be >= 1; got {stages!r}")
+    t0 = time.perf_counter()
+    n = _lift_count(width, height, n_target, wall_void, seed, diameters, area_fractions,
+                    2 * (width + height))
+    from pembjax.scenes.pour import polydisperse_radii
+    r_final = polydisperse_radii(n, diameters, area_fractions, seed=seed)
+    s = np.sqrt(np.sum(np.pi * r_final ** 2) / ((1.0 - n_initial) * width * height))
+    pos, r0 = random_packing(width, height, n_initial, seed=seed, n=n,
+                             diameters=tuple(np.asarray(diameters) / s), area_fractions=area_fractions)
+    r_final = r0 * s
+    box = (-0.01, width + 0.01, -0.01, height + 0.01)
+    walls = _box_walls(width, height) + [dict(p0=(width, height), p1=(0.0, height), name="top")]
+    skin = 0.5 * float(np.mean(r_final)) + 2.0 * float(r_final.max() - r0.max())
+    sim = _Sim(pos, r0, walls, box=box, kn=kn, dt=dt, damping=damping, density=density, chunk=chunk,
+               log=None, skin=skin)
+    for k in range(1, stages + 1):
+        sim.set_radii(r0 * s ** (k / stages))
+        sim.advance(-(-int(steps_per_stage) // chunk) * chunk)
+    n_eq, vrms = sim.equilibrate(max_equilibrium_steps, v_tol)
+    info = dict(method="radius_expansion", growth_factor=float(s), stages=stages, equilibrium_steps=n_eq,
+                final_vrms=vrms, n_initial=n_initial, n_target=n_target, damping=damping, dt=dt,
+                wall_stress=np.asarray(sim.state.wall_force).tolist())
+    return _finish(sim, pos, np.asarray(sim.state.radius), width, height, band, wall_margin, t0, info)
