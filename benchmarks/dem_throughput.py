@@ -1,0 +1,262 @@
+"""DEM throughput of pembjax vs LAMMPS on the settled packings (benchmarks/data/packing_*.npz).
+
+    python benchmarks/dem_throughput.py [--quick] [--json] [--no-lammps] [--only n25k]
+
+Scene (both engines, same initial positions/velocities): the LAMMPS-settled 3/4/5 mm packing, gravity
+9.81, linear contact with contact stiffness kn_c = 2.25e7 N/m, ks_c = 1.5e7 N/m (the packings' own
+settling stiffness; pembjax particle kn = 4.5e7, ks = 3.0e7 combined in series, wall_kn = kn), mu = 0.7,
+no damping (LAMMPS gamma_n = 0, pembjax damping = 0), dt = 2.1e-5 s, plane walls floor + two sides,
+skin 1 mm in both (LAMMPS ``neighbor 0.001 bin``, pembjax Verlet skin 1 mm). Particles are loaded in cell
+order (``neighbors.spatial_order``), identically for both engines.
+
+Reported: particle-steps/s (N x steps / wall time of the compiled scan, after warm-up, median of
+repeats; ``block_until_ready``) for float64 and float32, compile time, peak RSS, XLA's compiled
+memory analysis, LAMMPS (``benchmark_lammps``: one core, N x steps / "Loop time") and the ratio; for
+the 2,600-disk packing also: a batch of 8 scenes (``make_batched_step`` vs ``jax.vmap(make_step)``),
+jvp with 3 tangents (kn, ks, mu) and reverse-mode gradient of a wall force after N steps relative to the
+primal, reverse-mode memory with/without checkpointed scan chunks, the cost of one neighbour rebuild.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import pembjax
+
+pembjax.enable_x64()
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from pembjax import dem  # noqa: E402
+from pembjax.dem import engine, neighbors  # noqa: E402
+from pembjax.peers.lammps import benchmark_lammps, lammps_available  # noqa: E402
+
+DATA = Path(__file__).resolve().parent / "data"
+KN_C, KS_C, MU, DT, G, SKIN = 2.25e7, 1.5e7, 0.7, 2.1e-5, 9.81, 0.001
+
+
+def log(*a):
+    print(*a, file=sys.stderr, flush=True)
+
+
+def load(tag):
+    d = np.load(DATA / f"packing_{tag}.npz")
+    pos, rad = d["positions"], d["radii"]
+    cell = 2 * rad.max() + SKIN
+    o = neighbors.spatial_order(pos, cell)
+    return dict(pos=pos[o], rad=rad[o], vel=d["velocities"][o], om=d["omegas"][o],
+                rho=float(d["density"]), box=tuple(float(b) for b in d["box"]))
+
+
+def tight_capacity(p):
+    """Neighbour capacity = largest row of the initial list + 2 (overflow is detected and checked)."""
+    cfg, st, _ = build(p, nbr_capacity=None)
+    return int(np.max(np.sum(np.asarray(st.nbr) < cfg.n, axis=1))) + 2
+
+
+def build(p, dtype="float64", nbr_capacity=None):
+    W = p["box"][1]
+    sc = dem.Scene(p["pos"], p["rad"], density=p["rho"], velocities=p["vel"], omegas=p["om"])
+    sc.add_wall((0, 0), (1, 0), kind="plane", name="floor")
+    sc.add_wall((W, 0), (W, 1), kind="plane", name="right")
+    sc.add_wall((0, 1), (0, 0), kind="plane", name="left")
+    H = float((p["pos"][:, 1] + p["rad"]).max())
+    c = 2 * p["rad"].max() + SKIN
+    return sc.build(kn=2 * KN_C, ks=2 * KS_C, mu=MU, damping=0.0, gravity=(0.0, -G), dt=DT, skin=SKIN,
+                    dtype=dtype, box=(-c, W + c, -c, H + 0.05), max_overlap=1.0,
+                    nbr_capacity=nbr_capacity)
+
+
+def timed(fn, *args, repeats=3):
+    out = jax.block_until_ready(fn(*args))  # warm-up
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts), ts, out
+
+
+def mem_analysis(compiled):
+    try:
+        m = compiled.memory_analysis()
+        return dict(temp_bytes=int(m.temp_size_in_bytes), argument_bytes=int(m.argument_size_in_bytes),
+                    output_bytes=int(m.output_size_in_bytes))
+    except Exception as e:  # pragma: no cover
+        return dict(error=str(e))
+
+
+def maxrss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bench_pembjax(p, dtype, n_steps, repeats, nbr_capacity=None):
+    cfg, st, pr = build(p, dtype, nbr_capacity)
+    step = engine.make_step(cfg)
+    f = jax.jit(lambda s, q: engine.scan_steps(step, s, q, n_steps))
+    t0 = time.perf_counter()
+    compiled = f.lower(st, pr).compile()
+    t_compile = time.perf_counter() - t0
+    med, ts, out = timed(compiled, st, pr, repeats=repeats)
+    n = cfg.n
+    return dict(dtype=dtype, n=n, steps=n_steps, nbr_capacity=cfg.nbr_capacity,
+                particle_steps_per_s=n * n_steps / med, times_s=ts, compile_s=t_compile,
+                rebuilds=int(out.n_rebuilds - st.n_rebuilds), overflow=bool(out.overflow),
+                memory=mem_analysis(compiled), maxrss_mb=maxrss_mb()), (cfg, st, pr)
+
+
+def bench_lammps(p, n_steps, repeats):
+    W = p["box"][1]
+    H = float((p["pos"][:, 1] + p["rad"]).max())
+    box = (-0.001, W + 0.001, -0.001, H + 0.05)
+    det = benchmark_lammps(p["pos"], p["rad"], p["rho"], n_steps, velocities=p["vel"], omegas=p["om"],
+                           kn_contact=KN_C, kt_contact=KS_C, mu=MU, dt=DT, gravity=G,
+                           walls={"xplane": (0.0, W), "yplane": (0.0, None)}, gamma_n=0.0, box=box,
+                           repeats=repeats, return_details=True, skin=SKIN)
+    return dict(particle_steps_per_s=det["particle_steps_per_s"], rates=det["rates"],
+                cpu_use_percent=det["cpu_use_percent"], steps=n_steps)
+
+
+def bench_batch(cfg, st, pr, B, n_steps, repeats):
+    bst = jax.tree_util.tree_map(lambda a: jnp.stack([a] * B), st)
+    # perturb the members slightly (different scenes of the same shape)
+    bst = bst.replace(vel=bst.vel + 1e-4 * jnp.arange(B, dtype=bst.vel.dtype)[:, None, None])
+    bpr = jax.tree_util.tree_map(lambda a: jnp.stack([a] * B), pr)
+    res = {}
+    bstep = engine.make_batched_step(cfg)
+    vstep = jax.vmap(engine.make_step(cfg))
+    for name, fn in (("make_batched_step", bstep), ("vmap(make_step)", vstep)):
+        f = jax.jit(lambda s, q, fn=fn: jax.lax.scan(lambda c, _: (fn(c, q), None), s, None,
+                                                      length=n_steps)[0])
+        med, ts, out = timed(f, bst, bpr, repeats=repeats)
+        res[name] = dict(aggregate_particle_steps_per_s=B * cfg.n * n_steps / med, times_s=ts)
+    return res
+
+
+def bench_ad(cfg, st, pr, n_steps, repeats, checkpoint_every):
+    """Primal, jvp (3 tangents: kn, ks, mu) and grad of the floor's normal force after n_steps."""
+    step = engine.make_step(cfg)
+
+    def obs(kn, ks, mu, ck=0):
+        q = pr.replace(kn=kn, ks=ks, mu=mu)
+        s = engine.scan_steps(step, st, q, n_steps, checkpoint_every=ck)
+        return s.wall_force[0, 1]
+
+    args = (pr.kn, pr.ks, pr.mu)
+    primal = jax.jit(obs)
+    t_p, _, _ = timed(primal, *args, repeats=repeats)
+
+    def jvp3(kn, ks, mu):
+        basis = jnp.eye(3, dtype=kn.dtype)
+        return jax.vmap(lambda v: jax.jvp(obs, (kn, ks, mu), (v[0], v[1], v[2]))[1])(basis)
+    t_j, _, _ = timed(jax.jit(jvp3), *args, repeats=repeats)
+    out = dict(steps=n_steps, primal_s=t_p, jvp3_s=t_j, jvp3_over_primal=t_j / t_p)
+    for ck in (0, checkpoint_every):
+        g = jax.jit(jax.grad(lambda a, b, c, ck=ck: obs(a, b, c, ck), argnums=(0, 1, 2)))
+        comp = g.lower(*args).compile()
+        t_g, _, _ = timed(comp, *args, repeats=repeats)
+        key = "grad" if ck == 0 else f"grad_checkpoint{ck}"
+        out[key + "_s"] = t_g
+        out[key + "_over_primal"] = t_g / t_p
+        out[key + "_memory"] = mem_analysis(comp)
+    out["primal_memory"] = mem_analysis(jax.jit(obs).lower(*args).compile())
+    return out
+
+
+def bench_rebuild(cfg, st, repeats):
+    f = jax.jit(lambda s: engine.rebuild(cfg, s))
+    med, ts, _ = timed(f, st, repeats=max(repeats, 5))
+    return dict(rebuild_s=med, times_s=ts)
+
+
+def machine():
+    try:
+        model = [ln.split(":", 1)[1].strip() for ln in subprocess.run(
+            ["lscpu"], capture_output=True, text=True).stdout.splitlines() if ln.startswith("Model name")][0]
+    except Exception:
+        model = platform.processor()
+    return dict(cpu=model, cores=os.cpu_count(), jax=jax.__version__, platform=platform.platform(),
+                xla_flags=os.environ.get("XLA_FLAGS", ""), date=time.strftime("%Y-%m-%d"))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer steps/repeats (< 3 min)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    ap.add_argument("--no-lammps", action="store_true")
+    ap.add_argument("--only", choices=["n2600", "n25k"], default=None)
+    ap.add_argument("--nbr-capacity", type=int, default=None,
+                    help="neighbour slots per particle (default: largest initial row + 2)")
+    ap.add_argument("--no-extras", action="store_true", help="skip batch/AD/rebuild measurements")
+    a = ap.parse_args(argv)
+    q = a.quick
+    rep = 2 if q else 5
+    steps = {"n2600": 400 if q else 2000, "n25k": 200 if q else 1000}
+    lsteps = {"n2600": 4000 if q else 20000, "n25k": 1000 if q else 4000}
+    out = dict(machine=machine(), quick=q, cases={})
+    do_lmp = lammps_available() and not a.no_lammps
+    for tag in ("n2600", "n25k"):
+        if a.only and tag != a.only:
+            continue
+        p = load(tag)
+        K = a.nbr_capacity or tight_capacity(p)
+        case = {}
+        for dtype in ("float64", "float32"):
+            r, built = bench_pembjax(p, dtype, steps[tag], rep, K)
+            if r["overflow"]:
+                raise RuntimeError(f"neighbour capacity {K} overflowed; rerun with --nbr-capacity")
+            log(f"{tag} pembjax {dtype}: {r['particle_steps_per_s']:.3e} particle-steps/s "
+                f"(N={r['n']}, K={r['nbr_capacity']}, compile {r['compile_s']:.1f} s, "
+                f"rebuilds {r['rebuilds']}, temp {r['memory'].get('temp_bytes', 0) / 2**20:.1f} MiB)")
+            case[dtype] = r
+            if dtype == "float64":
+                built64 = built
+        if do_lmp:
+            lr = bench_lammps(p, lsteps[tag], 1 if q else 3)
+            case["lammps"] = lr
+            case["ratio_float64"] = case["float64"]["particle_steps_per_s"] / lr["particle_steps_per_s"]
+            case["ratio_float32"] = case["float32"]["particle_steps_per_s"] / lr["particle_steps_per_s"]
+            log(f"{tag} LAMMPS: {lr['particle_steps_per_s']:.3e} particle-steps/s; ratio pembjax/LAMMPS "
+                f"{case['ratio_float64']:.2f} (f64), {case['ratio_float32']:.2f} (f32)")
+        if tag == "n2600" and not a.no_extras:
+            cfg, st, pr = built64
+            case["rebuild"] = bench_rebuild(cfg, st, rep)
+            log(f"{tag} one rebuild: {case['rebuild']['rebuild_s'] * 1e3:.2f} ms")
+            case["batch8"] = bench_batch(cfg, st, pr, 8, 100 if q else 400, rep)
+            for k, v in case["batch8"].items():
+                log(f"{tag} batch of 8, {k}: {v['aggregate_particle_steps_per_s']:.3e} aggregate")
+            case["ad"] = bench_ad(cfg, st, pr, 50 if q else 200, rep, 10)
+            ad = case["ad"]
+            log(f"{tag} AD over {ad['steps']} steps: jvp(3)/primal {ad['jvp3_over_primal']:.2f}, "
+                f"grad/primal {ad['grad_over_primal']:.2f}, checkpointed grad/primal "
+                f"{ad['grad_checkpoint10_over_primal']:.2f}; temp memory primal "
+                f"{ad['primal_memory'].get('temp_bytes', 0) / 2**20:.1f} MiB, grad "
+                f"{ad['grad_memory'].get('temp_bytes', 0) / 2**20:.1f} MiB, checkpointed "
+                f"{ad['grad_checkpoint10_memory'].get('temp_bytes', 0) / 2**20:.1f} MiB")
+        out["cases"][tag] = case
+    out["maxrss_mb"] = maxrss_mb()
+    big = out["cases"].get("n25k")
+    if big:
+        out["pembjax_particle_steps_per_s"] = big["float64"]["particle_steps_per_s"]
+        out["pembjax_float32_particle_steps_per_s"] = big["float32"]["particle_steps_per_s"]
+        if "lammps" in big:
+            out["lammps_particle_steps_per_s"] = big["lammps"]["particle_steps_per_s"]
+            out["ratio"] = big["ratio_float64"]
+            out["ratio_float32"] = big["ratio_float32"]
+    if a.json:
+        print(json.dumps(out, default=float))
+    return out
+
+
+if __name__ == "__main__":
+    main()
