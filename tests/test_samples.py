@@ -96,3 +96,11 @@ def test_single_platen_profile_is_computed():
     assert 0.1 < info["porosity"] < 0.3
     c, b = porosity_profile(pos, r, 0, W, 0, H)[1:]
     np.testing.assert_allclose(b, info["band_porosity"])
+
+
+def test_radius_expansion_reaches_target():
+    pos, r, info = radius_expansion(W, H, seed=0)
+    assert np.array_equal(np.unique(r), [0.0015, 0.002, 0.0025])   # grown back to the study's mix
+    assert abs(info["porosity"] - 0.18) <= 0.005, info["porosity"]
+    assert np.max(np.abs(info["band_porosity"] - 0.18)) <= 0.02, info["band_porosity"]
+    assert min_gap(pos, r) > -0.01 * r.min()

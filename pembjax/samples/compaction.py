@@ -7,13 +7,26 @@ study's kn = 2.25e7 N/m and wall stiffness = particle stiffness.
 Improved multilayer compaction (paper section 2.2.6, Fig. 4), lift by lift:
 
 1. generation: the lift's disks (their count fixes the lift's solid area at the *target* porosity n_r
-   over the design thickness ``lift``) are placed without overlap (RSA, :func:`random_packing`) at the
-   initial porosity n_i in a region above the previous lifts, of height lift (1 - n_r) / (1 - n_i);
+   over the design thickness ``lift``, less a small wall correction, see ``wall_void``) are placed
+   without overlap (RSA, :func:`random_packing`) at the initial porosity n_i in a region of height
+   lift (1 - n_r) / (1 - n_i) directly above the previous lifts;
 2. over-compaction: a top platen (a VELOCITY plane wall) moves down until the lift's bulk porosity
-   (solid area / enclosed area) is the transitional n_g < n_r;
-3. release: the platen moves back up to the design height of the lift and the sample is cycled to
-   equilibrium; the platen then stays as the (two-sided segment) separator under the next lift;
-4. after the last lift every platen is removed and the whole sample is cycled to equilibrium.
+   (its solid area over the area between its base and the platen) is the transitional n_g < n_r;
+3. release: the platen moves back up to the design height of the lift; the compressed disks "bounce
+   off" (the study's words): during the release and ``mix_steps`` cycles after it the local damping is
+   ``release_damping`` (default 0, so the stored elastic energy spreads the disks over the lift), then
+   the sample is cycled to equilibrium with the compaction damping;
+4. the platen is removed and the next lift is generated on top (``separators="remove"``, default), or
+   the platen stays as a fixed two-sided separator under the next lift until the end
+   (``separators="keep"``, the literal reading of "the platen between the layers is removed" as the
+   last step); after the last lift all platens are removed and the sample is cycled to equilibrium.
+
+Why these defaults (measured, 80 mm x 80 mm, two 40 mm lifts, see ``tests/test_samples.py``): with
+mu = 0 and g = 0 the design porosity 0.18 lies *below* the frictionless jamming density of this mix (a
+released lift carries no stress; interior porosity at unjamming ~0.165), so the ~0.015 of spare void
+stays wherever the release leaves it. A slow, damped release (0.05 m/s, alpha = 0.7) leaves it as a
+loose layer under the platen (20 mm band at 0.197); kept separators leave a wall-type loose layer at
+every interface (band at 0.194-0.198). Remove + bounce gives bands within 0.01 of 0.18.
 
 :func:`single_platen_compaction` compacts the whole height at once straight to n_r with one platen
 (the comparison the study makes: a dense layer forms near the moving platen).
@@ -135,7 +148,8 @@ def porosity_profile(pos, radii, x0, x1, y0, y1, band=0.02, wall_margin=None):
     """Porosity of the whole window and of horizontal bands of height ``band`` [m].
 
     The window is ``[x0 + m, x1 - m] x [y0 + m, y1 - m]`` with m = ``wall_margin`` (default: the largest
-    diameter); bands tile it from the bottom (the last band may be shorter; it is kept if >= band / 2).
+    diameter); bands of height ``band`` tile it from the bottom; a remainder of at most band / 2 at the
+    top is merged into the last band (which is then up to 1.5 band high).
     Returns ``(overall, centres (B,), porosities (B,))``.
     """
     r = np.asarray(radii, float)
@@ -145,7 +159,7 @@ def porosity_profile(pos, radii, x0, x1, y0, y1, band=0.02, wall_margin=None):
         raise ValueError("the sample is too small for the porosity window (wall_margin too large)")
     overall = observables.porosity(pos, r, (X0, X1, Y0, Y1))
     edges = list(np.arange(Y0, Y1 - 0.5 * band + 1e-12, band)) + [Y1]
-    if len(edges) > 2 and edges[-1] - edges[-2] < 0.5 * band:
+    if len(edges) > 2 and edges[-1] - edges[-2] <= 0.5 * band + 1e-12:
         edges.pop(-2)
     centres, values = [], []
     for a, b in zip(edges[:-1], edges[1:]):
@@ -205,10 +219,13 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18
     lift: design thickness of a lift [m] (the last lift takes the remainder of ``height``);
     n_initial: porosity at generation; n_target: design porosity n_r; n_transitional: n_g < n_r of the
     over-compaction (default n_r - 0.03); platen_speed / release_speed [m/s]: platen speed down / up;
-    damping: local damping alpha during compaction; v_tol [m/s]: rms speed that counts as equilibrium
-    (capped by max_equilibrium_steps per stage); wall_void [m]: excess void per metre of wall used to
-    size each lift (walls make a looser layer; without it the interior ends denser than n_r);
-    band [m]: height of the bands of the porosity profile.
+    damping: local damping alpha during compaction (the study's 0.7); release_damping, mix_steps: see
+    step 3 above; separators: "remove" or "keep" (step 4); v_tol [m/s]: rms speed that counts as
+    equilibrium (capped at max_equilibrium_steps per stage; residual velocities are zeroed at the end of
+    each equilibrium stage); wall_void [m]: excess void per metre of the final sample's walls used to
+    size the lifts (a plane wall leaves a looser layer; 0.25 mm measured on these samples; without it
+    the interior ends denser than n_r); band [m]: height of the bands of the porosity profile;
+    wall_margin [m]: distance of the porosity window from the walls and the top (default d_max).
 
     Returns ``(positions (N, 2), radii (N,), info)``: positions at rest, floor at y = 0, side walls at
     x = 0 and x = width. ``info`` holds porosity (interior window), band_centres / band_porosity,
@@ -345,14 +362,15 @@ def radius_expansion(width, height, n_initial=0.59, n_target=0.18, *, seed=0, st
     s = np.sqrt(np.sum(np.pi * r_final ** 2) / ((1.0 - n_initial) * width * height))
     pos, r0 = random_packing(width, height, n_initial, seed=seed, n=n,
                              diameters=tuple(np.asarray(diameters) / s), area_fractions=area_fractions)
-    r_final = r0 * s
+    if not np.allclose(r0 * s, r_final, rtol=1e-12, atol=0):
+        raise AssertionError("scaled RSA radii do not match the mix")  # same counts, same shuffle
     box = (-0.01, width + 0.01, -0.01, height + 0.01)
     walls = _box_walls(width, height) + [dict(p0=(width, height), p1=(0.0, height), name="top")]
     skin = 0.5 * float(np.mean(r_final)) + 2.0 * float(r_final.max() - r0.max())
     sim = _Sim(pos, r0, walls, box=box, kn=kn, dt=dt, damping=damping, density=density, chunk=chunk,
                log=None, skin=skin)
     for k in range(1, stages + 1):
-        sim.set_radii(r0 * s ** (k / stages))
+        sim.set_radii(r_final if k == stages else r0 * s ** (k / stages))
         sim.advance(-(-int(steps_per_stage) // chunk) * chunk)
     n_eq, vrms = sim.equilibrate(max_equilibrium_steps, v_tol)
     info = dict(method="radius_expansion", growth_factor=float(s), stages=stages, equilibrium_steps=n_eq,
