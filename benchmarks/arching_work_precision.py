@@ -185,13 +185,18 @@ def throughput(n_sweep, n_grad, seed=0):
     args = [jnp.asarray(a) for a in (s, b, h, phi, gamma)]
     out = {"n_sweep": n_sweep, "n_grad": n_grad}
 
-    ode = jax.jit(jax.vmap(lambda s, b, h, p, g: inclined(s, b, h, p, g, check=False, n_profile=2).efficacy))
-    cf = jax.jit(jax.vmap(lambda s, b, h, p, g: inclined_closed_form(s, b, h, p, g, check=False,
-                                                                     n_profile=2).efficacy))
+    # the library path: array inputs, vmapped in chunks of 1024 (lax.map(..., batch_size=1024))
+    ode = jax.jit(lambda s, b, h, p, g: inclined(s, b, h, p, g, check=False, n_profile=2).efficacy)
+    # one plain 1e5-wide vmap of the scalar solve, for comparison
+    ode_plain = jax.jit(jax.vmap(lambda s, b, h, p, g: inclined(s, b, h, p, g, check=False,
+                                                                n_profile=2).efficacy))
+    cf = jax.jit(lambda s, b, h, p, g: inclined_closed_form(s, b, h, p, g, check=False, n_profile=2).efficacy)
     t = time.perf_counter()
     E = ode(*args).block_until_ready()
     out["sweep_compile_and_first_s"] = time.perf_counter() - t
-    out["sweep_ode_s"] = timeit(lambda: ode(*args).block_until_ready(), min_time=0.5, batches=3)
+    out["sweep_ode_chunked_s"] = timeit(lambda: ode(*args).block_until_ready(), min_time=0.5, batches=3)
+    out["sweep_ode_plain_vmap_s"] = timeit(lambda: ode_plain(*args).block_until_ready(), min_time=0.5,
+                                           batches=2)
     out["sweep_closed_s"] = timeit(lambda: cf(*args).block_until_ready(), min_time=0.2, batches=3)
     Ec = cf(*args)
     out["sweep_max_rel_err_vs_closed"] = float(jnp.max(jnp.abs(E / Ec - 1)))
@@ -203,13 +208,15 @@ def throughput(n_sweep, n_grad, seed=0):
     x0 = jnp.array([math.radians(24.0), 62e3, 0.6])
     g1(x0, 0.45, 0.1).block_until_ready()
     out["grad_single_s"] = timeit(lambda: g1(x0, 0.45, 0.1).block_until_ready(), min_time=0.2)
-    gv = jax.jit(jax.vmap(jax.grad(e_of)))
-    X = jnp.stack([args[3][:n_grad], args[4][:n_grad], args[2][:n_grad]], axis=1)
+    # per-set gradients of a batch: grad of sum(E) w.r.t. the (phi, gamma, h) arrays (sets independent)
+    gv = jax.jit(jax.grad(lambda p, g, h, s, b: jnp.sum(inclined(s, b, h, p, g, check=False,
+                                                                 n_profile=2).efficacy), argnums=(0, 1, 2)))
+    sl = slice(0, n_grad)
+    gargs = (args[3][sl], args[4][sl], args[2][sl], args[0][sl], args[1][sl])
     t = time.perf_counter()
-    gv(X, args[0][:n_grad], args[1][:n_grad]).block_until_ready()
-    out["grad_vmapped_compile_and_first_s"] = time.perf_counter() - t
-    out["grad_vmapped_s"] = timeit(lambda: gv(X, args[0][:n_grad], args[1][:n_grad]).block_until_ready(),
-                                   min_time=0.5, batches=2)
+    jax.block_until_ready(gv(*gargs))
+    out["grad_batch_compile_and_first_s"] = time.perf_counter() - t
+    out["grad_batch_s"] = timeit(lambda: jax.block_until_ready(gv(*gargs)), min_time=0.5, batches=2)
     return out
 
 

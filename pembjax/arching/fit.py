@@ -21,6 +21,7 @@ fit with the exact solution instead).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 
@@ -76,130 +77,154 @@ def _defaults(model, fixed):
     return p
 
 
-def make_residuals(data, model="inclined", names=("phi",), fixed=None, scale=None, adjoint="reverse",
-                   closed_form=False, solver_kwargs=None):
-    """Return ``r(x) -> residual vector`` with ``theta = x * scale`` (a pure, jittable function)."""
+def _check_names(model, names):
     if model not in MODELS:
         raise ValueError(f"model must be one of {sorted(MODELS)}; got {model!r}")
     bad = [n for n in names if n not in FIT_PARAMS[model]]
     if bad:
         raise ValueError(f"cannot fit {bad} for model {model!r}; choose from {FIT_PARAMS[model]}")
+
+
+def _base(model, names, fixed):
     base = _defaults(model, fixed)
     if "alpha" in names and base.get("alpha") is None:
         base["alpha"] = math.pi / 4 + base["phi"] / 2
-    s = jnp.asarray(data["s"])
-    b = jnp.asarray(data["b"])
-    h = jnp.asarray(data["h"])
-    E = jnp.asarray(data["E"])
-    sig = jnp.ones_like(E) if data.get("sigma_E") is None else jnp.asarray(data["sigma_E"])
-    scale = jnp.ones(len(names)) if scale is None else jnp.asarray(scale)
-    extra = dict(solver_kwargs or {})
-    if model.startswith("inclined") and not closed_form:
-        extra.setdefault("adjoint", adjoint)
+    return {k: (None if v is None else float(v)) for k, v in base.items()}
 
-    def residuals(x, args=None):
+
+def _residual_fn(model, names, base_items, adjoint, closed_form):
+    """Pure residual function r(x, args), args = (scale, s, b, h, E, sigma): theta = x * scale."""
+    base = dict(base_items)
+
+    def residuals(x, args):
+        scale, s, b, h, E, sig = args
         theta = x * scale
         p = dict(base)
         for i, n in enumerate(names):
             p[n] = theta[i]
-        kw = dict(extra)
         if model.startswith("inclined"):
-            kw.update(alpha=p["alpha"], ka_factor=p["ka_factor"], closed_form=closed_form, n_profile=2)
+            kw = dict(alpha=p["alpha"], ka_factor=p["ka_factor"], closed_form=closed_form, n_profile=2)
+            if not closed_form:
+                kw["adjoint"] = adjoint
         else:
-            kw.update(K=p["K"], n_profile=2)
+            kw = dict(K=p["K"], n_profile=2)
         r = evaluate(model, s, b, h, p["phi"], p["gamma"], p["q"], check=False, **kw)
         return (r.efficacy - E) / sig
 
     return residuals
 
 
+def make_residuals(data, model="inclined", names=("phi",), fixed=None, scale=None, adjoint="reverse",
+                   closed_form=False):
+    """Return ``r(x) -> residual vector`` with ``theta = x * scale`` (a pure, jittable function)."""
+    names = tuple(names)
+    _check_names(model, names)
+    base = _base(model, names, fixed)
+    fn = _residual_fn(model, names, tuple(sorted(base.items())), adjoint, closed_form)
+    args = _data_args(data, names, scale)
+    return lambda x, _=None: fn(x, args)
+
+
+def _data_args(data, names, scale):
+    E = jnp.asarray(data["E"])
+    sig = jnp.ones_like(E) if data.get("sigma_E") is None else jnp.asarray(data["sigma_E"])
+    scale = jnp.ones(len(names)) if scale is None else jnp.asarray(scale)
+    return (scale, jnp.asarray(data["s"]), jnp.asarray(data["b"]), jnp.asarray(data["h"]), E, sig)
+
+
+@functools.lru_cache(maxsize=32)
+def _runner(model, names, base_items, closed_form, method, rtol, atol, max_steps):
+    """Compiled optimiser + Jacobian for one static configuration (data are runtime arguments, so
+    repeated fits of same-sized data sets reuse the compilation)."""
+    import optimistix as optx
+    import optax
+
+    res_fwd = _residual_fn(model, names, base_items, "forward", closed_form)
+    jac = jax.jit(lambda x, args: (res_fwd(x, args), jax.jacfwd(res_fwd)(x, args)))
+    if method.startswith("optimistix"):
+        solver = (optx.LevenbergMarquardt(rtol=rtol, atol=atol) if method == "optimistix-lm"
+                  else optx.GaussNewton(rtol=rtol, atol=atol))
+
+        @jax.jit
+        def run(x, args):
+            sol = optx.least_squares(res_fwd, solver, x, args=args, max_steps=max_steps, throw=False)
+            return sol.value, sol.stats["num_steps"], sol.result == optx.RESULTS.successful
+
+        return run, jac
+    res_rev = _residual_fn(model, names, base_items, "reverse", closed_form)
+    opt = optax.lbfgs()
+
+    @jax.jit
+    def run(x, args):
+        def loss(y):
+            r = res_rev(y, args)
+            return 0.5 * jnp.sum(r * r)
+
+        vg = optax.value_and_grad_from_state(loss)
+
+        def step(carry):
+            x, state, k, _ = carry
+            v, g = vg(x, state=state)
+            upd, state = opt.update(g, state, x, value=v, grad=g, value_fn=loss)
+            return optax.apply_updates(x, upd), state, k + 1, jnp.max(jnp.abs(g))
+
+        def cont(carry):
+            return (carry[2] < max_steps) & (carry[3] > atol)
+
+        x, _, k, gmax = jax.lax.while_loop(cont, step, (x, opt.init(x), jnp.asarray(0), jnp.asarray(jnp.inf)))
+        return x, k, (gmax <= atol) & jnp.all(jnp.isfinite(x))
+
+    return run, jac
+
+
 def fit(data, model="inclined", params=("phi",), init=None, fixed=None, method="optimistix-lm",
-        rtol=1e-12, atol=1e-12, max_steps=200, closed_form=False) -> FitResult:
+        rtol=1e-8, atol=1e-8, max_steps=200, closed_form=False) -> FitResult:
     """Least-squares fit of ``params`` of ``model`` to efficacy ``data`` (a dict as from
     :func:`pembjax.arching.data.load_efficacy_csv`).
 
     ``init``: starting values (dict name -> value, SI/rad; default: ``fixed`` or the study's values
     phi = 24 deg, ka_factor = 1, alpha = pi/4 + phi/2, K = 1). ``fixed``: values of the other inputs
-    (``phi``, ``gamma``, ``q``, ``ka_factor``, ``alpha``, ``K``). Returns a :class:`FitResult`.
+    (``phi``, ``gamma``, ``q``, ``ka_factor``, ``alpha``, ``K``). ``rtol``/``atol``: optimistix's
+    convergence tolerances on the scaled parameters (for L-BFGS, ``atol`` bounds the max gradient).
+    Returns a :class:`FitResult`; ``wall_s`` is the optimiser time after compilation.
     """
-    import optimistix as optx
-    import optax
-
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}; got {method!r}")
     names = tuple(params)
-    base = _defaults(model, fixed)
-    if "alpha" in names and base.get("alpha") is None:
-        base["alpha"] = math.pi / 4 + base["phi"] / 2
+    _check_names(model, names)
+    base = _base(model, names, fixed)
     init = dict(init or {})
     theta0 = np.array([float(init.get(n, base[n])) for n in names])
     if np.any(theta0 == 0):
         raise ValueError("initial values must be non-zero (parameters are scaled by them)")
-    scale = jnp.asarray(theta0)
-    n = len(np.asarray(data["E"]))
+    args = _data_args(data, names, theta0)
+    n = int(args[4].shape[0])
     absolute = data.get("sigma_E") is not None
     x0 = jnp.ones(len(names))
-    if method.startswith("optimistix"):
-        res_fn = make_residuals(data, model, names, fixed, scale, adjoint="forward", closed_form=closed_form)
-        solver = (optx.LevenbergMarquardt(rtol=rtol, atol=atol) if method == "optimistix-lm"
-                  else optx.GaussNewton(rtol=rtol, atol=atol))
-        @jax.jit
-        def run(x):
-            sol = optx.least_squares(res_fn, solver, x, max_steps=max_steps, throw=False)
-            return sol.value, sol.stats["num_steps"], sol.result == optx.RESULTS.successful
-
-        tc = time.perf_counter()
-        run = run.lower(x0).compile()
-        compile_s = time.perf_counter() - tc
-        t0 = time.perf_counter()
-        x, n_steps, success = run(x0)
-        n_steps, success = int(n_steps), bool(success)
-    else:
-        res_fn = make_residuals(data, model, names, fixed, scale, adjoint="reverse", closed_form=closed_form)
-
-        def loss(x):
-            r = res_fn(x)
-            return 0.5 * jnp.sum(r * r)
-
-        opt = optax.lbfgs()
-        vg = optax.value_and_grad_from_state(loss)
-
-        @jax.jit
-        def run(x):
-            def step(carry):
-                x, state, k, _ = carry
-                v, g = vg(x, state=state)
-                upd, state = opt.update(g, state, x, value=v, grad=g, value_fn=loss)
-                x = optax.apply_updates(x, upd)
-                return x, state, k + 1, jnp.max(jnp.abs(g))
-
-            def cont(carry):
-                x, state, k, gmax = carry
-                return (k < max_steps) & (gmax > atol)
-
-            init_carry = (x, opt.init(x), jnp.asarray(0), jnp.asarray(jnp.inf))
-            return jax.lax.while_loop(cont, step, init_carry)
-
-        tc = time.perf_counter()
-        run = run.lower(x0).compile()
-        compile_s = time.perf_counter() - tc
-        t0 = time.perf_counter()
-        x, _, k, gmax = run(x0)
-        n_steps = int(k)
-        success = bool(gmax <= atol) and bool(jnp.all(jnp.isfinite(x)))
-    x = jax.block_until_ready(x)
+    tc = time.perf_counter()
+    run, jac = _runner(model, names, tuple(sorted(base.items())), bool(closed_form), method, float(rtol),
+                       float(atol), int(max_steps))
+    run = run.lower(x0, args).compile()
+    compile_s = time.perf_counter() - tc
+    t0 = time.perf_counter()
+    x, n_steps, success = jax.block_until_ready(run(x0, args))
     wall = time.perf_counter() - t0
+    n_steps, success = int(n_steps), bool(success)
     # Gauss-Newton covariance in physical units: J = dr/dtheta = (dr/dx) / scale
-    res_fwd = make_residuals(data, model, names, fixed, scale, adjoint="forward", closed_form=closed_form)
-    r = np.asarray(res_fwd(x))
-    Jx = np.asarray(jax.jacfwd(res_fwd)(x))
-    J = Jx / np.asarray(scale)[None, :]
+    r, Jx = jac(x, args)
+    r, Jx = np.asarray(r), np.asarray(Jx)
+    J = Jx / theta0[None, :]
     rss = float(r @ r)
     dof = max(n - len(names), 1)
     s2 = 1.0 if absolute else rss / dof
-    cov = s2 * np.linalg.inv(J.T @ J)
-    theta = np.asarray(x) * np.asarray(scale)
-    success = success and bool(np.all(np.isfinite(r)))
+    finite = bool(np.all(np.isfinite(r)) and np.all(np.isfinite(J)))
+    cov = s2 * np.linalg.pinv(J.T @ J) if finite else np.full((len(names),) * 2, np.nan)
+    theta = np.asarray(x) * theta0
+    # first-order optimality |J^T r| <= 1e-7 |J| |r| also counts as converged: optimistix's LM can keep
+    # rejecting steps at an optimum of a noisy problem until max_steps without reporting success
+    stationary = finite and bool(np.linalg.norm(Jx.T @ r) <= 1e-7 * np.linalg.norm(Jx) * max(np.linalg.norm(r), 1e-300)
+                                 or rss < 1e-24)
+    success = finite and (success or stationary)
     return FitResult(model=model, method=method, names=names,
                      values={nm: float(v) for nm, v in zip(names, theta)},
                      stderr={nm: float(math.sqrt(cov[i, i])) for i, nm in enumerate(names)},

@@ -43,7 +43,8 @@ def _run(models, kw_items, mesh, s, b, h, phi, gamma, q):
     if mesh is None:
         return fn(s, b, h, phi, gamma, q)
     spec = P("batch")
-    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,) * 6, out_specs=spec)(s, b, h, phi, gamma, q)
+    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,) * 6, out_specs=spec,
+                         check_vma=False)(s, b, h, phi, gamma, q)
 
 
 def sweep(s, b, h, phi, gamma, q=0.0, *, models=("inclined", "terzaghi"), model_kwargs=None,
