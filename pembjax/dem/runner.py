@@ -57,8 +57,10 @@ class RunResult:
 
 
 @functools.lru_cache(maxsize=64)
-def _advance(config: Config, n_steps: int, every: int, observe: Optional[Callable]):
-    step_fn = engine.make_step(config)
+def _advance(config: Config, n_steps: int, every: int, observe: Optional[Callable], batched: bool = False):
+    step_fn = engine.make_batched_step(config) if batched else engine.make_step(config)
+    if batched and observe is not None:
+        observe = jax.vmap(observe)
     if observe is None:
         return jax.jit(lambda s, p: (engine.scan_steps(step_fn, s, p, n_steps), None))
     return jax.jit(lambda s, p: engine.scan_observe(step_fn, s, p, n_steps // every, every, observe))
@@ -87,8 +89,22 @@ def _first(mask):
     return int(idx[0]) if idx.size else None
 
 
-def _failure(config: Config, state: State, params: Params, max_overlap: float):
-    """(cause, particle, message) of the first failed check on ``state``, or None."""
+def _member(tree, b):
+    return jax.tree_util.tree_map(lambda x: x[b], tree)
+
+
+def _failure(config: Config, state: State, params: Params, max_overlap: float, batched: bool = False):
+    """(cause, particle, message) of the first failed check on ``state``, or None.
+
+    For a batch the first failing member is reported and the message names it.
+    """
+    if batched:
+        nb = int(state.pos.shape[0])
+        for b in range(nb):
+            f = _failure(config, _member(state, b), _member(params, b), max_overlap)
+            if f is not None:
+                return f[0], f[1], f"batch member {b}: {f[2]}"
+        return None
     bad, out, rel = (np.asarray(a) for a in _diagnose(config)(state, params))
     for mask, cause in ((bad, "nan"), (out, "left_box"), (rel > max_overlap, "overlap")):
         i = _first(mask)
@@ -110,7 +126,7 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
         observe: Optional[Callable] = None, observe_every: Optional[int] = None,
         progress: bool | Callable = False, max_overlap: float = 0.5,
         allow_unstable_dt: bool = False, checkpoint: Optional[str] = None,
-        checkpoint_every: int = 10, label: str = "dem") -> RunResult:
+        checkpoint_every: int = 10, label: str = "dem", batched: bool = False) -> RunResult:
     """Advance ``state`` by ``n_steps`` steps in chunks of ``chunk`` steps.
 
     observe: optional jax function ``state -> pytree`` recorded every ``observe_every`` steps
@@ -119,26 +135,33 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
     progress: True prints a line per chunk to stderr; a callable gets ``(done, total, result)``.
     checkpoint: path of an ``.npz`` written every ``checkpoint_every`` chunks and at the end; if it
         exists when the run starts, the run resumes from it (same Config shapes required).
+    batched: ``state`` and ``params`` carry a leading batch axis (all leaves); the batch advances with
+        :func:`~pembjax.dem.engine.make_batched_step` (one rebuild decision per batch), ``observe`` is
+        applied per member (records get a batch axis after the record axis), and failures name the member.
     """
     if n_steps < 0:
         raise ValueError(f"n_steps must be >= 0; got {n_steps}")
     if chunk <= 0:
         raise ValueError(f"chunk must be > 0; got {chunk}")
-    if state.nbr.shape[1] != config.nbr_capacity:  # a state re-allocated by an earlier run
-        config = config.replace(nbr_capacity=int(state.nbr.shape[1]))
+    if state.nbr.shape[-1] != config.nbr_capacity:  # a state re-allocated by an earlier run
+        config = config.replace(nbr_capacity=int(state.nbr.shape[-1]))
     every = chunk if observe_every is None else int(observe_every)
     if observe is not None and chunk % every:
         raise ValueError(f"observe_every={every} must divide chunk={chunk}")
-    check_timestep(config, state, params, allow_unstable_dt)
+    if batched:
+        for b in range(int(state.pos.shape[0])):
+            check_timestep(config, _member(state, b), _member(params, b), allow_unstable_dt)
+    else:
+        check_timestep(config, state, params, allow_unstable_dt)
     t0 = time.perf_counter()
-    start_step = int(state.step)
+    start_step = int(np.max(state.step))
     target = start_step + n_steps
     records: list = []
     realloc = 0
     if checkpoint and os.path.exists(checkpoint):
         config, state, records, start_step, target = load_checkpoint(checkpoint, config, state, target)
-    done = int(state.step)
-    failure = _failure(config, state, params, max_overlap)
+    done = int(np.max(state.step))
+    failure = _failure(config, state, params, max_overlap, batched)
     if failure is not None:
         raise SimulationError(f"{label}: the initial state fails its checks: {failure[2]} "
                               f"(step {done})", cause=failure[0], step=done, particle=failure[1],
@@ -151,35 +174,38 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
         if m_obs == 0:
             m_obs = m
         adv = _advance(config, m_obs, every if observe is not None and m_obs % every == 0 else m_obs,
-                       observe)
+                       observe, batched)
         new, obs = adv(state, params)
-        if bool(new.overflow):
+        if bool(jnp.any(new.overflow)):
             # replay: capacity exceeded somewhere in this chunk
             while True:
                 new_config = grow(config)
-                state = engine.reallocate(config, state, new_config)
+                if batched:
+                    state = jax.vmap(functools.partial(engine.reallocate, config, new_config=new_config))(state)
+                else:
+                    state = engine.reallocate(config, state, new_config)
                 config = new_config
                 realloc += 1
-                if not bool(state.overflow):
+                if not bool(jnp.any(state.overflow)):
                     break
             continue
-        failure = _failure(config, new, params, max_overlap)
+        failure = _failure(config, new, params, max_overlap, batched)
         if failure is not None:
             # replay the chunk step by step from the last good state to find the first bad step
             s, first = state, None
             for _ in range(m_obs):
-                s, _unused = _advance(config, 1, 1, None)(s, params)
-                first = _failure(config, s, params, max_overlap)
+                s, _unused = _advance(config, 1, 1, None, batched)(s, params)
+                first = _failure(config, s, params, max_overlap, batched)
                 if first is not None:
                     break
             if first is None:  # not reproduced step by step (should not happen): report chunk end
                 s, first = new, failure
             cause, i, msg = first
             raise SimulationError(
-                f"{label}: {msg} at step {int(s.step)}; the state of step {done} and all records "
-                f"before it are kept", cause=cause, step=int(s.step), particle=i, state=state,
+                f"{label}: {msg} at step {int(np.max(s.step))}; the state of step {done} and all records "
+                f"before it are kept", cause=cause, step=int(np.max(s.step)), particle=i, state=state,
                 records=_stack(records, leaves_def), config=config)
-        step_now = int(new.step)
+        step_now = int(np.max(new.step))
         state = new
         done = step_now
         if obs is not None:

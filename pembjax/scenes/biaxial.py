@@ -1,0 +1,255 @@
+"""Numerical biaxial test (study section 2.2.5): servo-confined sample, platen at constant velocity.
+
+The sample (width x height [m]) sits between four plane walls (0 floor, 1 right, 2 top platen, 3 left),
+frictionless by default (``wall_mu=0``), without gravity. Two phases, each one compiled program for the
+whole batch of confining stresses (``dem.run(..., batched=True)``):
+
+1. isotropic consolidation: the side walls and the top platen are servo walls holding sigma_3;
+2. shear: the top platen moves down at constant speed, the side walls keep sigma_3 (servo, the length
+   being the current gap between the platens).
+
+Stresses come from the wall forces (unit thickness): sigma_1 = F_top / width, sigma_3 = mean side force /
+height; compression positive. Volumetric (area) strain eps_v = 1 - A / A_0 (compression positive).
+The platen speed follows from a target inertial number I = (v / H) d_mean / sqrt(sigma_3 / rho) at the
+smallest sigma_3 (quasi-static: I <= 1e-3 by default).
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pembjax import dem
+from pembjax.dem import observables
+
+FLOOR, RIGHT, TOP, LEFT = 0, 1, 2, 3
+
+
+@dataclass
+class BiaxialResult:
+    """Curves and derived values of a biaxial test (SI units; stresses in Pa, compression positive).
+
+    Arrays with two axes are (confining stress, record).
+    """
+    confining: np.ndarray
+    axial_strain: np.ndarray
+    volumetric_strain: np.ndarray
+    sigma1: np.ndarray
+    sigma3: np.ndarray
+    q: np.ndarray
+    peak_q: np.ndarray
+    peak_friction_angle_deg: np.ndarray
+    residual_q: np.ndarray
+    initial_modulus: np.ndarray          # E50 = (q_peak / 2) / eps_a at q_peak / 2 [Pa]
+    friction_angle_deg: float            # Mohr-Coulomb fit over the confining stresses
+    friction_angle_se_deg: float
+    cohesion_pa: float
+    cohesion_se_pa: float
+    porosity: float
+    platen_speed: float
+    inertial_number: np.ndarray
+    n_particles: int
+    steps: dict = field(default_factory=dict)
+    wall_time_s: dict = field(default_factory=dict)
+
+    def to_json(self):
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
+        return out
+
+
+def _walls(scene, width, height, phase):
+    servo_side = dict(kind="plane", mode="servo", servo_length_walls=(TOP, FLOOR))
+    scene.add_wall((0.0, 0.0), (width, 0.0), kind="plane", name="floor")
+    scene.add_wall((width, 0.0), (width, height), name="right", **servo_side)
+    if phase == "consolidate":
+        scene.add_wall((width, height), (0.0, height), kind="plane", mode="servo",
+                       servo_length_walls=(RIGHT, LEFT), name="top")
+    else:
+        scene.add_wall((width, height), (0.0, height), kind="plane", mode="velocity", name="top")
+    scene.add_wall((0.0, height), (0.0, 0.0), name="left", **servo_side)
+
+
+def _build(pos, radii, width, height, phase, *, kn, ks, mu, wall_mu, density, damping, dt, box, servo_vmax,
+           nbr_capacity=None, cell_capacity=None):
+    sc = dem.Scene(pos, radii, density=density)
+    _walls(sc, width, height, phase)
+    return sc.build(kn=kn, ks=ks, mu=mu, damping=damping, gravity=None, dt=dt, box=box,
+                    servo_vmax=servo_vmax, nbr_capacity=nbr_capacity, cell_capacity=cell_capacity,
+                    max_overlap=0.5)
+
+
+def _stack(tree, n):
+    return jax.tree_util.tree_map(lambda x: jnp.stack([x] * n), tree)
+
+
+def _observe(s):
+    return dict(top=s.wall_p0[TOP, 1], floor=s.wall_p0[FLOOR, 1], right=s.wall_p0[RIGHT, 0],
+                left=s.wall_p0[LEFT, 0], f_top=s.wall_force[TOP, 1], f_right=s.wall_force[RIGHT, 0],
+                f_left=-s.wall_force[LEFT, 0])
+
+
+def _stresses(rec):
+    w = rec["right"] - rec["left"]
+    h = rec["top"] - rec["floor"]
+    s1 = rec["f_top"] / w
+    s3 = 0.5 * (rec["f_right"] + rec["f_left"]) / h
+    return s1, s3, w, h
+
+
+def mohr_coulomb_fit(sigma1, sigma3):
+    """Least-squares Mohr-Coulomb envelope through peak states: t = c cos(phi) + s sin(phi).
+
+    t = (s1 - s3) / 2, s = (s1 + s3) / 2. Returns (phi_deg, phi_se_deg, c, c_se); standard errors from
+    the ordinary least-squares covariance (nan with fewer than 3 points).
+    """
+    s1 = np.asarray(sigma1, float)
+    s3 = np.asarray(sigma3, float)
+    t = 0.5 * (s1 - s3)
+    s = 0.5 * (s1 + s3)
+    A = np.c_[np.ones_like(s), s]
+    coef, *_ = np.linalg.lstsq(A, t, rcond=None)
+    a, b = coef
+    phi = np.arcsin(np.clip(b, -1, 1))
+    c = a / np.cos(phi)
+    if len(s) > 2:
+        res = t - A @ coef
+        var = res @ res / (len(s) - 2)
+        cov = var * np.linalg.inv(A.T @ A)
+        se_b = np.sqrt(cov[1, 1])
+        se_a = np.sqrt(cov[0, 0])
+        se_phi = se_b / np.sqrt(max(1 - b * b, 1e-30))
+        # c = a / cos(phi(b)): first-order propagation
+        dc_da = 1 / np.cos(phi)
+        dc_db = a * np.sin(phi) / np.cos(phi) ** 2 / np.sqrt(max(1 - b * b, 1e-30))
+        se_c = np.sqrt(dc_da ** 2 * cov[0, 0] + dc_db ** 2 * cov[1, 1] + 2 * dc_da * dc_db * cov[0, 1])
+        del se_a
+    else:
+        se_phi = se_c = float("nan")
+    return float(np.degrees(phi)), float(np.degrees(se_phi)), float(c), float(se_c)
+
+
+def biaxial_sample(size=0.2, porosity=0.18, *, seed=0, **kw):
+    """A square sample [m] at ``porosity`` by radius expansion (g = 0, mu = 0); returns (pos, radii, info)."""
+    from pembjax.samples import radius_expansion
+    return radius_expansion(size, size, n_target=porosity, seed=seed, **kw)
+
+
+def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=2.25e7, ks=1.5e7, mu=0.7,
+                 wall_mu=0.0, density=7600.0, damping=0.7, dt=2.1e-5, axial_strain=0.1,
+                 inertial_number=1e-3, n_records=100, consolidation_steps=20000, consolidation_tol=0.01,
+                 chunk=2000, servo_vmax=0.5, progress=False) -> BiaxialResult:
+    """Run the biaxial test on a sample (pos (N,2), radii (N,) [m], occupying [0,width] x [0,height]).
+
+    confining: sigma_3 values [Pa], run as one batch. axial_strain: final eps_a. Consolidation runs in
+    chunks until sigma_1 and sigma_3 are within ``consolidation_tol`` of the target (at most
+    ``consolidation_steps``). Returns a :class:`BiaxialResult`.
+    """
+    confining = np.atleast_1d(np.asarray(confining, float))
+    if np.any(confining <= 0):
+        raise ValueError(f"confining stresses must be > 0 Pa; got {confining.tolist()}")
+    if not 0 < axial_strain < 0.5:
+        raise ValueError(f"axial_strain must be in (0, 0.5); got {axial_strain}")
+    if not 0 < inertial_number <= 1e-2:
+        raise ValueError(f"inertial_number must be in (0, 1e-2]; got {inertial_number}")
+    nP = len(confining)
+    margin = 0.25 * max(width, height)
+    box = (-margin, width + margin, -margin, height + margin)
+    kw = dict(kn=kn, ks=ks, mu=mu, wall_mu=wall_mu, density=density, damping=damping, dt=dt, box=box,
+              servo_vmax=servo_vmax)
+    cfg_c, st, pr_c = _build(pos, radii, width, height, "consolidate", **kw)
+    pr_c = pr_c.replace(wall_mu=jnp.full_like(pr_c.wall_mu, wall_mu))
+    t0 = time.perf_counter()
+    sts = _stack(st, nP)
+    prs = _stack(pr_c, nP)
+    prs = prs.replace(servo_stress=jnp.asarray(np.outer(confining, [0.0, 1.0, 1.0, 1.0])))
+    done = 0
+    conv = False
+    while done < consolidation_steps:
+        res = dem.run(cfg_c, sts, prs, chunk, batched=True, label="biaxial:consolidate")
+        cfg_c, sts = res.config, res.state
+        done += chunk
+        rec = {k: np.asarray(v) for k, v in jax.vmap(_observe)(sts).items()}
+        s1, s3, _, _ = _stresses(rec)
+        err = max(np.max(np.abs(s1 / confining - 1)), np.max(np.abs(s3 / confining - 1)))
+        ke = np.asarray(jax.vmap(observables.kinetic_energy)(sts))
+        if progress:
+            print(f"[biaxial] consolidation step {done}: max |sigma/sigma3 - 1| = {err:.3g}", flush=True)
+        if err < consolidation_tol and done >= 2 * chunk:
+            conv = True
+            break
+    t_cons = time.perf_counter() - t0
+    if not conv:
+        raise RuntimeError(f"consolidation did not reach sigma_3 within {consolidation_tol:.0%} in "
+                           f"{consolidation_steps} steps (last error {err:.3g}); raise consolidation_steps")
+    del ke
+    # --- shear phase: same state, top platen now prescribed
+    d_mean = float(np.mean(2 * np.asarray(radii)))
+    h0 = float(np.mean(rec["top"] - rec["floor"]))
+    v = inertial_number * h0 * np.sqrt(confining.min() / density) / d_mean
+    n_steps = int(np.ceil(axial_strain * h0 / (v * dt)))
+    every = max(1, n_steps // n_records)
+    n_steps = every * n_records
+    chunk_s = every * max(1, chunk // every)
+    cfg_s, _, pr_s = _build(pos, radii, width, height, "shear", nbr_capacity=cfg_c.nbr_capacity,
+                            cell_capacity=cfg_c.cell_capacity, **kw)
+    pr_s = pr_s.replace(wall_mu=jnp.full_like(pr_s.wall_mu, wall_mu))
+    prs_s = _stack(pr_s, nP).replace(
+        servo_stress=jnp.asarray(np.outer(confining, [0.0, 1.0, 0.0, 1.0])),
+        wall_velocity=jnp.asarray(np.tile(np.array([[0, 0], [0, 0], [0, -v], [0, 0]], float), (nP, 1, 1))))
+    sts = sts.replace(wall_vel=jnp.zeros_like(sts.wall_vel))
+    rec0 = {k: np.asarray(v_) for k, v_ in jax.vmap(_observe)(sts).items()}
+    t1 = time.perf_counter()
+    res = dem.run(cfg_s, sts, prs_s, n_steps, chunk=chunk_s, observe=_observe, observe_every=every,
+                  batched=True, progress=progress, label="biaxial:shear")
+    t_shear = time.perf_counter() - t1
+    rec = {k: np.concatenate([rec0[k][None], res.records[k]], axis=0).T for k in rec0}  # (P, R+1)
+    s1, s3, w, h = _stresses(rec)
+    w0, h0v = w[:, :1], h[:, :1]
+    eps_a = 1 - h / h0v
+    eps_v = 1 - (w * h) / (w0 * h0v)
+    q = s1 - s3
+    ip = np.argmax(q, axis=1)
+    rows = np.arange(nP)
+    peak_q = q[rows, ip]
+    s1p, s3p = s1[rows, ip], s3[rows, ip]
+    phi_peak = np.degrees(np.arcsin((s1p - s3p) / (s1p + s3p)))
+    tail = max(1, q.shape[1] // 10)
+    residual = q[:, -tail:].mean(axis=1)
+    e50 = np.empty(nP)
+    for k in range(nP):
+        half = 0.5 * peak_q[k]
+        j = int(np.argmax(q[k] >= half))
+        e = np.interp(half, q[k, :j + 1], eps_a[k, :j + 1]) if j > 0 else eps_a[k, 1]
+        e50[k] = half / max(e, 1e-12)
+    phi, phi_se, c, c_se = mohr_coulomb_fit(s1p, s3p)
+    fs = res.state
+    p0 = _member(fs, 0)
+    pos0, r0 = np.asarray(p0.pos), np.asarray(p0.radius)
+    x0, x1 = float(rec["left"][0, -1]), float(rec["right"][0, -1])
+    y0, y1 = float(rec["floor"][0, -1]), float(rec["top"][0, -1])
+    inset = 3 * float(r0.max())
+    por = observables.porosity(pos0, r0, (x0 + inset, x1 - inset, y0 + inset, y1 - inset))
+    # porosity at the start of shearing (after consolidation), same window logic
+    st0 = _member(sts, 0)
+    x0c, x1c = float(rec0["left"][0]), float(rec0["right"][0])
+    y0c, y1c = float(rec0["floor"][0]), float(rec0["top"][0])
+    por0 = observables.porosity(np.asarray(st0.pos), r0, (x0c + inset, x1c - inset, y0c + inset, y1c - inset))
+    inertial = (v / h0) * d_mean / np.sqrt(confining / density)
+    return BiaxialResult(
+        confining=confining, axial_strain=eps_a, volumetric_strain=eps_v, sigma1=s1, sigma3=s3, q=q,
+        peak_q=peak_q, peak_friction_angle_deg=phi_peak, residual_q=residual, initial_modulus=e50,
+        friction_angle_deg=phi, friction_angle_se_deg=phi_se, cohesion_pa=c, cohesion_se_pa=c_se,
+        porosity=por0, platen_speed=float(v), inertial_number=inertial, n_particles=int(len(radii)),
+        steps={"consolidation": done, "shear": n_steps},
+        wall_time_s={"consolidation": t_cons, "shear": t_shear})
+
+
+def _member(tree, b):
+    return jax.tree_util.tree_map(lambda x: x[b], tree)
