@@ -14,6 +14,7 @@ import sys
 COMMAND_MODULES = [
     "pembjax.scenes.demo",
     "pembjax.arching.cli",
+    "pembjax.scenes.biaxial_cli",
 ]
 
 

@@ -1,0 +1,130 @@
+"""``pembjax biaxial``: the numerical biaxial test at several confining stresses (curves, plots, JSON)."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+
+import numpy as np
+
+
+def _floats(text):
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"--confining must be a comma-separated list of stresses in Pa; got {text!r}")
+
+
+def register(sub):
+    p = sub.add_parser("biaxial", help="biaxial test: q and eps_v vs eps_a, friction angle (eq. 4), Mohr-Coulomb")
+    p.add_argument("--size", type=float, default=0.2, help="sample width = height [m] (default 0.2)")
+    p.add_argument("--confining", default="20e3,30e3,40e3", help="sigma_3 values [Pa], comma-separated")
+    p.add_argument("--kn", type=float, default=2.25e7, help="particle normal stiffness [N/m]")
+    p.add_argument("--ks", type=float, default=1.5e7, help="particle shear stiffness [N/m]")
+    p.add_argument("--mu", type=float, default=0.7, help="particle friction coefficient [-]")
+    p.add_argument("--wall-mu", type=float, default=0.0, help="wall friction coefficient [-] (default 0)")
+    p.add_argument("--porosity", type=float, default=0.18, help="sample porosity [-] (default 0.18)")
+    p.add_argument("--strain", type=float, default=0.1, help="final axial strain [-] (default 0.1)")
+    p.add_argument("--inertial", type=float, default=1e-3, help="inertial number of the shearing")
+    p.add_argument("--records", type=int, default=100, help="curve points")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="pembjax-out/biaxial", help="output folder")
+    p.add_argument("--json", action="store_true", help="print one JSON object only")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from pembjax.scenes.biaxial import biaxial_sample, biaxial_test
+
+    conf = _floats(args.confining)
+    os.makedirs(args.out, exist_ok=True)
+    t0 = time.perf_counter()
+    if not args.json:
+        print(f"pembjax biaxial: {args.size * 1e3:.0f} mm sample at porosity {args.porosity}, "
+              f"sigma_3 = {', '.join(f'{c / 1e3:g}' for c in conf)} kPa")
+    pos, r, info = biaxial_sample(args.size, args.porosity, seed=args.seed)
+    t_sample = time.perf_counter() - t0
+    if not args.json:
+        print(f"sample: {len(r)} disks, porosity {info.get('porosity', float('nan')):.4f} "
+              f"({t_sample:.1f} s)", flush=True)
+    res = biaxial_test(pos, r, args.size, args.size, conf, kn=args.kn, ks=args.ks, mu=args.mu,
+                       wall_mu=args.wall_mu, axial_strain=args.strain, inertial_number=args.inertial,
+                       n_records=args.records, progress=not args.json)
+    write_outputs(res, args.out)
+    summary = {"friction_angle_deg": res.friction_angle_deg, "friction_angle_se_deg": res.friction_angle_se_deg,
+               "cohesion_pa": res.cohesion_pa, "cohesion_se_pa": res.cohesion_se_pa,
+               "peak_q_pa": res.peak_q.tolist(), "peak_friction_angle_deg": res.peak_friction_angle_deg.tolist(),
+               "residual_q_pa": res.residual_q.tolist(), "e50_pa": res.initial_modulus.tolist(),
+               "confining_pa": res.confining.tolist(), "porosity": res.porosity,
+               "n_particles": res.n_particles, "platen_speed_m_s": res.platen_speed,
+               "inertial_number": res.inertial_number.tolist(), "steps": res.steps,
+               "wall_time_s": {"sample": t_sample, **res.wall_time_s}, "out": args.out}
+    summary = _finite_or_none(summary)
+    with open(os.path.join(args.out, "biaxial_summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    print(json.dumps(summary, indent=None if args.json else 2))
+    return 0
+
+
+def _finite_or_none(x):
+    """JSON has no NaN: undefined values (e.g. a standard error from 2 points) become null."""
+    if isinstance(x, dict):
+        return {k: _finite_or_none(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite_or_none(v) for v in x]
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def write_outputs(res, out):
+    """CSV of the curves and two PNG figures (curves; Mohr circles with the fitted envelope)."""
+    with open(os.path.join(out, "biaxial_curves.csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["sigma3_pa", "axial_strain", "q_pa", "volumetric_strain", "sigma1_pa", "sigma3_measured_pa"])
+        for k, s3 in enumerate(res.confining):
+            for j in range(res.q.shape[1]):
+                w.writerow([s3, res.axial_strain[k, j], res.q[k, j], res.volumetric_strain[k, j],
+                            res.sigma1[k, j], res.sigma3[k, j]])
+    plot_curves(res).savefig(os.path.join(out, "biaxial_curves.png"), dpi=130, bbox_inches="tight")
+    plot_mohr(res).savefig(os.path.join(out, "biaxial_mohr.png"), dpi=130, bbox_inches="tight")
+
+
+def plot_curves(res):
+    from pembjax.plotting import _mpl
+    plt = _mpl()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for k, s3 in enumerate(res.confining):
+        a1.plot(100 * res.axial_strain[k], res.q[k] / 1e3, label=f"$\\sigma_3$ = {s3 / 1e3:g} kPa")
+        a2.plot(100 * res.axial_strain[k], 100 * res.volumetric_strain[k])
+    a1.set_xlabel("axial strain [%]")
+    a1.set_ylabel("q = $\\sigma_1 - \\sigma_3$ [kPa]")
+    a1.legend()
+    a2.set_xlabel("axial strain [%]")
+    a2.set_ylabel("volumetric strain [%] (compression +)")
+    fig.suptitle(f"pembjax biaxial test, {res.n_particles} disks, porosity {res.porosity:.3f}")
+    return fig
+
+
+def plot_mohr(res):
+    from pembjax.plotting import _mpl
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    rows = np.arange(len(res.confining))
+    ip = np.argmax(res.q, axis=1)
+    s1, s3 = res.sigma1[rows, ip] / 1e3, res.sigma3[rows, ip] / 1e3
+    th = np.linspace(0, np.pi, 200)
+    for a, b in zip(s1, s3):
+        c, r = 0.5 * (a + b), 0.5 * (a - b)
+        ax.plot(c + r * np.cos(th), r * np.sin(th))
+    sig = np.linspace(0, s1.max() * 1.05, 50)
+    phi = np.radians(res.friction_angle_deg)
+    ax.plot(sig, res.cohesion_pa / 1e3 + sig * np.tan(phi), "k--",
+            label=f"$\\phi$ = {res.friction_angle_deg:.1f} $\\pm$ {res.friction_angle_se_deg:.1f} deg, "
+                  f"c = {res.cohesion_pa / 1e3:.1f} kPa")
+    ax.set_xlabel("normal stress [kPa]")
+    ax.set_ylabel("shear stress [kPa]")
+    ax.set_aspect("equal")
+    ax.legend(loc="upper left")
+    return fig

@@ -1,0 +1,78 @@
+"""Biaxial test scene: servo confinement, shearing, stresses and the Mohr-Coulomb fit."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from pembjax.scenes.biaxial import biaxial_sample, biaxial_test, mohr_coulomb_fit
+
+SIZE = 0.06
+
+
+@pytest.fixture(scope="module")
+def result():
+    pos, r, info = biaxial_sample(SIZE, 0.18, seed=1)
+    return biaxial_test(pos, r, SIZE, SIZE, (20e3, 40e3), axial_strain=0.03, n_records=20), info
+
+
+def test_mohr_coulomb_fit_recovers_a_known_envelope():
+    phi, c = np.radians(24.0), 5e3
+    s3 = np.array([20e3, 30e3, 40e3])
+    # peak states on the envelope: (s1 - s3)/2 = c cos(phi) + (s1 + s3)/2 sin(phi)
+    s1 = (s3 * (1 + np.sin(phi)) + 2 * c * np.cos(phi)) / (1 - np.sin(phi))
+    phi_f, phi_se, c_f, c_se = mohr_coulomb_fit(s1, s3)
+    assert phi_f == pytest.approx(24.0, abs=1e-9)
+    assert c_f == pytest.approx(c, rel=1e-9)
+    assert phi_se < 1e-6 and c_se < 1e-3
+    noisy = s1 * (1 + np.array([0.02, -0.01, 0.015]))
+    assert mohr_coulomb_fit(noisy, s3)[1] > 0.1  # honest error bars from the residuals
+
+
+def test_confinement_is_held_and_the_sample_shears(result):
+    res, info = result
+    assert res.q.shape == (2, 21)
+    # the servo holds sigma_3 during shearing: on average within 3 %; single records of this tiny
+    # (260-disk) sample fluctuate more (force-chain collapse) but stay within 8 %
+    rel = np.abs(res.sigma3[:, 1:] / res.confining[:, None] - 1)
+    assert np.mean(rel) < 0.03
+    assert np.max(rel) < 0.08
+    # consolidated isotropically: q ~ 0 at the start, then a clear peak
+    assert np.all(np.abs(res.q[:, 0]) < 0.02 * res.confining)
+    assert np.all(res.peak_q > 0.5 * res.confining)
+    # higher confinement, higher strength
+    assert res.peak_q[1] > res.peak_q[0]
+    # eq. 4 at the peak
+    k = 0
+    ip = int(np.argmax(res.q[k]))
+    s1, s3 = res.sigma1[k, ip], res.sigma3[k, ip]
+    assert res.peak_friction_angle_deg[k] == pytest.approx(np.degrees(np.arcsin((s1 - s3) / (s1 + s3))))
+    assert np.all(res.inertial_number <= 1e-3 + 1e-12)
+    assert 10 < res.friction_angle_deg < 45
+    assert abs(res.porosity - 0.18) < 0.02
+    # strain bookkeeping
+    assert res.axial_strain[0, 0] == 0 and res.axial_strain[0, -1] == pytest.approx(0.03, rel=0.05)
+
+
+def test_bad_inputs():
+    pos = np.zeros((1, 2))
+    r = np.ones(1) * 0.002
+    with pytest.raises(ValueError, match="confining"):
+        biaxial_test(pos, r, 0.1, 0.1, (-1.0,))
+    with pytest.raises(ValueError, match="axial_strain"):
+        biaxial_test(pos, r, 0.1, 0.1, axial_strain=0.9)
+    with pytest.raises(ValueError, match="inertial_number"):
+        biaxial_test(pos, r, 0.1, 0.1, inertial_number=0.5)
+
+
+def test_cli_json(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "pembjax", "biaxial", "--size", "0.05", "--confining",
+                          "20e3,40e3", "--strain", "0.01", "--records", "5", "--json", "--out",
+                          str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    d = json.loads(out.stdout.strip().splitlines()[-1])
+    for key in ("friction_angle_deg", "cohesion_pa", "peak_q_pa", "porosity"):
+        assert key in d
+    assert len(d["peak_q_pa"]) == 2
+    assert (tmp_path / "biaxial_curves.csv").exists() and (tmp_path / "biaxial_mohr.png").exists()
