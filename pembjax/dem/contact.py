@@ -72,33 +72,18 @@ def linear_contact(delta, nx, ny, dvx, dvy, wsum, shear_old, touch, kn_c, ks_c, 
 def pair_forces(config, params, state):
     """Contact forces between particles from the full neighbour list.
 
+    The kernel runs as a ``lax.scan`` over the K neighbour *slots*: each iteration handles one (N,)
+    column, so every intermediate stays cache-resident instead of materialising ~20 (N, K) arrays
+    (memory-bound; 2-5x faster on CPU for 25k disks, see benchmarks/README.md).
+
     Returns ``(force (N,2), torque (N,), shear (N,K), fn (N,K))``.
     """
     n = config.n
     pos, vel, r = state.pos, state.vel, state.radius
-    nbr = state.nbr
-    valid = nbr < n
-    j = jnp.where(valid, nbr, 0)
     x, y, vx, vy = pos[:, 0], pos[:, 1], vel[:, 0], vel[:, 1]
-    col = lambda a: a[:, None]  # noqa: E731
-    dx = x[j] - col(x)
-    dy = y[j] - col(y)
-    d2 = dx * dx + dy * dy
-    ok = valid & (d2 > 0)
-    inv = jax.lax.rsqrt(jnp.where(ok, d2, 1.0))
-    dist = d2 * inv
-    nx, ny = dx * inv, dy * inv
-    rj = r[j]
-    ri = col(r)
-    delta = ri + rj - dist
-    touch = ok & (delta > 0)
-    dvx = col(vx) - vx[j]
-    dvy = col(vy) - vy[j]
-    wsum = None
-    if config.rotation:
-        w = state.omega
-        wsum = col(w * r) + (w * r)[j]
+    wr = state.omega * r if config.rotation else None
     if config.uniform_stiffness:
+        kn = ks = mu = None
         kn_c = 0.5 * params.kn
         ks_c = 0.5 * params.ks
         mu_c = params.mu
@@ -106,12 +91,34 @@ def pair_forces(config, params, state):
         kn = jnp.broadcast_to(params.kn, (n,))
         ks = jnp.broadcast_to(params.ks, (n,))
         mu = jnp.broadcast_to(params.mu, (n,))
-        kn_c = series(col(kn), kn[j])
-        ks_c = series(col(ks), ks[j])
-        mu_c = jnp.minimum(col(mu), mu[j])
-    m_eff = series(col(state.mass), state.mass[j]) if config.dashpots else None
-    Fx, Fy, fs, fn, s = linear_contact(delta, nx, ny, dvx, dvy, wsum, state.shear, touch, kn_c, ks_c,
-                                       mu_c, params.dt, m_eff, params.beta_n, params.beta_s)
-    force = jnp.stack([jnp.sum(Fx, axis=1), jnp.sum(Fy, axis=1)], axis=1)
-    torque = jnp.sum(fs, axis=1) * r if config.rotation else jnp.zeros_like(r)
-    return force, torque, s, fn
+    m = state.mass if config.dashpots else None
+
+    def slot(carry, xs):
+        jk, sh = xs
+        valid = jk < n
+        j = jnp.where(valid, jk, 0)
+        dx = x[j] - x
+        dy = y[j] - y
+        d2 = dx * dx + dy * dy
+        ok = valid & (d2 > 0)
+        inv = jax.lax.rsqrt(jnp.where(ok, d2, 1.0))
+        dist = d2 * inv
+        delta = r + r[j] - dist
+        touch = ok & (delta > 0)
+        wsum = wr + wr[j] if wr is not None else None
+        if kn is None:
+            knc, ksc, muc = kn_c, ks_c, mu_c
+        else:
+            knc, ksc, muc = series(kn, kn[j]), series(ks, ks[j]), jnp.minimum(mu, mu[j])
+        m_eff = series(m, m[j]) if m is not None else None
+        fx, fy, fs, fn, s_new = linear_contact(delta, dx * inv, dy * inv, vx - vx[j], vy - vy[j], wsum, sh,
+                                               touch, knc, ksc, muc, params.dt, m_eff, params.beta_n,
+                                               params.beta_s)
+        fxa, fya, fsa = carry
+        return (fxa + fx, fya + fy, fsa + fs), (s_new, fn)
+
+    zero = jnp.zeros_like(x)
+    (fx, fy, fs), (s_t, fn_t) = jax.lax.scan(slot, (zero, zero, zero), (state.nbr.T, state.shear.T))
+    force = jnp.stack([fx, fy], axis=1)
+    torque = fs * r if config.rotation else jnp.zeros_like(r)
+    return force, torque, s_t.T, fn_t.T
