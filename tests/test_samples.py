@@ -89,13 +89,27 @@ def test_multilayer_reproducible(multilayer):
     np.testing.assert_allclose(pos, pos2, rtol=0, atol=1e-12)
 
 
-def test_single_platen_profile_is_computed():
-    pos, r, info = single_platen_compaction(W, H, seed=0)
+@pytest.fixture(scope="module")
+def single_platen():
+    return single_platen_compaction(W, H, seed=0)
+
+
+def test_single_platen_profile_is_computed(single_platen):
+    pos, r, info = single_platen
     assert info["band_porosity"].shape == info["band_centres"].shape and len(info["band_porosity"]) >= 3
     assert np.all((info["band_porosity"] > 0.05) & (info["band_porosity"] < 0.5))
     assert 0.1 < info["porosity"] < 0.3
     c, b = porosity_profile(pos, r, 0, W, 0, H)[1:]
     np.testing.assert_allclose(b, info["band_porosity"])
+
+
+def test_single_platen_is_less_uniform_than_multilayer(single_platen, multilayer):
+    """The study's point: straight compaction leaves a dense layer under the platen (and, with mu = 0,
+    a loose one at the floor); over-compaction and release in lifts does not (measured: 20 mm bands
+    0.209 / 0.156 / 0.159 vs 0.183 / 0.184 / 0.171 on this sample)."""
+    sp, ml = single_platen[2]["band_porosity"], multilayer[2]["band_porosity"]
+    assert np.ptp(sp) > 0.03 and np.ptp(sp) > 2 * np.ptp(ml)
+    assert sp[-1] < sp[0]          # denser near the platen than at the floor
 
 
 def test_radius_expansion_reaches_target():

@@ -10,12 +10,14 @@ Improved multilayer compaction (paper section 2.2.6, Fig. 4), lift by lift:
    over the design thickness ``lift``, less a small wall correction, see ``wall_void``) are placed
    without overlap (RSA, :func:`random_packing`) at the initial porosity n_i in a region of height
    lift (1 - n_r) / (1 - n_i) directly above the previous lifts;
-2. over-compaction: a top platen (a VELOCITY plane wall) moves down until the lift's bulk porosity
-   (its solid area over the area between its base and the platen) is the transitional n_g < n_r;
+2. over-compaction: a top platen (a VELOCITY plane wall) moves down until the bulk porosity under it
+   is the transitional n_g < n_r (the solid area of all lifts over the area between floor and platen;
+   with ``separators="keep"`` the lift's own solid area between its separator and the platen);
 3. release: the platen moves back up to the design height of the lift; the compressed disks "bounce
    off" (the study's words): during the release and ``mix_steps`` cycles after it the local damping is
-   ``release_damping`` (default 0, so the stored elastic energy spreads the disks over the lift), then
-   the sample is cycled to equilibrium with the compaction damping;
+   ``release_damping`` (default 0, so the stored elastic energy spreads the disks over the column;
+   default mix_steps: 2 s per metre of column height, at least 0.1 s), then the sample is cycled to
+   equilibrium with the compaction damping;
 4. the platen is removed and the next lift is generated on top (``separators="remove"``, default), or
    the platen stays as a fixed two-sided separator under the next lift until the end
    (``separators="keep"``, the literal reading of "the platen between the layers is removed" as the
@@ -26,7 +28,10 @@ mu = 0 and g = 0 the design porosity 0.18 lies *below* the frictionless jamming 
 released lift carries no stress; interior porosity at unjamming ~0.165), so the ~0.015 of spare void
 stays wherever the release leaves it. A slow, damped release (0.05 m/s, alpha = 0.7) leaves it as a
 loose layer under the platen (20 mm band at 0.197); kept separators leave a wall-type loose layer at
-every interface (band at 0.194-0.198). Remove + bounce gives bands within 0.01 of 0.18.
+every interface (band at 0.194-0.198). Remove + bounce gives bands within 0.01 of 0.18 when the
+bounce lasts long enough: on a 100 mm x 200 mm column (two 100 mm lifts) 0.1 s of undamped bounce
+left a gradient (20 mm bands 0.205 at the floor to 0.165 at the top), 0.42 s removed it (bands within
+0.01 of the mean); hence the default mixing time of 2 s per metre of column.
 
 :func:`single_platen_compaction` compacts the whole height at once straight to n_r with one platen
 (the comparison the study makes: a dense layer forms near the moving platen).
@@ -59,14 +64,13 @@ def _eq_observe(state):
 class _Sim:
     """A scene of the compaction (particles + walls) and its evolving state, rebuilt when walls change."""
 
-    def __init__(self, pos, rad, walls, *, box, kn, dt, damping, density, chunk, log, skin=None):
+    def __init__(self, pos, rad, walls, *, box, kn, dt, damping, density, chunk, skin=None):
         self.rad = np.asarray(rad, float)
         self.box = box
         self.kw = dict(kn=kn, ks=kn / 1.5, mu=0.0, damping=damping, gravity=None, dt=dt, rotation=False,
                        box=box, skin=skin)
         self.density = density
         self.chunk = int(chunk)
-        self.log = log
         self.steps = 0
         self._build(np.asarray(pos, float), walls)
 
@@ -212,13 +216,14 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18
                           seed=0, platen_speed=0.5, release_speed=2.0, damping=0.7, dt=2.1e-5, kn=KN,
                           density=DENSITY, v_tol=1e-3, max_equilibrium_steps=40_000, chunk=1000,
                           wall_void=0.25e-3, band=0.02, wall_margin=None, separators="remove",
-                          release_damping=0.0, mix_steps=5000, diameters=STUDY_DIAMETERS, area_fractions=None,
+                          release_damping=0.0, mix_steps=None, diameters=STUDY_DIAMETERS, area_fractions=None,
                           progress=False):
     """The study's improved multilayer compaction (g = 0, mu = 0) of a ``width x height`` [m] sample.
 
     lift: design thickness of a lift [m] (the last lift takes the remainder of ``height``);
     n_initial: porosity at generation; n_target: design porosity n_r; n_transitional: n_g < n_r of the
-    over-compaction (default n_r - 0.03); platen_speed / release_speed [m/s]: platen speed down / up;
+    over-compaction (default n_r - 0.03); platen_speed / release_speed [m/s]: platen speed down / up
+    (upper bounds: every move lasts a whole number of ``chunk`` cycles, so short moves are slower);
     damping: local damping alpha during compaction (the study's 0.7); release_damping, mix_steps: see
     step 3 above; separators: "remove" or "keep" (step 4); v_tol [m/s]: rms speed that counts as
     equilibrium (capped at max_equilibrium_steps per stage; residual velocities are zeroed at the end of
@@ -265,10 +270,14 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18
             y = sum(thick[:j + 1])
             walls.append(dict(p0=(-0.01, y), p1=(width + 0.01, y), kind="segment", name=f"sep{j}"))
         walls.append(dict(p0=(width, base + h_gen), p1=(0.0, base + h_gen), mode="velocity", name="platen"))
+        steps_before = 0 if sim is None else sim.steps
         sim = _Sim(pos_all, rad, walls, box=box, kn=kn, dt=dt, damping=damping, density=density,
-                   chunk=chunk, log=None)
-        solid = float(np.sum(np.pi * r_k ** 2))
-        y_g = base + solid / ((1.0 - n_transitional) * width)
+                   chunk=chunk)
+        sim.steps = steps_before
+        if separators == "keep":      # the lift alone between its separator and the platen
+            y_g = base + float(np.sum(np.pi * r_k ** 2)) / ((1.0 - n_transitional) * width)
+        else:                         # the platen compresses every lift below it (mu = 0, g = 0)
+            y_g = float(np.sum(np.pi * rad ** 2)) / ((1.0 - n_transitional) * width)
         w = sim.wall_index("platen")
         sim.platen_to("platen", y_g, platen_speed)
         f_over = float(sim.state.wall_force[w, 1])
@@ -276,8 +285,9 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18
         if release_damping is not None:
             sim.params = sim.params.replace(damping=jnp.asarray(release_damping, sim.params.dt.dtype))
         sim.platen_to("platen", base + t, release_speed)
-        if mix_steps:
-            sim.advance(-(-int(mix_steps) // chunk) * chunk)
+        n_mix = int(np.ceil(max(0.1, 2.0 * (base + t)) / dt)) if mix_steps is None else int(mix_steps)
+        if n_mix:
+            sim.advance(-(-n_mix // chunk) * chunk)
         sim.params = sim.params.replace(damping=jnp.asarray(damping, sim.params.dt.dtype))
         n_eq, vrms = sim.equilibrate(max_equilibrium_steps, v_tol)
         lifts.append(dict(thickness=t, n_particles=n_k, y_transitional=y_g,
@@ -321,8 +331,7 @@ def single_platen_compaction(width, height, n_initial=0.59, n_target=0.18, *, se
                               area_fractions=area_fractions)
     walls = _box_walls(width, top_box) + [dict(p0=(width, h_gen), p1=(0.0, h_gen), mode="velocity",
                                               name="platen")]
-    sim = _Sim(pos, rad, walls, box=box, kn=kn, dt=dt, damping=damping, density=density, chunk=chunk,
-               log=None)
+    sim = _Sim(pos, rad, walls, box=box, kn=kn, dt=dt, damping=damping, density=density, chunk=chunk)
     w = sim.wall_index("platen")
     sim.platen_to("platen", height, platen_speed)
     f_end = float(sim.state.wall_force[w, 1])
@@ -368,7 +377,7 @@ def radius_expansion(width, height, n_initial=0.59, n_target=0.18, *, seed=0, st
     walls = _box_walls(width, height) + [dict(p0=(width, height), p1=(0.0, height), name="top")]
     skin = 0.5 * float(np.mean(r_final)) + 2.0 * float(r_final.max() - r0.max())
     sim = _Sim(pos, r0, walls, box=box, kn=kn, dt=dt, damping=damping, density=density, chunk=chunk,
-               log=None, skin=skin)
+               skin=skin)
     for k in range(1, stages + 1):
         sim.set_radii(r_final if k == stages else r0 * s ** (k / stages))
         sim.advance(-(-int(steps_per_stage) // chunk) * chunk)
