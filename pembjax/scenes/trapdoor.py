@@ -1,0 +1,558 @@
+"""Trapdoor test of a pile-supported embankment unit cell (study sections 2.2.7-2.4): scene and analysis.
+
+Geometry (SI units, y up, base at y = 0; wall indices in brackets)::
+
+      x = 0                                                       x = s
+        |                        embankment (height h)              |
+        |                                                           |
+   [5]  |__________ ___________________________________ ____________| [6]  frictionless planes
+        [0] cap b/2  |        [2] trapdoor (s - b)     |  [1] cap b/2        (symmetry)
+                 [3] |  pile side                      | [4] pile side
+                     |  (moves down with velocity v)   |
+
+* Pile caps: fixed rigid segments at y = 0 from x = 0 to b/2 [0] and from s - b/2 to s [1] -- half a cap
+  at each side of the cell.
+* Trapdoor: a segment from b/2 to s - b/2 [2] in VELOCITY mode; at rest while the embankment settles,
+  then lowered at the prescribed speed to ``delta_max``.
+* Pile sides: fixed vertical segments [3], [4] along x = b/2 and x = s - b/2 from ``-g`` down to below
+  the trapdoor's final position (g = r_min, so that the cap corner and the side are separate contacts
+  and no disk fits through), so the disks above the lowered trapdoor cannot slide under the caps. Their
+  vertical (friction) force is load transferred to the piles and counted in F_p.
+* Side boundaries: frictionless one-sided planes at x = 0 [5] and x = s [6]. Why: a row of piles at
+  spacing s is periodic and every cell is symmetric about the pile centre lines x = 0 and x = s (and
+  about the trapdoor's centre line). On a mirror line the horizontal displacement and the shear stress
+  vanish: a frictionless rigid wall imposes exactly u_x = 0 and tau_xy = 0 there (disks are not
+  mirrored individually, the usual DEM approximation of a symmetry plane). Being frictionless, these
+  walls carry no vertical load, so F_caps + F_sides + F_trapdoor = W at equilibrium.
+* Wall stiffness = particle stiffness (kn_w = kn, ks_w = ks, combined in series as for a partner disk);
+  friction of caps, pile sides and trapdoor = the fill's mu (0.7, rough base), planes mu = 0.
+  Where the trapdoor meets a cap at y = 0 a disk straddling the joint touches both walls; its load is
+  then shared between them (the sum is unaffected).
+
+Procedure (:func:`trapdoor_test`):
+
+1. sample: the study's improved multilayer compaction in lifts of 100 mm
+   (:func:`pembjax.samples.multilayer_compaction`, g = 0, mu = 0), or a sample passed in (``sample=``,
+   e.g. a radius expansion for fast tests);
+2. gravity on (9.81 m/s^2), mu = 0.7, local damping 0.7, Table 1 stiffness, rho = 7600 kg/m^3,
+   dt = 2.1e-5 s; cycled until the wall reactions balance the weight, |sum F_y - W| / W < ``eq_tol``,
+   and the largest disk speed is below ``v_tol``;
+3. unit weight: slope of the vertical stress sigma_zz (eq. 6, :func:`pembjax.dem.observables.region_stress`
+   over horizontal bands of the full cell width, compression positive) against depth, fitted by least
+   squares; also the mean W / (s h_mean);
+4. trapdoor lowered at ``speed`` [m/s] (default from a target inertial number, below) to ``delta_max``;
+   every ``observe_every`` steps the vertical forces on the piles (caps + pile sides) and on the trapdoor
+   are recorded: E(delta) = F_p / W (eq. 5), pile stress F_p / b and trapdoor (soil) stress
+   F_t / (s - b);
+5. displacement field since the start of lowering, binned on a grid (:func:`displacement_field`).
+
+Quasi-static checks (both reported):
+
+* the inertial number of the lowering, I = (v / h) d_mean / sqrt(gamma h / rho) (v the trapdoor speed,
+  gamma the measured unit weight);
+* the free-fall lag L = v^2 / (2 (1 - alpha) g): with local damping alpha a disk released from rest
+  accelerates at (1 - alpha) g at most, so it trails a trapdoor that starts at speed v by up to L. I is
+  built on the overburden pressure, which vanishes at the trapdoor once it unloads, so L is the stricter
+  condition near the door (at h = 0.4 m, I = 1e-3 means v = 0.18 m/s and L = 5.5 mm).
+
+The default speed is the smaller of the speed for I = ``inertial_number_target`` (1e-4) and the speed
+for L = ``lag_fraction`` x delta_max (0.01). The study's 1 mm/s gives I ~ 5e-6 at h = 0.4 m but 46,000
+steps per mm.
+
+Not implemented yet (issue 5, later parts): failure-surface extraction (zones, inclination theta,
+external surface yes/no), measurement-circle stress fields and k = sigma_xx / sigma_zz around the
+external surface. :func:`trapdoor_test` does not report them.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import jax.numpy as jnp
+import numpy as np
+
+from pembjax import dem
+from pembjax.dem import observables
+
+CAP_LEFT, CAP_RIGHT, TRAPDOOR, SIDE_LEFT, SIDE_RIGHT, SYM_LEFT, SYM_RIGHT = range(7)
+PILE_WALLS = (CAP_LEFT, CAP_RIGHT, SIDE_LEFT, SIDE_RIGHT)
+KN, KS, MU, DENSITY, DAMPING, DT, G = 2.25e7, 1.5e7, 0.7, 7600.0, 0.7, 2.1e-5, 9.81
+
+
+def validate(s, b, h, delta_max=0.01725, speed=None):
+    """Raise ValueError naming the first bad parameter (SI units)."""
+    for name, v in (("s", s), ("b", b), ("h", h), ("delta_max", delta_max)):
+        try:
+            ok = np.isfinite(float(v)) and float(v) > 0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ValueError(f"{name} must be a finite number > 0 m; got {v!r}")
+    if not b < s:
+        raise ValueError(f"b must be < s (pile cap narrower than the spacing); got b = {b!r}, s = {s!r}")
+    if speed is not None and not (np.isfinite(float(speed)) and float(speed) > 0):
+        raise ValueError(f"speed must be a finite number > 0 m/s; got {speed!r}")
+
+
+def trapdoor_sample(s, h, *, method="multilayer", lift=0.1, seed=0, **kw):
+    """Embankment sample of width ``s`` and height ``h`` [m]: ``(positions, radii, info)``.
+
+    method: "multilayer" (the study's improved multilayer compaction in lifts of ``lift``, default 0.1 m)
+    or "radius_expansion" (one closed box, faster; for tests and quick looks). Both with g = 0, mu = 0.
+    """
+    from pembjax.samples import multilayer_compaction, radius_expansion
+    if method == "multilayer":
+        return multilayer_compaction(s, h, lift, seed=seed, **kw)
+    if method == "radius_expansion":
+        return radius_expansion(s, h, seed=seed, **kw)
+    raise ValueError(f"method must be 'multilayer' or 'radius_expansion'; got {method!r}")
+
+
+def build_trapdoor(pos, radii, s, b, *, delta_max=0.01725, kn=KN, ks=KS, mu=MU, density=DENSITY,
+                   damping=DAMPING, dt=DT, gravity=G, dtype="float64"):
+    """Build ``(config, state, params)`` of the unit cell (walls as in the module docstring).
+
+    The trapdoor is a VELOCITY wall at rest (``params.wall_velocity`` zero); set its velocity to lower it.
+    """
+    pos = np.asarray(pos, float)
+    radii = np.asarray(radii, float)
+    top = float(np.max(pos[:, 1] + radii)) + float(radii.max())
+    g = float(radii.min())
+    depth = float(delta_max) + 4.0 * float(radii.max())
+    sc = dem.Scene(pos, radii, density=density)
+    sc.add_wall((0.0, 0.0), (0.5 * b, 0.0), kind="segment", name="cap_left")
+    sc.add_wall((s - 0.5 * b, 0.0), (s, 0.0), kind="segment", name="cap_right")
+    sc.add_wall((0.5 * b, 0.0), (s - 0.5 * b, 0.0), kind="segment", mode="velocity", name="trapdoor")
+    sc.add_wall((0.5 * b, -g), (0.5 * b, -depth), kind="segment", name="pile_side_left")
+    sc.add_wall((s - 0.5 * b, -depth), (s - 0.5 * b, -g), kind="segment", name="pile_side_right")
+    sc.add_wall((0.0, top), (0.0, 0.0), kind="plane", mu=0.0, name="symmetry_left")
+    sc.add_wall((s, 0.0), (s, top), kind="plane", mu=0.0, name="symmetry_right")
+    cell = 2 * float(radii.max()) + 0.5 * float(np.mean(radii))
+    box = (-cell, s + cell, -depth - cell, top + cell)
+    return sc.build(kn=kn, ks=ks, mu=mu, damping=damping, gravity=(0.0, -gravity), dt=dt, box=box,
+                    dtype=dtype, max_overlap=0.5)
+
+
+def _observe(state):
+    fy = -state.wall_force[:, 1]                     # upward support from each wall [N/m]
+    v2 = jnp.sum(state.vel * state.vel, axis=1)
+    return dict(pile=sum(fy[w] for w in PILE_WALLS), trapdoor=fy[TRAPDOOR], total=jnp.sum(fy),
+                door_y=state.wall_p0[TRAPDOOR, 1], vmax=jnp.sqrt(jnp.max(v2)))
+
+
+def weight(state, params):
+    """Total weight W [N per m of thickness]."""
+    return float(np.sum(np.asarray(state.mass))) * float(-np.asarray(params.gravity)[1])
+
+
+def settle(config, state, params, *, eq_tol=1e-4, v_tol=1e-4, max_steps=200_000, chunk=1000,
+           min_steps=2000, progress=False):
+    """Cycle (trapdoor at rest) until |sum F_y - W| / W < eq_tol and max speed < v_tol.
+
+    Returns ``(config, state, info)``; raises RuntimeError if not reached within ``max_steps``.
+    Residual velocities are zeroed at the end (a sample at rest).
+    """
+    W = weight(state, params)
+    params = params.replace(wall_velocity=jnp.zeros_like(params.wall_velocity))
+    done, imb, vmax = 0, np.inf, np.inf
+    t0 = time.perf_counter()
+    while done < max_steps:
+        res = dem.run(config, state, params, chunk, chunk=chunk, observe=_observe, label="trapdoor:settle")
+        config, state = res.config, res.state
+        done += chunk
+        imb = abs(float(res.records["total"][-1]) - W) / W
+        vmax = float(res.records["vmax"][-1])
+        if progress:
+            print(f"[trapdoor] settle step {done}: |sum F_y - W| / W = {imb:.3g}, v_max = {vmax:.3g} m/s",
+                  flush=True)
+        if done >= min_steps and imb < eq_tol and vmax < v_tol:
+            break
+    else:
+        raise RuntimeError(f"the embankment did not reach equilibrium in {max_steps} steps "
+                           f"(|sum F_y - W| / W = {imb:.3g}, v_max = {vmax:.3g} m/s); raise max_steps")
+    state = state.replace(vel=jnp.zeros_like(state.vel), omega=jnp.zeros_like(state.omega))
+    return config, state, dict(steps=done, imbalance=imb, vmax=vmax, wall_time_s=time.perf_counter() - t0)
+
+
+def surface_height(pos, radii, s, n_columns=None):
+    """Mean height [m] of the free surface: the top of the highest disk in columns of width 2 d_max."""
+    pos, radii = np.asarray(pos), np.asarray(radii)
+    w = 4.0 * float(radii.max())
+    n = n_columns or max(1, int(s // w))
+    edges = np.linspace(0.0, s, n + 1)
+    tops = [float(np.max((pos[:, 1] + radii)[(pos[:, 0] >= a) & (pos[:, 0] < c)], initial=0.0))
+            for a, c in zip(edges[:-1], edges[1:])]
+    return float(np.mean(tops))
+
+
+def stress_depth(config, state, params, s, *, band=None):
+    """Vertical and horizontal stress [Pa] (eq. 6, compression positive) in horizontal bands.
+
+    Bands of height ``band`` (default 2 d_max) span the full cell width, from d_max above the base
+    (no wall contacts) to 2 d_max below the mean surface. Returns ``(y_centres, sigma_zz, sigma_xx,
+    surface)``. The frictionless side walls push horizontally only, so leaving their contacts out of eq. 6
+    does not change sigma_zz (it lowers sigma_xx in the two edge columns).
+    """
+    pos, r = np.asarray(state.pos), np.asarray(state.radius)
+    d = 2.0 * float(r.max())
+    band = 2.0 * d if band is None else float(band)
+    top = surface_height(pos, r, s)
+    edges = np.arange(0.5 * d, top - d - band + 1e-12, band)
+    ys, szz, sxx = [], [], []
+    for a in edges:
+        mask = jnp.asarray((pos[:, 1] >= a) & (pos[:, 1] < a + band))
+        sig = np.asarray(observables.region_stress(config, state, params, mask, s * band))
+        ys.append(a + 0.5 * band)
+        szz.append(-sig[1, 1])
+        sxx.append(-sig[0, 0])
+    return np.asarray(ys), np.asarray(szz), np.asarray(sxx), top
+
+
+def unit_weight_from_slope(y, sigma_zz):
+    """Unit weight [N/m^3] = -d sigma_zz / d y by least squares (needs >= 2 bands)."""
+    if len(y) < 2:
+        raise ValueError("need at least two stress bands to fit a unit weight (embankment too thin)")
+    slope, _ = np.polyfit(np.asarray(y), np.asarray(sigma_zz), 1)
+    return float(-slope)
+
+
+def inertial_number(speed, h, d_mean, unit_weight, density=DENSITY):
+    """I = (v / h) d / sqrt(gamma h / rho) (quasi-static for I << 1e-3)."""
+    return float(speed / h * d_mean / np.sqrt(unit_weight * h / density))
+
+
+def free_fall_lag(speed, damping=DAMPING, gravity=G):
+    """L = v^2 / (2 (1 - alpha) g) [m]: how far a disk released from rest trails a door moving at v."""
+    return float(speed ** 2 / (2.0 * (1.0 - damping) * gravity))
+
+
+def speed_for_lag(lag, damping=DAMPING, gravity=G):
+    """Speed [m/s] whose free-fall lag is ``lag`` [m]."""
+    return float(np.sqrt(2.0 * (1.0 - damping) * gravity * lag))
+
+
+def speed_for_inertial_number(I, h, d_mean, unit_weight, density=DENSITY):
+    """Trapdoor speed [m/s] that gives the inertial number ``I``."""
+    return float(I * h * np.sqrt(unit_weight * h / density) / d_mean)
+
+
+def lower_trapdoor(config, state, params, delta_max, speed, *, n_records=50, stages=1, hold=True,
+                   eq_tol=1e-4, v_tol=1e-4, max_hold_steps=200_000, chunk=None, progress=False):
+    """Lower the trapdoor at ``speed`` [m/s] by ``delta_max`` [m] in ``stages`` equal stages.
+
+    Within a stage the forces are recorded ``n_records // stages`` times while the door moves (the step
+    count is rounded up to a multiple of that and the speed adjusted down so that the door ends exactly
+    on the stage's displacement). With ``hold`` the door then stops and the fill is cycled to equilibrium
+    (:func:`settle` criteria) and an *equilibrium* record is taken.
+
+    Why hold: with local damping a moving mass is partly carried by the damping forces (a disk moving
+    down is accelerated by (1 - alpha) F and decelerated by (1 + alpha) F, so its contacts carry less
+    than its weight on average); the records taken while the door moves show it as a total support
+    ``total / W < 1``, which shrinks with the speed (measured on an 80 mm cell, 0.5 mm of travel:
+    0.68 at 10 mm/s, 0.89 at 3 mm/s, 0.96 at 1 mm/s). The equilibrium records have total = W.
+
+    Returns ``(config, state, moving, held, info)``: ``moving`` and ``held`` are dicts of arrays
+    (delta [m], pile, trapdoor, total [N/m], step); ``moving`` starts with the state before lowering;
+    ``held`` is empty without ``hold``.
+    """
+    if int(stages) < 1:
+        raise ValueError(f"stages must be >= 1; got {stages!r}")
+    dt = float(params.dt)
+    d_stage = delta_max / stages
+    n_rec = max(1, int(n_records) // int(stages))
+    n = int(np.ceil(d_stage / (speed * dt)))
+    every = max(1, -(-n // n_rec))
+    n = every * n_rec
+    v = d_stage / (n * dt)
+    if chunk is None:
+        chunk = every * max(1, 2000 // every)
+    wv = np.zeros((config.n_walls, 2))
+    wv[TRAPDOOR, 1] = -v
+    p_move = params.replace(wall_velocity=jnp.asarray(wv, params.dt.dtype))
+    step0 = int(state.step)
+    rec0 = {k: np.asarray(x)[None] for k, x in _observe(state).items()}
+    rec0["step"] = np.array([0])
+    y0 = float(rec0["door_y"][0])
+    moving, held = [rec0], []
+    t0 = time.perf_counter()
+    hold_steps = 0
+    for k in range(int(stages)):
+        res = dem.run(config, state, p_move, n, chunk=chunk, observe=_observe, observe_every=every,
+                      progress=progress, label=f"trapdoor:lower {k + 1}/{stages}")
+        config, state = res.config, res.state
+        r = {key: np.asarray(res.records[key]) for key in rec0 if key != "step"}
+        r["step"] = np.asarray(res.records["step"]) - step0
+        moving.append(r)
+        if hold:
+            config, state, eq = settle(config, state, params, eq_tol=eq_tol, v_tol=v_tol,
+                                       max_steps=max_hold_steps, min_steps=1000, progress=progress)
+            hold_steps += eq["steps"]
+            h = {key: np.asarray(x)[None] for key, x in _observe(state).items()}
+            h["step"] = np.array([int(state.step) - step0])
+            held.append(h)
+    wall = time.perf_counter() - t0
+    cat = lambda recs: ({key: np.concatenate([r[key] for r in recs]) for key in recs[0]} if recs else {})  # noqa: E731
+    moving, held = cat(moving), cat(held)
+    for rec in (moving, held):
+        if rec:
+            rec["delta"] = y0 - rec["door_y"]
+    state = state.replace(wall_vel=jnp.zeros_like(state.wall_vel))
+    return config, state, moving, held, dict(steps=n * stages, hold_steps=hold_steps, speed=v,
+                                             observe_every=every, wall_time_s=wall)
+
+
+def displacement_field(pos0, pos1, s, top, cell=0.01):
+    """Mean particle displacement per grid cell (host numpy).
+
+    pos0, pos1: (N, 2) positions [m] at the start of lowering and now; the grid tiles [0, s] x [0, top]
+    with square-ish cells of about ``cell`` [m] and disks are binned by their position at the start of
+    lowering (the reference configuration, so every disk is counted, also those that followed the door
+    below y = 0; disks above ``top`` go to the top row). Returns dict(x (nx,), y (ny,) cell centres,
+    ux, uy (ny, nx) [m] mean displacement of the disks of the cell, count (ny, nx)); empty cells are
+    NaN.
+    """
+    pos0, pos1 = np.asarray(pos0, float), np.asarray(pos1, float)
+    nx = max(1, int(round(s / cell)))
+    ny = max(1, int(round(top / cell)))
+    ix = np.clip(np.floor(pos0[:, 0] / s * nx).astype(int), 0, nx - 1)
+    iy = np.clip(np.floor(pos0[:, 1] / top * ny).astype(int), 0, ny - 1)
+    ok = np.ones(len(pos0), bool)
+    u = pos1 - pos0
+    cnt = np.zeros((ny, nx))
+    sx = np.zeros((ny, nx))
+    sy = np.zeros((ny, nx))
+    np.add.at(cnt, (iy[ok], ix[ok]), 1.0)
+    np.add.at(sx, (iy[ok], ix[ok]), u[ok, 0])
+    np.add.at(sy, (iy[ok], ix[ok]), u[ok, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ux = np.where(cnt > 0, sx / cnt, np.nan)
+        uy = np.where(cnt > 0, sy / cnt, np.nan)
+    return dict(x=(np.arange(nx) + 0.5) * s / nx, y=(np.arange(ny) + 0.5) * top / ny, ux=ux, uy=uy,
+                count=cnt)
+
+
+@dataclass
+class TrapdoorResult:
+    """Outcome of :func:`trapdoor_test` (SI units: m, N per m of thickness, Pa, N/m^3, s)."""
+    s: float
+    b: float
+    h: float
+    n_particles: int
+    weight: float                      # W [N/m]
+    surface: float                     # mean surface height after settling [m]
+    porosity: float                    # interior porosity after settling
+    unit_weight: float                 # from the sigma_zz - depth slope [N/m^3]
+    unit_weight_mean: float            # W / (s * surface) [N/m^3]
+    equilibrium_imbalance: float       # |sum F_y - W| / W after settling
+    stress_y: np.ndarray               # band centres [m]
+    stress_zz: np.ndarray              # sigma_zz per band [Pa]
+    stress_xx: np.ndarray              # sigma_xx per band [Pa]
+    speed: float                       # trapdoor speed [m/s]
+    inertial_number: float
+    free_fall_lag: float               # v^2 / (2 (1 - alpha) g) [m]
+    # records while the door moves (first entry: before lowering)
+    delta: np.ndarray                  # trapdoor displacement per record [m]
+    pile_force: np.ndarray             # F_p [N/m]
+    trapdoor_force: np.ndarray         # F_t [N/m]
+    efficacy: np.ndarray               # E = F_p / W
+    pile_stress: np.ndarray            # F_p / b [Pa]
+    soil_stress: np.ndarray            # F_t / (s - b) [Pa]
+    support: np.ndarray                # (F_p + F_t) / W (< 1 while damping carries moving fill)
+    # equilibrium records after each stage (door held; first entry: before lowering)
+    held_delta: np.ndarray
+    held_efficacy: np.ndarray
+    held_pile_stress: np.ndarray
+    held_soil_stress: np.ndarray
+    held_support: np.ndarray
+    positions_start: np.ndarray        # (N, 2) at the start of lowering
+    positions_end: np.ndarray          # (N, 2) at delta_max
+    radii: np.ndarray
+    displacement: dict                 # :func:`displacement_field` at delta_max
+    steps: dict = field(default_factory=dict)
+    wall_time_s: dict = field(default_factory=dict)
+    sample_info: dict = field(default_factory=dict)
+
+    @property
+    def area_ratio(self):
+        return self.b / self.s
+
+    @property
+    def final(self):
+        """(E, pile stress, soil stress) at delta_max: held equilibrium if there is one, else moving."""
+        if len(self.held_delta) > 1:
+            return (float(self.held_efficacy[-1]), float(self.held_pile_stress[-1]),
+                    float(self.held_soil_stress[-1]))
+        return float(self.efficacy[-1]), float(self.pile_stress[-1]), float(self.soil_stress[-1])
+
+    def summary(self):
+        """JSON-ready dict of the scalar results and the E(delta) curves (no per-particle arrays).
+
+        ``efficacy`` is E at delta_max at equilibrium (door held) when the run held, else while moving.
+        """
+        E, pp, ps = self.final
+        return dict(
+            s=self.s, b=self.b, h=self.h, n_particles=self.n_particles, delta_max=float(self.delta[-1]),
+            efficacy=E, efficacy_moving=float(self.efficacy[-1]), efficacy_initial=float(self.efficacy[0]),
+            support_moving_min=float(np.min(self.support)), support_moving_final=float(self.support[-1]),
+            area_ratio=self.area_ratio, unit_weight=self.unit_weight, unit_weight_mean=self.unit_weight_mean,
+            weight=self.weight, surface=self.surface, porosity=self.porosity,
+            equilibrium_imbalance=self.equilibrium_imbalance, speed=self.speed,
+            inertial_number=self.inertial_number, free_fall_lag=self.free_fall_lag,
+            pile_stress_initial=float(self.pile_stress[0]), pile_stress_final=pp,
+            soil_stress_initial=float(self.soil_stress[0]), soil_stress_final=ps,
+            curve=dict(delta=self.delta.tolist(), efficacy=self.efficacy.tolist(),
+                       support=self.support.tolist(), pile_force=self.pile_force.tolist(),
+                       trapdoor_force=self.trapdoor_force.tolist()),
+            held=dict(delta=self.held_delta.tolist(), efficacy=self.held_efficacy.tolist(),
+                      support=self.held_support.tolist(), pile_stress=self.held_pile_stress.tolist(),
+                      soil_stress=self.held_soil_stress.tolist()),
+            steps=self.steps, wall_time_s=self.wall_time_s)
+
+
+def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inertial_number_target=1e-4,
+                  lag_fraction=0.01, stages=10, hold=True, hold_tol=1e-3, hold_v_tol=1e-3,
+                  sample=None, sample_method="multilayer", seed=0, n_records=50, eq_tol=1e-4, v_tol=1e-4,
+                  max_settle_steps=200_000, grid_cell=None, kn=KN, ks=KS, mu=MU, density=DENSITY,
+                  damping=DAMPING, dt=DT, progress=False, sample_kwargs=None) -> TrapdoorResult:
+    """Build, settle and run a trapdoor test of the unit cell ``s x h`` with pile caps ``b`` [m].
+
+    sample: optional ``(positions, radii)`` occupying [0, s] x [0, ~h] (e.g. from
+    :func:`trapdoor_sample`); else one is made with ``sample_method`` ("multilayer", lifts of 0.1 m,
+    or "radius_expansion"). speed [m/s]: trapdoor speed; default: the smaller of the speed giving
+    ``inertial_number_target`` (with the measured unit weight) and the speed whose free-fall lag is
+    ``lag_fraction`` x delta_max (see the module docstring). stages, hold: the door is lowered in
+    ``stages`` equal stages and, with ``hold``, stopped after each and the fill cycled to equilibrium
+    (see :func:`lower_trapdoor`; the equilibrium E is the reported one) until
+    |sum F_y - W| / W < ``hold_tol`` and the largest speed is below ``hold_v_tol`` [m/s] (the initial
+    settling uses the stricter ``eq_tol`` / ``v_tol``). Returns a
+    :class:`TrapdoorResult`.
+    """
+    validate(s, b, h, delta_max, speed)
+    for name, v in (("inertial_number_target", inertial_number_target), ("lag_fraction", lag_fraction)):
+        if not (np.isfinite(float(v)) and float(v) > 0):
+            raise ValueError(f"{name} must be > 0; got {v!r}")
+    if int(n_records) < 1:
+        raise ValueError(f"n_records must be >= 1; got {n_records!r}")
+    t0 = time.perf_counter()
+    times = {}
+    if sample is None:
+        pos, radii, info = trapdoor_sample(s, h, method=sample_method, seed=seed, **(sample_kwargs or {}))
+        info = {k: v for k, v in info.items() if np.isscalar(v)}
+    else:
+        pos, radii = (np.asarray(a, float) for a in sample)
+        info = {"method": "given"}
+    times["sample"] = time.perf_counter() - t0
+    config, state, params = build_trapdoor(pos, radii, s, b, delta_max=delta_max, kn=kn, ks=ks, mu=mu,
+                                           density=density, damping=damping, dt=dt)
+    config, state, eq = settle(config, state, params, eq_tol=eq_tol, v_tol=v_tol,
+                               max_steps=max_settle_steps, progress=progress)
+    times["settle"] = eq["wall_time_s"]
+    W = weight(state, params)
+    y, szz, sxx, top = stress_depth(config, state, params, s)
+    gamma = unit_weight_from_slope(y, szz)
+    gamma_mean = W / (s * top)
+    r = np.asarray(state.radius)
+    p_start = np.asarray(state.pos)
+    dmax = 2 * float(r.max())
+    por = observables.porosity(p_start, r, (dmax, s - dmax, dmax, top - dmax))
+    d_mean = float(np.mean(2 * r))
+    if speed is None:
+        speed = min(speed_for_inertial_number(inertial_number_target, top, d_mean, gamma, density),
+                    speed_for_lag(lag_fraction * delta_max, damping))
+    config, state, rec, held, low = lower_trapdoor(
+        config, state, params, delta_max, speed, n_records=n_records, stages=stages, hold=hold,
+        eq_tol=hold_tol, v_tol=hold_v_tol, max_hold_steps=max_settle_steps, progress=progress)
+    hd = {k: np.concatenate([rec[k][:1], held[k]]) if held else rec[k][:1]
+          for k in ("delta", "pile", "trapdoor", "total")}
+    times["lower"] = low["wall_time_s"]
+    p_end = np.asarray(state.pos)
+    disp = displacement_field(p_start, p_end, s, top, cell=grid_cell or 2 * dmax)
+    times["total"] = time.perf_counter() - t0
+    return TrapdoorResult(
+        s=float(s), b=float(b), h=float(h), n_particles=int(config.n), weight=W, surface=top, porosity=por,
+        unit_weight=gamma, unit_weight_mean=gamma_mean, equilibrium_imbalance=eq["imbalance"],
+        stress_y=y, stress_zz=szz, stress_xx=sxx, speed=low["speed"],
+        inertial_number=inertial_number(low["speed"], top, d_mean, gamma, density),
+        free_fall_lag=free_fall_lag(low["speed"], damping),
+        delta=rec["delta"], pile_force=rec["pile"], trapdoor_force=rec["trapdoor"],
+        efficacy=rec["pile"] / W, pile_stress=rec["pile"] / b, soil_stress=rec["trapdoor"] / (s - b),
+        support=rec["total"] / W, held_delta=hd["delta"], held_efficacy=hd["pile"] / W,
+        held_pile_stress=hd["pile"] / b, held_soil_stress=hd["trapdoor"] / (s - b),
+        held_support=hd["total"] / W,
+        positions_start=p_start, positions_end=p_end, radii=r, displacement=disp,
+        steps=dict(settle=eq["steps"], lower=low["steps"], hold=low["hold_steps"],
+                   observe_every=low["observe_every"]),
+        wall_time_s=times, sample_info=info)
+
+
+# ------------------------------------------------------------------ plots
+
+def plot_displacement(result: TrapdoorResult, path=None, *, component="magnitude", levels=None):
+    """Contours of the binned displacement since the start of lowering, normalised by delta_max.
+
+    component: "magnitude", "vertical" (-u_y) or "horizontal" (u_x). Saves a PNG when ``path`` is given.
+    Returns ``(fig, ax)``.
+    """
+    from pembjax.plotting import _mpl
+    plt = _mpl()
+    d = result.displacement
+    dm = float(result.delta[-1])
+    f = {"magnitude": np.hypot(d["ux"], d["uy"]), "vertical": -d["uy"], "horizontal": d["ux"]}[component]
+    f = f / dm
+    fig, ax = plt.subplots(figsize=(5, 5 * result.surface / result.s + 0.8))
+    X, Y = np.meshgrid(d["x"] * 1e3, d["y"] * 1e3)
+    xe = np.linspace(0.0, result.s, len(d["x"]) + 1) * 1e3
+    ye = np.linspace(0.0, 2 * d["y"][-1] - d["y"][-2] if len(d["y"]) > 1 else 2 * d["y"][0],
+                     len(d["y"]) + 1) * 1e3
+    if levels is None:
+        levels = np.linspace(0, 1, 11) if component != "horizontal" else np.linspace(-0.5, 0.5, 11)
+    fm = np.ma.masked_invalid(f)
+    pm = ax.pcolormesh(xe, ye, fm, cmap="viridis", vmin=levels[0], vmax=levels[-1], shading="flat")
+    cs = ax.contour(X, Y, fm, levels=levels, colors="k", linewidths=0.5)
+    ax.clabel(cs, fmt="%.1f", fontsize=6)
+    fig.colorbar(pm, ax=ax, label=f"{component} displacement / delta")
+    b2 = 0.5 * result.b * 1e3
+    s = result.s * 1e3
+    ax.plot([0, b2], [0, 0], "k-", lw=4)
+    ax.plot([s - b2, s], [0, 0], "k-", lw=4)
+    ax.plot([b2, s - b2], [-dm * 1e3] * 2, "r-", lw=2)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_title(f"s = {s:.0f} mm, h = {result.h * 1e3:.0f} mm, delta = {dm * 1e3:.2f} mm")
+    if path:
+        fig.savefig(path, dpi=130, bbox_inches="tight")
+    return fig, ax
+
+
+def plot_efficacy(result: TrapdoorResult, path=None):
+    """E(delta) with the area ratio b / s (the geostatic value) for reference."""
+    from pembjax.plotting import _mpl
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.plot(result.delta * 1e3, result.efficacy, "-", lw=0.8, label="DEM, door moving")
+    if len(result.held_delta) > 1:
+        ax.plot(result.held_delta * 1e3, result.held_efficacy, "o-", label="DEM, door held (equilibrium)")
+    ax.axhline(result.area_ratio, color="grey", ls="--", label="b / s")
+    ax.set_xlabel("trapdoor displacement delta [mm]")
+    ax.set_ylabel("efficacy E")
+    ax.set_ylim(0, 1)
+    ax.legend()
+    ax.set_title(f"s = {result.s * 1e3:.0f} mm, b = {result.b * 1e3:.0f} mm, h = {result.h * 1e3:.0f} mm")
+    if path:
+        fig.savefig(path, dpi=130, bbox_inches="tight")
+    return fig, ax
+
+
+def result_to_npz(result: TrapdoorResult, path):
+    """Save the arrays of a result (curves, positions, displacement grid) to an ``.npz``."""
+    arrays = {}
+    for f in dataclasses.fields(result):
+        v = getattr(result, f.name)
+        if isinstance(v, np.ndarray):
+            arrays[f.name] = v
+    for k, v in result.displacement.items():
+        arrays[f"displacement_{k}"] = v
+    np.savez(path, **arrays)

@@ -1,0 +1,166 @@
+"""Trapdoor unit cell: geostatic efficacy, arching on lowering, equilibrium, loads, displacement field, CLI.
+
+One tiny cell (s = 80 mm, b = 40 mm, h = 60 mm, ~350 disks, radius-expansion sample) is built, settled
+and lowered by 2 mm in 4 stages with equilibrium holds once per module (~30 s on 2 cores).
+"""
+import argparse
+import json
+import os
+
+import numpy as np
+import pytest
+
+from pembjax.scenes import trapdoor as T
+from pembjax.scenes import trapdoor_cli
+
+S, B, H, DELTA = 0.08, 0.04, 0.06, 0.002
+
+
+@pytest.fixture(scope="module")
+def result():
+    pos, radii, _ = T.trapdoor_sample(S, H, method="radius_expansion", seed=0, stages=10, steps_per_stage=500)
+    return T.trapdoor_test(S, H, B, delta_max=DELTA, inertial_number_target=1e-3, sample=(pos, radii),
+                           n_records=20, stages=4)
+
+
+@pytest.mark.parametrize("kw, name", [
+    (dict(s=0.08, b=0.08, h=0.06), "b"),
+    (dict(s=0.08, b=0.1, h=0.06), "b"),
+    (dict(s=0.08, b=0.02, h=0.0), "h"),
+    (dict(s=0.08, b=0.02, h=-0.1), "h"),
+    (dict(s=0.08, b=0.02, h=0.06, delta_max=0.0), "delta_max"),
+    (dict(s=0.08, b=0.02, h=0.06, delta_max=-1e-3), "delta_max"),
+    (dict(s=-0.08, b=0.02, h=0.06), "s"),
+    (dict(s=0.08, b=0.0, h=0.06), "b"),
+    (dict(s=0.08, b=0.02, h=0.06, speed=0.0), "speed"),
+    (dict(s=0.08, b=0.02, h=0.06, lag_fraction=0.0), "lag_fraction"),
+])
+def test_bad_inputs_raise_naming_the_parameter(kw, name):
+    with pytest.raises(ValueError, match=rf"^{name} must"):
+        T.trapdoor_test(**kw)
+
+
+def test_sum_of_wall_forces_equals_weight_at_equilibrium(result):
+    W = result.weight
+    total = result.pile_force[0] + result.trapdoor_force[0]
+    assert abs(total - W) / W < 1e-3
+    assert result.equilibrium_imbalance < 1e-3
+    # after every stage the door is held until equilibrium: the walls carry the weight again
+    assert len(result.held_support) == 5
+    np.testing.assert_allclose(result.held_support, 1.0, atol=1e-3)
+    np.testing.assert_allclose(result.support, (result.pile_force + result.trapdoor_force) / W, rtol=1e-12)
+    # W is the weight of the disks: rho pi r^2 g per m of thickness
+    np.testing.assert_allclose(W, np.sum(T.DENSITY * np.pi * result.radii ** 2) * T.G, rtol=1e-12)
+
+
+def test_geostatic_efficacy_equals_area_ratio(result):
+    # before lowering the caps carry b/s of the weight; ~350 disks: force-chain scatter of a few percent
+    assert abs(result.efficacy[0] / (B / S) - 1) < 0.08
+    # pile and soil stresses both close to the mean overburden W / s
+    p_mean = result.weight / S
+    assert abs(result.pile_stress[0] / p_mean - 1) < 0.08
+    assert abs(result.soil_stress[0] / p_mean - 1) < 0.08
+
+
+def test_efficacy_increases_as_the_trapdoor_moves_down(result):
+    E, d = result.efficacy, result.delta
+    np.testing.assert_allclose(d[0], 0.0, atol=1e-15)
+    np.testing.assert_allclose(d[-1], DELTA, rtol=1e-9)
+    assert np.all(np.diff(d) > 0)
+    # equilibrium values (door held after each 0.5 mm): arching moves load onto the piles
+    Eh = result.held_efficacy
+    np.testing.assert_allclose(result.held_delta, np.linspace(0, DELTA, 5), rtol=1e-9, atol=1e-15)
+    assert Eh[0] == E[0]
+    assert np.all(Eh[1:] > Eh[0] + 0.15)
+    assert np.all(Eh <= 1.0)
+    assert result.summary()["efficacy"] == Eh[-1]
+    # while the door moves E rises too (part of the moving fill is carried by the local damping)
+    assert np.mean(E[1:]) > E[0] + 0.05
+    assert np.all(result.support[1:] < 1.0)
+    # load moves from the trapdoor (soil) to the piles
+    assert result.held_soil_stress[-1] < 0.6 * result.held_soil_stress[0]
+    assert result.held_pile_stress[-1] > 1.2 * result.held_pile_stress[0]
+
+
+def test_quasi_static_speed_and_inertial_number(result):
+    assert result.inertial_number <= 1e-3 * (1 + 1e-9)
+    d_mean = float(np.mean(2 * result.radii))
+    I = result.speed / result.surface * d_mean / np.sqrt(result.unit_weight * result.surface / T.DENSITY)
+    np.testing.assert_allclose(result.inertial_number, I, rtol=1e-12)
+    assert result.free_fall_lag <= 0.01 * DELTA * (1 + 1e-9)
+    np.testing.assert_allclose(T.speed_for_lag(T.free_fall_lag(0.02)), 0.02, rtol=1e-12)
+    np.testing.assert_allclose(T.inertial_number(T.speed_for_inertial_number(1e-4, 0.4, 0.004, 6e4), 0.4,
+                                                 0.004, 6e4), 1e-4, rtol=1e-12)
+
+
+def test_unit_weight_from_stress_depth_slope(result):
+    # rho g (1 - n) for the interior porosity; the slope of a 350-disk cell is noisy
+    gamma_solid = T.DENSITY * T.G * (1 - result.porosity)
+    assert abs(result.unit_weight_mean / gamma_solid - 1) < 0.05
+    assert abs(result.unit_weight / gamma_solid - 1) < 0.2
+    assert len(result.stress_y) >= 3 and np.all(result.stress_zz > 0)
+    # the slope fit itself: exact on a linear profile
+    y = np.linspace(0.01, 0.05, 5)
+    assert abs(T.unit_weight_from_slope(y, 6e4 * (0.06 - y)) - 6e4) < 1e-6
+
+
+def test_displacement_field(result):
+    d = result.displacement
+    assert d["count"].sum() == result.n_particles
+    uy = -d["uy"] / DELTA
+    ix_mid = len(d["x"]) // 2
+    # the column over the trapdoor centre follows it near the base; the fill over the caps stays
+    assert uy[0, ix_mid] > 0.5
+    assert np.nanmax(np.abs(uy[:, 0])) < np.nanmax(uy[:, ix_mid])
+    # binned means equal the per-particle mean in one cell
+    u = result.positions_end - result.positions_start
+    ny, nx = d["ux"].shape
+    ix = np.clip((result.positions_start[:, 0] / S * nx).astype(int), 0, nx - 1)
+    iy = np.clip((result.positions_start[:, 1] / result.surface * ny).astype(int), 0, ny - 1)
+    sel = (ix == ix_mid) & (iy == 0)
+    np.testing.assert_allclose(d["uy"][0, ix_mid], u[sel, 1].mean(), rtol=1e-12)
+
+
+def test_plots_and_npz(result, tmp_path):
+    p1, p2 = tmp_path / "d.png", tmp_path / "e.png"
+    T.plot_displacement(result, str(p1))
+    T.plot_efficacy(result, str(p2))
+    T.result_to_npz(result, str(tmp_path / "r.npz"))
+    assert p1.stat().st_size > 1000 and p2.stat().st_size > 1000
+    with np.load(tmp_path / "r.npz") as z:
+        np.testing.assert_array_equal(z["efficacy"], result.efficacy)
+
+
+def _parser():
+    p = argparse.ArgumentParser()
+    trapdoor_cli.register(p.add_subparsers(dest="command"))
+    return p
+
+
+def test_cli_json_keys(result, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(T, "trapdoor_test", lambda *a, **k: result)
+    args = _parser().parse_args(["trapdoor", "--s", str(S), "--h", str(H), "--b", str(B), "--delta",
+                                 str(DELTA), "--json", "--no-models", "--out", str(tmp_path)])
+    assert args.func(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["efficacy"] == pytest.approx(float(result.held_efficacy[-1]))
+    assert out["unit_weight"] == pytest.approx(result.unit_weight)
+    # not implemented yet: absent, and listed
+    for k in ("external_failure_surface", "theta_deg", "k_external"):
+        assert k not in out and k in out["not_implemented"]
+    assert "models" not in out
+    # the analytic-model comparison at the same geometry (its own module, evaluated directly)
+    m = trapdoor_cli._model_efficacies(0.32, 0.1, 0.4, 24.0, 6.2e4)
+    assert isinstance(m["terzaghi"], float) and 0.3125 < m["terzaghi"] < 1
+    for f in out["files"].values():
+        assert os.path.exists(f)
+
+
+@pytest.mark.parametrize("argv, name", [
+    (["--b", "0.4"], "b"), (["--h", "0"], "h"), (["--delta", "-0.001"], "delta_max"),
+    (["--speed", "0"], "speed"),
+])
+def test_cli_rejects_bad_inputs(argv, name, tmp_path, capsys):
+    args = _parser().parse_args(["trapdoor", "--out", str(tmp_path)] + argv)
+    assert args.func(args) == 2
+    assert f"{name} must" in capsys.readouterr().err
