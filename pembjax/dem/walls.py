@@ -33,57 +33,67 @@ def inward_normal(p0, p1):
 def wall_forces(config, params, state):
     """Particle-wall contact forces.
 
+    Walls are few and their kinds static, so the kernel is a Python loop over walls, each working on
+    (N,) columns with only its own geometry (a plane needs no projection onto a segment).
+
     Returns ``(force (N,2), torque (N,), wall_shear (N,W), wall_fn (N,W), wall_force (W,2), kc (W,))``
     where wall_force is the force the particles exert on each wall and kc the summed contact normal
     stiffness on each wall.
     """
-    is_plane = np.array([w.kind == PLANE for w in config.walls])
-    pos, r = state.pos, state.radius
-    p0, p1 = state.wall_p0, state.wall_p1
-    e = p1 - p0
-    L2 = jnp.sum(e * e, axis=-1)
-    xp = pos[:, None, :] - p0[None, :, :]                   # (N,W,2)
-    tproj = jnp.sum(xp * e[None], axis=-1) / L2[None]
-    tc = jnp.clip(tproj, 0.0, 1.0)
-    dvec = xp - tc[..., None] * e[None]                     # contact point -> particle centre
-    dseg2 = jnp.sum(dvec * dvec, axis=-1)
-    dseg = jnp.sqrt(jnp.where(dseg2 > 0, dseg2, 1.0))
-    nw = inward_normal(p0, p1)                              # (W,2)
-    sd = jnp.sum(xp * nw[None], axis=-1)
-    if is_plane.all():
-        dist = sd
-        nx = jnp.broadcast_to(-nw[None, :, 0], sd.shape)
-        ny = jnp.broadcast_to(-nw[None, :, 1], sd.shape)
-    elif not is_plane.any():
-        dist = dseg
-        nx, ny = -dvec[..., 0] / dseg, -dvec[..., 1] / dseg
-    else:
-        dist = jnp.where(is_plane[None], sd, dseg)
-        nx = jnp.where(is_plane[None], -nw[None, :, 0], -dvec[..., 0] / dseg)
-        ny = jnp.where(is_plane[None], -nw[None, :, 1], -dvec[..., 1] / dseg)
-    delta = r[:, None] - dist
-    touch = (delta > 0) & (is_plane[None] | (dseg2 > 0))
-    dvx = state.vel[:, 0:1] - state.wall_vel[None, :, 0]
-    dvy = state.vel[:, 1:2] - state.wall_vel[None, :, 1]
-    wsum = (state.omega * r)[:, None] if config.rotation else None
+    n = config.n
+    x, y = state.pos[:, 0], state.pos[:, 1]
+    vx, vy = state.vel[:, 0], state.vel[:, 1]
+    r = state.radius
+    wr = state.omega * r if config.rotation else None
     if config.uniform_stiffness:
         kn_p, ks_p, mu_p = params.kn, params.ks, params.mu
     else:
-        n = config.n
-        kn_p = jnp.broadcast_to(params.kn, (n,))[:, None]
-        ks_p = jnp.broadcast_to(params.ks, (n,))[:, None]
-        mu_p = jnp.broadcast_to(params.mu, (n,))[:, None]
-    kn_c = series(kn_p, params.wall_kn[None])
-    ks_c = series(ks_p, params.wall_ks[None])
-    mu_c = jnp.minimum(mu_p, params.wall_mu[None])
-    m_eff = state.mass[:, None] if config.dashpots else None
-    Fx, Fy, fs, fn, s = linear_contact(delta, nx, ny, dvx, dvy, wsum, state.wall_shear, touch, kn_c,
-                                       ks_c, mu_c, params.dt, m_eff, params.beta_n, params.beta_s)
-    force = jnp.stack([jnp.sum(Fx, axis=1), jnp.sum(Fy, axis=1)], axis=1)
-    torque = jnp.sum(fs, axis=1) * r if config.rotation else jnp.zeros_like(r)
-    wall_force = -jnp.stack([jnp.sum(Fx, axis=0), jnp.sum(Fy, axis=0)], axis=1)
-    kc = jnp.sum(jnp.where(touch, jnp.broadcast_to(kn_c, touch.shape), 0.0), axis=0)
-    return force, torque, s, fn, wall_force, kc
+        kn_p = jnp.broadcast_to(params.kn, (n,))
+        ks_p = jnp.broadcast_to(params.ks, (n,))
+        mu_p = jnp.broadcast_to(params.mu, (n,))
+    m_eff = state.mass if config.dashpots else None
+    fx_tot = jnp.zeros_like(x)
+    fy_tot = jnp.zeros_like(x)
+    fs_tot = jnp.zeros_like(x)
+    shears, fns, wforces, kcs = [], [], [], []
+    for w, spec in enumerate(config.walls):
+        p0, p1 = state.wall_p0[w], state.wall_p1[w]
+        ex, ey = p1[0] - p0[0], p1[1] - p0[1]
+        L = jnp.sqrt(ex * ex + ey * ey)
+        nwx, nwy = -ey / L, ex / L                      # inward normal
+        rx, ry = x - p0[0], y - p0[1]
+        if spec.kind == PLANE:
+            dist = rx * nwx + ry * nwy                 # signed distance to the line
+            nx = jnp.broadcast_to(-nwx, x.shape)
+            ny = jnp.broadcast_to(-nwy, x.shape)
+            touch = r - dist > 0
+        else:
+            tc = jnp.clip((rx * ex + ry * ey) / (L * L), 0.0, 1.0)
+            dxc, dyc = rx - tc * ex, ry - tc * ey      # contact point -> particle centre
+            d2 = dxc * dxc + dyc * dyc
+            inv = jax.lax.rsqrt(jnp.where(d2 > 0, d2, 1.0))
+            dist = d2 * inv
+            nx, ny = -dxc * inv, -dyc * inv
+            touch = (r - dist > 0) & (d2 > 0)
+        delta = r - dist
+        kn_c = series(kn_p, params.wall_kn[w])
+        ks_c = series(ks_p, params.wall_ks[w])
+        mu_c = jnp.minimum(mu_p, params.wall_mu[w])
+        fx, fy, fs, fn, s_new = linear_contact(
+            delta, nx, ny, vx - state.wall_vel[w, 0], vy - state.wall_vel[w, 1], wr,
+            state.wall_shear[:, w], touch, kn_c, ks_c, mu_c, params.dt, m_eff, params.beta_n,
+            params.beta_s)
+        fx_tot, fy_tot, fs_tot = fx_tot + fx, fy_tot + fy, fs_tot + fs
+        shears.append(s_new)
+        fns.append(fn)
+        wforces.append(jnp.stack([-jnp.sum(fx), -jnp.sum(fy)]))
+        kcs.append(jnp.sum(jnp.where(touch, jnp.broadcast_to(kn_c, touch.shape), 0.0)))
+    force = jnp.stack([fx_tot, fy_tot], axis=1)
+    torque = fs_tot * r if config.rotation else jnp.zeros_like(r)
+    return (force, torque, jnp.stack(shears, axis=1), jnp.stack(fns, axis=1), jnp.stack(wforces),
+            jnp.stack(kcs))
+
+
 def servo_length(config, params, state):
     """Length [m] that multiplies each servo wall's target stress."""
     lengths = []
