@@ -17,6 +17,7 @@ exert on the wall, F_target = stress x length x 1 m.
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
