@@ -145,12 +145,14 @@ def test_cli_json_keys(result, tmp_path, monkeypatch, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["efficacy"] == pytest.approx(float(result.held_efficacy[-1]))
     assert out["unit_weight"] == pytest.approx(result.unit_weight)
-    # not implemented yet: absent, and listed
+    # failure-surface keys: present (null when there is no external surface)
     for k in ("external_failure_surface", "theta_deg", "k_external"):
-        assert k not in out and k in out["not_implemented"]
+        assert k in out
+    assert out["external_failure_surface"] is result.external_failure_surface
+    assert out["theta_deg"] == result.theta_deg and out["k_external"] == result.k_external
     assert "models" not in out
     # the analytic-model comparison at the same geometry (its own module, evaluated directly)
-    m = trapdoor_cli._model_efficacies(0.32, 0.1, 0.4, 24.0, 6.2e4)
+    m = trapdoor_cli._model_efficacies(0.32, 0.1, 0.4, 24.0, 6.2e4, models=("terzaghi",))
     assert isinstance(m["terzaghi"], float) and 0.3125 < m["terzaghi"] < 1
     for f in out["files"].values():
         assert os.path.exists(f)
@@ -164,3 +166,55 @@ def test_cli_rejects_bad_inputs(argv, name, tmp_path, capsys):
     args = _parser().parse_args(["trapdoor", "--out", str(tmp_path)] + argv)
     assert args.func(args) == 2
     assert f"{name} must" in capsys.readouterr().err
+
+
+def test_measurement_circles_match_region_stress(result):
+    import jax.numpy as jnp
+    from pembjax.dem import observables
+    config, state, params = result.config, result.state, result.params
+    r = result.radii
+    m = T.particle_stress_moments(config, state, params)
+    p = np.asarray(state.pos)
+    band = (p[:, 1] > 0.01) & (p[:, 1] < 0.03)
+    ref = np.asarray(observables.region_stress(config, state, params, jnp.asarray(band), S * 0.02))
+    np.testing.assert_allclose(m[band].sum(0) / (S * 0.02), ref, rtol=1e-10, atol=1e-9)
+    c = np.array([[0.04, 0.03]])
+    R = 0.012
+    inside = np.sum((p - c) ** 2, 1) < R * R
+    ref_c = np.asarray(observables.region_stress(config, state, params, jnp.asarray(inside), np.pi * R * R))
+    np.testing.assert_allclose(T.circle_stresses(m, p, r, c, R)[0], ref_c, rtol=1e-10, atol=1e-9)
+
+
+def test_stress_fields_and_k(result):
+    for fld in (result.field_initial, result.field_final):
+        assert fld["k"].shape == (len(fld["y"]), len(fld["x"]))
+        assert np.all(fld["szz"] > 0)
+    k0 = np.nanmean(result.field_initial["k"])
+    assert 0.1 < k0 < 2.0
+    if result.external_failure_surface:
+        assert result.k_external is None or 0.05 < result.k_external < 5
+    else:
+        assert result.theta_deg is None and result.k_external is None
+
+
+def _synthetic(s, b, theta_deg, y_stable, top=0.4, cell=0.01):
+    x = (np.arange(int(round(s / cell))) + 0.5) * cell
+    y = (np.arange(int(round(top / cell))) + 0.5) * cell
+    X, Y = np.meshgrid(x, y)
+    edge = 0.5 * b - Y / np.tan(np.radians(theta_deg))            # outward-leaning external surface
+    moving = (np.minimum(X, s - X) >= edge) & (Y < y_stable)
+    core = np.minimum(X, s - X) >= 0.5 * b + 0.5 * Y                # active wedge (internal surface)
+    w = np.where(moving, np.where(core, 1.0, 0.5), 0.0)
+    return dict(x=x, y=y, ux=np.zeros_like(w), uy=-0.01 * w, count=np.ones_like(w))
+
+
+def test_failure_surfaces_on_synthetic_fields():
+    s, b = 0.32, 0.1
+    out = T.failure_surfaces(_synthetic(s, b, 60.0, 0.06), s, b, 0.01)
+    assert out["external_exists"]
+    assert abs(out["theta_deg"] - 60.0) < 8.0
+    assert set(np.unique(out["zone"])) == {0, 1, 2}
+    assert len(out["internal"]) > 0 and len(out["external"]) > 0
+    # the moving zone reaches the surface: no external surface, no theta
+    out = T.failure_surfaces(_synthetic(s, b, 60.0, 1.0), s, b, 0.01)
+    assert not out["external_exists"] and out["theta_deg"] is None and out["point_b"] is None

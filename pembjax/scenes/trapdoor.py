@@ -59,9 +59,15 @@ The default speed is the smaller of the speed for I = ``inertial_number_target``
 for L = ``lag_fraction`` x delta_max (0.01). The study's 1 mm/s gives I ~ 5e-6 at h = 0.4 m but 46,000
 steps per mm.
 
-Not implemented yet (issue 5, later parts): failure-surface extraction (zones, inclination theta,
-external surface yes/no), measurement-circle stress fields and k = sigma_xx / sigma_zz around the
-external surface. :func:`trapdoor_test` does not report them.
+Analysis after lowering:
+
+6. zones and failure surfaces from the settlement normalised by delta (:func:`failure_surfaces`: stable
+   w < 0.1, active w >= 0.9, transition between; external surface = stable/transition boundary, present
+   when a stable zone spans the cell above the moving zone; straight fit O-B and its inclination theta);
+7. stress fields from measurement circles (eq. 6, :func:`stress_field`, before and after lowering) and
+   k = sigma_xx / sigma_zz around the external surface (:func:`k_along`).
+These criteria are this module's (the study shows its zones in figures only); the thresholds are
+parameters.
 """
 from __future__ import annotations
 
@@ -333,6 +339,158 @@ def displacement_field(pos0, pos1, s, top, cell=0.01):
                 count=cnt)
 
 
+def particle_stress_moments(config, state, params):
+    """Per-particle stress moment M_p = sum_c (x_c - x_p) (x) F_c [N m] (N, 2, 2), host numpy.
+
+    The same sum as :func:`pembjax.dem.observables.region_stress` (eq. 6, particle-particle contacts
+    only, lever arm = radius along the contact normal, compression negative) before it is summed over
+    a region: sigma(region) = sum_{p in region} M_p / area. Computed once, it gives any number of
+    measurement circles at the cost of a masked sum.
+    """
+    n = config.n
+    mask = jnp.ones(n, bool)
+    nbr = state.nbr
+    valid = nbr < n
+    j = jnp.where(valid, nbr, 0)
+    d = state.pos[j] - state.pos[:, None, :]
+    dist = jnp.sqrt(jnp.where(valid, jnp.sum(d * d, -1), 1.0))
+    nvec = d / dist[..., None]
+    tvec = jnp.stack([-nvec[..., 1], nvec[..., 0]], -1)
+    ks_c = 0.5 * params.ks if config.uniform_stiffness else \
+        0.5 * jnp.broadcast_to(params.ks, (n,))[:, None]
+    fs = jnp.where(state.fn > 0, -ks_c * state.shear, 0.0)
+    F = -state.fn[..., None] * nvec + fs[..., None] * tvec
+    arm = state.radius[:, None, None] * nvec
+    m = jnp.einsum("nki,nkj->nij", arm, F)
+    del mask
+    return np.asarray(m)
+
+
+def circle_stresses(moments, pos, radii, centres, radius, walls_clear=None):
+    """Measurement circles (eq. 6): stress [Pa] (M, 2, 2) of circles of ``radius`` [m] at ``centres``.
+
+    sigma_ij = (1 - n) / sum S_p sum_{p in circle} M_p,ij, with n the porosity in the circle; with the
+    disks whose centres lie in the circle this is sum M_p / (pi R^2) x (1 - n) pi R^2 / sum S_p, and
+    (1 - n) is taken as the area fraction of those disks (their area over the circle's), so
+    sigma = sum M_p / (pi R^2) exactly as :func:`pembjax.dem.observables.region_stress` for area pi R^2.
+    Compression negative. Circles must keep clear of the walls (contacts with walls are not in M_p).
+    """
+    pos = np.asarray(pos)
+    c = np.atleast_2d(np.asarray(centres, float))
+    out = np.zeros((len(c), 2, 2))
+    for k, ck in enumerate(c):
+        inside = np.sum((pos - ck) ** 2, axis=1) < radius * radius
+        out[k] = moments[inside].sum(axis=0) / (np.pi * radius * radius)
+    return out
+
+
+def stress_field(config, state, params, s, top, *, radius=None, spacing=None):
+    """sigma_xx, sigma_zz [Pa] (compression positive) and k = sigma_xx / sigma_zz on a grid of circles.
+
+    Circles of ``radius`` (default 2.5 d_max) on a grid of ``spacing`` (default one radius... 2 R) that
+    keeps one circle radius plus d_max from the side walls and the base and 2 d_max from the surface.
+    Returns dict(x (nx,), y (ny,), sxx, szz, k (ny, nx)).
+    """
+    r = np.asarray(state.radius)
+    d = 2 * float(r.max())
+    R = 2.5 * d if radius is None else float(radius)
+    sp = 2 * R if spacing is None else float(spacing)
+    m = particle_stress_moments(config, state, params)
+    pos = np.asarray(state.pos)
+    lo = R + 0.5 * d
+    xs = np.arange(lo, s - lo + 1e-12, sp)
+    ys = np.arange(lo, top - R - d + 1e-12, sp)
+    if len(xs) == 0 or len(ys) == 0:
+        return dict(x=xs, y=ys, sxx=np.zeros((len(ys), len(xs))), szz=np.zeros((len(ys), len(xs))),
+                    k=np.zeros((len(ys), len(xs))), radius=R)
+    X, Y = np.meshgrid(xs, ys)
+    sig = circle_stresses(m, pos, r, np.c_[X.ravel(), Y.ravel()], R).reshape(len(ys), len(xs), 2, 2)
+    sxx, szz = -sig[..., 0, 0], -sig[..., 1, 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(szz > 0, sxx / szz, np.nan)
+    return dict(x=xs, y=ys, sxx=sxx, szz=szz, k=k, radius=R)
+
+
+def failure_surfaces(disp, s, b, delta, *, f_external=0.1, f_internal=0.9):
+    """Zones and failure surfaces from the binned displacement field (criterion documented here).
+
+    w = -u_y / delta, the settlement normalised by the trapdoor displacement, mirror-averaged about the
+    trapdoor's centre line (the cell is symmetric): *active* zone w >= ``f_internal`` (moves with the
+    door), *stable* zone w < ``f_external`` (does not move), *transition* zone in between. In every row
+    of cells, scanning the left half from the pile centre line (x = 0) towards the trapdoor centre
+    (x = s/2):
+
+    * external surface point = the first x where w >= f_external (boundary stable / transition, the
+      study's curve OB), internal surface point = the first x where w >= f_internal (curve OA);
+    * the external surface is taken to exist when the moving zone is closed from above inside the
+      embankment: a row lies above the lowest moving row in which w < f_external across the whole cell
+      (a stable zone spans the cell: the outer surface turns back towards the centre line, as over a
+      complete arch); when the settlement reaches the surface (h small against s - b) there is none;
+    * its straight fit shares the start point O = (b/2, 0) (pile edge) and the end point B = the point of
+      the external boundary farthest over the pile (smallest x; the top-most of equals); the inclination
+      theta is the angle of O-B with the horizontal, in degrees (90 = vertical; B outward over the pile
+      cap for theta < 90 on the pile side).
+
+    Returns dict(zone (ny, nx) ints 0 stable / 1 transition / 2 active on the full grid, w, external
+    (list of (x, y) points, left half), internal (same), external_exists (bool), theta_deg (float or
+    None), point_b ((x, y) or None), rows_stable (bool per row)).
+    """
+    x, y = np.asarray(disp["x"]), np.asarray(disp["y"])
+    w = -np.asarray(disp["uy"]) / delta
+    wm = 0.5 * (w + w[:, ::-1])                       # mirror about x = s/2 (cell centres are symmetric)
+    zone = np.where(np.isnan(wm), -1, np.where(wm >= f_internal, 2, np.where(wm >= f_external, 1, 0)))
+    half = x <= 0.5 * s
+    xh = x[half]
+    ext, intl = [], []
+    moving_rows = np.array([np.nanmax(wm[j, half]) >= f_external if np.any(np.isfinite(wm[j, half]))
+                            else False for j in range(len(y))])
+    stable_rows = np.array([np.all(np.nan_to_num(wm[j], nan=0.0) < f_external) for j in range(len(y))])
+    for j in range(len(y)):
+        row = np.nan_to_num(wm[j, half], nan=0.0)
+        ie = np.flatnonzero(row >= f_external)
+        if ie.size:
+            ext.append((float(xh[ie[0]]), float(y[j])))
+        ii = np.flatnonzero(row >= f_internal)
+        if ii.size:
+            intl.append((float(xh[ii[0]]), float(y[j])))
+    exists = False
+    if moving_rows.any():
+        j0 = int(np.flatnonzero(moving_rows)[0])
+        exists = bool(np.any(stable_rows[j0 + 1:]))
+    theta, pb = None, None
+    if exists:
+        # the external boundary below the first fully stable row above the moving zone
+        j_stop = j0 + 1 + int(np.flatnonzero(stable_rows[j0 + 1:])[0])
+        pts = [p for p in ext if p[1] < y[j_stop]]
+        if pts:
+            xmin = min(p[0] for p in pts)
+            pb = max((p for p in pts if p[0] == xmin), key=lambda p: p[1])
+            dx = 0.5 * b - pb[0]
+            theta = float(np.degrees(np.arctan2(pb[1], dx)))
+    return dict(zone=zone, w=wm, external=ext, internal=intl, external_exists=exists, theta_deg=theta,
+                point_b=pb, rows_stable=stable_rows)
+
+
+def k_along(config, state, params, points, s, top, radius=None):
+    """k = sum sigma_xx / sum sigma_zz over measurement circles at ``points`` and their mirror images.
+
+    Circles (default radius 2.5 d_max) closer than R + d_max/2 to a side wall or the base, or than
+    R + d_max to the surface, are dropped; returns (k or None when no circle is left, centres used).
+    """
+    r = np.asarray(state.radius)
+    d = 2 * float(r.max())
+    R = 2.5 * d if radius is None else float(radius)
+    pts = [(x, y) for (x, y) in points] + [(s - x, y) for (x, y) in points]
+    lo = R + 0.5 * d
+    pts = [p for p in pts if lo <= p[0] <= s - lo and lo <= p[1] <= top - R - d]
+    if not pts:
+        return None, np.zeros((0, 2))
+    m = particle_stress_moments(config, state, params)
+    sig = circle_stresses(m, np.asarray(state.pos), r, np.asarray(pts), R)
+    szz = -sig[:, 1, 1].sum()
+    return (float(-sig[:, 0, 0].sum() / szz) if szz > 0 else None), np.asarray(pts)
+
+
 @dataclass
 class TrapdoorResult:
     """Outcome of :func:`trapdoor_test` (SI units: m, N per m of thickness, Pa, N/m^3, s)."""
@@ -370,9 +528,18 @@ class TrapdoorResult:
     positions_end: np.ndarray          # (N, 2) at delta_max
     radii: np.ndarray
     displacement: dict                 # :func:`displacement_field` at delta_max
+    surfaces: dict                     # :func:`failure_surfaces` of the final displacement field
+    external_failure_surface: bool
+    theta_deg: Optional[float]         # inclination of the straight external surface [deg]
+    k_external: Optional[float]        # sigma_xx / sigma_zz around the external surface (final state)
+    field_initial: dict                # :func:`stress_field` before lowering
+    field_final: dict                  # :func:`stress_field` at delta_max
     steps: dict = field(default_factory=dict)
     wall_time_s: dict = field(default_factory=dict)
     sample_info: dict = field(default_factory=dict)
+    config: object = None              # final DEM Config, State and Params (for further analysis)
+    state: object = None
+    params: object = None
 
     @property
     def area_ratio(self):
@@ -395,6 +562,10 @@ class TrapdoorResult:
         return dict(
             s=self.s, b=self.b, h=self.h, n_particles=self.n_particles, delta_max=float(self.delta[-1]),
             efficacy=E, efficacy_moving=float(self.efficacy[-1]), efficacy_initial=float(self.efficacy[0]),
+            external_failure_surface=self.external_failure_surface, theta_deg=self.theta_deg,
+            k_external=self.k_external,
+            k_initial_mean=_nanmean_or_none(self.field_initial["k"]),
+            k_final_mean=_nanmean_or_none(self.field_final["k"]),
             support_moving_min=float(np.min(self.support)), support_moving_final=float(self.support[-1]),
             area_ratio=self.area_ratio, unit_weight=self.unit_weight, unit_weight_mean=self.unit_weight_mean,
             weight=self.weight, surface=self.surface, porosity=self.porosity,
@@ -415,7 +586,8 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
                   lag_fraction=0.01, stages=10, hold=True, hold_tol=1e-3, hold_v_tol=1e-3,
                   sample=None, sample_method="multilayer", seed=0, n_records=50, eq_tol=1e-4, v_tol=1e-4,
                   max_settle_steps=200_000, grid_cell=None, kn=KN, ks=KS, mu=MU, density=DENSITY,
-                  damping=DAMPING, dt=DT, progress=False, sample_kwargs=None) -> TrapdoorResult:
+                  damping=DAMPING, dt=DT, f_external=0.1, f_internal=0.9, progress=False,
+                  sample_kwargs=None) -> TrapdoorResult:
     """Build, settle and run a trapdoor test of the unit cell ``s x h`` with pile caps ``b`` [m].
 
     sample: optional ``(positions, radii)`` occupying [0, s] x [0, ~h] (e.g. from
@@ -426,7 +598,8 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
     ``stages`` equal stages and, with ``hold``, stopped after each and the fill cycled to equilibrium
     (see :func:`lower_trapdoor`; the equilibrium E is the reported one) until
     |sum F_y - W| / W < ``hold_tol`` and the largest speed is below ``hold_v_tol`` [m/s] (the initial
-    settling uses the stricter ``eq_tol`` / ``v_tol``). Returns a
+    settling uses the stricter ``eq_tol`` / ``v_tol``). f_external, f_internal: zone thresholds of
+    :func:`failure_surfaces`. Returns a
     :class:`TrapdoorResult`.
     """
     validate(s, b, h, delta_max, speed)
@@ -458,6 +631,7 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
     dmax = 2 * float(r.max())
     por = observables.porosity(p_start, r, (dmax, s - dmax, dmax, top - dmax))
     d_mean = float(np.mean(2 * r))
+    field0 = stress_field(config, state, params, s, top)
     if speed is None:
         speed = min(speed_for_inertial_number(inertial_number_target, top, d_mean, gamma, density),
                     speed_for_lag(lag_fraction * delta_max, damping))
@@ -469,6 +643,12 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
     times["lower"] = low["wall_time_s"]
     p_end = np.asarray(state.pos)
     disp = displacement_field(p_start, p_end, s, top, cell=grid_cell or 2 * dmax)
+    surf = failure_surfaces(disp, s, b, delta_max, f_external=f_external, f_internal=f_internal)
+    field1 = stress_field(config, state, params, s, top)
+    k_ext = None
+    if surf["external_exists"]:
+        yb = surf["point_b"][1] if surf["point_b"] else top
+        k_ext, _ = k_along(config, state, params, [p for p in surf["external"] if p[1] <= yb], s, top)
     times["total"] = time.perf_counter() - t0
     return TrapdoorResult(
         s=float(s), b=float(b), h=float(h), n_particles=int(config.n), weight=W, surface=top, porosity=por,
@@ -481,10 +661,17 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
         support=rec["total"] / W, held_delta=hd["delta"], held_efficacy=hd["pile"] / W,
         held_pile_stress=hd["pile"] / b, held_soil_stress=hd["trapdoor"] / (s - b),
         held_support=hd["total"] / W,
-        positions_start=p_start, positions_end=p_end, radii=r, displacement=disp,
+        positions_start=p_start, positions_end=p_end, radii=r, displacement=disp, surfaces=surf,
+        external_failure_surface=bool(surf["external_exists"]), theta_deg=surf["theta_deg"],
+        k_external=k_ext, field_initial=field0, field_final=field1,
         steps=dict(settle=eq["steps"], lower=low["steps"], hold=low["hold_steps"],
                    observe_every=low["observe_every"]),
-        wall_time_s=times, sample_info=info)
+        wall_time_s=times, sample_info=info, config=config, state=state, params=params)
+
+
+def _nanmean_or_none(a):
+    a = np.asarray(a, float)
+    return float(np.nanmean(a)) if np.any(np.isfinite(a)) else None
 
 
 # ------------------------------------------------------------------ plots
@@ -518,6 +705,18 @@ def plot_displacement(result: TrapdoorResult, path=None, *, component="magnitude
     ax.plot([0, b2], [0, 0], "k-", lw=4)
     ax.plot([s - b2, s], [0, 0], "k-", lw=4)
     ax.plot([b2, s - b2], [-dm * 1e3] * 2, "r-", lw=2)
+    sf = getattr(result, "surfaces", None)
+    if sf:
+        for key, style in (("external", "w^"), ("internal", "wv")):
+            pts = np.asarray(sf[key], float).reshape(-1, 2) * 1e3
+            if len(pts):
+                ax.plot(pts[:, 0], pts[:, 1], style, ms=3, mec="k", mew=0.4, label=f"{key} boundary")
+                ax.plot(s - pts[:, 0], pts[:, 1], style, ms=3, mec="k", mew=0.4)
+        if sf["point_b"] is not None:
+            xb, yb = (1e3 * v for v in sf["point_b"])
+            ax.plot([b2, xb], [0, yb], "r--", lw=1.2, label=f"straight fit, theta = {sf['theta_deg']:.1f} deg")
+            ax.plot([s - b2, s - xb], [0, yb], "r--", lw=1.2)
+        ax.legend(fontsize=6, loc="upper right")
     ax.set_aspect("equal")
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
@@ -555,4 +754,11 @@ def result_to_npz(result: TrapdoorResult, path):
             arrays[f.name] = v
     for k, v in result.displacement.items():
         arrays[f"displacement_{k}"] = v
+    for name, fld in (("field_initial", result.field_initial), ("field_final", result.field_final)):
+        for k, v in fld.items():
+            arrays[f"{name}_{k}"] = np.asarray(v)
+    for k in ("zone", "w", "rows_stable"):
+        arrays[f"surfaces_{k}"] = np.asarray(result.surfaces[k])
+    for k in ("external", "internal"):
+        arrays[f"surfaces_{k}"] = np.asarray(result.surfaces[k], float).reshape(-1, 2)
     np.savez(path, **arrays)

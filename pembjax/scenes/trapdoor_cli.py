@@ -8,8 +8,10 @@ Keys of the JSON object: ``efficacy`` (E = F_p / W at delta_max, at equilibrium 
 held; ``efficacy_moving`` while it moves), ``efficacy_initial`` (before lowering), ``area_ratio`` (b / s), ``unit_weight`` (sigma_zz-depth slope), ``unit_weight_mean``
 (W / (s h)), ``inertial_number``, ``speed``, ``pile_stress_*`` / ``soil_stress_*``, the E(delta) curve,
 run times, ``models`` (E of the analytic arching models at the measured unit weight and ``--phi``) and
-``files``. The failure-surface analysis (``external_failure_surface``, ``theta_deg``, ``k_external``)
-is not implemented yet: these keys are absent and listed under ``not_implemented``.
+``files``, and the failure-surface analysis of :func:`pembjax.scenes.trapdoor.failure_surfaces`:
+``external_failure_surface`` (true/false by the criterion documented there), ``theta_deg`` (inclination
+of the straight external surface, null when there is none) and ``k_external`` (sigma_xx / sigma_zz from
+measurement circles along it after lowering, null when there is none).
 """
 from __future__ import annotations
 
@@ -19,17 +21,16 @@ import os
 import sys
 
 DEFAULT_OUT = "pembjax-out/trapdoor"
-NOT_IMPLEMENTED = ["external_failure_surface", "theta_deg", "k_external"]
 
 
-def _model_efficacies(s, b, h, phi_deg, gamma):
+def _model_efficacies(s, b, h, phi_deg, gamma, models=None):
     """E of the analytic models (pembjax.arching) for the same geometry; errors are reported, not raised."""
     out = {}
     try:
         from pembjax.arching import MODELS, evaluate
     except Exception as e:  # pragma: no cover - the arching module is optional here
         return {"error": str(e)}
-    for m in MODELS:
+    for m in (MODELS if models is None else models):
         try:
             out[m] = float(evaluate(m, s, b, h, math.radians(phi_deg), gamma).efficacy)
         except Exception as e:  # noqa: BLE001 - report, do not fail the DEM run
@@ -58,7 +59,6 @@ def cmd_trapdoor(args) -> int:
     if not args.no_models:
         out["models"] = _model_efficacies(args.s, args.b, args.h, args.phi, res.unit_weight)
         out["phi_deg_models"] = args.phi
-    out["not_implemented"] = NOT_IMPLEMENTED
     files = {}
     if not args.no_plots:
         files["displacement_png"] = os.path.join(args.out, "trapdoor_displacement.png")
