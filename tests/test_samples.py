@@ -106,7 +106,7 @@ def test_single_platen_profile_is_computed(single_platen):
 def test_single_platen_is_less_uniform_than_multilayer(single_platen, multilayer):
     """The study's point: straight compaction leaves a dense layer under the platen (and, with mu = 0,
     a loose one at the floor); over-compaction and release in lifts does not (measured: 20 mm bands
-    0.209 / 0.156 / 0.159 vs 0.183 / 0.184 / 0.171 on this sample)."""
+    0.209 / 0.155 / 0.162 vs 0.181 / 0.184 / 0.175 on this sample, seed 0)."""
     sp, ml = single_platen[2]["band_porosity"], multilayer[2]["band_porosity"]
     assert np.ptp(sp) > 0.03 and np.ptp(sp) > 2 * np.ptp(ml)
     assert sp[-1] < sp[0]          # denser near the platen than at the floor

@@ -4,6 +4,11 @@
   (numpy, :func:`random_packing`) and a jittered lattice in JAX (:func:`lattice_packing`, vmap over keys)
 - :mod:`~pembjax.samples.compaction`  radius expansion, single-platen compaction and the study's improved
   multilayer compaction (over-compaction and release, g = 0, mu = 0), porosity profiles
+
+Only the placement is vmap-able (:func:`lattice_packing`, fixed shapes per geometry). The compactions
+are host loops over :func:`pembjax.dem.run` (the scene is rebuilt when lifts are added or platens
+removed, and equilibrium stops are data dependent), so ensembles of compacted samples are built one
+seed at a time.
 """
 from pembjax.samples.generate import (count_for_porosity, lattice_packing, lattice_shape, min_gap,
                                       random_packing)
