@@ -203,7 +203,7 @@ def _synthetic(s, b, theta_deg, y_stable, top=0.4, cell=0.01):
     X, Y = np.meshgrid(x, y)
     edge = 0.5 * b - Y / np.tan(np.radians(theta_deg))            # outward-leaning external surface
     moving = (np.minimum(X, s - X) >= edge) & (Y < y_stable)
-    core = np.minimum(X, s - X) >= 0.5 * b + 0.5 * Y                # active wedge (internal surface)
+    core = np.minimum(X, s - X) >= 0.5 * b + 0.1 * Y                # active zone (internal surface)
     w = np.where(moving, np.where(core, 1.0, 0.5), 0.0)
     return dict(x=x, y=y, ux=np.zeros_like(w), uy=-0.01 * w, count=np.ones_like(w))
 
@@ -216,5 +216,34 @@ def test_failure_surfaces_on_synthetic_fields():
     assert set(np.unique(out["zone"])) == {0, 1, 2}
     assert len(out["internal"]) > 0 and len(out["external"]) > 0
     # the moving zone reaches the surface: no external surface, no theta
-    out = T.failure_surfaces(_synthetic(s, b, 60.0, 1.0), s, b, 0.01)
-    assert not out["external_exists"] and out["theta_deg"] is None and out["point_b"] is None
+    for ref in ("pile_column", "absolute"):
+        out = T.failure_surfaces(_synthetic(s, b, 60.0, 1.0), s, b, 0.01, reference=ref)
+        assert not out["external_exists"] and out["theta_deg"] is None and out["point_b"] is None
+    # a block settling uniformly over the whole cell counts as stable relative to the pile column
+    d = _synthetic(s, b, 60.0, 0.06)
+    d["uy"] = d["uy"] - 0.004
+    assert T.failure_surfaces(d, s, b, 0.01)["external_exists"]
+    assert not T.failure_surfaces(d, s, b, 0.01, reference="absolute")["external_exists"]
+    with pytest.raises(ValueError, match="reference"):
+        T.failure_surfaces(d, s, b, 0.01, reference="x")
+
+
+def test_grid_cli_writes_an_efficacy_csv(result, tmp_path, monkeypatch, capsys):
+    from pembjax.arching.data import load_efficacy_csv
+    calls = []
+    monkeypatch.setattr(T, "trapdoor_test", lambda *a, **k: calls.append((a, k)) or result)
+    args = _parser().parse_args(["trapdoor-grid", "--s", "0.08", "--h", "0.06,0.07", "--b", str(B),
+                                 "--delta", str(DELTA), "--stages", "4", "--json", "--out", str(tmp_path)])
+    assert args.func(args) == 0
+    assert [c[0][:3] for c in calls] == [(0.08, 0.06, B), (0.08, 0.07, B)]
+    assert all(c[1]["stages"] == 4 and c[1]["hold"] for c in calls)
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["cases"]) == 2
+    data = load_efficacy_csv(out["files"]["csv"])
+    np.testing.assert_allclose(data["E"], result.held_efficacy[-1], rtol=1e-15)
+    assert np.all(np.isfinite(data["sigma_E"]))
+    # bad grid values are refused before any run
+    args = _parser().parse_args(["trapdoor-grid", "--s", "0.08", "--h", "0.06,-1", "--b", "0.02",
+                                 "--out", str(tmp_path)])
+    assert args.func(args) == 2
+    assert "h must" in capsys.readouterr().err

@@ -61,9 +61,10 @@ steps per mm.
 
 Analysis after lowering:
 
-6. zones and failure surfaces from the settlement normalised by delta (:func:`failure_surfaces`: stable
-   w < 0.1, active w >= 0.9, transition between; external surface = stable/transition boundary, present
-   when a stable zone spans the cell above the moving zone; straight fit O-B and its inclination theta);
+6. zones and failure surfaces from the settlement normalised by delta, relative to the fill over the pile
+   centre line (:func:`failure_surfaces`: stable < 0.1, active >= 0.9, transition between; external
+   surface = stable/transition boundary, present when a stable zone spans the cell above the moving
+   zone; straight fit O-B and its inclination theta);
 7. stress fields from measurement circles (eq. 6, :func:`stress_field`, before and after lowering) and
    k = sigma_xx / sigma_zz around the external surface (:func:`k_along`).
 These criteria are this module's (the study shows its zones in figures only); the thresholds are
@@ -411,13 +412,19 @@ def stress_field(config, state, params, s, top, *, radius=None, spacing=None):
     return dict(x=xs, y=ys, sxx=sxx, szz=szz, k=k, radius=R)
 
 
-def failure_surfaces(disp, s, b, delta, *, f_external=0.1, f_internal=0.9):
+def failure_surfaces(disp, s, b, delta, *, f_external=0.1, f_internal=0.9, reference="pile_column"):
     """Zones and failure surfaces from the binned displacement field (criterion documented here).
 
     w = -u_y / delta, the settlement normalised by the trapdoor displacement, mirror-averaged about the
-    trapdoor's centre line (the cell is symmetric): *active* zone w >= ``f_internal`` (moves with the
-    door), *stable* zone w < ``f_external`` (does not move), *transition* zone in between. In every row
-    of cells, scanning the left half from the pile centre line (x = 0) towards the trapdoor centre
+    trapdoor's centre line (the cell is symmetric). With ``reference="absolute"`` the zone measure is w
+    itself; with ``reference="pile_column"`` (default) it is the settlement relative to the fill over the
+    pile centre line at the same height, w_rel = (w - w_0(y)) / (1 - w_0(y)) (w_0: the first column of
+    cells, x ~ 0): a block that settles uniformly over the whole cell (above a plane of equal settlement)
+    counts as stable. Why: measured on s = 160 mm, b = 50 mm, h = 200 mm after 8.6 mm, the upper
+    ~80 mm settle uniformly by 0.42-0.46 delta, over the piles too (the fill over the caps spreads towards
+    the door), so absolute thresholds see no stable zone at all. *Active* zone: measure >= ``f_internal``
+    (moves with the door); *stable*: measure < ``f_external``; *transition*: in between. In every row of
+    cells, scanning the left half from the pile centre line (x = 0) towards the trapdoor centre
     (x = s/2):
 
     * external surface point = the first x where w >= f_external (boundary stable / transition, the
@@ -431,13 +438,19 @@ def failure_surfaces(disp, s, b, delta, *, f_external=0.1, f_internal=0.9):
       theta is the angle of O-B with the horizontal, in degrees (90 = vertical; B outward over the pile
       cap for theta < 90 on the pile side).
 
-    Returns dict(zone (ny, nx) ints 0 stable / 1 transition / 2 active on the full grid, w, external
+    Returns dict(zone (ny, nx) ints 0 stable / 1 transition / 2 active on the full grid, w (the zone
+    measure, mirror-averaged), external
     (list of (x, y) points, left half), internal (same), external_exists (bool), theta_deg (float or
     None), point_b ((x, y) or None), rows_stable (bool per row)).
     """
     x, y = np.asarray(disp["x"]), np.asarray(disp["y"])
     w = -np.asarray(disp["uy"]) / delta
     wm = 0.5 * (w + w[:, ::-1])                       # mirror about x = s/2 (cell centres are symmetric)
+    if reference == "pile_column":
+        w0 = np.nan_to_num(wm[:, :1], nan=0.0)
+        wm = (wm - w0) / np.maximum(1.0 - w0, 1e-12)
+    elif reference != "absolute":
+        raise ValueError(f"reference must be 'pile_column' or 'absolute'; got {reference!r}")
     zone = np.where(np.isnan(wm), -1, np.where(wm >= f_internal, 2, np.where(wm >= f_external, 1, 0)))
     half = x <= 0.5 * s
     xh = x[half]
@@ -586,7 +599,8 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
                   lag_fraction=0.01, stages=10, hold=True, hold_tol=1e-3, hold_v_tol=1e-3,
                   sample=None, sample_method="multilayer", seed=0, n_records=50, eq_tol=1e-4, v_tol=1e-4,
                   max_settle_steps=200_000, grid_cell=None, kn=KN, ks=KS, mu=MU, density=DENSITY,
-                  damping=DAMPING, dt=DT, f_external=0.1, f_internal=0.9, progress=False,
+                  damping=DAMPING, dt=DT, f_external=0.1, f_internal=0.9, reference="pile_column",
+                  progress=False,
                   sample_kwargs=None) -> TrapdoorResult:
     """Build, settle and run a trapdoor test of the unit cell ``s x h`` with pile caps ``b`` [m].
 
@@ -598,8 +612,8 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
     ``stages`` equal stages and, with ``hold``, stopped after each and the fill cycled to equilibrium
     (see :func:`lower_trapdoor`; the equilibrium E is the reported one) until
     |sum F_y - W| / W < ``hold_tol`` and the largest speed is below ``hold_v_tol`` [m/s] (the initial
-    settling uses the stricter ``eq_tol`` / ``v_tol``). f_external, f_internal: zone thresholds of
-    :func:`failure_surfaces`. Returns a
+    settling uses the stricter ``eq_tol`` / ``v_tol``). f_external, f_internal, reference: zone
+    thresholds and reference of :func:`failure_surfaces`. Returns a
     :class:`TrapdoorResult`.
     """
     validate(s, b, h, delta_max, speed)
@@ -643,7 +657,8 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
     times["lower"] = low["wall_time_s"]
     p_end = np.asarray(state.pos)
     disp = displacement_field(p_start, p_end, s, top, cell=grid_cell or 2 * dmax)
-    surf = failure_surfaces(disp, s, b, delta_max, f_external=f_external, f_internal=f_internal)
+    surf = failure_surfaces(disp, s, b, delta_max, f_external=f_external, f_internal=f_internal,
+                            reference=reference)
     field1 = stress_field(config, state, params, s, top)
     k_ext = None
     if surf["external_exists"]:

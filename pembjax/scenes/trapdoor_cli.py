@@ -1,4 +1,4 @@
-"""CLI sub-command ``trapdoor`` (registered through ``register(subparsers)`` by pembjax.cli).
+"""CLI sub-commands ``trapdoor`` and ``trapdoor-grid`` (registered through ``register(subparsers)`` by pembjax.cli).
 
 ``pembjax trapdoor --s 0.32 --h 0.4 [--b 0.1] [--delta 0.01725] [--speed V] [--json] [--out DIR]``
 builds the unit cell, settles it under gravity, lowers the trapdoor and prints one JSON object.
@@ -12,6 +12,12 @@ run times, ``models`` (E of the analytic arching models at the measured unit wei
 ``external_failure_surface`` (true/false by the criterion documented there), ``theta_deg`` (inclination
 of the straight external surface, null when there is none) and ``k_external`` (sigma_xx / sigma_zz from
 measurement circles along it after lowering, null when there is none).
+
+``pembjax trapdoor-grid --s 0.32,0.45 --h 0.2,0.3,0.4 [--b 0.1] ...`` runs one case per (s, h) and writes
+``trapdoor_grid.csv`` in the format of :mod:`pembjax.arching.data` (columns s, b, h, E, sigma_E; E the
+held-equilibrium efficacy at delta_max, sigma_E the standard deviation of the held E over the second
+half of the stages -- the scatter of the plateau, not a statistical error), ``trapdoor_grid.json``
+(every case's summary) and prints one JSON object (``--json``). Cases run one after the other.
 """
 from __future__ import annotations
 
@@ -87,6 +93,25 @@ def register(sub):
     p = sub.add_parser("trapdoor", help="DEM trapdoor test of a pile-supported embankment unit cell")
     p.add_argument("--s", type=float, default=0.32, help="pile spacing = cell width [m] (default 0.32)")
     p.add_argument("--h", type=float, default=0.4, help="embankment height [m] (default 0.4)")
+    _common(p)
+    p.add_argument("--phi", type=float, default=24.0,
+                   help="friction angle [deg] for the analytic-model comparison (default 24)")
+    p.add_argument("--no-models", action="store_true", dest="no_models",
+                   help="skip the analytic-model comparison (key 'models')")
+    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    p.add_argument("--no-plots", action="store_true", dest="no_plots", help="skip the PNG figures")
+    p.add_argument("--json", action="store_true", help="print only the JSON object")
+    p.set_defaults(func=cmd_trapdoor)
+    g = sub.add_parser("trapdoor-grid", help="trapdoor tests over a grid of (s, h); efficacy CSV for fitting")
+    g.add_argument("--s", default="0.32", help="pile spacings [m], comma-separated (default 0.32)")
+    g.add_argument("--h", default="0.4", help="embankment heights [m], comma-separated (default 0.4)")
+    _common(g)
+    g.add_argument("--out", default=DEFAULT_OUT + "-grid", help=f"output folder (default {DEFAULT_OUT}-grid)")
+    g.add_argument("--json", action="store_true", help="print only the JSON object")
+    g.set_defaults(func=cmd_grid)
+
+
+def _common(p):
     p.add_argument("--b", type=float, default=0.1, help="pile cap width [m] (default 0.1)")
     p.add_argument("--delta", type=float, default=0.01725,
                    help="final trapdoor displacement [m] (default 0.01725)")
@@ -102,11 +127,54 @@ def register(sub):
                    help="lowering stages; the door is held to equilibrium after each (default 10)")
     p.add_argument("--no-hold", action="store_true", dest="no_hold",
                    help="lower continuously, without equilibrium holds (E is then the moving value)")
-    p.add_argument("--phi", type=float, default=24.0,
-                   help="friction angle [deg] for the analytic-model comparison (default 24)")
-    p.add_argument("--no-models", action="store_true", dest="no_models",
-                   help="skip the analytic-model comparison (key 'models')")
-    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
-    p.add_argument("--no-plots", action="store_true", dest="no_plots", help="skip the PNG figures")
-    p.add_argument("--json", action="store_true", help="print only the JSON object")
-    p.set_defaults(func=cmd_trapdoor)
+
+
+def _floats(text):
+    return [float(x) for x in str(text).split(",") if x.strip()]
+
+
+def cmd_grid(args) -> int:
+    import numpy as np
+    from pembjax.arching.data import write_efficacy_csv
+    from pembjax.scenes import trapdoor as T
+
+    try:
+        S, H = _floats(args.s), _floats(args.h)
+        if not S or not H:
+            raise ValueError("s and h need at least one value each")
+        for s in S:
+            for h in H:
+                T.validate(s, args.b, h, args.delta, args.speed)
+        if args.stages < 1:
+            raise ValueError(f"stages must be >= 1; got {args.stages!r}")
+    except ValueError as e:
+        print(f"pembjax trapdoor-grid: error: {e}", file=sys.stderr)
+        return 2
+    os.makedirs(args.out, exist_ok=True)
+    cases = []
+    for s in S:
+        for h in H:
+            res = T.trapdoor_test(s, h, args.b, delta_max=args.delta, speed=args.speed,
+                                  inertial_number_target=args.inertial_number, sample_method=args.sample,
+                                  seed=args.seed, n_records=args.records, stages=args.stages,
+                                  hold=not args.no_hold, progress=not args.json)
+            sm = res.summary()
+            held = np.asarray(res.held_efficacy[1:], float)
+            tail = held[len(held) // 2:]
+            sm["sigma_E"] = float(np.std(tail, ddof=1)) if tail.size > 1 else float("nan")
+            cases.append(sm)
+            if not args.json:
+                print(f"s = {s} m, h = {h} m: E = {sm['efficacy']:.4f}, unit weight {sm['unit_weight']:.4g}"
+                      f" N/m^3, external surface {sm['external_failure_surface']}", flush=True)
+    csv_path = os.path.join(args.out, "trapdoor_grid.csv")
+    write_efficacy_csv(csv_path, [c["s"] for c in cases], [c["b"] for c in cases], [c["h"] for c in cases],
+                       [c["efficacy"] for c in cases], sigma_E=[c["sigma_E"] for c in cases],
+                       comment="pembjax trapdoor-grid: DEM efficacy E = F_p / W at delta_max (door held)")
+    json_path = os.path.join(args.out, "trapdoor_grid.json")
+    with open(json_path, "w") as f:
+        json.dump(cases, f, indent=2)
+    keys = ("s", "b", "h", "efficacy", "sigma_E", "unit_weight", "inertial_number",
+            "external_failure_surface", "theta_deg", "k_external")
+    out = {"cases": [{k: c[k] for k in keys} for c in cases], "files": {"csv": csv_path, "json": json_path}}
+    print(json.dumps(out) if args.json else json.dumps(out, indent=2))
+    return 0
