@@ -1,0 +1,156 @@
+"""``pembjax calibrate``: fit (kn, ks, mu) to biaxial curves from a CSV by gradients.
+
+Register with ``register(subparsers)`` (pembjax/cli.py collects the command modules).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+DEFAULT_OUT = "pembjax-out/calibrate"
+HISTORY_FIELDS = ["iter", "evals", "loss", "kn", "ks", "mu", "grad_norm", "wall_s"]
+
+
+def write_history(path, history):
+    """The optimiser history as CSV (kn, ks [N/m], mu [-], wall_s [s])."""
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=HISTORY_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for h in history:
+            w.writerow(h)
+
+
+def plot_fit(path, target, curves, confining, title=""):
+    """q(eps_a) of the target (markers) and of the model (lines), one colour per sigma_3 (PNG)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    for k, s3 in enumerate(confining):
+        match = [c for c in target.curves if abs(c - s3) <= 1e-6 * s3]
+        col = f"C{k}"
+        if match:
+            e, q, _ = target.curves[match[0]]
+            ax.plot(100 * np.asarray(e), np.asarray(q) / 1e3, "o", ms=4, color=col, mfc="none",
+                    label=f"target, $\\sigma_3$ = {s3 / 1e3:g} kPa")
+        ax.plot(100 * np.asarray(curves["eps_a"][k]), np.asarray(curves["q"][k]) / 1e3, "-", color=col,
+                label=f"model, $\\sigma_3$ = {s3 / 1e3:g} kPa")
+    ax.set_xlabel("axial strain $\\varepsilon_a$ [%]")
+    ax.set_ylabel("deviatoric stress q [kPa]")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _problem(args, confining, strain):
+    from pembjax.calibrate import biaxial_fit as bf
+    packs = bf.make_packings(args.size, tuple(range(args.seeds)), cache_dir=args.cache)
+    return bf.make_problem(packs, args.size, args.size, confining, axial_strain=strain, n_records=args.records,
+                           consolidation_steps=args.consolidation, preconsolidation_steps=args.preconsolidation,
+                           inertial_number=args.inertial_number)
+
+
+def cmd_calibrate(args) -> int:
+    from pembjax.calibrate import biaxial_fit as bf
+    os.makedirs(args.out, exist_ok=True)
+    log = (lambda *a: None) if args.quiet else (lambda *a: print("[calibrate]", *a, file=sys.stderr, flush=True))
+    t0 = time.perf_counter()
+    if args.write_in_silico:
+        conf = [float(x) for x in args.confining.split(",")]
+        pb = _problem(args, conf, args.strain or 0.01)
+        tgt = bf.target_from_simulation(pb)
+        tgt.to_csv(args.target, comment=f"in-silico target: pembjax biaxial, Table 1 (kn={bf.TABLE1['kn']:g} N/m, "
+                                        f"ks={bf.TABLE1['ks']:g} N/m, mu={bf.TABLE1['mu']:g}), {pb.n_particles} disks, "
+                                        f"{args.size * 1e3:g} mm, seeds {list(range(args.seeds))}")
+        log(f"wrote {args.target} ({pb.n_particles} disks, {time.perf_counter() - t0:.1f} s)")
+        return 0
+    try:
+        tgt = bf.load_target_csv(args.target)
+    except bf.TargetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    conf = tgt.confining
+    strain = args.strain or float(min(np.max(c[0]) for c in tgt.curves.values()))
+    theta0 = np.array([float(x) for x in args.init.split(",")]) if args.init else bf.THETA_REF.copy()
+    if theta0.shape != (3,) or np.any(theta0 <= 0):
+        print("error: --init needs three positive numbers kn,ks,mu (N/m, N/m, -)", file=sys.stderr)
+        return 2
+    log(f"target {args.target}: sigma3 = {conf.tolist()} Pa, eps_a up to {strain:.4g}")
+    pb = _problem(args, conf, strain)
+    log(f"sample {args.size * 1e3:g} mm, {pb.n_particles} disks x {pb.n_packings} packing(s); "
+        f"{pb.consolidation_steps} re-consolidation + {pb.shear_steps} shear steps per evaluation")
+    out = dict(target=args.target, size_m=args.size, n_particles=pb.n_particles, packings=pb.n_packings,
+               confining_pa=conf.tolist(), axial_strain=strain)
+    if args.macro_phi is not None:
+        r = bf.fit_friction_angle(pb, args.macro_phi, theta=theta0, iters=args.iters,
+                                  callback=lambda e: log(f"it {e['iter']}: mu = {e['mu']:.4f}, "
+                                                         f"phi = {e['phi_deg']:.3f} deg"))
+        out.update(mode="macro", **r)
+        theta = theta0.copy()
+        theta[2] = r["mu"]
+        hist = [dict(iter=h["iter"], evals=h["iter"] + 1, loss=(h["phi_deg"] - args.macro_phi) ** 2, kn=theta0[0],
+                     ks=theta0[1], mu=h["mu"], grad_norm=abs(h["dphi_dlogmu"]), wall_s=h["wall_s"]) for h in r["history"]]
+    else:
+        r = bf.calibrate(pb, tgt, theta0, method=args.method, mode="fwd" if args.method == "lm" else args.mode,
+                         iters=args.iters,
+                         callback=lambda e: log(f"it {e['iter']} (evals {e['evals']}): loss {e['loss']:.4g}, "
+                                                f"kn {e['kn']:.4g}, ks {e['ks']:.4g}, mu {e['mu']:.4g} "
+                                                f"[{e['wall_s']:.0f} s]"))
+        out.update(mode="curves", **r.to_json())
+        theta = r.theta
+        hist = r.history
+    sim = bf.simulate(pb, theta)
+    write_history(os.path.join(args.out, "history.csv"), hist)
+    plot_fit(os.path.join(args.out, "fit.png"), tgt, sim, pb.confining,
+             title=f"kn = {theta[0]:.4g} N/m, ks = {theta[1]:.4g} N/m, mu = {theta[2]:.4g}")
+    out["wall_time_s"] = time.perf_counter() - t0
+    out["files"] = [os.path.join(args.out, f) for f in ("history.csv", "fit.png", "result.json")]
+    with open(os.path.join(args.out, "result.json"), "w") as f:
+        json.dump(out, f, indent=1, default=float)
+    if args.json:
+        print(json.dumps(out, default=float))
+    else:
+        print(f"kn = {theta[0]:.5g} N/m, ks = {theta[1]:.5g} N/m, mu = {theta[2]:.5g}")
+        if "se_rel" in out:
+            se = out["se_rel"]
+            print("relative standard errors (Gauss-Newton): " + ", ".join(f"{k} {100 * v:.2g} %" for k, v in se.items()))
+        print(f"wrote {', '.join(out['files'])} ({out['wall_time_s']:.0f} s)")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "calibrate", help="fit kn, ks, mu to biaxial q(eps_a) curves by gradients",
+        description="TARGET: CSV with columns sigma3 [Pa], axial_strain [-], q [Pa] (optional volumetric_strain "
+                    "[-]); '#' comments. Writes history.csv, fit.png and result.json to --out.")
+    p.add_argument("target", help="target CSV (or the file to write with --write-in-silico)")
+    p.add_argument("--size", type=float, default=0.06, help="side of the square DEM sample [m] (default 0.06)")
+    p.add_argument("--seeds", type=int, default=1, help="packings in the ensemble (default 1)")
+    p.add_argument("--iters", type=int, default=15, help="optimiser iterations (default 15)")
+    p.add_argument("--method", choices=["lm", "adam", "lbfgs"], default="lm")
+    p.add_argument("--mode", choices=["fwd", "rev"], default="fwd", help="derivative mode for adam/lbfgs")
+    p.add_argument("--init", default="", help="start values 'kn,ks,mu' (N/m, N/m, -; default Table 1)")
+    p.add_argument("--strain", type=float, default=None, help="axial strain range [-] (default: the target's)")
+    p.add_argument("--records", type=int, default=10, help="record points on the simulated curve (default 10)")
+    p.add_argument("--consolidation", type=int, default=500, help="in-graph re-consolidation steps (default 500)")
+    p.add_argument("--preconsolidation", type=int, default=3000, help="host consolidation steps (default 3000)")
+    p.add_argument("--inertial-number", type=float, default=2e-3, help="platen speed as inertial number")
+    p.add_argument("--macro-phi", type=float, default=None,
+                   help="macro mode: fit only mu so that the peak friction angle (eq. 4) is this, in DEGREES")
+    p.add_argument("--write-in-silico", action="store_true",
+                   help="write an in-silico target (Table 1 values) to TARGET and exit")
+    p.add_argument("--confining", default="20000,40000", help="sigma3 values [Pa] for --write-in-silico")
+    p.add_argument("--cache", default=os.path.expanduser("~/.cache/pembjax-calibration"),
+                   help="folder of cached samples")
+    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=cmd_calibrate)
