@@ -15,6 +15,8 @@ COMMAND_MODULES = [
     "pembjax.scenes.demo",
     "pembjax.arching.cli",
     "pembjax.scenes.biaxial_cli",
+    "pembjax.calibrate.cli",
+    "pembjax.scenes.trapdoor_cli",
 ]
 
 
