@@ -236,7 +236,7 @@ def test_grid_cli_writes_an_efficacy_csv(result, tmp_path, monkeypatch, capsys):
                                  "--delta", str(DELTA), "--stages", "4", "--json", "--out", str(tmp_path)])
     assert args.func(args) == 0
     assert [c[0][:3] for c in calls] == [(0.08, 0.06, B), (0.08, 0.07, B)]
-    assert all(c[1]["stages"] == 4 and c[1]["hold"] for c in calls)
+    assert all(c[1]["stages"] == 4 and c[1]["hold"] and not c[1]["settle_frictionless"] for c in calls)
     out = json.loads(capsys.readouterr().out)
     assert len(out["cases"]) == 2
     data = load_efficacy_csv(out["files"]["csv"])
@@ -247,3 +247,23 @@ def test_grid_cli_writes_an_efficacy_csv(result, tmp_path, monkeypatch, capsys):
                                  "--out", str(tmp_path)])
     assert args.func(args) == 2
     assert "h must" in capsys.readouterr().err
+
+
+def test_settle_frictionless_first(result, monkeypatch):
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_settle(config, state, params, **kw):
+        seen.append((float(params.mu), np.asarray(params.wall_mu).tolist()))
+        if len(seen) == 2:
+            raise Stop
+        return config, state, dict(steps=0, imbalance=0.0, vmax=0.0, wall_time_s=0.0)
+
+    monkeypatch.setattr(T, "settle", fake_settle)
+    with pytest.raises(Stop):
+        T.trapdoor_test(S, H, B, delta_max=DELTA, sample=(result.positions_start, result.radii),
+                        settle_frictionless=True)
+    assert seen[0] == (0.0, [0.0] * 7)
+    assert seen[1][0] == T.MU and seen[1][1][:5] == [T.MU] * 5 and seen[1][1][5:] == [0.0, 0.0]

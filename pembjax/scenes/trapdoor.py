@@ -59,6 +59,15 @@ The default speed is the smaller of the speed for I = ``inertial_number_target``
 for L = ``lag_fraction`` x delta_max (0.01). The study's 1 mm/s gives I ~ 5e-6 at h = 0.4 m but 46,000
 steps per mm.
 
+Geostatic state and friction (measured, 80 mm x 60 mm radius-expansion sample, 350 disks): with
+gravity and mu = 0.7 switched on together (the default, the issue's procedure) E(0) came out 0.290 for
+b/s = 0.25 and 0.531 for b/s = 0.5 (and 0.395 for b/s = 0.3125 on the 320 x 400 mm cell): friction
+mobilised while the fill settles under its weight locks in some arching, with base shear (4.5 % of W on
+one cap) and lateral stress ratio ~0.75. Settling under gravity with mu = 0 first and then switching
+the friction on (``settle_frictionless=True``) gave 0.241 and 0.478 on the same sample (the friction
+then changes nothing: 2,000 more steps), at the price of 42,000-77,000 settling steps instead of
+3,000-6,000.
+
 Analysis after lowering:
 
 6. zones and failure surfaces from the settlement normalised by delta, relative to the fill over the pile
@@ -597,6 +606,7 @@ class TrapdoorResult:
 
 def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inertial_number_target=1e-4,
                   lag_fraction=0.01, stages=10, hold=True, hold_tol=1e-3, hold_v_tol=1e-3,
+                  settle_frictionless=False,
                   sample=None, sample_method="multilayer", seed=0, n_records=50, eq_tol=1e-4, v_tol=1e-4,
                   max_settle_steps=200_000, grid_cell=None, kn=KN, ks=KS, mu=MU, density=DENSITY,
                   damping=DAMPING, dt=DT, f_external=0.1, f_internal=0.9, reference="pile_column",
@@ -612,7 +622,9 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
     ``stages`` equal stages and, with ``hold``, stopped after each and the fill cycled to equilibrium
     (see :func:`lower_trapdoor`; the equilibrium E is the reported one) until
     |sum F_y - W| / W < ``hold_tol`` and the largest speed is below ``hold_v_tol`` [m/s] (the initial
-    settling uses the stricter ``eq_tol`` / ``v_tol``). f_external, f_internal, reference: zone
+    settling uses the stricter ``eq_tol`` / ``v_tol``). settle_frictionless: settle under gravity with
+    mu = 0 (fill and walls) first, then switch the friction on and settle again (see the module
+    docstring). f_external, f_internal, reference: zone
     thresholds and reference of :func:`failure_surfaces`. Returns a
     :class:`TrapdoorResult`.
     """
@@ -633,8 +645,16 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
     times["sample"] = time.perf_counter() - t0
     config, state, params = build_trapdoor(pos, radii, s, b, delta_max=delta_max, kn=kn, ks=ks, mu=mu,
                                            density=density, damping=damping, dt=dt)
+    settle_steps = 0
+    if settle_frictionless:
+        p0 = params.replace(mu=jnp.zeros_like(params.mu), wall_mu=jnp.zeros_like(params.wall_mu))
+        config, state, eq0 = settle(config, state, p0, eq_tol=eq_tol, v_tol=v_tol,
+                                    max_steps=max_settle_steps, progress=progress)
+        settle_steps += eq0["steps"]
+        times["settle_frictionless"] = eq0["wall_time_s"]
     config, state, eq = settle(config, state, params, eq_tol=eq_tol, v_tol=v_tol,
                                max_steps=max_settle_steps, progress=progress)
+    eq["steps"] += settle_steps
     times["settle"] = eq["wall_time_s"]
     W = weight(state, params)
     y, szz, sxx, top = stress_depth(config, state, params, s)

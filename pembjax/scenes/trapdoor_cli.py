@@ -60,7 +60,8 @@ def cmd_trapdoor(args) -> int:
     res = T.trapdoor_test(args.s, args.h, args.b, delta_max=args.delta, speed=args.speed,
                           inertial_number_target=args.inertial_number, sample_method=args.sample,
                           seed=args.seed, n_records=args.records, stages=args.stages,
-                          hold=not args.no_hold, progress=not args.json)
+                          hold=not args.no_hold, settle_frictionless=args.settle_frictionless,
+                                  progress=not args.json)
     out = res.summary()
     if not args.no_models:
         out["models"] = _model_efficacies(args.s, args.b, args.h, args.phi, res.unit_weight)
@@ -127,6 +128,8 @@ def _common(p):
                    help="lowering stages; the door is held to equilibrium after each (default 10)")
     p.add_argument("--no-hold", action="store_true", dest="no_hold",
                    help="lower continuously, without equilibrium holds (E is then the moving value)")
+    p.add_argument("--settle-frictionless", action="store_true", dest="settle_frictionless",
+                   help="settle under gravity with mu = 0 first, then switch friction on (slower)")
 
 
 def _floats(text):
@@ -157,7 +160,8 @@ def cmd_grid(args) -> int:
             res = T.trapdoor_test(s, h, args.b, delta_max=args.delta, speed=args.speed,
                                   inertial_number_target=args.inertial_number, sample_method=args.sample,
                                   seed=args.seed, n_records=args.records, stages=args.stages,
-                                  hold=not args.no_hold, progress=not args.json)
+                                  hold=not args.no_hold, settle_frictionless=args.settle_frictionless,
+                                  progress=not args.json)
             sm = res.summary()
             held = np.asarray(res.held_efficacy[1:], float)
             tail = held[len(held) // 2:]
