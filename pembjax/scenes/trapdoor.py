@@ -68,6 +68,17 @@ the friction on (``settle_frictionless=True``) gave 0.241 and 0.478 on the same 
 then changes nothing: 2,000 more steps), at the price of 42,000-77,000 settling steps instead of
 3,000-6,000.
 
+Measured runs (2 loaded CPU cores, float64, default friction-on settling; door held to equilibrium
+after each stage):
+
+* s = 160, b = 50, h = 200 mm, multilayer sample (2 lifts), 2,362 disks, delta 8.6 mm in 5 stages at
+  6.6 mm/s (I = 1.0e-4): unit weight 59.6 kN/m^3 (slope; W / s h: 62.0), E 0.340 -> 0.669 (1.7 mm)
+  -> 0.677 (8.6 mm); while moving the walls carried only 0.75-0.83 W; 620 s in all.
+* s = 320, b = 100, h = 400 mm (case 1A), radius-expansion sample, 9,483 disks, 17.25 mm in 5 stages at
+  31.8 mm/s (I = 1.6e-4): unit weight 60.7 kN/m^3 (slope; W / s h: 61.2; study 64.33), E 0.395 ->
+  0.617 (3.4 mm) -> 0.649 (6.9 mm) -> 0.524 (17.25 mm); pile stress 30.8 -> 40.9 kPa, soil 21.5 ->
+  16.9 kPa; external surface found, theta 69.7 deg, k = 0.79 along it; 1,504 s in all.
+
 Analysis after lowering:
 
 6. zones and failure surfaces from the settlement normalised by delta, relative to the fill over the pile

@@ -61,7 +61,7 @@ def cmd_trapdoor(args) -> int:
                           inertial_number_target=args.inertial_number, sample_method=args.sample,
                           seed=args.seed, n_records=args.records, stages=args.stages,
                           hold=not args.no_hold, settle_frictionless=args.settle_frictionless,
-                                  progress=not args.json)
+                          progress=not args.json)
     out = res.summary()
     if not args.no_models:
         out["models"] = _model_efficacies(args.s, args.b, args.h, args.phi, res.unit_weight)
