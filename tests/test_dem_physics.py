@@ -213,3 +213,37 @@ def test_settled_column_bottom_force_equals_weight():
     fb = -float(res.state.wall_force[0, 1])
     assert abs(fb - weight) / weight < 1e-4
     assert abs(float(res.state.wall_force[1, 1])) < 1e-9 * weight  # frictionless side walls
+
+
+def test_normal_dashpot_restitution_matches_an_independent_ode_solution():
+    """Linear spring + normal dashpot (no tension): rebound speed vs scipy's solution of the same ODE."""
+    from scipy.integrate import solve_ivp
+
+    v0, beta, r = 0.05, 0.2, 0.002
+    pos = np.array([[0.0, 0.0], [2 * r + 1e-6, 0.0]])
+    vel = np.array([[v0, 0.0], [-v0, 0.0]])
+    sc = dem.Scene(pos, np.array([r, r]), density=RHO, velocities=vel)
+    m = disk_mass(r)
+    k = KN / 2
+    me = 0.5 * m
+    T = np.pi * np.sqrt(me / k)
+    cfg, st, pr = sc.build(kn=KN, ks=KS, mu=0.5, damping=0.0, gravity=None, dt=T / 4000,
+                           beta_n=beta, beta_s=0.0, box=(-0.02, 0.02, -0.02, 0.02))
+    assert cfg.dashpots
+    gap, v, t = _collide(cfg, st, pr, 12000)
+    c = 2 * beta * np.sqrt(me * k)
+
+    # relative coordinate: overlap d, d'' = -(k d + c d') / m_eff while k d + c d' > 0 (no tension)
+    def rhs(_, y):
+        return [y[1], -max(k * y[0] + c * y[1], 0.0) / me]
+
+    def release(_, y):
+        return k * y[0] + c * y[1] if y[0] > 0 or y[1] > 0 else 1.0
+    release.terminal, release.direction = True, -1
+    sol = solve_ivp(rhs, (0, 5 * T), [0.0, 2 * v0], events=release, rtol=1e-11, atol=1e-16, max_step=T / 50)
+    v_rel_out = -sol.y_events[0][0][1]          # d' < 0 when the force vanishes
+    e_ode = v_rel_out / (2 * v0)
+    e_dem = -v[-1] / v0
+    print(f"restitution DEM {e_dem:.6f} ODE {e_ode:.6f}")
+    assert abs(e_dem - e_ode) / e_ode < 2e-3
+    assert e_ode < 0.6  # the dashpot dissipates
