@@ -127,7 +127,7 @@ def chaos(args):
 
 
 def optimizers(args):
-    pb = problem(0.04, (0,), strain=0.01, cache=args.cache)
+    pb = problem(args.size, (0,), strain=0.01, cache=args.cache)
     tgt = bf.target_from_simulation(pb)
     theta0 = bf.THETA_REF * np.array([0.65, 1.4, 0.65])
     rows = []
@@ -160,7 +160,7 @@ def acceptance(args):
     pb = problem(size, seeds, strain=args.strain, cache=args.cache)
     t_build = time.perf_counter() - t0
     tgt = bf.target_from_simulation(pb, label="in-silico (pembjax, Table 1)")
-    theta0 = bf.THETA_REF * np.array([1.4, 0.6, 0.65])
+    theta0 = bf.THETA_REF * np.array([float(x) for x in args.start.split(",")])
     res = bf.make_residuals(pb, tgt)
     vg = bf.make_value_and_grad(res, "fwd")
     z0 = jnp.log(jnp.asarray(theta0 / bf.THETA_REF))
@@ -172,7 +172,13 @@ def acceptance(args):
     r = bf.calibrate(pb, tgt, theta0, method="lm", iters=args.iters, residuals=res,
                      callback=lambda e: print(json.dumps(e), flush=True))
     rel = r.theta / bf.THETA_REF - 1
-    out = dict(size_mm=size * 1e3, n=pb.n_particles, ensemble=len(seeds), confining=list(CONF), strain=args.strain,
+    # flatness: loss along each parameter through the fit (others held), factors of the fitted value
+    zf = jnp.log(jnp.asarray(r.theta / bf.THETA_REF))
+    profile = {}
+    for k, name in enumerate(bf.NAMES):
+        profile[name] = {f: float(val(zf.at[k].add(np.log(f)))[0]) for f in (0.7, 0.85, 0.95, 1.0, 1.05, 1.15, 1.3)}
+    print("profile", json.dumps(profile), flush=True)
+    out = dict(profile=profile, size_mm=size * 1e3, n=pb.n_particles, ensemble=len(seeds), confining=list(CONF), strain=args.strain,
                steps=dict(consolidation=pb.consolidation_steps, shear=pb.shear_steps), theta0=theta0.tolist(),
                theta=r.theta.tolist(), rel_err=rel.tolist(), se_rel=r.se_rel.tolist(), loss0=r.loss0, loss=r.loss,
                evals=r.n_evals, t_build_s=t_build, t_compile_s=t_compile, t_grad_s=t_grad, t_primal_s=t_primal,
@@ -199,11 +205,13 @@ def main():
     ap.add_argument("--strain", type=float, default=0.01, help="axial strain range (acceptance, macro)")
     ap.add_argument("--ensemble", type=int, default=1)
     ap.add_argument("--iters", type=int, default=15)
+    ap.add_argument("--start", default="1.4,0.6,0.65", help="acceptance: start as multiples of Table 1 (kn,ks,mu)")
+    ap.add_argument("--tag", default="", help="suffix of the JSON file name")
     args = ap.parse_args()
     t = time.perf_counter()
     out = globals()[args.section](args)
     print(f"\n[{args.section}] {time.perf_counter() - t:.0f} s on {os.cpu_count()} CPU cores, jax {jax.__version__}")
-    with open(os.path.join(args.out, f"calibration_{args.section}.json"), "w") as f:
+    with open(os.path.join(args.out, f"calibration_{args.section}{args.tag}.json"), "w") as f:
         json.dump(out, f, indent=1, default=float)
 
 

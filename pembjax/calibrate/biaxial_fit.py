@@ -556,7 +556,7 @@ def gauss_newton_se(r, J, free=None):
 
 def calibrate(problem: BiaxialProblem, target: Target, theta0, *, method="lm", mode="fwd", iters=20,
               lr=0.05, clip=1.0, max_step=0.3, free=(True, True, True), tol=1e-10, w_q=1.0, w_v=None,
-              broyden=True,
+              broyden=True, rtol=1e-3,
               callback: Optional[Callable] = None, residuals=None, value_and_grad=None) -> CalibrationResult:
     """Fit (kn, ks, mu) from ``theta0`` to ``target``.
 
@@ -564,7 +564,9 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0, *, method="lm", m
     the AD Jacobian of each point gets a rank-one secant correction C accumulated from the residual
     changes of all trial steps, J = J_AD + C, which repairs the bias of the truncated derivative), "adam" or
     "lbfgs" (optax; clipping by global norm ``clip`` in log space, Adam step ``lr``). ``max_step`` caps
-    each LM/L-BFGS step in log space (0.3 = 35 %). ``free`` masks parameters held fixed. Stops after
+    each LM/L-BFGS step in log space (0.3 = 35 %). LM stops when an accepted step lowers the loss by
+    less than ``rtol`` (relative) or no step of 6 trials lowers it (the loss is rough at that scale).
+    ``free`` masks parameters held fixed. Stops after
     ``iters`` iterations or when the loss drops below ``tol``. ``callback(entry)`` gets each history
     entry (for progress). ``residuals`` / ``value_and_grad`` reuse prebuilt (compiled) functions from
     :func:`make_residuals` / :func:`make_value_and_grad` (same mode). The final Gauss-Newton standard errors need one extra forward-mode evaluation
@@ -612,8 +614,8 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0, *, method="lm", m
             Jc = np.asarray(J) + C
             JtJ = Jc.T @ Jc
             Jtr = Jc.T @ np.asarray(r)
-            accepted = False
-            for _ in range(8):
+            accepted = small = False
+            for _ in range(6):
                 A = JtJ + lam * np.diag(np.maximum(np.diag(JtJ), 1e-12 * max(np.trace(JtJ), 1e-300)))
                 free_idx = np.flatnonzero(np.asarray(free))
                 dz = np.zeros(3)
@@ -627,14 +629,15 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0, *, method="lm", m
                     dr = np.asarray(rt) - np.asarray(r)
                     C = C + np.outer(dr - (np.asarray(J) + C) @ dz, dz) / float(dz @ dz)
                 if Lt < L:
+                    small = (L - Lt) < rtol * L
                     z, L, g, r, J, aux = zt, Lt, gt, rt, Jt, auxt
                     lam = max(lam / 3, 1e-7)
                     accepted = True
                     break
                 lam *= 4
             record(it, L, g, z)
-            if not accepted:
-                converged = True   # no decrease possible at this noise level
+            if not accepted or small:
+                converged = True   # no (significant) decrease possible at this noise level
                 break
     elif method in ("adam", "lbfgs"):
         if method == "adam":
@@ -708,13 +711,15 @@ def fit_friction_angle(problem: BiaxialProblem, phi_target_deg=24.0, *, theta=No
         return jnp.mean(peak_friction_angle(curves, problem.confining)), aux
 
     f = jax.jit(lambda lm: jax.jvp(lambda x: phi_of(x), (lm,), (jnp.ones_like(lm),), has_aux=True))
+    # safeguarded Newton iteration on log mu (below)
     hist = []
     t0 = time.perf_counter()
-    lm = jnp.log(jnp.asarray(mu))
+    lm = float(np.log(mu))
+    lo = hi = None          # bracket in log mu: (x, err) with err < 0 and err > 0
     for it in range(iters + 1):
-        phi, dphi, aux = f(lm)
+        phi, dphi, aux = f(jnp.asarray(lm))
         _check_aux(aux)
-        e = dict(iter=it, mu=float(jnp.exp(lm)), phi_deg=float(phi), dphi_dlogmu=float(dphi),
+        e = dict(iter=it, mu=float(np.exp(lm)), phi_deg=float(phi), dphi_dlogmu=float(dphi),
                  wall_s=time.perf_counter() - t0)
         hist.append(e)
         if callback:
@@ -722,8 +727,19 @@ def fit_friction_angle(problem: BiaxialProblem, phi_target_deg=24.0, *, theta=No
         err = float(phi) - phi_target_deg
         if abs(err) < tol_deg or it == iters:
             break
+        if err < 0:
+            lo = (lm, err)
+        else:
+            hi = (lm, err)
+        # Newton with the forward-mode derivative, safeguarded: inside the bracket once there is one
+        # (regula falsi between its ends when Newton leaves it), steps capped at 0.5 in log mu
         step = -err / float(dphi) if float(dphi) > 1e-6 else 0.3 * np.sign(-err)
-        lm = lm + float(np.clip(step, -0.5, 0.5))
+        x = lm + float(np.clip(step, -0.5, 0.5))
+        if lo is not None and hi is not None:
+            a, b = sorted((lo[0], hi[0]))
+            if not (a < x < b):
+                x = lo[0] - lo[1] * (hi[0] - lo[0]) / (hi[1] - lo[1])
+        lm = x
     return dict(mu=hist[-1]["mu"], phi_deg=hist[-1]["phi_deg"], history=hist,
                 wall_time_s=time.perf_counter() - t0, converged=abs(hist[-1]["phi_deg"] - phi_target_deg) < tol_deg)
 

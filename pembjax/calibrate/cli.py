@@ -93,7 +93,7 @@ def cmd_calibrate(args) -> int:
         r = bf.fit_friction_angle(pb, args.macro_phi, theta=theta0, iters=args.iters,
                                   callback=lambda e: log(f"it {e['iter']}: mu = {e['mu']:.4f}, "
                                                          f"phi = {e['phi_deg']:.3f} deg"))
-        out.update(mode="macro", **r)
+        out.update(r, fit="macro")
         theta = theta0.copy()
         theta[2] = r["mu"]
         hist = [dict(iter=h["iter"], evals=h["iter"] + 1, loss=(h["phi_deg"] - args.macro_phi) ** 2, kn=theta0[0],
@@ -104,7 +104,7 @@ def cmd_calibrate(args) -> int:
                          callback=lambda e: log(f"it {e['iter']} (evals {e['evals']}): loss {e['loss']:.4g}, "
                                                 f"kn {e['kn']:.4g}, ks {e['ks']:.4g}, mu {e['mu']:.4g} "
                                                 f"[{e['wall_s']:.0f} s]"))
-        out.update(mode="curves", **r.to_json())
+        out.update(r.to_json(), fit="curves")
         theta = r.theta
         hist = r.history
     sim = bf.simulate(pb, theta)
