@@ -105,13 +105,12 @@ def coordination(config: Config, state: State, include_walls: bool = False):
     return z
 
 
-def region_stress(config: Config, state: State, params: Params, mask, area):
-    """Average stress tensor [Pa] (2,2) over the particles selected by ``mask`` (N,) bool (eq. 6).
+def stress_moments(config: Config, state: State, params: Params):
+    """Per-particle stress moment M_p = sum_c (x_c - x_p) (x) F_c [N m] (N, 2, 2).
 
-    sigma_ij = (1 - n) / sum_p S_p * sum_p sum_c (x_c - x_p)_i F_j. Since (1 - n) / sum S_p = 1 / A for a
-    region of area A [m^2] (unit thickness), this is (1 / area) * sum. The lever arm is the radius along
-    the contact normal; F is the force acting on the particle. Particle-particle contacts only (place
-    regions away from walls). Sign: compression negative (mechanics convention).
+    Particle-particle contacts of the last force evaluation; the lever arm is the radius along the
+    contact normal and F the force acting on the particle (spring part of the shear force). Summed over
+    a region and divided by its area this is the study's eq. 6 (:func:`region_stress`).
     """
     n = config.n
     nbr = state.nbr
@@ -126,7 +125,18 @@ def region_stress(config: Config, state: State, params: Params, mask, area):
     fs = jnp.where(state.fn > 0, -ks_c * state.shear, 0.0)
     F = -state.fn[..., None] * nvec + fs[..., None] * t
     arm = state.radius[:, None, None] * nvec
-    m = jnp.einsum("nki,nkj->nij", arm, F)
+    return jnp.einsum("nki,nkj->nij", arm, F)
+
+
+def region_stress(config: Config, state: State, params: Params, mask, area):
+    """Average stress tensor [Pa] (2,2) over the particles selected by ``mask`` (N,) bool (eq. 6).
+
+    sigma_ij = (1 - n) / sum_p S_p * sum_p sum_c (x_c - x_p)_i F_j. Since (1 - n) / sum S_p = 1 / A for a
+    region of area A [m^2] (unit thickness), this is (1 / area) * sum. The lever arm is the radius along
+    the contact normal; F is the force acting on the particle. Particle-particle contacts only (place
+    regions away from walls). Sign: compression negative (mechanics convention).
+    """
+    m = stress_moments(config, state, params)
     return jnp.sum(jnp.where(mask[:, None, None], m, 0.0), axis=0) / area
 
 

@@ -368,23 +368,7 @@ def particle_stress_moments(config, state, params):
     a region: sigma(region) = sum_{p in region} M_p / area. Computed once, it gives any number of
     measurement circles at the cost of a masked sum.
     """
-    n = config.n
-    mask = jnp.ones(n, bool)
-    nbr = state.nbr
-    valid = nbr < n
-    j = jnp.where(valid, nbr, 0)
-    d = state.pos[j] - state.pos[:, None, :]
-    dist = jnp.sqrt(jnp.where(valid, jnp.sum(d * d, -1), 1.0))
-    nvec = d / dist[..., None]
-    tvec = jnp.stack([-nvec[..., 1], nvec[..., 0]], -1)
-    ks_c = 0.5 * params.ks if config.uniform_stiffness else \
-        0.5 * jnp.broadcast_to(params.ks, (n,))[:, None]
-    fs = jnp.where(state.fn > 0, -ks_c * state.shear, 0.0)
-    F = -state.fn[..., None] * nvec + fs[..., None] * tvec
-    arm = state.radius[:, None, None] * nvec
-    m = jnp.einsum("nki,nkj->nij", arm, F)
-    del mask
-    return np.asarray(m)
+    return np.asarray(observables.stress_moments(config, state, params))
 
 
 def circle_stresses(moments, pos, radii, centres, radius, walls_clear=None):
