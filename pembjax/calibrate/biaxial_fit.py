@@ -16,9 +16,15 @@ kn, ks, mu are traced (the walls follow the particle stiffness, as in :mod:`pemb
 walls are frictionless). Everything is differentiable in forward and reverse mode.
 
 Loss (:func:`make_residuals`): residuals (q_sim - q_target(eps_sim)) / q_scale at every record point
-inside the target's strain range (and the same for eps_v when the target has it), the target linearly
-interpolated at the *simulated* strains (``jnp.interp``, differentiable in eps_sim); loss = mean of
-squares.
+within the target's strain range (and the same for eps_v when the target has it), the target linearly
+interpolated (and extrapolated near the ends) at the *simulated* strains, differentiable in eps_sim;
+loss = mean of squares.
+
+Derivatives: the engine's cycle is used with two changes that make the model piecewise smooth
+(:func:`smooth_physics_step`: tanh instead of sign(v) in the local damping, a fixed contact count in the
+servo gain), and by default the state's derivative is truncated at every record block
+(``tangent_decay=0``): the exact derivative of a quasi-static run grows exponentially with the horizon
+(measured in benchmarks/calibration.md).
 
 Optimisers (:func:`calibrate`): parameters are z = log(theta / theta_ref) (positivity); ``"lm"``
 (Levenberg-Marquardt on the forward-mode Jacobian of the residuals, 3 tangents), ``"adam"`` and
@@ -171,7 +177,7 @@ class BiaxialProblem:
 def make_problem(packings: Sequence, width: float, height: float, confining=(20e3, 40e3), *,
                  axial_strain=0.02, n_records=20, consolidation_steps=3000, inertial_number=2e-3,
                  dt=2.1e-5, damping=0.7, density=7600.0, wall_mu=0.0, servo_vmax=0.5,
-                 theta_build=None, viscous=None, v_eps=1e-3, tangent_decay=0.0,
+                 theta_build=None, v_eps=1e-3, tangent_decay=0.0,
                  preconsolidation_steps=0) -> BiaxialProblem:
     """Build the problem for ``packings``: a list of (pos (N,2), radii (N,)) of the same N, each filling
     [0, width] x [0, height] [m] (e.g. :func:`pembjax.scenes.biaxial.biaxial_sample` with several seeds).
@@ -211,12 +217,6 @@ def make_problem(packings: Sequence, width: float, height: float, confining=(20e
         states.append(st)
     cfg_s, _, pr_s = bx._build(packings[0][0], packings[0][1], width, height, "shear", nbr_capacity=K,
                                cell_capacity=C, **kw)
-    if viscous is not None:   # viscous dashpots (critical-damping ratios) instead of local damping
-        bn, bs = viscous
-        cfg_c = cfg_c.replace(dashpots=True, local_damping=damping > 0)
-        cfg_s = cfg_s.replace(dashpots=True, local_damping=damping > 0)
-        pr_c = pr_c.replace(beta_n=jnp.asarray(bn, pr_c.kn.dtype), beta_s=jnp.asarray(bs, pr_c.kn.dtype))
-        pr_s = pr_s.replace(beta_n=jnp.asarray(bn, pr_s.kn.dtype), beta_s=jnp.asarray(bs, pr_s.kn.dtype))
     S, P = len(confining), len(packings)
     B = S * P
     stack = lambda trees: jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)  # noqa: E731
