@@ -368,15 +368,8 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
             lambda a, b: b + tangent_decay * (a - b) if jnp.issubdtype(a.dtype, jnp.floating) else a, st, sg)
 
     def blocks(step, st, pr, n_blocks, length, observe):
-        def inner(s):
-            return jax.lax.scan(lambda c, _: (step(c, pr), None), s, None, length=length)[0]
-        if checkpoint:
-            inner = jax.checkpoint(inner)
-
-        def outer(s, _):
-            s = inner(s)
-            return decay(s), observe(s)
-        return jax.lax.scan(outer, st, None, length=n_blocks)
+        return engine.scan_observe(step, st, pr, n_blocks, length, observe, checkpoint=checkpoint,
+                                   between=decay)
 
     def forward(theta):
         theta = jnp.asarray(theta)

@@ -148,11 +148,13 @@ def scan_steps(step_fn, state, params, n_steps: int, checkpoint_every: int = 0):
 
 
 def scan_observe(step_fn, state, params, n_records: int, every: int, observe,
-                 checkpoint: bool = False):
+                 checkpoint: bool = False, between=None):
     """Run ``n_records * every`` steps, recording ``observe(state)`` after every ``every`` steps.
 
     Returns ``(final_state, records)`` with records stacked along a leading axis. With
-    ``checkpoint=True`` each block of ``every`` steps is rematerialised in reverse mode.
+    ``checkpoint=True`` each block of ``every`` steps is rematerialised in reverse mode. ``between``
+    (optional, ``state -> state``) is applied to the carried state after each block, once it has been
+    observed (e.g. to truncate tangents between blocks in a calibration).
     """
     def inner(s):
         return jax.lax.scan(lambda c, _: (step_fn(c, params), None), s, None, length=every)[0]
@@ -162,7 +164,8 @@ def scan_observe(step_fn, state, params, n_records: int, every: int, observe,
 
     def outer(s, _):
         s = inner(s)
-        return s, observe(s)
+        rec = observe(s)
+        return (s if between is None else between(s)), rec
 
     return jax.lax.scan(outer, state, None, length=n_records)
 
