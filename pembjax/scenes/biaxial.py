@@ -144,12 +144,13 @@ def biaxial_sample(size=0.2, porosity=0.18, *, seed=0, **kw):
 def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=2.25e7, ks=1.5e7, mu=0.7,
                  wall_mu=0.0, density=7600.0, damping=0.7, dt=2.1e-5, axial_strain=0.1,
                  inertial_number=1e-3, n_records=100, consolidation_steps=20000, consolidation_tol=0.01,
-                 chunk=2000, servo_vmax=0.5, progress=False) -> BiaxialResult:
+                 chunk=2000, servo_vmax=0.5, ramp_records=5, progress=False) -> BiaxialResult:
     """Run the biaxial test on a sample (pos (N,2), radii (N,) [m], occupying [0,width] x [0,height]).
 
     confining: sigma_3 values [Pa], run as one batch. axial_strain: final eps_a. Consolidation runs in
     chunks until sigma_1 and sigma_3 are within ``consolidation_tol`` of the target (at most
-    ``consolidation_steps``). Returns a :class:`BiaxialResult`.
+    ``consolidation_steps``). The platen speed ramps up linearly over the first ``ramp_records``
+    records (0: start at full speed). Returns a :class:`BiaxialResult`.
     """
     confining = np.atleast_1d(np.asarray(confining, float))
     if np.any(confining <= 0):
@@ -206,10 +207,22 @@ def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=
     sts = sts.replace(wall_vel=jnp.zeros_like(sts.wall_vel))
     rec0 = {k: np.asarray(v_) for k, v_ in jax.vmap(_observe)(sts).items()}
     t1 = time.perf_counter()
-    res = dem.run(cfg_s, sts, prs_s, n_steps, chunk=chunk_s, observe=_observe, observe_every=every,
-                  batched=True, progress=progress, label="biaxial:shear")
+    # the platen accelerates linearly over the first ``ramp_records`` records: starting at full speed
+    # sends a stress wave through the sample (an artificial jump of q at ~0.1 % strain, measured)
+    ramp = int(min(max(ramp_records, 0), n_records - 1))
+    parts = []
+    for k in range(ramp):
+        frac = (k + 0.5) / ramp
+        pr_k = prs_s.replace(wall_velocity=prs_s.wall_velocity * frac)
+        r_k = dem.run(cfg_s, sts, pr_k, every, chunk=every, observe=_observe, observe_every=every,
+                      batched=True, label="biaxial:ramp")
+        cfg_s, sts = r_k.config, r_k.state
+        parts.append(r_k.records)
+    res = dem.run(cfg_s, sts, prs_s, n_steps - ramp * every, chunk=chunk_s, observe=_observe,
+                  observe_every=every, batched=True, progress=progress, label="biaxial:shear")
+    parts.append(res.records)
     t_shear = time.perf_counter() - t1
-    rec = {k: np.concatenate([rec0[k][None], res.records[k]], axis=0).T for k in rec0}  # (P, R+1)
+    rec = {k: np.concatenate([rec0[k][None]] + [p_[k] for p_ in parts], axis=0).T for k in rec0}  # (P, R+1)
     s1, s3, w, h = _stresses(rec)
     w0, h0v = w[:, :1], h[:, :1]
     eps_a = 1 - h / h0v
