@@ -194,8 +194,9 @@ def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=
     d_mean = float(np.mean(2 * np.asarray(radii)))
     h0 = float(np.mean(rec["top"] - rec["floor"]))
     v = inertial_number * h0 * np.sqrt(confining.min() / density) / d_mean
-    n_steps = int(np.ceil(axial_strain * h0 / (v * dt)))
-    every = max(1, n_steps // n_records)
+    ramp = int(min(max(ramp_records, 0), n_records - 1))
+    # records during the ramp advance at half the speed on average
+    every = max(1, int(round(axial_strain * h0 / (v * dt) / (n_records - 0.5 * ramp))))
     n_steps = every * n_records
     chunk_s = every * max(1, chunk // every)
     cfg_s, _, pr_s = _build(pos, radii, width, height, "shear", nbr_capacity=cfg_c.nbr_capacity,
@@ -209,7 +210,6 @@ def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=
     t1 = time.perf_counter()
     # the platen accelerates linearly over the first ``ramp_records`` records: starting at full speed
     # sends a stress wave through the sample (an artificial jump of q at ~0.1 % strain, measured)
-    ramp = int(min(max(ramp_records, 0), n_records - 1))
     parts = []
     for k in range(ramp):
         frac = (k + 0.5) / ramp
