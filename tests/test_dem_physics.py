@@ -2,7 +2,6 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from pembjax import dem
 from pembjax.dem import engine, observables

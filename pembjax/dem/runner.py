@@ -167,7 +167,6 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
                               f"(step {done})", cause=failure[0], step=done, particle=failure[1],
                               state=state, records={}, config=config)
     n_chunks = 0
-    leaves_def = None
     while done < target:
         m = min(chunk - (done - start_step) % chunk, target - done)
         m_obs = m if observe is None else (m // every) * every
@@ -204,12 +203,12 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
             raise SimulationError(
                 f"{label}: {msg} at step {int(np.max(s.step))}; the state of step {done} and all records "
                 f"before it are kept", cause=cause, step=int(np.max(s.step)), particle=i, state=state,
-                records=_stack(records, leaves_def), config=config)
+                records=_stack(records), config=config)
         step_now = int(np.max(new.step))
         state = new
         done = step_now
         if obs is not None:
-            flat, leaves_def = _flatten_obs(obs)
+            flat = _flatten_obs(obs)
             n_rec = next(iter(flat.values())).shape[0]
             steps = done - m_obs + every * (1 + np.arange(n_rec))
             records.append({"step": steps, **flat})
@@ -225,20 +224,20 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
                 eta = (target - done) / max(rate, 1e-9)
                 print(f"[{label}] step {done}/{target} ({100 * (done - start_step) / max(n_steps, 1):.0f}%)"
                       f"  {rate:.3g} steps/s  eta {eta:.0f} s", file=sys.stderr, flush=True)
-    return RunResult(config=config, state=state, records=_stack(records, leaves_def), steps=done - start_step,
+    return RunResult(config=config, state=state, records=_stack(records), steps=done - start_step,
                      wall_time_s=time.perf_counter() - t0, reallocations=realloc)
 
 
 def _flatten_obs(obs):
-    paths, treedef = jax.tree_util.tree_flatten_with_path(obs)
+    paths, _ = jax.tree_util.tree_flatten_with_path(obs)
     flat = {}
     for path, leaf in paths:
         key = jax.tree_util.keystr(path) or "value"
         flat[key.strip("[]'\".")] = np.asarray(leaf)
-    return flat, treedef
+    return flat
 
 
-def _stack(records, leaves_def):
+def _stack(records):
     if not records:
         return {}
     keys = records[0].keys()
@@ -264,7 +263,7 @@ def _config_from_json(text: str) -> Config:
 def save_checkpoint(path: str, config: Config, state: State, records, start_step: int, target: int):
     """Write an atomic ``.npz`` checkpoint (state leaves, config, records, schedule)."""
     arrays = {f"state__{f.name}": np.asarray(getattr(state, f.name)) for f in dataclasses.fields(State)}
-    stacked = _stack(records, None)
+    stacked = _stack(records)
     arrays.update({f"rec__{k}": v for k, v in stacked.items()})
     arrays["meta"] = np.array(json.dumps({"config": _config_to_json(config), "start_step": start_step,
                                           "target": target}))

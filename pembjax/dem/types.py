@@ -17,11 +17,10 @@ disk of radius r and density rho has mass rho*pi*r^2 [kg] and moment of inertia 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional, Tuple
 
 import jax
-import jax.numpy as jnp
 
 # Wall kinds (static per wall)
 SEGMENT = 0  # finite two-sided segment p0 -> p1 (contacts with its end points act as corners)

@@ -123,13 +123,11 @@ def mohr_coulomb_fit(sigma1, sigma3):
         var = res @ res / (len(s) - 2)
         cov = var * np.linalg.inv(A.T @ A)
         se_b = np.sqrt(cov[1, 1])
-        se_a = np.sqrt(cov[0, 0])
         se_phi = se_b / np.sqrt(max(1 - b * b, 1e-30))
         # c = a / cos(phi(b)): first-order propagation
         dc_da = 1 / np.cos(phi)
         dc_db = a * np.sin(phi) / np.cos(phi) ** 2 / np.sqrt(max(1 - b * b, 1e-30))
         se_c = np.sqrt(dc_da ** 2 * cov[0, 0] + dc_db ** 2 * cov[1, 1] + 2 * dc_da * dc_db * cov[0, 1])
-        del se_a
     else:
         se_phi = se_c = float("nan")
     return float(np.degrees(phi)), float(np.degrees(se_phi)), float(c), float(se_c)
@@ -179,7 +177,6 @@ def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=
         rec = {k: np.asarray(v) for k, v in jax.vmap(_observe)(sts).items()}
         s1, s3, _, _ = _stresses(rec)
         err = max(np.max(np.abs(s1 / confining - 1)), np.max(np.abs(s3 / confining - 1)))
-        ke = np.asarray(jax.vmap(observables.kinetic_energy)(sts))
         if progress:
             print(f"[biaxial] consolidation step {done}: max |sigma/sigma3 - 1| = {err:.3g}", flush=True)
         if err < consolidation_tol and done >= 2 * chunk:
@@ -189,7 +186,6 @@ def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=
     if not conv:
         raise RuntimeError(f"consolidation did not reach sigma_3 within {consolidation_tol:.0%} in "
                            f"{consolidation_steps} steps (last error {err:.3g}); raise consolidation_steps")
-    del ke
     # --- shear phase: same state, top platen now prescribed
     d_mean = float(np.mean(2 * np.asarray(radii)))
     h0 = float(np.mean(rec["top"] - rec["floor"]))
@@ -206,6 +202,7 @@ def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=
         servo_stress=jnp.asarray(np.outer(confining, [0.0, 1.0, 0.0, 1.0])),
         wall_velocity=jnp.asarray(np.tile(np.array([[0, 0], [0, 0], [0, -v], [0, 0]], float), (nP, 1, 1))))
     sts = sts.replace(wall_vel=jnp.zeros_like(sts.wall_vel))
+    st_cons = sts
     rec0 = {k: np.asarray(v_) for k, v_ in jax.vmap(_observe)(sts).items()}
     t1 = time.perf_counter()
     # the platen accelerates linearly over the first ``ramp_records`` records: starting at full speed
@@ -242,15 +239,10 @@ def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=
         e = np.interp(half, q[k, :j + 1], eps_a[k, :j + 1]) if j > 0 else eps_a[k, 1]
         e50[k] = half / max(e, 1e-12)
     phi, phi_se, c, c_se = mohr_coulomb_fit(s1p, s3p)
-    fs = res.state
-    p0 = _member(fs, 0)
-    pos0, r0 = np.asarray(p0.pos), np.asarray(p0.radius)
-    x0, x1 = float(rec["left"][0, -1]), float(rec["right"][0, -1])
-    y0, y1 = float(rec["floor"][0, -1]), float(rec["top"][0, -1])
+    r0 = np.asarray(radii)
     inset = 3 * float(r0.max())
-    por = observables.porosity(pos0, r0, (x0 + inset, x1 - inset, y0 + inset, y1 - inset))
     # porosity at the start of shearing (after consolidation), same window logic
-    st0 = _member(sts, 0)
+    st0 = _member(st_cons, 0)
     x0c, x1c = float(rec0["left"][0]), float(rec0["right"][0])
     y0c, y1c = float(rec0["floor"][0]), float(rec0["top"][0])
     por0 = observables.porosity(np.asarray(st0.pos), r0, (x0c + inset, x1c - inset, y0c + inset, y1c - inset))
