@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from pembjax.scenes.biaxial import biaxial_sample, biaxial_test, mohr_coulomb_fit
+from pembjax.scenes.biaxial import biaxial_sample, biaxial_test, friction_angle_through_origin, mohr_coulomb_fit
 
 SIZE = 0.06
 
@@ -30,6 +30,28 @@ def test_mohr_coulomb_fit_recovers_a_known_envelope():
     assert mohr_coulomb_fit(noisy, s3)[1] > 0.1  # honest error bars from the residuals
 
 
+def test_friction_angle_through_origin_closed_form():
+    # on an envelope through the origin every circle touches it: phi exact, zero error
+    phi = np.radians(24.4)
+    s3 = np.array([20e3, 30e3, 40e3])
+    s1 = s3 * (1 + np.sin(phi)) / (1 - np.sin(phi))
+    phi_f, se = friction_angle_through_origin(s1, s3)
+    assert phi_f == pytest.approx(24.4, abs=1e-9) and se < 1e-9
+    # one circle: eq. 4 itself
+    assert friction_angle_through_origin([3.0], [1.0])[0] == pytest.approx(30.0, abs=1e-9)
+    # two circles with sin(phi_i) = 0.5 and 0.3 and centres s = 2 and 1 (t = 1 and 0.3):
+    # sin(phi) = (1 * 2 + 0.3 * 1) / (2^2 + 1^2) = 0.46
+    s1, s3 = np.array([3.0, 1.3]), np.array([1.0, 0.7])
+    phi_f, se = friction_angle_through_origin(s1, s3)
+    assert phi_f == pytest.approx(np.degrees(np.arcsin(0.46)), abs=1e-9)
+    # residuals 1 - 0.92 = 0.08 and 0.3 - 0.46 = -0.16, 1 dof: se(sin) = sqrt(0.032 / 5)
+    assert se == pytest.approx(np.degrees(np.sqrt(0.032 / 5) / np.sqrt(1 - 0.46 ** 2)), rel=1e-9)
+    # with a cohesive envelope the c = 0 fit is steeper than the Mohr-Coulomb phi
+    c = 10e3
+    s1 = (s3_ := np.array([20e3, 30e3, 40e3])) * (1 + np.sin(phi)) / (1 - np.sin(phi)) + 2 * c * np.cos(phi) / (1 - np.sin(phi))
+    assert friction_angle_through_origin(s1, s3_)[0] > mohr_coulomb_fit(s1, s3_)[0] + 5
+
+
 def test_confinement_is_held_and_the_sample_shears(result):
     res, info = result
     assert res.q.shape == (2, 21)
@@ -48,6 +70,13 @@ def test_confinement_is_held_and_the_sample_shears(result):
     ip = int(np.argmax(res.q[k]))
     s1, s3 = res.sigma1[k, ip], res.sigma3[k, ip]
     assert res.peak_friction_angle_deg[k] == pytest.approx(np.degrees(np.arcsin((s1 - s3) / (s1 + s3))))
+    # the c = 0 envelope is a weighted mean of the per-pressure sin(phi): between their extremes
+    assert res.peak_friction_angle_deg.min() - 1e-9 <= res.friction_angle_origin_deg
+    assert res.friction_angle_origin_deg <= res.peak_friction_angle_deg.max() + 1e-9
+    # eq. 4 at the residual state (tail means of q and sigma_3)
+    tail = max(1, res.q.shape[1] // 10)
+    qr, s3r = res.q[:, -tail:].mean(axis=1), res.sigma3[:, -tail:].mean(axis=1)
+    np.testing.assert_allclose(res.residual_friction_angle_deg, np.degrees(np.arcsin(qr / (qr + 2 * s3r))))
     assert np.all(res.inertial_number <= 1e-3 + 1e-12)
     assert 10 < res.friction_angle_deg < 45
     assert abs(res.porosity - 0.18) < 0.02

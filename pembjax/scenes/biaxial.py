@@ -55,6 +55,11 @@ class BiaxialResult:
     n_particles: int
     steps: dict = field(default_factory=dict)
     wall_time_s: dict = field(default_factory=dict)
+    # eq. 4 at the residual state (mean q and sigma_3 over the last 10 % of the records), per sigma_3
+    residual_friction_angle_deg: np.ndarray = None
+    # Mohr-Coulomb envelope through the origin (c = 0) over the peak states
+    friction_angle_origin_deg: float = float("nan")
+    friction_angle_origin_se_deg: float = float("nan")
 
     def to_json(self):
         out = {}
@@ -131,6 +136,28 @@ def mohr_coulomb_fit(sigma1, sigma3):
     else:
         se_phi = se_c = float("nan")
     return float(np.degrees(phi)), float(np.degrees(se_phi)), float(c), float(se_c)
+
+
+def friction_angle_through_origin(sigma1, sigma3):
+    """Least-squares envelope through the origin (c = 0): t = s sin(phi), t = (s1 - s3)/2, s = (s1 + s3)/2.
+
+    sin(phi) = sum(t s) / sum(s^2). Returns (phi_deg, phi_se_deg); the standard error from the residuals
+    (n - 1 degrees of freedom; nan with a single point). With one point this is eq. 4 itself.
+    """
+    s1 = np.asarray(sigma1, float)
+    s3 = np.asarray(sigma3, float)
+    t = 0.5 * (s1 - s3)
+    s = 0.5 * (s1 + s3)
+    ss = float(s @ s)
+    b = float(t @ s) / ss
+    phi = np.arcsin(np.clip(b, -1, 1))
+    if len(s) > 1:
+        res = t - b * s
+        se_b = np.sqrt(float(res @ res) / (len(s) - 1) / ss)
+        se_phi = se_b / np.sqrt(max(1 - b * b, 1e-30))
+    else:
+        se_phi = float("nan")
+    return float(np.degrees(phi)), float(np.degrees(se_phi))
 
 
 def biaxial_sample(size=0.2, porosity=0.18, *, seed=0, **kw):
@@ -232,6 +259,8 @@ def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=
     phi_peak = np.degrees(np.arcsin((s1p - s3p) / (s1p + s3p)))
     tail = max(1, q.shape[1] // 10)
     residual = q[:, -tail:].mean(axis=1)
+    s3_res = s3[:, -tail:].mean(axis=1)
+    phi_res = np.degrees(np.arcsin(residual / (residual + 2 * s3_res)))
     e50 = np.empty(nP)
     for k in range(nP):
         half = 0.5 * peak_q[k]
@@ -239,6 +268,7 @@ def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=
         e = np.interp(half, q[k, :j + 1], eps_a[k, :j + 1]) if j > 0 else eps_a[k, 1]
         e50[k] = half / max(e, 1e-12)
     phi, phi_se, c, c_se = mohr_coulomb_fit(s1p, s3p)
+    phi0, phi0_se = friction_angle_through_origin(s1p, s3p)
     r0 = np.asarray(radii)
     inset = 3 * float(r0.max())
     # porosity at the start of shearing (after consolidation), same window logic
@@ -253,7 +283,8 @@ def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=
         friction_angle_deg=phi, friction_angle_se_deg=phi_se, cohesion_pa=c, cohesion_se_pa=c_se,
         porosity=por0, platen_speed=float(v), inertial_number=inertial, n_particles=int(len(radii)),
         steps={"consolidation": done, "shear": n_steps},
-        wall_time_s={"consolidation": t_cons, "shear": t_shear})
+        wall_time_s={"consolidation": t_cons, "shear": t_shear}, residual_friction_angle_deg=phi_res,
+        friction_angle_origin_deg=phi0, friction_angle_origin_se_deg=phi0_se)
 
 
 def _member(tree, b):
