@@ -60,6 +60,9 @@ class BiaxialResult:
     # Mohr-Coulomb envelope through the origin (c = 0) over the peak states
     friction_angle_origin_deg: float = float("nan")
     friction_angle_origin_se_deg: float = float("nan")
+    # sigma_1 from the floor's force (the top platen's is ``sigma1``); they differ by the net force on the
+    # particles (inertia, and local damping, which opposes each particle's absolute velocity)
+    sigma1_floor: np.ndarray = None
 
     def to_json(self):
         out = {}
@@ -96,7 +99,8 @@ def _stack(tree, n):
 
 def _observe(s):
     return dict(top=s.wall_p0[TOP, 1], floor=s.wall_p0[FLOOR, 1], right=s.wall_p0[RIGHT, 0],
-                left=s.wall_p0[LEFT, 0], f_top=s.wall_force[TOP, 1], f_right=s.wall_force[RIGHT, 0],
+                left=s.wall_p0[LEFT, 0], f_top=s.wall_force[TOP, 1], f_floor=-s.wall_force[FLOOR, 1],
+                f_right=s.wall_force[RIGHT, 0],
                 f_left=-s.wall_force[LEFT, 0])
 
 
@@ -284,7 +288,7 @@ def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=
         porosity=por0, platen_speed=float(v), inertial_number=inertial, n_particles=int(len(radii)),
         steps={"consolidation": done, "shear": n_steps},
         wall_time_s={"consolidation": t_cons, "shear": t_shear}, residual_friction_angle_deg=phi_res,
-        friction_angle_origin_deg=phi0, friction_angle_origin_se_deg=phi0_se)
+        friction_angle_origin_deg=phi0, friction_angle_origin_se_deg=phi0_se, sigma1_floor=rec["f_floor"] / w)
 
 
 def _member(tree, b):
