@@ -82,6 +82,19 @@ def test_efficacy_increases_as_the_trapdoor_moves_down(result):
     assert result.held_pile_stress[-1] > 1.2 * result.held_pile_stress[0]
 
 
+def test_study_rule_flags(result):
+    # the study: external surfaces appear only when h > s - b (here 60 mm > 40 mm)
+    sm = result.summary()
+    assert result.h_exceeds_clear_span is (H > S - B) is True
+    assert sm["h_gt_s_minus_b"] is True
+    assert sm["external_matches_study"] is (result.external_failure_surface is True)
+    import dataclasses
+    low = dataclasses.replace(result, h=0.03)
+    assert low.h_exceeds_clear_span is False
+    assert low.external_matches_study is (not result.external_failure_surface)
+    assert result.checkpoint == {}            # no checkpoint folder given
+
+
 def test_quasi_static_speed_and_inertial_number(result):
     assert result.inertial_number <= 1e-3 * (1 + 1e-9)
     d_mean = float(np.mean(2 * result.radii))

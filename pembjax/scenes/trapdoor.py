@@ -93,6 +93,9 @@ parameters.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Optional
@@ -169,26 +172,105 @@ def _observe(state):
                 door_y=state.wall_p0[TRAPDOOR, 1], vmax=jnp.sqrt(jnp.max(v2)))
 
 
+# ------------------------------------------------------------------ checkpoints
+#
+# A run with ``checkpoint_dir`` keeps in that folder: ``case.json`` (the parameters that determine the
+# trajectory; a folder of another run is refused), ``sample.npz`` (positions, radii, sample info),
+# ``settle.npz`` (and ``settle_frictionless.npz``): the settling loop (state + loop counters, saved every
+# ``checkpoint_every`` chunks and when settled), and per lowering stage k ``lower_k.npz`` (the runner's own
+# checkpoint of the moving door: state + records, every ``checkpoint_every`` chunks and at the end) and
+# ``hold_k.npz`` (the hold's settling loop). Files are written atomically (temporary file + rename), so a
+# run killed at any point finds complete files only. A rerun re-executes the pipeline: every phase whose
+# file says it finished returns the saved state without stepping, an unfinished one continues from its
+# last save with the same chunk schedule, so the trajectory -- and every number derived from it -- is
+# bit-for-bit that of an uninterrupted run (tests/test_trapdoor_resume.py kills a run to check it).
+
+def _save_loop(path, config, state, **scalars):
+    """Atomic checkpoint of a settling loop: the runner's format, loop counters stored as 1-records."""
+    from pembjax.dem.runner import save_checkpoint
+    recs = [{k: np.asarray([v]) for k, v in scalars.items()}]
+    save_checkpoint(path, config, state, recs, int(np.max(np.asarray(state.step))), 0)
+
+
+def _load_loop(path, config, state):
+    from pembjax.dem.runner import load_checkpoint
+    config, state, recs, _, _ = load_checkpoint(path, config, state, 0)
+    return config, state, {k: v[0].item() for k, v in (recs[0] if recs else {}).items()}
+
+
+def _hash_arrays(*arrays):
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(np.asarray(a, float))
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _open_checkpoint_dir(folder, case):
+    """Create ``folder`` (or check that it belongs to ``case``, a JSON-ready dict); returns its path."""
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, "case.json")
+    text = json.dumps(case, sort_keys=True)
+    if os.path.exists(path):
+        with open(path) as f:
+            old = json.load(f)
+        if json.dumps(old, sort_keys=True) != text:
+            diff = sorted(k for k in set(old) | set(case) if old.get(k) != case.get(k))
+            raise ValueError(f"checkpoint_dir {folder!r} holds a run with other parameters ({', '.join(diff)}); "
+                             "use another folder or delete it")
+    else:
+        tmp = path + ".tmp"
+        with open(tmp, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    return folder
+
+
+def _save_sample(path, pos, radii, info):
+    tmp = path + ".tmp.npz"
+    np.savez(tmp, pos=np.asarray(pos, float), radii=np.asarray(radii, float),
+             info=np.array(json.dumps(info, default=float)))
+    os.replace(tmp, path)
+
+
+def _load_sample(path):
+    with np.load(path, allow_pickle=False) as z:
+        return z["pos"], z["radii"], json.loads(str(z["info"]))
+
+
 def weight(state, params):
     """Total weight W [N per m of thickness]."""
     return float(np.sum(np.asarray(state.mass))) * float(-np.asarray(params.gravity)[1])
 
 
 def settle(config, state, params, *, eq_tol=1e-4, v_tol=1e-4, max_steps=200_000, chunk=1000,
-           min_steps=2000, progress=False):
+           min_steps=2000, progress=False, checkpoint=None, checkpoint_every=10):
     """Cycle (trapdoor at rest) until |sum F_y - W| / W < eq_tol and max speed < v_tol.
 
     Returns ``(config, state, info)``; raises RuntimeError if not reached within ``max_steps``.
     Residual velocities are zeroed at the end (a sample at rest).
+
+    checkpoint: path of an ``.npz`` saved every ``checkpoint_every`` chunks and when settled; if it exists
+    the loop continues from it (bit-for-bit the uninterrupted loop), or returns its settled state at once.
+    ``info["resumed"]`` says whether it did.
     """
     W = weight(state, params)
     params = params.replace(wall_velocity=jnp.zeros_like(params.wall_velocity))
-    done, imb, vmax = 0, np.inf, np.inf
+    done, imb, vmax, spent, resumed = 0, np.inf, np.inf, 0.0, False
     t0 = time.perf_counter()
+    if checkpoint and os.path.exists(checkpoint):
+        config, state, loop = _load_loop(checkpoint, config, state)
+        done, imb, vmax, spent, resumed = int(loop["done"]), loop["imb"], loop["vmax"], loop["spent"], True
+        if loop["finished"]:
+            return config, state, dict(steps=done, imbalance=imb, vmax=vmax, wall_time_s=spent,
+                                       resumed=True)
+    n_chunks = 0
     while done < max_steps:
         res = dem.run(config, state, params, chunk, chunk=chunk, observe=_observe, label="trapdoor:settle")
         config, state = res.config, res.state
         done += chunk
+        n_chunks += 1
         imb = abs(float(res.records["total"][-1]) - W) / W
         vmax = float(res.records["vmax"][-1])
         if progress:
@@ -196,11 +278,17 @@ def settle(config, state, params, *, eq_tol=1e-4, v_tol=1e-4, max_steps=200_000,
                   flush=True)
         if done >= min_steps and imb < eq_tol and vmax < v_tol:
             break
+        if checkpoint and n_chunks % max(1, int(checkpoint_every)) == 0:
+            _save_loop(checkpoint, config, state, done=done, imb=imb, vmax=vmax,
+                       spent=spent + time.perf_counter() - t0, finished=0)
     else:
         raise RuntimeError(f"the embankment did not reach equilibrium in {max_steps} steps "
                            f"(|sum F_y - W| / W = {imb:.3g}, v_max = {vmax:.3g} m/s); raise max_steps")
     state = state.replace(vel=jnp.zeros_like(state.vel), omega=jnp.zeros_like(state.omega))
-    return config, state, dict(steps=done, imbalance=imb, vmax=vmax, wall_time_s=time.perf_counter() - t0)
+    spent += time.perf_counter() - t0
+    if checkpoint:
+        _save_loop(checkpoint, config, state, done=done, imb=imb, vmax=vmax, spent=spent, finished=1)
+    return config, state, dict(steps=done, imbalance=imb, vmax=vmax, wall_time_s=spent, resumed=resumed)
 
 
 def surface_height(pos, radii, s, n_columns=None):
@@ -266,7 +354,8 @@ def speed_for_inertial_number(I, h, d_mean, unit_weight, density=DENSITY):
 
 
 def lower_trapdoor(config, state, params, delta_max, speed, *, n_records=50, stages=1, hold=True,
-                   eq_tol=1e-4, v_tol=1e-4, max_hold_steps=200_000, chunk=None, progress=False):
+                   eq_tol=1e-4, v_tol=1e-4, max_hold_steps=200_000, chunk=None, progress=False,
+                   checkpoint_dir=None, checkpoint_every=10):
     """Lower the trapdoor at ``speed`` [m/s] by ``delta_max`` [m] in ``stages`` equal stages.
 
     Within a stage the forces are recorded ``n_records // stages`` times while the door moves (the step
@@ -283,6 +372,11 @@ def lower_trapdoor(config, state, params, delta_max, speed, *, n_records=50, sta
     Returns ``(config, state, moving, held, info)``: ``moving`` and ``held`` are dicts of arrays
     (delta [m], pile, trapdoor, total [N/m], step); ``moving`` starts with the state before lowering;
     ``held`` is empty without ``hold``.
+
+    checkpoint_dir: folder for ``lower_k.npz`` (the runner's checkpoint of stage k's motion, every
+    ``checkpoint_every`` chunks and at its end) and ``hold_k.npz`` (the hold, see :func:`settle`); with
+    the files of an interrupted call, the call continues where it stopped and returns bit-for-bit the
+    uninterrupted result (``info["resumed_stages"]``: stages found (partly) done).
     """
     if int(stages) < 1:
         raise ValueError(f"stages must be >= 1; got {stages!r}")
@@ -305,16 +399,25 @@ def lower_trapdoor(config, state, params, delta_max, speed, *, n_records=50, sta
     moving, held = [rec0], []
     t0 = time.perf_counter()
     hold_steps = 0
+    resumed = []
+    ck = (lambda name: os.path.join(checkpoint_dir, name)) if checkpoint_dir else (lambda name: None)
+    if checkpoint_dir:
+        os.makedirs(checkpoint_dir, exist_ok=True)
     for k in range(int(stages)):
+        path = ck(f"lower_{k}.npz")
+        if path and os.path.exists(path):
+            resumed.append(k)
         res = dem.run(config, state, p_move, n, chunk=chunk, observe=_observe, observe_every=every,
-                      progress=progress, label=f"trapdoor:lower {k + 1}/{stages}")
+                      progress=progress, label=f"trapdoor:lower {k + 1}/{stages}", checkpoint=path,
+                      checkpoint_every=checkpoint_every)
         config, state = res.config, res.state
         r = {key: np.asarray(res.records[key]) for key in rec0 if key != "step"}
         r["step"] = np.asarray(res.records["step"]) - step0
         moving.append(r)
         if hold:
             config, state, eq = settle(config, state, params, eq_tol=eq_tol, v_tol=v_tol,
-                                       max_steps=max_hold_steps, min_steps=1000, progress=progress)
+                                       max_steps=max_hold_steps, min_steps=1000, progress=progress,
+                                       checkpoint=ck(f"hold_{k}.npz"), checkpoint_every=checkpoint_every)
             hold_steps += eq["steps"]
             h = {key: np.asarray(x)[None] for key, x in _observe(state).items()}
             h["step"] = np.array([int(state.step) - step0])
@@ -327,7 +430,8 @@ def lower_trapdoor(config, state, params, delta_max, speed, *, n_records=50, sta
             rec["delta"] = y0 - rec["door_y"]
     state = state.replace(wall_vel=jnp.zeros_like(state.wall_vel))
     return config, state, moving, held, dict(steps=n * stages, hold_steps=hold_steps, speed=v,
-                                             observe_every=every, wall_time_s=wall)
+                                             observe_every=every, wall_time_s=wall,
+                                             resumed_stages=resumed)
 
 
 def displacement_field(pos0, pos1, s, top, cell=0.01):
@@ -557,10 +661,22 @@ class TrapdoorResult:
     config: object = None              # final DEM Config, State and Params (for further analysis)
     state: object = None
     params: object = None
+    checkpoint: dict = field(default_factory=dict)  # dir, resumed (phases found saved) when checkpointed
 
     @property
     def area_ratio(self):
         return self.b / self.s
+
+    @property
+    def h_exceeds_clear_span(self):
+        """h > s - b: where the study finds external failure surfaces (nominal h; h = s - b within 1e-9
+        relative, e.g. 0.04 vs 0.06 - 0.02 in binary floating point, counts as not greater)."""
+        return bool(self.h > (self.s - self.b) * (1.0 + 1e-9))
+
+    @property
+    def external_matches_study(self):
+        """Whether the DEM's external surface yes/no agrees with the study's rule (surface iff h > s - b)."""
+        return bool(self.external_failure_surface == self.h_exceeds_clear_span)
 
     @property
     def final(self):
@@ -580,7 +696,8 @@ class TrapdoorResult:
             s=self.s, b=self.b, h=self.h, n_particles=self.n_particles, delta_max=float(self.delta[-1]),
             efficacy=E, efficacy_moving=float(self.efficacy[-1]), efficacy_initial=float(self.efficacy[0]),
             external_failure_surface=self.external_failure_surface, theta_deg=self.theta_deg,
-            k_external=self.k_external,
+            k_external=self.k_external, h_gt_s_minus_b=self.h_exceeds_clear_span,
+            external_matches_study=self.external_matches_study,
             k_initial_mean=_nanmean_or_none(self.field_initial["k"]),
             k_final_mean=_nanmean_or_none(self.field_final["k"]),
             support_moving_min=float(np.min(self.support)), support_moving_final=float(self.support[-1]),
@@ -606,7 +723,7 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
                   max_settle_steps=200_000, grid_cell=None, kn=KN, ks=KS, mu=MU, density=DENSITY,
                   damping=DAMPING, dt=DT, f_external=0.1, f_internal=0.9, reference="pile_column",
                   progress=False,
-                  sample_kwargs=None) -> TrapdoorResult:
+                  sample_kwargs=None, checkpoint_dir=None, checkpoint_every=10) -> TrapdoorResult:
     """Build, settle and run a trapdoor test of the unit cell ``s x h`` with pile caps ``b`` [m].
 
     sample: optional ``(positions, radii)`` occupying [0, s] x [0, ~h] (e.g. from
@@ -622,6 +739,14 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
     docstring). f_external, f_internal, reference: zone
     thresholds and reference of :func:`failure_surfaces`. Returns a
     :class:`TrapdoorResult`.
+
+    checkpoint_dir: folder that makes the run resumable (see the checkpoint notes above
+    :func:`settle`): the sample, the settling and every lowering stage are saved there (every
+    ``checkpoint_every`` runner chunks of 1,000-2,000 steps and at each phase's end); calling again with
+    the same folder and parameters after an interruption continues from the last save and returns
+    bit-for-bit the result of an uninterrupted run (a finished folder returns it without stepping).
+    A folder written with other parameters is refused (ValueError). The analysis thresholds
+    (``f_external``, ``f_internal``, ``reference``, ``grid_cell``) are not part of the checkpoint.
     """
     validate(s, b, h, delta_max, speed)
     for name, v in (("inertial_number_target", inertial_number_target), ("lag_fraction", lag_fraction)):
@@ -631,12 +756,35 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
         raise ValueError(f"n_records must be >= 1; got {n_records!r}")
     t0 = time.perf_counter()
     times = {}
-    if sample is None:
+    ckinfo = {}
+    ck = lambda name: None  # noqa: E731
+    if checkpoint_dir:
+        case = dict(s=float(s), b=float(b), h=float(h), delta_max=float(delta_max),
+                    speed=None if speed is None else float(speed),
+                    inertial_number_target=float(inertial_number_target), lag_fraction=float(lag_fraction),
+                    stages=int(stages), hold=bool(hold), hold_tol=float(hold_tol), hold_v_tol=float(hold_v_tol),
+                    settle_frictionless=bool(settle_frictionless), n_records=int(n_records),
+                    eq_tol=float(eq_tol), v_tol=float(v_tol), max_settle_steps=int(max_settle_steps),
+                    kn=float(kn), ks=float(ks), mu=float(mu), density=float(density), damping=float(damping),
+                    dt=float(dt), x64=bool(jnp.zeros(()).dtype == jnp.float64),
+                    sample=(dict(method=sample_method, seed=int(seed), kwargs=sample_kwargs or {})
+                            if sample is None else dict(given=_hash_arrays(*sample))))
+        _open_checkpoint_dir(checkpoint_dir, json.loads(json.dumps(case, default=float)))
+        ck = lambda name: os.path.join(checkpoint_dir, name)  # noqa: E731
+        ckinfo = dict(dir=str(checkpoint_dir), resumed=[])
+    sample_path = ck("sample.npz")
+    if sample_path and os.path.exists(sample_path):
+        pos, radii, info = _load_sample(sample_path)
+        ckinfo["resumed"].append("sample")
+    elif sample is None:
         pos, radii, info = trapdoor_sample(s, h, method=sample_method, seed=seed, **(sample_kwargs or {}))
         info = {k: v for k, v in info.items() if np.isscalar(v)}
     else:
         pos, radii = (np.asarray(a, float) for a in sample)
         info = {"method": "given"}
+    if sample_path and not os.path.exists(sample_path):
+        info = json.loads(json.dumps(info, default=float))     # as it reads back from the file
+        _save_sample(sample_path, pos, radii, info)
     times["sample"] = time.perf_counter() - t0
     config, state, params = build_trapdoor(pos, radii, s, b, delta_max=delta_max, kn=kn, ks=ks, mu=mu,
                                            density=density, damping=damping, dt=dt)
@@ -644,11 +792,17 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
     if settle_frictionless:
         p0 = params.replace(mu=jnp.zeros_like(params.mu), wall_mu=jnp.zeros_like(params.wall_mu))
         config, state, eq0 = settle(config, state, p0, eq_tol=eq_tol, v_tol=v_tol,
-                                    max_steps=max_settle_steps, progress=progress)
+                                    max_steps=max_settle_steps, progress=progress,
+                                    checkpoint=ck("settle_frictionless.npz"), checkpoint_every=checkpoint_every)
         settle_steps += eq0["steps"]
         times["settle_frictionless"] = eq0["wall_time_s"]
+        if eq0.get("resumed"):
+            ckinfo["resumed"].append("settle_frictionless")
     config, state, eq = settle(config, state, params, eq_tol=eq_tol, v_tol=v_tol,
-                               max_steps=max_settle_steps, progress=progress)
+                               max_steps=max_settle_steps, progress=progress,
+                               checkpoint=ck("settle.npz"), checkpoint_every=checkpoint_every)
+    if eq.get("resumed"):
+        ckinfo["resumed"].append("settle")
     eq["steps"] += settle_steps
     times["settle"] = eq["wall_time_s"]
     W = weight(state, params)
@@ -666,7 +820,10 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
                     speed_for_lag(lag_fraction * delta_max, damping))
     config, state, rec, held, low = lower_trapdoor(
         config, state, params, delta_max, speed, n_records=n_records, stages=stages, hold=hold,
-        eq_tol=hold_tol, v_tol=hold_v_tol, max_hold_steps=max_settle_steps, progress=progress)
+        eq_tol=hold_tol, v_tol=hold_v_tol, max_hold_steps=max_settle_steps, progress=progress,
+        checkpoint_dir=checkpoint_dir, checkpoint_every=checkpoint_every)
+    if checkpoint_dir:
+        ckinfo["resumed"] += [f"lower_{k}" for k in low["resumed_stages"]]
     hd = {k: np.concatenate([rec[k][:1], held[k]]) if held else rec[k][:1]
           for k in ("delta", "pile", "trapdoor", "total")}
     times["lower"] = low["wall_time_s"]
@@ -696,7 +853,8 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
         k_external=k_ext, field_initial=field0, field_final=field1,
         steps=dict(settle=eq["steps"], lower=low["steps"], hold=low["hold_steps"],
                    observe_every=low["observe_every"]),
-        wall_time_s=times, sample_info=info, config=config, state=state, params=params)
+        wall_time_s=times, sample_info=info, config=config, state=state, params=params,
+        checkpoint=ckinfo)
 
 
 def _nanmean_or_none(a):

@@ -13,11 +13,24 @@ run times, ``models`` (E of the analytic arching models at the measured unit wei
 of the straight external surface, null when there is none) and ``k_external`` (sigma_xx / sigma_zz from
 measurement circles along it after lowering, null when there is none).
 
-``pembjax trapdoor-grid --s 0.32,0.45 --h 0.2,0.3,0.4 [--b 0.1] ...`` runs one case per (s, h) and writes
-``trapdoor_grid.csv`` in the format of :mod:`pembjax.arching.data` (columns s, b, h, E, sigma_E; E the
-held-equilibrium efficacy at delta_max, sigma_E the standard deviation of the held E over the second
-half of the stages -- the scatter of the plateau, not a statistical error), ``trapdoor_grid.json``
-(every case's summary) and prints one JSON object (``--json``). Cases run one after the other.
+``pembjax trapdoor-grid --s 0.32,0.45 --h 0.2,0.3,0.4 [--b 0.1] [--phi 24] ...`` runs one case per (s, h),
+one after the other, in ``--out``/cases/<case>/ (``checkpoint/`` while it runs, then ``summary.json`` and
+``result.npz``). After each finished case it rewrites, from the finished cases:
+
+* ``trapdoor_grid.csv`` in the format of :mod:`pembjax.arching.data` (columns s, b, h, E, sigma_E; E the
+  held-equilibrium efficacy at delta_max, sigma_E the standard deviation of the held E over the second
+  half of the stages -- the scatter of the plateau, not a statistical error);
+* ``trapdoor_grid_table.csv``: s, b, h, s - b, particles, E, sigma_E, E before lowering, external surface
+  (true/false), theta_deg, k_external, ``h_gt_s_minus_b`` (the study: external surfaces appear only when
+  h > s - b), ``agrees_with_study`` (DEM external surface == h > s - b), unit weight, inertial number,
+  speed, steps (all; lowering only), wall time, and E of the inclined and Terzaghi models (pembjax.arching, the case's DEM
+  unit weight, ``--phi``);
+* ``trapdoor_grid.json`` (every finished case's summary).
+
+At the end it saves ``trapdoor_grid_efficacy.png`` (E(h) per spacing beside the two models) and prints
+one JSON object (``--json``; progress lines go to stderr otherwise). Running the same command again skips
+the finished cases and resumes an interrupted one from its checkpoint, bit-for-bit (a folder written with
+other options is refused).
 """
 from __future__ import annotations
 
@@ -53,15 +66,13 @@ def cmd_trapdoor(args) -> int:
             raise ValueError(f"stages must be >= 1; got {args.stages!r}")
         if not 0 < args.inertial_number <= 1e-2:
             raise ValueError(f"inertial_number must be in (0, 1e-2]; got {args.inertial_number!r}")
+        _sample_options(args)
     except ValueError as e:
         print(f"pembjax trapdoor: error: {e}", file=sys.stderr)
         return 2
     os.makedirs(args.out, exist_ok=True)
-    res = T.trapdoor_test(args.s, args.h, args.b, delta_max=args.delta, speed=args.speed,
-                          inertial_number_target=args.inertial_number, sample_method=args.sample,
-                          seed=args.seed, n_records=args.records, stages=args.stages,
-                          hold=not args.no_hold, settle_frictionless=args.settle_frictionless,
-                          progress=not args.json)
+    res = T.trapdoor_test(args.s, args.h, args.b, **_run_kwargs(args), progress=not args.json,
+                          checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every)
     out = res.summary()
     if not args.no_models:
         out["models"] = _model_efficacies(args.s, args.b, args.h, args.phi, res.unit_weight)
@@ -102,12 +113,21 @@ def register(sub):
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument("--no-plots", action="store_true", dest="no_plots", help="skip the PNG figures")
     p.add_argument("--json", action="store_true", help="print only the JSON object")
+    p.add_argument("--checkpoint-dir", default=None, dest="checkpoint_dir",
+                   help="folder for checkpoints: a run killed at any point resumes from it bit-for-bit "
+                        "when started again with the same folder and options")
     p.set_defaults(func=cmd_trapdoor)
     g = sub.add_parser("trapdoor-grid", help="trapdoor tests over a grid of (s, h); efficacy CSV for fitting")
     g.add_argument("--s", default="0.32", help="pile spacings [m], comma-separated (default 0.32)")
     g.add_argument("--h", default="0.4", help="embankment heights [m], comma-separated (default 0.4)")
     _common(g)
-    g.add_argument("--out", default=DEFAULT_OUT + "-grid", help=f"output folder (default {DEFAULT_OUT}-grid)")
+    g.add_argument("--out", default=DEFAULT_OUT + "-grid",
+                   help=f"output folder (default {DEFAULT_OUT}-grid); holds the cases' checkpoints, so "
+                        "running the same command again skips finished cases and resumes an interrupted one")
+    g.add_argument("--phi", type=float, default=24.0,
+                   help="friction angle [deg] of the analytic models in the table and figure (default 24, "
+                        "the study's calibrated fill; pembjax's biaxial test measures its own)")
+    g.add_argument("--no-plots", action="store_true", dest="no_plots", help="skip the summary figure")
     g.add_argument("--json", action="store_true", help="print only the JSON object")
     g.set_defaults(func=cmd_grid)
 
@@ -130,15 +150,157 @@ def _common(p):
                    help="lower continuously, without equilibrium holds (E is then the moving value)")
     p.add_argument("--settle-frictionless", action="store_true", dest="settle_frictionless",
                    help="settle under gravity with mu = 0 first, then switch friction on (slower)")
+    p.add_argument("--sample-options", default=None, dest="sample_options",
+                   help="JSON object of keyword options for the sample generator, e.g. "
+                        "'{\"stages\": 6, \"steps_per_stage\": 400}' for a quick radius expansion")
+    p.add_argument("--checkpoint-every", type=int, default=10, dest="checkpoint_every",
+                   help="save a checkpoint every this many runner chunks (1,000-2,000 steps; default 10)")
+
+
+def _sample_options(args):
+    if not args.sample_options:
+        return None
+    try:
+        d = json.loads(args.sample_options)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"sample_options must be a JSON object; got {args.sample_options!r} ({e})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"sample_options must be a JSON object; got {args.sample_options!r}")
+    return d
+
+
+def _run_kwargs(args):
+    """The trapdoor_test keywords that follow from the shared options (they determine the trajectory)."""
+    return dict(delta_max=args.delta, speed=args.speed, inertial_number_target=args.inertial_number,
+                sample_method=args.sample, seed=args.seed, n_records=args.records, stages=args.stages,
+                hold=not args.no_hold, settle_frictionless=args.settle_frictionless,
+                sample_kwargs=_sample_options(args))
 
 
 def _floats(text):
     return [float(x) for x in str(text).split(",") if x.strip()]
 
 
-def cmd_grid(args) -> int:
+
+TABLE_COLUMNS = ("s", "b", "h", "s_minus_b", "n_particles", "E", "sigma_E", "E_initial",
+                 "external_failure_surface", "theta_deg", "k_external", "h_gt_s_minus_b",
+                 "agrees_with_study", "unit_weight", "inertial_number", "speed", "steps", "lower_steps", "wall_time_s",
+                 "E_inclined", "E_terzaghi")
+
+
+def case_name(s, b, h):
+    """Folder name of one grid case (lengths in mm)."""
+    return f"s{s * 1e3:g}_b{b * 1e3:g}_h{h * 1e3:g}mm"
+
+
+def _sigma_E(held_efficacy):
+    """Standard deviation of the held E over the second half of the stages (nan with fewer than 2)."""
     import numpy as np
+    held = np.asarray(held_efficacy[1:], float)
+    tail = held[len(held) // 2:]
+    return float(np.std(tail, ddof=1)) if tail.size > 1 else float("nan")
+
+
+def table_row(c):
+    """One row of the grid table (a dict keyed by TABLE_COLUMNS) from a case summary."""
+    models = c.get("models") or {}
+    m = lambda k: models.get(k) if isinstance(models.get(k), float) else None  # noqa: E731
+    steps = c.get("steps") or {}
+    return dict(s=c["s"], b=c["b"], h=c["h"], s_minus_b=c["s"] - c["b"], n_particles=c["n_particles"],
+                E=c["efficacy"], sigma_E=c["sigma_E"], E_initial=c["efficacy_initial"],
+                external_failure_surface=c["external_failure_surface"], theta_deg=c["theta_deg"],
+                k_external=c["k_external"], h_gt_s_minus_b=c["h_gt_s_minus_b"],
+                agrees_with_study=c["external_matches_study"], unit_weight=c["unit_weight"],
+                inertial_number=c["inertial_number"], speed=c["speed"],
+                steps=int(steps.get("settle", 0) + steps.get("lower", 0) + steps.get("hold", 0)),
+                lower_steps=int(steps.get("lower", 0)),
+                wall_time_s=(c.get("wall_time_s") or {}).get("total"),
+                E_inclined=m("inclined"), E_terzaghi=m("terzaghi"))
+
+
+def _atomic_write(path, text):
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def write_grid_outputs(out, cases):
+    """(Re)write the grid files from the finished case summaries; returns their paths."""
+    import csv
+    import io
     from pembjax.arching.data import write_efficacy_csv
+    files = {}
+    files["csv"] = os.path.join(out, "trapdoor_grid.csv")
+    write_efficacy_csv(files["csv"] + ".tmp", [c["s"] for c in cases], [c["b"] for c in cases],
+                       [c["h"] for c in cases], [c["efficacy"] for c in cases],
+                       sigma_E=[c["sigma_E"] for c in cases],
+                       comment="pembjax trapdoor-grid: in-silico DEM efficacy E = F_p / W at delta_max "
+                               "(door held)")
+    os.replace(files["csv"] + ".tmp", files["csv"])
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(TABLE_COLUMNS)
+    for c in cases:
+        r = table_row(c)
+        w.writerow(["" if r[k] is None else (f"{r[k]:.10g}" if isinstance(r[k], float) else r[k])
+                    for k in TABLE_COLUMNS])
+    files["table"] = os.path.join(out, "trapdoor_grid_table.csv")
+    _atomic_write(files["table"], buf.getvalue())
+    files["json"] = os.path.join(out, "trapdoor_grid.json")
+    _atomic_write(files["json"], json.dumps(cases, indent=2))
+    return files
+
+
+def plot_grid(cases, path, *, phi_deg=24.0, gamma=None, models=("inclined", "terzaghi")):
+    """E(h) per spacing: DEM (filled marker = external surface found) beside the analytic models.
+
+    The models are evaluated with ``phi_deg`` and ``gamma`` (default: the median DEM unit weight of the
+    cases; E of these models does not depend on it without surcharge) on a fine h grid per spacing.
+    """
+    import numpy as np
+    from pembjax.arching import evaluate
+    from pembjax.plotting import _mpl
+    plt = _mpl()
+    gamma = float(np.median([c["unit_weight"] for c in cases])) if gamma is None else float(gamma)
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    spacings = sorted({(c["s"], c["b"]) for c in cases})
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    styles = {"inclined": "-", "terzaghi": "--", "inclined-projected": "-.", "terzaghi-classical": ":"}
+    for i, (s, b) in enumerate(spacings):
+        col = colors[i % len(colors)]
+        cs = sorted((c for c in cases if (c["s"], c["b"]) == (s, b)), key=lambda c: c["h"])
+        h = np.array([c["h"] for c in cs])
+        E = np.array([c["efficacy"] for c in cs])
+        ext = np.array([bool(c["external_failure_surface"]) for c in cs])
+        sig = np.array([c["sigma_E"] if np.isfinite(c["sigma_E"]) else 0.0 for c in cs])
+        ax.errorbar(h[ext] * 1e3, E[ext], yerr=sig[ext], fmt="o", color=col, ms=6, capsize=2,
+                    label=f"DEM s = {s * 1e3:.0f} mm" + (" (filled: external surface)" if i == 0 else ""))
+        ax.errorbar(h[~ext] * 1e3, E[~ext], yerr=sig[~ext], fmt="o", mfc="none", color=col, ms=6, capsize=2)
+        hh = np.linspace(min(0.05, h.min()), max(0.6, h.max()), 60)
+        for m in models:
+            try:
+                Em = np.asarray(evaluate(m, np.full_like(hh, s), np.full_like(hh, b), hh, np.radians(phi_deg),
+                                         gamma, closed_form=m.startswith("inclined")).efficacy, float)
+            except Exception as e:  # noqa: BLE001 - a model outside its validity: say so, plot the rest
+                print(f"[trapdoor-grid] model {m} not plotted for s = {s}: {e}", file=sys.stderr)
+                continue
+            ax.plot(hh * 1e3, Em, styles.get(m, "-"), color=col, lw=1,
+                    label=f"{m}, s = {s * 1e3:.0f} mm")
+        ax.axvline((s - b) * 1e3, color=col, lw=0.5, ls=":")
+    ax.set_xlabel("embankment height h [mm] (dotted: h = s - b)")
+    ax.set_ylabel("efficacy E at delta_max")
+    ax.set_ylim(0, 1)
+    ax.set_title(f"trapdoor grid: DEM vs arching models (phi = {phi_deg:g} deg, gamma = {gamma / 1e3:.1f} kN/m^3)",
+                 fontsize=9)
+    ax.legend(fontsize=6, ncol=2, loc="lower right")
+    fig.savefig(path, dpi=130, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def cmd_grid(args) -> int:
+    import time
     from pembjax.scenes import trapdoor as T
 
     try:
@@ -150,35 +312,66 @@ def cmd_grid(args) -> int:
                 T.validate(s, args.b, h, args.delta, args.speed)
         if args.stages < 1:
             raise ValueError(f"stages must be >= 1; got {args.stages!r}")
+        if not 0 < args.phi < 90:
+            raise ValueError(f"phi must be in (0, 90) deg; got {args.phi!r}")
+        run_kw = _run_kwargs(args)
     except ValueError as e:
         print(f"pembjax trapdoor-grid: error: {e}", file=sys.stderr)
         return 2
     os.makedirs(args.out, exist_ok=True)
-    cases = []
-    for s in S:
-        for h in H:
-            res = T.trapdoor_test(s, h, args.b, delta_max=args.delta, speed=args.speed,
-                                  inertial_number_target=args.inertial_number, sample_method=args.sample,
-                                  seed=args.seed, n_records=args.records, stages=args.stages,
-                                  hold=not args.no_hold, settle_frictionless=args.settle_frictionless,
-                                  progress=not args.json)
-            sm = res.summary()
-            held = np.asarray(res.held_efficacy[1:], float)
-            tail = held[len(held) // 2:]
-            sm["sigma_E"] = float(np.std(tail, ddof=1)) if tail.size > 1 else float("nan")
+    log = (lambda *a: None) if args.json else (lambda msg: print(f"[trapdoor-grid] {msg}", file=sys.stderr,
+                                                                   flush=True))
+    grid = [(s, h) for s in S for h in H]
+    cases, ran_times = [], []
+    t_grid = time.perf_counter()
+    for i, (s, h) in enumerate(grid):
+        folder = os.path.join(args.out, "cases", case_name(s, args.b, h))
+        os.makedirs(folder, exist_ok=True)
+        summary_path = os.path.join(folder, "summary.json")
+        key = json.loads(json.dumps(dict(s=s, b=args.b, h=h, **run_kw)))
+        if os.path.exists(summary_path):
+            with open(summary_path) as f:
+                sm = json.load(f)
+            if sm.get("grid_parameters") != key:
+                print(f"pembjax trapdoor-grid: error: {summary_path} was written with other options "
+                      f"({sm.get('grid_parameters')}); use another --out", file=sys.stderr)
+                return 2
+            sm["sigma_E"] = float(sm["sigma_E"]) if sm["sigma_E"] is not None else float("nan")
             cases.append(sm)
-            if not args.json:
-                print(f"s = {s} m, h = {h} m: E = {sm['efficacy']:.4f}, unit weight {sm['unit_weight']:.4g}"
-                      f" N/m^3, external surface {sm['external_failure_surface']}", flush=True)
-    csv_path = os.path.join(args.out, "trapdoor_grid.csv")
-    write_efficacy_csv(csv_path, [c["s"] for c in cases], [c["b"] for c in cases], [c["h"] for c in cases],
-                       [c["efficacy"] for c in cases], sigma_E=[c["sigma_E"] for c in cases],
-                       comment="pembjax trapdoor-grid: DEM efficacy E = F_p / W at delta_max (door held)")
-    json_path = os.path.join(args.out, "trapdoor_grid.json")
-    with open(json_path, "w") as f:
-        json.dump(cases, f, indent=2)
-    keys = ("s", "b", "h", "efficacy", "sigma_E", "unit_weight", "inertial_number",
-            "external_failure_surface", "theta_deg", "k_external")
-    out = {"cases": [{k: c[k] for k in keys} for c in cases], "files": {"csv": csv_path, "json": json_path}}
+            log(f"case {i + 1}/{len(grid)} s = {s} m, h = {h} m: finished before, skipped")
+            continue
+        ck = os.path.join(folder, "checkpoint")
+        how = "resuming from its checkpoint" if os.path.isdir(ck) and os.listdir(ck) else "starting"
+        log(f"case {i + 1}/{len(grid)} s = {s} m, h = {h} m: {how}")
+        t0 = time.perf_counter()
+        try:
+            res = T.trapdoor_test(s, h, args.b, **run_kw, progress=not args.json, checkpoint_dir=ck,
+                                  checkpoint_every=args.checkpoint_every)
+        except ValueError as e:
+            print(f"pembjax trapdoor-grid: error: case s = {s}, h = {h}: {e}", file=sys.stderr)
+            return 2
+        sm = res.summary()
+        sm["sigma_E"] = _sigma_E(res.held_efficacy)
+        sm["models"] = _model_efficacies(s, args.b, h, args.phi, res.unit_weight, models=("inclined", "terzaghi"))
+        sm["phi_deg_models"] = args.phi
+        sm["grid_parameters"] = key
+        sm["resumed"] = list(res.checkpoint.get("resumed", []))
+        T.result_to_npz(res, os.path.join(folder, "result.npz"))
+        _atomic_write(summary_path, json.dumps(sm, indent=2))
+        cases.append(sm)
+        files = write_grid_outputs(args.out, cases)
+        ran_times.append(time.perf_counter() - t0)
+        left = len(grid) - i - 1
+        eta = left * (sum(ran_times) / len(ran_times))
+        log(f"case {i + 1}/{len(grid)} done in {ran_times[-1]:.0f} s: E = {sm['efficacy']:.4f}, external surface "
+            f"{sm['external_failure_surface']} (h > s - b: {sm['h_gt_s_minus_b']}), {sm['n_particles']} disks; "
+            f"{left} left, eta ~{eta:.0f} s")
+    files = write_grid_outputs(args.out, cases)
+    if not args.no_plots:
+        files["figure"] = plot_grid(cases, os.path.join(args.out, "trapdoor_grid_efficacy.png"), phi_deg=args.phi)
+    rows = [table_row(c) for c in cases]
+    agree = [r["agrees_with_study"] for r in rows]
+    out = {"cases": rows, "files": files, "agrees_with_study": f"{sum(agree)}/{len(agree)}",
+           "wall_time_s": time.perf_counter() - t_grid}
     print(json.dumps(out) if args.json else json.dumps(out, indent=2))
     return 0

@@ -1,0 +1,177 @@
+"""Resumable trapdoor runs: kill a grid run (SIGKILL) after a checkpoint appears, rerun, compare bit-for-bit.
+
+The DEM test runs ``pembjax trapdoor-grid`` with one tiny case (s = 60 mm, b = 20 mm, h = 40 mm, ~170
+disks from a short radius expansion, 1 mm in 2 held stages, a checkpoint every runner chunk) in
+subprocesses: once uninterrupted, once killed as soon as the first lowering checkpoint is on disk, and
+once more in the killed run's folder. The subprocesses share a JAX persistent compilation cache (in the
+test's temporary folder) so that only the first one compiles; compiled programs are the same either way.
+The grid bookkeeping (skipping finished cases, rows written as each case finishes, refusing a folder
+written with other options) is tested in-process with a stand-in for the DEM run.
+"""
+import argparse
+import csv
+import glob
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from pembjax.scenes import trapdoor as T
+from pembjax.scenes import trapdoor_cli
+
+CASE = ["--s", "0.06", "--h", "0.04", "--b", "0.02", "--delta", "0.001", "--inertial-number", "1e-3",
+        "--records", "4", "--stages", "2", "--sample", "radius_expansion",
+        "--sample-options", '{"stages": 6, "steps_per_stage": 400}', "--checkpoint-every", "1"]
+NAME = trapdoor_cli.case_name(0.06, 0.02, 0.04)
+
+
+def _cmd(out, command="trapdoor-grid"):
+    return [sys.executable, "-m", "pembjax.cli", command, *CASE, "--no-plots", "--json", "--out", str(out)]
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    e = dict(os.environ)
+    e.update(JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(tmp_path_factory.mktemp("jax_cache")),
+             JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
+    return e
+
+
+def _run(out, env, command="trapdoor-grid", extra=()):
+    p = subprocess.run(_cmd(out, command) + list(extra), env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return json.loads(p.stdout)
+
+
+def test_killed_grid_run_resumes_bit_for_bit(tmp_path, env):
+    ref_out, out = tmp_path / "uninterrupted", tmp_path / "killed"
+    # the reference: one uninterrupted case without any checkpoint (also fills the compilation cache)
+    ref = _run(ref_out, env, "trapdoor", ["--no-models"])
+    # start again in another folder and kill it as soon as the first lowering checkpoint exists
+    proc = subprocess.Popen(_cmd(out), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    target = out / "cases" / NAME / "checkpoint" / "lower_0.npz"
+    t0 = time.monotonic()
+    while not target.exists():
+        assert proc.poll() is None, "the run ended before its first lowering checkpoint"
+        assert time.monotonic() - t0 < 200, "no checkpoint appeared"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    assert not (out / "cases" / NAME / "summary.json").exists()      # killed before the case finished
+    assert not (out / "trapdoor_grid_table.csv").exists()
+    got = _run(out, env)                                             # resume
+    with open(out / "cases" / NAME / "summary.json") as f:
+        sm = json.load(f)
+    # it resumed (sample, settled state and the first lowering stage read back), did not start over
+    assert {"sample", "settle", "lower_0"} <= set(sm["resumed"])
+    # every scalar and curve of the summary, and every array of the result (curves, positions,
+    # displacement and stress fields), bit-for-bit those of the uninterrupted run
+    common = set(ref) - {"wall_time_s", "files"}
+    assert common <= set(sm) and len(common) > 30
+    assert {k: sm[k] for k in common} == {k: ref[k] for k in common}
+    with np.load(ref_out / "trapdoor_result.npz") as a, np.load(out / "cases" / NAME / "result.npz") as b:
+        assert sorted(a.files) == sorted(b.files) and "positions_end" in a.files
+        for k in a.files:
+            assert np.array_equal(a[k], b[k], equal_nan=True), k
+        assert len(a["held_efficacy"]) == 3 and np.all(a["held_efficacy"][1:] > a["held_efficacy"][0])
+    row = got["cases"][0]
+    assert row["E"] == ref["efficacy"] and row["h_gt_s_minus_b"] is False       # h = s - b = 40 mm
+
+
+# ------------------------------------------------------------------ grid bookkeeping (no DEM)
+
+class _Fake:
+    """Stand-in for trapdoor_test: a result whose E and external surface depend on (s, h)."""
+
+    def __init__(self, template, fail_at=None):
+        self.template, self.fail_at, self.calls = template, fail_at, []
+
+    def __call__(self, s, h, b, **kw):
+        self.calls.append((s, h, b, kw))
+        if self.fail_at is not None and len(self.calls) == self.fail_at:
+            raise KeyboardInterrupt("simulated interruption")
+        import dataclasses
+        return dataclasses.replace(self.template, s=s, h=h, b=b, external_failure_surface=h > 0.5 * s,
+                                   held_efficacy=self.template.held_efficacy * (1 + h),
+                                   checkpoint={"dir": kw["checkpoint_dir"], "resumed": []})
+
+
+@pytest.fixture(scope="module")
+def template():
+    """A real (tiny) result reused as the stand-in's template: built once without stepping much."""
+    rng = np.random.default_rng(0)
+    n = 4
+    z = np.zeros(n)
+    return T.TrapdoorResult(
+        s=0.1, b=0.02, h=0.1, n_particles=10, weight=1.0, surface=0.1, porosity=0.2, unit_weight=6e4,
+        unit_weight_mean=6e4, equilibrium_imbalance=0.0, stress_y=z, stress_zz=z, stress_xx=z, speed=1e-3,
+        inertial_number=1e-4, free_fall_lag=0.0, delta=np.linspace(0, 1e-3, n), pile_force=z, trapdoor_force=z,
+        efficacy=np.linspace(0.2, 0.5, n), pile_stress=z, soil_stress=z, support=np.ones(n),
+        held_delta=np.linspace(0, 1e-3, n), held_efficacy=np.array([0.2, 0.4, 0.45, 0.47]) + 0.01 * rng.random(n),
+        held_pile_stress=z, held_soil_stress=z, held_support=np.ones(n), positions_start=np.zeros((10, 2)),
+        positions_end=np.zeros((10, 2)), radii=np.ones(10), displacement=dict(x=z, y=z, ux=z, uy=z, count=z),
+        surfaces=dict(zone=z, w=z, rows_stable=z, external=[], internal=[]), external_failure_surface=False,
+        theta_deg=None, k_external=None, field_initial=dict(k=z), field_final=dict(k=z),
+        steps=dict(settle=1, lower=2, hold=3), wall_time_s=dict(total=1.0))
+
+
+def _parser():
+    p = argparse.ArgumentParser()
+    trapdoor_cli.register(p.add_subparsers(dest="command"))
+    return p
+
+
+def _table(out):
+    with open(os.path.join(out, "trapdoor_grid_table.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+def test_grid_writes_each_case_when_it_finishes_and_skips_finished_cases(template, tmp_path, monkeypatch,
+                                                                         capsys):
+    argv = ["trapdoor-grid", "--s", "0.1,0.2", "--h", "0.05,0.15", "--b", "0.02", "--stages", "3", "--json",
+            "--out", str(tmp_path)]
+    fake = _Fake(template, fail_at=3)
+    monkeypatch.setattr(T, "trapdoor_test", fake)
+    args = _parser().parse_args(argv)
+    with pytest.raises(KeyboardInterrupt):
+        args.func(args)
+    # two cases had finished: their summaries and table rows are on disk already
+    rows = _table(tmp_path)
+    assert [(float(r["s"]), float(r["h"])) for r in rows] == [(0.1, 0.05), (0.1, 0.15)]
+    assert [r["h_gt_s_minus_b"] for r in rows] == ["False", "True"]            # s - b = 0.08
+    assert [r["external_failure_surface"] for r in rows] == ["False", "True"]  # h > s / 2 in the stand-in
+    assert [r["agrees_with_study"] for r in rows] == ["True", "True"]
+    assert float(rows[0]["E"]) == pytest.approx(template.held_efficacy[-1] * 1.05)
+    assert len(glob.glob(str(tmp_path / "cases" / "*" / "summary.json"))) == 2
+    # the rerun skips the finished cases and runs the rest, each in its own checkpoint folder
+    fake2 = _Fake(template)
+    monkeypatch.setattr(T, "trapdoor_test", fake2)
+    args = _parser().parse_args(argv)
+    assert args.func(args) == 0
+    assert [(c[0], c[1]) for c in fake2.calls] == [(0.2, 0.05), (0.2, 0.15)]
+    assert fake2.calls[0][3]["checkpoint_dir"] == str(tmp_path / "cases" / trapdoor_cli.case_name(0.2, 0.02, 0.05)
+                                                      / "checkpoint")
+    assert fake2.calls[0][3]["checkpoint_dir"] == fake.calls[2][3]["checkpoint_dir"]
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["cases"]) == 4 and out["agrees_with_study"] == "3/4"      # s = 0.2, h = 0.15: not
+    rows = _table(tmp_path)
+    assert [r["agrees_with_study"] for r in rows] == ["True", "True", "True", "False"]
+    assert all(r["E_inclined"] and r["E_terzaghi"] for r in rows)
+    assert os.path.getsize(out["files"]["figure"]) > 1000
+    # other options in the same folder are refused, not mixed in
+    args = _parser().parse_args(argv[:-2] + ["--stages", "4", "--out", str(tmp_path)])
+    assert args.func(args) == 2
+    assert "other options" in capsys.readouterr().err
+
+
+def test_checkpoint_folder_of_another_run_is_refused(tmp_path):
+    T._open_checkpoint_dir(str(tmp_path), dict(s=0.1, h=0.2))
+    T._open_checkpoint_dir(str(tmp_path), dict(s=0.1, h=0.2))      # same run: accepted
+    with pytest.raises(ValueError, match="other parameters .*h"):
+        T._open_checkpoint_dir(str(tmp_path), dict(s=0.1, h=0.3))
