@@ -77,6 +77,11 @@ def test_confinement_is_held_and_the_sample_shears(result):
     tail = max(1, res.q.shape[1] // 10)
     qr, s3r = res.q[:, -tail:].mean(axis=1), res.sigma3[:, -tail:].mean(axis=1)
     np.testing.assert_allclose(res.residual_friction_angle_deg, np.degrees(np.arcsin(qr / (qr + 2 * s3r))))
+    # sigma_1 from the floor: equal to the platen's in the consolidated state; while shearing the floor
+    # carries less (local damping opposes the particles' downward velocity: a drag towards the platen)
+    assert res.sigma1_floor.shape == res.sigma1.shape
+    np.testing.assert_allclose(res.sigma1_floor[:, 0], res.sigma1[:, 0], rtol=0.03)
+    assert np.all(res.sigma1_floor[:, 1:].mean(axis=1) < res.sigma1[:, 1:].mean(axis=1))
     assert np.all(res.inertial_number <= 1e-3 + 1e-12)
     assert 10 < res.friction_angle_deg < 45
     assert abs(res.porosity - 0.18) < 0.02
