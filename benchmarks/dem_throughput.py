@@ -61,7 +61,7 @@ def load(tag):
 def tight_capacity(p):
     """Neighbour capacity = largest row of the initial list + 2 (overflow is detected and checked)."""
     cfg, st, _ = build(p, nbr_capacity=None)
-    return int(np.max(np.sum(np.asarray(st.nbr) < cfg.n, axis=1))) + 2
+    return int(np.max(np.sum(np.asarray(st.nbr) < cfg.n, axis=0))) + 2
 
 
 def build(p, dtype="float64", nbr_capacity=None):

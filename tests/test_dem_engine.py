@@ -102,7 +102,7 @@ def test_history_is_carried_through_reallocation(box_scene):
     s2 = engine.reallocate(cfg, s, big)
     # the same (i, partner) pairs carry the same shear
     def table(state, n):
-        nbr, sh = np.asarray(state.nbr), np.asarray(state.shear)
+        nbr, sh = np.asarray(state.nbr).T, np.asarray(state.shear).T
         return {(i, int(j)): sh[i, k] for i in range(n) for k, j in enumerate(nbr[i]) if j < n}
     t1, t2 = table(s, cfg.n), table(s2, cfg.n)
     for key, v in t1.items():

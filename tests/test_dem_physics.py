@@ -140,7 +140,7 @@ def test_pressed_contact_shear_load_cap_unload():
         n10 = np.array(s.pos[0] - s.pos[1])
         n10 /= np.linalg.norm(n10)
         t10 = np.array([-n10[1], n10[0]])
-        rec.append((u, float(np.dot(np.asarray(force[1]), t10)), float(fnk[1].max())))
+        rec.append((u, float(np.dot(np.asarray(force[1]), t10)), float(fnk[:, 1].max())))
         # move particle 1 tangentially by exactly the increment used for the spring
         s = s.replace(shear=shear, pos=s.pos.at[1, 0].add(vi * dt))
     rec = np.array(rec)

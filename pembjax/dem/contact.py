@@ -73,10 +73,10 @@ def pair_forces(config, params, state):
     """Contact forces between particles from the full neighbour list.
 
     The kernel runs as a ``lax.scan`` over the K neighbour *slots*: each iteration handles one (N,)
-    column, so every intermediate stays cache-resident instead of materialising ~20 (N, K) arrays
+    row of the slot-major list (no transposes), so every intermediate stays cache-resident instead of materialising ~20 (N, K) arrays
     (memory-bound; 2-5x faster on CPU for 25k disks, see benchmarks/README.md).
 
-    Returns ``(force (N,2), torque (N,), shear (N,K), fn (N,K))``.
+    Returns ``(force (N,2), torque (N,), shear (K,N), fn (K,N))`` (slot-major, like ``state.nbr``).
     """
     n = config.n
     pos, vel, r = state.pos, state.vel, state.radius
@@ -118,7 +118,7 @@ def pair_forces(config, params, state):
         return (fxa + fx, fya + fy, fsa + fs), (s_new, fn)
 
     zero = jnp.zeros_like(x)
-    (fx, fy, fs), (s_t, fn_t) = jax.lax.scan(slot, (zero, zero, zero), (state.nbr.T, state.shear.T))
+    (fx, fy, fs), (shear, fn) = jax.lax.scan(slot, (zero, zero, zero), (state.nbr, state.shear))
     force = jnp.stack([fx, fy], axis=1)
     torque = fs * r if config.rotation else jnp.zeros_like(r)
-    return force, torque, s_t.T, fn_t.T
+    return force, torque, shear, fn

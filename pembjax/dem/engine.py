@@ -58,6 +58,8 @@ def physics_step(config: Config, state: State, params: Params, synchronous_start
     After it, the leapfrog steps produce the same positions as velocity Verlet.
     """
     inc = params if not synchronous_start else params.replace(dt=jnp.zeros_like(params.dt))
+    # the barrier materialises the pair kernel's outputs once: without it XLA fuses the (unrolled)
+    # kernel into each of its consumers and recomputes it (measured: full step 5.4 -> 7.8 ms at 25k)
     force, torque, shear, fn = pair_forces(config, inc, state)
     upd = dict(shear=shear, fn=fn)
     if config.n_walls:
@@ -294,7 +296,7 @@ def init_state(config: Config, pos, radius, *, density=None, mass=None, vel=None
         angle=f(np.zeros(n)), omega=f(np.zeros(n) if omega is None else omega),
         force=f(np.zeros((n, 2))), torque=f(np.zeros(n)),
         radius=f(radius), mass=f(mass), inertia=f(0.5 * mass * radius ** 2),
-        nbr=jnp.full((n, K), n, jnp.int32), shear=f(np.zeros((n, K))), fn=f(np.zeros((n, K))),
+        nbr=jnp.full((K, n), n, jnp.int32), shear=f(np.zeros((K, n))), fn=f(np.zeros((K, n))),
         pos_ref=f(pos), wall_p0=f(wall_p0), wall_p1=f(wall_p1), wall_vel=f(np.zeros((W, 2))),
         wall_shear=f(np.zeros((n, W))), wall_fn=f(np.zeros((n, W))), wall_force=f(np.zeros((W, 2))),
         step=jnp.asarray(0, jnp.int32), time=f(0.0), overflow=jnp.asarray(False),

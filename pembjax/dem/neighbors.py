@@ -1,7 +1,9 @@
 """Cell list -> fixed-capacity, id-sorted neighbour list with a Verlet skin, built inside jit.
 
-Layout: a *full* (both directions) dense list ``nbr[i, k]`` of partner ids, sorted ascending and padded
-with the sentinel ``N``. A full list costs two evaluations per pair but needs no scatter-add (the
+Layout: a *full* (both directions) dense list of partner ids stored slot-major, ``nbr[k, i]`` (K, N):
+the k-th partner of particle i, each column sorted ascending and padded with the sentinel ``N``.
+Slot-major storage lets the pair kernel walk the slots as contiguous (N,) rows with no transposes
+(measured: 13 % of the pair kernel at 25k disks). A full list costs two evaluations per pair but needs no scatter-add (the
 forces on particle i are a sum over its own row), which is what vectorises well on CPU and GPU.
 
 Sorting each row by partner id makes the force sum independent of when the list was rebuilt: the
@@ -32,7 +34,8 @@ def cell_coords(config: Config, pos):
 def build(config: Config, pos, radius):
     """Build the neighbour list for positions ``pos`` (N,2) and radii (N,).
 
-    Returns ``(nbr, overflow)``: nbr (N,K) int32 sorted ascending and padded with N; overflow is True
+    Returns ``(nbr, overflow)``: nbr (K,N) int32 (slot-major; column i = partners of i, sorted
+    ascending and padded with N); overflow is True
     when a row had more than K candidates or a cell held more than ``cell_capacity`` particles (the
     list is then incomplete and the runner must re-allocate and replay).
     A pair (i, j) is listed when |x_i - x_j| < r_i + r_j + skin.
@@ -78,17 +81,18 @@ def build(config: Config, pos, radius):
     else:
         nbr = jnp.concatenate([jnp.sort(key, axis=1),
                                jnp.full((n, K - key.shape[1]), n, jnp.int32)], axis=1)
-    return nbr.astype(jnp.int32), cell_overflow | row_overflow
+    return nbr.T.astype(jnp.int32), cell_overflow | row_overflow
 
 
 def remap_history(old_nbr, old_vals, new_nbr, sentinel):
-    """Carry per-slot history ``old_vals`` (N,K_old) from ``old_nbr`` to the slots of ``new_nbr``.
+    """Carry per-slot history ``old_vals`` (K_old,N) from ``old_nbr`` to the slots of ``new_nbr``
+    (slot-major layouts, (K_old,N) and (K_new,N)).
 
     Slots are matched by partner id; partners absent from the old list start at zero.
     Works for any K_old, K_new (used on rebuild and on re-allocation).
     """
-    match = (new_nbr[:, :, None] == old_nbr[:, None, :]) & (old_nbr[:, None, :] != sentinel)
-    return jnp.sum(jnp.where(match, old_vals[:, None, :], jnp.zeros((), old_vals.dtype)), axis=-1)
+    match = (new_nbr[:, None, :] == old_nbr[None, :, :]) & (old_nbr[None, :, :] != sentinel)
+    return jnp.sum(jnp.where(match, old_vals[None, :, :], jnp.zeros((), old_vals.dtype)), axis=1)
 
 
 def max_displacement(pos, pos_ref):

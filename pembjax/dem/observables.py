@@ -43,9 +43,9 @@ def strain_energy(config: Config, state: State, params: Params):
     else:
         kn = jnp.broadcast_to(params.kn, (config.n,))
         ks = jnp.broadcast_to(params.ks, (config.n,))
-        j = jnp.where(state.nbr < config.n, state.nbr, 0)
-        kn_c = kn[:, None] * kn[j] / (kn[:, None] + kn[j])
-        ks_c = ks[:, None] * ks[j] / (ks[:, None] + ks[j])
+        j = jnp.where(state.nbr < config.n, state.nbr, 0)          # (K, N)
+        kn_c = kn[None, :] * kn[j] / (kn[None, :] + kn[j])
+        ks_c = ks[None, :] * ks[j] / (ks[None, :] + ks[j])
     e = 0.25 * jnp.sum(state.fn ** 2 / kn_c) + 0.25 * jnp.sum(ks_c * state.shear ** 2)
     if config.n_walls:
         kn_p = jnp.broadcast_to(params.kn, (config.n,))[:, None]
@@ -79,8 +79,8 @@ def contacts(config: Config, state: State):
     Returns a dict of numpy arrays: i, j, fn [N], shear [m] (tangential spring displacement),
     normal (unit vector from i to j), point [m] (contact point at the middle of the overlap).
     """
-    nbr = np.asarray(state.nbr)
-    fn = np.asarray(state.fn)
+    nbr = np.asarray(state.nbr).T         # (N, K)
+    fn = np.asarray(state.fn).T
     n = config.n
     ii, kk = np.nonzero((nbr < n) & (fn > 0))
     jj = nbr[ii, kk]
@@ -93,13 +93,13 @@ def contacts(config: Config, state: State):
     nrm = d / dist[:, None]
     overlap = r[ii] + r[jj] - dist
     point = pos[ii] + nrm * (r[ii] - 0.5 * overlap)[:, None]
-    return dict(i=ii, j=jj, fn=fn[ii, kk], shear=np.asarray(state.shear)[ii, kk], normal=nrm,
+    return dict(i=ii, j=jj, fn=fn[ii, kk], shear=np.asarray(state.shear).T[ii, kk], normal=nrm,
                 point=point)
 
 
 def coordination(config: Config, state: State, include_walls: bool = False):
     """Contacts per particle (N,) from the last force evaluation."""
-    z = jnp.sum((state.nbr < config.n) & (state.fn > 0), axis=1)
+    z = jnp.sum((state.nbr < config.n) & (state.fn > 0), axis=0)
     if include_walls and config.n_walls:
         z = z + jnp.sum(state.wall_fn > 0, axis=1)
     return z
@@ -113,7 +113,7 @@ def stress_moments(config: Config, state: State, params: Params):
     a region and divided by its area this is the study's eq. 6 (:func:`region_stress`).
     """
     n = config.n
-    nbr = state.nbr
+    nbr = state.nbr.T                     # (N, K)
     valid = nbr < n
     j = jnp.where(valid, nbr, 0)
     d = state.pos[j] - state.pos[:, None, :]
@@ -122,8 +122,9 @@ def stress_moments(config: Config, state: State, params: Params):
     t = jnp.stack([-nvec[..., 1], nvec[..., 0]], -1)
     ks_c = 0.5 * params.ks if config.uniform_stiffness else \
         0.5 * jnp.broadcast_to(params.ks, (n,))[:, None]
-    fs = jnp.where(state.fn > 0, -ks_c * state.shear, 0.0)
-    F = -state.fn[..., None] * nvec + fs[..., None] * t
+    fn_t, shear_t = state.fn.T, state.shear.T
+    fs = jnp.where(fn_t > 0, -ks_c * shear_t, 0.0)
+    F = -fn_t[..., None] * nvec + fs[..., None] * t
     arm = state.radius[:, None, None] * nvec
     return jnp.einsum("nki,nkj->nij", arm, F)
 

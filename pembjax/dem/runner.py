@@ -74,12 +74,12 @@ def _diagnose(config: Config):
         x, y = state.pos[:, 0], state.pos[:, 1]
         out = (x < xlo) | (x > xhi) | (y < ylo) | (y > yhi)
         kn_c = 0.5 * params.kn if config.uniform_stiffness else \
-            jnp.broadcast_to(params.kn, (config.n,))[:, None] / 2.0
+            jnp.broadcast_to(params.kn, (config.n,))[None, :] / 2.0
         delta = state.fn / kn_c
         valid = state.nbr < config.n
         rj = jnp.where(valid, state.radius[jnp.where(valid, state.nbr, 0)], jnp.inf)
-        rel = jnp.where(valid, delta / jnp.minimum(state.radius[:, None], rj), 0.0)
-        rel_p = jnp.max(rel, axis=1)
+        rel = jnp.where(valid, delta / jnp.minimum(state.radius[None, :], rj), 0.0)
+        rel_p = jnp.max(rel, axis=0)
         return bad, out, rel_p
     return jax.jit(diag)
 
@@ -143,8 +143,8 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
         raise ValueError(f"n_steps must be >= 0; got {n_steps}")
     if chunk <= 0:
         raise ValueError(f"chunk must be > 0; got {chunk}")
-    if state.nbr.shape[-1] != config.nbr_capacity:  # a state re-allocated by an earlier run
-        config = config.replace(nbr_capacity=int(state.nbr.shape[-1]))
+    if state.nbr.shape[-2] != config.nbr_capacity:  # a state re-allocated by an earlier run
+        config = config.replace(nbr_capacity=int(state.nbr.shape[-2]))
     every = chunk if observe_every is None else int(observe_every)
     if observe is not None and chunk % every:
         raise ValueError(f"observe_every={every} must divide chunk={chunk}")

@@ -155,8 +155,9 @@ class State:
     force (N,2) [N] and torque (N,) [N m]: resultant contact + wall + body force of the last step
     (without local damping), evaluated at that step's starting positions x_n = pos - vel dt (as are
     fn, shear, wall_fn, wall_force), radius (N,) [m], mass (N,) [kg], inertia (N,) [kg m^2],
-    nbr (N,K) int32 partner ids sorted ascending, padded with N; shear (N,K) tangential spring
-    displacement [m] per slot; fn (N,K) normal contact force magnitude [N] of the last step (for
+    nbr (K,N) int32 partner ids, slot-major (column i lists the partners of particle i, sorted
+    ascending, padded with N); shear (K,N) tangential spring displacement [m] per slot; fn (K,N)
+    normal contact force magnitude [N] of the last step (for
     outputs); pos_ref (N,2) positions at the last rebuild; wall_p0, wall_p1 (W,2) [m] current wall
     geometry; wall_vel (W,2) [m/s] wall velocity of the last step; wall_shear (N,W) [m] particle-wall
     shear history; wall_fn (N,W) [N] particle-wall normal force; wall_force (W,2) [N] force exerted by
