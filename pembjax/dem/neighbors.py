@@ -81,7 +81,11 @@ def build(config: Config, pos, radius):
     else:
         nbr = jnp.concatenate([jnp.sort(key, axis=1),
                                jnp.full((n, K - key.shape[1]), n, jnp.int32)], axis=1)
-    return nbr.T.astype(jnp.int32), cell_overflow | row_overflow
+    # (N,K) -> (K,N) as an explicit gather: a plain transpose lets XLA keep the list column-major
+    # inside the step loop, and the pair kernel then reads each slot with a stride of K
+    flat = nbr.astype(jnp.int32).reshape(-1)
+    idx = jnp.arange(n, dtype=jnp.int32)[None, :] * K + jnp.arange(K, dtype=jnp.int32)[:, None]
+    return flat[idx], cell_overflow | row_overflow
 
 
 def remap_history(old_nbr, old_vals, new_nbr, sentinel):
