@@ -2,7 +2,8 @@
 
 Each command lives beside the code it drives and registers itself through a ``register(subparsers)``
 function; this module only collects them. The CLI enables float64 explicitly (see
-:mod:`pembjax.precision`) unless ``--float32`` is given.
+:mod:`pembjax.precision`) unless ``--float32`` is given; ``--cpus N`` pins the process to N cores
+before JAX starts (:mod:`pembjax.runtime`).
 """
 from __future__ import annotations
 
@@ -25,6 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="pembjax", description=__doc__.splitlines()[0])
     p.add_argument("--float32", action="store_true",
                    help="run in float32 (default: float64; DEM positions need it)")
+    p.add_argument("--cpus", type=int, default=None, metavar="N",
+                   help="pin the process to N cores before JAX starts (XLA sizes its thread pool from the "
+                        "affinity; on 2 cores one DEM scene runs 1.6x faster with --cpus 1; default: all)")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
@@ -38,6 +42,12 @@ def main(argv=None) -> int:
     enable_x64("--float32" not in argv)
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.cpus is not None:
+        from pembjax.runtime import limit_cpus
+        try:
+            limit_cpus(args.cpus)
+        except (ValueError, RuntimeError) as e:
+            parser.error(f"--cpus: {e}")
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

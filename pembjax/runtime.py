@@ -1,0 +1,46 @@
+"""Process-level runtime choices that JAX fixes when its CPU backend starts.
+
+:func:`limit_cpus` restricts the process to a set of CPU cores. XLA's CPU runtime sizes its
+intra-op thread pool from the process's CPU affinity when the backend is created, and JAX offers
+no other switch for it (the maintainers' advice in jax-ml/jax#1539 is the affinity mask). On the
+2-core benchmark machine one DEM scene runs 1.6x faster on one core than spread over two (the
+per-slot kernels are too small to split; see ``benchmarks/README.md``), so the CLI exposes it as
+``pembjax --cpus 1 ...``. Nothing here runs at import: it is an explicit, opt-in choice.
+"""
+from __future__ import annotations
+
+import os
+
+
+def backend_started() -> bool:
+    """True once JAX has created a backend (after which the thread pool size is fixed)."""
+    try:
+        from jax._src import xla_bridge
+        return bool(getattr(xla_bridge, "_backends", {}))
+    except Exception:  # pragma: no cover - private API moved
+        return False
+
+
+def limit_cpus(n: int | None = None, cores=None) -> list[int]:
+    """Pin this process to ``n`` of its allowed cores (or to the explicit list ``cores``).
+
+    Must run before JAX's first computation; raises ``RuntimeError`` afterwards (the thread pool is
+    already sized) and ``ValueError`` for an ``n`` outside [1, number of allowed cores]. Returns the
+    cores now allowed. Linux only (``os.sched_setaffinity``).
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        raise RuntimeError("limit_cpus needs os.sched_setaffinity (Linux)")
+    if backend_started():
+        raise RuntimeError("limit_cpus must be called before JAX's first computation: XLA's CPU thread "
+                           "pool is sized when the backend starts")
+    allowed = sorted(os.sched_getaffinity(0))
+    if cores is None:
+        if n is None or not 1 <= int(n) <= len(allowed):
+            raise ValueError(f"cpus must be in [1, {len(allowed)}] (the cores this process may use); got {n!r}")
+        cores = allowed[:int(n)]
+    cores = [int(c) for c in cores]
+    bad = [c for c in cores if c not in allowed]
+    if not cores or bad:
+        raise ValueError(f"cores must be a non-empty subset of {allowed}; got {cores}")
+    os.sched_setaffinity(0, cores)
+    return sorted(os.sched_getaffinity(0))
