@@ -198,12 +198,18 @@ def main(argv=None):
     ap.add_argument("--nbr-capacity", type=int, default=None,
                     help="neighbour slots per particle (default: largest initial row + 2)")
     ap.add_argument("--no-extras", action="store_true", help="skip batch/AD/rebuild measurements")
+    ap.add_argument("--cpus", type=int, default=None,
+                    help="pin pembjax to N cores before JAX starts (pembjax.runtime.limit_cpus; "
+                         "LAMMPS always runs on one core)")
     a = ap.parse_args(argv)
+    if a.cpus is not None:
+        from pembjax.runtime import limit_cpus
+        limit_cpus(a.cpus)
     q = a.quick
     rep = 2 if q else 5
     steps = {"n2600": 400 if q else 2000, "n25k": 200 if q else 1000}
     lsteps = {"n2600": 4000 if q else 20000, "n25k": 1000 if q else 4000}
-    out = dict(machine=machine(), quick=q, cases={})
+    out = dict(machine=machine(), quick=q, cases={}, cpus=sorted(os.sched_getaffinity(0)))
     do_lmp = lammps_available() and not a.no_lammps
     for tag in ("n2600", "n25k"):
         if a.only and tag != a.only:
