@@ -250,6 +250,29 @@ def section_report(args, db):
         print(f"| {c['size'] * 1e3:.0f} mm I={c['inertial_number']:g} mu={c['mu']:g} wall_mu={c['wall_mu']:g} "
               f"damp={c['damping']:g} | {f(o['peak_phi_deg'])} | {f(o['peak_phi_floor_deg'])} | "
               f"{f(o['floor_over_top_at_peak'], 3)} | {f(o['floor_over_top_mean'], 3)} |")
+    # rate series (baseline otherwise): linear fit in I, phi = phi_0 + b I, and its intercept (an
+    # extrapolation to the quasi-static limit, labelled as such)
+    print("\n## rate series: linear fit phi = phi_0 + b I over the runs at each size (extrapolation to I -> 0)\n"
+          "| size | I values | c = 0 phi at each I [deg] | phi_0 (c = 0) [deg] | b [deg per 1e-3] | max residual [deg] | "
+          "peak phi eq. 4 at 20/30/40, phi_0 [deg] |\n|---|---|---|---|---|---|---|")
+    series = {}
+    for k, o in by_case.items():
+        c = o["case"]
+        if "error" in o or any(c[kk] != BASE[kk] for kk in base_keys):
+            continue
+        series.setdefault(c["size"], []).append(o)
+    for size, runs in sorted(series.items()):
+        if len(runs) < 2:
+            continue
+        runs.sort(key=lambda o: o["case"]["inertial_number"])
+        I = np.array([o["case"]["inertial_number"] for o in runs])
+        y = np.array([o["origin_phi_deg"] for o in runs])
+        A = np.c_[np.ones_like(I), I]
+        (a, b), *_ = np.linalg.lstsq(A, y, rcond=None)
+        P = np.array([o["peak_phi_deg"] for o in runs])
+        a_p = np.linalg.lstsq(A, P, rcond=None)[0][0]
+        print(f"| {size * 1e3:.0f} mm | {', '.join(f'{x:g}' for x in I)} | {', '.join(f'{x:.1f}' for x in y)} | "
+              f"{a:.1f} | {b * 1e-3:.2f} | {np.max(np.abs(A @ [a, b] - y)):.2f} | {'/'.join(f'{x:.1f}' for x in a_p)} |")
     if "timing:calibration" in db:
         t = db["timing:calibration"]
         print(f"\ncalibration: {json.dumps({k: v for k, v in t.items() if k != 'profile'})}")
