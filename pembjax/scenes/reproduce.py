@@ -27,6 +27,7 @@ numbers are not the study's scale). Units: SI in the JSON (m, Pa, N/m^3), degree
 """
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -40,15 +41,22 @@ STAGES = ("biaxial", "trapdoor", "models", "fit")
 DATA_LABEL = "in-silico DEM data (pembjax trapdoor run), not experimental"
 
 SCALES = {
+    # the test-suite's size (hidden option --scale tiny): the whole pipeline in well under a minute of CPU
+    "tiny": dict(
+        biaxial=dict(size=0.04, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.02, records=10,
+                     inertial_number=1e-3, chunk=300, sample_kwargs=dict(stages=6, steps_per_stage=400)),
+        trapdoor=dict(s=0.06, b=0.03, h=0.045, delta=0.0015, stages=3, inertial_number=1e-3, records=12,
+                      sample="radius_expansion", sample_kwargs=dict(stages=6, steps_per_stage=400)),
+        fit=dict(closed_form=True), models=dict(closed_form=True)),
     "quick": dict(
         biaxial=dict(size=0.05, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.03, records=20,
-                     inertial_number=1e-3),
+                     inertial_number=1e-3, sample_kwargs=dict(stages=10, steps_per_stage=500)),
         trapdoor=dict(s=0.08, b=0.04, h=0.06, delta=0.002, stages=4, inertial_number=1e-3, records=20,
                       sample="radius_expansion", sample_kwargs=dict(stages=10, steps_per_stage=500))),
     "default": dict(
         biaxial=dict(size=0.1, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.06, records=60,
                      inertial_number=1e-3),
-        trapdoor=dict(s=0.16, b=0.05, h=0.2, delta=0.006, stages=3, inertial_number=2e-4, records=30,
+        trapdoor=dict(s=0.16, b=0.05, h=0.2, delta=0.01, stages=5, inertial_number=1e-4, records=50,
                       sample="multilayer", sample_kwargs={})),
     "full": dict(
         biaxial=dict(size=0.2, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.1, records=100,
@@ -129,7 +137,8 @@ def stage_biaxial(cfg, out, progress=True):
     from pembjax.scenes.biaxial_cli import write_outputs
 
     cache = os.path.join(out, "stages", "biaxial_sample.npz")
-    key = [cfg["size"], cfg["porosity"], cfg["seed"]]
+    key = [str(cfg["size"]), str(cfg["porosity"]), str(cfg["seed"]),
+           json.dumps(cfg.get("sample_kwargs", {}), sort_keys=True)]
     pos = None
     if os.path.exists(cache):
         z = np.load(cache)
@@ -138,14 +147,15 @@ def stage_biaxial(cfg, out, progress=True):
     if pos is None:
         if progress:
             _log(f"biaxial: making a {cfg['size'] * 1e3:.0f} mm sample at porosity {cfg['porosity']}")
-        pos, r, info = biaxial_sample(cfg["size"], cfg["porosity"], seed=cfg["seed"])
+        pos, r, info = biaxial_sample(cfg["size"], cfg["porosity"], seed=cfg["seed"], **cfg.get("sample_kwargs", {}))
         por = float(info.get("porosity", float("nan")))
         np.savez(cache, pos=pos, radii=r, porosity=por, key=np.asarray(key))
     if progress:
         _log(f"biaxial: {len(r)} disks, sigma_3 = {', '.join(f'{c / 1e3:g}' for c in cfg['confining'])} kPa, "
              f"eps_a to {cfg['strain']:.0%}")
     res = biaxial_test(pos, r, cfg["size"], cfg["size"], cfg["confining"], axial_strain=cfg["strain"],
-                       inertial_number=cfg["inertial_number"], n_records=cfg["records"], progress=progress)
+                       inertial_number=cfg["inertial_number"], n_records=cfg["records"],
+                       chunk=cfg.get("chunk", 2000), progress=progress)
     write_outputs(res, out)   # biaxial_curves.csv, biaxial_curves.png, biaxial_mohr.png
     return dict(
         n_particles=res.n_particles, sample_porosity=por, porosity=res.porosity,
@@ -165,20 +175,12 @@ def plot_stress(field0, field1, s, b, path=None, title=""):
     """sigma_zz contours [kPa] before and after lowering and k = sigma_xx / sigma_zz after."""
     from pembjax.plotting import _mpl
     plt = _mpl()
-    fig, axs = plt.subplots(1, 3, figsize=(13, 4.2))
+    fig, axs = plt.subplots(1, 3, figsize=(14, 4.4), constrained_layout=True)
     vmax = max(float(np.nanmax(field0["szz"])), float(np.nanmax(field1["szz"]))) / 1e3 if np.size(field0["szz"]) else 1
     for ax, fld, name in ((axs[0], field0, "sigma_zz before lowering"), (axs[1], field1, "sigma_zz after lowering")):
-        if np.size(fld["szz"]):
-            X, Y = np.meshgrid(np.asarray(fld["x"]) * 1e3, np.asarray(fld["y"]) * 1e3)
-            cf = ax.contourf(X, Y, np.asarray(fld["szz"]) / 1e3, levels=np.linspace(0, vmax, 13), cmap="viridis",
-                             extend="both")
-            fig.colorbar(cf, ax=ax, label="sigma_zz [kPa]")
+        _field(fig, ax, fld, np.asarray(fld["szz"]) / 1e3, (0.0, vmax), "viridis", "sigma_zz [kPa]")
         ax.set_title(name, fontsize=9)
-    if np.size(field1["k"]):
-        X, Y = np.meshgrid(np.asarray(field1["x"]) * 1e3, np.asarray(field1["y"]) * 1e3)
-        cf = axs[2].contourf(X, Y, np.asarray(field1["k"]), levels=np.linspace(0, 2, 11), cmap="magma",
-                             extend="both")
-        fig.colorbar(cf, ax=axs[2], label="k = sigma_xx / sigma_zz")
+    _field(fig, axs[2], field1, np.asarray(field1["k"]), (0.0, 2.0), "magma", "k = sigma_xx / sigma_zz")
     axs[2].set_title("k after lowering", fontsize=9)
     for ax in axs:
         ax.plot([0, 0.5 * b * 1e3], [0, 0], "k-", lw=4)
@@ -192,6 +194,19 @@ def plot_stress(field0, field1, s, b, path=None, title=""):
     if path:
         fig.savefig(path, dpi=130, bbox_inches="tight")
     return fig
+
+
+def _field(fig, ax, fld, z, lim, cmap, label):
+    """Circle values as cells around the circle centres, with contour lines where the grid allows."""
+    if not np.size(z):
+        return
+    x, y = np.asarray(fld["x"]) * 1e3, np.asarray(fld["y"]) * 1e3
+    zm = np.ma.masked_invalid(z)
+    pm = ax.pcolormesh(x, y, zm, shading="nearest", cmap=cmap, vmin=lim[0], vmax=lim[1])
+    fig.colorbar(pm, ax=ax, label=label)
+    if zm.shape[0] > 1 and zm.shape[1] > 1:
+        cs = ax.contour(x, y, zm, levels=np.linspace(lim[0], lim[1], 9), colors="k", linewidths=0.5)
+        ax.clabel(cs, fmt="%.2g", fontsize=6)
 
 
 def held_sigma(held_efficacy):
@@ -219,7 +234,10 @@ def stage_trapdoor(cfg, out, progress=True):
         if progress:
             _log(f"trapdoor: {cfg['sample']} sample of {s * 1e3:.0f} x {h * 1e3:.0f} mm")
         t0 = time.perf_counter()
-        pos, radii, _ = T.trapdoor_sample(s, h, method=cfg["sample"], seed=cfg["seed"], **cfg["sample_kwargs"])
+        kw = dict(cfg["sample_kwargs"])
+        if cfg["sample"] == "multilayer":
+            kw["progress"] = progress
+        pos, radii, _ = T.trapdoor_sample(s, h, method=cfg["sample"], seed=cfg["seed"], **kw)
         sample_s = time.perf_counter() - t0
         np.savez(cache, pos=pos, radii=radii, key=np.asarray([str(k) for k in key]), wall_time_s=sample_s)
         sample = (pos, radii)
@@ -253,12 +271,13 @@ def model_phi_deg(biax, which):
     return float(biax["friction_angle_mc_deg"] if which == "mc" else biax["friction_angle_eq4_mean_deg"])
 
 
-def _models_at(s, b, h, phi_deg, gamma):
+def _models_at(s, b, h, phi_deg, gamma, closed_form=False):
     from pembjax.arching import MODELS, evaluate
     out = {}
     for m in MODELS:
         try:
-            out[m] = float(evaluate(m, s, b, h, math.radians(phi_deg), gamma).efficacy)
+            out[m] = float(evaluate(m, s, b, h, math.radians(phi_deg), gamma, closed_form=closed_form,
+                                    n_profile=2).efficacy)
         except (ValueError, RuntimeError) as e:
             out[m] = f"undefined: {e}"
     return out
@@ -268,19 +287,20 @@ def stage_models(cfg, trap, biax):
     s, b, h = trap["s"], trap["b"], trap["h"]
     gamma = float(trap["unit_weight"])
     phi = model_phi_deg(biax, cfg["model_phi"])
+    cf = bool(cfg.get("closed_form", False))
     return dict(
         s=s, b=b, h=h, unit_weight=gamma, phi_deg=phi, phi_source=cfg["model_phi"],
         dem_efficacy=trap["efficacy"], dem_sigma_E=trap["sigma_E"],
-        at_dem_phi=_models_at(s, b, h, phi, gamma),
-        at_study_phi=_models_at(s, b, h, STUDY_PHI_DEG, gamma), study_phi_deg=STUDY_PHI_DEG)
+        at_dem_phi=_models_at(s, b, h, phi, gamma, cf), closed_form=cf,
+        at_study_phi=_models_at(s, b, h, STUDY_PHI_DEG, gamma, cf), study_phi_deg=STUDY_PHI_DEG)
 
 
 # ------------------------------------------------------------------ stage 4: fit
 
-def _one_fit(data, name, init, fixed):
+def _one_fit(data, name, init, fixed, closed_form=False):
     from pembjax.arching.fit import fit
     from pembjax.arching import evaluate
-    r = fit(data, "inclined", params=(name,), init={name: init}, fixed=fixed)
+    r = fit(data, "inclined", params=(name,), init={name: init}, fixed=fixed, closed_form=closed_form)
     v, se = r.values[name], r.stderr[name]
     p = dict(fixed)
     p[name] = v
@@ -303,18 +323,20 @@ def stage_fit(cfg, trap, biax):
     gamma = float(trap["unit_weight"])
     phi_dem = model_phi_deg(biax, cfg["model_phi"])
     phi_ok = 0.0 < phi_dem < PHI_MAX_DEG - 0.5
+    cf = bool(cfg.get("closed_form", False))
     out = dict(data_label=DATA_LABEL, data=dict(s=s, b=b, h=h, E=E, sigma_E=sig), model="inclined",
-               method="optimistix-lm (forward-mode Jacobian through diffrax)", unit_weight=gamma,
+               method="optimistix-lm (forward-mode Jacobian through " + ("the closed form)" if cf else "diffrax)"),
+               unit_weight=gamma,
                phi_dem_deg=phi_dem, fits={})
     init_phi = math.radians(phi_dem if phi_ok else STUDY_PHI_DEG)
     try:
-        out["fits"]["phi"] = _one_fit(data, "phi", init_phi, dict(gamma=gamma))
+        out["fits"]["phi"] = _one_fit(data, "phi", init_phi, dict(gamma=gamma), cf)
     except Exception as e:  # noqa: BLE001 - a failed fit is a result to report
         out["fits"]["phi"] = dict(error=str(e))
     if phi_ok:
         try:
             out["fits"]["ka_factor"] = _one_fit(data, "ka_factor", 1.0,
-                                                dict(gamma=gamma, phi=math.radians(phi_dem)))
+                                                dict(gamma=gamma, phi=math.radians(phi_dem)), cf)
         except Exception as e:  # noqa: BLE001
             out["fits"]["ka_factor"] = dict(error=str(e))
     else:
@@ -344,7 +366,8 @@ def plot_arching(models, fit, path=None):
         curves.append(("inclined", fp["value"], "-.", f"inclined, fitted phi = {fp['value']:.2f} deg"))
     for i, (m, phi, ls, lab) in enumerate(curves):
         try:
-            E = np.asarray(evaluate(m, s, b, hs, math.radians(phi), gamma, n_profile=2).efficacy)
+            E = np.asarray(evaluate(m, s, b, hs, math.radians(phi), gamma, n_profile=2,
+                                    closed_form=bool(models.get("closed_form"))).efficacy)
         except (ValueError, RuntimeError):
             continue
         ax.plot(hs * 1e3, E, ls, color=f"C{i}", label=lab)
@@ -482,8 +505,8 @@ def make_config(scale, *, seed=0, delta=None, stages=None, inertial_number=None,
         tr["stages"] = int(stages)
     if inertial_number is not None:
         tr["inertial_number"] = float(inertial_number)
-    sc["models"] = dict(model_phi=model_phi)
-    sc["fit"] = dict(model_phi=model_phi)
+    sc["models"] = dict(dict(closed_form=False), **sc.get("models", {}), model_phi=model_phi)
+    sc["fit"] = dict(dict(closed_form=False), **sc.get("fit", {}), model_phi=model_phi)
     return sc
 
 
@@ -556,16 +579,17 @@ def register(sub):
                         "delta 17.25 mm); several hours on 2 cores")
     g.add_argument("--quick", action="store_true",
                    help="tiny sizes (50 mm biaxial, 80 x 60 mm trapdoor): a ~1 min smoke run of the pipeline")
+    p.add_argument("--scale", choices=tuple(SCALES), default=None, help=argparse.SUPPRESS)  # tests: tiny
     p.add_argument("--out", default=None, help=f"output folder (default {DEFAULT_OUT}, "
                                                f"{DEFAULT_OUT}-full / -quick with --full / --quick)")
     p.add_argument("--force", action="store_true", help="redo every stage (default: skip stages stored in --out)")
     p.add_argument("--seed", type=int, default=0, help="sample seed (integer >= 0, default 0)")
     p.add_argument("--delta", type=float, default=None,
-                   help="trapdoor displacement [m], in (0, 0.05] (default: 0.006; --full 0.01725; --quick 0.002)")
+                   help="trapdoor displacement [m], in (0, 0.05] (default: 0.01; --full 0.01725; --quick 0.002)")
     p.add_argument("--stages", type=int, default=None,
-                   help="lowering stages with equilibrium holds, integer in [1, 50] (default 3; --full 5)")
+                   help="lowering stages with equilibrium holds, integer in [1, 50] (default 5; --quick 4)")
     p.add_argument("--inertial-number", type=float, default=None, dest="inertial_number",
-                   help="target inertial number of the lowering, in (0, 1e-3] (default 2e-4; --full 1e-4)")
+                   help="target inertial number of the lowering, in (0, 1e-3] (default 1e-4; --quick 1e-3)")
     p.add_argument("--model-phi", choices=("mc", "eq4"), default="mc", dest="model_phi",
                    help="DEM friction angle for the arching models: the Mohr-Coulomb fit (mc, default) or "
                         "the mean of eq. 4 over the pressures (eq4)")
@@ -594,7 +618,7 @@ def main(args) -> int:
     except ValueError as e:
         print(f"pembjax reproduce: error: {e}", file=sys.stderr)
         return 2
-    scale = "full" if args.full else "quick" if args.quick else "default"
+    scale = "full" if args.full else "quick" if args.quick else (args.scale or "default")
     out = args.out or (DEFAULT_OUT if scale == "default" else f"{DEFAULT_OUT}-{scale}")
     argv = [a for a in sys.argv[2:]] if len(sys.argv) > 1 and sys.argv[1] == "reproduce" else []
     if not args.json:

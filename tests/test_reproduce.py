@@ -1,0 +1,98 @@
+"""``pembjax reproduce`` at the hidden tiny scale (--scale tiny: 40 mm biaxial, 60 x 45 mm trapdoor cell).
+
+One run per module (about 55 s of CPU); a second call must skip the stored stages; bad options are refused.
+"""
+import json
+import os
+
+import pytest
+
+from pembjax import cli
+from pembjax.scenes import reproduce as R
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    rc = cli.main(["reproduce", "--scale", "tiny", "--out", str(out)])
+    return rc, out
+
+
+def test_report_files_and_keys(run):
+    rc, out = run
+    assert rc == 0
+    for f in ("report.md", "report.json", "arching_vs_dem.png", "biaxial_curves.png", "biaxial_mohr.png",
+              "trapdoor_efficacy.png", "trapdoor_displacement.png", "trapdoor_stress.png", "trapdoor_result.npz"):
+        assert (out / f).stat().st_size > 0, f
+    for st in R.STAGES:
+        assert (out / "stages" / f"{st}.json").exists()
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["scale"] == "tiny"
+    assert set(("biaxial", "trapdoor", "models", "fit", "timing", "files")) <= set(rep)
+    assert "in-silico" in rep["data_label"] and "not experimental" in rep["data_label"]
+    md = (out / "report.md").read_text()
+    assert "in-silico DEM data" in md and "## 4. Differentiable fit" in md
+    t = rep["trapdoor"]
+    for k in ("efficacy", "efficacy_initial", "external_failure_surface", "theta_deg", "unit_weight",
+              "k_external", "inertial_number", "sigma_E", "held", "curve"):
+        assert k in t, k
+    for k in R.STAGES:
+        tm = rep["timing"]["stages"][k]
+        assert tm["wall_s"] > 0 and tm["cpu_s"] > 0 and tm["skipped"] is False
+
+
+def test_physical_sanity(run):
+    _, out = run
+    rep = json.loads((out / "report.json").read_text())
+    b, t, m, fi = rep["biaxial"], rep["trapdoor"], rep["models"], rep["fit"]
+    # friction angles of a dense 3/4/5 mm disk packing at mu = 0.7
+    assert len(b["friction_angle_eq4_deg"]) == 3
+    assert all(15.0 < p < 45.0 for p in b["friction_angle_eq4_deg"])
+    assert 5.0 < b["friction_angle_mc_deg"] < 45.0
+    # efficacy: a fraction of the weight, starting near b / s, rising as the door moves (arching)
+    assert 0.0 < t["efficacy_initial"] < 1.0 and 0.0 < t["efficacy"] < 1.0
+    assert abs(t["efficacy_initial"] - t["area_ratio"]) < 0.1
+    assert t["efficacy"] > t["efficacy_initial"] + 0.05
+    # unit weight of rho = 7600 kg/m^3 disks at porosity ~0.18: about 61 kN/m^3
+    assert 45e3 < t["unit_weight"] < 75e3
+    assert 0.0 < t["inertial_number"] <= 1.1e-3
+    assert m["dem_efficacy"] == t["efficacy"] and m["unit_weight"] == t["unit_weight"]
+    for name in ("inclined", "terzaghi"):
+        assert 0.0 < m["at_study_phi"][name] < 1.0
+    f = fi["fits"]["phi"]
+    assert f["success"] and abs(f["residual"]) < 1e-6
+    assert 5.0 < f["value"] < 30.0
+    assert f["stderr"] is None or f["stderr"] >= 0.0
+    # the fitted model reproduces the DEM point it was fitted to
+    assert abs(f["efficacy_model"] - t["efficacy"]) < 1e-6
+
+
+def test_second_call_skips_finished_stages(run, capsys):
+    _, out = run
+    before = {st: (out / "stages" / f"{st}.json").read_text() for st in R.STAGES}
+    capsys.readouterr()
+    assert cli.main(["reproduce", "--scale", "tiny", "--out", str(out)]) == 0
+    log = capsys.readouterr().out
+    for i, st in enumerate(R.STAGES):
+        assert f"stage {i + 1}/4 {st}: done before" in log
+        assert (out / "stages" / f"{st}.json").read_text() == before[st]
+    rep = json.loads((out / "report.json").read_text())
+    assert all(v["skipped"] for v in rep["timing"]["stages"].values())
+    # a changed setting invalidates the affected stage (and the ones downstream) only
+    cfg = R.make_config("tiny", stages=4)
+    assert R._load_stage(str(out), "trapdoor", cfg["trapdoor"]) is None
+    assert R._load_stage(str(out), "biaxial", cfg["biaxial"]) is not None
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["--stages", "0"], "--stages"),
+    (["--delta", "-0.01"], "--delta"),
+    (["--delta", "0.2"], "--delta"),
+    (["--inertial-number", "0.01"], "--inertial-number"),
+    (["--seed", "-1"], "--seed"),
+])
+def test_bad_options_name_the_option_and_range(argv, option, capsys, tmp_path):
+    assert cli.main(["reproduce", "--out", str(tmp_path / "x")] + argv) == 2
+    err = capsys.readouterr().err
+    assert f"error: {option} must" in err
+    assert not os.path.exists(tmp_path / "x")
