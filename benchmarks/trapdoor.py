@@ -1,0 +1,251 @@
+"""Benchmarks of the trapdoor scene (issue 5): the speed-halving check and a reduced-scale grid.
+
+    python benchmarks/trapdoor.py speed [--s 0.12 --b 0.04 --h 0.1 --delta 0.002 --stages 4]
+        one reduced case at the default speed (inertial number 1e-4), at half that speed, and at the
+        default speed with another sample seed (the noise scale): E at the held stages, differences,
+        I, steps, wall time.
+    python benchmarks/trapdoor.py grid [--scale 0.25 --h 0.1,0.15]
+        ``pembjax trapdoor-grid`` on the study's spacings and cap width scaled by ``--scale`` (resumable:
+        rerun to continue), with per-case wall time, particle counts and steps, and an estimate for the
+        study's full grid (s in {320, 450, 650} mm x h in {100, ..., 600} mm) from the measured cost per
+        particle-step.
+
+Each section prints a markdown table and writes ``<out>/trapdoor_<section>.json`` (default out:
+/tmp/pembjax-bench-trapdoor). Results are in benchmarks/trapdoor.md. Run pinned and niced on a shared
+machine (``nice -n 5 taskset -c 1 python benchmarks/trapdoor.py ...``); the wall times then include the
+other users' load, which the tables mark.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+import pembjax
+
+pembjax.enable_x64()
+
+from pembjax.scenes import trapdoor as T  # noqa: E402
+
+STUDY_S = (0.32, 0.45, 0.65)
+STUDY_B = 0.1
+STUDY_H = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+
+
+def machine():
+    try:
+        load = os.getloadavg()
+    except OSError:
+        load = (float("nan"),) * 3
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return dict(cpu=cpu, cores=os.cpu_count(), affinity=sorted(os.sched_getaffinity(0)),
+                loadavg=[round(x, 2) for x in load])
+
+
+def _speed_run(args, common, seed, factor, v_default, samples):
+    """One run of the speed section, cached as JSON in <out>/speed_runs (the benchmark resumes)."""
+    key = dict(s=args.s, b=args.b, h=args.h, seed=seed, factor=factor, **common)
+    name = f"s{args.s:g}_b{args.b:g}_h{args.h:g}_d{args.delta:g}_st{args.stages}_seed{seed}_x{factor:g}.json"
+    path = os.path.join(args.out, "speed_runs", name)
+    if os.path.exists(path):
+        with open(path) as f:
+            rec = json.load(f)
+        if rec["key"] == json.loads(json.dumps(key)):
+            return rec
+    kw = dict(common, seed=seed)
+    if factor != 1.0:
+        kw["speed"] = factor * v_default
+    t0 = time.perf_counter()
+    if seed not in samples:      # the same sample (and so the same settled state) for both speeds
+        pos, radii, _ = T.trapdoor_sample(args.s, args.h, method=args.sample, seed=seed)
+        samples[seed] = ((pos, radii), time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    r = T.trapdoor_test(args.s, args.h, args.b, sample=samples[seed][0], **kw)
+    wall = time.perf_counter() - t0
+    rec = dict(key=key, name=f"seed {seed}, {'default' if factor == 1.0 else f'{factor:g} x default'}",
+               seed=seed, factor=factor, speed=r.speed, inertial_number=r.inertial_number,
+               n_particles=r.n_particles, held_delta=r.held_delta.tolist(), held_efficacy=r.held_efficacy.tolist(),
+               held_support=r.held_support.tolist(), efficacy_moving_final=float(r.efficacy[-1]), steps=r.steps,
+               wall_time_s=wall, wall_parts=r.wall_time_s, sample_wall_time_s=samples[seed][1],
+               loadavg_end=machine()["loadavg"])
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(rec, f, indent=2, default=float)
+    print(f"[speed] {rec['name']}: v = {r.speed * 1e3:.3g} mm/s, I = {r.inertial_number:.3g}, "
+          f"E held = {np.round(r.held_efficacy, 4).tolist()}, {wall:.0f} s", file=sys.stderr, flush=True)
+    return rec
+
+
+def speed(args):
+    common = dict(delta_max=args.delta, stages=args.stages, n_records=args.records, sample_method=args.sample,
+                  hold=True, inertial_number_target=args.inertial_number)
+    seeds = [int(x) for x in args.seeds.split(",")]
+    out = dict(case=dict(s=args.s, b=args.b, h=args.h, **common), seeds=seeds, machine_start=machine(), runs=[])
+    samples = {}
+    for seed in seeds:
+        d = _speed_run(args, common, seed, 1.0, None, samples)
+        hf = _speed_run(args, common, seed, 0.5, d["speed"], samples)
+        out["runs"] += [d, hf]
+    E_d = np.array([r["held_efficacy"] for r in out["runs"][0::2]])
+    E_h = np.array([r["held_efficacy"] for r in out["runs"][1::2]])
+    diff = E_h - E_d
+    n = len(seeds)
+    out["diff_half_minus_default"] = diff.tolist()
+    out["mean_diff"] = diff.mean(0).tolist()
+    out["se_diff"] = (diff.std(0, ddof=1) / np.sqrt(n)).tolist() if n > 1 else None
+    out["seed_std_default"] = E_d.std(0, ddof=1).tolist() if n > 1 else None
+    _dump(args, "speed", out)
+    print(speed_table(out))
+
+
+def speed_table(out):
+    runs = out["runs"]
+    c = out["case"]
+    n = len(out["seeds"])
+    lines = [f"case s = {c['s'] * 1e3:g} mm, b = {c['b'] * 1e3:g} mm, h = {c['h'] * 1e3:g} mm, "
+             f"{runs[0]['n_particles']} disks ({c['sample_method']}, seeds {out['seeds']}), delta "
+             f"{c['delta_max'] * 1e3:g} mm in {c['stages']} held stages; E at equilibrium after each stage", "",
+             "| delta [mm] | " + " | ".join(f"E {r['name']}" for r in runs) +
+             " | mean (half - default) | its std. error | seed-to-seed std of E (default) |",
+             "|---" * (len(runs) + 4) + "|"]
+    for k, dl in enumerate(runs[0]["held_delta"]):
+        vals = " | ".join(f"{r['held_efficacy'][k]:.4f}" for r in runs)
+        se = "-" if out["se_diff"] is None else f"{out['se_diff'][k]:.4f}"
+        sd = "-" if out["seed_std_default"] is None else f"{out['seed_std_default'][k]:.4f}"
+        lines.append(f"| {dl * 1e3:.2f} | {vals} | {out['mean_diff'][k]:+.4f} | {se} | {sd} |")
+    lines += ["", "| run | disks | speed [mm/s] | I | lowering steps | hold steps | settle steps | "
+              "wall: lowering + holds [s] | wall: settle [s] | wall: run [s] | load avg at end |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in runs:
+        st = r["steps"]
+        lines.append(f"| {r['name']} | {r['n_particles']} | {r['speed'] * 1e3:.3g} | {r['inertial_number']:.2g} | "
+                     f"{st['lower']} | {st['hold']} | {st['settle']} | {r['wall_parts']['lower']:.0f} | "
+                     f"{r['wall_parts']['settle']:.0f} | {r['wall_time_s']:.0f} | {r['loadavg_end']} |")
+    if n > 1:
+        lines += ["", f"({n} seeds: the first run of the process includes JIT compilation.)"]
+    return "\n".join(lines)
+
+
+def grid(args):
+    sc = float(args.scale)
+    S = [round(s * sc, 6) for s in STUDY_S]
+    b = round(STUDY_B * sc, 6)
+    H = [float(x) for x in args.h.split(",")]
+    delta = round(0.01725 * sc, 7) if args.delta is None else args.delta
+    folder = os.path.join(args.out, f"grid_scale{sc:g}")
+    cmd = [sys.executable, "-m", "pembjax.cli", "trapdoor-grid", "--s", ",".join(map(str, S)), "--b", str(b),
+           "--h", ",".join(map(str, H)), "--delta", str(delta), "--stages", str(args.stages), "--records",
+           str(args.records), "--sample", args.sample, "--inertial-number", str(args.inertial_number),
+           "--out", folder, "--json"]
+    m0 = machine()
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        sys.stderr.write(p.stderr[-4000:])
+        raise SystemExit(p.returncode)
+    res = json.loads(p.stdout)
+    out = dict(scale=sc, s=S, b=b, h=H, delta=delta, stages=args.stages, sample=args.sample, command=cmd,
+               machine_start=m0, machine_end=machine(), grid_wall_time_s=time.perf_counter() - t0, cases=res["cases"],
+               agrees_with_study=res["agrees_with_study"], files=res["files"])
+    out["estimate"] = estimate(out["cases"], args)
+    _dump(args, "grid", out)
+    print(grid_table(out))
+
+
+def estimate(cases, args):
+    """Cost per particle-step from the measured cases, applied to the full grid (an ESTIMATE).
+
+    Particle count ~ s h (the measured disks per m^2); lowering steps = 17.25 mm / (v dt) with the
+    default speed v = min(c h^1.5, lag limit) (I = 1e-4 gives v ~ h^1.5; c fitted to the measured
+    cases); settle + hold steps per case = the measured mean (they depend weakly on size here). The cost
+    per particle-step of small cells is inflated by per-chunk overheads, so this errs high.
+    """
+    rate = [c["wall_time_s"] / (c["n_particles"] * c["steps"]) for c in cases if c["wall_time_s"]]
+    per_area = float(np.mean([c["n_particles"] / (c["s"] * c["h"]) for c in cases]))
+    other = float(np.mean([c["steps"] - c["lower_steps"] for c in cases]))
+    coef = float(np.median([c["speed"] / c["h"] ** 1.5 for c in cases]))
+    v_lag = T.speed_for_lag(0.01 * 0.01725)
+    rows = []
+    for s in STUDY_S:
+        for h in STUDY_H:
+            n = per_area * s * h
+            v = min(coef * h ** 1.5, v_lag)
+            steps = 0.01725 / (v * T.DT) + other
+            rows.append(dict(s=s, h=h, n_particles=int(n), speed=v, steps=int(steps),
+                             wall_time_s=float(np.median(rate) * n * steps)))
+    return dict(seconds_per_particle_step=float(np.median(rate)), rate_range=[float(min(rate)), float(max(rate))],
+                particles_per_m2=per_area, settle_hold_steps=other, speed_coefficient=coef, cases=rows,
+                total_wall_time_s=float(sum(r["wall_time_s"] for r in rows)))
+
+
+def grid_table(out):
+    lines = [f"scale {out['scale']:g}: s = {[x * 1e3 for x in out['s']]} mm, b = {out['b'] * 1e3:g} mm, "
+             f"delta = {out['delta'] * 1e3:g} mm, {out['stages']} held stages, {out['sample']} samples; "
+             f"DEM vs 'h > s - b': {out['agrees_with_study']}", "",
+             "| s [mm] | h [mm] | disks | E | E before | external | theta [deg] | h > s - b | agrees | "
+             "E inclined | E Terzaghi | I | steps | wall [s] |", "|---" * 14 + "|"]
+    f = lambda x, fmt: "-" if x is None else format(x, fmt)  # noqa: E731
+    for c in out["cases"]:
+        lines.append(f"| {c['s'] * 1e3:g} | {c['h'] * 1e3:g} | {c['n_particles']} | {c['E']:.4f} | "
+                     f"{c['E_initial']:.4f} | {c['external_failure_surface']} | {f(c['theta_deg'], '.1f')} | "
+                     f"{c['h_gt_s_minus_b']} | {c['agrees_with_study']} | {f(c['E_inclined'], '.4f')} | "
+                     f"{f(c['E_terzaghi'], '.4f')} | {c['inertial_number']:.2g} | {c['steps']} | "
+                     f"{f(c['wall_time_s'], '.0f')} |")
+    e = out["estimate"]
+    lines += ["", f"grid wall time {out['grid_wall_time_s']:.0f} s (load avg {out['machine_start']['loadavg']} "
+              f"-> {out['machine_end']['loadavg']})", "",
+              f"ESTIMATE for the study's full grid from {e['seconds_per_particle_step']:.3g} s per particle-step "
+              f"(range {e['rate_range'][0]:.3g}-{e['rate_range'][1]:.3g}), {e['particles_per_m2']:.0f} disks/m^2, "
+              f"{e['settle_hold_steps']:.0f} settle+hold steps per case: total {e['total_wall_time_s'] / 3600:.1f} h", "",
+              "| s [mm] | h [mm] | disks (est.) | steps (est.) | wall [h] (est.) |", "|---|---|---|---|---|"]
+    for r in e["cases"]:
+        lines.append(f"| {r['s'] * 1e3:g} | {r['h'] * 1e3:g} | {r['n_particles']} | {r['steps']} | "
+                     f"{r['wall_time_s'] / 3600:.2f} |")
+    return "\n".join(lines)
+
+
+def _dump(args, name, out):
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, f"trapdoor_{name}.json"), "w") as f:
+        json.dump(out, f, indent=2, default=float)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("section", choices=["speed", "grid"])
+    p.add_argument("--out", default="/tmp/pembjax-bench-trapdoor")
+    p.add_argument("--s", type=float, default=0.12)
+    p.add_argument("--b", type=float, default=0.04)
+    p.add_argument("--h", default=None, help="speed: one height [m] (default 0.1); grid: comma-separated "
+                                             "heights (default 0.1,0.15)")
+    p.add_argument("--delta", type=float, default=None, help="speed: default 0.002 m; grid: 0.01725 x scale")
+    p.add_argument("--stages", type=int, default=4)
+    p.add_argument("--records", type=int, default=8)
+    p.add_argument("--sample", default="radius_expansion", choices=["radius_expansion", "multilayer"])
+    p.add_argument("--scale", type=float, default=0.25)
+    p.add_argument("--seeds", default="0,1,2", help="speed: sample seeds, each run at both speeds (default 0,1,2)")
+    p.add_argument("--inertial-number", type=float, default=1e-4, dest="inertial_number",
+                   help="target inertial number of the default speed (default 1e-4, the scene's default)")
+    args = p.parse_args(argv)
+    if args.section == "speed":
+        args.h = float(args.h or 0.1)
+        args.delta = 0.002 if args.delta is None else args.delta
+        speed(args)
+    else:
+        args.h = args.h or "0.1,0.15"
+        grid(args)
+
+
+if __name__ == "__main__":
+    main()
