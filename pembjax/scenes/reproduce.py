@@ -450,7 +450,7 @@ def _markdown(rep):
               f"| pile / soil stress | {t['pile_stress_initial'] / 1e3:.1f} -> {t['pile_stress_final'] / 1e3:.1f} kPa / "
               f"{t['soil_stress_initial'] / 1e3:.1f} -> {t['soil_stress_final'] / 1e3:.1f} kPa |",
               f"| external failure surface | {'yes' if t['external_failure_surface'] else 'no'} |",
-              f"| theta (straight fit) | {_f(t['theta_deg'], '.1f')} deg |",
+              f"| theta (straight fit O-B, from the horizontal; 90 = vertical) | {_f(t['theta_deg'], '.1f')} deg |",
               f"| k along the external surface | {_f(t['k_external'], '.3f')} (Rankine ka at DEM phi: "
               f"{_f(t.get('ka_rankine_dem_phi'), '.3f')}; study 0.48 vs 0.42) |", "",
               "Held E(delta): " + ", ".join(f"{d * 1e3:.2f} mm: {e:.4f}" for d, e in
@@ -471,7 +471,7 @@ def _markdown(rep):
         L += ["## 4. Differentiable fit of the inclined model to the DEM efficacy", "",
               f"Data: one point, {DATA_LABEL}: E = {fi['data']['E']:.4f} +- {_f(fi['data']['sigma_E'], '.2g')} "
               f"at s = {fi['data']['s']}, b = {fi['data']['b']}, h = {fi['data']['h']} m. Method: {fi['method']}.", "",
-              "| free parameter | fixed | value | SE | E model | residual | converged |", "| --- | --- | --- | --- | --- | --- | --- |"]
+              "| free parameter | fixed (gamma [N/m^3], phi [deg]) | value | SE | E model | residual | converged |", "| --- | --- | --- | --- | --- | --- | --- |"]
         for k, r in fi["fits"].items():
             if "error" in r:
                 L.append(f"| {k} | | {r['error']} | | | | |")
@@ -576,7 +576,7 @@ def register(sub):
     g = p.add_mutually_exclusive_group()
     g.add_argument("--full", action="store_true",
                    help="the study's sizes (200 mm biaxial; case 1A s = 0.32, b = 0.1, h = 0.4 m, "
-                        "delta 17.25 mm); several hours on 2 cores")
+                        "delta 17.25 mm); estimated 30-40 min of CPU, not the 15 min budget")
     g.add_argument("--quick", action="store_true",
                    help="tiny sizes (50 mm biaxial, 80 x 60 mm trapdoor): a ~1 min smoke run of the pipeline")
     p.add_argument("--scale", choices=tuple(SCALES), default=None, help=argparse.SUPPRESS)  # tests: tiny
