@@ -49,6 +49,7 @@ FACTORS = [
     ("rate", "I 2e-3", dict(inertial_number=2e-3)),
     ("rate", "I 5e-4", dict(inertial_number=5e-4)),
     ("rate", "I 2.5e-4", dict(inertial_number=2.5e-4)),
+    ("rate", "I 1.25e-4", dict(inertial_number=1.25e-4)),
     ("packing", "porosity 0.20", dict(porosity=0.20)),
     ("packing", "porosity 0.22", dict(porosity=0.22)),
     ("damping", "damping 0.3", dict(damping=0.3)),
@@ -165,6 +166,7 @@ def section_confirm(args, db):
     # velocity); these confirm it at the study's size (the 200 mm baseline and I = 5e-4 are in 'sensitivity')
     cases = [("200 mm, damping 0.3", dict(size=0.2, damping=0.3)),
              ("200 mm, I 2.5e-4", dict(size=0.2, inertial_number=2.5e-4)),
+             ("200 mm, I 1.25e-4", dict(size=0.2, inertial_number=1.25e-4)),
              ("200 mm, mu 0.5", dict(size=0.2, mu=0.5)),
              ("200 mm, I 5e-4, damping 0.3", dict(size=0.2, inertial_number=5e-4, damping=0.3))]
     lines = []
@@ -223,6 +225,30 @@ def section_report(args, db):
         k = key_of({**ch}, args.strain, args.records)
         if k in by_case:
             print(row(f"{factor}: {label}", by_case[k]))
+    seeds = [by_case[k] for k in (key_of(dict(seed=sd), args.strain, args.records) for sd in (0, 1, 2))
+             if k in by_case and "error" not in by_case[k]]
+    if len(seeds) > 1:
+        sd = lambda xs: np.std(np.asarray(xs, float), axis=0, ddof=1)  # noqa: E731
+        g = lambda name: [o[name] for o in seeds]  # noqa: E731
+        print(f"\nseed noise ({len(seeds)} packings, sample standard deviation): peak phi "
+              f"{'/'.join(f'{x:.2f}' for x in sd(g('peak_phi_deg')))} deg, MC phi {float(sd(g('mc_phi_deg'))):.2f} deg, "
+              f"MC c {float(sd(g('mc_c_pa'))) / 1e3:.2f} kPa, c = 0 phi {float(sd(g('origin_phi_deg'))):.2f} deg, residual phi "
+              f"{'/'.join(f'{x:.2f}' for x in sd(g('residual_phi_deg')))} deg, E50 "
+              f"{'/'.join(f'{x / 1e6:.2f}' for x in sd(g('e50_pa')))} MPa, porosity {float(sd(g('porosity'))):.4f}")
+    kb = key_of({}, args.strain, args.records)
+    if kb in by_case and len(seeds) > 1:
+        b = by_case[kb]
+        noise_0 = float(np.std([o["origin_phi_deg"] for o in seeds], ddof=1))
+        print("\n## changes from the baseline (100 mm)\n| factor | change of peak phi 20/30/40 [deg] | change of c = 0 phi [deg] | "
+              "c = 0 change / its seed noise |\n|---|---|---|---|")
+        for factor, label, ch in FACTORS:
+            k = key_of({**ch}, args.strain, args.records)
+            if factor in ("baseline", "seed") or k not in by_case or "error" in by_case[k]:
+                continue
+            o = by_case[k]
+            dp = np.asarray(o["peak_phi_deg"]) - np.asarray(b["peak_phi_deg"])
+            d0 = o["origin_phi_deg"] - b["origin_phi_deg"]
+            print(f"| {factor}: {label} | {'/'.join(f'{x:+.1f}' for x in dp)} | {d0:+.1f} | {abs(d0) / noise_0:.1f}x |")
     print("\n## all runs by size and rate (baseline otherwise)\n" + HEADER)
     base_keys = {kk: v for kk, v in BASE.items() if kk not in ("size", "inertial_number")}
     for k, o in sorted(by_case.items(), key=lambda kv: (kv[1]["case"]["size"], -kv[1]["case"]["inertial_number"])):
