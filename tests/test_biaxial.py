@@ -106,7 +106,9 @@ def test_cli_json(tmp_path):
                           str(tmp_path)], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     d = json.loads(out.stdout.strip().splitlines()[-1])
-    for key in ("friction_angle_deg", "cohesion_pa", "peak_q_pa", "porosity"):
+    for key in ("friction_angle_deg", "cohesion_pa", "peak_q_pa", "porosity", "friction_angle_origin_deg",
+                "floor_over_top_mean"):
         assert key in d
+    assert len(d["floor_over_top_mean"]) == 2 and all(0.3 < x < 1.2 for x in d["floor_over_top_mean"])
     assert len(d["peak_q_pa"]) == 2
     assert (tmp_path / "biaxial_curves.csv").exists() and (tmp_path / "biaxial_mohr.png").exists()

@@ -55,6 +55,10 @@ def main(args) -> int:
     summary = {"friction_angle_deg": res.friction_angle_deg, "friction_angle_se_deg": res.friction_angle_se_deg,
                "cohesion_pa": res.cohesion_pa, "cohesion_se_pa": res.cohesion_se_pa,
                "peak_q_pa": res.peak_q.tolist(), "peak_friction_angle_deg": res.peak_friction_angle_deg.tolist(),
+               "friction_angle_origin_deg": res.friction_angle_origin_deg,
+               "residual_friction_angle_deg": res.residual_friction_angle_deg.tolist(),
+               # quasi-static check (1 = the floor carries what the platen pushes); see benchmarks/biaxial.md
+               "floor_over_top_mean": (res.sigma1_floor[:, 1:].mean(axis=1) / res.sigma1[:, 1:].mean(axis=1)).tolist(),
                "residual_q_pa": res.residual_q.tolist(), "e50_pa": res.initial_modulus.tolist(),
                "confining_pa": res.confining.tolist(), "porosity": res.porosity,
                "n_particles": res.n_particles, "platen_speed_m_s": res.platen_speed,
@@ -82,11 +86,12 @@ def write_outputs(res, out):
     """CSV of the curves and two PNG figures (curves; Mohr circles with the fitted envelope)."""
     with open(os.path.join(out, "biaxial_curves.csv"), "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["sigma3_pa", "axial_strain", "q_pa", "volumetric_strain", "sigma1_pa", "sigma3_measured_pa"])
+        w.writerow(["sigma3_pa", "axial_strain", "q_pa", "volumetric_strain", "sigma1_pa", "sigma3_measured_pa",
+                    "sigma1_floor_pa"])
         for k, s3 in enumerate(res.confining):
             for j in range(res.q.shape[1]):
                 w.writerow([s3, res.axial_strain[k, j], res.q[k, j], res.volumetric_strain[k, j],
-                            res.sigma1[k, j], res.sigma3[k, j]])
+                            res.sigma1[k, j], res.sigma3[k, j], res.sigma1_floor[k, j]])
     plot_curves(res).savefig(os.path.join(out, "biaxial_curves.png"), dpi=130, bbox_inches="tight")
     plot_mohr(res).savefig(os.path.join(out, "biaxial_mohr.png"), dpi=130, bbox_inches="tight")
 
@@ -123,6 +128,8 @@ def plot_mohr(res):
     ax.plot(sig, res.cohesion_pa / 1e3 + sig * np.tan(phi), "k--",
             label=f"$\\phi$ = {res.friction_angle_deg:.1f} $\\pm$ {res.friction_angle_se_deg:.1f} deg, "
                   f"c = {res.cohesion_pa / 1e3:.1f} kPa")
+    ax.plot(sig, sig * np.tan(np.radians(res.friction_angle_origin_deg)), "k:",
+            label=f"c = 0: $\\phi$ = {res.friction_angle_origin_deg:.1f} deg")
     ax.set_xlabel("normal stress [kPa]")
     ax.set_ylabel("shear stress [kPa]")
     ax.set_aspect("equal")
