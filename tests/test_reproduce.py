@@ -1,6 +1,7 @@
 """``pembjax reproduce`` at the hidden tiny scale (--scale tiny: 40 mm biaxial, 60 x 45 mm trapdoor cell).
 
-One run per module (about 55 s of CPU); a second call must skip the stored stages; bad options are refused.
+One run per module (about 55 s of CPU); a second call must skip the stored stages, a lost stage is
+redone from the cached sample to the same numbers (~20 s), bad options are refused.
 """
 import json
 import os
@@ -96,3 +97,18 @@ def test_bad_options_name_the_option_and_range(argv, option, capsys, tmp_path):
     err = capsys.readouterr().err
     assert f"error: {option} must" in err
     assert not os.path.exists(tmp_path / "x")
+
+
+def test_a_lost_stage_is_redone_from_the_cached_sample_bit_for_bit(run, capsys):
+    # as after a run killed during the trapdoor stage: the biaxial stage and the samples are on disk
+    _, out = run
+    old = json.loads((out / "stages" / "trapdoor.json").read_text())["result"]
+    for st in ("trapdoor", "models", "fit"):
+        (out / "stages" / f"{st}.json").unlink()
+    capsys.readouterr()
+    assert cli.main(["reproduce", "--scale", "tiny", "--out", str(out)]) == 0
+    log = capsys.readouterr().out
+    assert "stage 1/4 biaxial: done before" in log
+    assert "trapdoor: sample read from" in log and "stage 2/4 trapdoor: running" in log
+    new = json.loads((out / "stages" / "trapdoor.json").read_text())["result"]
+    assert new["efficacy"] == old["efficacy"] and new["held"] == old["held"]
