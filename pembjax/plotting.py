@@ -6,7 +6,8 @@ import numpy as np
 
 def _mpl():
     import matplotlib
-    if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
+    # keep Agg and the notebook's inline backend (reported as "inline" by recent matplotlib-inline)
+    if matplotlib.get_backend().lower() not in ("agg", "inline", "module://matplotlib_inline.backend_inline"):
         try:
             matplotlib.use("Agg")
         except Exception:  # pragma: no cover - a GUI backend already in use
