@@ -89,6 +89,12 @@ Analysis after lowering:
    k = sigma_xx / sigma_zz around the external surface (:func:`k_along`).
 These criteria are this module's (the study shows its zones in figures only); the thresholds are
 parameters.
+
+Long runs: ``trapdoor_test(..., checkpoint_dir=...)`` saves the sample, the settling and every lowering
+stage and hold periodically (notes above :func:`settle`); a run killed at any point and started again
+with the same folder continues from the last save and returns bit-for-bit the uninterrupted result
+(tests/test_trapdoor_resume.py SIGKILLs a run to check it). ``pembjax trapdoor-grid`` keeps one such
+folder per case.
 """
 from __future__ import annotations
 

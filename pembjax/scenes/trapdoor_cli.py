@@ -74,6 +74,8 @@ def cmd_trapdoor(args) -> int:
     res = T.trapdoor_test(args.s, args.h, args.b, **_run_kwargs(args), progress=not args.json,
                           checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every)
     out = res.summary()
+    if res.checkpoint:
+        out["checkpoint"] = res.checkpoint          # folder and the phases read back from it
     if not args.no_models:
         out["models"] = _model_efficacies(args.s, args.b, args.h, args.phi, res.unit_weight)
         out["phi_deg_models"] = args.phi
@@ -265,6 +267,7 @@ def plot_grid(cases, path, *, phi_deg=24.0, gamma=None, models=("inclined", "ter
     gamma = float(np.median([c["unit_weight"] for c in cases])) if gamma is None else float(gamma)
     fig, ax = plt.subplots(figsize=(6, 4.2))
     spacings = sorted({(c["s"], c["b"]) for c in cases})
+    h_all = np.array([c["h"] for c in cases])
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     styles = {"inclined": "-", "terzaghi": "--", "inclined-projected": "-.", "terzaghi-classical": ":"}
     for i, (s, b) in enumerate(spacings):
@@ -277,7 +280,7 @@ def plot_grid(cases, path, *, phi_deg=24.0, gamma=None, models=("inclined", "ter
         ax.errorbar(h[ext] * 1e3, E[ext], yerr=sig[ext], fmt="o", color=col, ms=6, capsize=2,
                     label=f"DEM s = {s * 1e3:.0f} mm" + (" (filled: external surface)" if i == 0 else ""))
         ax.errorbar(h[~ext] * 1e3, E[~ext], yerr=sig[~ext], fmt="o", mfc="none", color=col, ms=6, capsize=2)
-        hh = np.linspace(min(0.05, h.min()), max(0.6, h.max()), 60)
+        hh = np.linspace(0.5 * h_all.min(), 1.25 * h_all.max(), 60)
         for m in models:
             try:
                 Em = np.asarray(evaluate(m, np.full_like(hh, s), np.full_like(hh, b), hh, np.radians(phi_deg),
