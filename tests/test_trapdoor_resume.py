@@ -104,7 +104,7 @@ class _Fake:
 
 @pytest.fixture(scope="module")
 def template():
-    """A real (tiny) result reused as the stand-in's template: built once without stepping much."""
+    """A hand-made TrapdoorResult (no DEM run) as the stand-in's template."""
     rng = np.random.default_rng(0)
     n = 4
     z = np.zeros(n)
