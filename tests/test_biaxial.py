@@ -14,7 +14,8 @@ SIZE = 0.06
 @pytest.fixture(scope="module")
 def result():
     pos, r, info = biaxial_sample(SIZE, 0.18, seed=1)
-    return biaxial_test(pos, r, SIZE, SIZE, (20e3, 40e3), axial_strain=0.03, n_records=20), info
+    return biaxial_test(pos, r, SIZE, SIZE, (20e3, 40e3), axial_strain=0.03, n_records=20,
+                        inertial_number=1e-3), info
 
 
 def test_mohr_coulomb_fit_recovers_a_known_envelope():
@@ -102,7 +103,7 @@ def test_bad_inputs():
 
 def test_cli_json(tmp_path):
     out = subprocess.run([sys.executable, "-m", "pembjax", "biaxial", "--size", "0.05", "--confining",
-                          "20e3,40e3", "--strain", "0.01", "--records", "5", "--json", "--out",
+                          "20e3,40e3", "--strain", "0.01", "--records", "5", "--inertial", "1e-3", "--json", "--out",
                           str(tmp_path)], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     d = json.loads(out.stdout.strip().splitlines()[-1])

@@ -11,7 +11,12 @@ whole batch of confining stresses (``dem.run(..., batched=True)``):
 Stresses come from the wall forces (unit thickness): sigma_1 = F_top / width, sigma_3 = mean side force /
 height; compression positive. Volumetric (area) strain eps_v = 1 - A / A_0 (compression positive).
 The platen speed follows from a target inertial number I = (v / H) d_mean / sqrt(sigma_3 / rho) at the
-smallest sigma_3 (quasi-static: I <= 1e-3 by default).
+smallest sigma_3. Default I = 2.5e-4: with the study's local damping (0.7) the damping force opposes
+every particle's absolute velocity, so the moving platen pushes through a drag that the floor never
+feels, and sigma_1 = F_top / width over-states the strength in proportion to the speed. Measured
+(benchmarks/biaxial.md): the c = 0 friction angle at 100 mm is 36.5 / 30.2 / 26.5 / 24.6 deg at
+I = 2e-3 / 1e-3 / 5e-4 / 2.5e-4 (23.1 deg extrapolated to I -> 0); at 200 mm it needs I ~ 1.25e-4
+(25.1 deg). ``sigma1_floor`` and the floor/platen force ratio tell how quasi-static a run was.
 """
 from __future__ import annotations
 
@@ -172,7 +177,7 @@ def biaxial_sample(size=0.2, porosity=0.18, *, seed=0, **kw):
 
 def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=2.25e7, ks=1.5e7, mu=0.7,
                  wall_mu=0.0, density=7600.0, damping=0.7, dt=2.1e-5, axial_strain=0.1,
-                 inertial_number=1e-3, n_records=100, consolidation_steps=20000, consolidation_tol=0.01,
+                 inertial_number=2.5e-4, n_records=100, consolidation_steps=20000, consolidation_tol=0.01,
                  chunk=2000, servo_vmax=0.5, ramp_records=5, progress=False) -> BiaxialResult:
     """Run the biaxial test on a sample (pos (N,2), radii (N,) [m], occupying [0,width] x [0,height]).
 

@@ -26,7 +26,9 @@ def register(sub):
     p.add_argument("--wall-mu", type=float, default=0.0, help="wall friction coefficient [-] (default 0)")
     p.add_argument("--porosity", type=float, default=0.18, help="sample porosity [-] (default 0.18)")
     p.add_argument("--strain", type=float, default=0.1, help="final axial strain [-] (default 0.1)")
-    p.add_argument("--inertial", type=float, default=1e-3, help="inertial number of the shearing")
+    p.add_argument("--inertial", type=float, default=2.5e-4,
+                   help="inertial number of the shearing (default 2.5e-4; the local damping's drag on the "
+                        "platen grows with it: benchmarks/biaxial.md)")
     p.add_argument("--records", type=int, default=100, help="curve points")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="pembjax-out/biaxial", help="output folder")

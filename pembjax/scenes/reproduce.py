@@ -55,12 +55,12 @@ SCALES = {
                       sample="radius_expansion", sample_kwargs=dict(stages=10, steps_per_stage=500))),
     "default": dict(
         biaxial=dict(size=0.1, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.06, records=60,
-                     inertial_number=1e-3),
+                     inertial_number=2.5e-4),
         trapdoor=dict(s=0.16, b=0.05, h=0.2, delta=0.01, stages=5, inertial_number=1e-4, records=50,
                       sample="multilayer", sample_kwargs={})),
     "full": dict(
         biaxial=dict(size=0.2, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.1, records=100,
-                     inertial_number=1e-3),
+                     inertial_number=1.25e-4),
         trapdoor=dict(s=0.32, b=0.1, h=0.4, delta=0.01725, stages=5, inertial_number=1e-4, records=50,
                       sample="multilayer", sample_kwargs={})),
 }
@@ -163,6 +163,8 @@ def stage_biaxial(cfg, out, progress=True):
         friction_angle_eq4_deg=res.peak_friction_angle_deg,
         friction_angle_eq4_mean_deg=float(np.mean(res.peak_friction_angle_deg)),
         friction_angle_mc_deg=res.friction_angle_deg, friction_angle_mc_se_deg=res.friction_angle_se_deg,
+        friction_angle_origin_deg=res.friction_angle_origin_deg,
+        friction_angle_origin_se_deg=res.friction_angle_origin_se_deg,
         cohesion_mc_pa=res.cohesion_pa, cohesion_mc_se_pa=res.cohesion_se_pa,
         residual_q_pa=res.residual_q, e50_pa=res.initial_modulus, platen_speed_m_s=res.platen_speed,
         inertial_number=res.inertial_number, steps=res.steps,
@@ -267,8 +269,11 @@ def stage_trapdoor(cfg, out, progress=True):
 
 # ------------------------------------------------------------------ stage 3: models
 
+MODEL_PHI = {"origin": "friction_angle_origin_deg", "mc": "friction_angle_mc_deg", "eq4": "friction_angle_eq4_mean_deg"}
+
+
 def model_phi_deg(biax, which):
-    return float(biax["friction_angle_mc_deg"] if which == "mc" else biax["friction_angle_eq4_mean_deg"])
+    return float(biax[MODEL_PHI[which]])
 
 
 def _models_at(s, b, h, phi_deg, gamma, closed_form=False):
@@ -431,7 +436,11 @@ def _markdown(rep):
             L.append(f"| {c / 1e3:g} | {q / 1e3:.2f} | {p:.2f} |")
         L += ["", f"Mohr-Coulomb fit over the three peaks: phi = {_f(b['friction_angle_mc_deg'], '.2f')} +- "
               f"{_f(b['friction_angle_mc_se_deg'], '.2f')} deg, c = {_f(b['cohesion_mc_pa'] / 1e3, '.2f')} kPa; "
-              f"mean of eq. 4: {b['friction_angle_eq4_mean_deg']:.2f} deg (study: 24.4 deg by eq. 4).",
+              f"mean of eq. 4: {b['friction_angle_eq4_mean_deg']:.2f} deg; c = 0 envelope (eq. 4 as the study "
+              f"uses it): {_f(b.get('friction_angle_origin_deg'), '.2f')} +- "
+              f"{_f(b.get('friction_angle_origin_se_deg'), '.2f')} deg (study: 24.4 deg by eq. 4). Inertial "
+              f"number of the shearing {_f(b['inertial_number'][0] if b.get('inertial_number') else None, '.2g')} "
+              f"(see benchmarks/biaxial.md: the local damping's drag on the platen grows with it).",
               "", "![biaxial](biaxial_curves.png) ![mohr](biaxial_mohr.png)", ""]
     t = rep["trapdoor"]
     if t:
@@ -494,7 +503,7 @@ def _markdown(rep):
 
 # ------------------------------------------------------------------ driver
 
-def make_config(scale, *, seed=0, delta=None, stages=None, inertial_number=None, model_phi="mc"):
+def make_config(scale, *, seed=0, delta=None, stages=None, inertial_number=None, model_phi="origin"):
     sc = json.loads(json.dumps(SCALES[scale]))
     sc["biaxial"]["seed"] = seed
     tr = sc["trapdoor"]
@@ -590,9 +599,10 @@ def register(sub):
                    help="lowering stages with equilibrium holds, integer in [1, 50] (default 5; --quick 4)")
     p.add_argument("--inertial-number", type=float, default=None, dest="inertial_number",
                    help="target inertial number of the lowering, in (0, 1e-3] (default 1e-4; --quick 1e-3)")
-    p.add_argument("--model-phi", choices=("mc", "eq4"), default="mc", dest="model_phi",
-                   help="DEM friction angle for the arching models: the Mohr-Coulomb fit (mc, default) or "
-                        "the mean of eq. 4 over the pressures (eq4)")
+    p.add_argument("--model-phi", choices=("origin", "mc", "eq4"), default="origin", dest="model_phi",
+                   help="DEM friction angle for the arching models: the c = 0 envelope of the peak circles "
+                        "(origin, default: eq. 4 as the study uses it), the Mohr-Coulomb fit with cohesion "
+                        "(mc) or the mean of eq. 4 over the pressures (eq4)")
     p.add_argument("--json", action="store_true", help="print report.json's content instead of progress lines")
     p.set_defaults(func=main)
 
@@ -634,7 +644,8 @@ def main(args) -> int:
 
 def _print_summary(rep, out):
     b, t, m, fi = rep["biaxial"], rep["trapdoor"], rep["models"], rep["fit"]
-    print(f"biaxial: phi (MC) = {_f(b['friction_angle_mc_deg'], '.2f')} +- {_f(b['friction_angle_mc_se_deg'], '.2f')} deg, "
+    print(f"biaxial: phi (c = 0) = {_f(b.get('friction_angle_origin_deg'), '.2f')} deg, "
+          f"phi (MC) = {_f(b['friction_angle_mc_deg'], '.2f')} +- {_f(b['friction_angle_mc_se_deg'], '.2f')} deg, "
           f"eq. 4 per sigma_3: {', '.join(f'{x:.2f}' for x in b['friction_angle_eq4_deg'])} deg")
     print(f"trapdoor: {t['n_particles']} disks, gamma = {t['unit_weight'] / 1e3:.2f} kN/m^3, I = {t['inertial_number']:.2g}, "
           f"E {t['efficacy_initial']:.4f} -> {t['efficacy']:.4f}, external surface {t['external_failure_surface']}, "
