@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pembjax import atomic
 from pembjax.dem import engine
 from pembjax.dem.timestep import check_timestep
 from pembjax.dem.types import Config, Params, State, WallSpec
@@ -267,9 +268,7 @@ def save_checkpoint(path: str, config: Config, state: State, records, start_step
     arrays.update({f"rec__{k}": v for k, v in stacked.items()})
     arrays["meta"] = np.array(json.dumps({"config": _config_to_json(config), "start_step": start_step,
                                           "target": target}))
-    tmp = path + ".tmp.npz"
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    atomic.savez(path, **arrays)
 
 
 def load_checkpoint(path: str, config: Config, state: State, target: int):

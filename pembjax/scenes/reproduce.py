@@ -36,6 +36,8 @@ import time
 
 import numpy as np
 
+from pembjax import atomic
+
 DEFAULT_OUT = "pembjax-out/reproduce"
 STAGES = ("biaxial", "trapdoor", "models", "fit")
 DATA_LABEL = "in-silico DEM data (pembjax trapdoor run), not experimental"
@@ -94,10 +96,7 @@ def _clean(x):
 
 def _write_json(path, obj):
     """Atomic write (a killed run leaves either the old file or the new one, never half a file)."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(_clean(obj), f, indent=2)
-    os.replace(tmp, path)
+    atomic.write_text(path, json.dumps(_clean(obj), indent=2))
 
 
 def _stage_path(out, name):
@@ -126,10 +125,6 @@ class _Timer:
         self.wall, self.cpu = time.perf_counter() - self.w0, time.process_time() - self.c0
 
 
-def ka_rankine(phi_deg):
-    return math.tan(math.radians(45.0 - 0.5 * phi_deg)) ** 2
-
-
 # ------------------------------------------------------------------ stage 1: biaxial
 
 def stage_biaxial(cfg, out, progress=True):
@@ -149,7 +144,7 @@ def stage_biaxial(cfg, out, progress=True):
             _log(f"biaxial: making a {cfg['size'] * 1e3:.0f} mm sample at porosity {cfg['porosity']}")
         pos, r, info = biaxial_sample(cfg["size"], cfg["porosity"], seed=cfg["seed"], **cfg.get("sample_kwargs", {}))
         por = float(info.get("porosity", float("nan")))
-        np.savez(cache, pos=pos, radii=r, porosity=por, key=np.asarray(key))
+        atomic.savez(cache, pos=pos, radii=r, porosity=por, key=np.asarray(key))
     if progress:
         _log(f"biaxial: {len(r)} disks, sigma_3 = {', '.join(f'{c / 1e3:g}' for c in cfg['confining'])} kPa, "
              f"eps_a to {cfg['strain']:.0%}")
@@ -241,7 +236,7 @@ def stage_trapdoor(cfg, out, progress=True):
             kw["progress"] = progress
         pos, radii, _ = T.trapdoor_sample(s, h, method=cfg["sample"], seed=cfg["seed"], **kw)
         sample_s = time.perf_counter() - t0
-        np.savez(cache, pos=pos, radii=radii, key=np.asarray([str(k) for k in key]), wall_time_s=sample_s)
+        atomic.savez(cache, pos=pos, radii=radii, key=np.asarray([str(k) for k in key]), wall_time_s=sample_s)
         sample = (pos, radii)
         if progress:
             _log(f"trapdoor: sample made, {len(radii)} disks ({sample_s:.0f} s); saved to {cache}")
@@ -408,7 +403,8 @@ def build_report(out, scale, results, timing, argv):
         rep["trapdoor"] = {k: v for k, v in trap.items() if k not in ("curve",)}
         rep["trapdoor"]["curve"] = trap.get("curve")
         phi = mod["phi_deg"] if mod else None
-        rep["trapdoor"]["ka_rankine_dem_phi"] = ka_rankine(phi) if phi is not None else None
+        from pembjax.arching import default_ka
+        rep["trapdoor"]["ka_rankine_dem_phi"] = float(default_ka(math.radians(phi))) if phi is not None else None
     if mod:
         plot_arching(mod, fit, os.path.join(out, "arching_vs_dem.png"))
     for st in (biax, trap):

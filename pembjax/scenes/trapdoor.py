@@ -109,7 +109,7 @@ from typing import Optional
 import jax.numpy as jnp
 import numpy as np
 
-from pembjax import dem
+from pembjax import atomic, dem
 from pembjax.dem import observables
 
 CAP_LEFT, CAP_RIGHT, TRAPDOOR, SIDE_LEFT, SIDE_RIGHT, SYM_LEFT, SYM_RIGHT = range(7)
@@ -226,18 +226,13 @@ def _open_checkpoint_dir(folder, case):
             raise ValueError(f"checkpoint_dir {folder!r} holds a run with other parameters ({', '.join(diff)}); "
                              "use another folder or delete it")
     else:
-        tmp = path + ".tmp"
-        with open(tmp, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
+        atomic.write_text(path, text)
     return folder
 
 
 def _save_sample(path, pos, radii, info):
-    tmp = path + ".tmp.npz"
-    np.savez(tmp, pos=np.asarray(pos, float), radii=np.asarray(radii, float),
-             info=np.array(json.dumps(info, default=float)))
-    os.replace(tmp, path)
+    atomic.savez(path, pos=np.asarray(pos, float), radii=np.asarray(radii, float),
+                 info=np.array(json.dumps(info, default=float)))
 
 
 def _load_sample(path):

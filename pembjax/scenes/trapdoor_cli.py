@@ -39,6 +39,8 @@ import math
 import os
 import sys
 
+from pembjax import atomic
+
 DEFAULT_OUT = "pembjax-out/trapdoor"
 
 
@@ -220,13 +222,6 @@ def table_row(c):
                 E_inclined=m("inclined"), E_terzaghi=m("terzaghi"))
 
 
-def _atomic_write(path, text):
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def write_grid_outputs(out, cases):
     """(Re)write the grid files from the finished case summaries; returns their paths."""
     import csv
@@ -234,12 +229,12 @@ def write_grid_outputs(out, cases):
     from pembjax.arching.data import write_efficacy_csv
     files = {}
     files["csv"] = os.path.join(out, "trapdoor_grid.csv")
-    write_efficacy_csv(files["csv"] + ".tmp", [c["s"] for c in cases], [c["b"] for c in cases],
-                       [c["h"] for c in cases], [c["efficacy"] for c in cases],
-                       sigma_E=[c["sigma_E"] for c in cases],
-                       comment="pembjax trapdoor-grid: in-silico DEM efficacy E = F_p / W at delta_max "
-                               "(door held)")
-    os.replace(files["csv"] + ".tmp", files["csv"])
+    with atomic.atomic_path(files["csv"]) as tmp:
+        write_efficacy_csv(tmp, [c["s"] for c in cases], [c["b"] for c in cases],
+                           [c["h"] for c in cases], [c["efficacy"] for c in cases],
+                           sigma_E=[c["sigma_E"] for c in cases],
+                           comment="pembjax trapdoor-grid: in-silico DEM efficacy E = F_p / W at delta_max "
+                                   "(door held)")
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(TABLE_COLUMNS)
@@ -248,9 +243,9 @@ def write_grid_outputs(out, cases):
         w.writerow(["" if r[k] is None else (f"{r[k]:.10g}" if isinstance(r[k], float) else r[k])
                     for k in TABLE_COLUMNS])
     files["table"] = os.path.join(out, "trapdoor_grid_table.csv")
-    _atomic_write(files["table"], buf.getvalue())
+    atomic.write_text(files["table"], buf.getvalue())
     files["json"] = os.path.join(out, "trapdoor_grid.json")
-    _atomic_write(files["json"], json.dumps(cases, indent=2))
+    atomic.write_text(files["json"], json.dumps(cases, indent=2))
     return files
 
 
@@ -360,7 +355,7 @@ def cmd_grid(args) -> int:
         sm["grid_parameters"] = key
         sm["resumed"] = list(res.checkpoint.get("resumed", []))
         T.result_to_npz(res, os.path.join(folder, "result.npz"))
-        _atomic_write(summary_path, json.dumps(sm, indent=2))
+        atomic.write_text(summary_path, json.dumps(sm, indent=2))
         cases.append(sm)
         files = write_grid_outputs(args.out, cases)
         ran_times.append(time.perf_counter() - t0)
