@@ -89,6 +89,34 @@ def test_multilayer_reproducible(multilayer):
     np.testing.assert_allclose(pos, pos2, rtol=0, atol=1e-12)
 
 
+def test_multilayer_resumes_from_its_lift_checkpoint_bit_for_bit(multilayer, tmp_path, monkeypatch):
+    """A run killed while generating lift 2 restarts at lift 2 and ends where an uninterrupted run ends."""
+    from pembjax.samples import compaction
+    ck = str(tmp_path / "lifts.npz")
+    real = compaction.random_packing
+
+    def killed_at_lift_2(*a, origin=(0.0, 0.0), **kw):
+        if origin[1] > 0:
+            raise KeyboardInterrupt("killed during lift 2")
+        return real(*a, origin=origin, **kw)
+
+    monkeypatch.setattr(compaction, "random_packing", killed_at_lift_2)
+    with pytest.raises(KeyboardInterrupt):
+        multilayer_compaction(W, H, LIFT, seed=0, checkpoint=ck)
+    with np.load(ck) as z:
+        assert '"lifts_done": 1' in str(z["meta"])
+    monkeypatch.setattr(compaction, "random_packing", real)
+    pos, r, info = multilayer_compaction(W, H, LIFT, seed=0, checkpoint=ck)
+    assert info["resumed_lifts"] == 1
+    np.testing.assert_array_equal(r, multilayer[1])
+    np.testing.assert_array_equal(pos, multilayer[0])
+    assert info["steps"] == multilayer[2]["steps"]
+    assert [l["n_particles"] for l in info["lifts"]] == [l["n_particles"] for l in multilayer[2]["lifts"]]
+    # a checkpoint of other parameters is refused, naming the file
+    with pytest.raises(ValueError, match="lifts.npz"):
+        multilayer_compaction(W, H, LIFT, seed=1, checkpoint=ck)
+
+
 @pytest.fixture(scope="module")
 def single_platen():
     return single_platen_compaction(W, H, seed=0)

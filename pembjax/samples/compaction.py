@@ -41,12 +41,14 @@ the disks, so overlaps count once) over windows that keep ``wall_margin`` away f
 """
 from __future__ import annotations
 
+import json
+import os
 import time
 
 import jax.numpy as jnp
 import numpy as np
 
-from pembjax import dem
+from pembjax import atomic, dem
 from pembjax.dem import observables
 from pembjax.samples.generate import _check_porosity, _check_region, count_for_porosity, random_packing
 from pembjax.scenes.pour import STUDY_DIAMETERS
@@ -217,7 +219,7 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18
                           density=DENSITY, v_tol=1e-3, max_equilibrium_steps=40_000, chunk=1000,
                           wall_void=0.25e-3, band=0.02, wall_margin=None, separators="remove",
                           release_damping=0.0, mix_steps=None, diameters=STUDY_DIAMETERS, area_fractions=None,
-                          progress=False):
+                          progress=False, checkpoint=None):
     """The study's improved multilayer compaction (g = 0, mu = 0) of a ``width x height`` [m] sample.
 
     lift: design thickness of a lift [m] (the last lift takes the remainder of ``height``);
@@ -235,6 +237,13 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18
     Returns ``(positions (N, 2), radii (N,), info)``: positions at rest, floor at y = 0, side walls at
     x = 0 and x = width. ``info`` holds porosity (interior window), band_centres / band_porosity,
     bulk_porosity, the platen stress history of each lift, step counts and the wall time.
+
+    checkpoint: path of an ``.npz`` written (atomically) after every finished lift. If it exists, the
+    lifts it records are not run again: a run killed during lift k + 1 restarts at lift k + 1, and its
+    result is bit-for-bit that of an uninterrupted run (a lift starts from the positions of the disks
+    below it only: velocities are zero after each equilibrium and the contact history is rebuilt with
+    the new scene). The file names the parameters it was made with; another set is refused.
+    ``info["resumed_lifts"]`` counts the lifts taken from it.
     """
     if n_transitional is None:
         n_transitional = n_target - 0.03
@@ -252,7 +261,23 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18
     lifts = []
     sim = None
     base = 0.0
+    done_lifts, steps_done, spent = 0, 0, 0.0
+    if checkpoint is not None:
+        key = json.dumps(dict(width=width, height=height, lift=lift, n_initial=n_initial, n_target=n_target,
+                              n_transitional=n_transitional, seed=seed, platen_speed=platen_speed,
+                              release_speed=release_speed, damping=damping, dt=dt, kn=kn, density=density,
+                              v_tol=v_tol, max_equilibrium_steps=max_equilibrium_steps, chunk=chunk,
+                              wall_void=wall_void, separators=separators, release_damping=release_damping,
+                              mix_steps=mix_steps, diameters=np.asarray(diameters, float).tolist(),
+                              area_fractions=(None if area_fractions is None
+                                              else np.asarray(area_fractions, float).tolist())),
+                         sort_keys=True, default=_json_scalar)
+        if os.path.exists(checkpoint):
+            pos_all, rad, done_lifts, steps_done, spent, lifts = _load_lifts(checkpoint, key)
+            base = float(sum(thick[:done_lifts]))
     for k, t in enumerate(thick):
+        if k < done_lifts:
+            continue
         # wall length of the final sample bounding this lift: two sides, the floor under the first
         # lift, the (free) top of the last
         wl = 2 * t + width * ((k == 0) + (k == n_lifts - 1))
@@ -270,7 +295,7 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18
             y = sum(thick[:j + 1])
             walls.append(dict(p0=(-0.01, y), p1=(width + 0.01, y), kind="segment", name=f"sep{j}"))
         walls.append(dict(p0=(width, base + h_gen), p1=(0.0, base + h_gen), mode="velocity", name="platen"))
-        steps_before = 0 if sim is None else sim.steps
+        steps_before = steps_done if sim is None else sim.steps
         sim = _Sim(pos_all, rad, walls, box=box, kn=kn, dt=dt, damping=damping, density=density,
                    chunk=chunk)
         sim.steps = steps_before
@@ -299,12 +324,40 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18
                   f"{f_over / width:.3g} Pa over-compacted, {lifts[-1]['platen_stress_released']:.3g} Pa "
                   f"released; {sim.steps} steps, {time.perf_counter() - t0:.1f} s", flush=True)
         base += t
-    sim.rebuild(_box_walls(width, top_box))
+        if checkpoint is not None:
+            _save_lifts(checkpoint, key, np.asarray(sim.state.pos), rad, k + 1, sim.steps,
+                        spent + time.perf_counter() - t0, lifts)
+    if sim is None:       # every lift came from the checkpoint: the same scene rebuild() would make
+        sim = _Sim(pos_all, rad, _box_walls(width, top_box), box=box, kn=kn, dt=dt, damping=damping,
+                   density=density, chunk=chunk)
+        sim.steps = steps_done
+    else:
+        sim.rebuild(_box_walls(width, top_box))
     n_eq, vrms = sim.equilibrate(max_equilibrium_steps, v_tol)
     info = dict(method="multilayer", separators=separators, lifts=lifts, n_lifts=n_lifts, final_equilibrium_steps=n_eq,
                 final_vrms=vrms, n_initial=n_initial, n_target=n_target, n_transitional=n_transitional,
-                damping=damping, dt=dt)
-    return _finish(sim, pos_all, rad, width, height, band, wall_margin, t0, info)
+                damping=damping, dt=dt, resumed_lifts=done_lifts)
+    return _finish(sim, pos_all, rad, width, height, band, wall_margin, t0 - spent, info)
+
+
+def _save_lifts(path, key, pos, rad, n_done, steps, spent, lifts):
+    """Atomic per-lift checkpoint of :func:`multilayer_compaction`."""
+    atomic.savez(path, pos=np.asarray(pos, float), radii=np.asarray(rad, float),
+                 meta=np.array(json.dumps(dict(key=key, lifts_done=int(n_done), steps=int(steps),
+                                               spent=float(spent), lifts=lifts), default=_json_scalar)))
+
+
+def _json_scalar(x):
+    return x.item() if hasattr(x, "item") else float(x)
+
+
+def _load_lifts(path, key):
+    with np.load(path, allow_pickle=False) as z:
+        pos, rad, meta = z["pos"], z["radii"], json.loads(str(z["meta"]))
+    if meta["key"] != key:
+        raise ValueError(f"checkpoint {path!r} was written by a multilayer compaction with other parameters; "
+                         "use another path or delete it")
+    return pos, rad, int(meta["lifts_done"]), int(meta["steps"]), float(meta["spent"]), list(meta["lifts"])
 
 
 def single_platen_compaction(width, height, n_initial=0.59, n_target=0.18, *, seed=0, platen_speed=0.5,

@@ -181,7 +181,9 @@ def _observe(state):
 # ------------------------------------------------------------------ checkpoints
 #
 # A run with ``checkpoint_dir`` keeps in that folder: ``case.json`` (the parameters that determine the
-# trajectory; a folder of another run is refused), ``sample.npz`` (positions, radii, sample info),
+# trajectory; a folder of another run is refused), ``sample_lifts.npz`` (the multilayer compaction after
+# each finished lift, so a kill during compaction loses one lift at most), ``sample.npz`` (positions,
+# radii, sample info),
 # ``settle.npz`` (and ``settle_frictionless.npz``): the settling loop (state + loop counters, saved every
 # ``checkpoint_every`` chunks and when settled), and per lowering stage k ``lower_k.npz`` (the runner's own
 # checkpoint of the moving door: state + records, every ``checkpoint_every`` chunks and at the end) and
@@ -778,7 +780,13 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
         pos, radii, info = _load_sample(sample_path)
         ckinfo["resumed"].append("sample")
     elif sample is None:
-        pos, radii, info = trapdoor_sample(s, h, method=sample_method, seed=seed, **(sample_kwargs or {}))
+        kw = dict(sample_kwargs or {})
+        if sample_path and sample_method == "multilayer":      # per-lift checkpoint of the compaction
+            kw["checkpoint"] = ck("sample_lifts.npz")
+        pos, radii, info = trapdoor_sample(s, h, method=sample_method, seed=seed, **kw)
+        n_resumed = info.pop("resumed_lifts", 0)
+        if n_resumed:
+            ckinfo["resumed"].append(f"sample lifts 1-{n_resumed}")
         info = {k: v for k, v in info.items() if np.isscalar(v)}
     else:
         pos, radii = (np.asarray(a, float) for a in sample)
