@@ -149,6 +149,17 @@ def test_grid_writes_each_case_when_it_finishes_and_skips_finished_cases(templat
     assert [r["agrees_with_study"] for r in rows] == ["True", "True"]
     assert float(rows[0]["E"]) == pytest.approx(template.held_efficacy[-1] * 1.05)
     assert len(glob.glob(str(tmp_path / "cases" / "*" / "summary.json"))) == 2
+    # --report runs nothing: the finished cases are tabulated, the others listed as missing
+    capsys.readouterr()
+    never = _Fake(template, fail_at=0)
+    monkeypatch.setattr(T, "trapdoor_test", never)
+    args = _parser().parse_args(argv + ["--report"])
+    assert args.func(args) == 0 and never.calls == []
+    rep = json.loads(capsys.readouterr().out)
+    assert [(r["s"], r["h"]) for r in rep["cases"]] == [(0.1, 0.05), (0.1, 0.15)]
+    assert rep["missing"] == [dict(s=0.2, h=0.05), dict(s=0.2, h=0.15)]
+    assert rep["case_wall_time_s"] == pytest.approx(sum(r["wall_time_s"] for r in rep["cases"]))
+    assert len(_table(tmp_path)) == 2
     # the rerun skips the finished cases and runs the rest, each in its own checkpoint folder
     fake2 = _Fake(template)
     monkeypatch.setattr(T, "trapdoor_test", fake2)

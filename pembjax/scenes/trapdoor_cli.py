@@ -27,6 +27,10 @@ one after the other, in ``--out``/cases/<case>/ (``checkpoint/`` while it runs, 
   unit weight, ``--phi``);
 * ``trapdoor_grid.json`` (every finished case's summary).
 
+``--report`` runs nothing: it writes the same files from the cases of the grid already finished in
+``--out`` and lists the others under ``missing`` (e.g. to look at a grid while it runs, or to gather
+cases run in several sessions; ``case_wall_time_s`` sums the cases' own wall times).
+
 At the end it saves ``trapdoor_grid_efficacy.png`` (E(h) per spacing beside the two models) and prints
 one JSON object (``--json``; progress lines go to stderr otherwise). Running the same command again skips
 the finished cases and resumes an interrupted one from its checkpoint, bit-for-bit (a folder written with
@@ -132,6 +136,9 @@ def register(sub):
                    help="friction angle [deg] of the analytic models in the table and figure (default 24, "
                         "the study's calibrated fill; pembjax's biaxial test measures its own)")
     g.add_argument("--no-plots", action="store_true", dest="no_plots", help="skip the summary figure")
+    g.add_argument("--report", action="store_true",
+                   help="run nothing: write the table, CSV and figure from the cases already finished in "
+                        "--out (unfinished ones are listed under 'missing')")
     g.add_argument("--json", action="store_true", help="print only the JSON object")
     g.set_defaults(func=cmd_grid)
 
@@ -320,11 +327,12 @@ def cmd_grid(args) -> int:
     log = (lambda *a: None) if args.json else (lambda msg: print(f"[trapdoor-grid] {msg}", file=sys.stderr,
                                                                    flush=True))
     grid = [(s, h) for s in S for h in H]
-    cases, ran_times = [], []
+    cases, ran_times, missing = [], [], []
     t_grid = time.perf_counter()
     for i, (s, h) in enumerate(grid):
         folder = os.path.join(args.out, "cases", case_name(s, args.b, h))
-        os.makedirs(folder, exist_ok=True)
+        if not args.report:
+            os.makedirs(folder, exist_ok=True)
         summary_path = os.path.join(folder, "summary.json")
         key = json.loads(json.dumps(dict(s=s, b=args.b, h=h, **run_kw)))
         if os.path.exists(summary_path):
@@ -337,6 +345,10 @@ def cmd_grid(args) -> int:
             sm["sigma_E"] = float(sm["sigma_E"]) if sm["sigma_E"] is not None else float("nan")
             cases.append(sm)
             log(f"case {i + 1}/{len(grid)} s = {s} m, h = {h} m: finished before, skipped")
+            continue
+        if args.report:
+            missing.append(dict(s=s, h=h))
+            log(f"case {i + 1}/{len(grid)} s = {s} m, h = {h} m: not finished, left out (--report)")
             continue
         ck = os.path.join(folder, "checkpoint")
         how = "resuming from its checkpoint" if os.path.isdir(ck) and os.listdir(ck) else "starting"
@@ -364,12 +376,18 @@ def cmd_grid(args) -> int:
         log(f"case {i + 1}/{len(grid)} done in {ran_times[-1]:.0f} s: E = {sm['efficacy']:.4f}, external surface "
             f"{sm['external_failure_surface']} (h > s - b: {sm['h_gt_s_minus_b']}), {sm['n_particles']} disks; "
             f"{left} left, eta ~{eta:.0f} s")
+    if not cases:
+        print(f"pembjax trapdoor-grid: error: no finished case of this grid in {args.out}", file=sys.stderr)
+        return 2
     files = write_grid_outputs(args.out, cases)
     if not args.no_plots:
         files["figure"] = plot_grid(cases, os.path.join(args.out, "trapdoor_grid_efficacy.png"), phi_deg=args.phi)
     rows = [table_row(c) for c in cases]
     agree = [r["agrees_with_study"] for r in rows]
     out = {"cases": rows, "files": files, "agrees_with_study": f"{sum(agree)}/{len(agree)}",
-           "wall_time_s": time.perf_counter() - t_grid}
+           "wall_time_s": time.perf_counter() - t_grid,
+           "case_wall_time_s": sum(r["wall_time_s"] or 0.0 for r in rows)}
+    if args.report:
+        out["missing"] = missing
     print(json.dumps(out) if args.json else json.dumps(out, indent=2))
     return 0
