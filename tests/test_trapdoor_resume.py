@@ -186,3 +186,23 @@ def test_checkpoint_folder_of_another_run_is_refused(tmp_path):
     T._open_checkpoint_dir(str(tmp_path), dict(s=0.1, h=0.2))      # same run: accepted
     with pytest.raises(ValueError, match="other parameters .*h"):
         T._open_checkpoint_dir(str(tmp_path), dict(s=0.1, h=0.3))
+
+
+def test_multilayer_sample_keeps_its_lift_checkpoint_in_the_run_folder(tmp_path, monkeypatch):
+    """trapdoor_test hands the compaction a per-lift checkpoint inside checkpoint_dir (the compaction's
+    own resume is tested in tests/test_samples.py); without a folder there is none."""
+    seen = []
+
+    def stop(s, h, **kw):
+        seen.append(kw)
+        raise KeyboardInterrupt("stop after the call")
+
+    monkeypatch.setattr(T, "trapdoor_sample", stop)
+    with pytest.raises(KeyboardInterrupt):
+        T.trapdoor_test(0.1, 0.1, 0.03, checkpoint_dir=str(tmp_path))
+    with pytest.raises(KeyboardInterrupt):
+        T.trapdoor_test(0.1, 0.1, 0.03)
+    with pytest.raises(KeyboardInterrupt):
+        T.trapdoor_test(0.1, 0.1, 0.03, sample_method="radius_expansion", checkpoint_dir=str(tmp_path / "r"))
+    assert seen[0]["checkpoint"] == str(tmp_path / "sample_lifts.npz")
+    assert "checkpoint" not in seen[1] and "checkpoint" not in seen[2]
