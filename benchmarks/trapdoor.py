@@ -10,6 +10,14 @@
         study's full grid (s in {320, 450, 650} mm x h in {100, ..., 600} mm) from the measured cost per
         particle-step.
 
+    python benchmarks/trapdoor.py study --grid-dir DIR [--speed-pair DEFAULT_CASE,HALF_CASE]
+        runs nothing: tabulates the finished cases of the study's grid in DIR (``pembjax trapdoor-grid
+        --report``; DIR/cases/<case>/ may be links to case folders of several grid runs) with per-case
+        cost (s per particle-step, wall time of sample / settle / lowering + holds), the study's
+        statement case by case, an ESTIMATE for the cases not finished (from the finished cases' costs),
+        and, with ``--speed-pair``, the held E(delta) of one case at the default and at half the speed
+        (two case folders of the same sample seed).
+
 Each section prints a markdown table and writes ``<out>/trapdoor_<section>.json`` (default out:
 /tmp/pembjax-bench-trapdoor). Results are in benchmarks/trapdoor.md. Run pinned and niced on a shared
 machine (``nice -n 5 taskset -c 1 python benchmarks/trapdoor.py ...``); the wall times then include the
@@ -215,6 +223,122 @@ def grid_table(out):
     return "\n".join(lines)
 
 
+def study(args):
+    folder = args.grid_dir
+    cmd = [sys.executable, "-m", "pembjax.cli", "trapdoor-grid", "--s", ",".join(map(str, STUDY_S)), "--b",
+           str(STUDY_B), "--h", ",".join(map(str, STUDY_H)), "--out", folder, "--report", "--json"]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        sys.stderr.write(p.stderr[-4000:])
+        raise SystemExit(p.returncode)
+    rep = json.loads(p.stdout)
+    full = {}
+    for c in rep["cases"]:
+        with open(os.path.join(folder, "cases", _case_name(c["s"], c["b"], c["h"]), "summary.json")) as f:
+            full[(c["s"], c["h"])] = json.load(f)
+    out = dict(command=cmd, machine=machine(), cases=rep["cases"], missing=rep["missing"],
+               agrees_with_study=rep["agrees_with_study"], case_wall_time_s=rep["case_wall_time_s"],
+               files=rep["files"], phases={f"{k[0]}_{k[1]}": v["wall_time_s"] for k, v in full.items()},
+               theta_k={f"{k[0]}_{k[1]}": [v["theta_deg"], v["k_external"]] for k, v in full.items()})
+    out["estimate_missing"] = _estimate_missing(list(full.values()), rep["missing"])
+    if args.speed_pair:
+        a, b = args.speed_pair.split(",")
+        with open(os.path.join(a, "summary.json")) as f:
+            sa = json.load(f)
+        with open(os.path.join(b, "summary.json")) as f:
+            sb = json.load(f)
+        out["speed_pair"] = dict(default=a, half=b, delta=sa["held"]["delta"], E_default=sa["held"]["efficacy"],
+                                 E_half=sb["held"]["efficacy"], speed=[sa["speed"], sb["speed"]],
+                                 inertial_number=[sa["inertial_number"], sb["inertial_number"]],
+                                 steps=[sa["steps"], sb["steps"]], wall_time_s=[sa["wall_time_s"], sb["wall_time_s"]],
+                                 sigma_E=[sa.get("sigma_E"), sb.get("sigma_E")])
+    _dump(args, "study", out)
+    print(study_table(out, full))
+
+
+def _case_name(s, b, h):
+    from pembjax.scenes.trapdoor_cli import case_name
+    return case_name(s, b, h)
+
+
+def _estimate_missing(cases, missing):
+    """Wall time of the cases not finished, from the finished full-size cases (an ESTIMATE).
+
+    Per finished case: cost per particle-step r (median), settle steps per m of height, hold steps per m
+    of height (least squares through the origin), lowering steps = 17.25 mm / (v dt) with v = c h^1.5
+    (c: median of the measured), disks per m^2 of cell, sample time per (disk x lift) (multilayer
+    compaction: every lift cycles the disks below it).
+    """
+    if not cases or not missing:
+        return dict(cases=[], total_wall_time_s=0.0)
+    st = lambda c, k: c["steps"][k]  # noqa: E731
+    hs = np.array([c["h"] for c in cases])
+    rate = float(np.median([(c["wall_time_s"]["settle"] + c["wall_time_s"]["lower"])
+                            / (c["n_particles"] * (st(c, "settle") + st(c, "lower") + st(c, "hold")))
+                            for c in cases]))
+    settle_per_m = float(np.sum(hs * [st(c, "settle") for c in cases]) / np.sum(hs * hs))
+    hold_per_m = float(np.sum(hs * [st(c, "hold") for c in cases]) / np.sum(hs * hs))
+    coef = float(np.median([c["speed"] / c["h"] ** 1.5 for c in cases]))
+    per_area = float(np.median([c["n_particles"] / (c["s"] * c["h"]) for c in cases]))
+    sample_rate = float(np.median([c["wall_time_s"]["sample"] / (c["n_particles"] * round(c["h"] / 0.1))
+                                   for c in cases]))
+    rows = []
+    for m in missing:
+        s, h = m["s"], m["h"]
+        n = per_area * s * h
+        steps = settle_per_m * h + hold_per_m * h + 0.01725 / (coef * h ** 1.5 * T.DT)
+        wall = rate * n * steps + sample_rate * n * round(h / 0.1)
+        rows.append(dict(s=s, h=h, n_particles=int(n), steps=int(steps), wall_time_s=float(wall)))
+    return dict(seconds_per_particle_step=rate, settle_steps_per_m=settle_per_m, hold_steps_per_m=hold_per_m,
+                speed_coefficient=coef, particles_per_m2=per_area, sample_s_per_disk_lift=sample_rate,
+                cases=rows, total_wall_time_s=float(sum(r["wall_time_s"] for r in rows)))
+
+
+def study_table(out, full):
+    f = lambda x, fmt: "-" if x is None else format(x, fmt)  # noqa: E731
+    lines = [f"the study's grid, finished cases {len(out['cases'])} of {len(out['cases']) + len(out['missing'])}; "
+             f"DEM external surface == (h > s - b): {out['agrees_with_study']}; sum of case wall times "
+             f"{out['case_wall_time_s'] / 3600:.2f} h", "",
+             "| s [mm] | h [mm] | s - b [mm] | disks | E | sigma_E | E before | external | theta [deg] | k ext. | "
+             "h > s - b | agrees | gamma [kN/m^3] | E inclined | E Terzaghi | steps (settle/lower/hold) | "
+             "wall: sample / settle / lower+hold / total [s] | s per particle-step |", "|---" * 18 + "|"]
+    for c in out["cases"]:
+        sm = full[(c["s"], c["h"])]
+        w, stp = sm["wall_time_s"], sm["steps"]
+        rate = (w["settle"] + w["lower"]) / (c["n_particles"] * (stp["settle"] + stp["lower"] + stp["hold"]))
+        lines.append(f"| {c['s'] * 1e3:g} | {c['h'] * 1e3:g} | {c['s_minus_b'] * 1e3:g} | {c['n_particles']} | "
+                     f"{c['E']:.4f} | {c['sigma_E']:.4f} | {c['E_initial']:.3f} | {c['external_failure_surface']} | "
+                     f"{f(c['theta_deg'], '.1f')} | {f(c['k_external'], '.2f')} | {c['h_gt_s_minus_b']} | "
+                     f"{c['agrees_with_study']} | {c['unit_weight'] / 1e3:.1f} | {f(c['E_inclined'], '.4f')} | "
+                     f"{f(c['E_terzaghi'], '.4f')} | {stp['settle']}/{stp['lower']}/{stp['hold']} | "
+                     f"{w['sample']:.0f} / {w['settle']:.0f} / {w['lower']:.0f} / {w['total']:.0f} | {rate:.3g} |")
+    e = out["estimate_missing"]
+    if e["cases"]:
+        lines += ["", f"ESTIMATE for the {len(e['cases'])} cases not finished (from the finished ones: "
+                      f"{e['seconds_per_particle_step']:.3g} s per particle-step, {e['settle_steps_per_m']:.0f} settle "
+                      f"and {e['hold_steps_per_m']:.0f} hold steps per m of height, "
+                      f"{e['sample_s_per_disk_lift']:.3g} s of compaction per disk and lift): "
+                      f"{e['total_wall_time_s'] / 3600:.1f} h on one core", "",
+                  "| s [mm] | h [mm] | disks (est.) | steps (est.) | wall [h] (est.) |", "|---|---|---|---|---|"]
+        for r in e["cases"]:
+            lines.append(f"| {r['s'] * 1e3:g} | {r['h'] * 1e3:g} | {r['n_particles']} | {r['steps']} | "
+                         f"{r['wall_time_s'] / 3600:.2f} |")
+    sp = out.get("speed_pair")
+    if sp:
+        d = np.asarray(sp["E_half"]) - np.asarray(sp["E_default"])
+        lines += ["", f"speed pair: default {sp['speed'][0] * 1e3:.3g} mm/s (I = {sp['inertial_number'][0]:.2g}), "
+                      f"half {sp['speed'][1] * 1e3:.3g} mm/s (I = {sp['inertial_number'][1]:.2g}); wall "
+                      f"{sp['wall_time_s'][0]['total']:.0f} s and {sp['wall_time_s'][1]['total']:.0f} s; plateau scatter "
+                      f"sigma_E {sp['sigma_E'][0]:.4f} / {sp['sigma_E'][1]:.4f}", "",
+                  "| delta [mm] | E default | E half speed | half - default |", "|---|---|---|---|"]
+        for x, a, b, dd in zip(sp["delta"], sp["E_default"], sp["E_half"], d):
+            lines.append(f"| {x * 1e3:.2f} | {a:.4f} | {b:.4f} | {dd:+.4f} |")
+        dd = d[1:]
+        lines += ["", f"over the {len(dd)} held stages after delta = 0: mean difference {dd.mean():+.4f}, std "
+                      f"{dd.std(ddof=1):.4f}, standard error {dd.std(ddof=1) / np.sqrt(len(dd)):.4f}"]
+    return "\n".join(lines)
+
+
 def _dump(args, name, out):
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, f"trapdoor_{name}.json"), "w") as f:
@@ -223,7 +347,10 @@ def _dump(args, name, out):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("section", choices=["speed", "grid"])
+    p.add_argument("section", choices=["speed", "grid", "study"])
+    p.add_argument("--grid-dir", default=None, dest="grid_dir", help="study: folder of the grid's cases/")
+    p.add_argument("--speed-pair", default=None, dest="speed_pair",
+                   help="study: two case folders (default speed, half speed) of one sample, comma-separated")
     p.add_argument("--out", default="/tmp/pembjax-bench-trapdoor")
     p.add_argument("--s", type=float, default=0.12)
     p.add_argument("--b", type=float, default=0.04)
@@ -238,7 +365,11 @@ def main(argv=None):
     p.add_argument("--inertial-number", type=float, default=1e-4, dest="inertial_number",
                    help="target inertial number of the default speed (default 1e-4, the scene's default)")
     args = p.parse_args(argv)
-    if args.section == "speed":
+    if args.section == "study":
+        if not args.grid_dir:
+            p.error("study needs --grid-dir")
+        study(args)
+    elif args.section == "speed":
         args.h = float(args.h or 0.1)
         args.delta = 0.002 if args.delta is None else args.delta
         speed(args)
