@@ -241,6 +241,8 @@ def study(args):
                files=rep["files"], phases={f"{k[0]}_{k[1]}": v["wall_time_s"] for k, v in full.items()},
                theta_k={f"{k[0]}_{k[1]}": [v["theta_deg"], v["k_external"]] for k, v in full.items()})
     out["estimate_missing"] = _estimate_missing(list(full.values()), rep["missing"])
+    out["stages"] = {f"{k[0]}_{k[1]}": _stage_surfaces(os.path.join(folder, "cases", _case_name(k[0], STUDY_B, k[1])), v)
+                     for k, v in full.items() if v["h_gt_s_minus_b"]}
     if args.speed_pair:
         a, b = args.speed_pair.split(",")
         with open(os.path.join(a, "summary.json")) as f:
@@ -254,6 +256,43 @@ def study(args):
                                  sigma_E=[sa.get("sigma_E"), sb.get("sigma_E")])
     _dump(args, "study", out)
     print(study_table(out, full))
+
+
+CRITERIA = (("pile_column", 0.05), ("pile_column", 0.1), ("pile_column", 0.2), ("absolute", 0.1))
+
+
+def _stage_surfaces(case_dir, sm):
+    """The failure-surface analysis at every held stage of a finished case (from its checkpoint folder).
+
+    The held state after stage k is in ``checkpoint/hold_k.npz``; the displacement field from the start
+    of lowering is binned as in the run (cells of 2 d_max) and analysed with the default criterion and
+    the variants in CRITERIA. Returns one row per stage (empty if the folder has no hold files).
+    """
+    path = os.path.join(case_dir, "result.npz")
+    if not os.path.exists(path):
+        return []
+    z = np.load(path)
+    p0, r = z["positions_start"], z["radii"]
+    y = z["displacement_y"]
+    top = float(y[-1] + 0.5 * (y[1] - y[0]))
+    rows = []
+    for k in range(len(sm["held"]["delta"]) - 1):
+        hold = os.path.join(case_dir, "checkpoint", f"hold_{k}.npz")
+        if not os.path.exists(hold):
+            break
+        with np.load(hold) as hz:
+            pk = hz["state__pos"]
+        dk = sm["held"]["delta"][k + 1]
+        disp = T.displacement_field(p0, pk, sm["s"], top, cell=2 * float(r.max()))
+        w = -disp["uy"] / dk
+        wm = 0.5 * (w + w[:, ::-1])
+        crit = {}
+        for ref, fe in CRITERIA:
+            fs = T.failure_surfaces(disp, sm["s"], sm["b"], dk, f_external=fe, reference=ref)
+            crit[f"{ref} {fe:g}"] = [bool(fs["external_exists"]), fs["theta_deg"]]
+        rows.append(dict(delta=dk, E=sm["held"]["efficacy"][k + 1], w_top_pile=float(wm[-1, 0]),
+                         w_top_centre=float(np.nanmax(wm[-1])), criteria=crit))
+    return rows
 
 
 def _case_name(s, b, h):
@@ -323,6 +362,21 @@ def study_table(out, full):
         for r in e["cases"]:
             lines.append(f"| {r['s'] * 1e3:g} | {r['h'] * 1e3:g} | {r['n_particles']} | {r['steps']} | "
                          f"{r['wall_time_s'] / 3600:.2f} |")
+    for key, rows in out["stages"].items():
+        if not rows:
+            continue
+        s_, h_ = (float(x) for x in key.split("_"))
+        names = list(rows[0]["criteria"])
+        lines += ["", f"s = {s_ * 1e3:g} mm, h = {h_ * 1e3:g} mm (h > s - b): failure-surface analysis at every held "
+                      "stage (w = settlement / delta, mirror-averaged, top row of cells; external surface by "
+                      "reference and f_external, theta in deg)", "",
+                  "| delta [mm] | E | w top, pile column | w top, centre | " + " | ".join(names) + " |",
+                  "|---" * (4 + len(names)) + "|"]
+        for r in rows:
+            cells = [("yes" if v[0] else "no") + ("" if v[1] is None else f" ({v[1]:.0f})")
+                     for v in r["criteria"].values()]
+            lines.append(f"| {r['delta'] * 1e3:.2f} | {r['E']:.3f} | {r['w_top_pile']:.2f} | {r['w_top_centre']:.2f} | "
+                         + " | ".join(cells) + " |")
     sp = out.get("speed_pair")
     if sp:
         d = np.asarray(sp["E_half"]) - np.asarray(sp["E_default"])
