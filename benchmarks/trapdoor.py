@@ -265,7 +265,7 @@ def _stage_surfaces(case_dir, sm):
     """The failure-surface analysis at every held stage of a finished case (from its checkpoint folder).
 
     The held state after stage k is in ``checkpoint/hold_k.npz``; the displacement field from the start
-    of lowering is binned as in the run (cells of 2 d_max) and analysed with the default criterion and
+    of lowering is binned as in the run (cells of 2 d_max = 4 r_max) and analysed with the default criterion and
     the variants in CRITERIA. Returns one row per stage (empty if the folder has no hold files).
     """
     path = os.path.join(case_dir, "result.npz")
@@ -283,7 +283,7 @@ def _stage_surfaces(case_dir, sm):
         with np.load(hold) as hz:
             pk = hz["state__pos"]
         dk = sm["held"]["delta"][k + 1]
-        disp = T.displacement_field(p0, pk, sm["s"], top, cell=2 * float(r.max()))
+        disp = T.displacement_field(p0, pk, sm["s"], top, cell=4 * float(r.max()))     # 2 d_max, as the run
         w = -disp["uy"] / dk
         wm = 0.5 * (w + w[:, ::-1])
         crit = {}
