@@ -40,6 +40,7 @@ import pembjax
 pembjax.enable_x64()
 
 from pembjax.scenes import trapdoor as T  # noqa: E402
+from pembjax.scenes.trapdoor_cli import case_name  # noqa: E402
 
 STUDY_S = (0.32, 0.45, 0.65)
 STUDY_B = 0.1
@@ -232,23 +233,17 @@ def study(args):
         sys.stderr.write(p.stderr[-4000:])
         raise SystemExit(p.returncode)
     rep = json.loads(p.stdout)
-    full = {}
-    for c in rep["cases"]:
-        with open(os.path.join(folder, "cases", _case_name(c["s"], c["b"], c["h"]), "summary.json")) as f:
-            full[(c["s"], c["h"])] = json.load(f)
+    dirs = {(c["s"], c["h"]): os.path.join(folder, "cases", case_name(c["s"], c["b"], c["h"])) for c in rep["cases"]}
+    full = {k: _summary(d) for k, d in dirs.items()}
     out = dict(command=cmd, machine=machine(), cases=rep["cases"], missing=rep["missing"],
                agrees_with_study=rep["agrees_with_study"], case_wall_time_s=rep["case_wall_time_s"],
                files=rep["files"], phases={f"{k[0]}_{k[1]}": v["wall_time_s"] for k, v in full.items()},
                theta_k={f"{k[0]}_{k[1]}": [v["theta_deg"], v["k_external"]] for k, v in full.items()})
     out["estimate_missing"] = _estimate_missing(list(full.values()), rep["missing"])
-    out["stages"] = {f"{k[0]}_{k[1]}": _stage_surfaces(os.path.join(folder, "cases", _case_name(k[0], STUDY_B, k[1])), v)
-                     for k, v in full.items() if v["h_gt_s_minus_b"]}
+    out["stages"] = {f"{k[0]}_{k[1]}": _stage_surfaces(dirs[k], v) for k, v in full.items() if v["h_gt_s_minus_b"]}
     if args.speed_pair:
         a, b = args.speed_pair.split(",")
-        with open(os.path.join(a, "summary.json")) as f:
-            sa = json.load(f)
-        with open(os.path.join(b, "summary.json")) as f:
-            sb = json.load(f)
+        sa, sb = _summary(a), _summary(b)
         out["speed_pair"] = dict(default=a, half=b, delta=sa["held"]["delta"], E_default=sa["held"]["efficacy"],
                                  E_half=sb["held"]["efficacy"], speed=[sa["speed"], sb["speed"]],
                                  inertial_number=[sa["inertial_number"], sb["inertial_number"]],
@@ -256,6 +251,17 @@ def study(args):
                                  sigma_E=[sa.get("sigma_E"), sb.get("sigma_E")])
     _dump(args, "study", out)
     print(study_table(out, full))
+
+
+def _summary(case_dir):
+    with open(os.path.join(case_dir, "summary.json")) as f:
+        return json.load(f)
+
+
+def _cost(sm):
+    """Wall time per particle-step [s] of a case's DEM phases (settling, lowering and holds)."""
+    w, st = sm["wall_time_s"], sm["steps"]
+    return (w["settle"] + w["lower"]) / (sm["n_particles"] * (st["settle"] + st["lower"] + st["hold"]))
 
 
 CRITERIA = (("pile_column", 0.05), ("pile_column", 0.1), ("pile_column", 0.2), ("absolute", 0.1))
@@ -284,20 +290,15 @@ def _stage_surfaces(case_dir, sm):
             pk = hz["state__pos"]
         dk = sm["held"]["delta"][k + 1]
         disp = T.displacement_field(p0, pk, sm["s"], top, cell=4 * float(r.max()))     # 2 d_max, as the run
-        w = -disp["uy"] / dk
-        wm = 0.5 * (w + w[:, ::-1])
         crit = {}
         for ref, fe in CRITERIA:
             fs = T.failure_surfaces(disp, sm["s"], sm["b"], dk, f_external=fe, reference=ref)
             crit[f"{ref} {fe:g}"] = [bool(fs["external_exists"]), fs["theta_deg"]]
+            if ref == "absolute":
+                wm = fs["w"]                     # settlement / delta, mirror-averaged
         rows.append(dict(delta=dk, E=sm["held"]["efficacy"][k + 1], w_top_pile=float(wm[-1, 0]),
                          w_top_centre=float(np.nanmax(wm[-1])), criteria=crit))
     return rows
-
-
-def _case_name(s, b, h):
-    from pembjax.scenes.trapdoor_cli import case_name
-    return case_name(s, b, h)
 
 
 def _estimate_missing(cases, missing):
@@ -312,9 +313,7 @@ def _estimate_missing(cases, missing):
         return dict(cases=[], total_wall_time_s=0.0)
     st = lambda c, k: c["steps"][k]  # noqa: E731
     hs = np.array([c["h"] for c in cases])
-    rate = float(np.median([(c["wall_time_s"]["settle"] + c["wall_time_s"]["lower"])
-                            / (c["n_particles"] * (st(c, "settle") + st(c, "lower") + st(c, "hold")))
-                            for c in cases]))
+    rate = float(np.median([_cost(c) for c in cases]))
     settle_per_m = float(np.sum(hs * [st(c, "settle") for c in cases]) / np.sum(hs * hs))
     hold_per_m = float(np.sum(hs * [st(c, "hold") for c in cases]) / np.sum(hs * hs))
     coef = float(np.median([c["speed"] / c["h"] ** 1.5 for c in cases]))
@@ -344,13 +343,12 @@ def study_table(out, full):
     for c in out["cases"]:
         sm = full[(c["s"], c["h"])]
         w, stp = sm["wall_time_s"], sm["steps"]
-        rate = (w["settle"] + w["lower"]) / (c["n_particles"] * (stp["settle"] + stp["lower"] + stp["hold"]))
         lines.append(f"| {c['s'] * 1e3:g} | {c['h'] * 1e3:g} | {c['s_minus_b'] * 1e3:g} | {c['n_particles']} | "
                      f"{c['E']:.4f} | {c['sigma_E']:.4f} | {c['E_initial']:.3f} | {c['external_failure_surface']} | "
                      f"{f(c['theta_deg'], '.1f')} | {f(c['k_external'], '.2f')} | {c['h_gt_s_minus_b']} | "
                      f"{c['agrees_with_study']} | {c['unit_weight'] / 1e3:.1f} | {f(c['E_inclined'], '.4f')} | "
                      f"{f(c['E_terzaghi'], '.4f')} | {stp['settle']}/{stp['lower']}/{stp['hold']} | "
-                     f"{w['sample']:.0f} / {w['settle']:.0f} / {w['lower']:.0f} / {w['total']:.0f} | {rate:.3g} |")
+                     f"{w['sample']:.0f} / {w['settle']:.0f} / {w['lower']:.0f} / {w['total']:.0f} | {_cost(sm):.3g} |")
     e = out["estimate_missing"]
     if e["cases"]:
         lines += ["", f"ESTIMATE for the {len(e['cases'])} cases not finished (from the finished ones: "
