@@ -238,7 +238,8 @@ def study(args):
     out = dict(command=cmd, machine=machine(), cases=rep["cases"], missing=rep["missing"],
                agrees_with_study=rep["agrees_with_study"], case_wall_time_s=rep["case_wall_time_s"],
                files=rep["files"], phases={f"{k[0]}_{k[1]}": v["wall_time_s"] for k, v in full.items()},
-               theta_k={f"{k[0]}_{k[1]}": [v["theta_deg"], v["k_external"]] for k, v in full.items()})
+               theta_k={f"{k[0]}_{k[1]}": [v["theta_deg"], v["k_external"]] for k, v in full.items()},
+               outward_reach={f"{k[0]}_{k[1]}": _outward_reach(dirs[k], v) for k, v in full.items()})
     out["estimate_missing"] = _estimate_missing(list(full.values()), rep["missing"])
     out["stages"] = {f"{k[0]}_{k[1]}": _stage_surfaces(dirs[k], v) for k, v in full.items() if v["h_gt_s_minus_b"]}
     if args.speed_pair:
@@ -256,6 +257,19 @@ def study(args):
 def _summary(case_dir):
     with open(os.path.join(case_dir, "summary.json")) as f:
         return json.load(f)
+
+
+def _outward_reach(case_dir, sm):
+    """How far [m] the final stable / transition boundary reaches over the pile cap beyond the trapdoor edge.
+
+    ``failure_surfaces``' outward_reach (b/2 - min x of the external boundary points), recomputed from the
+    boundary points in ``result.npz`` for summaries written before the key existed; None without points.
+    """
+    if sm.get("external_outward_reach") is not None:
+        return sm["external_outward_reach"]
+    with np.load(os.path.join(case_dir, "result.npz")) as z:
+        ext = z["surfaces_external"]
+    return float(0.5 * sm["b"] - ext[:, 0].min()) if len(ext) else None
 
 
 def _cost(sm):
@@ -296,8 +310,10 @@ def _stage_surfaces(case_dir, sm):
             crit[f"{ref} {fe:g}"] = [bool(fs["external_exists"]), fs["theta_deg"]]
             if ref == "absolute":
                 wm = fs["w"]                     # settlement / delta, mirror-averaged
+            if (ref, fe) == ("pile_column", 0.1):
+                reach = fs["outward_reach"]      # the default criterion's curve OB
         rows.append(dict(delta=dk, E=sm["held"]["efficacy"][k + 1], w_top_pile=float(wm[-1, 0]),
-                         w_top_centre=float(np.nanmax(wm[-1])), criteria=crit))
+                         w_top_centre=float(np.nanmax(wm[-1])), outward_reach=reach, criteria=crit))
     return rows
 
 
@@ -338,14 +354,18 @@ def study_table(out, full):
              f"DEM external surface == (h > s - b): {out['agrees_with_study']}; sum of case wall times "
              f"{out['case_wall_time_s'] / 3600:.2f} h", "",
              "| s [mm] | h [mm] | s - b [mm] | disks | E | sigma_E | E before | external | theta [deg] | k ext. | "
-             "h > s - b | agrees | gamma [kN/m^3] | E inclined | E Terzaghi | steps (settle/lower/hold) | "
-             "wall: sample / settle / lower+hold / total [s] | s per particle-step |", "|---" * 18 + "|"]
+             "OB reach over cap [mm] | h > s - b | agrees | gamma [kN/m^3] | E inclined | E Terzaghi | "
+             "steps (settle/lower/hold) | wall: sample / settle / lower+hold / total [s] | s per particle-step |",
+             "|---" * 19 + "|"]
+    reach = out["outward_reach"]
+    key = lambda c: f"{c['s']}_{c['h']}"  # noqa: E731
     for c in out["cases"]:
         sm = full[(c["s"], c["h"])]
         w, stp = sm["wall_time_s"], sm["steps"]
         lines.append(f"| {c['s'] * 1e3:g} | {c['h'] * 1e3:g} | {c['s_minus_b'] * 1e3:g} | {c['n_particles']} | "
                      f"{c['E']:.4f} | {c['sigma_E']:.4f} | {c['E_initial']:.3f} | {c['external_failure_surface']} | "
-                     f"{f(c['theta_deg'], '.1f')} | {f(c['k_external'], '.2f')} | {c['h_gt_s_minus_b']} | "
+                     f"{f(c['theta_deg'], '.1f')} | {f(c['k_external'], '.2f')} | "
+                     f"{f(None if reach[key(c)] is None else 1e3 * reach[key(c)], '.0f')} | {c['h_gt_s_minus_b']} | "
                      f"{c['agrees_with_study']} | {c['unit_weight'] / 1e3:.1f} | {f(c['E_inclined'], '.4f')} | "
                      f"{f(c['E_terzaghi'], '.4f')} | {stp['settle']}/{stp['lower']}/{stp['hold']} | "
                      f"{w['sample']:.0f} / {w['settle']:.0f} / {w['lower']:.0f} / {w['total']:.0f} | {_cost(sm):.3g} |")
@@ -368,13 +388,14 @@ def study_table(out, full):
         lines += ["", f"s = {s_ * 1e3:g} mm, h = {h_ * 1e3:g} mm (h > s - b): failure-surface analysis at every held "
                       "stage (w = settlement / delta, mirror-averaged, top row of cells; external surface by "
                       "reference and f_external, theta in deg)", "",
-                  "| delta [mm] | E | w top, pile column | w top, centre | " + " | ".join(names) + " |",
-                  "|---" * (4 + len(names)) + "|"]
+                  "| delta [mm] | E | w top, pile column | w top, centre | OB reach over cap [mm] | "
+                  + " | ".join(names) + " |", "|---" * (5 + len(names)) + "|"]
         for r in rows:
             cells = [("yes" if v[0] else "no") + ("" if v[1] is None else f" ({v[1]:.0f})")
                      for v in r["criteria"].values()]
+            ro = r.get("outward_reach")
             lines.append(f"| {r['delta'] * 1e3:.2f} | {r['E']:.3f} | {r['w_top_pile']:.2f} | {r['w_top_centre']:.2f} | "
-                         + " | ".join(cells) + " |")
+                         f"{'-' if ro is None else format(1e3 * ro, '.0f')} | " + " | ".join(cells) + " |")
     sp = out.get("speed_pair")
     if sp:
         d = np.asarray(sp["E_half"]) - np.asarray(sp["E_default"])

@@ -228,6 +228,13 @@ def test_failure_surfaces_on_synthetic_fields():
     assert abs(out["theta_deg"] - 60.0) < 8.0
     assert set(np.unique(out["zone"])) == {0, 1, 2}
     assert len(out["internal"]) > 0 and len(out["external"]) > 0
+    # the outward reach: the boundary leans out over the cap up to y_stable = 0.06 m -> b/2 - x at that
+    # height, within one cell; a vertical boundary at the trapdoor edge reaches less than one cell
+    reach_exact = 0.06 / np.tan(np.radians(60.0))
+    assert abs(out["outward_reach"] - reach_exact) <= 0.01 + 1e-12
+    vertical = T.failure_surfaces(_synthetic(s, b, 89.9, 1.0), s, b, 0.01)
+    assert -0.01 < vertical["outward_reach"] < 0.01
+    assert T.failure_surfaces(_synthetic(s, b, 60.0, 0.0), s, b, 0.01)["outward_reach"] is None
     # the moving zone reaches the surface: no external surface, no theta
     for ref in ("pile_column", "absolute"):
         out = T.failure_surfaces(_synthetic(s, b, 60.0, 1.0), s, b, 0.01, reference=ref)

@@ -549,10 +549,17 @@ def failure_surfaces(disp, s, b, delta, *, f_external=0.1, f_internal=0.9, refer
       theta is the angle of O-B with the horizontal, in degrees (90 = vertical; B outward over the pile
       cap for theta < 90 on the pile side).
 
+    * a second, geometric measure follows the study's own description (the failure surface "no more
+      extends vertically along the edge of the trapdoor but extends beyond the trapdoor"): the outward
+      reach, b/2 - min x over the external boundary points of all rows [m], how far the stable /
+      transition boundary (curve OB) gets over the pile cap beyond the trapdoor edge (<= 0: it stays over
+      the door). It is quantised by the cell width and does not decide ``external_exists``.
+
     Returns dict(zone (ny, nx) ints 0 stable / 1 transition / 2 active on the full grid, w (the zone
     measure, mirror-averaged), external
     (list of (x, y) points, left half), internal (same), external_exists (bool), theta_deg (float or
-    None), point_b ((x, y) or None), rows_stable (bool per row)).
+    None), point_b ((x, y) or None), rows_stable (bool per row), outward_reach (m, or None when no cell
+    reaches f_external)).
     """
     x, y = np.asarray(disp["x"]), np.asarray(disp["y"])
     w = -np.asarray(disp["uy"]) / delta
@@ -591,8 +598,9 @@ def failure_surfaces(disp, s, b, delta, *, f_external=0.1, f_internal=0.9, refer
             pb = max((p for p in pts if p[0] == xmin), key=lambda p: p[1])
             dx = 0.5 * b - pb[0]
             theta = float(np.degrees(np.arctan2(pb[1], dx)))
+    reach = float(0.5 * b - min(p[0] for p in ext)) if ext else None
     return dict(zone=zone, w=wm, external=ext, internal=intl, external_exists=exists, theta_deg=theta,
-                point_b=pb, rows_stable=stable_rows)
+                point_b=pb, rows_stable=stable_rows, outward_reach=reach)
 
 
 def k_along(config, state, params, points, s, top, radius=None):
@@ -701,6 +709,7 @@ class TrapdoorResult:
             external_failure_surface=self.external_failure_surface, theta_deg=self.theta_deg,
             k_external=self.k_external, h_gt_s_minus_b=self.h_exceeds_clear_span,
             external_matches_study=self.external_matches_study,
+            external_outward_reach=self.surfaces.get("outward_reach"),
             k_initial_mean=_nanmean_or_none(self.field_initial["k"]),
             k_final_mean=_nanmean_or_none(self.field_final["k"]),
             support_moving_min=float(np.min(self.support)), support_moving_final=float(self.support[-1]),
