@@ -180,7 +180,13 @@ def test_checkpoint_resume_is_bit_for_bit(box_scene, tmp_path):
         dem.run(cfg, st, pr, 800, chunk=200, observe=obs, observe_every=100, checkpoint=path,
                 checkpoint_every=1, progress=interrupt)
     assert os.path.exists(path)
+    from pembjax.dem.runner import checkpoint_wall_time
+    before = checkpoint_wall_time(path)          # wall time of the part the killed run saved
+    assert before > 0
     resumed = dem.run(cfg, st, pr, 800, chunk=200, observe=obs, observe_every=100, checkpoint=path)
+    # the resumed run's wall time counts the saved part too
+    assert resumed.resumed_wall_time_s == before and resumed.wall_time_s > before
+    assert checkpoint_wall_time(path) >= resumed.wall_time_s - 1.0
     np.testing.assert_array_equal(np.asarray(resumed.state.pos), np.asarray(full.state.pos))
     np.testing.assert_array_equal(np.asarray(resumed.state.shear), np.asarray(full.state.shear))
     np.testing.assert_array_equal(resumed.records["value"], full.records["value"])

@@ -65,9 +65,19 @@ def test_killed_grid_run_resumes_bit_for_bit(tmp_path, env):
     assert proc.returncode == -signal.SIGKILL
     assert not (out / "cases" / NAME / "summary.json").exists()      # killed before the case finished
     assert not (out / "trapdoor_grid_table.csv").exists()
+    ckdir = out / "cases" / NAME / "checkpoint"
+    with np.load(ckdir / "sample.npz") as z:
+        t_sample = json.loads(str(z["info"]))["case_wall_time_s"]
+    from pembjax.dem.runner import checkpoint_wall_time
+    t_lower0 = checkpoint_wall_time(str(ckdir / "lower_0.npz"))
     got = _run(out, env)                                             # resume
     with open(out / "cases" / NAME / "summary.json") as f:
         sm = json.load(f)
+    # the wall times count the phases done before the kill (read back from the checkpoint folder)
+    wt = sm["wall_time_s"]
+    assert t_sample > 0 and t_lower0 > 0
+    assert wt["sample"] == pytest.approx(t_sample, rel=0, abs=0.05)
+    assert wt["lower"] >= t_lower0 and wt["total"] >= wt["sample"] + wt["settle"] + wt["lower"]
     # it resumed (sample, settled state and the first lowering stage read back), did not start over
     assert {"sample", "settle", "lower_0"} <= set(sm["resumed"])
     # every scalar and curve of the summary, and every array of the result (curves, positions,

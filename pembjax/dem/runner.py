@@ -53,8 +53,9 @@ class RunResult:
     state: State
     records: dict = field(default_factory=dict)  # name -> np.ndarray stacked over records
     steps: int = 0
-    wall_time_s: float = 0.0
+    wall_time_s: float = 0.0       # includes the time of the part taken from a checkpoint
     reallocations: int = 0
+    resumed_wall_time_s: float = 0.0   # wall time [s] of the part taken from a checkpoint
 
 
 @functools.lru_cache(maxsize=64)
@@ -135,7 +136,9 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
         ``RunResult.records`` (leaf paths as keys) together with ``step``.
     progress: True prints a line per chunk to stderr; a callable gets ``(done, total, result)``.
     checkpoint: path of an ``.npz`` written every ``checkpoint_every`` chunks and at the end; if it
-        exists when the run starts, the run resumes from it (same Config shapes required).
+        exists when the run starts, the run resumes from it (same Config shapes required). The file keeps
+        the run's wall time so far, so ``wall_time_s`` of a resumed run counts the earlier part too (the
+        steps after the last checkpoint of a killed run, run again, are counted once).
     batched: ``state`` and ``params`` carry a leading batch axis (all leaves); the batch advances with
         :func:`~pembjax.dem.engine.make_batched_step` (one rebuild decision per batch), ``observe`` is
         applied per member (records get a batch axis after the record axis), and failures name the member.
@@ -159,8 +162,10 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
     target = start_step + n_steps
     records: list = []
     realloc = 0
+    prior = 0.0
     if checkpoint and os.path.exists(checkpoint):
         config, state, records, start_step, target = load_checkpoint(checkpoint, config, state, target)
+        prior = checkpoint_wall_time(checkpoint)
     done = int(np.max(state.step))
     failure = _failure(config, state, params, max_overlap, batched)
     if failure is not None:
@@ -215,7 +220,8 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
             records.append({"step": steps, **flat})
         n_chunks += 1
         if checkpoint and (n_chunks % checkpoint_every == 0 or done >= target):
-            save_checkpoint(checkpoint, config, state, records, start_step, target)
+            save_checkpoint(checkpoint, config, state, records, start_step, target,
+                            wall_time_s=prior + time.perf_counter() - t0)
         if progress:
             el = time.perf_counter() - t0
             if callable(progress):
@@ -226,7 +232,8 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
                 print(f"[{label}] step {done}/{target} ({100 * (done - start_step) / max(n_steps, 1):.0f}%)"
                       f"  {rate:.3g} steps/s  eta {eta:.0f} s", file=sys.stderr, flush=True)
     return RunResult(config=config, state=state, records=_stack(records), steps=done - start_step,
-                     wall_time_s=time.perf_counter() - t0, reallocations=realloc)
+                     wall_time_s=prior + time.perf_counter() - t0, reallocations=realloc,
+                     resumed_wall_time_s=prior)
 
 
 def _flatten_obs(obs):
@@ -261,14 +268,21 @@ def _config_from_json(text: str) -> Config:
     return Config(**d)
 
 
-def save_checkpoint(path: str, config: Config, state: State, records, start_step: int, target: int):
-    """Write an atomic ``.npz`` checkpoint (state leaves, config, records, schedule)."""
+def save_checkpoint(path: str, config: Config, state: State, records, start_step: int, target: int,
+                    wall_time_s: float = 0.0):
+    """Write an atomic ``.npz`` checkpoint (state leaves, config, records, schedule, wall time so far [s])."""
     arrays = {f"state__{f.name}": np.asarray(getattr(state, f.name)) for f in dataclasses.fields(State)}
     stacked = _stack(records)
     arrays.update({f"rec__{k}": v for k, v in stacked.items()})
     arrays["meta"] = np.array(json.dumps({"config": _config_to_json(config), "start_step": start_step,
-                                          "target": target}))
+                                          "target": target, "wall_time_s": float(wall_time_s)}))
     atomic.savez(path, **arrays)
+
+
+def checkpoint_wall_time(path: str) -> float:
+    """Wall time [s] a checkpoint's run had spent when it was written (0 for files without it)."""
+    with np.load(path, allow_pickle=False) as z:
+        return float(json.loads(str(z["meta"])).get("wall_time_s", 0.0))
 
 
 def load_checkpoint(path: str, config: Config, state: State, target: int):

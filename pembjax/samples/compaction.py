@@ -243,7 +243,8 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18
     result is bit-for-bit that of an uninterrupted run (a lift starts from the positions of the disks
     below it only: velocities are zero after each equilibrium and the contact history is rebuilt with
     the new scene). The file names the parameters it was made with; another set is refused.
-    ``info["resumed_lifts"]`` counts the lifts taken from it.
+    ``info["resumed_lifts"]`` counts the lifts taken from it and ``info["resumed_wall_time_s"]`` the
+    wall time [s] those lifts took (``info["wall_time_s"]`` includes it).
     """
     if n_transitional is None:
         n_transitional = n_target - 0.03
@@ -336,7 +337,7 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18
     n_eq, vrms = sim.equilibrate(max_equilibrium_steps, v_tol)
     info = dict(method="multilayer", separators=separators, lifts=lifts, n_lifts=n_lifts, final_equilibrium_steps=n_eq,
                 final_vrms=vrms, n_initial=n_initial, n_target=n_target, n_transitional=n_transitional,
-                damping=damping, dt=dt, resumed_lifts=done_lifts)
+                damping=damping, dt=dt, resumed_lifts=done_lifts, resumed_wall_time_s=spent)
     return _finish(sim, pos_all, rad, width, height, band, wall_margin, t0 - spent, info)
 
 

@@ -256,7 +256,8 @@ def settle(config, state, params, *, eq_tol=1e-4, v_tol=1e-4, max_steps=200_000,
 
     checkpoint: path of an ``.npz`` saved every ``checkpoint_every`` chunks and when settled; if it exists
     the loop continues from it (bit-for-bit the uninterrupted loop), or returns its settled state at once.
-    ``info["resumed"]`` says whether it did.
+    ``info["resumed"]`` says whether it did; ``info["wall_time_s"]`` includes the time before the resume,
+    ``info["resumed_wall_time_s"]``.
     """
     W = weight(state, params)
     params = params.replace(wall_velocity=jnp.zeros_like(params.wall_velocity))
@@ -267,7 +268,8 @@ def settle(config, state, params, *, eq_tol=1e-4, v_tol=1e-4, max_steps=200_000,
         done, imb, vmax, spent, resumed = int(loop["done"]), loop["imb"], loop["vmax"], loop["spent"], True
         if loop["finished"]:
             return config, state, dict(steps=done, imbalance=imb, vmax=vmax, wall_time_s=spent,
-                                       resumed=True)
+                                       resumed=True, resumed_wall_time_s=spent)
+    prior = spent
     n_chunks = 0
     while done < max_steps:
         res = dem.run(config, state, params, chunk, chunk=chunk, observe=_observe, label="trapdoor:settle")
@@ -291,7 +293,8 @@ def settle(config, state, params, *, eq_tol=1e-4, v_tol=1e-4, max_steps=200_000,
     spent += time.perf_counter() - t0
     if checkpoint:
         _save_loop(checkpoint, config, state, done=done, imb=imb, vmax=vmax, spent=spent, finished=1)
-    return config, state, dict(steps=done, imbalance=imb, vmax=vmax, wall_time_s=spent, resumed=resumed)
+    return config, state, dict(steps=done, imbalance=imb, vmax=vmax, wall_time_s=spent, resumed=resumed,
+                               resumed_wall_time_s=prior)
 
 
 def surface_height(pos, radii, s, n_columns=None):
@@ -403,6 +406,7 @@ def lower_trapdoor(config, state, params, delta_max, speed, *, n_records=50, sta
     t0 = time.perf_counter()
     hold_steps = 0
     resumed = []
+    credited = 0.0          # wall time of the parts taken from checkpoints [s]
     ck = (lambda name: os.path.join(checkpoint_dir, name)) if checkpoint_dir else (lambda name: None)
     if checkpoint_dir:
         os.makedirs(checkpoint_dir, exist_ok=True)
@@ -414,6 +418,7 @@ def lower_trapdoor(config, state, params, delta_max, speed, *, n_records=50, sta
                       progress=progress, label=f"trapdoor:lower {k + 1}/{stages}", checkpoint=path,
                       checkpoint_every=checkpoint_every)
         config, state = res.config, res.state
+        credited += res.resumed_wall_time_s
         r = {key: np.asarray(res.records[key]) for key in rec0 if key != "step"}
         r["step"] = np.asarray(res.records["step"]) - step0
         moving.append(r)
@@ -422,10 +427,11 @@ def lower_trapdoor(config, state, params, delta_max, speed, *, n_records=50, sta
                                        max_steps=max_hold_steps, min_steps=1000, progress=progress,
                                        checkpoint=ck(f"hold_{k}.npz"), checkpoint_every=checkpoint_every)
             hold_steps += eq["steps"]
+            credited += eq.get("resumed_wall_time_s", 0.0)
             h = {key: np.asarray(x)[None] for key, x in _observe(state).items()}
             h["step"] = np.array([int(state.step) - step0])
             held.append(h)
-    wall = time.perf_counter() - t0
+    wall = time.perf_counter() - t0 + credited
     cat = lambda recs: ({key: np.concatenate([r[key] for r in recs]) for key in recs[0]} if recs else {})  # noqa: E731
     moving, held = cat(moving), cat(held)
     for rec in (moving, held):
@@ -434,7 +440,7 @@ def lower_trapdoor(config, state, params, delta_max, speed, *, n_records=50, sta
     state = state.replace(wall_vel=jnp.zeros_like(state.wall_vel))
     return config, state, moving, held, dict(steps=n * stages, hold_steps=hold_steps, speed=v,
                                              observe_every=every, wall_time_s=wall,
-                                             resumed_stages=resumed)
+                                             resumed_stages=resumed, resumed_wall_time_s=credited)
 
 
 def displacement_field(pos0, pos1, s, top, cell=0.01):
@@ -784,26 +790,29 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
         _open_checkpoint_dir(checkpoint_dir, json.loads(json.dumps(case, default=float)))
         ck = lambda name: os.path.join(checkpoint_dir, name)  # noqa: E731
         ckinfo = dict(dir=str(checkpoint_dir), resumed=[])
+    credited = 0.0          # wall time [s] of the phases (or parts) taken from the checkpoint folder
     sample_path = ck("sample.npz")
     if sample_path and os.path.exists(sample_path):
         pos, radii, info = _load_sample(sample_path)
         ckinfo["resumed"].append("sample")
+        credited += float(info.get("case_wall_time_s", info.get("wall_time_s", 0.0)))
     elif sample is None:
         kw = dict(sample_kwargs or {})
         if sample_path and sample_method == "multilayer":      # per-lift checkpoint of the compaction
             kw["checkpoint"] = ck("sample_lifts.npz")
         pos, radii, info = trapdoor_sample(s, h, method=sample_method, seed=seed, **kw)
         n_resumed = info.pop("resumed_lifts", 0)
+        credited += float(info.pop("resumed_wall_time_s", 0.0))
         if n_resumed:
             ckinfo["resumed"].append(f"sample lifts 1-{n_resumed}")
         info = {k: v for k, v in info.items() if np.isscalar(v)}
     else:
         pos, radii = (np.asarray(a, float) for a in sample)
         info = {"method": "given"}
+    times["sample"] = time.perf_counter() - t0 + credited
     if sample_path and not os.path.exists(sample_path):
-        info = json.loads(json.dumps(info, default=float))     # as it reads back from the file
+        info = json.loads(json.dumps(dict(info, case_wall_time_s=times["sample"]), default=float))  # as read back
         _save_sample(sample_path, pos, radii, info)
-    times["sample"] = time.perf_counter() - t0
     config, state, params = build_trapdoor(pos, radii, s, b, delta_max=delta_max, kn=kn, ks=ks, mu=mu,
                                            density=density, damping=damping, dt=dt)
     settle_steps = 0
@@ -814,6 +823,7 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
                                     checkpoint=ck("settle_frictionless.npz"), checkpoint_every=checkpoint_every)
         settle_steps += eq0["steps"]
         times["settle_frictionless"] = eq0["wall_time_s"]
+        credited += eq0.get("resumed_wall_time_s", 0.0)
         if eq0.get("resumed"):
             ckinfo["resumed"].append("settle_frictionless")
     config, state, eq = settle(config, state, params, eq_tol=eq_tol, v_tol=v_tol,
@@ -821,6 +831,7 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
                                checkpoint=ck("settle.npz"), checkpoint_every=checkpoint_every)
     if eq.get("resumed"):
         ckinfo["resumed"].append("settle")
+    credited += eq.get("resumed_wall_time_s", 0.0)
     eq["steps"] += settle_steps
     times["settle"] = eq["wall_time_s"]
     W = weight(state, params)
@@ -845,6 +856,7 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
     hd = {k: np.concatenate([rec[k][:1], held[k]]) if held else rec[k][:1]
           for k in ("delta", "pile", "trapdoor", "total")}
     times["lower"] = low["wall_time_s"]
+    credited += low["resumed_wall_time_s"]
     p_end = np.asarray(state.pos)
     disp = displacement_field(p_start, p_end, s, top, cell=grid_cell or 2 * dmax)
     surf = failure_surfaces(disp, s, b, delta_max, f_external=f_external, f_internal=f_internal,
@@ -854,7 +866,7 @@ def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inerti
     if surf["external_exists"]:
         yb = surf["point_b"][1] if surf["point_b"] else top
         k_ext, _ = k_along(config, state, params, [p for p in surf["external"] if p[1] <= yb], s, top)
-    times["total"] = time.perf_counter() - t0
+    times["total"] = time.perf_counter() - t0 + credited    # the case's wall time, over all its processes
     return TrapdoorResult(
         s=float(s), b=float(b), h=float(h), n_particles=int(config.n), weight=W, surface=top, porosity=por,
         unit_weight=gamma, unit_weight_mean=gamma_mean, equilibrium_imbalance=eq["imbalance"],
