@@ -235,8 +235,13 @@ def study(args):
     rep = json.loads(p.stdout)
     dirs = {(c["s"], c["h"]): os.path.join(folder, "cases", case_name(c["s"], c["b"], c["h"])) for c in rep["cases"]}
     full = {k: _summary(d) for k, d in dirs.items()}
+    for c in rep["cases"]:                     # rows of reconstructed cases take the reconstructed total
+        c["wall_time_s"] = full[(c["s"], c["h"])]["wall_time_s"]["total"]
     out = dict(command=cmd, machine=machine(), cases=rep["cases"], missing=rep["missing"],
-               agrees_with_study=rep["agrees_with_study"], case_wall_time_s=rep["case_wall_time_s"],
+               agrees_with_study=rep["agrees_with_study"],
+               case_wall_time_s=float(sum(v["wall_time_s"]["total"] for v in full.values())),
+               wall_time_reconstructed={f"{k[0]}_{k[1]}": v["wall_time_reconstructed"]
+                                        for k, v in full.items() if "wall_time_reconstructed" in v},
                files=rep["files"], phases={f"{k[0]}_{k[1]}": v["wall_time_s"] for k, v in full.items()},
                theta_k={f"{k[0]}_{k[1]}": [v["theta_deg"], v["k_external"]] for k, v in full.items()},
                outward_reach={f"{k[0]}_{k[1]}": _outward_reach(dirs[k], v) for k, v in full.items()})
@@ -255,8 +260,22 @@ def study(args):
 
 
 def _summary(case_dir):
+    """A case's summary.json; wall times from ``wall_time_reconstructed.json`` where the folder has one.
+
+    That file is written by hand for a case resumed from checkpoints that did not yet keep their wall time
+    (code before c0771dd): its summary counts only the last process. It gives the phase times and how they
+    were reconstructed (``method``); the summary's own times are kept under ``wall_time_s_summary``.
+    """
     with open(os.path.join(case_dir, "summary.json")) as f:
-        return json.load(f)
+        sm = json.load(f)
+    fix = os.path.join(case_dir, "wall_time_reconstructed.json")
+    if os.path.exists(fix):
+        with open(fix) as f:
+            rec = json.load(f)
+        sm["wall_time_s_summary"] = sm["wall_time_s"]
+        sm["wall_time_s"] = {k: float(rec[k]) for k in ("sample", "settle", "lower", "total")}
+        sm["wall_time_reconstructed"] = rec
+    return sm
 
 
 def _outward_reach(case_dir, sm):
@@ -368,7 +387,8 @@ def study_table(out, full):
                      f"{f(None if reach[key(c)] is None else 1e3 * reach[key(c)], '.0f')} | {c['h_gt_s_minus_b']} | "
                      f"{c['agrees_with_study']} | {c['unit_weight'] / 1e3:.1f} | {f(c['E_inclined'], '.4f')} | "
                      f"{f(c['E_terzaghi'], '.4f')} | {stp['settle']}/{stp['lower']}/{stp['hold']} | "
-                     f"{w['sample']:.0f} / {w['settle']:.0f} / {w['lower']:.0f} / {w['total']:.0f} | {_cost(sm):.3g} |")
+                     f"{w['sample']:.0f} / {w['settle']:.0f} / {w['lower']:.0f} / {w['total']:.0f}"
+                     f"{' (rec.)' if 'wall_time_reconstructed' in sm else ''} | {_cost(sm):.3g} |")
     e = out["estimate_missing"]
     if e["cases"]:
         lines += ["", f"ESTIMATE for the {len(e['cases'])} cases not finished (from the finished ones: "
