@@ -84,7 +84,8 @@ Analysis after lowering:
 6. zones and failure surfaces from the settlement normalised by delta, relative to the fill over the pile
    centre line (:func:`failure_surfaces`: stable < 0.1, active >= 0.9, transition between; external
    surface = stable/transition boundary, present when a stable zone spans the cell above the moving
-   zone; straight fit O-B and its inclination theta);
+   zone; straight fit O-B and its inclination theta; the boundary's outward reach over the pile cap,
+   summary key ``external_outward_reach``);
 7. stress fields from measurement circles (eq. 6, :func:`stress_field`, before and after lowering) and
    k = sigma_xx / sigma_zz around the external surface (:func:`k_along`).
 These criteria are this module's (the study shows its zones in figures only); the thresholds are
