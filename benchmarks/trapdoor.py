@@ -281,14 +281,13 @@ def _summary(case_dir):
 def _outward_reach(case_dir, sm):
     """How far [m] the final stable / transition boundary reaches over the pile cap beyond the trapdoor edge.
 
-    ``failure_surfaces``' outward_reach (b/2 - min x of the external boundary points), recomputed from the
-    boundary points in ``result.npz`` for summaries written before the key existed; None without points.
+    ``failure_surfaces``' outward_reach, recomputed from the boundary points in ``result.npz`` for summaries
+    written before the key existed; None without points.
     """
     if sm.get("external_outward_reach") is not None:
         return sm["external_outward_reach"]
     with np.load(os.path.join(case_dir, "result.npz")) as z:
-        ext = z["surfaces_external"]
-    return float(0.5 * sm["b"] - ext[:, 0].min()) if len(ext) else None
+        return T.outward_reach(z["surfaces_external"], sm["b"])
 
 
 def _cost(sm):

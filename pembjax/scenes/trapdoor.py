@@ -605,9 +605,14 @@ def failure_surfaces(disp, s, b, delta, *, f_external=0.1, f_internal=0.9, refer
             pb = max((p for p in pts if p[0] == xmin), key=lambda p: p[1])
             dx = 0.5 * b - pb[0]
             theta = float(np.degrees(np.arctan2(pb[1], dx)))
-    reach = float(0.5 * b - min(p[0] for p in ext)) if ext else None
     return dict(zone=zone, w=wm, external=ext, internal=intl, external_exists=exists, theta_deg=theta,
-                point_b=pb, rows_stable=stable_rows, outward_reach=reach)
+                point_b=pb, rows_stable=stable_rows, outward_reach=outward_reach(ext, b))
+
+
+def outward_reach(external, b):
+    """b/2 - min x [m] of the external boundary points ((x, y) pairs), or None without points."""
+    xs = [float(p[0]) for p in external]
+    return float(0.5 * b - min(xs)) if xs else None
 
 
 def k_along(config, state, params, points, s, top, radius=None):
