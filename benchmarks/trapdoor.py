@@ -10,13 +10,13 @@
         study's full grid (s in {320, 450, 650} mm x h in {100, ..., 600} mm) from the measured cost per
         particle-step.
 
-    python benchmarks/trapdoor.py study --grid-dir DIR [--speed-pair DEFAULT_CASE,HALF_CASE]
+    python benchmarks/trapdoor.py study --grid-dir DIR [--speed-pair DEFAULT_CASE,HALF_CASE ...]
         runs nothing: tabulates the finished cases of the study's grid in DIR (``pembjax trapdoor-grid
         --report``; DIR/cases/<case>/ may be links to case folders of several grid runs) with per-case
         cost (s per particle-step, wall time of sample / settle / lowering + holds), the study's
         statement case by case, an ESTIMATE for the cases not finished (from the finished cases' costs),
-        and, with ``--speed-pair``, the held E(delta) of one case at the default and at half the speed
-        (two case folders of the same sample seed).
+        and, with ``--speed-pair`` (repeatable), the held E(delta) of a case at the default and at half the
+        speed (two case folders of the same sample seed), pooled over the pairs.
 
 Each section prints a markdown table and writes ``<out>/trapdoor_<section>.json`` (default out:
 /tmp/pembjax-bench-trapdoor). Results are in benchmarks/trapdoor.md. Run pinned and niced on a shared
@@ -247,14 +247,17 @@ def study(args):
                outward_reach={f"{k[0]}_{k[1]}": _outward_reach(dirs[k], v) for k, v in full.items()})
     out["estimate_missing"] = _estimate_missing(list(full.values()), rep["missing"])
     out["stages"] = {f"{k[0]}_{k[1]}": _stage_surfaces(dirs[k], v) for k, v in full.items() if v["h_gt_s_minus_b"]}
-    if args.speed_pair:
-        a, b = args.speed_pair.split(",")
+    pairs = []
+    for pair in args.speed_pair or []:
+        a, b = pair.split(",")
         sa, sb = _summary(a), _summary(b)
-        out["speed_pair"] = dict(default=a, half=b, delta=sa["held"]["delta"], E_default=sa["held"]["efficacy"],
-                                 E_half=sb["held"]["efficacy"], speed=[sa["speed"], sb["speed"]],
-                                 inertial_number=[sa["inertial_number"], sb["inertial_number"]],
-                                 steps=[sa["steps"], sb["steps"]], wall_time_s=[sa["wall_time_s"], sb["wall_time_s"]],
-                                 sigma_E=[sa.get("sigma_E"), sb.get("sigma_E")])
+        pairs.append(dict(default=a, half=b, case=[sa["s"], sa["h"]], delta=sa["held"]["delta"],
+                          E_default=sa["held"]["efficacy"], E_half=sb["held"]["efficacy"],
+                          speed=[sa["speed"], sb["speed"]], inertial_number=[sa["inertial_number"], sb["inertial_number"]],
+                          steps=[sa["steps"], sb["steps"]], wall_time_s=[sa["wall_time_s"], sb["wall_time_s"]],
+                          sigma_E=[sa.get("sigma_E"), sb.get("sigma_E")]))
+    if pairs:
+        out["speed_pairs"] = pairs
     _dump(args, "study", out)
     print(study_table(out, full))
 
@@ -415,19 +418,28 @@ def study_table(out, full):
             ro = r.get("outward_reach")
             lines.append(f"| {r['delta'] * 1e3:.2f} | {r['E']:.3f} | {r['w_top_pile']:.2f} | {r['w_top_centre']:.2f} | "
                          f"{'-' if ro is None else format(1e3 * ro, '.0f')} | " + " | ".join(cells) + " |")
-    sp = out.get("speed_pair")
-    if sp:
+    pooled = []
+    for sp in out.get("speed_pairs", []):
         d = np.asarray(sp["E_half"]) - np.asarray(sp["E_default"])
-        lines += ["", f"speed pair: default {sp['speed'][0] * 1e3:.3g} mm/s (I = {sp['inertial_number'][0]:.2g}), "
+        sig = float(np.hypot(sp["sigma_E"][0], sp["sigma_E"][1]))  # scatter of a difference of two plateaus
+        lines += ["", f"speed pair s = {sp['case'][0] * 1e3:.0f} mm, h = {sp['case'][1] * 1e3:.0f} mm: default "
+                      f"{sp['speed'][0] * 1e3:.3g} mm/s (I = {sp['inertial_number'][0]:.2g}), "
                       f"half {sp['speed'][1] * 1e3:.3g} mm/s (I = {sp['inertial_number'][1]:.2g}); wall "
                       f"{sp['wall_time_s'][0]['total']:.0f} s and {sp['wall_time_s'][1]['total']:.0f} s; plateau scatter "
-                      f"sigma_E {sp['sigma_E'][0]:.4f} / {sp['sigma_E'][1]:.4f}", "",
-                  "| delta [mm] | E default | E half speed | half - default |", "|---|---|---|---|"]
+                      f"sigma_E {sp['sigma_E'][0]:.4f} / {sp['sigma_E'][1]:.4f}, so sigma_diff = {sig:.4f}", "",
+                  "| delta [mm] | E default | E half speed | half - default | (half - default) / sigma_diff |",
+                  "|---|---|---|---|---|"]
         for x, a, b, dd in zip(sp["delta"], sp["E_default"], sp["E_half"], d):
-            lines.append(f"| {x * 1e3:.2f} | {a:.4f} | {b:.4f} | {dd:+.4f} |")
+            lines.append(f"| {x * 1e3:.2f} | {a:.4f} | {b:.4f} | {dd:+.4f} | {dd / sig:+.2f} |")
         dd = d[1:]
+        pooled.append(dd)
         lines += ["", f"over the {len(dd)} held stages after delta = 0: mean difference {dd.mean():+.4f}, std "
-                      f"{dd.std(ddof=1):.4f}, standard error {dd.std(ddof=1) / np.sqrt(len(dd)):.4f}"]
+                      f"{dd.std(ddof=1):.4f}, standard error {dd.std(ddof=1) / np.sqrt(len(dd)):.4f}; "
+                      f"E at delta = 0 {'identical' if d[0] == 0 else f'differs by {d[0]:+.2e}'}"]
+    if len(pooled) > 1:
+        dd = np.concatenate(pooled)
+        lines += ["", f"pooled over the {len(pooled)} pairs ({len(dd)} held stages): mean difference {dd.mean():+.4f}, "
+                      f"std {dd.std(ddof=1):.4f}, standard error {dd.std(ddof=1) / np.sqrt(len(dd)):.4f}"]
     return "\n".join(lines)
 
 
@@ -441,8 +453,9 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("section", choices=["speed", "grid", "study"])
     p.add_argument("--grid-dir", default=None, dest="grid_dir", help="study: folder of the grid's cases/")
-    p.add_argument("--speed-pair", default=None, dest="speed_pair",
-                   help="study: two case folders (default speed, half speed) of one sample, comma-separated")
+    p.add_argument("--speed-pair", action="append", default=None, dest="speed_pair",
+                   help="study: two case folders (default speed, half speed) of one sample, comma-separated; "
+                        "repeat for more pairs")
     p.add_argument("--out", default="/tmp/pembjax-bench-trapdoor")
     p.add_argument("--s", type=float, default=0.12)
     p.add_argument("--b", type=float, default=0.04)
