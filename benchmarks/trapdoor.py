@@ -433,14 +433,18 @@ def study_table(out, full):
             lines.append(f"| {x * 1e3:.2f} | {a:.4f} | {b:.4f} | {dd:+.4f} | {dd / sig:+.2f} |")
         dd = d[1:]
         pooled.append(dd)
-        lines += ["", f"over the {len(dd)} held stages after delta = 0: mean difference {dd.mean():+.4f}, std "
-                      f"{dd.std(ddof=1):.4f}, standard error {dd.std(ddof=1) / np.sqrt(len(dd)):.4f}; "
+        lines += ["", f"over the {len(dd)} held stages after delta = 0: {_mean_sd_se(dd)}; "
                       f"E at delta = 0 {'identical' if d[0] == 0 else f'differs by {d[0]:+.2e}'}"]
     if len(pooled) > 1:
         dd = np.concatenate(pooled)
-        lines += ["", f"pooled over the {len(pooled)} pairs ({len(dd)} held stages): mean difference {dd.mean():+.4f}, "
-                      f"std {dd.std(ddof=1):.4f}, standard error {dd.std(ddof=1) / np.sqrt(len(dd)):.4f}"]
+        lines += ["", f"pooled over the {len(pooled)} pairs ({len(dd)} held stages): {_mean_sd_se(dd)}"]
     return "\n".join(lines)
+
+
+def _mean_sd_se(d):
+    """'mean difference .., std .., standard error ..' of the differences d (sample std, ddof = 1)."""
+    sd = d.std(ddof=1)
+    return f"mean difference {d.mean():+.4f}, std {sd:.4f}, standard error {sd / np.sqrt(len(d)):.4f}"
 
 
 def _dump(args, name, out):
