@@ -191,6 +191,33 @@ def refuse_float32(command: str, reason: str = "DEM positions need float64 (pemb
         raise UsageError(f"--float32 is not supported by '{command}': {reason}; run it without --float32")
 
 
+# ------------------------------------------------------------------ shared options
+
+def add_out_option(p, default, help: str = None) -> None:
+    """``--out DIR``: the command's output folder (checked by :func:`prepare_out` before any work)."""
+    p.add_argument("--out", default=default, help=help or f"output folder (default {default})")
+
+
+def add_json_option(p, help: str = "print only the JSON object") -> None:
+    """``--json``: print one JSON object (valid JSON, NaN as null) instead of progress lines."""
+    p.add_argument("--json", action="store_true", help=help)
+
+
+def add_plots_option(p, help: str = "skip the PNG figures") -> None:
+    """``--no-plots`` (``args.no_plots``): write no figures."""
+    p.add_argument("--no-plots", action="store_true", dest="no_plots", help=help)
+
+
+def add_output_options(p, default_out, *, out_help: str = None, json_help: str = "print only the JSON object",
+                       plots_help: str = None) -> None:
+    """The options every result-writing command shares: ``--out``, ``--json`` and, when ``plots_help`` is
+    given, ``--no-plots``."""
+    add_out_option(p, default_out, out_help)
+    if plots_help is not None:
+        add_plots_option(p, plots_help)
+    add_json_option(p, json_help)
+
+
 # ------------------------------------------------------------------ output folders
 
 def prepare_out(path, option: str = "--out") -> str:

@@ -10,8 +10,9 @@ import pathlib
 import sys
 
 from pembjax import atomic
-from pembjax.cli_common import (InvalidValue, check_args, check_value, choice_list, float_in, float_list, int_in,
-                                nonnegative_float, positive_float, prepare_out, save_outputs)
+from pembjax.cli_common import (InvalidValue, add_json_option, add_out_option, check_args, check_value, choice_list,
+                                float_in, float_list, int_in, nonnegative_float, positive_float, prepare_out,
+                                save_outputs)
 from pembjax.errors import UsageError
 
 DEFAULT_OUT = "pembjax-out/arching"
@@ -209,7 +210,7 @@ def _add_common(p, with_geometry=True):
     p.add_argument("--phi", type=float, default=24.0, help="friction angle phi in DEGREES (default 24)")
     p.add_argument("--gamma", type=float, default=62e3, help="unit weight gamma [N/m^3] (default 62000)")
     p.add_argument("--q", type=float, default=0.0, help="surcharge q [Pa] (default 0)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_option(p, "print one JSON object")
 
 
 def register(subparsers) -> None:
@@ -233,7 +234,7 @@ def register(subparsers) -> None:
     p.add_argument("--clear-spans", default="0.22,0.35,0.55", help="clear spans s - b [m], comma-separated")
     p.add_argument("--h", default="0.05:1.2:116", help="heights [m]: 'start:stop:n' or a comma list")
     p.add_argument("--models", default="inclined,terzaghi", help=f"arching models, comma list from {models}")
-    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    add_out_option(p, DEFAULT_OUT)
     p.set_defaults(func=cmd_sweep)
 
     p = subparsers.add_parser("arching-fit", help="least-squares fit of an arching model to efficacy data",

@@ -155,7 +155,6 @@ def inclined_coefficients(phi, alpha=None, ka=None, ka_factor=1.0, variant="publ
 
 def degenerate_phi(variant="published"):
     """The friction angle (rad) where the closed-form exponent n equals 1 (default ka and alpha)."""
-    import numpy as np
     from scipy.optimize import brentq
 
     def f(p):

@@ -50,9 +50,10 @@ import numpy as np
 from pembjax.dem import engine
 from pembjax.errors import read_text_file
 from pembjax.scenes import biaxial as bx
+from pembjax.study import DAMPING, DENSITY, DT, KN, KS, MU, POROSITY
 
 NAMES = ("kn", "ks", "mu")
-TABLE1 = {"kn": 2.25e7, "ks": 1.5e7, "mu": 0.7}     # study Table 1 [N/m, N/m, -]
+TABLE1 = {"kn": KN, "ks": KS, "mu": MU}     # study Table 1 [N/m, N/m, -]
 THETA_REF = np.array([TABLE1["kn"], TABLE1["ks"], TABLE1["mu"]])
 
 
@@ -180,7 +181,7 @@ class BiaxialProblem:
 
 def make_problem(packings: Sequence, width: float, height: float, confining=(20e3, 40e3), *,
                  axial_strain=0.02, n_records=20, consolidation_steps=3000, inertial_number=2e-3,
-                 dt=2.1e-5, damping=0.7, density=7600.0, wall_mu=0.0, servo_vmax=0.5,
+                 dt=DT, damping=DAMPING, density=DENSITY, wall_mu=0.0, servo_vmax=0.5,
                  theta_build=None, v_eps=1e-3, tangent_decay=0.0,
                  preconsolidation_steps=0) -> BiaxialProblem:
     """Build the problem for ``packings``: a list of (pos (N,2), radii (N,)) of the same N, each filling
@@ -757,7 +758,7 @@ def sample_cache_key(size: float, seed: int, porosity: float, kw: dict) -> dict:
                 x64=bool(jnp.zeros(()).dtype == jnp.float64))
 
 
-def make_packings(size: float, seeds=(0,), porosity=0.18, cache_dir=None, force=False, **kw):
+def make_packings(size: float, seeds=(0,), porosity=POROSITY, cache_dir=None, force=False, **kw):
     """Square samples [m] by radius expansion for each seed (cached in ``cache_dir`` if given).
 
     A cached sample is a :mod:`pembjax.store` file named by its size and the sha256 of its full key

@@ -12,8 +12,8 @@ import time
 import numpy as np
 
 from pembjax import atomic
-from pembjax.cli_common import (check_args, check_memory, check_value, float_in, float_list, int_in,
-                                positive_float, prepare_out, save_outputs)
+from pembjax.cli_common import (add_output_options, check_args, check_memory, check_value, float_in, float_list,
+                                int_in, positive_float, prepare_out, save_outputs)
 from pembjax.errors import UsageError
 logger = logging.getLogger("pembjax.calibrate")
 
@@ -177,7 +177,6 @@ def register(subparsers) -> None:
     p.add_argument("--confining", default="20000,40000", help="sigma3 values [Pa] for --write-in-silico")
     p.add_argument("--cache", default=os.path.expanduser("~/.cache/pembjax-calibration"),
                    help="folder of cached samples")
-    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_output_options(p, DEFAULT_OUT, json_help="print one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=cmd_calibrate)

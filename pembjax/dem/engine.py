@@ -28,6 +28,7 @@ from pembjax.dem.types import Config, Params, State
 from pembjax.dem.walls import candidates as wall_candidates
 from pembjax.dem.walls import dense_candidates, wall_forces, wall_velocities
 from pembjax.precision import resolve_dtype
+from pembjax.study import DAMPING, DT, GRAVITY, KN, KS, MU
 
 
 def needs_rebuild(config: Config, state: State):
@@ -216,8 +217,8 @@ def scan_observe(step_fn, state, params, n_records: int, every: int, observe,
 
 # ------------------------------------------------------------------ construction helpers
 
-def make_params(config: Config, *, kn=2.25e7, ks=1.5e7, mu=0.7, damping=0.7, beta_n=0.0, beta_s=0.0,
-                gravity=(0.0, -9.81), dt=2.1e-5, wall_kn=None, wall_ks=None, wall_mu=None,
+def make_params(config: Config, *, kn=KN, ks=KS, mu=MU, damping=DAMPING, beta_n=0.0, beta_s=0.0,
+                gravity=(0.0, -GRAVITY), dt=DT, wall_kn=None, wall_ks=None, wall_mu=None,
                 wall_velocity=None, servo_stress=None, servo_length=None, servo_gain=0.8,
                 servo_vmax=0.1) -> Params:
     """Build a :class:`Params` with validated values (defaults: the study's Table 1, SI units).

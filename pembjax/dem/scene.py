@@ -17,6 +17,7 @@ import numpy as np
 
 from pembjax.dem import engine
 from pembjax.dem.types import FIXED, PLANE, SEGMENT, SERVO, VELOCITY, Config, WallSpec
+from pembjax.study import DAMPING, DENSITY, DT, GRAVITY, KN, KS, MU
 
 _KINDS = {"segment": SEGMENT, "plane": PLANE}
 _MODES = {"fixed": FIXED, "velocity": VELOCITY, "servo": SERVO}
@@ -25,7 +26,7 @@ _MODES = {"fixed": FIXED, "velocity": VELOCITY, "servo": SERVO}
 class Scene:
     """Collects particles and walls; :meth:`build` validates and returns (config, state, params)."""
 
-    def __init__(self, positions, radii, *, density: float = 7600.0, velocities=None, omegas=None):
+    def __init__(self, positions, radii, *, density: float = DENSITY, velocities=None, omegas=None):
         self.positions = np.asarray(positions, dtype=np.float64)
         self.radii = np.asarray(radii, dtype=np.float64)
         self.density = density
@@ -57,7 +58,7 @@ class Scene:
                                else tuple(int(i) for i in servo_length_walls), name=name))
         return len(self.walls) - 1
 
-    def build(self, *, kn=2.25e7, ks=1.5e7, mu=0.7, damping=0.7, gravity=(0.0, -9.81), dt=2.1e-5,
+    def build(self, *, kn=KN, ks=KS, mu=MU, damping=DAMPING, gravity=(0.0, -GRAVITY), dt=DT,
               beta_n=0.0, beta_s=0.0, skin: Optional[float] = None, box=None,
               rotation: bool = True, dashpots: Optional[bool] = None, local_damping: Optional[bool] = None,
               dtype: str = "float64", rebuild_every: int = 0, servo_gain=0.8, servo_vmax=0.1,

@@ -54,9 +54,11 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from typing import Mapping, Optional, Sequence
+from typing import Mapping, Optional
 
 import numpy as np
+
+from pembjax.study import DT, GRAVITY, KN, KS, MU
 
 __all__ = ["LammpsResult", "lammps_available", "lammps_binary", "run_lammps", "benchmark_lammps",
            "read_dump"]
@@ -446,8 +448,8 @@ def run_lammps(positions, radii, density, *, velocities=None, omegas=None, kn_co
             shutil.rmtree(wd, ignore_errors=True)
 
 
-def benchmark_lammps(positions, radii, density, n_steps, *, velocities=None, omegas=None, kn_contact=2.25e7,
-                     kt_contact=1.5e7, mu=0.7, dt=2.1e-5, gravity=9.81, walls="box", gamma_n=1.0e3,
+def benchmark_lammps(positions, radii, density, n_steps, *, velocities=None, omegas=None, kn_contact=KN,
+                     kt_contact=KS, mu=MU, dt=DT, gravity=GRAVITY, walls="box", gamma_n=1.0e3,
                      box=None, repeats=3, warmup_steps=0, return_details=False, pin=True, skin=0.001):
     """Throughput of LAMMPS [particle-steps/s] on one packing: median over ``repeats`` runs.
 

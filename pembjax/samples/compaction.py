@@ -50,12 +50,10 @@ import numpy as np
 from pembjax import dem, store
 from pembjax.dem import observables
 from pembjax.samples.generate import _check_porosity, _check_region, count_for_porosity, random_packing
-from pembjax.scenes.pour import STUDY_DIAMETERS
+from pembjax.study import DAMPING, DENSITY, DT, INITIAL_POROSITY, KN, POROSITY, STUDY_DIAMETERS, polydisperse_radii
 
 logger = logging.getLogger("pembjax.samples.compaction")
 
-KN = 2.25e7
-DENSITY = 7600.0
 
 
 def _eq_observe(state):
@@ -215,8 +213,8 @@ def _finish(sim, pos_all, rad, width, height, band, wall_margin, t0, info):
     return pos, rad, info
 
 
-def multilayer_compaction(width, height, lift=0.1, n_initial=0.59, n_target=0.18, n_transitional=None, *,
-                          seed=0, platen_speed=0.5, release_speed=2.0, damping=0.7, dt=2.1e-5, kn=KN,
+def multilayer_compaction(width, height, lift=0.1, n_initial=INITIAL_POROSITY, n_target=POROSITY, n_transitional=None, *,
+                          seed=0, platen_speed=0.5, release_speed=2.0, damping=DAMPING, dt=DT, kn=KN,
                           density=DENSITY, v_tol=1e-3, max_equilibrium_steps=40_000, chunk=1000,
                           wall_void=0.25e-3, band=0.02, wall_margin=None, separators="remove",
                           release_damping=0.0, mix_steps=None, diameters=STUDY_DIAMETERS, area_fractions=None,
@@ -362,8 +360,8 @@ def _load_lifts(path, key):
             float(m["spent"]), list(m["lifts"]))
 
 
-def single_platen_compaction(width, height, n_initial=0.59, n_target=0.18, *, seed=0, platen_speed=0.5,
-                             damping=0.7, dt=2.1e-5, kn=KN, density=DENSITY, v_tol=1e-3,
+def single_platen_compaction(width, height, n_initial=INITIAL_POROSITY, n_target=POROSITY, *, seed=0, platen_speed=0.5,
+                             damping=DAMPING, dt=DT, kn=KN, density=DENSITY, v_tol=1e-3,
                              max_equilibrium_steps=40_000, chunk=1000, wall_void=0.25e-3, band=0.02,
                              wall_margin=None, remove_platen=True, diameters=STUDY_DIAMETERS,
                              area_fractions=None):
@@ -403,8 +401,8 @@ def single_platen_compaction(width, height, n_initial=0.59, n_target=0.18, *, se
     return _finish(sim, pos, rad, width, height, band, wall_margin, t0, info)
 
 
-def radius_expansion(width, height, n_initial=0.59, n_target=0.18, *, seed=0, stages=20, steps_per_stage=1000,
-                     damping=0.7, dt=2.1e-5, kn=KN, density=DENSITY, v_tol=1e-3, max_equilibrium_steps=40_000,
+def radius_expansion(width, height, n_initial=INITIAL_POROSITY, n_target=POROSITY, *, seed=0, stages=20, steps_per_stage=1000,
+                     damping=DAMPING, dt=DT, kn=KN, density=DENSITY, v_tol=1e-3, max_equilibrium_steps=40_000,
                      chunk=1000, wall_void=0.25e-3, band=0.02, wall_margin=None, diameters=STUDY_DIAMETERS,
                      area_fractions=None):
     """Radius expansion in a closed ``width x height`` box of plane walls (g = 0, mu = 0).
@@ -421,7 +419,6 @@ def radius_expansion(width, height, n_initial=0.59, n_target=0.18, *, seed=0, st
     t0 = time.perf_counter()
     n = _lift_count(width, height, n_target, wall_void, seed, diameters, area_fractions,
                     2 * (width + height))
-    from pembjax.scenes.pour import polydisperse_radii
     r_final = polydisperse_radii(n, diameters, area_fractions, seed=seed)
     s = np.sqrt(np.sum(np.pi * r_final ** 2) / ((1.0 - n_initial) * width * height))
     pos, r0 = random_packing(width, height, n_initial, seed=seed, n=n,

@@ -1,6 +1,6 @@
 """Initial (loose) samples: polydisperse disks placed without overlap at a given porosity.
 
-Two placements of the study's fill (3/4/5 mm, 1:1:1 by area, :func:`pembjax.scenes.polydisperse_radii`):
+Two placements of the study's fill (3/4/5 mm, 1:1:1 by area, :func:`pembjax.study.polydisperse_radii`):
 
 * :func:`random_packing` -- host-side numpy, *random sequential addition* (RSA) with a cell hash:
   disks are inserted largest first at uniformly random positions inside the rectangle and a candidate is
@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pembjax.scenes.pour import STUDY_DIAMETERS, polydisperse_radii
+from pembjax.study import INITIAL_POROSITY, STUDY_DIAMETERS, polydisperse_radii
 
 
 def _check_porosity(name, value):
@@ -55,7 +55,7 @@ def count_for_porosity(area, porosity, diameters=STUDY_DIAMETERS, area_fractions
     return best
 
 
-def random_packing(width, height, porosity=0.59, *, seed=0, origin=(0.0, 0.0), gap=0.0,
+def random_packing(width, height, porosity=INITIAL_POROSITY, *, seed=0, origin=(0.0, 0.0), gap=0.0,
                    diameters=STUDY_DIAMETERS, area_fractions=None, n=None, max_tries=20000):
     """Non-overlapping random disks in ``[x0, x0 + width] x [y0, y0 + height]`` at ``porosity``.
 
@@ -111,7 +111,7 @@ def random_packing(width, height, porosity=0.59, *, seed=0, origin=(0.0, 0.0), g
     return pos, r
 
 
-def lattice_shape(width, height, porosity=0.59, *, diameters=STUDY_DIAMETERS, area_fractions=None):
+def lattice_shape(width, height, porosity=INITIAL_POROSITY, *, diameters=STUDY_DIAMETERS, area_fractions=None):
     """Static layout ``(n, nx, ny)`` of :func:`lattice_packing` (host side)."""
     _check_porosity("porosity", porosity)
     _check_region(width, height)
@@ -127,7 +127,7 @@ def lattice_shape(width, height, porosity=0.59, *, diameters=STUDY_DIAMETERS, ar
     return n, nx, ny
 
 
-def lattice_packing(key, width, height, porosity=0.59, *, origin=(0.0, 0.0), diameters=STUDY_DIAMETERS,
+def lattice_packing(key, width, height, porosity=INITIAL_POROSITY, *, origin=(0.0, 0.0), diameters=STUDY_DIAMETERS,
                     area_fractions=None, dtype=None):
     """JAX jittered-lattice sample: ``(positions (n, 2), radii (n,))`` from a PRNG ``key``.
 

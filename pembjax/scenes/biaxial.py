@@ -31,6 +31,7 @@ import numpy as np
 
 from pembjax import dem
 from pembjax.dem import observables
+from pembjax.study import CONFINING_PA, DAMPING, DENSITY, DT, KN, KS, MU, POROSITY
 
 logger = logging.getLogger("pembjax.scenes.biaxial")
 
@@ -173,14 +174,14 @@ def friction_angle_through_origin(sigma1, sigma3):
     return float(np.degrees(phi)), float(np.degrees(se_phi))
 
 
-def biaxial_sample(size=0.2, porosity=0.18, *, seed=0, **kw):
+def biaxial_sample(size=0.2, porosity=POROSITY, *, seed=0, **kw):
     """A square sample [m] at ``porosity`` by radius expansion (g = 0, mu = 0); returns (pos, radii, info)."""
     from pembjax.samples import radius_expansion
     return radius_expansion(size, size, n_target=porosity, seed=seed, **kw)
 
 
-def biaxial_test(pos, radii, width, height, confining=(20e3, 30e3, 40e3), *, kn=2.25e7, ks=1.5e7, mu=0.7,
-                 wall_mu=0.0, density=7600.0, damping=0.7, dt=2.1e-5, axial_strain=0.1,
+def biaxial_test(pos, radii, width, height, confining=CONFINING_PA, *, kn=KN, ks=KS, mu=MU,
+                 wall_mu=0.0, density=DENSITY, damping=DAMPING, dt=DT, axial_strain=0.1,
                  inertial_number=2.5e-4, n_records=100, consolidation_steps=20000, consolidation_tol=0.01,
                  chunk=2000, servo_vmax=0.5, ramp_records=5, progress=False) -> BiaxialResult:
     """Run the biaxial test on a sample (pos (N,2), radii (N,) [m], occupying [0,width] x [0,height]).

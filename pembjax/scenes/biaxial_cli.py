@@ -14,15 +14,16 @@ import time
 import numpy as np
 
 from pembjax import atomic
-from pembjax.cli_common import (check_args, check_memory, float_in, float_list, int_in, nonnegative_float,
-                                positive_float, prepare_out, save_outputs)
+from pembjax.cli_common import (add_output_options, check_args, check_memory, float_in, float_list, int_in,
+                                nonnegative_float, positive_float, prepare_out, save_outputs)
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
+from pembjax.study import DENSITY, DIAMETERS, DT, KN, KS, POROSITY
 
 # the biaxial test's time step and particles (pembjax.scenes.biaxial.biaxial_test defaults): stiffnesses
 # above these limits put dt above the critical time step of the smallest (3 mm) disk, which the DEM
 # runner refuses -- checked here before the sample is built (pembjax.dem.timestep.critical_timestep:
 # sqrt(m / kn_c) with kn_c = kn / 2 for two equal disks, sqrt(I / (ks_c r^2)) = sqrt(m / ks))
-_DT, _DENSITY, _D_MIN = 2.1e-5, 7600.0, 0.003
+_DT, _DENSITY, _D_MIN = DT, DENSITY, min(DIAMETERS)
 _M_MIN = _DENSITY * math.pi * (_D_MIN / 2) ** 2
 KN_MAX = 2 * _M_MIN / _DT ** 2
 KS_MAX = _M_MIN / _DT ** 2
@@ -44,19 +45,18 @@ def register(sub):
     p = sub.add_parser("biaxial", help="biaxial test: q and eps_v vs eps_a, friction angle (eq. 4), Mohr-Coulomb")
     p.add_argument("--size", type=float, default=0.2, help="sample width = height [m] (default 0.2)")
     p.add_argument("--confining", default="20e3,30e3,40e3", help="sigma_3 values [Pa], comma-separated")
-    p.add_argument("--kn", type=float, default=2.25e7, help="particle normal stiffness [N/m]")
-    p.add_argument("--ks", type=float, default=1.5e7, help="particle shear stiffness [N/m]")
+    p.add_argument("--kn", type=float, default=KN, help="particle normal stiffness [N/m]")
+    p.add_argument("--ks", type=float, default=KS, help="particle shear stiffness [N/m]")
     p.add_argument("--mu", type=float, default=0.7, help="particle friction coefficient [-]")
     p.add_argument("--wall-mu", type=float, default=0.0, help="wall friction coefficient [-] (default 0)")
-    p.add_argument("--porosity", type=float, default=0.18, help="sample porosity [-] (default 0.18)")
+    p.add_argument("--porosity", type=float, default=POROSITY, help="sample porosity [-] (default %(default)s)")
     p.add_argument("--strain", type=float, default=0.1, help="final axial strain [-] (default 0.1)")
     p.add_argument("--inertial", type=float, default=2.5e-4,
                    help="inertial number of the shearing [-] (default 2.5e-4; the local damping's drag on the "
                         "platen grows with it: benchmarks/biaxial.md)")
     p.add_argument("--records", type=int, default=100, help="curve points [-]")
     p.add_argument("--seed", type=int, default=0, help="random seed of the sample (integer >= 0)")
-    p.add_argument("--out", default="pembjax-out/biaxial", help="output folder")
-    p.add_argument("--json", action="store_true", help="print one JSON object only")
+    add_output_options(p, "pembjax-out/biaxial", json_help="print one JSON object only")
     add_dump_options(p)
     p.set_defaults(func=main, cpu_policy=_disks)   # disks of the scene (--cpus auto)
 

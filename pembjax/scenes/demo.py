@@ -15,8 +15,8 @@ import time
 import numpy as np
 
 from pembjax import atomic
-from pembjax.cli_common import (check_args, check_memory, float_in, int_in, positive_float, prepare_out,
-                                save_outputs)
+from pembjax.cli_common import (add_output_options, check_args, check_memory, float_in, int_in, positive_float,
+                                prepare_out, save_outputs)
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
 
 logger = logging.getLogger("pembjax.demo")
@@ -33,8 +33,7 @@ def register(sub):
     p.add_argument("--width", type=float, default=0.2, help="box width [m] (default 0.2)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the placement (integer >= 0)")
     p.add_argument("--chunk", type=int, default=5000, help="time steps per compiled chunk [steps]")
-    p.add_argument("--out", default="pembjax-out/demo", help="output folder")
-    p.add_argument("--json", action="store_true", help="print only the JSON summary")
+    add_output_options(p, "pembjax-out/demo", json_help="print only the JSON summary")
     add_dump_options(p)
     p.set_defaults(func=main, cpu_policy=lambda a: int(a.n))   # disks of the scene (--cpus auto)
 

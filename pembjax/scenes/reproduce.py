@@ -41,7 +41,7 @@ import time
 import numpy as np
 
 from pembjax import atomic, store
-from pembjax.cli_common import save_outputs
+from pembjax.cli_common import add_json_option, add_out_option, save_outputs
 
 logger = logging.getLogger("pembjax.reproduce")
 
@@ -643,7 +643,7 @@ def register(sub):
     g.add_argument("--quick", action="store_true",
                    help="tiny sizes (50 mm biaxial, 80 x 60 mm trapdoor): a ~1 min smoke run of the pipeline")
     p.add_argument("--scale", choices=tuple(SCALES), default=None, help=argparse.SUPPRESS)  # tests: tiny
-    p.add_argument("--out", default=None, help=f"output folder (default {DEFAULT_OUT}, "
+    add_out_option(p, None, help=f"output folder (default {DEFAULT_OUT}, "
                                                f"{DEFAULT_OUT}-full / -quick with --full / --quick)")
     p.add_argument("--force", action="store_true", help="redo every stage (default: skip stages stored in --out)")
     p.add_argument("--seed", type=int, default=0, help="sample seed, integer >= 0 (default 0)")
@@ -657,7 +657,7 @@ def register(sub):
                    help="DEM friction angle for the arching models: the c = 0 envelope of the peak circles "
                         "(origin: eq. 4 as the study uses it), the Mohr-Coulomb fit with cohesion "
                         "(mc) or the mean of eq. 4 over the pressures (eq4)")
-    p.add_argument("--json", action="store_true", help="print report.json's content instead of progress lines")
+    add_json_option(p, "print report.json's content instead of progress lines")
     p.set_defaults(func=main, cpu_policy=lambda a: None)   # scenes of 700-9,500 disks: one core (--cpus auto)
 
 

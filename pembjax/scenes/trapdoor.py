@@ -113,15 +113,16 @@ import numpy as np
 from pembjax import dem, store
 from pembjax.dem import observables
 from pembjax.errors import UsageError
+from pembjax.study import DAMPING, DELTA_MAX_1A, DENSITY, DT, GRAVITY, KN, KS, MU, PILE_WIDTH
 
 logger = logging.getLogger("pembjax.scenes.trapdoor")
 
 CAP_LEFT, CAP_RIGHT, TRAPDOOR, SIDE_LEFT, SIDE_RIGHT, SYM_LEFT, SYM_RIGHT = range(7)
 PILE_WALLS = (CAP_LEFT, CAP_RIGHT, SIDE_LEFT, SIDE_RIGHT)
-KN, KS, MU, DENSITY, DAMPING, DT, G = 2.25e7, 1.5e7, 0.7, 7600.0, 0.7, 2.1e-5, 9.81
 
 
-def validate(s, b, h, delta_max=0.01725, speed=None):
+
+def validate(s, b, h, delta_max=DELTA_MAX_1A, speed=None):
     """Raise ValueError naming the first bad parameter (SI units)."""
     for name, v in (("s", s), ("b", b), ("h", h), ("delta_max", delta_max)):
         try:
@@ -150,8 +151,8 @@ def trapdoor_sample(s, h, *, method="multilayer", lift=0.1, seed=0, **kw):
     raise ValueError(f"method must be 'multilayer' or 'radius_expansion'; got {method!r}")
 
 
-def build_trapdoor(pos, radii, s, b, *, delta_max=0.01725, kn=KN, ks=KS, mu=MU, density=DENSITY,
-                   damping=DAMPING, dt=DT, gravity=G, dtype="float64"):
+def build_trapdoor(pos, radii, s, b, *, delta_max=DELTA_MAX_1A, kn=KN, ks=KS, mu=MU, density=DENSITY,
+                   damping=DAMPING, dt=DT, gravity=GRAVITY, dtype="float64"):
     """Build ``(config, state, params)`` of the unit cell (walls as in the module docstring).
 
     The trapdoor is a VELOCITY wall at rest (``params.wall_velocity`` zero); set its velocity to lower it.
@@ -373,12 +374,12 @@ def inertial_number(speed, h, d_mean, unit_weight, density=DENSITY):
     return float(speed / h * d_mean / np.sqrt(unit_weight * h / density))
 
 
-def free_fall_lag(speed, damping=DAMPING, gravity=G):
+def free_fall_lag(speed, damping=DAMPING, gravity=GRAVITY):
     """L = v^2 / (2 (1 - alpha) g) [m]: how far a disk released from rest trails a door moving at v."""
     return float(speed ** 2 / (2.0 * (1.0 - damping) * gravity))
 
 
-def speed_for_lag(lag, damping=DAMPING, gravity=G):
+def speed_for_lag(lag, damping=DAMPING, gravity=GRAVITY):
     """Speed [m/s] whose free-fall lag is ``lag`` [m]."""
     return float(np.sqrt(2.0 * (1.0 - damping) * gravity * lag))
 
@@ -768,7 +769,7 @@ class TrapdoorResult:
             steps=self.steps, wall_time_s=self.wall_time_s)
 
 
-def trapdoor_test(s=0.32, h=0.4, b=0.1, *, delta_max=0.01725, speed=None, inertial_number_target=1e-4,
+def trapdoor_test(s=0.32, h=0.4, b=PILE_WIDTH, *, delta_max=DELTA_MAX_1A, speed=None, inertial_number_target=1e-4,
                   lag_fraction=0.01, stages=10, hold=True, hold_tol=1e-3, hold_v_tol=1e-3,
                   settle_frictionless=False,
                   sample=None, sample_method="multilayer", seed=0, n_records=50, eq_tol=1e-4, v_tol=1e-4,

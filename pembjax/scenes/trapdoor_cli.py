@@ -54,8 +54,8 @@ import os
 import sys
 
 from pembjax import atomic
-from pembjax.cli_common import (check_args, check_memory, float_in, float_list, int_in, positive_float,
-                                prepare_out, save_outputs)
+from pembjax.cli_common import (add_json_option, add_out_option, add_output_options, add_plots_option, check_args,
+                                check_memory, float_in, float_list, int_in, positive_float, prepare_out, save_outputs)
 from pembjax.errors import UsageError
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
 
@@ -179,9 +179,7 @@ def register(sub):
                    help="friction angle [deg] for the analytic-model comparison (default 24)")
     p.add_argument("--no-models", action="store_true", dest="no_models",
                    help="skip the analytic-model comparison (key 'models')")
-    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
-    p.add_argument("--no-plots", action="store_true", dest="no_plots", help="skip the PNG figures")
-    p.add_argument("--json", action="store_true", help="print only the JSON object")
+    add_output_options(p, DEFAULT_OUT, plots_help="skip the PNG figures")
     p.add_argument("--checkpoint-dir", default=None, dest="checkpoint_dir",
                    help="folder for checkpoints: a run killed at any point resumes from it bit-for-bit "
                         "when started again with the same folder and options (default: none, no checkpoints)")
@@ -191,17 +189,17 @@ def register(sub):
     g.add_argument("--s", default="0.32", help="pile spacings [m], comma-separated (default 0.32)")
     g.add_argument("--h", default="0.4", help="embankment heights [m], comma-separated (default 0.4)")
     _common(g)
-    g.add_argument("--out", default=DEFAULT_OUT + "-grid",
+    add_out_option(g, DEFAULT_OUT + "-grid",
                    help=f"output folder (default {DEFAULT_OUT}-grid); holds the cases' checkpoints, so "
                         "running the same command again skips finished cases and resumes an interrupted one")
     g.add_argument("--phi", type=float, default=24.0,
                    help="friction angle [deg] of the analytic models in the table and figure (default 24, "
                         "the study's calibrated fill; pembjax's biaxial test measures its own)")
-    g.add_argument("--no-plots", action="store_true", dest="no_plots", help="skip the summary figure")
+    add_plots_option(g, "skip the summary figure")
     g.add_argument("--report", action="store_true",
                    help="run nothing: write the table, CSV and figure from the cases already finished in "
                         "--out (unfinished ones are listed under 'missing')")
-    g.add_argument("--json", action="store_true", help="print only the JSON object")
+    add_json_option(g)
     g.add_argument("--jobs", type=int, default=None,
                    help="cases run at once in worker processes [processes] on this machine, each pinned to "
                         "(usable cores) // JOBS cores (default: one per usable core; 1 runs them here, one "
