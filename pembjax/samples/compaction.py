@@ -47,7 +47,7 @@ import time
 import jax.numpy as jnp
 import numpy as np
 
-from pembjax import dem, store
+from pembjax import checkpoints, dem
 from pembjax.dem import observables
 from pembjax.samples.generate import _check_porosity, _check_region, count_for_porosity, random_packing
 from pembjax.study import DAMPING, DENSITY, DT, INITIAL_POROSITY, KN, POROSITY, STUDY_DIAMETERS, polydisperse_radii
@@ -328,8 +328,9 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=INITIAL_POROSITY, n
                         lifts[-1]["platen_stress_released"], sim.steps, time.perf_counter() - t0)
         base += t
         if checkpoint is not None:
-            _save_lifts(checkpoint, key, np.asarray(sim.state.pos), rad, k + 1, sim.steps,
-                        spent + time.perf_counter() - t0, lifts)
+            checkpoints.save_sample(checkpoint, key, np.asarray(sim.state.pos), rad,
+                                    dict(lifts_done=k + 1, steps=int(sim.steps),
+                                         spent=spent + time.perf_counter() - t0, lifts=lifts))
     if sim is None:       # every lift came from the checkpoint: the same scene rebuild() would make
         sim = _Sim(pos_all, rad, _box_walls(width, top_box), box=box, kn=kn, dt=dt, damping=damping,
                    density=density, chunk=chunk)
@@ -343,21 +344,14 @@ def multilayer_compaction(width, height, lift=0.1, n_initial=INITIAL_POROSITY, n
     return _finish(sim, pos_all, rad, width, height, band, wall_margin, t0 - spent, info)
 
 
-def _save_lifts(path, key, pos, rad, n_done, steps, spent, lifts):
-    """Atomic keyed per-lift checkpoint of :func:`multilayer_compaction` (a :mod:`pembjax.store` file)."""
-    store.save(path, key, dict(pos=np.asarray(pos, float), radii=np.asarray(rad, float)),
-               meta=dict(lifts_done=int(n_done), steps=int(steps), spent=float(spent), lifts=lifts))
-
-
 def _load_lifts(path, key):
     """The checkpoint's (pos, radii, lifts done, steps, wall time, lift infos), or None when there is none
     or it is damaged (StoreWarning: the compaction starts over); another key is refused (ValueError)."""
-    found = store.load(path, key, what="multilayer compaction checkpoint", on_mismatch="refuse")
+    found = checkpoints.load_sample(path, key, what="multilayer compaction checkpoint")
     if found is None:
         return None
-    m = found.meta
-    return (found.arrays["pos"], found.arrays["radii"], int(m["lifts_done"]), int(m["steps"]),
-            float(m["spent"]), list(m["lifts"]))
+    pos, radii, m = found
+    return pos, radii, int(m["lifts_done"]), int(m["steps"]), float(m["spent"]), list(m["lifts"])
 
 
 def single_platen_compaction(width, height, n_initial=INITIAL_POROSITY, n_target=POROSITY, *, seed=0, platen_speed=0.5,

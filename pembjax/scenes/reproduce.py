@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from pembjax import atomic, store
+from pembjax import atomic, checkpoints, store
 from pembjax.cli_common import add_json_option, add_out_option, save_outputs
 
 logger = logging.getLogger("pembjax.reproduce")
@@ -137,7 +137,7 @@ def _load_sample(path, key, force):
     (made again), damaged (made again, with a StoreWarning), or ``force``."""
     if force:
         return None
-    return store.load(path, key, what="sample cache", on_mismatch="recompute")
+    return checkpoints.load_sample(path, key, what="sample cache", on_mismatch="recompute")
 
 
 def _x64():
@@ -166,14 +166,14 @@ def stage_biaxial(cfg, out, progress=True, force=False):
                x64=_x64())
     found = _load_sample(cache, key, force)
     if found is not None:
-        pos, r, por = found.arrays["pos"], found.arrays["radii"], found.meta["porosity"]
+        pos, r, por = found[0], found[1], found[2]["porosity"]
         por = float("nan") if por is None else float(por)
     else:
         if progress:
             _log(f"biaxial: making a {cfg['size'] * 1e3:.0f} mm sample at porosity {cfg['porosity']}")
         pos, r, info = biaxial_sample(cfg["size"], cfg["porosity"], seed=cfg["seed"], **cfg.get("sample_kwargs", {}))
         por = float(info.get("porosity", float("nan")))
-        store.save(cache, key, dict(pos=pos, radii=r), meta=dict(porosity=_clean(por)))
+        checkpoints.save_sample(cache, key, pos, r, dict(porosity=_clean(por)))
     if progress:
         _log(f"biaxial: {len(r)} disks, sigma_3 = {', '.join(f'{c / 1e3:g}' for c in cfg['confining'])} kPa, "
              f"eps_a to {cfg['strain']:.0%}")
@@ -260,8 +260,8 @@ def stage_trapdoor(cfg, out, progress=True, force=False):
     sample = None
     found = _load_sample(cache, key, force)
     if found is not None:
-        sample = (found.arrays["pos"], found.arrays["radii"])
-        sample_s = float(found.meta["wall_time_s"])
+        sample = (found[0], found[1])
+        sample_s = float(found[2]["wall_time_s"])
         if progress:
             _log(f"trapdoor: sample read from {cache} ({len(sample[1])} disks)")
     if sample is None:
@@ -273,7 +273,7 @@ def stage_trapdoor(cfg, out, progress=True, force=False):
             kw["progress"] = progress
         pos, radii, _ = T.trapdoor_sample(s, h, method=cfg["sample"], seed=cfg["seed"], **kw)
         sample_s = time.perf_counter() - t0
-        store.save(cache, key, dict(pos=pos, radii=radii), meta=dict(wall_time_s=sample_s))
+        checkpoints.save_sample(cache, key, pos, radii, dict(wall_time_s=sample_s))
         sample = (pos, radii)
         if progress:
             _log(f"trapdoor: sample made, {len(radii)} disks ({sample_s:.0f} s); saved to {cache}")

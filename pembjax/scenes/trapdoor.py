@@ -110,9 +110,8 @@ from typing import Optional
 import jax.numpy as jnp
 import numpy as np
 
-from pembjax import dem, store
+from pembjax import checkpoints, dem
 from pembjax.dem import observables
-from pembjax.errors import UsageError
 from pembjax.study import DAMPING, DELTA_MAX_1A, DENSITY, DT, GRAVITY, KN, KS, MU, PILE_WIDTH
 
 logger = logging.getLogger("pembjax.scenes.trapdoor")
@@ -202,70 +201,18 @@ def _observe(state):
 # last save with the same chunk schedule, so the trajectory -- and every number derived from it -- is
 # bit-for-bit that of an uninterrupted run (tests/test_trapdoor_resume.py kills a run to check it).
 
-def _loop_key(config, state, params, **settings):
-    """Key of a settling loop's checkpoint (the runner's key: Config, Params, initial state, settings)."""
-    from pembjax.dem.runner import checkpoint_key
-    return checkpoint_key(config, state, params, kind="pembjax.scenes.trapdoor.settle", **settings)
-
-
-def _save_loop(path, key, config, state, **scalars):
-    """Atomic keyed checkpoint of a settling loop: the runner's format, loop counters in its metadata."""
-    from pembjax.dem.runner import save_checkpoint
-    save_checkpoint(path, key, config, state, [], wall_time_s=scalars["spent"], extra=scalars)
-
-
-def _load_loop(path, key):
-    """``(config, state, counters)`` of a settling loop's checkpoint of ``key``, or None (see the runner)."""
-    from pembjax.dem.runner import load_checkpoint
-    found = load_checkpoint(path, key)
-    if found is None:
-        return None
-    config, state, _, meta = found
-    return config, state, meta["extra"]
-
-
-def _hash_arrays(*arrays):
-    return store.fingerprint(*(np.asarray(a, float) for a in arrays))
-
-
 CASE_VERSION = 1
 
 
 def _open_checkpoint_dir(folder, case):
-    """Create ``folder`` (or check that it belongs to ``case``, a JSON-ready dict); returns its path.
-
-    ``case.json`` is a :mod:`pembjax.store` JSON file keyed by ``case``: a folder of another case is
-    refused (ValueError naming the differing parameters); a damaged ``case.json`` is rewritten with a
-    StoreWarning (every other file of the folder carries its own key and checksum).
-    """
-    os.makedirs(folder, exist_ok=True)
-    path = os.path.join(folder, "case.json")
-    key = dict(kind="pembjax.scenes.trapdoor.case", version=CASE_VERSION, case=case)
-    found, reason = store.read_json(path, key)
-    if reason.startswith("mismatch"):
-        raise UsageError(f"checkpoint_dir {folder!r} holds a run with other parameters ({reason[10:]}); "
-                         "use another folder or delete it")
-    if found is None:
-        store.load_json(path, key, what="checkpoint folder file")   # warns if it was damaged
-        store.save_json(path, key, dict(case=case))
-    return folder
+    """Create ``folder`` (or check that it belongs to ``case``, a JSON-ready dict); returns its path
+    (:func:`pembjax.checkpoints.open_case_folder`)."""
+    return checkpoints.open_case_folder(folder, dict(kind="pembjax.scenes.trapdoor.case", version=CASE_VERSION,
+                                                     case=case))
 
 
 def _sample_key(case):
     return dict(kind="pembjax.scenes.trapdoor.sample", version=CASE_VERSION, case=case)
-
-
-def _save_sample(path, key, pos, radii, info):
-    store.save(path, key, dict(pos=np.asarray(pos, float), radii=np.asarray(radii, float)),
-               meta=dict(info=json.loads(json.dumps(info, default=float))))
-
-
-def _load_sample(path, key):
-    """``(pos, radii, info)`` of the folder's sample, or None (missing, or damaged: warned)."""
-    found = store.load(path, key, what="checkpoint", on_mismatch="refuse")
-    if found is None:
-        return None
-    return found.arrays["pos"], found.arrays["radii"], found.meta["info"]
 
 
 def weight(state, params):
@@ -291,9 +238,9 @@ def settle(config, state, params, *, eq_tol=1e-4, v_tol=1e-4, max_steps=200_000,
     t0 = time.perf_counter()
     key = None
     if checkpoint:
-        key = _loop_key(config, state, params, eq_tol=eq_tol, v_tol=v_tol, max_steps=max_steps, chunk=chunk,
+        key = checkpoints.loop_key(config, state, params, kind="pembjax.scenes.trapdoor.settle", eq_tol=eq_tol, v_tol=v_tol, max_steps=max_steps, chunk=chunk,
                         min_steps=min_steps)
-        found = _load_loop(checkpoint, key)
+        found = checkpoints.load_loop(checkpoint, key)
     if checkpoint and found is not None:
         config, state, loop = found
         done, imb, vmax, spent, resumed = int(loop["done"]), loop["imb"], loop["vmax"], loop["spent"], True
@@ -314,7 +261,7 @@ def settle(config, state, params, *, eq_tol=1e-4, v_tol=1e-4, max_steps=200_000,
         if done >= min_steps and imb < eq_tol and vmax < v_tol:
             break
         if checkpoint and n_chunks % max(1, int(checkpoint_every)) == 0:
-            _save_loop(checkpoint, key, config, state, done=done, imb=imb, vmax=vmax,
+            checkpoints.save_loop(checkpoint, key, config, state, done=done, imb=imb, vmax=vmax,
                        spent=spent + time.perf_counter() - t0, finished=0)
     else:
         raise RuntimeError(f"the embankment did not reach equilibrium in {max_steps} steps "
@@ -322,7 +269,7 @@ def settle(config, state, params, *, eq_tol=1e-4, v_tol=1e-4, max_steps=200_000,
     state = state.replace(vel=jnp.zeros_like(state.vel), omega=jnp.zeros_like(state.omega))
     spent += time.perf_counter() - t0
     if checkpoint:
-        _save_loop(checkpoint, key, config, state, done=done, imb=imb, vmax=vmax, spent=spent, finished=1)
+        checkpoints.save_loop(checkpoint, key, config, state, done=done, imb=imb, vmax=vmax, spent=spent, finished=1)
     return config, state, dict(steps=done, imbalance=imb, vmax=vmax, wall_time_s=spent, resumed=resumed,
                                resumed_wall_time_s=prior)
 
@@ -821,17 +768,18 @@ def trapdoor_test(s=0.32, h=0.4, b=PILE_WIDTH, *, delta_max=DELTA_MAX_1A, speed=
                     kn=float(kn), ks=float(ks), mu=float(mu), density=float(density), damping=float(damping),
                     dt=float(dt), x64=bool(jnp.zeros(()).dtype == jnp.float64),
                     sample=(dict(method=sample_method, seed=int(seed), kwargs=sample_kwargs or {})
-                            if sample is None else dict(given=_hash_arrays(*sample))))
+                            if sample is None else dict(given=checkpoints.fingerprint_arrays(*sample))))
         case = json.loads(json.dumps(case, default=float))
         _open_checkpoint_dir(checkpoint_dir, case)
         ck = lambda name: os.path.join(checkpoint_dir, name)  # noqa: E731
         ckinfo = dict(dir=str(checkpoint_dir), resumed=[])
     credited = 0.0          # wall time [s] of the phases (or parts) taken from the checkpoint folder
     sample_path = ck("sample.npz")
-    stored_sample = _load_sample(sample_path, _sample_key(case)) if sample_path else None
+    stored_sample = (checkpoints.load_sample(sample_path, _sample_key(case), what="checkpoint")
+                     if sample_path else None)
     sample_time = None
     if stored_sample is not None:
-        pos, radii, info = stored_sample
+        pos, radii, info = stored_sample[0], stored_sample[1], stored_sample[2]["info"]
         ckinfo["resumed"].append("sample")
         sample_time = float(info["case_wall_time_s"])       # the time it took to make: read back exactly
         credited += sample_time
@@ -851,7 +799,7 @@ def trapdoor_test(s=0.32, h=0.4, b=PILE_WIDTH, *, delta_max=DELTA_MAX_1A, speed=
     times["sample"] = time.perf_counter() - t0 + credited if sample_time is None else sample_time
     if sample_path and stored_sample is None:
         info = json.loads(json.dumps(dict(info, case_wall_time_s=times["sample"]), default=float))  # as read back
-        _save_sample(sample_path, _sample_key(case), pos, radii, info)
+        checkpoints.save_sample(sample_path, _sample_key(case), pos, radii, dict(info=info))
     config, state, params = build_trapdoor(pos, radii, s, b, delta_max=delta_max, kn=kn, ks=ks, mu=mu,
                                            density=density, damping=damping, dt=dt)
     settle_steps = 0
