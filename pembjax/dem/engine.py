@@ -7,7 +7,8 @@ velocity Verlet):
    (or every ``rebuild_every`` steps), carrying shear history by partner id;
 2. contact forces at x_n from the half-step velocities v_{n-1/2} (shear increments vt dt);
 3. body force m g (if compiled in);
-4. local damping per degree of freedom, F_d = -alpha |F| sign(v_{n-1/2});
+4. local damping per degree of freedom, F_d = -alpha |F| sign(v_{n-1/2}) (v relative to the walls' affine
+   field with ``Config.damping_frame``);
 5. v_{n+1/2} = v_{n-1/2} + (F + F_d) dt / m,  x_{n+1} = x_n + v_{n+1/2} dt (and the same for rotation);
 6. walls move with their prescribed or servo velocity.
 
@@ -26,7 +27,7 @@ from pembjax.dem import neighbors
 from pembjax.dem.contact import pair_forces
 from pembjax.dem.types import Config, Params, State
 from pembjax.dem.walls import candidates as wall_candidates
-from pembjax.dem.walls import dense_candidates, wall_forces, wall_velocities
+from pembjax.dem.walls import affine_velocity, dense_candidates, wall_forces, wall_velocities
 from pembjax.precision import resolve_dtype
 from pembjax.study import DAMPING, DT, GRAVITY, KN, KS, MU
 
@@ -90,7 +91,10 @@ def physics_step(config: Config, state: State, params: Params, synchronous_start
     f_tot = force
     t_tot = torque
     if config.local_damping:
-        f_tot = force - params.damping * jnp.abs(force) * jnp.sign(state.vel)
+        v_d = state.vel              # PFC: damping opposes the absolute velocity
+        if config.damping_frame is not None:   # ... or the velocity relative to the walls' affine field
+            v_d = state.vel - affine_velocity(config.damping_frame, state.pos, state.wall_p0, state.wall_vel)
+        f_tot = force - params.damping * jnp.abs(force) * jnp.sign(v_d)
         if config.rotation:
             t_tot = torque - params.damping * jnp.abs(torque) * jnp.sign(state.omega)
     vel = state.vel + f_tot * (kick / state.mass)[:, None]

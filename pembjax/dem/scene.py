@@ -64,11 +64,14 @@ class Scene:
               dtype: str = "float64", rebuild_every: int = 0, servo_gain=0.8, servo_vmax=0.1,
               nbr_capacity: Optional[int] = None, cell_capacity: Optional[int] = None,
               pair_capacity: Optional[int] = None, wall_capacity: Optional[int] = None,
-              max_overlap: float = 0.05):
+              max_overlap: float = 0.05, damping_frame=None):
         """Validate and build ``(Config, State, Params)``.
 
         gravity=None (or zeros) compiles no gravity; damping=0 compiles no local damping; dashpots are
         compiled in when beta_n or beta_s is non-zero. skin defaults to 0.25 x the mean diameter.
+        damping_frame: None (PFC's local damping on the absolute velocity) or the indices (left, right,
+        floor, top) of four plane walls: damping on the velocity relative to their affine field
+        (:class:`pembjax.dem.types.Config`).
         box defaults to the bounding box of particles and walls with a margin of one cell.
         """
         pos, rad = self.positions, self.radii
@@ -117,7 +120,8 @@ class Scene:
                         pair_capacity=pair_capacity or P, wall_capacity=wall_capacity or Cw,
                         box=box, cell_size=cell, skin=skin, walls=walls, gravity=has_gravity,
                         rotation=rotation, dashpots=dashpots, local_damping=local_damping,
-                        uniform_stiffness=uniform, rebuild_every=rebuild_every, dtype=dtype)
+                        uniform_stiffness=uniform, rebuild_every=rebuild_every, dtype=dtype,
+                        damping_frame=damping_frame)
 
         def wall_vals(key, default):
             return [default if w[key] is None else w[key] for w in self.walls]

@@ -64,6 +64,12 @@ class Config:
     skin: Verlet skin [m]; the list is rebuilt when a particle moved more than skin/2.
     walls: tuple of :class:`WallSpec`.
     gravity, rotation, dashpots, local_damping: which physics to compile in.
+    damping_frame: None (default, PFC's convention) or four wall indices ``(left, right, floor, top)`` of
+        plane walls that bound the sample: local damping then acts on each particle's velocity relative
+        to the affine field those walls impose (x-velocity interpolated linearly between the left and
+        right walls' velocities, y-velocity between the floor's and the top's), not on its absolute
+        velocity, so that it damps the non-affine motion only and puts no drag on a deformation the
+        walls prescribe (see :func:`pembjax.dem.walls.affine_velocity`). Rotations are damped as before.
     uniform_stiffness: particle kn/ks/mu are scalars (no per-particle gathers in the pair kernel).
     rebuild_every: 0 = rebuild by the skin criterion; k > 0 = rebuild unconditionally every k steps.
     dtype: "float64" (default) or "float32".
@@ -81,6 +87,7 @@ class Config:
     rotation: bool = True
     dashpots: bool = False
     local_damping: bool = True
+    damping_frame: Optional[Tuple[int, int, int, int]] = None
     uniform_stiffness: bool = True
     rebuild_every: int = 0
     dtype: str = "float64"
@@ -101,6 +108,14 @@ class Config:
         return nx, ny
 
     def __post_init__(self):
+        if self.damping_frame is not None:
+            f = tuple(int(i) for i in self.damping_frame)
+            if len(f) != 4 or len(set(f)) != 4 or not all(0 <= i < len(self.walls) for i in f):
+                raise ValueError("damping_frame must be four distinct wall indices (left, right, floor, top) "
+                                 f"in [0, {len(self.walls) - 1}]; got {self.damping_frame}")
+            if any(self.walls[i].kind != PLANE for i in f):
+                raise ValueError(f"damping_frame walls must be plane walls; got {self.damping_frame}")
+            object.__setattr__(self, "damping_frame", f)
         if self.pair_capacity <= 0:  # default: every slot of a half-full list
             object.__setattr__(self, "pair_capacity", max(1, (self.n * self.nbr_capacity) // 2 + 1))
         if self.wall_capacity <= 0 or self.wall_capacity > self.n:  # default (and most): every particle

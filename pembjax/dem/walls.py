@@ -154,6 +154,19 @@ def wall_forces(config, params, state):
     return force, torque, wall_shear, wall_fn, jnp.stack(wforces), jnp.stack(kcs)
 
 
+def affine_velocity(frame, pos, wall_p0, wall_vel):
+    """The affine velocity field (N, 2) [m/s] that four axis-aligned plane walls impose on the box they
+    bound: frame = (left, right, floor, top) wall indices; the x-velocity is interpolated linearly in x
+    between the left and right walls' x-velocities, the y-velocity in y between the floor's and the top's
+    y-velocities (the homogeneous deformation of the box; zero when the walls are at rest)."""
+    left, right, floor, top = frame
+    fx = (pos[:, 0] - wall_p0[left, 0]) / (wall_p0[right, 0] - wall_p0[left, 0])
+    fy = (pos[:, 1] - wall_p0[floor, 1]) / (wall_p0[top, 1] - wall_p0[floor, 1])
+    vx = wall_vel[left, 0] + fx * (wall_vel[right, 0] - wall_vel[left, 0])
+    vy = wall_vel[floor, 1] + fy * (wall_vel[top, 1] - wall_vel[floor, 1])
+    return jnp.stack([vx, vy], axis=-1)
+
+
 def servo_length(config, params, state):
     """Length [m] that multiplies each servo wall's target stress."""
     lengths = []
