@@ -5,6 +5,8 @@ checkpoint folder, the grid's tables, ``pembjax reproduce``'s stages).
 
 :func:`write_json` / :func:`dumps_json` are the package's one JSON writer: strict JSON (NaN and
 infinity become ``null``; numpy scalars and arrays become numbers and lists), written atomically.
+:func:`save_outputs` writes a finished run's results and, when the folder cannot be written, writes
+them to a fresh temporary folder instead (so a finished computation is never lost).
 """
 from __future__ import annotations
 
@@ -12,6 +14,8 @@ import contextlib
 import json
 import math
 import os
+import sys
+import tempfile
 
 
 @contextlib.contextmanager
@@ -69,3 +73,17 @@ def dumps_json(obj, indent=None) -> str:
 def write_json(path: str, obj, indent=2) -> None:
     """Atomically write ``obj`` as strict JSON (NaN/inf -> null) to ``path``."""
     write_text(path, dumps_json(obj, indent=indent) + "\n")
+
+
+def save_outputs(out: str, write, command: str):
+    """Call ``write(folder)`` with ``out``; if that raises ``OSError`` (the folder vanished, the disk
+    filled, permissions changed during the run), call it again with a fresh temporary folder and say
+    where on stderr (``command`` names the program in that line). Returns ``(folder, value of write,
+    True if written to out)``."""
+    try:
+        return out, write(out), True
+    except OSError as e:
+        tmp = tempfile.mkdtemp(prefix=f"pembjax-{command}-")
+        print(f"pembjax {command}: warning: writing to {out!r} failed ({e.strerror or e}); the results are "
+              f"saved in {tmp} instead", file=sys.stderr, flush=True)
+        return tmp, write(tmp), False

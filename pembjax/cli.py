@@ -31,7 +31,7 @@ COMMAND_MODULES = [
     "pembjax.scenes.biaxial_cli",
     "pembjax.calibrate.cli",
     "pembjax.scenes.trapdoor_cli",
-    "pembjax.scenes.reproduce",
+    "pembjax.scenes.reproduce.cli",
 ]
 
 

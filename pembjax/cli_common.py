@@ -6,8 +6,9 @@ callables ``value -> converted value`` that raise :class:`InvalidValue` (a :clas
 They work as argparse ``type=`` callables and through :func:`check_args`, which applies a table
 ``{dest: validator}`` to parsed arguments before any work and names the option in the error.
 :func:`prepare_out` creates ``--out`` and proves it writable before the run; :func:`save_outputs`
-writes the results at the end and, when that fails anyway, writes them to a fresh temporary folder
-and says where, so a finished computation is never lost.
+(:func:`pembjax.atomic.save_outputs`, re-exported here) writes the results at the end and, when that
+fails anyway, writes them to a fresh temporary folder and says where, so a finished computation is
+never lost.
 
 Every :class:`UsageError` reaching :func:`pembjax.cli.main` becomes ``pembjax <command>: error:
 <message>`` on stderr and exit status 2.
@@ -17,9 +18,9 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import sys
 import tempfile
 
+from pembjax.atomic import save_outputs  # noqa: F401 - re-exported for the CLI modules
 from pembjax.errors import UsageError
 
 
@@ -239,19 +240,6 @@ def prepare_out(path, option: str = "--out") -> str:
     except OSError as e:
         raise UsageError(f"{option}: the folder {path!r} is not writable ({e.strerror or e})") from None
     return path
-
-
-def save_outputs(out, write, command: str):
-    """Call ``write(folder)`` with ``out``; if that raises ``OSError`` (the folder vanished, the disk
-    filled, permissions changed during the run), call it again with a fresh temporary folder and say
-    where on stderr. Returns ``(folder, value of write, True if written to out)``."""
-    try:
-        return out, write(out), True
-    except OSError as e:
-        tmp = tempfile.mkdtemp(prefix=f"pembjax-{command}-")
-        print(f"pembjax {command}: warning: writing to {out!r} failed ({e.strerror or e}); the results are "
-              f"saved in {tmp} instead", file=sys.stderr, flush=True)
-        return tmp, write(tmp), False
 
 
 # ------------------------------------------------------------------ memory

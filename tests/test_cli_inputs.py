@@ -311,7 +311,7 @@ def test_json_writer_is_strict_and_atomic(tmp_path):
 def test_cli_modules_write_json_only_through_the_strict_writer():
     # json.dump(s) writes NaN/Infinity (invalid JSON); every CLI module goes through pembjax.atomic instead
     for mod in ("scenes/demo.py", "scenes/biaxial_cli.py", "calibrate/cli.py", "scenes/trapdoor_cli.py",
-                "scenes/reproduce.py", "arching/cli.py"):
+                "scenes/reproduce/cli.py", "scenes/reproduce/report.py", "arching/cli.py"):
         with open(os.path.join(ROOT, "pembjax", mod)) as f:
             src = f.read()
         assert "json.dump(" not in src and "print(json.dumps" not in src, mod
@@ -363,17 +363,18 @@ def test_reproduce_stage_without_result_is_recomputed_and_report_keeps_full_argv
     from pembjax.store import StoreWarning
     (tmp_path / "stages" / "fit.json").write_text(json.dumps({"config": cfg, "timing": {"wall_s": 1}}))
     with pytest.warns(StoreWarning, match="fit.json"):      # not a stage file of pembjax.store: redone
-        assert R._load_stage(str(tmp_path), "fit", cfg) is None
+        assert R.load_stage(str(tmp_path), "fit", cfg) is None
     (tmp_path / "stages" / "fit.json").write_text("{broken")
     with pytest.warns(StoreWarning, match="fit.json"):
-        assert R._load_stage(str(tmp_path), "fit", cfg) is None
+        assert R.load_stage(str(tmp_path), "fit", cfg) is None
     # the report's command is the whole command line, global options before the subcommand included
     seen = {}
-    monkeypatch.setattr(R, "run", lambda out, scale, **k: seen.update(k) or {})
-    monkeypatch.setattr(R, "_print_summary", lambda rep, out: None)
+    from pembjax.scenes.reproduce import cli as reproduce_cli
+    monkeypatch.setattr(reproduce_cli, "run", lambda out, scale, **k: seen.update(k) or {})
+    monkeypatch.setattr(reproduce_cli, "print_summary", lambda rep, out: None)
     monkeypatch.setattr("pembjax.runtime.limit_cpus", lambda n: [0])
     assert cli.main(["--cpus", "1", "reproduce", "--scale", "tiny", "--out", str(tmp_path / "r")]) == 0
-    assert R._command_line(seen["argv"]) == f"pembjax --cpus 1 reproduce --scale tiny --out {tmp_path / 'r'}"
+    assert R.command_line(seen["argv"]) == f"pembjax --cpus 1 reproduce --scale tiny --out {tmp_path / 'r'}"
 
 
 def test_stage_fit_stores_only_expected_fit_failures(monkeypatch):
@@ -387,10 +388,10 @@ def test_stage_fit_stores_only_expected_fit_failures(monkeypatch):
             raise exc
         return f
 
-    monkeypatch.setattr(R, "_one_fit", fail(ValueError("phi out of range")))
+    monkeypatch.setattr(R.stages, "one_fit", fail(ValueError("phi out of range")))
     assert R.stage_fit(cfg, trap, biax)["fits"]["phi"] == {"error": "phi out of range"}
     for exc in (MemoryError(), TypeError("bug"), KeyError("bug")):
-        monkeypatch.setattr(R, "_one_fit", fail(exc))
+        monkeypatch.setattr(R.stages, "one_fit", fail(exc))
         with pytest.raises(type(exc)):
             R.stage_fit(cfg, trap, biax)
 
@@ -455,21 +456,23 @@ def test_reproduce_keeps_a_finished_stage_when_its_file_cannot_be_written(tmp_pa
     from pembjax.scenes import reproduce as R
     out = str(tmp_path / "r")
     monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
-    monkeypatch.setattr(R, "stage_biaxial", lambda cfg, o, p, *force: dict(friction_angle_mc_deg=22.0,
-                                                                    friction_angle_eq4_mean_deg=23.0))
-    monkeypatch.setattr(R, "stage_trapdoor", lambda cfg, o, p, *force: dict(s=0.06, b=0.03, h=0.045, efficacy=0.7,
-                                                                     sigma_E=0.01, unit_weight=6e4))
-    monkeypatch.setattr(R, "stage_models", lambda cfg, t, b: dict(m=1.0))
-    monkeypatch.setattr(R, "stage_fit", lambda cfg, t, b: dict(f=2.0))
-    monkeypatch.setattr(R, "build_report", lambda folder, *a: dict(folder=folder))
-    real = R.store.save_json
+    import dataclasses
+    from pembjax import store
+    fake = dict(biaxial=dict(friction_angle_mc_deg=22.0, friction_angle_eq4_mean_deg=23.0),
+                trapdoor=dict(s=0.06, b=0.03, h=0.045, efficacy=0.7, sigma_E=0.01, unit_weight=6e4),
+                models=dict(m=1.0), fit=dict(f=2.0))
+    for name, result in fake.items():      # the runner walks the registry: replace each stage's run function
+        monkeypatch.setitem(R.REGISTRY, name, dataclasses.replace(R.REGISTRY[name],
+                                                                  run=lambda cfg, ctx, r=result: dict(r)))
+    monkeypatch.setattr(R.report, "build_report", lambda folder, *a: dict(folder=folder))
+    real = store.save_json
 
     def unwritable_out(path, key, obj):
         if path.startswith(out):
             raise OSError(28, "No space left on device")
         real(path, key, obj)
 
-    monkeypatch.setattr(R.store, "save_json", unwritable_out)
+    monkeypatch.setattr(store, "save_json", unwritable_out)
     rep = R.run(out, "tiny", progress=False)
     err = capsys.readouterr().err
     saved = sorted(tmp_path.glob("pembjax-reproduce-*/stages/*.json"))

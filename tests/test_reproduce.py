@@ -81,8 +81,8 @@ def test_second_call_skips_finished_stages(run, capsys):
     assert all(v["skipped"] for v in rep["timing"]["stages"].values())
     # a changed setting invalidates the affected stage (and the ones downstream) only
     cfg = R.make_config("tiny", stages=4)
-    assert R._load_stage(str(out), "trapdoor", cfg["trapdoor"]) is None
-    assert R._load_stage(str(out), "biaxial", cfg["biaxial"]) is not None
+    assert R.load_stage(str(out), "trapdoor", cfg["trapdoor"]) is None
+    assert R.load_stage(str(out), "biaxial", cfg["biaxial"]) is not None
 
 
 @pytest.mark.parametrize("argv, option", [
@@ -148,4 +148,4 @@ def test_damaged_stage_files_are_redone_with_a_warning(run, capsys):
     for st in ("models", "fit"):
         new = json.loads((out / "stages" / f"{st}.json").read_text())["result"]
         assert numbers(new) == numbers(old[st]) and len(str(new)) > 200
-        assert R._load_stage(str(out), st, json.loads((out / "stages" / f"{st}.json").read_text())["config"])
+        assert R.load_stage(str(out), st, json.loads((out / "stages" / f"{st}.json").read_text())["config"])

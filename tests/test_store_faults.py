@@ -494,13 +494,13 @@ def test_reproduce_stage_files_are_keyed_and_checked(tmp_path):
     out = str(tmp_path)
     os.makedirs(os.path.join(out, "stages"))
     cfg = R.make_config("tiny")["models"]
-    R._save_stage(out, "models", cfg, dict(config=cfg, result=dict(E=0.5, theta=None), timing=dict(wall_s=1.0)))
-    assert R._load_stage(out, "models", cfg)["result"] == dict(E=0.5, theta=None)
-    assert R._load_stage(out, "models", dict(cfg, extra=1)) is None       # another setting: redone
-    p = R._stage_path(out, "models")
+    R.save_stage(out, "models", cfg, dict(config=cfg, result=dict(E=0.5, theta=None), timing=dict(wall_s=1.0)))
+    assert R.load_stage(out, "models", cfg)["result"] == dict(E=0.5, theta=None)
+    assert R.load_stage(out, "models", dict(cfg, extra=1)) is None       # another setting: redone
+    p = R.stage_path(out, "models")
     good = open(p, "rb").read()
     for name, damage in DAMAGE.items():
         open(p, "wb").write(good)
         damage(p)
         with pytest.warns(store.StoreWarning, match="models.json"):
-            assert R._load_stage(out, "models", cfg) is None, name
+            assert R.load_stage(out, "models", cfg) is None, name

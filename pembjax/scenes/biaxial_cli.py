@@ -6,17 +6,15 @@ generation) into one sub-folder per confining stress (``sigma3_<kPa>kPa``), see 
 from __future__ import annotations
 
 import contextlib
-import csv
 import math
 import os
 import time
-
-import numpy as np
 
 from pembjax import atomic
 from pembjax.cli_common import (add_output_options, check_args, check_memory, float_in, float_list, int_in,
                                 nonnegative_float, positive_float, prepare_out, save_outputs)
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
+from pembjax.scenes.biaxial_output import write_outputs
 from pembjax.study import DENSITY, DIAMETERS, DT, KN, KS, POROSITY
 
 # the biaxial test's time step and particles (pembjax.scenes.biaxial.biaxial_test defaults): stiffnesses
@@ -111,57 +109,3 @@ def main(args) -> int:
     _, _, written = save_outputs(args.out, write, "biaxial")
     print(atomic.dumps_json(summary, indent=None if args.json else 2))
     return 0 if written else 1
-
-
-def write_outputs(res, out):
-    """CSV of the curves and two PNG figures (curves; Mohr circles with the fitted envelope)."""
-    with open(os.path.join(out, "biaxial_curves.csv"), "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["sigma3_pa", "axial_strain", "q_pa", "volumetric_strain", "sigma1_pa", "sigma3_measured_pa",
-                    "sigma1_floor_pa"])
-        for k, s3 in enumerate(res.confining):
-            for j in range(res.q.shape[1]):
-                w.writerow([s3, res.axial_strain[k, j], res.q[k, j], res.volumetric_strain[k, j],
-                            res.sigma1[k, j], res.sigma3[k, j], res.sigma1_floor[k, j]])
-    plot_curves(res).savefig(os.path.join(out, "biaxial_curves.png"), dpi=130, bbox_inches="tight")
-    plot_mohr(res).savefig(os.path.join(out, "biaxial_mohr.png"), dpi=130, bbox_inches="tight")
-
-
-def plot_curves(res):
-    from pembjax.plotting import figure
-    fig, (a1, a2) = figure(1, 2, figsize=(11, 4.2))
-    for k, s3 in enumerate(res.confining):
-        a1.plot(100 * res.axial_strain[k], res.q[k] / 1e3, label=f"$\\sigma_3$ = {s3 / 1e3:g} kPa")
-        a2.plot(100 * res.axial_strain[k], 100 * res.volumetric_strain[k])
-    a1.set_xlabel("axial strain $\\varepsilon_a$ [%]")
-    a1.set_ylabel("q = $\\sigma_1 - \\sigma_3$ [kPa]")
-    a1.legend()
-    a2.set_xlabel("axial strain $\\varepsilon_a$ [%]")
-    a2.set_ylabel("volumetric strain $\\varepsilon_v$ [%] (compression +)")
-    fig.suptitle(f"pembjax biaxial test, {res.n_particles} disks, porosity {res.porosity:.3f}")
-    return fig
-
-
-def plot_mohr(res):
-    from pembjax.plotting import figure
-    fig, ax = figure(figsize=(7, 4.2))
-    rows = np.arange(len(res.confining))
-    ip = np.argmax(res.q, axis=1)
-    s1, s3 = res.sigma1[rows, ip] / 1e3, res.sigma3[rows, ip] / 1e3
-    th = np.linspace(0, np.pi, 200)
-    for a, b, s3c in zip(s1, s3, res.confining):
-        c, r = 0.5 * (a + b), 0.5 * (a - b)
-        ax.plot(c + r * np.cos(th), r * np.sin(th), label=f"peak, $\\sigma_3$ = {s3c / 1e3:g} kPa")
-    sig = np.linspace(0, s1.max() * 1.05, 50)
-    phi = np.radians(res.friction_angle_deg)
-    ax.plot(sig, res.cohesion_pa / 1e3 + sig * np.tan(phi), "k--",
-            label=f"Mohr-Coulomb fit: $\\varphi$ = {res.friction_angle_deg:.1f} $\\pm$ {res.friction_angle_se_deg:.1f}"
-                  f"$^\\circ$ (std. error), c = {res.cohesion_pa / 1e3:.1f} kPa")
-    ax.plot(sig, sig * np.tan(np.radians(res.friction_angle_origin_deg)), "k:",
-            label=f"c = 0: $\\varphi$ = {res.friction_angle_origin_deg:.1f}$^\\circ$")
-    ax.set_xlabel("normal stress $\\sigma$ [kPa]")
-    ax.set_ylabel("shear stress $\\tau$ [kPa]")
-    ax.set_title("peak Mohr circles (one per $\\sigma_3$) and envelopes", fontsize=10)
-    ax.set_aspect("equal")
-    ax.legend(loc="upper left", fontsize=8)
-    return fig

@@ -1,0 +1,98 @@
+"""``pembjax reproduce``'s command line: its options (:func:`register`), their checks
+(:func:`validate_args`: one line naming the option and its allowed range, exit status 2, before any
+work), the run (:func:`main`, through :func:`pembjax.scenes.reproduce.pipeline.run`) and the summary
+it prints.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+
+from pembjax import atomic
+from pembjax.cli_common import add_json_option, add_out_option, prepare_out
+from pembjax.errors import UsageError
+from pembjax.scenes.reproduce.config import DATA_LABEL, DEFAULT_OUT, SCALES, clean, log
+from pembjax.scenes.reproduce.pipeline import run
+from pembjax.scenes.reproduce.report import fmt
+
+
+def register(sub) -> None:
+    """Add the ``reproduce`` sub-command to the argparse sub-parsers ``sub``."""
+    p = sub.add_parser("reproduce", help="the study's pipeline at a reduced scale: biaxial phi, one trapdoor "
+                                         "case, arching models, fit; figures + report.md/json")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--full", action="store_true",
+                   help="the study's sizes (200 mm biaxial; case 1A s = 0.32, b = 0.1, h = 0.4 m, "
+                        "delta 17.25 mm); estimated 30-40 min of CPU on a quiet 2-core machine")
+    g.add_argument("--quick", action="store_true",
+                   help="tiny sizes (50 mm biaxial, 80 x 60 mm trapdoor): a ~1 min smoke run of the pipeline")
+    p.add_argument("--scale", choices=tuple(SCALES), default=None, help=argparse.SUPPRESS)  # tests: tiny
+    add_out_option(p, None, help=f"output folder (default {DEFAULT_OUT}, "
+                                               f"{DEFAULT_OUT}-full / -quick with --full / --quick)")
+    p.add_argument("--force", action="store_true", help="redo every stage (default: skip stages stored in --out)")
+    p.add_argument("--seed", type=int, default=0, help="sample seed, integer >= 0 (default 0)")
+    p.add_argument("--delta", type=float, default=None,
+                   help="trapdoor displacement [m], in (0, 0.05] (default: 0.01; --full 0.01725; --quick 0.002)")
+    p.add_argument("--stages", type=int, default=None,
+                   help="lowering stages with equilibrium holds, integer in [1, 50] (default 5; --quick 4)")
+    p.add_argument("--inertial-number", type=float, default=None, dest="inertial_number",
+                   help="target inertial number of the lowering [-], in (0, 1e-3] (default 1e-4; --quick 1e-3)")
+    p.add_argument("--model-phi", choices=("origin", "mc", "eq4"), default="origin", dest="model_phi",
+                   help="DEM friction angle for the arching models: the c = 0 envelope of the peak circles "
+                        "(origin: eq. 4 as the study uses it), the Mohr-Coulomb fit with cohesion "
+                        "(mc) or the mean of eq. 4 over the pressures (eq4)")
+    add_json_option(p, "print report.json's content instead of progress lines")
+    p.set_defaults(func=main, cpu_policy=lambda a: None)   # scenes of 700-9,500 disks: one core (--cpus auto)
+
+
+def validate_args(args) -> None:
+    """Raise :class:`UsageError` (a ValueError) naming the bad option and its allowed range."""
+    if args.seed < 0:
+        raise UsageError(f"--seed must be an integer >= 0; got {args.seed}")
+    if args.delta is not None and not (math.isfinite(args.delta) and 0 < args.delta <= 0.05):
+        raise UsageError(f"--delta must be in (0, 0.05] m; got {args.delta!r}")
+    if args.stages is not None and not 1 <= args.stages <= 50:
+        raise UsageError(f"--stages must be an integer in [1, 50]; got {args.stages}")
+    if args.inertial_number is not None and not (math.isfinite(args.inertial_number)
+                                                 and 0 < args.inertial_number <= 1e-3):
+        raise UsageError(f"--inertial-number must be in (0, 1e-3]; got {args.inertial_number!r}")
+
+
+def main(args) -> int:
+    """Run ``pembjax reproduce``; a bad option raises :class:`UsageError` (``pembjax.cli`` prints it as
+    ``pembjax reproduce: error: ...`` and exits with status 2)."""
+    validate_args(args)
+    scale = "full" if args.full else "quick" if args.quick else (args.scale or "default")
+    out = prepare_out(args.out or (DEFAULT_OUT if scale == "default" else f"{DEFAULT_OUT}-{scale}"))
+    argv = getattr(args, "argv", None) or ["reproduce"]
+    if not args.json:
+        log(f"{scale} scale -> {out} (stages stored in {os.path.join(out, 'stages')}; rerun to resume)")
+    rep = run(out, scale, force=args.force, progress=not args.json, argv=argv, seed=args.seed, delta=args.delta,
+              stages=args.stages, inertial_number=args.inertial_number, model_phi=args.model_phi)
+    if args.json:
+        print(atomic.dumps_json(clean(rep)))
+    else:
+        print_summary(rep, out)
+    return 0
+
+
+def print_summary(rep: dict, out: str) -> None:
+    """The run's results in a few lines on stdout."""
+    b, t, m, fi = rep["biaxial"], rep["trapdoor"], rep["models"], rep["fit"]
+    print(f"biaxial: phi (c = 0) = {fmt(b.get('friction_angle_origin_deg'), '.2f')} deg, "
+          f"phi (MC) = {fmt(b['friction_angle_mc_deg'], '.2f')} +- {fmt(b['friction_angle_mc_se_deg'], '.2f')} deg, "
+          f"eq. 4 per sigma_3: {', '.join(f'{x:.2f}' for x in b['friction_angle_eq4_deg'])} deg")
+    print(f"trapdoor: {t['n_particles']} disks, gamma = {t['unit_weight'] / 1e3:.2f} kN/m^3, I = {t['inertial_number']:.2g}, "
+          f"E {t['efficacy_initial']:.4f} -> {t['efficacy']:.4f}, external surface {t['external_failure_surface']}, "
+          f"theta {fmt(t['theta_deg'], '.1f')} deg, k {fmt(t['k_external'], '.3f')}")
+    print("models at DEM phi: " + ", ".join(f"{k} {fmt(v)}" for k, v in m["at_dem_phi"].items()))
+    for k, r in fi["fits"].items():
+        if "error" in r:
+            print(f"fit {k}: {r['error']}")
+        else:
+            print(f"fit {r['parameter']} ({DATA_LABEL}): {r['value']:.4f} +- {fmt(r['stderr'], '.2g')}, "
+                  f"residual {r['residual']:.2g}")
+    tm = rep["timing"]
+    print(f"time: stages {tm['stages_wall_s']:.0f} s wall / {tm['stages_cpu_s']:.0f} s CPU; this run "
+          f"{tm['this_run_wall_s']:.0f} s; report: {os.path.join(out, 'report.md')}")

@@ -1,0 +1,101 @@
+"""Settings of ``pembjax reproduce``: the scales, the study's constants, the per-stage configuration
+(:func:`make_config`) and the small helpers every module of the package shares (JSON cleaning, logging).
+
+Units: SI (m, Pa), angles in degrees.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+
+import numpy as np
+
+from pembjax import atomic
+
+logger = logging.getLogger("pembjax.reproduce")
+
+DEFAULT_OUT = "pembjax-out/reproduce"
+DATA_LABEL = "in-silico DEM data (pembjax trapdoor run), not experimental"
+
+SCALES = {
+    # the test-suite's size (hidden option --scale tiny): the whole pipeline in well under a minute of CPU
+    "tiny": dict(
+        biaxial=dict(size=0.04, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.02, records=10,
+                     inertial_number=1e-3, chunk=300, sample_kwargs=dict(stages=6, steps_per_stage=400)),
+        trapdoor=dict(s=0.06, b=0.03, h=0.045, delta=0.0015, stages=3, inertial_number=1e-3, records=12,
+                      sample="radius_expansion", sample_kwargs=dict(stages=6, steps_per_stage=400)),
+        fit=dict(closed_form=True), models=dict(closed_form=True)),
+    "quick": dict(
+        biaxial=dict(size=0.05, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.03, records=20,
+                     inertial_number=1e-3, sample_kwargs=dict(stages=10, steps_per_stage=500)),
+        trapdoor=dict(s=0.08, b=0.04, h=0.06, delta=0.002, stages=4, inertial_number=1e-3, records=20,
+                      sample="radius_expansion", sample_kwargs=dict(stages=10, steps_per_stage=500))),
+    "default": dict(
+        biaxial=dict(size=0.1, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.06, records=60,
+                     inertial_number=2.5e-4),
+        trapdoor=dict(s=0.16, b=0.05, h=0.2, delta=0.01, stages=5, inertial_number=1e-4, records=50,
+                      sample="multilayer", sample_kwargs={})),
+    "full": dict(
+        biaxial=dict(size=0.2, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.1, records=100,
+                     inertial_number=1.25e-4),
+        trapdoor=dict(s=0.32, b=0.1, h=0.4, delta=0.01725, stages=5, inertial_number=1e-4, records=50,
+                      sample="multilayer", sample_kwargs={})),
+}
+STUDY_PHI_DEG = 24.0
+PHI_MAX_DEG = 30.0  # a1 = cos(alpha) - tan(phi) sin(alpha) = 0 at 30 deg (alpha = pi/4 + phi/2): undefined from there
+STORE_VERSION = 1   # of the stage files and sample caches (their keys carry it)
+
+
+def log(msg: str) -> None:
+    """One progress line on the ``pembjax.reproduce`` logger (INFO)."""
+    logger.info("[reproduce] %s", msg)
+
+
+def clean(x):
+    """JSON-ready: numpy -> python, non-finite floats -> None."""
+    if isinstance(x, dict):
+        return {str(k): clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [clean(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return clean(x.tolist())
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    return x
+
+
+def write_json(path: str, obj) -> None:
+    """Atomic strict-JSON write (a killed run leaves either the old file or the new one, never half a file)."""
+    atomic.write_json(path, clean(obj))
+
+
+def x64() -> bool:
+    """True when JAX computes in float64 (part of the sample caches' keys)."""
+    import jax.numpy as jnp
+    return bool(jnp.zeros(()).dtype == jnp.float64)
+
+
+def make_config(scale: str, *, seed: int = 0, delta=None, stages=None, inertial_number=None,
+                model_phi: str = "origin") -> dict:
+    """The configuration of every stage at ``scale`` (a key of :data:`SCALES`) with the overrides of the
+    command line (trapdoor displacement [m], stages, inertial number; the DEM friction angle the models
+    use: origin, mc or eq4)."""
+    sc = json.loads(json.dumps(SCALES[scale]))
+    sc["biaxial"]["seed"] = seed
+    tr = sc["trapdoor"]
+    tr["seed"] = seed
+    if delta is not None:
+        tr["delta"] = float(delta)
+    if stages is not None:
+        tr["stages"] = int(stages)
+    if inertial_number is not None:
+        tr["inertial_number"] = float(inertial_number)
+    sc["models"] = dict(dict(closed_form=False), **sc.get("models", {}), model_phi=model_phi)
+    sc["fit"] = dict(dict(closed_form=False), **sc.get("fit", {}), model_phi=model_phi)
+    return sc

@@ -1,0 +1,135 @@
+"""The report of ``pembjax reproduce``: ``report.json`` (the stages' results, the timing, the command
+line, the files) and ``report.md`` (its tables), plus ``arching_vs_dem.png``, written from the stage
+results by :func:`build_report`. Units: SI in the JSON (m, Pa, N/m^3), degrees for angles.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+from pembjax import atomic
+from pembjax.scenes.reproduce.config import DATA_LABEL, write_json
+from pembjax.scenes.reproduce.figures import plot_arching
+
+
+def fmt(x, spec: str = ".4g") -> str:
+    """``x`` formatted by ``spec``; None is ``n/a``, text stays text."""
+    if x is None:
+        return "n/a"
+    if isinstance(x, str):
+        return x
+    return format(x, spec)
+
+
+def command_line(argv) -> str:
+    """``pembjax`` + the full argument list (global options before the subcommand included), shell-quoted.
+
+    Older callers passed only the arguments after ``reproduce``; those get the subcommand put back."""
+    import shlex
+    argv = [str(a) for a in argv]
+    if "reproduce" not in argv:
+        argv = ["reproduce"] + argv
+    return "pembjax " + shlex.join(argv)
+
+
+def build_report(out: str, scale: str, results: dict, timing: dict, argv) -> dict:
+    """Write report.json, report.md and arching_vs_dem.png into ``out`` from the stage ``results`` (by
+    stage name) and ``timing``; returns the report dict."""
+    biax, trap, mod, fit = (results.get(k) for k in ("biaxial", "trapdoor", "models", "fit"))
+    rep = dict(scale=scale, command=command_line(argv), data_label=DATA_LABEL,
+               timing=timing, biaxial=biax, trapdoor=None, models=mod, fit=fit, files={})
+    if trap:
+        rep["trapdoor"] = {k: v for k, v in trap.items() if k not in ("curve",)}
+        rep["trapdoor"]["curve"] = trap.get("curve")
+        phi = mod["phi_deg"] if mod else None
+        from pembjax.arching import default_ka
+        rep["trapdoor"]["ka_rankine_dem_phi"] = float(default_ka(math.radians(phi))) if phi is not None else None
+    if mod:
+        plot_arching(mod, fit, os.path.join(out, "arching_vs_dem.png"))
+    for st in (biax, trap):
+        if st:
+            rep["files"].update(st.get("files", {}))
+    if mod:
+        rep["files"]["arching_png"] = "arching_vs_dem.png"
+    rep["files"].update(report_md="report.md", report_json="report.json")
+    write_json(os.path.join(out, "report.json"), rep)
+    atomic.write_text(os.path.join(out, "report.md"), markdown(rep))
+    return rep
+
+
+def markdown(rep: dict) -> str:
+    """report.md's text from the report dict."""
+    L = [f"# pembjax reproduce ({rep['scale']} scale)", "",
+         f"Command: `{rep['command'].strip()}`. Liu, Xu & Zhou (2022) pipeline on pembjax's DEM; all efficacies "
+         f"below are **{DATA_LABEL}**. SI units, angles in degrees.", ""]
+    b = rep["biaxial"]
+    if b:
+        L += ["## 1. Biaxial test", "",
+              f"{b['n_particles']} disks, porosity {fmt(b['porosity'], '.3f')} after consolidation.", "",
+              "| sigma_3 [kPa] | peak q [kPa] | phi by eq. 4 [deg] |", "| --- | --- | --- |"]
+        for c, q, p in zip(b["confining_pa"], b["peak_q_pa"], b["friction_angle_eq4_deg"]):
+            L.append(f"| {c / 1e3:g} | {q / 1e3:.2f} | {p:.2f} |")
+        L += ["", f"Mohr-Coulomb fit over the three peaks: phi = {fmt(b['friction_angle_mc_deg'], '.2f')} +- "
+              f"{fmt(b['friction_angle_mc_se_deg'], '.2f')} deg, c = {fmt(b['cohesion_mc_pa'] / 1e3, '.2f')} kPa; "
+              f"mean of eq. 4: {b['friction_angle_eq4_mean_deg']:.2f} deg; c = 0 envelope (eq. 4 as the study "
+              f"uses it): {fmt(b.get('friction_angle_origin_deg'), '.2f')} +- "
+              f"{fmt(b.get('friction_angle_origin_se_deg'), '.2f')} deg (study: 24.4 deg by eq. 4). Inertial "
+              f"number of the shearing {fmt(b['inertial_number'][0] if b.get('inertial_number') else None, '.2g')} "
+              f"(see benchmarks/biaxial.md: the local damping's drag on the platen grows with it).",
+              "", "![biaxial](biaxial_curves.png) ![mohr](biaxial_mohr.png)", ""]
+    t = rep["trapdoor"]
+    if t:
+        held = t["held"]
+        L += ["## 2. Trapdoor case", "",
+              f"s = {t['s'] * 1e3:.0f} mm, b = {t['b'] * 1e3:.0f} mm, h = {t['h'] * 1e3:.0f} mm "
+              f"(h > s - b = {(t['s'] - t['b']) * 1e3:.0f} mm), {t['n_particles']} disks "
+              f"({t.get('sample_method')} sample), delta = {t['delta_max'] * 1e3:.2f} mm.", "",
+              "| quantity | value |", "| --- | --- |",
+              f"| unit weight (sigma_zz-depth slope) | {t['unit_weight'] / 1e3:.2f} kN/m^3 (W / s h: "
+              f"{t['unit_weight_mean'] / 1e3:.2f}; study 64.33) |",
+              f"| trapdoor speed, inertial number I | {t['speed'] * 1e3:.2f} mm/s, I = {t['inertial_number']:.2g} |",
+              f"| E at delta = 0 (b / s = {t['area_ratio']:.3f}) | {t['efficacy_initial']:.4f} |",
+              f"| E at delta_max (door held) | {t['efficacy']:.4f} (scatter of the held plateau "
+              f"{fmt(t['sigma_E'], '.2g')}) |",
+              f"| pile / soil stress | {t['pile_stress_initial'] / 1e3:.1f} -> {t['pile_stress_final'] / 1e3:.1f} kPa / "
+              f"{t['soil_stress_initial'] / 1e3:.1f} -> {t['soil_stress_final'] / 1e3:.1f} kPa |",
+              f"| external failure surface | {'yes' if t['external_failure_surface'] else 'no'} |",
+              f"| theta (straight fit O-B, from the horizontal; 90 = vertical) | {fmt(t['theta_deg'], '.1f')} deg |",
+              f"| k along the external surface | {fmt(t['k_external'], '.3f')} (Rankine ka at DEM phi: "
+              f"{fmt(t.get('ka_rankine_dem_phi'), '.3f')}; study 0.48 vs 0.42) |", "",
+              "Held E(delta): " + ", ".join(f"{d * 1e3:.2f} mm: {e:.4f}" for d, e in
+                                            zip(held["delta"], held["efficacy"])), "",
+              "![E](trapdoor_efficacy.png) ![displacement](trapdoor_displacement.png)", "",
+              "![stress](trapdoor_stress.png)", ""]
+    m = rep["models"]
+    if m:
+        L += ["## 3. Arching models at this geometry", "",
+              f"gamma = {m['unit_weight'] / 1e3:.2f} kN/m^3 (DEM), DEM efficacy {m['dem_efficacy']:.4f}.", "",
+              f"| model | E at DEM phi = {m['phi_deg']:.2f} deg ({m['phi_source']}) | E at phi = {m['study_phi_deg']:g} deg |",
+              "| --- | --- | --- |"]
+        for k in m["at_dem_phi"]:
+            L.append(f"| {k} | {fmt(m['at_dem_phi'][k])} | {fmt(m['at_study_phi'][k])} |")
+        L += ["", "![arching](arching_vs_dem.png)", ""]
+    fi = rep["fit"]
+    if fi:
+        L += ["## 4. Differentiable fit of the inclined model to the DEM efficacy", "",
+              f"Data: one point, {DATA_LABEL}: E = {fi['data']['E']:.4f} +- {fmt(fi['data']['sigma_E'], '.2g')} "
+              f"at s = {fi['data']['s']}, b = {fi['data']['b']}, h = {fi['data']['h']} m. Method: {fi['method']}.", "",
+              "| free parameter | fixed (gamma [N/m^3], phi [deg]) | value | SE | E model | residual | converged |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        for k, r in fi["fits"].items():
+            if "error" in r:
+                L.append(f"| {k} | | {r['error']} | | | | |")
+            else:
+                fx = ", ".join(f"{a} = {fmt(v, '.4g')}" for a, v in r["fixed"].items())
+                L.append(f"| {r['parameter']} | {fx} | {r['value']:.4f} | {fmt(r['stderr'], '.2g')} | "
+                         f"{r['efficacy_model']:.4f} | {r['residual']:.2g} | {r['success']} |")
+        L += ["", "One data point and one parameter: the fit is exact by construction; the SE is the data's "
+              "sigma (scatter of the held E plateau) propagated through dE/dparameter.", ""]
+    tm = rep["timing"]
+    L += ["## Timing", "", "| stage | wall [s] | CPU [s] | this run |", "| --- | --- | --- | --- |"]
+    for k, x in tm["stages"].items():   # in the pipeline's order
+        L.append(f"| {k} | {x['wall_s']:.1f} | {x['cpu_s']:.1f} | {'skipped (stored)' if x['skipped'] else 'ran'} |")
+    L += ["", f"Stages' total: {tm['stages_wall_s']:.1f} s wall, {tm['stages_cpu_s']:.1f} s CPU (as measured when "
+          f"each stage ran); this invocation: {tm['this_run_wall_s']:.1f} s wall.", ""]
+    return "\n".join(L)
+
