@@ -13,6 +13,11 @@ MODELS = {
                           "exp(-2 K tan(phi) He / (s - b)) (the study's eq. 18 adds it unattenuated)",
 }
 
+#: the keywords :func:`evaluate` passes on: ``n_profile`` to every model, the rest to the diffrax solve
+#: of the inclined models only (:func:`pembjax.arching.model.inclined`)
+SOLVER_OPTIONS = ("n_profile", "solver", "rtol", "atol", "max_steps", "dtmax", "stepsize_controller", "dt0",
+                  "adjoint", "chunk_size")
+
 
 def evaluate(model: str, s, b, h, phi, gamma, q=0.0, *, K=1.0, alpha=None, ka=None, ka_factor=1.0,
              closed_form: bool = False, check: bool = True, **kwargs) -> ArchingResult:
@@ -21,7 +26,13 @@ def evaluate(model: str, s, b, h, phi, gamma, q=0.0, *, K=1.0, alpha=None, ka=No
     ``K`` is used by the Terzaghi models only; ``alpha``, ``ka``, ``ka_factor`` and solver keywords
     (``solver``, ``rtol``, ``atol``, ``n_profile``, ``adjoint`` ...) by the inclined ones only.
     ``closed_form=True`` evaluates the inclined models with the exact solution instead of diffrax.
+    A keyword that is none of :data:`SOLVER_OPTIONS` raises ValueError naming it and the allowed ones.
     """
+    unknown = sorted(set(kwargs) - set(SOLVER_OPTIONS))
+    if unknown:
+        raise ValueError(f"evaluate: unknown option{'s' if len(unknown) > 1 else ''} "
+                         f"{', '.join(map(repr, unknown))}; allowed: {', '.join(SOLVER_OPTIONS)} (and s, b, h, phi, "
+                         "gamma, q, K, alpha, ka, ka_factor, closed_form, check)")
     if model in ("inclined", "inclined-projected"):
         variant = "published" if model == "inclined" else "projected"
         if closed_form:

@@ -88,9 +88,8 @@ def cmd_arching(args) -> int:
         kw["K"] = args.k
     try:
         r = evaluate(args.model, args.s, args.b, args.h, math.radians(args.phi), args.gamma, args.q, **kw)
-    except ValueError as e:
-        print(f"pembjax arching: error: {e}", file=sys.stderr)
-        return 2
+    except ValueError as e:   # a model's range check (one line; pembjax.cli prints it, exit status 2)
+        raise UsageError(str(e)) from None
     out = {"efficacy": float(r.efficacy), "p_soil": float(r.p_soil), "p_pile": float(r.p_pile),
            "model": args.model, "area_ratio": float(r.area_ratio),
            "inputs": {"s": args.s, "b": args.b, "h": args.h, "phi_deg": args.phi, "gamma": args.gamma,

@@ -73,8 +73,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from pembjax.precision import default_float
 from pembjax.arching import validate as _v
+from pembjax.arching.grid import as_float, finish, map_batch, prepare, zgrid
 
 VARIANTS = ("published", "projected")
 
@@ -171,55 +171,9 @@ def _exprel(x):
 
 
 # ----------------------------------------------------------------------------------------------------
-# shared plumbing: dtype, broadcasting, validation, safe substitution, NaN masking
+# the inclined model's inputs (the shared plumbing -- dtype, broadcasting, validation, safe
+# substitution, NaN masking -- is pembjax.arching.grid)
 # ----------------------------------------------------------------------------------------------------
-
-def _as_float(x):
-    return jnp.asarray(x, dtype=default_float())
-
-
-def _prepare(names, values, checks, safe, check):
-    """Cast, validate (eagerly or as a mask), substitute safe values for invalid entries, broadcast."""
-    vals = {k: _as_float(v) for k, v in zip(names, values)}
-    if check and _v.is_concrete(*vals.values()):
-        _v.raise_if_invalid(checks, vals)
-    shape = jnp.broadcast_shapes(*(v.shape for v in vals.values()))
-    vals = {k: jnp.broadcast_to(v, shape) for k, v in vals.items()}
-    valid = jnp.broadcast_to(_v.validity_mask(checks, vals), shape)
-    safe_vals = {k: jnp.where(valid, v, jnp.asarray(safe[k], v.dtype)) for k, v in vals.items()}
-    return safe_vals, valid, shape
-
-
-def _map(fn, vals: dict, shape, chunk_size=0):
-    """Apply a scalar function over the broadcast inputs (vmap over the flattened batch, in chunks)."""
-    if shape == ():
-        return fn(vals)
-    flat = {k: v.reshape(-1) for k, v in vals.items()}
-    size = next(iter(flat.values())).shape[0]
-    if chunk_size and size > chunk_size:
-        out = jax.lax.map(fn, flat, batch_size=chunk_size)
-    else:
-        out = jax.vmap(fn)(flat)
-    return jax.tree_util.tree_map(lambda a: a.reshape(shape + a.shape[1:]), out)
-
-
-def _finish(y0, y_prof, zgrid, s, b, h, gamma, q, valid, num_steps, ok):
-    """Build an ArchingResult from the dimensionless soil stress y = Ps / (gamma h + q)."""
-    valid = valid & ok
-    P = gamma * h + q
-    m = b / s
-    E = 1.0 - (1.0 - m) * y0
-    p_soil = P * y0
-    p_pile = P * E / m
-    nan = jnp.asarray(jnp.nan, P.dtype)
-
-    def mask(x):
-        v = valid.reshape(valid.shape + (1,) * (x.ndim - valid.ndim))
-        return jnp.where(v, x, nan)
-
-    return ArchingResult(mask(E), mask(p_soil), mask(p_pile), mask(m), mask(zgrid),
-                         mask(P[..., None] * y_prof), valid, num_steps)
-
 
 _NAMES = ("s", "b", "h", "phi", "gamma", "q", "alpha", "ka")
 _SAFE = dict(s=1.0, b=0.25, h=1.0, phi=0.4, gamma=1.0, q=0.0,
@@ -227,11 +181,11 @@ _SAFE = dict(s=1.0, b=0.25, h=1.0, phi=0.4, gamma=1.0, q=0.0,
 
 
 def _inclined_inputs(s, b, h, phi, gamma, q, alpha, ka, ka_factor, check):
-    phi_ = _as_float(phi)
+    phi_ = as_float(phi)
     alpha_v = default_alpha(phi_) if alpha is None else alpha
-    ka_v = (default_ka(phi_) if ka is None else _as_float(ka)) * _as_float(ka_factor)
+    ka_v = (default_ka(phi_) if ka is None else as_float(ka)) * as_float(ka_factor)
     checks = _v.inclined_checks(alpha is not None, ka is not None)
-    return _prepare(_NAMES, (s, b, h, phi, gamma, q, alpha_v, ka_v), checks, _SAFE, check)
+    return prepare(_NAMES, (s, b, h, phi, gamma, q, alpha_v, ka_v), checks, _SAFE, check)
 
 
 def _geometry(p):
@@ -249,10 +203,6 @@ def _coeffs(p, variant):
     return inclined_coefficients(p["phi"], alpha=p["alpha"], ka=p["ka"], variant=variant)
 
 
-def _zgrid(h, n_profile):
-    return jnp.linspace(0.0, 1.0, n_profile, dtype=h.dtype) * h
-
-
 # ----------------------------------------------------------------------------------------------------
 # closed form (eq. 13 integrated exactly)
 # ----------------------------------------------------------------------------------------------------
@@ -260,7 +210,7 @@ def _zgrid(h, n_profile):
 def _closed_scalar(p, variant, n_profile):
     co = _coeffs(p, variant)
     t, zst, P, y_st = _geometry(p)
-    z = _zgrid(p["h"], n_profile)
+    z = zgrid(p["h"], n_profile)
     below = z < zst
     zz = jnp.where(below, z, 0.0)
     Dst = p["s"] - p["b"] + 2 * zst * t
@@ -288,8 +238,8 @@ def inclined_closed_form(s, b, h, phi, gamma, q=0.0, *, alpha=None, ka=None, ka_
         y0, y, z = _closed_scalar(p, variant, n_profile)
         return y0, y, z
 
-    y0, y, z = _map(one, vals, shape)
-    return _finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid,
+    y0, y, z = map_batch(one, vals, shape)
+    return finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid,
                    jnp.zeros(shape, jnp.int32), jnp.asarray(True))
 
 
@@ -329,7 +279,7 @@ def _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_
     g = p["gamma"] * L / P
     u1 = zst / L
     args = (w0, t, u1, 2 * co.kappa, g)
-    z = _zgrid(p["h"], n_profile)
+    z = zgrid(p["h"], n_profile)
     one = jnp.ones_like(u1)
     if n_profile > 2:
         # ascending in tau; points with z >= z_start are clipped to tau = 0
@@ -361,8 +311,8 @@ def _inclined_impl(vals, valid, shape, variant, solver, controller, rtol, atol, 
         return _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_profile,
                            adjoint, dt0)
 
-    y0, y, z, steps, ok = _map(one, vals, shape, chunk_size)
-    return _finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid, steps, ok)
+    y0, y, z, steps, ok = map_batch(one, vals, shape, chunk_size)
+    return finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid, steps, ok)
 
 
 def inclined(s, b, h, phi, gamma, q=0.0, *, alpha=None, ka=None, ka_factor=1.0, variant="published",

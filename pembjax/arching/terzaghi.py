@@ -30,7 +30,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from pembjax.arching import validate as _v
-from pembjax.arching.model import ArchingResult, _finish, _map, _prepare, _zgrid
+from pembjax.arching.grid import finish, map_batch, prepare, zgrid
+from pembjax.arching.model import ArchingResult
 
 FORMS = ("printed", "classical")
 
@@ -61,13 +62,13 @@ def terzaghi(s, b, h, phi, gamma, q=0.0, *, K=1.0, form="printed", n_profile=33,
     surcharge term). SI units, phi in radians; ``K`` is the lateral stress ratio (default 1)."""
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}; got {form!r}")
-    vals, valid, shape = _prepare(_NAMES, (s, b, h, phi, gamma, q, K), _v.terzaghi_checks(), _SAFE, check)
+    vals, valid, shape = prepare(_NAMES, (s, b, h, phi, gamma, q, K), _v.terzaghi_checks(), _SAFE, check)
 
     def one(p):
-        z = _zgrid(p["h"], n_profile)
+        z = zgrid(p["h"], n_profile)
         y = _terzaghi_y(z, p, form)
         return y[0], y, z
 
-    y0, y, z = _map(one, vals, shape)
-    return _finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid,
+    y0, y, z = map_batch(one, vals, shape)
+    return finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid,
                    jnp.zeros(shape, jnp.int32), jnp.asarray(True))
