@@ -49,7 +49,7 @@ import numpy as np
 
 from pembjax import checkpoints, dem
 from pembjax.dem import observables
-from pembjax.samples.generate import _check_porosity, _check_region, count_for_porosity, random_packing
+from pembjax.samples.generate import check_porosity, check_region, count_for_porosity, random_packing
 from pembjax.study import DAMPING, DENSITY, DT, INITIAL_POROSITY, KN, POROSITY, STUDY_DIAMETERS, polydisperse_radii
 
 logger = logging.getLogger("pembjax.samples.compaction")
@@ -176,11 +176,11 @@ def porosity_profile(pos, radii, x0, x1, y0, y1, band=0.02, wall_margin=None):
 # ------------------------------------------------------------------ public API
 
 def _validate(width, height, n_initial, n_target, n_transitional=None, lift=None):
-    _check_region(width, height)
-    _check_porosity("n_initial", n_initial)
-    _check_porosity("n_target", n_target)
+    check_region(width, height)
+    check_porosity("n_initial", n_initial)
+    check_porosity("n_target", n_target)
     if n_transitional is not None:
-        _check_porosity("n_transitional", n_transitional)
+        check_porosity("n_transitional", n_transitional)
         if not n_transitional < n_target:
             raise ValueError(f"n_transitional must be < n_target = {n_target}; got {n_transitional!r}")
     if lift is not None and not float(lift) > 0:

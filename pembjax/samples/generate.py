@@ -25,12 +25,14 @@ import numpy as np
 from pembjax.study import INITIAL_POROSITY, STUDY_DIAMETERS, polydisperse_radii
 
 
-def _check_porosity(name, value):
+def check_porosity(name: str, value) -> None:
+    """ValueError naming ``name`` unless ``value`` is a porosity in (0, 1)."""
     if not (0.0 < float(value) < 1.0):
         raise ValueError(f"{name} must be in (0, 1); got {value!r}")
 
 
-def _check_region(width, height):
+def check_region(width, height) -> None:
+    """ValueError unless the region's width and height [m] are > 0."""
     if not (float(width) > 0):
         raise ValueError(f"width must be > 0 m; got {width!r}")
     if not (float(height) > 0):
@@ -39,7 +41,7 @@ def _check_region(width, height):
 
 def count_for_porosity(area, porosity, diameters=STUDY_DIAMETERS, area_fractions=None, seed=0):
     """Number of disks of the mix whose total area best matches ``(1 - porosity) * area`` [m^2]."""
-    _check_porosity("porosity", porosity)
+    check_porosity("porosity", porosity)
     target = (1.0 - porosity) * area
     d = np.asarray(diameters, float)
     a = np.full(len(d), 1.0 / len(d)) if area_fractions is None else np.asarray(area_fractions, float)
@@ -64,8 +66,8 @@ def random_packing(width, height, porosity=INITIAL_POROSITY, *, seed=0, origin=(
     the porosity). Same ``seed`` -> identical arrays. Raises ``ValueError`` for a porosity outside
     (0, 1) and ``RuntimeError`` when RSA cannot place a disk in ``max_tries`` attempts (too dense).
     """
-    _check_porosity("porosity", porosity)
-    _check_region(width, height)
+    check_porosity("porosity", porosity)
+    check_region(width, height)
     if gap < 0:
         raise ValueError(f"gap must be >= 0 m; got {gap!r}")
     if n is None:
@@ -113,8 +115,8 @@ def random_packing(width, height, porosity=INITIAL_POROSITY, *, seed=0, origin=(
 
 def lattice_shape(width, height, porosity=INITIAL_POROSITY, *, diameters=STUDY_DIAMETERS, area_fractions=None):
     """Static layout ``(n, nx, ny)`` of :func:`lattice_packing` (host side)."""
-    _check_porosity("porosity", porosity)
-    _check_region(width, height)
+    check_porosity("porosity", porosity)
+    check_region(width, height)
     n = count_for_porosity(width * height, porosity, diameters, area_fractions, seed=0)
     nx = max(1, int(round(math.sqrt(n * width / height))))
     ny = int(math.ceil(n / nx))
