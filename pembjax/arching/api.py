@@ -1,8 +1,13 @@
 """One entry point for the four labelled arching models."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from pembjax.arching.model import ArchingResult, inclined, inclined_closed_form
 from pembjax.arching.terzaghi import terzaghi
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
 
 #: model name -> short description
 MODELS = {
@@ -19,8 +24,10 @@ SOLVER_OPTIONS = ("n_profile", "solver", "rtol", "atol", "max_steps", "dtmax", "
                   "adjoint", "chunk_size")
 
 
-def evaluate(model: str, s, b, h, phi, gamma, q=0.0, *, K=1.0, alpha=None, ka=None, ka_factor=1.0,
-             closed_form: bool = False, check: bool = True, **kwargs) -> ArchingResult:
+def evaluate(model: str, s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: ArrayLike,
+             q: ArrayLike = 0.0, *, K: ArrayLike = 1.0, alpha: ArrayLike | None = None,
+             ka: ArrayLike | None = None, ka_factor: ArrayLike = 1.0, closed_form: bool = False,
+             check: bool = True, **kwargs) -> ArchingResult:
     """Evaluate ``model`` (a key of :data:`MODELS`). SI units, ``phi``/``alpha`` in radians.
 
     ``K`` is used by the Terzaghi models only; ``alpha``, ``ka``, ``ka_factor`` and solver keywords

@@ -5,6 +5,7 @@ Angles are given in **degrees** on the command line (``--phi``, ``--alpha``); ev
 """
 from __future__ import annotations
 
+import argparse
 import math
 import pathlib
 import sys
@@ -69,7 +70,7 @@ def _parse_init(text, names):
     return init
 
 
-def cmd_arching(args) -> int:
+def cmd_arching(args: argparse.Namespace) -> int:
     import jax
     from pembjax.arching.api import evaluate
 
@@ -105,7 +106,7 @@ def cmd_arching(args) -> int:
     return 0
 
 
-def cmd_sweep(args) -> int:
+def cmd_sweep(args: argparse.Namespace) -> int:
     from pembjax.arching.sweep import fig13_sweep, plot_sweep, write_sweep_csv
 
     check_args(args, dict({k: v for k, v in CHECKS.items() if k != "h"}, models=choice_list(_models())))
@@ -142,7 +143,7 @@ def cmd_sweep(args) -> int:
     return 0 if written else 1
 
 
-def cmd_fit(args) -> int:
+def cmd_fit(args: argparse.Namespace) -> int:
     from pembjax.arching.api import evaluate
     from pembjax.arching.data import load_efficacy_csv
     import warnings
@@ -212,7 +213,7 @@ def _add_common(p, with_geometry=True):
     add_json_option(p, "print one JSON object")
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     models = _models()
     p = subparsers.add_parser("arching", help="efficacy of one embankment by an arching model",
                               description="Prints E, p_soil and p_pile (Pa) for one geometry.")

@@ -8,11 +8,16 @@ labelled as such, for tests and demos.
 from __future__ import annotations
 
 import csv
+import os
 import pathlib
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pembjax.errors import UsageError, read_text_file
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
 
 REQUIRED = ("s", "b", "h", "E")
 OPTIONAL = ("sigma_E",)
@@ -40,7 +45,7 @@ def _value_error(c, x):
     return None
 
 
-def load_efficacy_csv(path) -> dict:
+def load_efficacy_csv(path: str | os.PathLike) -> dict:
     """Read an efficacy CSV. Returns ``{"s", "b", "h", "E", "sigma_E" (or None), "comments"}``.
 
     Columns ``s, b, h`` [m] (> 0, s > b), ``E`` [-] in [0, 1], optional ``sigma_E`` (> 0); every value
@@ -104,7 +109,8 @@ def load_efficacy_csv(path) -> dict:
     return out
 
 
-def write_efficacy_csv(path, s, b, h, E, sigma_E=None, comment=None) -> pathlib.Path:
+def write_efficacy_csv(path: str | os.PathLike, s: ArrayLike, b: ArrayLike, h: ArrayLike, E: ArrayLike,
+                       sigma_E: ArrayLike | None = None, comment: str | None = None) -> pathlib.Path:
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     cols = [np.asarray(x, float) for x in (s, b, h, E)]
@@ -124,7 +130,8 @@ def write_efficacy_csv(path, s, b, h, E, sigma_E=None, comment=None) -> pathlib.
     return path
 
 
-def synthetic_efficacy(model="inclined", *, s, b, h, phi, gamma=62e3, q=0.0, noise=0.0, seed=0,
+def synthetic_efficacy(model: str = "inclined", *, s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike,
+                       gamma: ArrayLike = 62e3, q: ArrayLike = 0.0, noise: float = 0.0, seed: int = 0,
                        **params) -> dict:
     """In-silico efficacy data computed by ``model`` (plus optional Gaussian noise of std ``noise``).
 

@@ -31,12 +31,16 @@ import functools
 import math
 import time
 import warnings
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from pembjax.arching.api import MODELS, evaluate
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
 
 FIT_PARAMS = {
     "inclined": ("phi", "ka_factor", "alpha"),
@@ -112,7 +116,7 @@ def _base(model, names, fixed):
     return {k: (None if v is None else float(v)) for k, v in base.items()}
 
 
-def parameter_range(model, name, fixed=None):
+def parameter_range(model: str, name: str, fixed: dict | None = None) -> tuple[float, float]:
     """Open interval ``(lo, hi)`` of admissible values of ``name`` (rad for angles) for ``model``.
 
     phi: (0, 30 deg) for the inclined models with the default alpha = pi/4 + phi/2 (a1 > 0), else
@@ -177,8 +181,9 @@ def _residual_fn(model, names, base_items, adjoint, closed_form):
     return residuals
 
 
-def make_residuals(data, model="inclined", names=("phi",), fixed=None, scale=None, adjoint="reverse",
-                   closed_form=False):
+def make_residuals(data: dict, model: str = "inclined", names: Sequence[str] = ("phi",),
+                   fixed: dict | None = None, scale: ArrayLike | None = None, adjoint: str = "reverse",
+                   closed_form: bool = False) -> Callable:
     """Return ``r(x) -> residual vector`` with ``theta = x * scale`` (a pure, jittable function)."""
     names = tuple(names)
     _check_names(model, names)
@@ -240,8 +245,9 @@ def _runner(model, names, base_items, closed_form, method, rtol, atol, max_steps
     return run, jac
 
 
-def fit(data, model="inclined", params=("phi",), init=None, fixed=None, method="optimistix-lm",
-        rtol=1e-8, atol=1e-8, max_steps=200, closed_form=False) -> FitResult:
+def fit(data: dict, model: str = "inclined", params: Sequence[str] = ("phi",), init: dict | None = None,
+        fixed: dict | None = None, method: str = "optimistix-lm", rtol: float = 1e-8, atol: float = 1e-8,
+        max_steps: int = 200, closed_form: bool = False) -> FitResult:
     """Least-squares fit of ``params`` of ``model`` to efficacy ``data`` (a dict as from
     :func:`pembjax.arching.data.load_efficacy_csv`).
 

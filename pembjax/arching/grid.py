@@ -7,7 +7,7 @@ Units SI (m, Pa, N/m^3, radians). Everything here traces (jit / vmap / grad).
 """
 from __future__ import annotations
 
-from typing import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -15,13 +15,18 @@ import jax.numpy as jnp
 from pembjax.arching import validate
 from pembjax.precision import default_float
 
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
 
-def as_float(x) -> jax.Array:
+    from pembjax.arching.model import ArchingResult
+
+
+def as_float(x: ArrayLike) -> jax.Array:
     """``x`` as a JAX array of the default float type (float64 unless the caller chose float32)."""
     return jnp.asarray(x, dtype=default_float())
 
 
-def prepare(names: Sequence[str], values: Sequence, checks, safe: Mapping[str, float],
+def prepare(names: Sequence[str], values: Sequence, checks: Sequence[validate.Check], safe: Mapping[str, float],
             check: bool) -> tuple[dict, jax.Array, tuple]:
     """Cast, validate (eagerly or as a mask), substitute safe values for invalid entries, broadcast.
 
@@ -39,7 +44,7 @@ def prepare(names: Sequence[str], values: Sequence, checks, safe: Mapping[str, f
     return safe_vals, valid, shape
 
 
-def map_batch(fn: Callable[[dict], object], vals: dict, shape: tuple, chunk_size: int = 0):
+def map_batch(fn: Callable[[dict], object], vals: dict, shape: tuple, chunk_size: int = 0) -> Any:
     """Apply a scalar function ``fn(values by name)`` over the broadcast inputs (vmap over the flattened
     batch, or ``jax.lax.map`` in chunks of ``chunk_size`` when the batch is larger); the outputs get the
     batch's ``shape`` in front."""
@@ -59,7 +64,9 @@ def zgrid(h: jax.Array, n_profile: int) -> jax.Array:
     return jnp.linspace(0.0, 1.0, n_profile, dtype=h.dtype) * h
 
 
-def finish(y0, y_prof, z, s, b, h, gamma, q, valid, num_steps, ok):
+def finish(y0: ArrayLike, y_prof: ArrayLike, z: ArrayLike, s: ArrayLike, b: ArrayLike, h: ArrayLike,
+           gamma: ArrayLike, q: ArrayLike, valid: ArrayLike, num_steps: ArrayLike,
+           ok: ArrayLike) -> ArchingResult:
     """Build an :class:`~pembjax.arching.model.ArchingResult` from the dimensionless soil stress
     ``y = Ps / (gamma h + q)`` at the pile tops (``y0``) and along the profile (``y_prof`` at heights
     ``z``); entries where ``valid & ok`` is False are NaN."""

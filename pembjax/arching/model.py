@@ -66,7 +66,7 @@ solve with the closed form needs float64 (``pembjax.enable_x64()``); in float32 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -75,6 +75,9 @@ import jax.numpy as jnp
 
 from pembjax.arching import validate as _v
 from pembjax.arching.grid import as_float, finish, map_batch, prepare, zgrid
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
 
 VARIANTS = ("published", "projected")
 
@@ -85,7 +88,7 @@ DEFAULT_MAX_STEPS = 16384
 DEFAULT_DTMAX = 0.125  # largest step, as a fraction of the integration interval [z_start, 0]
 
 
-def default_solver():
+def default_solver() -> diffrax.AbstractSolver:
     """The default diffrax solver of :func:`inclined` (see benchmarks/arching.md for the choice)."""
     return diffrax.Dopri8()
 
@@ -128,17 +131,18 @@ class InclinedCoefficients(NamedTuple):
     n: jax.Array  # kappa / tan(alpha), the exponent of the closed form
 
 
-def default_alpha(phi):
+def default_alpha(phi: ArrayLike) -> jax.Array:
     """alpha = pi/4 + phi/2 (radians)."""
     return jnp.pi / 4 + jnp.asarray(phi) / 2
 
 
-def default_ka(phi):
+def default_ka(phi: ArrayLike) -> jax.Array:
     """Rankine active coefficient ka = tan^2(pi/4 - phi/2) (phi in radians)."""
     return jnp.tan(jnp.pi / 4 - jnp.asarray(phi) / 2) ** 2
 
 
-def inclined_coefficients(phi, alpha=None, ka=None, ka_factor=1.0, variant="published"):
+def inclined_coefficients(phi: ArrayLike, alpha: ArrayLike | None = None, ka: ArrayLike | None = None,
+                          ka_factor: ArrayLike = 1.0, variant: str = "published") -> InclinedCoefficients:
     """Coefficients of eq. 13 for friction angle ``phi`` (rad); ``alpha``/``ka`` default as published."""
     if variant not in VARIANTS:
         raise ValueError(f"variant must be one of {VARIANTS}; got {variant!r}")
@@ -153,7 +157,7 @@ def inclined_coefficients(phi, alpha=None, ka=None, ka_factor=1.0, variant="publ
     return InclinedCoefficients(alpha, ka, t, a1, c, kappa, kappa / t)
 
 
-def degenerate_phi(variant="published"):
+def degenerate_phi(variant: str = "published") -> float:
     """The friction angle (rad) where the closed-form exponent n equals 1 (default ka and alpha)."""
     from scipy.optimize import brentq
 
@@ -223,8 +227,10 @@ def _closed_scalar(p, variant, n_profile):
     return y[0], y, z
 
 
-def inclined_closed_form(s, b, h, phi, gamma, q=0.0, *, alpha=None, ka=None, ka_factor=1.0,
-                         variant="published", n_profile=33, check=True) -> ArchingResult:
+def inclined_closed_form(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: ArrayLike,
+                         q: ArrayLike = 0.0, *, alpha: ArrayLike | None = None, ka: ArrayLike | None = None,
+                         ka_factor: ArrayLike = 1.0, variant: str = "published", n_profile: int = 33,
+                         check: bool = True) -> ArchingResult:
     """Exact solution of the inclined model (eq. 13 with the boundary condition of eq. 14).
 
     Arguments are SI: ``s``, ``b``, ``h`` in m, ``phi`` and ``alpha`` in rad, ``gamma`` in N/m^3, ``q``
@@ -315,10 +321,14 @@ def _inclined_impl(vals, valid, shape, variant, solver, controller, rtol, atol, 
     return finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid, steps, ok)
 
 
-def inclined(s, b, h, phi, gamma, q=0.0, *, alpha=None, ka=None, ka_factor=1.0, variant="published",
-             solver=None, rtol=DEFAULT_RTOL, atol=DEFAULT_ATOL, max_steps=DEFAULT_MAX_STEPS,
-             dtmax=DEFAULT_DTMAX, stepsize_controller=None, dt0=None, n_profile=33, adjoint="reverse",
-             chunk_size=1024, check=True) -> ArchingResult:
+def inclined(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: ArrayLike, q: ArrayLike = 0.0, *,
+             alpha: ArrayLike | None = None, ka: ArrayLike | None = None, ka_factor: ArrayLike = 1.0,
+             variant: str = "published", solver: diffrax.AbstractSolver | None = None,
+             rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL, max_steps: int = DEFAULT_MAX_STEPS,
+             dtmax: float = DEFAULT_DTMAX,
+             stepsize_controller: diffrax.AbstractStepSizeController | None = None, dt0: float | None = None,
+             n_profile: int = 33, adjoint: str = "reverse", chunk_size: int = 1024,
+             check: bool = True) -> ArchingResult:
     """The inclined-failure-surface model, eq. 13 solved numerically with diffrax.
 
     Parameters (SI units):

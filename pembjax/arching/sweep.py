@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import pathlib
 from functools import partial
+from typing import TYPE_CHECKING, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -24,6 +26,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from pembjax.arching.api import MODELS, evaluate
 from pembjax.precision import default_float
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
 
 FIELDS = ("efficacy", "p_soil", "p_pile", "valid")
 
@@ -47,8 +52,9 @@ def _run(models, kw_items, mesh, s, b, h, phi, gamma, q):
                          check_vma=False)(s, b, h, phi, gamma, q)
 
 
-def sweep(s, b, h, phi, gamma, q=0.0, *, models=("inclined", "terzaghi"), model_kwargs=None,
-          shard=None, devices=None, check=True):
+def sweep(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: ArrayLike, q: ArrayLike = 0.0, *,
+          models: Sequence[str] = ("inclined", "terzaghi"), model_kwargs: dict | None = None,
+          shard: bool | None = None, devices: Sequence | None = None, check: bool = True) -> dict:
     """Evaluate ``models`` on the broadcast inputs in one jitted, vmapped call.
 
     Returns ``{model: {"efficacy", "p_soil", "p_pile", "valid"}}`` with arrays of the broadcast shape.
@@ -89,9 +95,11 @@ def sweep(s, b, h, phi, gamma, q=0.0, *, models=("inclined", "terzaghi"), model_
 STUDY = dict(b=0.10, phi_deg=24.0, gamma=62e3, clear_spans=(0.22, 0.35, 0.55))
 
 
-def fig13_sweep(h=None, clear_spans=STUDY["clear_spans"], b=STUDY["b"], phi=math.radians(STUDY["phi_deg"]),
-                gamma=STUDY["gamma"], models=("inclined", "inclined-projected", "terzaghi",
-                                              "terzaghi-classical"), shard=None):
+def fig13_sweep(h: ArrayLike | None = None, clear_spans: ArrayLike = STUDY["clear_spans"],
+                b: ArrayLike = STUDY["b"], phi: ArrayLike = math.radians(STUDY["phi_deg"]),
+                gamma: ArrayLike = STUDY["gamma"],
+                models: Sequence[str] = ("inclined", "inclined-projected", "terzaghi", "terzaghi-classical"),
+                shard: bool | None = None) -> dict:
     """E(h) for each clear span s - b (one vmapped call for all models). Returns a dict of arrays:
     ``h`` (nh,), ``clear_span`` (nc,), and per model ``E`` of shape (nc, nh)."""
     h = np.linspace(0.05, 1.2, 116) if h is None else np.asarray(h, float)
@@ -105,7 +113,7 @@ def fig13_sweep(h=None, clear_spans=STUDY["clear_spans"], b=STUDY["b"], phi=math
     return out
 
 
-def write_sweep_csv(path, data, models):
+def write_sweep_csv(path: str | os.PathLike, data: dict, models: Sequence[str]) -> pathlib.Path:
     """Long-format CSV: model, s_minus_b_m, s_m, b_m, h_m, efficacy."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -120,7 +128,7 @@ def write_sweep_csv(path, data, models):
     return path
 
 
-def plot_sweep(path, data, models):
+def plot_sweep(path: str | os.PathLike, data: dict, models: Sequence[str]) -> pathlib.Path:
     """Fig. 13-style plot (model curves only; no experimental points ship with pembjax)."""
     import matplotlib
 

@@ -27,11 +27,16 @@ inputs raise ValueError eagerly, or give NaN with ``valid = False`` when traced 
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax.numpy as jnp
 
 from pembjax.arching import validate as _v
 from pembjax.arching.grid import finish, map_batch, prepare, zgrid
 from pembjax.arching.model import ArchingResult
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
 
 FORMS = ("printed", "classical")
 
@@ -56,8 +61,9 @@ def _terzaghi_y(z, p, form):
     return ps / P
 
 
-def terzaghi(s, b, h, phi, gamma, q=0.0, *, K=1.0, form="printed", n_profile=33,
-             check=True) -> ArchingResult:
+def terzaghi(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: ArrayLike, q: ArrayLike = 0.0, *,
+             K: ArrayLike = 1.0, form: str = "printed", n_profile: int = 33,
+             check: bool = True) -> ArchingResult:
     """Terzaghi's method (``form="printed"``: eqs. 17-18 of the study; ``"classical"``: attenuated
     surcharge term). SI units, phi in radians; ``K`` is the lateral stress ratio (default 1)."""
     if form not in FORMS:

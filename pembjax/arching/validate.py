@@ -15,7 +15,7 @@ Units are SI: lengths in m, stresses in Pa, unit weight in N/m^3, angles in **ra
 from __future__ import annotations
 
 import math
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -65,7 +65,7 @@ def _common_checks():
     ]
 
 
-def inclined_checks(alpha_given: bool, ka_given: bool):
+def inclined_checks(alpha_given: bool, ka_given: bool) -> list[Check]:
     checks = _common_checks()
     if not alpha_given:
         checks.append(Check(
@@ -90,7 +90,7 @@ def inclined_checks(alpha_given: bool, ka_given: bool):
     return checks
 
 
-def terzaghi_checks():
+def terzaghi_checks() -> list[Check]:
     checks = _common_checks()
     checks.append(Check(
         "phi", lambda xp, p: (p["phi"] > 0) & (p["phi"] < math.pi / 2),
@@ -101,7 +101,7 @@ def terzaghi_checks():
     return checks
 
 
-def raise_if_invalid(checks, params: dict) -> None:
+def raise_if_invalid(checks: Sequence[Check], params: dict) -> None:
     """Eager check: raise ValueError for the first failing check (parameters are concrete)."""
     arrs = {k: np.asarray(v, dtype=np.float64) for k, v in params.items()}
     shape = np.broadcast_shapes(*(a.shape for a in arrs.values()))
@@ -116,7 +116,7 @@ def raise_if_invalid(checks, params: dict) -> None:
                 raise ValueError(c.message(arrs, i) + where)
 
 
-def validity_mask(checks, params: dict):
+def validity_mask(checks: Sequence[Check], params: dict) -> jax.Array:
     """Traced validity mask: the AND of all checks (a JAX bool array)."""
     ok = jnp.asarray(True)
     for c in checks:

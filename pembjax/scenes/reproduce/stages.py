@@ -58,7 +58,7 @@ def stage_biaxial(cfg: dict, out: str, progress: bool = True, force: bool = Fals
         checkpoints.save_sample(cache, key, pos, r, dict(porosity=clean(por)))
     if progress:
         log(f"biaxial: {len(r)} disks, sigma_3 = {', '.join(f'{c / 1e3:g}' for c in cfg['confining'])} kPa, "
-             f"eps_a to {cfg['strain']:.0%}")
+            f"eps_a to {cfg['strain']:.0%}")
     res = biaxial_test(pos, r, cfg["size"], cfg["size"], cfg["confining"], axial_strain=cfg["strain"],
                        inertial_number=cfg["inertial_number"], n_records=cfg["records"],
                        chunk=cfg.get("chunk", 2000), progress=progress)
@@ -117,7 +117,7 @@ def stage_trapdoor(cfg: dict, out: str, progress: bool = True, force: bool = Fal
             log(f"trapdoor: sample made, {len(radii)} disks ({sample_s:.0f} s); saved to {cache}")
     if progress:
         log(f"trapdoor: settling, then lowering by {cfg['delta'] * 1e3:g} mm in {cfg['stages']} held stages "
-             f"(target inertial number {cfg['inertial_number']:g})")
+            f"(target inertial number {cfg['inertial_number']:g})")
     res = T.trapdoor_test(s, h, b, delta_max=cfg["delta"], inertial_number_target=cfg["inertial_number"],
                           sample=sample, seed=cfg["seed"], n_records=cfg["records"], stages=cfg["stages"],
                           progress=progress)
