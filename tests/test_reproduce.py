@@ -149,3 +149,20 @@ def test_damaged_stage_files_are_redone_with_a_warning(run, capsys):
         new = json.loads((out / "stages" / f"{st}.json").read_text())["result"]
         assert numbers(new) == numbers(old[st]) and len(str(new)) > 200
         assert R.load_stage(str(out), st, json.loads((out / "stages" / f"{st}.json").read_text())["config"])
+
+
+def test_registry_order_dependencies_and_keys():
+    # the runner walks REGISTRY: the four stages in order, models and fit keyed by what they read upstream
+    assert R.STAGES == ("biaxial", "trapdoor", "models", "fit") == tuple(R.REGISTRY)
+    assert R.REGISTRY["models"].needs == R.REGISTRY["fit"].needs == ("biaxial", "trapdoor")
+    cfgs = R.make_config("tiny")
+    up = dict(biaxial=dict(mc=22.0, eq4=23.0), trapdoor=dict(E=0.7))
+    assert "upstream" not in R.REGISTRY["biaxial"].config(cfgs, up)
+    cfg = R.REGISTRY["models"].config(cfgs, up)
+    assert cfg["upstream"] == up and R.stage_key("models", cfg) != R.stage_key(
+        "models", R.REGISTRY["models"].config(cfgs, dict(up, trapdoor=dict(E=0.71))))
+    stage = R.REGISTRY["fit"]
+    with pytest.raises(ValueError, match="'fit'"):           # registered before the stages it needs
+        R.pipeline.build_registry(stage)
+    with pytest.raises(ValueError, match="'biaxial'"):       # a duplicate name
+        R.pipeline.build_registry(R.REGISTRY["biaxial"], R.REGISTRY["biaxial"])

@@ -54,7 +54,9 @@ def _trapdoor_fingerprint(r: dict) -> dict:
     return dict(s=r["s"], b=r["b"], h=r["h"], E=r["efficacy"], sigma_E=r["sigma_E"], gamma=r["unit_weight"])
 
 
-def _registry(*entries: Stage) -> dict:
+def build_registry(*entries: Stage) -> dict:
+    """``{name: stage}`` in run order; ValueError on a duplicate name or a stage registered before one it
+    needs."""
     reg = {}
     for st in entries:
         if st.name in reg or not all(n in reg for n in st.needs):   # unique names, upstream first
@@ -64,7 +66,7 @@ def _registry(*entries: Stage) -> dict:
 
 
 #: the stages in the order they run (a stage's ``needs`` come before it)
-REGISTRY = _registry(
+REGISTRY = build_registry(
     Stage("biaxial", lambda cfg, ctx: stages.stage_biaxial(cfg, ctx.out, ctx.progress, ctx.force),
           fingerprint=_biaxial_fingerprint),
     Stage("trapdoor", lambda cfg, ctx: stages.stage_trapdoor(cfg, ctx.out, ctx.progress, ctx.force),
