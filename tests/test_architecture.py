@@ -33,7 +33,6 @@ import ast
 import collections
 import pathlib
 
-import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 MAX_LINES = 450
