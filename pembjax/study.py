@@ -1,7 +1,7 @@
 """The reference study's stated values, in one place: Table 1 and the fill's grading.
 
-Liu, Xu & Zhou (2022), *Advances in Civil Engineering*, doi:10.1155/2022/7218904 (see
-``shared/reference/NOTES.md`` section 1). SI units; 2D disks of unit thickness, as in PFC2D.
+Liu, Xu & Zhou (2022), *Advances in Civil Engineering*, doi:10.1155/2022/7218904: its Table 1 and the
+numbers of its sections 2.2.5-2.2.6. SI units; 2D disks of unit thickness, as in PFC2D.
 Every layer (dem, samples, scenes, calibrate, peers, the CLI) takes its defaults from here, so that a
 change of the study's values is one edit. This module imports nothing from pembjax.
 """
