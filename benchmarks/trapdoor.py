@@ -42,7 +42,7 @@ import pembjax
 pembjax.enable_x64()
 
 from pembjax.scenes import trapdoor as T  # noqa: E402
-from pembjax.scenes.trapdoor_cli import case_name  # noqa: E402
+from pembjax.scenes.trapdoor import case_name  # noqa: E402
 
 STUDY_S = (0.32, 0.45, 0.65)
 STUDY_B = 0.1

@@ -30,7 +30,7 @@ COMMAND_MODULES = [
     "pembjax.arching.cli",
     "pembjax.scenes.biaxial_cli",
     "pembjax.calibrate.cli",
-    "pembjax.scenes.trapdoor_cli",
+    "pembjax.scenes.trapdoor.cli",
     "pembjax.scenes.reproduce",
 ]
 

@@ -310,7 +310,7 @@ def test_json_writer_is_strict_and_atomic(tmp_path):
 
 def test_cli_modules_write_json_only_through_the_strict_writer():
     # json.dump(s) writes NaN/Infinity (invalid JSON); every CLI module goes through pembjax.atomic instead
-    for mod in ("scenes/demo.py", "scenes/biaxial_cli.py", "calibrate/cli.py", "scenes/trapdoor_cli.py",
+    for mod in ("scenes/demo.py", "scenes/biaxial_cli.py", "calibrate/cli.py", "scenes/trapdoor/cli.py", "scenes/trapdoor/grid.py",
                 "scenes/reproduce.py", "arching/cli.py"):
         with open(os.path.join(ROOT, "pembjax", mod)) as f:
             src = f.read()
@@ -337,9 +337,8 @@ def test_ctrl_c_is_one_line_and_status_130(tmp_path, monkeypatch, capsys):
 
 def test_corrupt_stored_files_are_named_not_tracebacks(tmp_path, capsys):
     from pembjax.scenes import trapdoor as T
-    from pembjax.scenes import trapdoor_cli
     out = tmp_path / "grid"
-    case = out / "cases" / trapdoor_cli.case_name(0.08, 0.02, 0.06)
+    case = out / "cases" / T.case_name(0.08, 0.02, 0.06)
     case.mkdir(parents=True)
     for text in ("{", "[1, 2]", '{"s": 0.08}'):
         (case / "summary.json").write_text(text)
@@ -352,7 +351,7 @@ def test_corrupt_stored_files_are_named_not_tracebacks(tmp_path, capsys):
     ck.mkdir()
     (ck / "case.json").write_text("{not json")
     with pytest.warns(StoreWarning, match="case.json"):
-        T._open_checkpoint_dir(str(ck), dict(s=0.1))
+        T.open_checkpoint_dir(str(ck), dict(s=0.1))
     assert json.loads((ck / "case.json").read_text())["case"] == {"s": 0.1}
 
 

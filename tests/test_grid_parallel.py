@@ -22,12 +22,12 @@ import pytest
 from dem_helpers import subprocess_env
 
 from pembjax import parallel
-from pembjax.scenes import trapdoor_cli
+from pembjax.scenes import trapdoor as T
 
 CASES = ["--s", "0.06", "--h", "0.04,0.03", "--b", "0.02", "--delta", "0.001", "--inertial-number", "1e-3",
          "--records", "4", "--stages", "2", "--sample", "radius_expansion",
          "--sample-options", '{"stages": 6, "steps_per_stage": 400}', "--checkpoint-every", "1"]
-NAMES = [trapdoor_cli.case_name(0.06, 0.02, h) for h in (0.04, 0.03)]
+NAMES = [T.case_name(0.06, 0.02, h) for h in (0.04, 0.03)]
 
 
 # the subprocesses first let themselves use all of the machine's cores (pytest-xdist pins its workers to one

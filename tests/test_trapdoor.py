@@ -12,7 +12,8 @@ import pytest
 
 from pembjax import cli
 from pembjax.scenes import trapdoor as T
-from pembjax.scenes import trapdoor_cli
+from pembjax.scenes.trapdoor import cli as trapdoor_cli
+from pembjax.scenes.trapdoor import grid
 
 S, B, H, DELTA = 0.08, 0.04, 0.06, 0.002
 
@@ -166,7 +167,7 @@ def test_cli_json_keys(result, tmp_path, monkeypatch, capsys):
     assert out["theta_deg"] == result.theta_deg and out["k_external"] == result.k_external
     assert "models" not in out
     # the analytic-model comparison at the same geometry (its own module, evaluated directly)
-    m = trapdoor_cli._model_efficacies(0.32, 0.1, 0.4, 24.0, 6.2e4, models=("terzaghi",))
+    m = grid.model_efficacies(0.32, 0.1, 0.4, 24.0, 6.2e4, models=("terzaghi",))
     assert isinstance(m["terzaghi"], float) and 0.3125 < m["terzaghi"] < 1
     for f in out["files"].values():
         assert os.path.exists(f)
@@ -258,8 +259,9 @@ def test_grid_cli_writes_an_efficacy_csv(result, tmp_path, monkeypatch, capsys):
                                  "--delta", str(DELTA), "--stages", "4", "--json", "--jobs", "1",
                                  "--out", str(tmp_path)])       # in this process: the stand-in is seen
     assert args.func(args) == 0
-    assert [c[0][:3] for c in calls] == [(0.08, 0.06, B), (0.08, 0.07, B)]
-    assert all(c[1]["stages"] == 4 and c[1]["hold"] and not c[1]["settle_frictionless"] for c in calls)
+    cases = [c[0][0] for c in calls]                             # the grid passes one TrapdoorCase per run
+    assert [(c.s, c.h, c.b) for c in cases] == [(0.08, 0.06, B), (0.08, 0.07, B)]
+    assert all(c.stages == 4 and c.hold and not c.settle_frictionless for c in cases)
     out = json.loads(capsys.readouterr().out)
     assert len(out["cases"]) == 2
     data = load_efficacy_csv(out["files"]["csv"])
@@ -283,7 +285,7 @@ def test_settle_frictionless_first(result, monkeypatch):
             raise Stop
         return config, state, dict(steps=0, imbalance=0.0, vmax=0.0, wall_time_s=0.0)
 
-    monkeypatch.setattr(T, "settle", fake_settle)
+    monkeypatch.setattr(T.run, "settle", fake_settle)     # where trapdoor_test looks it up
     with pytest.raises(Stop):
         T.trapdoor_test(S, H, B, delta_max=DELTA, sample=(result.positions_start, result.radii),
                         settle_frictionless=True)

@@ -10,6 +10,7 @@ written with other options) is tested in-process with a stand-in for the DEM run
 """
 import argparse
 import csv
+import dataclasses
 import glob
 import json
 import os
@@ -24,12 +25,12 @@ import pytest
 from dem_helpers import subprocess_env
 
 from pembjax.scenes import trapdoor as T
-from pembjax.scenes import trapdoor_cli
+from pembjax.scenes.trapdoor import cli as trapdoor_cli
 
 CASE = ["--s", "0.06", "--h", "0.04", "--b", "0.02", "--delta", "0.001", "--inertial-number", "1e-3",
         "--records", "4", "--stages", "2", "--sample", "radius_expansion",
         "--sample-options", '{"stages": 6, "steps_per_stage": 400}', "--checkpoint-every", "1"]
-NAME = trapdoor_cli.case_name(0.06, 0.02, 0.04)
+NAME = T.case_name(0.06, 0.02, 0.04)
 
 
 def _cmd(out, command="trapdoor-grid"):
@@ -104,11 +105,12 @@ class _Fake:
     def __init__(self, template, fail_at=None):
         self.template, self.fail_at, self.calls = template, fail_at, []
 
-    def __call__(self, s, h, b, **kw):
+    def __call__(self, case, **kw):            # the grid passes one TrapdoorCase per run
+        s, h, b = case.s, case.h, case.b
+        kw = dict(dataclasses.asdict(case), **kw)
         self.calls.append((s, h, b, kw))
         if self.fail_at is not None and len(self.calls) == self.fail_at:
             raise KeyboardInterrupt("simulated interruption")
-        import dataclasses
         return dataclasses.replace(self.template, s=s, h=h, b=b, external_failure_surface=h > 0.5 * s,
                                    held_efficacy=self.template.held_efficacy * (1 + h),
                                    checkpoint={"dir": kw["checkpoint_dir"], "resumed": []})
@@ -178,7 +180,7 @@ def test_grid_writes_each_case_when_it_finishes_and_skips_finished_cases(templat
     args = _parser().parse_args(argv)
     assert args.func(args) == 0
     assert [(c[0], c[1]) for c in fake2.calls] == [(0.2, 0.05), (0.2, 0.15)]
-    assert fake2.calls[0][3]["checkpoint_dir"] == str(tmp_path / "cases" / trapdoor_cli.case_name(0.2, 0.02, 0.05)
+    assert fake2.calls[0][3]["checkpoint_dir"] == str(tmp_path / "cases" / T.case_name(0.2, 0.02, 0.05)
                                                       / "checkpoint")
     assert fake2.calls[0][3]["checkpoint_dir"] == fake.calls[2][3]["checkpoint_dir"]
     out = json.loads(capsys.readouterr().out)
@@ -196,11 +198,11 @@ def test_grid_writes_each_case_when_it_finishes_and_skips_finished_cases(templat
 def test_a_failed_case_is_reported_and_the_others_go_on(template, tmp_path, monkeypatch, capsys):
     fake = _Fake(template)
 
-    def breaks_at_second(s, h, b, **kw):
+    def breaks_at_second(case, **kw):
         if len(fake.calls) == 1:
-            fake.calls.append((s, h, b, kw))
+            fake.calls.append((case.s, case.h, case.b, kw))
             raise RuntimeError("the DEM run broke")
-        return fake(s, h, b, **kw)
+        return fake(case, **kw)
 
     monkeypatch.setattr(T, "trapdoor_test", breaks_at_second)
     argv = ["trapdoor-grid", "--s", "0.1", "--h", "0.05,0.1,0.15", "--b", "0.02", "--json", "--no-plots",
@@ -210,7 +212,7 @@ def test_a_failed_case_is_reported_and_the_others_go_on(template, tmp_path, monk
     cap = capsys.readouterr()
     out = json.loads(cap.out)
     assert [(r["s"], r["h"]) for r in out["cases"]] == [(0.1, 0.05), (0.1, 0.15)]    # the third still ran
-    assert out["failed"] == [dict(s=0.1, h=0.1, case=trapdoor_cli.case_name(0.1, 0.02, 0.1),
+    assert out["failed"] == [dict(s=0.1, h=0.1, case=T.case_name(0.1, 0.02, 0.1),
                                   error="RuntimeError: the DEM run broke")]
     assert "s100_b20_h100mm (s = 0.1, h = 0.1) failed: RuntimeError: the DEM run broke" in cap.err
     assert len(_table(tmp_path)) == 2
@@ -243,10 +245,10 @@ def test_several_workers_take_the_costliest_cases_first_and_the_table_keeps_grid
 
 
 def test_checkpoint_folder_of_another_run_is_refused(tmp_path):
-    T._open_checkpoint_dir(str(tmp_path), dict(s=0.1, h=0.2))
-    T._open_checkpoint_dir(str(tmp_path), dict(s=0.1, h=0.2))      # same run: accepted
+    T.open_checkpoint_dir(str(tmp_path), dict(s=0.1, h=0.2))
+    T.open_checkpoint_dir(str(tmp_path), dict(s=0.1, h=0.2))      # same run: accepted
     with pytest.raises(ValueError, match="other parameters .*h"):
-        T._open_checkpoint_dir(str(tmp_path), dict(s=0.1, h=0.3))
+        T.open_checkpoint_dir(str(tmp_path), dict(s=0.1, h=0.3))
 
 
 def test_multilayer_sample_keeps_its_lift_checkpoint_in_the_run_folder(tmp_path, monkeypatch):
@@ -258,7 +260,7 @@ def test_multilayer_sample_keeps_its_lift_checkpoint_in_the_run_folder(tmp_path,
         seen.append(kw)
         raise KeyboardInterrupt("stop after the call")
 
-    monkeypatch.setattr(T, "trapdoor_sample", stop)
+    monkeypatch.setattr(T.run, "trapdoor_sample", stop)     # where trapdoor_test looks it up
     with pytest.raises(KeyboardInterrupt):
         T.trapdoor_test(0.1, 0.1, 0.03, checkpoint_dir=str(tmp_path))
     with pytest.raises(KeyboardInterrupt):

@@ -8,7 +8,7 @@ Keys of the JSON object: ``efficacy`` (E = F_p / W at delta_max, at equilibrium 
 held; ``efficacy_moving`` while it moves), ``efficacy_initial`` (before lowering), ``area_ratio`` (b / s), ``unit_weight`` (sigma_zz-depth slope), ``unit_weight_mean``
 (W / (s h)), ``inertial_number``, ``speed``, ``pile_stress_*`` / ``soil_stress_*``, the E(delta) curve,
 run times, ``models`` (E of the analytic arching models at the measured unit weight and ``--phi``) and
-``files``, and the failure-surface analysis of :func:`pembjax.scenes.trapdoor.failure_surfaces`:
+``files``, and the failure-surface analysis of :func:`pembjax.scenes.trapdoor.analysis.failure_surfaces`:
 ``external_failure_surface`` (true/false by the criterion documented there), ``theta_deg`` (inclination
 of the straight external surface, null when there is none) and ``k_external`` (sigma_xx / sigma_zz from
 measurement circles along it after lowering, null when there is none).
@@ -17,7 +17,7 @@ measurement circles along it after lowering, null when there is none).
 in ``--out``/cases/<case>/ (``checkpoint/`` while it runs, then ``summary.json`` and ``result.npz``). The
 cases are independent and go to the execution layer :mod:`pembjax.parallel`: ``--jobs N`` worker
 processes on this machine (default one per usable core, at most one per case; each pinned to
-cores // N cores before JAX starts; the costliest cases, :func:`estimated_cost`, first), ``--jobs 1`` in
+cores // N cores before JAX starts; the costliest cases, :func:`pembjax.scenes.trapdoor.grid.estimated_cost`, first), ``--jobs 1`` in
 this process one after the other, or a dask.distributed cluster (``--scheduler ADDRESS``, or
 ``--dask-local N`` for a LocalCluster started here; the ``pembjax[cluster]`` extra), one task per case.
 A case that fails is reported (stderr, key ``failed``, exit status 1, or 2 when each failure was a
@@ -39,9 +39,10 @@ order, whatever order they finished in, so the files are the same as from a sequ
 cases run in several sessions; ``case_wall_time_s`` sums the cases' own wall times).
 
 At the end it saves ``trapdoor_grid_efficacy.png`` (E(h) per spacing beside the two models) and prints
-one JSON object (``--json``; progress lines go to stderr otherwise). Running the same command again skips
-the finished cases and resumes an interrupted one from its checkpoint, bit-for-bit (a folder written with
-other options is refused).
+
+The options build one :class:`pembjax.scenes.trapdoor.case.TrapdoorCase` per (s, h) through
+:func:`case_from_args` (:data:`CASE_FROM_ARGS`); the case's other fields keep their defaults
+(:data:`FIXED_BY_CLI`).
 """
 from __future__ import annotations
 
@@ -58,6 +59,8 @@ from pembjax.cli_common import (add_json_option, add_out_option, add_output_opti
                                 check_memory, float_in, float_list, int_in, positive_float, prepare_out, save_outputs)
 from pembjax.errors import UsageError
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
+from pembjax.scenes.trapdoor import grid as G
+from pembjax.scenes.trapdoor.case import TrapdoorCase, validate
 
 DEFAULT_OUT = "pembjax-out/trapdoor"
 DELTA_MAX = 0.1  # [m]: the study lowers by 17.25 mm; a larger --delta is a typo, not a trapdoor test
@@ -71,37 +74,49 @@ CHECKS = dict(b=positive_float("m"), delta=float_in(0.0, DELTA_MAX, hi_open=Fals
 ONE_CASE = dict(s=positive_float("m"), h=positive_float("m"))
 GRID = dict(s=float_list(positive_float("m"), distinct=True), h=float_list(positive_float("m"), distinct=True))
 
+#: how the command line sets each case field it reaches: ``field: f(args, s, h)`` (s, h: one case's values)
+CASE_FROM_ARGS = dict(
+    s=lambda a, s, h: s,
+    b=lambda a, s, h: a.b,
+    h=lambda a, s, h: h,
+    delta_max=lambda a, s, h: a.delta,
+    speed=lambda a, s, h: a.speed,
+    inertial_number_target=lambda a, s, h: a.inertial_number,
+    sample_method=lambda a, s, h: a.sample,
+    seed=lambda a, s, h: a.seed,
+    n_records=lambda a, s, h: a.records,
+    stages=lambda a, s, h: a.stages,
+    hold=lambda a, s, h: not a.no_hold,
+    settle_frictionless=lambda a, s, h: a.settle_frictionless,
+    sample_kwargs=lambda a, s, h: _sample_options(a),
+)
+#: the case fields the command line leaves at their defaults (library options only)
+FIXED_BY_CLI = ("lag_fraction", "hold_tol", "hold_v_tol", "eq_tol", "v_tol", "max_settle_steps", "kn", "ks", "mu",
+                "density", "damping", "dt", "grid_cell", "f_external", "f_internal", "reference")
+
+
+def case_from_args(args, s=None, h=None) -> TrapdoorCase:
+    """The :class:`TrapdoorCase` of the parsed options (``s``, ``h``: one grid case's values, default
+    ``args.s`` / ``args.h``); every other field at its default (:data:`FIXED_BY_CLI`)."""
+    s = args.s if s is None else s
+    h = args.h if h is None else h
+    return TrapdoorCase(**{name: f(args, s, h) for name, f in CASE_FROM_ARGS.items()})
+
 
 def _check(args, table):
     """Options, geometry, sample options and memory of every case, before any work."""
     from pembjax.dem.memory import disks_in_area
-    from pembjax.scenes import trapdoor as T
     check_args(args, dict(table, **CHECKS))
     S = args.s if isinstance(args.s, list) else [args.s]
     H = args.h if isinstance(args.h, list) else [args.h]
     for s in S:
         for h in H:
             try:
-                T.validate(s, args.b, h, args.delta, args.speed)
+                validate(s, args.b, h, args.delta, args.speed)
             except ValueError as e:
                 raise UsageError(str(e)) from None
     _sample_options(args)
     check_memory(round(disks_in_area(max(S) * max(H))), f"--s {max(S):g} m x --h {max(H):g} m", "--s/--h")
-
-
-def _model_efficacies(s, b, h, phi_deg, gamma, models=None):
-    """E of the analytic models (pembjax.arching) for the same geometry; errors are reported, not raised."""
-    out = {}
-    try:
-        from pembjax.arching import MODELS, evaluate
-    except Exception as e:  # pragma: no cover - the arching module is optional here
-        return {"error": str(e)}
-    for m in (MODELS if models is None else models):
-        try:
-            out[m] = float(evaluate(m, s, b, h, math.radians(phi_deg), gamma).efficacy)
-        except Exception as e:  # noqa: BLE001 - report, do not fail the DEM run
-            out[m] = f"error: {e}"
-    return out
 
 
 def cmd_trapdoor(args) -> int:
@@ -115,15 +130,15 @@ def cmd_trapdoor(args) -> int:
     from pembjax.dem.runner import chunk_hook
     dumper = make_dumper(args)
     with chunk_hook(dumper, labels="trapdoor:") if dumper else contextlib.nullcontext():
-        res = T.trapdoor_test(args.s, args.h, args.b, **_run_kwargs(args), progress=not args.json,
-                              checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every)
+        res = T.trapdoor_test(case_from_args(args), progress=not args.json, checkpoint_dir=args.checkpoint_dir,
+                              checkpoint_every=args.checkpoint_every)
     if dumper is not None:
         dumper.write_final(res.state)
     out = res.summary()
     if res.checkpoint:
         out["checkpoint"] = res.checkpoint          # folder and the phases read back from it
     if not args.no_models:
-        out["models"] = _model_efficacies(args.s, args.b, args.h, args.phi, res.unit_weight)
+        out["models"] = G.model_efficacies(args.s, args.b, args.h, args.phi, res.unit_weight)
         out["phi_deg_models"] = args.phi
     if dumper is not None:
         out["frames"] = {"dir": dumper.directory, "formats": list(dumper.formats), "every": dumper.every,
@@ -295,192 +310,6 @@ def _sample_options(args):
     return d
 
 
-def _run_kwargs(args):
-    """The trapdoor_test keywords that follow from the shared options (they determine the trajectory)."""
-    return dict(delta_max=args.delta, speed=args.speed, inertial_number_target=args.inertial_number,
-                sample_method=args.sample, seed=args.seed, n_records=args.records, stages=args.stages,
-                hold=not args.no_hold, settle_frictionless=args.settle_frictionless,
-                sample_kwargs=_sample_options(args))
-
-
-def _read_summary(path):
-    """A finished case's summary.json; UsageError naming the file when it is unreadable or incomplete."""
-    try:
-        with open(path) as f:
-            sm = json.load(f)
-        if not isinstance(sm, dict):
-            raise ValueError("not a JSON object")
-        missing = [k for k in ("grid_parameters", "sigma_E", "s", "b", "h", "efficacy") if k not in sm]
-        if missing:
-            raise ValueError(f"keys {missing} missing")
-    except (OSError, ValueError) as e:
-        raise UsageError(f"{path} cannot be used ({e}); delete it (and result.npz beside it) to run the case "
-                         "again") from None
-    return sm
-
-
-
-TABLE_COLUMNS = ("s", "b", "h", "s_minus_b", "n_particles", "E", "sigma_E", "E_initial",
-                 "external_failure_surface", "theta_deg", "k_external", "h_gt_s_minus_b",
-                 "agrees_with_study", "unit_weight", "inertial_number", "speed", "steps", "lower_steps", "wall_time_s",
-                 "E_inclined", "E_terzaghi")
-
-
-def case_name(s, b, h):
-    """Folder name of one grid case (lengths in mm)."""
-    return f"s{s * 1e3:g}_b{b * 1e3:g}_h{h * 1e3:g}mm"
-
-
-def _sigma_E(held_efficacy):
-    """Standard deviation of the held E over the second half of the stages (nan with fewer than 2)."""
-    import numpy as np
-    held = np.asarray(held_efficacy[1:], float)
-    tail = held[len(held) // 2:]
-    return float(np.std(tail, ddof=1)) if tail.size > 1 else float("nan")
-
-
-def table_row(c):
-    """One row of the grid table (a dict keyed by TABLE_COLUMNS) from a case summary."""
-    models = c.get("models") or {}
-    m = lambda k: models.get(k) if isinstance(models.get(k), float) else None  # noqa: E731
-    steps = c.get("steps") or {}
-    return dict(s=c["s"], b=c["b"], h=c["h"], s_minus_b=c["s"] - c["b"], n_particles=c["n_particles"],
-                E=c["efficacy"], sigma_E=c["sigma_E"], E_initial=c["efficacy_initial"],
-                external_failure_surface=c["external_failure_surface"], theta_deg=c["theta_deg"],
-                k_external=c["k_external"], h_gt_s_minus_b=c["h_gt_s_minus_b"],
-                agrees_with_study=c["external_matches_study"], unit_weight=c["unit_weight"],
-                inertial_number=c["inertial_number"], speed=c["speed"],
-                steps=int(steps.get("settle", 0) + steps.get("lower", 0) + steps.get("hold", 0)),
-                lower_steps=int(steps.get("lower", 0)),
-                wall_time_s=(c.get("wall_time_s") or {}).get("total"),
-                E_inclined=m("inclined"), E_terzaghi=m("terzaghi"))
-
-
-def write_grid_outputs(out, cases):
-    """(Re)write the grid files from the finished case summaries; returns their paths."""
-    import csv
-    import io
-    from pembjax.arching.data import write_efficacy_csv
-    files = {}
-    files["csv"] = os.path.join(out, "trapdoor_grid.csv")
-    with atomic.atomic_path(files["csv"]) as tmp:
-        write_efficacy_csv(tmp, [c["s"] for c in cases], [c["b"] for c in cases],
-                           [c["h"] for c in cases], [c["efficacy"] for c in cases],
-                           sigma_E=[c["sigma_E"] for c in cases],
-                           comment="pembjax trapdoor-grid: in-silico DEM efficacy E = F_p / W at delta_max "
-                                   "(door held)")
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(TABLE_COLUMNS)
-    for c in cases:
-        r = table_row(c)
-        w.writerow(["" if r[k] is None else (f"{r[k]:.10g}" if isinstance(r[k], float) else r[k])
-                    for k in TABLE_COLUMNS])
-    files["table"] = os.path.join(out, "trapdoor_grid_table.csv")
-    atomic.write_text(files["table"], buf.getvalue())
-    files["json"] = os.path.join(out, "trapdoor_grid.json")
-    atomic.write_json(files["json"], cases)
-    return files
-
-
-def plot_grid(cases, path, *, phi_deg=24.0, gamma=None, models=("inclined", "terzaghi")):
-    """E(h) per spacing: DEM (filled marker = external surface found) beside the analytic models.
-
-    The models are evaluated with ``phi_deg`` and ``gamma`` (default: the median DEM unit weight of the
-    cases; E of these models does not depend on it without surcharge) on a fine h grid per spacing.
-    """
-    import numpy as np
-    from pembjax.arching import evaluate
-    import matplotlib
-    from pembjax.plotting import figure
-    gamma = float(np.median([c["unit_weight"] for c in cases])) if gamma is None else float(gamma)
-    fig, ax = figure(figsize=(10, 4.8))
-    spacings = sorted({(c["s"], c["b"]) for c in cases})
-    h_all = np.array([c["h"] for c in cases])
-    colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
-    styles = {"inclined": "-", "terzaghi": "--", "inclined-projected": "-.", "terzaghi-classical": ":"}
-    for i, (s, b) in enumerate(spacings):
-        col = colors[i % len(colors)]
-        cs = sorted((c for c in cases if (c["s"], c["b"]) == (s, b)), key=lambda c: c["h"])
-        h = np.array([c["h"] for c in cs])
-        E = np.array([c["efficacy"] for c in cs])
-        ext = np.array([bool(c["external_failure_surface"]) for c in cs])
-        sig = np.array([c["sigma_E"] if np.isfinite(c["sigma_E"]) else 0.0 for c in cs])
-        ax.errorbar(h[ext] * 1e3, E[ext], yerr=sig[ext], fmt="o", color=col, ms=6, capsize=2,
-                    label=f"DEM s = {s * 1e3:.0f} mm" + ("\n(filled: external surface;\nbars: plateau std)"
-                                                         if i == 0 else ""))
-        ax.errorbar(h[~ext] * 1e3, E[~ext], yerr=sig[~ext], fmt="o", mfc="none", color=col, ms=6, capsize=2)
-        hh = np.linspace(0.5 * h_all.min(), 1.25 * h_all.max(), 60)
-        for m in models:
-            try:
-                Em = np.asarray(evaluate(m, np.full_like(hh, s), np.full_like(hh, b), hh, np.radians(phi_deg),
-                                         gamma, closed_form=m.startswith("inclined")).efficacy, float)
-            except Exception as e:  # noqa: BLE001 - a model outside its validity: say so, plot the rest
-                print(f"[trapdoor-grid] model {m} not plotted for s = {s}: {e}", file=sys.stderr)
-                continue
-            ax.plot(hh * 1e3, Em, styles.get(m, "-"), color=col, lw=1,
-                    label=f"{m}, s = {s * 1e3:.0f} mm")
-        ax.axvline((s - b) * 1e3, color=col, lw=0.5, ls=":")
-    ax.set_xlabel("embankment height h [mm] (dotted: h = s - b)")
-    ax.set_ylabel("efficacy E at $\\delta_{max}$")
-    ax.set_ylim(0, 1)
-    ax.set_title(f"trapdoor grid: DEM vs arching models ($\\varphi$ = {phi_deg:g}$^\\circ$, "
-                 f"$\\gamma$ = {gamma / 1e3:.1f} kN/m$^3$)", fontsize=10)
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))  # beside the axes, off the data
-    fig.savefig(path, dpi=130, bbox_inches="tight")
-    return path
-
-
-def estimated_cost(s, b, h, args):
-    """Relative cost of one grid case, for ordering the queue (costliest first): disks x steps.
-
-    Disks ~ s h (the same sample density for every case). Steps: ~250,000 of settling and holds, the
-    lowering steps delta / (v dt) at the speed the case will use (from ``--speed`` or the target inertial
-    number with gamma ~ 60 kN/m^3 and d_mean ~ 3.4 mm of the default sample, capped by the free-fall lag,
-    as :func:`pembjax.scenes.trapdoor.trapdoor_test` picks it), and ~60,000 step-equivalents per 0.1 m
-    lift of the multilayer compaction. On the 18 full-size cases of benchmarks/README.md this correlates
-    with the measured wall times at r = 0.97.
-    """
-    from pembjax.scenes import trapdoor as T
-    speed = args.speed
-    if speed is None:
-        speed = min(T.speed_for_inertial_number(args.inertial_number, h, 3.4e-3, 60e3),
-                    T.speed_for_lag(0.01 * args.delta))
-    lifts = math.ceil(h / 0.1 - 1e-9) if args.sample == "multilayer" else 1
-    return s * h * (250e3 + args.delta / (speed * T.DT) + 60e3 * lifts)
-
-
-def run_grid_case(spec):
-    """Run (or resume from its checkpoint) one grid case in its folder; returns ``(summary, wall time [s])``.
-
-    ``spec``: s, b, h [m], run_kw (the trapdoor_test keywords), key (the options stored with the summary),
-    phi [deg], folder, checkpoint_every, label, log, progress. Writes ``result.npz`` and then
-    ``summary.json`` (atomically) in the folder. Runs wherever the execution layer puts it
-    (:mod:`pembjax.parallel`): this process, a pool worker or a dask worker.
-    """
-    import time
-    from pembjax.scenes import trapdoor as T
-    s, b, h, folder = spec["s"], spec["b"], spec["h"], spec["folder"]
-    name = os.path.basename(folder)
-    ck = os.path.join(folder, "checkpoint")
-    how = "resuming from its checkpoint" if os.path.isdir(ck) and os.listdir(ck) else "starting"
-    if spec.get("log"):
-        cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "all"
-        print(f"[trapdoor-grid] {spec['label']} {name} (s = {s} m, h = {h} m): {how} "
-              f"[pid {os.getpid()}, cores {cores}]", file=sys.stderr, flush=True)
-    t0 = time.perf_counter()
-    res = T.trapdoor_test(s, h, b, **spec["run_kw"], progress=spec.get("progress", False), checkpoint_dir=ck,
-                          checkpoint_every=spec["checkpoint_every"])
-    sm = res.summary()
-    sm["sigma_E"] = _sigma_E(res.held_efficacy)
-    sm["models"] = _model_efficacies(s, b, h, spec["phi"], res.unit_weight, models=("inclined", "terzaghi"))
-    sm["phi_deg_models"] = spec["phi"]
-    sm["grid_parameters"] = spec["key"]
-    sm["resumed"] = list(res.checkpoint.get("resumed", []))
-    T.result_to_npz(res, os.path.join(folder, "result.npz"))
-    atomic.write_json(os.path.join(folder, "summary.json"), sm)
-    return sm, time.perf_counter() - t0
-
 
 def _grid_backend_options(args, parallel):
     """Check --jobs / --scheduler / --dask-local (ValueError naming the option), before any work."""
@@ -504,13 +333,13 @@ def _backend_option(args):
             else "--jobs")
 
 
+
+
 def cmd_grid(args) -> int:
     import time
     from pembjax import parallel
 
     _check(args, GRID)
-    S, H = args.s, args.h
-    run_kw = _run_kwargs(args)
     try:
         _grid_backend_options(args, parallel)
     except ValueError as e:
@@ -520,89 +349,36 @@ def cmd_grid(args) -> int:
             raise UsageError(f"--out {args.out!r} is not a folder of a grid (--report runs nothing)")
     else:
         prepare_out(args.out)
-    log = (lambda *a: None) if args.json else (lambda msg: logger.info("[trapdoor-grid] %s", msg))
-    grid = [(s, h) for s in S for h in H]
-    done, tasks, missing = {}, [], []
     t_grid = time.perf_counter()
-    for i, (s, h) in enumerate(grid):
-        folder = os.path.join(args.out, "cases", case_name(s, args.b, h))
-        if not args.report:
-            os.makedirs(folder, exist_ok=True)
-        summary_path = os.path.join(folder, "summary.json")
-        key = json.loads(json.dumps(dict(s=s, b=args.b, h=h, **run_kw)))
-        if os.path.exists(summary_path):
-            sm = _read_summary(summary_path)
-            if sm.get("grid_parameters") != key:
-                print(f"pembjax trapdoor-grid: error: {summary_path} was written with other options "
-                      f"({sm.get('grid_parameters')}); use another --out", file=sys.stderr)
-                return 2
-            sm["sigma_E"] = float(sm["sigma_E"]) if sm["sigma_E"] is not None else float("nan")
-            done[i] = sm
-            log(f"case {i + 1}/{len(grid)} s = {s} m, h = {h} m: finished before, skipped")
-            continue
-        if args.report:
-            missing.append(dict(s=s, h=h))
-            log(f"case {i + 1}/{len(grid)} s = {s} m, h = {h} m: not finished, left out (--report)")
-            continue
-        spec = dict(s=s, b=args.b, h=h, run_kw=run_kw, key=key, phi=args.phi, folder=folder,
-                    checkpoint_every=args.checkpoint_every, label=f"case {i + 1}/{len(grid)}", log=not args.json)
-        tasks.append(parallel.Task(case_name(s, args.b, h), run_grid_case, (spec,),
-                                   cost=estimated_cost(s, args.b, h, args), data=dict(index=i, s=s, h=h)))
-    failed, errors, walls = [], [], []
-    if tasks:
-        jobs = args.jobs
-        if jobs is None and args.scheduler is None and args.dask_local is None:    # one per core, <= cases
-            jobs = min(len(parallel.usable_cores()), len(tasks))
-        try:
-            backend = parallel.open_backend(jobs=jobs, scheduler=args.scheduler, dask_local=args.dask_local)
-        except (ValueError, OSError) as e:
-            print(f"pembjax trapdoor-grid: error: {_backend_option(args)}: {e}", file=sys.stderr)
-            return 2
-        with backend:
-            info = backend.describe()
-            log(f"{len(tasks)} case(s) to run on {info}"
-                + ("; costliest first" if backend.workers > 1 else ""))
-            for task in tasks:
-                task.args[0]["progress"] = not args.json and backend.workers == 1
-            for n_done, (task, value, err) in enumerate(parallel.run(backend, tasks), 1):
-                left = len(tasks) - n_done
-                d = task.data
-                if err is not None:
-                    failed.append(dict(s=d["s"], h=d["h"], case=task.name, error=f"{type(err).__name__}: {err}"))
-                    errors.append(err)
-                    print(f"pembjax trapdoor-grid: error: case {task.name} (s = {d['s']}, h = {d['h']}) failed: "
-                          f"{type(err).__name__}: {err}; {left} left", file=sys.stderr, flush=True)
-                    continue
-                sm, wall = value
-                walls.append(wall)
-                done[d["index"]] = sm
-                write_grid_outputs(args.out, [done[j] for j in sorted(done)])
-                eta = left * sum(walls) / len(walls) / backend.workers
-                log(f"case {task.name} done in {wall:.0f} s: E = {sm['efficacy']:.4f}, external surface "
-                    f"{sm['external_failure_surface']} (h > s - b: {sm['h_gt_s_minus_b']}), {sm['n_particles']} "
-                    f"disks; {left} left, eta ~{eta:.0f} s")
-    cases = [done[j] for j in sorted(done)]
-    # exit status with failed cases: 2 when each failure was a ValueError (bad options for that case), else 1
-    status = (2 if all(isinstance(e, ValueError) for e in errors) else 1) if errors else 0
-    if not cases:
+    cases = [case_from_args(args, s, h) for s in args.s for h in args.h]
+    try:
+        run = G.run_grid(args.out, cases, phi=args.phi, checkpoint_every=args.checkpoint_every,
+                         report=args.report, quiet=args.json, jobs=args.jobs, scheduler=args.scheduler,
+                         dask_local=args.dask_local, backend_option=_backend_option(args))
+    except G.GridError as e:
+        print(f"pembjax trapdoor-grid: error: {e}", file=sys.stderr)
+        return e.status
+    finished, status = run["cases"], run["status"]
+    if not finished:
         print(f"pembjax trapdoor-grid: error: no finished case of this grid in {args.out}", file=sys.stderr)
         return status or 2
 
     def write(folder):
-        files = write_grid_outputs(folder, cases)
+        files = G.write_grid_outputs(folder, finished)
         if not args.no_plots:
-            files["figure"] = plot_grid(cases, os.path.join(folder, "trapdoor_grid_efficacy.png"), phi_deg=args.phi)
+            files["figure"] = G.plot_grid(finished, os.path.join(folder, "trapdoor_grid_efficacy.png"),
+                                          phi_deg=args.phi)
         return files
 
     _, files, written = save_outputs(args.out, write, "trapdoor-grid")
-    rows = [table_row(c) for c in cases]
+    rows = [G.table_row(c) for c in finished]
     agree = [r["agrees_with_study"] for r in rows]
     out = {"cases": rows, "files": files, "agrees_with_study": f"{sum(agree)}/{len(agree)}",
            "wall_time_s": time.perf_counter() - t_grid,
            "case_wall_time_s": sum(r["wall_time_s"] or 0.0 for r in rows)}
     if args.report:
-        out["missing"] = missing
-    if failed:
-        out["failed"] = failed
+        out["missing"] = run["missing"]
+    if run["failed"]:
+        out["failed"] = run["failed"]
     print(atomic.dumps_json(out, indent=None if args.json else 2))
     return status if written else 1

@@ -1,0 +1,252 @@
+"""Analysis of a trapdoor state (host numpy on positions, radii and contact forces; no stepping).
+
+* unit weight: stresses in horizontal bands (:func:`stress_depth`, eq. 6) and the sigma_zz-depth slope
+  (:func:`unit_weight_from_slope`); the free surface (:func:`surface_height`);
+* displacement since the start of lowering binned on a grid (:func:`displacement_field`);
+* zones and failure surfaces from the settlement normalised by delta (:func:`failure_surfaces`,
+  :func:`outward_reach`; the criterion is documented there);
+* stress fields from measurement circles (:func:`particle_stress_moments`, :func:`circle_stresses`,
+  :func:`stress_field`) and k = sigma_xx / sigma_zz along the external surface (:func:`k_along`).
+
+Functions of positions and displacement fields only (:func:`surface_height`, :func:`displacement_field`,
+:func:`failure_surfaces`, :func:`outward_reach`, :func:`circle_stresses` with given moments) need no DEM
+objects; the others read ``(config, state, params)`` of :mod:`pembjax.dem`.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from pembjax.dem import observables
+
+
+def surface_height(pos, radii, s, n_columns=None):
+    """Mean height [m] of the free surface: the top of the highest disk in columns of width 2 d_max."""
+    pos, radii = np.asarray(pos), np.asarray(radii)
+    w = 4.0 * float(radii.max())
+    n = n_columns or max(1, int(s // w))
+    edges = np.linspace(0.0, s, n + 1)
+    tops = [float(np.max((pos[:, 1] + radii)[(pos[:, 0] >= a) & (pos[:, 0] < c)], initial=0.0))
+            for a, c in zip(edges[:-1], edges[1:])]
+    return float(np.mean(tops))
+
+
+def stress_depth(config, state, params, s, *, band=None):
+    """Vertical and horizontal stress [Pa] (eq. 6, compression positive) in horizontal bands.
+
+    Bands of height ``band`` (default 2 d_max) span the full cell width, from d_max above the base
+    (no wall contacts) to 2 d_max below the mean surface. Returns ``(y_centres, sigma_zz, sigma_xx,
+    surface)``. The frictionless side walls push horizontally only, so leaving their contacts out of eq. 6
+    does not change sigma_zz (it lowers sigma_xx in the two edge columns).
+    """
+    pos, r = np.asarray(state.pos), np.asarray(state.radius)
+    d = 2.0 * float(r.max())
+    band = 2.0 * d if band is None else float(band)
+    top = surface_height(pos, r, s)
+    edges = np.arange(0.5 * d, top - d - band + 1e-12, band)
+    ys, szz, sxx = [], [], []
+    for a in edges:
+        mask = jnp.asarray((pos[:, 1] >= a) & (pos[:, 1] < a + band))
+        sig = np.asarray(observables.region_stress(config, state, params, mask, s * band))
+        ys.append(a + 0.5 * band)
+        szz.append(-sig[1, 1])
+        sxx.append(-sig[0, 0])
+    return np.asarray(ys), np.asarray(szz), np.asarray(sxx), top
+
+
+def unit_weight_from_slope(y, sigma_zz):
+    """Unit weight [N/m^3] = -d sigma_zz / d y by least squares (needs >= 2 bands)."""
+    if len(y) < 2:
+        raise ValueError("need at least two stress bands to fit a unit weight (embankment too thin)")
+    slope, _ = np.polyfit(np.asarray(y), np.asarray(sigma_zz), 1)
+    return float(-slope)
+
+
+def displacement_field(pos0, pos1, s, top, cell=0.01):
+    """Mean particle displacement per grid cell (host numpy).
+
+    pos0, pos1: (N, 2) positions [m] at the start of lowering and now; the grid tiles [0, s] x [0, top]
+    with square-ish cells of about ``cell`` [m] and disks are binned by their position at the start of
+    lowering (the reference configuration, so every disk is counted, also those that followed the door
+    below y = 0; disks above ``top`` go to the top row). Returns dict(x (nx,), y (ny,) cell centres,
+    ux, uy (ny, nx) [m] mean displacement of the disks of the cell, count (ny, nx)); empty cells are
+    NaN.
+    """
+    pos0, pos1 = np.asarray(pos0, float), np.asarray(pos1, float)
+    nx = max(1, int(round(s / cell)))
+    ny = max(1, int(round(top / cell)))
+    ix = np.clip(np.floor(pos0[:, 0] / s * nx).astype(int), 0, nx - 1)
+    iy = np.clip(np.floor(pos0[:, 1] / top * ny).astype(int), 0, ny - 1)
+    u = pos1 - pos0
+    cnt = np.zeros((ny, nx))
+    sx = np.zeros((ny, nx))
+    sy = np.zeros((ny, nx))
+    np.add.at(cnt, (iy, ix), 1.0)
+    np.add.at(sx, (iy, ix), u[:, 0])
+    np.add.at(sy, (iy, ix), u[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ux = np.where(cnt > 0, sx / cnt, np.nan)
+        uy = np.where(cnt > 0, sy / cnt, np.nan)
+    return dict(x=(np.arange(nx) + 0.5) * s / nx, y=(np.arange(ny) + 0.5) * top / ny, ux=ux, uy=uy,
+                count=cnt)
+
+
+def particle_stress_moments(config, state, params):
+    """Per-particle stress moment M_p = sum_c (x_c - x_p) (x) F_c [N m] (N, 2, 2), host numpy.
+
+    The same sum as :func:`pembjax.dem.observables.region_stress` (eq. 6, particle-particle contacts
+    only, lever arm = radius along the contact normal, compression negative) before it is summed over
+    a region: sigma(region) = sum_{p in region} M_p / area. Computed once, it gives any number of
+    measurement circles at the cost of a masked sum.
+    """
+    return np.asarray(observables.stress_moments(config, state, params))
+
+
+def circle_stresses(moments, pos, radii, centres, radius, walls_clear=None):
+    """Measurement circles (eq. 6): stress [Pa] (M, 2, 2) of circles of ``radius`` [m] at ``centres``.
+
+    sigma_ij = (1 - n) / sum S_p sum_{p in circle} M_p,ij, with n the porosity in the circle; with the
+    disks whose centres lie in the circle this is sum M_p / (pi R^2) x (1 - n) pi R^2 / sum S_p, and
+    (1 - n) is taken as the area fraction of those disks (their area over the circle's), so
+    sigma = sum M_p / (pi R^2) exactly as :func:`pembjax.dem.observables.region_stress` for area pi R^2.
+    Compression negative. Circles must keep clear of the walls (contacts with walls are not in M_p).
+    """
+    pos = np.asarray(pos)
+    c = np.atleast_2d(np.asarray(centres, float))
+    out = np.zeros((len(c), 2, 2))
+    for k, ck in enumerate(c):
+        inside = np.sum((pos - ck) ** 2, axis=1) < radius * radius
+        out[k] = moments[inside].sum(axis=0) / (np.pi * radius * radius)
+    return out
+
+
+def stress_field(config, state, params, s, top, *, radius=None, spacing=None):
+    """sigma_xx, sigma_zz [Pa] (compression positive) and k = sigma_xx / sigma_zz on a grid of circles.
+
+    Circles of ``radius`` (default 2.5 d_max) on a grid of ``spacing`` (default one radius... 2 R) that
+    keeps one circle radius plus d_max from the side walls and the base and 2 d_max from the surface.
+    Returns dict(x (nx,), y (ny,), sxx, szz, k (ny, nx)).
+    """
+    r = np.asarray(state.radius)
+    d = 2 * float(r.max())
+    R = 2.5 * d if radius is None else float(radius)
+    sp = 2 * R if spacing is None else float(spacing)
+    m = particle_stress_moments(config, state, params)
+    pos = np.asarray(state.pos)
+    lo = R + 0.5 * d
+    xs = np.arange(lo, s - lo + 1e-12, sp)
+    ys = np.arange(lo, top - R - d + 1e-12, sp)
+    if len(xs) == 0 or len(ys) == 0:
+        return dict(x=xs, y=ys, sxx=np.zeros((len(ys), len(xs))), szz=np.zeros((len(ys), len(xs))),
+                    k=np.zeros((len(ys), len(xs))), radius=R)
+    X, Y = np.meshgrid(xs, ys)
+    sig = circle_stresses(m, pos, r, np.c_[X.ravel(), Y.ravel()], R).reshape(len(ys), len(xs), 2, 2)
+    sxx, szz = -sig[..., 0, 0], -sig[..., 1, 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(szz > 0, sxx / szz, np.nan)
+    return dict(x=xs, y=ys, sxx=sxx, szz=szz, k=k, radius=R)
+
+
+def failure_surfaces(disp, s, b, delta, *, f_external=0.1, f_internal=0.9, reference="pile_column"):
+    """Zones and failure surfaces from the binned displacement field (criterion documented here).
+
+    w = -u_y / delta, the settlement normalised by the trapdoor displacement, mirror-averaged about the
+    trapdoor's centre line (the cell is symmetric). With ``reference="absolute"`` the zone measure is w
+    itself; with ``reference="pile_column"`` (default) it is the settlement relative to the fill over the
+    pile centre line at the same height, w_rel = (w - w_0(y)) / (1 - w_0(y)) (w_0: the first column of
+    cells, x ~ 0): a block that settles uniformly over the whole cell (above a plane of equal settlement)
+    counts as stable. Why: measured on s = 160 mm, b = 50 mm, h = 200 mm after 8.6 mm, the upper
+    ~80 mm settle uniformly by 0.42-0.46 delta, over the piles too (the fill over the caps spreads towards
+    the door), so absolute thresholds see no stable zone at all. *Active* zone: measure >= ``f_internal``
+    (moves with the door); *stable*: measure < ``f_external``; *transition*: in between. In every row of
+    cells, scanning the left half from the pile centre line (x = 0) towards the trapdoor centre
+    (x = s/2):
+
+    * external surface point = the first x where w >= f_external (boundary stable / transition, the
+      study's curve OB), internal surface point = the first x where w >= f_internal (curve OA);
+    * the external surface is taken to exist when the moving zone is closed from above inside the
+      embankment: a row lies above the lowest moving row in which w < f_external across the whole cell
+      (a stable zone spans the cell: the outer surface turns back towards the centre line, as over a
+      complete arch); when the settlement reaches the surface (h small against s - b) there is none;
+    * its straight fit shares the start point O = (b/2, 0) (pile edge) and the end point B = the point of
+      the external boundary farthest over the pile (smallest x; the top-most of equals); the inclination
+      theta is the angle of O-B with the horizontal, in degrees (90 = vertical; B outward over the pile
+      cap for theta < 90 on the pile side).
+
+    * a second, geometric measure follows the study's own description (the failure surface "no more
+      extends vertically along the edge of the trapdoor but extends beyond the trapdoor"): the outward
+      reach, b/2 - min x over the external boundary points of all rows [m], how far the stable /
+      transition boundary (curve OB) gets over the pile cap beyond the trapdoor edge (<= 0: it stays over
+      the door). It is quantised by the cell width and does not decide ``external_exists``.
+
+    Returns dict(zone (ny, nx) ints 0 stable / 1 transition / 2 active on the full grid, w (the zone
+    measure, mirror-averaged), external
+    (list of (x, y) points, left half), internal (same), external_exists (bool), theta_deg (float or
+    None), point_b ((x, y) or None), rows_stable (bool per row), outward_reach (m, or None when no cell
+    reaches f_external)).
+    """
+    x, y = np.asarray(disp["x"]), np.asarray(disp["y"])
+    w = -np.asarray(disp["uy"]) / delta
+    wm = 0.5 * (w + w[:, ::-1])                       # mirror about x = s/2 (cell centres are symmetric)
+    if reference == "pile_column":
+        w0 = np.nan_to_num(wm[:, :1], nan=0.0)
+        wm = (wm - w0) / np.maximum(1.0 - w0, 1e-12)
+    elif reference != "absolute":
+        raise ValueError(f"reference must be 'pile_column' or 'absolute'; got {reference!r}")
+    zone = np.where(np.isnan(wm), -1, np.where(wm >= f_internal, 2, np.where(wm >= f_external, 1, 0)))
+    half = x <= 0.5 * s
+    xh = x[half]
+    ext, intl = [], []
+    moving_rows = np.array([np.nanmax(wm[j, half]) >= f_external if np.any(np.isfinite(wm[j, half]))
+                            else False for j in range(len(y))])
+    stable_rows = np.array([np.all(np.nan_to_num(wm[j], nan=0.0) < f_external) for j in range(len(y))])
+    for j in range(len(y)):
+        row = np.nan_to_num(wm[j, half], nan=0.0)
+        ie = np.flatnonzero(row >= f_external)
+        if ie.size:
+            ext.append((float(xh[ie[0]]), float(y[j])))
+        ii = np.flatnonzero(row >= f_internal)
+        if ii.size:
+            intl.append((float(xh[ii[0]]), float(y[j])))
+    exists = False
+    if moving_rows.any():
+        j0 = int(np.flatnonzero(moving_rows)[0])
+        exists = bool(np.any(stable_rows[j0 + 1:]))
+    theta, pb = None, None
+    if exists:
+        # the external boundary below the first fully stable row above the moving zone
+        j_stop = j0 + 1 + int(np.flatnonzero(stable_rows[j0 + 1:])[0])
+        pts = [p for p in ext if p[1] < y[j_stop]]
+        if pts:
+            xmin = min(p[0] for p in pts)
+            pb = max((p for p in pts if p[0] == xmin), key=lambda p: p[1])
+            dx = 0.5 * b - pb[0]
+            theta = float(np.degrees(np.arctan2(pb[1], dx)))
+    return dict(zone=zone, w=wm, external=ext, internal=intl, external_exists=exists, theta_deg=theta,
+                point_b=pb, rows_stable=stable_rows, outward_reach=outward_reach(ext, b))
+
+
+def outward_reach(external, b):
+    """b/2 - min x [m] of the external boundary points ((x, y) pairs), or None without points."""
+    xs = [float(p[0]) for p in external]
+    return float(0.5 * b - min(xs)) if xs else None
+
+
+def k_along(config, state, params, points, s, top, radius=None):
+    """k = sum sigma_xx / sum sigma_zz over measurement circles at ``points`` and their mirror images.
+
+    Circles (default radius 2.5 d_max) closer than R + d_max/2 to a side wall or the base, or than
+    R + d_max to the surface, are dropped; returns (k or None when no circle is left, centres used).
+    """
+    r = np.asarray(state.radius)
+    d = 2 * float(r.max())
+    R = 2.5 * d if radius is None else float(radius)
+    pts = [(x, y) for (x, y) in points] + [(s - x, y) for (x, y) in points]
+    lo = R + 0.5 * d
+    pts = [p for p in pts if lo <= p[0] <= s - lo and lo <= p[1] <= top - R - d]
+    if not pts:
+        return None, np.zeros((0, 2))
+    m = particle_stress_moments(config, state, params)
+    sig = circle_stresses(m, np.asarray(state.pos), r, np.asarray(pts), R)
+    szz = -sig[:, 1, 1].sum()
+    return (float(-sig[:, 0, 0].sum() / szz) if szz > 0 else None), np.asarray(pts)
