@@ -52,7 +52,7 @@ def test_sum_of_wall_forces_equals_weight_at_equilibrium(result):
     np.testing.assert_allclose(result.held_support, 1.0, atol=1e-3)
     np.testing.assert_allclose(result.support, (result.pile_force + result.trapdoor_force) / W, rtol=1e-12)
     # W is the weight of the disks: rho pi r^2 g per m of thickness
-    np.testing.assert_allclose(W, np.sum(T.DENSITY * np.pi * result.radii ** 2) * T.G, rtol=1e-12)
+    np.testing.assert_allclose(W, np.sum(T.DENSITY * np.pi * result.radii ** 2) * T.GRAVITY, rtol=1e-12)
 
 
 def test_geostatic_efficacy_equals_area_ratio(result):
@@ -110,7 +110,7 @@ def test_quasi_static_speed_and_inertial_number(result):
 
 def test_unit_weight_from_stress_depth_slope(result):
     # rho g (1 - n) for the interior porosity; the slope of a 350-disk cell is noisy
-    gamma_solid = T.DENSITY * T.G * (1 - result.porosity)
+    gamma_solid = T.DENSITY * T.GRAVITY * (1 - result.porosity)
     assert abs(result.unit_weight_mean / gamma_solid - 1) < 0.05
     assert abs(result.unit_weight / gamma_solid - 1) < 0.2
     assert len(result.stress_y) >= 3 and np.all(result.stress_zz > 0)

@@ -17,7 +17,8 @@ measurement circles along it after lowering, null when there is none).
 in ``--out``/cases/<case>/ (``checkpoint/`` while it runs, then ``summary.json`` and ``result.npz``). The
 cases are independent and go to the execution layer :mod:`pembjax.parallel`: ``--jobs N`` worker
 processes on this machine (default one per usable core, at most one per case; each pinned to
-cores // N cores before JAX starts; the costliest cases, :func:`pembjax.scenes.trapdoor.grid.estimated_cost`, first), ``--jobs 1`` in
+cores // N cores before JAX starts; the costliest cases,
+:func:`pembjax.scenes.trapdoor.grid.estimated_cost`, first), ``--jobs 1`` in
 this process one after the other, or a dask.distributed cluster (``--scheduler ADDRESS``, or
 ``--dask-local N`` for a LocalCluster started here; the ``pembjax[cluster]`` extra), one task per case.
 A case that fails is reported (stderr, key ``failed``, exit status 1, or 2 when each failure was a
@@ -39,6 +40,9 @@ order, whatever order they finished in, so the files are the same as from a sequ
 cases run in several sessions; ``case_wall_time_s`` sums the cases' own wall times).
 
 At the end it saves ``trapdoor_grid_efficacy.png`` (E(h) per spacing beside the two models) and prints
+one JSON object (``--json``; progress lines go to stderr otherwise). Running the same command again skips
+the finished cases and resumes an interrupted one from its checkpoint, bit-for-bit (a folder written with
+other options is refused).
 
 The options build one :class:`pembjax.scenes.trapdoor.case.TrapdoorCase` per (s, h) through
 :func:`case_from_args` (:data:`CASE_FROM_ARGS`); the case's other fields keep their defaults
@@ -49,7 +53,6 @@ from __future__ import annotations
 import contextlib
 import inspect
 import json
-import logging
 import math
 import os
 import sys
@@ -64,7 +67,6 @@ from pembjax.scenes.trapdoor.case import TrapdoorCase, validate
 
 DEFAULT_OUT = "pembjax-out/trapdoor"
 DELTA_MAX = 0.1  # [m]: the study lowers by 17.25 mm; a larger --delta is a typo, not a trapdoor test
-logger = logging.getLogger("pembjax.trapdoor")
 
 #: option checks shared by trapdoor and trapdoor-grid, applied before any work (exit status 2)
 CHECKS = dict(b=positive_float("m"), delta=float_in(0.0, DELTA_MAX, hi_open=False, unit="m"),

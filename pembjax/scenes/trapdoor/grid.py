@@ -245,7 +245,6 @@ def run_grid(out, cases, *, phi, checkpoint_every, report=False, quiet=False, jo
     ``quiet``: no progress lines. Returns dict(cases (the finished summaries, grid order), failed,
     missing, status: 0, or 2 when each failure was a ValueError, else 1).
     """
-    import time
     from pembjax import parallel
     log = (lambda *a: None) if quiet else (lambda msg: logger.info("[trapdoor-grid] %s", msg))
     done, tasks, missing = {}, [], []
