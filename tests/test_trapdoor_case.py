@@ -149,3 +149,21 @@ def test_estimated_cost_follows_the_case():
     assert grid.estimated_cost(dataclasses.replace(c, speed=1e-3)) > grid.estimated_cost(c)
     v = min(T.speed_for_inertial_number(1e-4, 0.4, 3.4e-3, 60e3), T.speed_for_lag(0.01 * 0.01725))
     assert grid.estimated_cost(c) == pytest.approx(0.32 * 0.4 * (250e3 + 0.01725 / (v * T.DT) + 60e3 * 4))
+
+
+def test_no_library_module_of_the_trapdoor_imports_the_cli():
+    import ast
+    import pathlib
+    root = pathlib.Path(__file__).resolve().parents[1]
+    files = sorted((root / "pembjax" / "scenes" / "trapdoor").glob("*.py")) + [root / "benchmarks" / "trapdoor.py"]
+    assert len(files) == 11
+    for path in files:
+        if path.name == "cli.py":
+            continue
+        names = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                names |= {node.module or ""} | {f"{node.module}.{a.name}" for a in node.names}
+            elif isinstance(node, ast.Import):
+                names |= {a.name for a in node.names}
+        assert not {n for n in names if n.endswith((".cli", "cli_common"))}, (path.name, names)
