@@ -2,8 +2,9 @@
 
 Layers, lowest first (a module may import its own layer and the layers below it, never above):
 
-0. ``base``        -- errors, study, precision, runtime, atomic, store, progress (and ``pembjax/__init__``):
-                      no DEM, no models; what every other layer uses.
+0. ``base``        -- errors, study, precision, runtime, atomic, store, progress, parallel (the execution
+                      layer of independent cases: pinned worker processes or dask) and
+                      ``pembjax/__init__``: no DEM, no models; what every other layer uses.
 1. ``engines``     -- dem (the DEM engine and runner), peers (LAMMPS, numpy only).
 2. ``plotting``    -- figure helpers; :func:`pembjax.plotting.plot_packing` draws a DEM state, so it sits
                       above dem (read from the code: plotting imports ``pembjax.dem.observables``).
@@ -13,9 +14,8 @@ Layers, lowest first (a module may import its own layer and the layers below it,
 5. ``samples``     -- sample generation and compaction.
 6. ``scenes``      -- pour, biaxial, trapdoor, reproduce (which runs the arching models and fits too).
 7. ``calibrate``   -- fitting DEM parameters to a biaxial target (runs the biaxial scene).
-8. ``parallel``    -- worker processes of the grids (imports only base; only CLI modules use it).
-9. ``cli``         -- CLI modules: ``pembjax/cli.py``, ``__main__``, every module whose name contains
-                      ``cli`` (cli_common, output/cli_options, scenes/biaxial_cli, scenes/trapdoor_cli,
+8. ``cli``         -- CLI modules: ``pembjax/cli.py``, ``__main__``, every module whose name contains
+                      ``cli`` (cli_common, output/cli_options, scenes/biaxial_cli, scenes/trapdoor/cli,
                       arching/cli, calibrate/cli, scenes/reproduce/cli) and every module listed in
                       ``pembjax/cli.py``'s COMMAND_MODULES (scenes/demo).
 
@@ -40,7 +40,7 @@ MAX_LINES = 450
 #: layer of each module, by the longest matching prefix of its dotted name (CLI modules are found by name)
 LAYERS = {
     "pembjax": 0, "pembjax.errors": 0, "pembjax.study": 0, "pembjax.precision": 0, "pembjax.runtime": 0,
-    "pembjax.atomic": 0, "pembjax.store": 0, "pembjax.progress": 0,
+    "pembjax.atomic": 0, "pembjax.store": 0, "pembjax.progress": 0, "pembjax.parallel": 0,
     "pembjax.dem": 1, "pembjax.peers": 1,
     "pembjax.plotting": 2,
     "pembjax.arching": 3, "pembjax.output": 3,
@@ -48,11 +48,9 @@ LAYERS = {
     "pembjax.samples": 5,
     "pembjax.scenes": 6,
     "pembjax.calibrate": 7,
-    "pembjax.parallel": 8,
 }
-CLI_LAYER = 9
-LAYER_NAMES = ["base", "engines", "plotting", "models", "checkpoints", "samples", "scenes", "calibrate",
-               "parallel", "cli"]
+CLI_LAYER = 8
+LAYER_NAMES = ["base", "engines", "plotting", "models", "checkpoints", "samples", "scenes", "calibrate", "cli"]
 
 
 def _modules() -> dict:
