@@ -6,7 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from pembjax.scenes.biaxial import biaxial_sample, biaxial_test, friction_angle_through_origin, mohr_coulomb_fit
+from pembjax.scenes.biaxial import (biaxial_sample, biaxial_test, build_phase, friction_angle_through_origin,
+                                    mohr_coulomb_fit, observe_walls, stack_members, wall_stresses)
 
 SIZE = 0.06
 
@@ -99,6 +100,24 @@ def test_bad_inputs():
         biaxial_test(pos, r, 0.1, 0.1, axial_strain=0.9)
     with pytest.raises(ValueError, match="inertial_number"):
         biaxial_test(pos, r, 0.1, 0.1, inertial_number=0.5)
+
+
+def test_phase_set_up_and_wall_records():
+    """The public set-up / record functions (the calibration builds its batched graph from them)."""
+    pos = np.array([[0.01, 0.01], [0.03, 0.01], [0.01, 0.03], [0.03, 0.03]])
+    r = np.full(4, 0.009)
+    kw = dict(kn=1e6, ks=1e6, mu=0.5, wall_mu=0.0, density=2000.0, damping=0.7, dt=1e-5,
+              box=(-0.01, 0.05, -0.01, 0.05), servo_vmax=0.5)
+    for phase in ("consolidate", "shear"):
+        cfg, st, pr = build_phase(pos, r, 0.04, 0.03, phase, **kw)
+        rec = observe_walls(st)
+        assert [float(rec[k]) for k in ("floor", "top", "left", "right")] == [0.0, 0.03, 0.0, 0.04]
+    assert stack_members(st, 3).pos.shape == (3, 4, 2)
+    s1, s3, w, h = wall_stresses(dict(top=0.03, floor=0.0, right=0.04, left=0.0, f_top=400.0, f_right=300.0,
+                                      f_left=330.0))
+    assert (w, h) == (0.04, 0.03) and s1 == pytest.approx(1e4) and s3 == pytest.approx(1.05e4)
+    with pytest.raises(ValueError, match="phase must be 'consolidate' or 'shear'"):
+        build_phase(pos, r, 0.04, 0.03, "load", **kw)
 
 
 def test_cli_json(tmp_path):

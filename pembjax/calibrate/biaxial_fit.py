@@ -212,7 +212,7 @@ def make_problem(packings: Sequence, width: float, height: float, confining=(20e
     # capacities large enough for every packing (checked after every forward run via overflow)
     caps = []
     for pos, r in packings:
-        c, _, _ = bx._build(pos, r, width, height, "consolidate", **kw)
+        c, _, _ = bx.build_phase(pos, r, width, height, "consolidate", **kw)
         caps.append((c.nbr_capacity, c.cell_capacity, c.pair_capacity, c.wall_capacity))
     K = max(c[0] for c in caps) + 2
     C = max(c[1] for c in caps) + 1
@@ -220,24 +220,24 @@ def make_problem(packings: Sequence, width: float, height: float, confining=(20e
     Wc = max(c[3] for c in caps) + 16
     states = []
     for pos, r in packings:
-        cfg_c, st, pr_c = bx._build(pos, r, width, height, "consolidate", nbr_capacity=K, cell_capacity=C,
+        cfg_c, st, pr_c = bx.build_phase(pos, r, width, height, "consolidate", nbr_capacity=K, cell_capacity=C,
                                   pair_capacity=Pc, wall_capacity=Wc, **kw)
         states.append(st)
-    cfg_s, _, pr_s = bx._build(packings[0][0], packings[0][1], width, height, "shear", nbr_capacity=K,
+    cfg_s, _, pr_s = bx.build_phase(packings[0][0], packings[0][1], width, height, "shear", nbr_capacity=K,
                                cell_capacity=C, pair_capacity=Pc, wall_capacity=Wc, **kw)
     S, P = len(confining), len(packings)
     B = S * P
     stack = lambda trees: jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)  # noqa: E731
     state0 = stack([st for st in states for _ in range(S)])
     sig = np.tile(confining, P)
-    prc = bx._stack(pr_c.replace(wall_mu=jnp.full_like(pr_c.wall_mu, wall_mu)), B)
+    prc = bx.stack_members(pr_c.replace(wall_mu=jnp.full_like(pr_c.wall_mu, wall_mu)), B)
     prc = prc.replace(servo_stress=jnp.asarray(np.outer(sig, [0.0, 1.0, 1.0, 1.0])))
     r_all = np.asarray(packings[0][1])
     d_mean = float(np.mean(2 * r_all))
     v = inertial_number * height * np.sqrt(confining.min() / density) / d_mean
     n_steps = int(np.ceil(axial_strain * height / (v * dt)))
     every = max(1, -(-n_steps // n_records))
-    prs = bx._stack(pr_s.replace(wall_mu=jnp.full_like(pr_s.wall_mu, wall_mu)), B)
+    prs = bx.stack_members(pr_s.replace(wall_mu=jnp.full_like(pr_s.wall_mu, wall_mu)), B)
     prs = prs.replace(servo_stress=jnp.asarray(np.outer(sig, [0.0, 1.0, 0.0, 1.0])),
                       wall_velocity=jnp.asarray(np.tile(np.array([[0, 0], [0, 0], [0, -v], [0, 0]], float),
                                                         (B, 1, 1))))
@@ -364,7 +364,7 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
     tangent_decay = float(tangent_decay)
     pb = problem
     step_c, step_s = _steps(pb)
-    obs = jax.vmap(bx._observe)
+    obs = jax.vmap(bx.observe_walls)
     nblk, rem = divmod(pb.consolidation_steps, consolidation_block)
     S, P, R = len(pb.confining), pb.n_packings, pb.n_records
 
@@ -392,7 +392,7 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
         rec0 = obs(st)
         st_f, recs = blocks(step_s, st, prs, R, pb.every, obs)
         rec = {k: jnp.concatenate([rec0[k][:, None], recs[k].T], axis=1) for k in rec0}  # (B, R+1)
-        s1, s3, w, h = bx._stresses(rec)
+        s1, s3, w, h = bx.wall_stresses(rec)
         eps_a = 1 - h / h[:, :1]
         eps_v = 1 - (w * h) / (w[:, :1] * h[:, :1])
         q = s1 - s3

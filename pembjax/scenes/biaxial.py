@@ -93,8 +93,20 @@ def _walls(scene, width, height, phase):
     scene.add_wall((0.0, height), (0.0, 0.0), name="left", **servo_side)
 
 
-def _build(pos, radii, width, height, phase, *, kn, ks, mu, wall_mu, density, damping, dt, box, servo_vmax,
-           nbr_capacity=None, cell_capacity=None, pair_capacity=None, wall_capacity=None):
+def build_phase(pos, radii, width: float, height: float, phase: str, *, kn: float, ks: float, mu: float,
+                wall_mu: float, density: float, damping: float, dt: float, box: tuple, servo_vmax: float,
+                nbr_capacity: int | None = None, cell_capacity: int | None = None,
+                pair_capacity: int | None = None, wall_capacity: int | None = None):
+    """The engine's ``(config, state, params)`` of one sample in one phase of the biaxial test.
+
+    ``pos`` (N, 2), ``radii`` (N,) [m] fill 0 <= x <= width, 0 <= y <= height; ``phase`` is
+    ``"consolidate"`` (top platen a servo wall) or ``"shear"`` (top platen at a prescribed velocity);
+    walls numbered :data:`FLOOR`, :data:`RIGHT`, :data:`TOP`, :data:`LEFT`, no gravity. kn, ks [N/m], mu,
+    wall_mu [-], density [kg/m^3], damping [-], dt [s], box (x0, x1, y0, y1) [m], servo_vmax [m/s]; the
+    capacities default to the engine's estimate (give them to share one config between samples/phases).
+    """
+    if phase not in ("consolidate", "shear"):
+        raise ValueError(f"phase must be 'consolidate' or 'shear'; got {phase!r}")
     sc = dem.Scene(pos, radii, density=density)
     _walls(sc, width, height, phase)
     return sc.build(kn=kn, ks=ks, mu=mu, damping=damping, gravity=None, dt=dt, box=box,
@@ -103,18 +115,26 @@ def _build(pos, radii, width, height, phase, *, kn, ks, mu, wall_mu, density, da
                     max_overlap=0.5)
 
 
-def _stack(tree, n):
+def stack_members(tree, n: int):
+    """``n`` copies of a pytree (a State or Params) stacked on a new leading batch axis."""
     return jax.tree_util.tree_map(lambda x: jnp.stack([x] * n), tree)
 
 
-def _observe(s):
+def observe_walls(s) -> dict:
+    """The record of one (unbatched) state: wall positions ``top``, ``floor`` (y), ``right``, ``left`` (x)
+    [m] and the compressive wall forces ``f_top``, ``f_floor``, ``f_right``, ``f_left`` [N/m] (unit
+    thickness, compression positive). Traceable (an ``observe`` for :func:`pembjax.dem.run`; vmap it for a
+    batch)."""
     return dict(top=s.wall_p0[TOP, 1], floor=s.wall_p0[FLOOR, 1], right=s.wall_p0[RIGHT, 0],
                 left=s.wall_p0[LEFT, 0], f_top=s.wall_force[TOP, 1], f_floor=-s.wall_force[FLOOR, 1],
                 f_right=s.wall_force[RIGHT, 0],
                 f_left=-s.wall_force[LEFT, 0])
 
 
-def _stresses(rec):
+def wall_stresses(rec: dict):
+    """``(sigma_1, sigma_3, width, height)`` from records of :func:`observe_walls` (any shape, numpy or
+    jax): sigma_1 = F_top / width, sigma_3 = mean side force / height [Pa], compression positive; width,
+    height [m] the current gaps between the walls."""
     w = rec["right"] - rec["left"]
     h = rec["top"] - rec["floor"]
     s1 = rec["f_top"] / w
@@ -203,11 +223,11 @@ def biaxial_test(pos, radii, width, height, confining=CONFINING_PA, *, kn=KN, ks
     box = (-margin, width + margin, -margin, height + margin)
     kw = dict(kn=kn, ks=ks, mu=mu, wall_mu=wall_mu, density=density, damping=damping, dt=dt, box=box,
               servo_vmax=servo_vmax)
-    cfg_c, st, pr_c = _build(pos, radii, width, height, "consolidate", **kw)
+    cfg_c, st, pr_c = build_phase(pos, radii, width, height, "consolidate", **kw)
     pr_c = pr_c.replace(wall_mu=jnp.full_like(pr_c.wall_mu, wall_mu))
     t0 = time.perf_counter()
-    sts = _stack(st, nP)
-    prs = _stack(pr_c, nP)
+    sts = stack_members(st, nP)
+    prs = stack_members(pr_c, nP)
     prs = prs.replace(servo_stress=jnp.asarray(np.outer(confining, [0.0, 1.0, 1.0, 1.0])))
     done = 0
     conv = False
@@ -215,8 +235,8 @@ def biaxial_test(pos, radii, width, height, confining=CONFINING_PA, *, kn=KN, ks
         res = dem.run(cfg_c, sts, prs, chunk, batched=True, label="biaxial:consolidate")
         cfg_c, sts = res.config, res.state
         done += chunk
-        rec = {k: np.asarray(v) for k, v in jax.vmap(_observe)(sts).items()}
-        s1, s3, _, _ = _stresses(rec)
+        rec = {k: np.asarray(v) for k, v in jax.vmap(observe_walls)(sts).items()}
+        s1, s3, _, _ = wall_stresses(rec)
         err = max(np.max(np.abs(s1 / confining - 1)), np.max(np.abs(s3 / confining - 1)))
         if progress:
             logger.info("[biaxial] consolidation step %d: max |sigma/sigma3 - 1| = %.3g", done, err)
@@ -236,16 +256,16 @@ def biaxial_test(pos, radii, width, height, confining=CONFINING_PA, *, kn=KN, ks
     every = max(1, int(round(axial_strain * h0 / (v * dt) / (n_records - 0.5 * ramp))))
     n_steps = every * n_records
     chunk_s = every * max(1, chunk // every)
-    cfg_s, _, pr_s = _build(pos, radii, width, height, "shear", nbr_capacity=cfg_c.nbr_capacity,
+    cfg_s, _, pr_s = build_phase(pos, radii, width, height, "shear", nbr_capacity=cfg_c.nbr_capacity,
                             cell_capacity=cfg_c.cell_capacity, pair_capacity=cfg_c.pair_capacity,
                             wall_capacity=cfg_c.wall_capacity, **kw)
     pr_s = pr_s.replace(wall_mu=jnp.full_like(pr_s.wall_mu, wall_mu))
-    prs_s = _stack(pr_s, nP).replace(
+    prs_s = stack_members(pr_s, nP).replace(
         servo_stress=jnp.asarray(np.outer(confining, [0.0, 1.0, 0.0, 1.0])),
         wall_velocity=jnp.asarray(np.tile(np.array([[0, 0], [0, 0], [0, -v], [0, 0]], float), (nP, 1, 1))))
     sts = sts.replace(wall_vel=jnp.zeros_like(sts.wall_vel))
     st_cons = sts
-    rec0 = {k: np.asarray(v_) for k, v_ in jax.vmap(_observe)(sts).items()}
+    rec0 = {k: np.asarray(v_) for k, v_ in jax.vmap(observe_walls)(sts).items()}
     t1 = time.perf_counter()
     # the platen accelerates linearly over the first ``ramp_records`` records: starting at full speed
     # sends a stress wave through the sample (an artificial jump of q at ~0.1 % strain, measured)
@@ -253,16 +273,16 @@ def biaxial_test(pos, radii, width, height, confining=CONFINING_PA, *, kn=KN, ks
     for k in range(ramp):
         frac = (k + 0.5) / ramp
         pr_k = prs_s.replace(wall_velocity=prs_s.wall_velocity * frac)
-        r_k = dem.run(cfg_s, sts, pr_k, every, chunk=every, observe=_observe, observe_every=every,
+        r_k = dem.run(cfg_s, sts, pr_k, every, chunk=every, observe=observe_walls, observe_every=every,
                       batched=True, label="biaxial:ramp")
         cfg_s, sts = r_k.config, r_k.state
         parts.append(r_k.records)
-    res = dem.run(cfg_s, sts, prs_s, n_steps - ramp * every, chunk=chunk_s, observe=_observe,
+    res = dem.run(cfg_s, sts, prs_s, n_steps - ramp * every, chunk=chunk_s, observe=observe_walls,
                   observe_every=every, batched=True, progress=progress, label="biaxial:shear")
     parts.append(res.records)
     t_shear = time.perf_counter() - t1
     rec = {k: np.concatenate([rec0[k][None]] + [p_[k] for p_ in parts], axis=0).T for k in rec0}  # (P, R+1)
-    s1, s3, w, h = _stresses(rec)
+    s1, s3, w, h = wall_stresses(rec)
     w0, h0v = w[:, :1], h[:, :1]
     eps_a = 1 - h / h0v
     eps_v = 1 - (w * h) / (w0 * h0v)
