@@ -32,7 +32,7 @@ import pembjax
 
 pembjax.enable_x64()
 
-from pembjax.calibrate import biaxial_fit as bf  # noqa: E402
+from pembjax import calibrate as bf  # noqa: E402
 from pembjax.scenes.biaxial import biaxial_test  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))

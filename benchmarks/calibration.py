@@ -26,7 +26,7 @@ pembjax.enable_x64()
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from pembjax.calibrate import biaxial_fit as bf  # noqa: E402
+from pembjax import calibrate as bf  # noqa: E402
 
 CONF = (20e3, 40e3)
 

@@ -4,7 +4,8 @@ import pytest
 import jax
 import jax.numpy as jnp
 
-from pembjax.calibrate import biaxial_fit as bf
+from pembjax import calibrate as cal
+from pembjax.scenes import biaxial as bx
 
 SIZE = 0.03
 
@@ -29,26 +30,26 @@ def _write(tmp_path, text, name="t.csv"):
     ("sigma3,axial_strain,q\n20000,0.0\n", "2 fields, the header has 3"),
 ])
 def test_target_csv_errors(tmp_path, text, match):
-    with pytest.raises(bf.TargetError, match=match):
-        bf.load_target_csv(_write(tmp_path, text))
+    with pytest.raises(cal.TargetError, match=match):
+        cal.load_target_csv(_write(tmp_path, text))
 
 
 def test_target_csv_missing_file(tmp_path):
-    with pytest.raises(bf.TargetError, match="no such file"):
-        bf.load_target_csv(tmp_path / "nope.csv")
+    with pytest.raises(cal.TargetError, match="no such file"):
+        cal.load_target_csv(tmp_path / "nope.csv")
 
 
 def test_target_csv_round_trip_and_sorting(tmp_path):
     p = _write(tmp_path, "# comment\nq,sigma3,axial_strain,volumetric_strain\n"
                          "200,40000,0.02,0.001\n100,40000,0.01,0.0005\n50,20000,0.01,0.0\n80,20000,0.02,-0.001\n")
-    t = bf.load_target_csv(p)
+    t = cal.load_target_csv(p)
     np.testing.assert_array_equal(t.confining, [20000.0, 40000.0])
     e, q, v = t.curves[40000.0]
     np.testing.assert_array_equal(e, [0.01, 0.02])
     np.testing.assert_array_equal(q, [100, 200])
     np.testing.assert_array_equal(v, [0.0005, 0.001])
     t.to_csv(tmp_path / "out.csv", comment="in-silico")
-    t2 = bf.load_target_csv(tmp_path / "out.csv")
+    t2 = cal.load_target_csv(tmp_path / "out.csv")
     for s3 in t.confining:
         for a, b in zip(t.curves[s3], t2.curves[s3]):
             np.testing.assert_array_equal(a, b)
@@ -60,17 +61,17 @@ def test_target_csv_round_trip_and_sorting(tmp_path):
 def tiny():
     """A 64-disk sample pre-consolidated on the host, a short horizon (50 re-consolidation + 108 shear
     steps: the exact-AD regime, tangent_decay=1) and its in-silico Table 1 target."""
-    packs = [bf.bx.biaxial_sample(SIZE, seed=0, stages=8, steps_per_stage=500)[:2]]
-    pb = bf.make_problem(packs, SIZE, SIZE, (20e3, 40e3), axial_strain=0.002, n_records=2,
-                         consolidation_steps=50, tangent_decay=1.0, preconsolidation_steps=3000)
-    tgt = bf.target_from_simulation(pb)
-    res = bf.make_residuals(pb, tgt)
-    return pb, tgt, res, bf.make_value(res), bf.make_value_and_grad(res, "fwd")
+    packs = [bx.biaxial_sample(SIZE, seed=0, stages=8, steps_per_stage=500)[:2]]
+    pb = cal.make_problem(packs, SIZE, SIZE, (20e3, 40e3), axial_strain=0.002, n_records=2,
+                          consolidation_steps=50, tangent_decay=1.0, preconsolidation_steps=3000)
+    tgt = cal.target_from_simulation(pb)
+    res = cal.make_residuals(pb, tgt)
+    return pb, tgt, res, cal.make_value(res), cal.make_value_and_grad(res, "fwd")
 
 
 def test_forward_model_consolidates_and_loads(tiny):
     pb, tgt, *_ = tiny
-    out = bf.simulate(pb)
+    out = cal.simulate(pb)
     np.testing.assert_allclose(out["sigma3_c"], np.tile(pb.confining, pb.n_packings), rtol=0.01)
     assert np.all(out["q"][:, -1] > 0.05 * pb.confining)       # the platen loads the sample
     assert np.all(np.diff(out["eps_a"], axis=1) > 0)
@@ -98,10 +99,10 @@ def test_gradient_matches_central_differences(tiny):
 
 def test_short_calibration_from_30_percent_off_improves_the_loss(tiny):
     pb, tgt, res, _, vg = tiny
-    theta0 = bf.THETA_REF * np.array([0.7, 1.3, 0.7])
-    out = bf.calibrate(pb, tgt, theta0, method="lm", iters=4, residuals=res, value_and_grad=vg)
+    theta0 = cal.THETA_REF * np.array([0.7, 1.3, 0.7])
+    out = cal.calibrate(pb, tgt, theta0, method="lm", iters=4, residuals=res, value_and_grad=vg)
     assert out.loss < 1e-2 * out.loss0, out.history
-    assert abs(out.theta[0] / bf.TABLE1["kn"] - 1) < 0.05
+    assert abs(out.theta[0] / cal.TABLE1["kn"] - 1) < 0.05
     assert np.all(np.isfinite(out.se_rel))
     assert [h["iter"] for h in out.history] == list(range(len(out.history)))
 
@@ -109,7 +110,7 @@ def test_short_calibration_from_30_percent_off_improves_the_loss(tiny):
 def test_truncated_tangent_keeps_the_primal_and_cli_writes_outputs(tiny, tmp_path):
     """tangent_decay changes derivatives only; the CLI's pieces (CSV history, plot) work on the tiny case."""
     pb, tgt, res, val, _ = tiny
-    res0 = bf.make_residuals(pb, tgt, tangent_decay=0.0)
+    res0 = cal.make_residuals(pb, tgt, tangent_decay=0.0)
     z = jnp.log(jnp.array([0.9, 1.1, 0.9]))
     np.testing.assert_allclose(np.asarray(jax.jit(lambda z_: res0(z_)[0])(z)), np.asarray(val(z)[1]), rtol=1e-9,
                                atol=1e-12)
@@ -117,6 +118,6 @@ def test_truncated_tangent_keeps_the_primal_and_cli_writes_outputs(tiny, tmp_pat
     hist = [dict(iter=0, evals=1, loss=1.0, kn=1.0, ks=2.0, mu=0.5, grad_norm=1.0, wall_s=0.1)]
     cli.write_history(tmp_path / "h.csv", hist)
     assert (tmp_path / "h.csv").read_text().splitlines()[0].startswith("iter,evals,loss")
-    out = bf.simulate(pb)
+    out = cal.simulate(pb)
     cli.plot_fit(tmp_path / "fit.png", tgt, out, pb.confining)
     assert (tmp_path / "fit.png").stat().st_size > 1000

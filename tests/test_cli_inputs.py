@@ -146,7 +146,7 @@ def test_calibrate_unusable_targets_are_named(name, content, expect, tmp_path, c
 
 def test_calibrate_target_tolerates_round_off_of_a_zero_strain(tmp_path):
     # in-silico targets record eps_a = -9e-17 at the start: that is zero, not a negative strain
-    from pembjax.calibrate.biaxial_fit import load_target_csv
+    from pembjax.calibrate.target import load_target_csv
     p = tmp_path / "t.csv"
     p.write_text("sigma3,axial_strain,q\n20000,-9.1e-17,0\n20000,0.01,15000\n")
     assert load_target_csv(str(p)).confining.tolist() == [20000.0]

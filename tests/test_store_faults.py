@@ -401,7 +401,8 @@ def test_multilayer_lift_checkpoint_faults(tmp_path, monkeypatch):
 # ------------------------------------------------------------------ the calibration's sample cache
 
 def test_calibration_sample_cache_is_keyed_exactly_and_recovers(tmp_path, monkeypatch):
-    from pembjax.calibrate import biaxial_fit as bf
+    from pembjax.calibrate import target as T
+    from pembjax.scenes import biaxial as bx
     calls = []
 
     def fake_sample(size, porosity, seed=0, **kw):
@@ -409,27 +410,27 @@ def test_calibration_sample_cache_is_keyed_exactly_and_recovers(tmp_path, monkey
         rng = np.random.default_rng(seed)
         return rng.random((5, 2)) * size, np.full(5, size / 20), {}
 
-    monkeypatch.setattr(bf.bx, "biaxial_sample", fake_sample)
+    monkeypatch.setattr(bx, "biaxial_sample", fake_sample)
     cache = str(tmp_path / "cache")
-    (a,) = bf.make_packings(0.03, (0,), cache_dir=cache)
-    (b,) = bf.make_packings(0.03, (0,), cache_dir=cache)
+    (a,) = T.make_packings(0.03, (0,), cache_dir=cache)
+    (b,) = T.make_packings(0.03, (0,), cache_dir=cache)
     assert len(calls) == 1 and np.array_equal(a[0], b[0])          # reused for the same settings
-    (c,) = bf.make_packings(0.0296, (0,), cache_dir=cache)             # used to reuse the 30 mm sample
+    (c,) = T.make_packings(0.0296, (0,), cache_dir=cache)             # used to reuse the 30 mm sample
     assert len(calls) == 2 and c[1][0] == 0.0296 / 20
-    bf.make_packings(0.03, (0,), cache_dir=cache, porosity=0.2)
-    bf.make_packings(0.03, (0,), cache_dir=cache, stages=3)           # options are part of the key too
+    T.make_packings(0.03, (0,), cache_dir=cache, porosity=0.2)
+    T.make_packings(0.03, (0,), cache_dir=cache, stages=3)           # options are part of the key too
     assert len(calls) == 4 and len(os.listdir(cache)) == 4
     (path,) = [os.path.join(cache, f) for f in os.listdir(cache)
-               if f.startswith("biaxial_30mm") and store.read(os.path.join(cache, f), bf.sample_cache_key(
+               if f.startswith("biaxial_30mm") and store.read(os.path.join(cache, f), T.sample_cache_key(
                    0.03, 0, 0.18, {}))[1] == "ok"]
     for name, damage in DAMAGE.items():
         damage(path)
         with pytest.warns(store.StoreWarning, match="calibration sample cache"):
-            (d,) = bf.make_packings(0.03, (0,), cache_dir=cache)      # was: BadZipFile on every run
+            (d,) = T.make_packings(0.03, (0,), cache_dir=cache)      # was: BadZipFile on every run
         assert np.array_equal(d[0], a[0]), name
-        assert store.read(path, bf.sample_cache_key(0.03, 0, 0.18, {}))[1] == "ok"   # rewritten
+        assert store.read(path, T.sample_cache_key(0.03, 0, 0.18, {}))[1] == "ok"   # rewritten
     n = len(calls)
-    bf.make_packings(0.03, (0,), cache_dir=cache, force=True)
+    T.make_packings(0.03, (0,), cache_dir=cache, force=True)
     assert len(calls) == n + 1
     assert not [f for f in os.listdir(cache) if ".tmp" in f]        # atomic writes leave no temporaries
 

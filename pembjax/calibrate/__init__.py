@@ -1,14 +1,23 @@
 """Calibration of the DEM contact parameters (kn, ks, mu) from biaxial curves by gradients.
 
-See :mod:`pembjax.calibrate.biaxial_fit` for the forward model, the loss and the optimisers.
+- :mod:`pembjax.calibrate.forward` -- the differentiable forward model (batched biaxial scenes ->
+  q(eps_a), eps_v(eps_a)): :func:`make_problem`, :func:`make_forward`, :func:`simulate`
+- :mod:`pembjax.calibrate.target` -- target curves (CSV, in-silico) and the cached sample packings
+- :mod:`pembjax.calibrate.loss` -- residuals, losses and their jitted derivatives; the macro-mode objective
+- :mod:`pembjax.calibrate.optim` -- Levenberg-Marquardt as an optax-style transform, Gauss-Newton errors
+- :mod:`pembjax.calibrate.fit` -- the fits: :func:`calibrate` (kn, ks, mu) and :func:`fit_friction_angle` (mu)
 """
-from pembjax.calibrate.biaxial_fit import (NAMES, TABLE1, THETA_REF, BiaxialProblem, CalibrationResult, Target,
-                                           TargetError, calibrate, fit_friction_angle, gauss_newton_se,
-                                           load_target_csv, make_forward, make_packings, make_problem,
-                                           make_residuals, make_value, make_value_and_grad, peak_friction_angle,
-                                           simulate, target_from_simulation)
+from pembjax.calibrate.fit import CalibrationResult, calibrate, fit_friction_angle
+from pembjax.calibrate.forward import (NAMES, TABLE1, THETA_REF, BiaxialProblem, check_aux, make_forward,
+                                       make_problem, simulate)
+from pembjax.calibrate.loss import (loss_from_residuals, make_residuals, make_value, make_value_and_grad,
+                                    peak_friction_angle)
+from pembjax.calibrate.optim import LevenbergMarquardt, LMState, gauss_newton_se, levenberg_marquardt
+from pembjax.calibrate.target import (Target, TargetError, load_target_csv, make_packings, sample_cache_key,
+                                      target_from_simulation)
 
-__all__ = ["NAMES", "TABLE1", "THETA_REF", "BiaxialProblem", "CalibrationResult", "Target", "TargetError",
-           "calibrate", "fit_friction_angle", "gauss_newton_se", "load_target_csv", "make_forward",
-           "make_packings", "make_problem", "make_residuals", "make_value", "make_value_and_grad",
-           "peak_friction_angle", "simulate", "target_from_simulation"]
+__all__ = ["NAMES", "TABLE1", "THETA_REF", "BiaxialProblem", "CalibrationResult", "LMState", "LevenbergMarquardt",
+           "Target", "TargetError", "calibrate", "check_aux", "fit_friction_angle", "gauss_newton_se",
+           "levenberg_marquardt", "load_target_csv", "loss_from_residuals", "make_forward", "make_packings",
+           "make_problem", "make_residuals", "make_value", "make_value_and_grad", "peak_friction_angle",
+           "sample_cache_key", "simulate", "target_from_simulation"]

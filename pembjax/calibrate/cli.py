@@ -67,25 +67,25 @@ def _check_target_path(path):
 
 
 def _problem(args, confining, strain):
-    from pembjax.calibrate import biaxial_fit as bf
-    packs = bf.make_packings(args.size, tuple(range(args.seeds)), cache_dir=args.cache)
-    return bf.make_problem(packs, args.size, args.size, confining, axial_strain=strain, n_records=args.records,
-                           consolidation_steps=args.consolidation, preconsolidation_steps=args.preconsolidation,
-                           inertial_number=args.inertial_number)
+    from pembjax import calibrate as cal
+    packs = cal.make_packings(args.size, tuple(range(args.seeds)), cache_dir=args.cache)
+    return cal.make_problem(packs, args.size, args.size, confining, axial_strain=strain, n_records=args.records,
+                            consolidation_steps=args.consolidation, preconsolidation_steps=args.preconsolidation,
+                            inertial_number=args.inertial_number)
 
 
 def cmd_calibrate(args) -> int:
-    from pembjax.calibrate import biaxial_fit as bf
+    from pembjax import calibrate as cal
     from pembjax.dem.memory import disks_in_area
     check_args(args, CHECKS)
-    theta0 = np.array(check_value("--init", args.init, INIT)) if args.init else bf.THETA_REF.copy()
+    theta0 = np.array(check_value("--init", args.init, INIT)) if args.init else cal.THETA_REF.copy()
     if args.write_in_silico:
         _check_target_path(args.target)
         n_conf = len(args.confining)
     else:
         try:
-            tgt = bf.load_target_csv(args.target)
-        except bf.TargetError as e:
+            tgt = cal.load_target_csv(args.target)
+        except cal.TargetError as e:
             raise UsageError(str(e)) from None
         n_conf = len(tgt.confining)
         prepare_out(args.out)
@@ -97,9 +97,9 @@ def cmd_calibrate(args) -> int:
     if args.write_in_silico:
         conf = args.confining
         pb = _problem(args, conf, args.strain or 0.01)
-        tgt = bf.target_from_simulation(pb)
-        tgt.to_csv(args.target, comment=f"in-silico target: pembjax biaxial, Table 1 (kn={bf.TABLE1['kn']:g} N/m, "
-                                        f"ks={bf.TABLE1['ks']:g} N/m, mu={bf.TABLE1['mu']:g}), {pb.n_particles} disks, "
+        tgt = cal.target_from_simulation(pb)
+        tgt.to_csv(args.target, comment=f"in-silico target: pembjax biaxial, Table 1 (kn={cal.TABLE1['kn']:g} N/m, "
+                                        f"ks={cal.TABLE1['ks']:g} N/m, mu={cal.TABLE1['mu']:g}), {pb.n_particles} disks, "
                                         f"{args.size * 1e3:g} mm, seeds {list(range(args.seeds))}")
         log(f"wrote {args.target} ({pb.n_particles} disks, {time.perf_counter() - t0:.1f} s)")
         return 0
@@ -112,24 +112,24 @@ def cmd_calibrate(args) -> int:
     out = dict(target=args.target, size_m=args.size, n_particles=pb.n_particles, packings=pb.n_packings,
                confining_pa=conf.tolist(), axial_strain=strain)
     if args.macro_phi is not None:
-        r = bf.fit_friction_angle(pb, args.macro_phi, theta=theta0, iters=args.iters,
-                                  callback=lambda e: log(f"it {e['iter']}: mu = {e['mu']:.4f}, "
-                                                         f"phi = {e['phi_deg']:.3f} deg"))
+        r = cal.fit_friction_angle(pb, args.macro_phi, theta=theta0, iters=args.iters,
+                                   callback=lambda e: log(f"it {e['iter']}: mu = {e['mu']:.4f}, "
+                                                          f"phi = {e['phi_deg']:.3f} deg"))
         out.update(r, fit="macro")
         theta = theta0.copy()
         theta[2] = r["mu"]
         hist = [dict(iter=h["iter"], evals=h["iter"] + 1, loss=(h["phi_deg"] - args.macro_phi) ** 2, kn=theta0[0],
                      ks=theta0[1], mu=h["mu"], grad_norm=abs(h["dphi_dlogmu"]), wall_s=h["wall_s"]) for h in r["history"]]
     else:
-        r = bf.calibrate(pb, tgt, theta0, method=args.method, mode="fwd" if args.method == "lm" else args.mode,
-                         iters=args.iters,
-                         callback=lambda e: log(f"it {e['iter']} (evals {e['evals']}): loss {e['loss']:.4g}, "
-                                                f"kn {e['kn']:.4g}, ks {e['ks']:.4g}, mu {e['mu']:.4g} "
-                                                f"[{e['wall_s']:.0f} s]"))
+        r = cal.calibrate(pb, tgt, theta0, method=args.method, mode="fwd" if args.method == "lm" else args.mode,
+                          iters=args.iters,
+                          callback=lambda e: log(f"it {e['iter']} (evals {e['evals']}): loss {e['loss']:.4g}, "
+                                                 f"kn {e['kn']:.4g}, ks {e['ks']:.4g}, mu {e['mu']:.4g} "
+                                                 f"[{e['wall_s']:.0f} s]"))
         out.update(r.to_json(), fit="curves")
         theta = r.theta
         hist = r.history
-    sim = bf.simulate(pb, theta)
+    sim = cal.simulate(pb, theta)
 
     def write(folder):
         write_history(os.path.join(folder, "history.csv"), hist)

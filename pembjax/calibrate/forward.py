@@ -1,0 +1,331 @@
+"""The differentiable forward model of the calibration: batched biaxial scenes -> q(eps_a), eps_v(eps_a).
+
+:func:`make_problem` builds a :class:`BiaxialProblem` for a batch of packings x confining stresses (one
+leading batch axis, packing-major); :func:`make_forward` returns ``forward(theta)``, one graph that
+
+1. re-consolidates the sample *inside the graph* for a fixed number of steps with the three servo walls
+   holding sigma_3 (kn changes the consolidated overlaps, so a host-side consolidation at other values of
+   kn would hand the shear phase a sample of the wrong density and stress; doing it in the graph makes
+   d(curve)/d(kn) include that effect, and the fixed length keeps the graph static);
+2. shears it at constant platen speed for a fixed number of steps, recording sigma_1, sigma_3 and the
+   geometry with :func:`pembjax.dem.engine.scan_observe` (``checkpoint=True`` bounds reverse-mode memory);
+3. returns eps_a, q = sigma_1 - sigma_3 and eps_v at the record points, per member and averaged over the
+   packing ensemble.
+
+kn, ks, mu are traced (the walls follow the particle stiffness, as in :mod:`pembjax.scenes.biaxial`,
+whose :func:`~pembjax.scenes.biaxial.build_phase`, :func:`~pembjax.scenes.biaxial.observe_walls` and
+:func:`~pembjax.scenes.biaxial.wall_stresses` set up and read the scenes; walls are frictionless).
+Everything is differentiable in forward and reverse mode.
+
+Derivatives: the engine's cycle is used with two changes that make the model piecewise smooth
+(:func:`smooth_physics_step`: tanh instead of sign(v) in the local damping, a fixed contact count in the
+servo gain), and by default the state's derivative is truncated at every record block
+(``tangent_decay=0``): the exact derivative of a quasi-static run grows exponentially with the horizon
+(measured in benchmarks/calibration.md).
+
+Units SI (Pa, N/m); float64 required.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Callable, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pembjax.dem import engine
+from pembjax.scenes import biaxial as bx
+from pembjax.study import DAMPING, DENSITY, DT, KN, KS, MU
+
+NAMES = ("kn", "ks", "mu")
+TABLE1 = {"kn": KN, "ks": KS, "mu": MU}     # study Table 1 [N/m, N/m, -]
+THETA_REF = np.array([TABLE1["kn"], TABLE1["ks"], TABLE1["mu"]])
+
+@dataclass
+class BiaxialProblem:
+    """Static description of the forward model (batch = packings x confining stresses, packing-major)."""
+    cfg_c: object
+    cfg_s: object
+    state0: object            # batched State (B = P * S)
+    params_c: object          # batched Params, consolidation phase
+    params_s: object          # batched Params, shear phase
+    confining: np.ndarray     # (S,) [Pa]
+    n_packings: int
+    n_particles: int
+    width: float
+    height: float
+    consolidation_steps: int
+    n_records: int
+    every: int
+    platen_speed: float
+    dt: float
+    axial_strain: float
+    v_eps: float = 0.0        # local-damping smoothing speed [m/s] (0 = the engine's exact sign(v))
+    tangent_decay: float = 1.0  # derivative kept across each block boundary (1 = exact)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def shear_steps(self):
+        return self.n_records * self.every
+
+    @property
+    def batch(self):
+        return self.n_packings * len(self.confining)
+
+
+
+def make_problem(packings: Sequence, width: float, height: float, confining: Sequence[float] = (20e3, 40e3), *,
+                 axial_strain: float = 0.02, n_records: int = 20, consolidation_steps: int = 3000,
+                 inertial_number: float = 2e-3, dt: float = DT, damping: float = DAMPING,
+                 density: float = DENSITY, wall_mu: float = 0.0, servo_vmax: float = 0.5,
+                 theta_build: Optional[Sequence[float]] = None, v_eps: float = 1e-3,
+                 tangent_decay: float = 0.0, preconsolidation_steps: int = 0) -> BiaxialProblem:
+    """Build the problem for ``packings``: a list of (pos (N,2), radii (N,)) of the same N, each filling
+    the box 0 <= x <= width, 0 <= y <= height [m] (e.g. :func:`pembjax.scenes.biaxial.biaxial_sample`
+    with several seeds; :func:`pembjax.calibrate.target.make_packings` caches them).
+
+    The platen speed follows from ``inertial_number`` at the smallest sigma_3 (as in
+    :func:`pembjax.scenes.biaxial.biaxial_test`); the shear phase has ``n_records`` records spread over
+    ``axial_strain`` (nominal, of the unconsolidated height).
+
+    ``preconsolidation_steps`` > 0 first consolidates the batch on the host (one jitted scan, at
+    ``theta_build``, default Table 1) and starts the graph from there: the in-graph
+    ``consolidation_steps`` then only re-adjust the sample to the traced (kn, ks, mu) instead of
+    compacting it from the radius-expansion state (shorter graph, no violent start-up transient).
+    """
+    confining = np.atleast_1d(np.asarray(confining, float))
+    if np.any(confining <= 0):
+        raise ValueError(f"confining stresses must be > 0 Pa; got {confining.tolist()}")
+    if not packings:
+        raise ValueError("give at least one packing")
+    ns = {len(p[1]) for p in packings}
+    if len(ns) != 1:
+        raise ValueError(f"all packings need the same number of disks for one batch; got {sorted(ns)}")
+    th = THETA_REF if theta_build is None else np.asarray(theta_build, float)
+    margin = 0.25 * max(width, height)
+    box = (-margin, width + margin, -margin, height + margin)
+    kw = dict(kn=float(th[0]), ks=float(th[1]), mu=float(th[2]), wall_mu=wall_mu, density=density,
+              damping=damping, dt=dt, box=box, servo_vmax=servo_vmax)
+    # capacities large enough for every packing (checked after every forward run via overflow)
+    caps = []
+    for pos, r in packings:
+        c, _, _ = bx.build_phase(pos, r, width, height, "consolidate", **kw)
+        caps.append((c.nbr_capacity, c.cell_capacity, c.pair_capacity, c.wall_capacity))
+    K = max(c[0] for c in caps) + 2
+    C = max(c[1] for c in caps) + 1
+    Pc = max(c[2] for c in caps) + 16
+    Wc = max(c[3] for c in caps) + 16
+    states = []
+    for pos, r in packings:
+        cfg_c, st, pr_c = bx.build_phase(pos, r, width, height, "consolidate", nbr_capacity=K,
+                                         cell_capacity=C, pair_capacity=Pc, wall_capacity=Wc, **kw)
+        states.append(st)
+    cfg_s, _, pr_s = bx.build_phase(packings[0][0], packings[0][1], width, height, "shear", nbr_capacity=K,
+                                    cell_capacity=C, pair_capacity=Pc, wall_capacity=Wc, **kw)
+    S, P = len(confining), len(packings)
+    B = S * P
+    stack = lambda trees: jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)  # noqa: E731
+    state0 = stack([st for st in states for _ in range(S)])
+    sig = np.tile(confining, P)
+    prc = bx.stack_members(pr_c.replace(wall_mu=jnp.full_like(pr_c.wall_mu, wall_mu)), B)
+    prc = prc.replace(servo_stress=jnp.asarray(np.outer(sig, [0.0, 1.0, 1.0, 1.0])))
+    r_all = np.asarray(packings[0][1])
+    d_mean = float(np.mean(2 * r_all))
+    v = inertial_number * height * np.sqrt(confining.min() / density) / d_mean
+    n_steps = int(np.ceil(axial_strain * height / (v * dt)))
+    every = max(1, -(-n_steps // n_records))
+    prs = bx.stack_members(pr_s.replace(wall_mu=jnp.full_like(pr_s.wall_mu, wall_mu)), B)
+    prs = prs.replace(servo_stress=jnp.asarray(np.outer(sig, [0.0, 1.0, 0.0, 1.0])),
+                      wall_velocity=jnp.asarray(np.tile(np.array([[0, 0], [0, 0], [0, -v], [0, 0]], float),
+                                                        (B, 1, 1))))
+    pb = BiaxialProblem(cfg_c=cfg_c, cfg_s=cfg_s, state0=state0, params_c=prc, params_s=prs,
+                        confining=confining, n_packings=P, n_particles=int(len(r_all)), width=width,
+                        height=height, consolidation_steps=int(consolidation_steps), n_records=int(n_records),
+                        every=int(every), platen_speed=float(v), dt=float(dt), axial_strain=float(axial_strain),
+                        v_eps=float(v_eps), tangent_decay=float(tangent_decay),
+                        info=dict(inertial_number=inertial_number, d_mean=d_mean, box=box,
+                                  n_ref=_wall_counts(state0)))
+    if preconsolidation_steps > 0:
+        step = _steps(pb)[0]
+        pr = _with_theta(prc, jnp.asarray(th))
+        st = jax.jit(lambda s: engine.scan_steps(step, s, pr, int(preconsolidation_steps)))(state0)
+        if bool(np.any(np.asarray(st.overflow))):
+            raise RuntimeError("neighbour/cell capacity overflow during the pre-consolidation")
+        pb.state0 = st.replace(wall_vel=jnp.zeros_like(st.wall_vel))
+        pb.info.update(preconsolidation_steps=int(preconsolidation_steps), n_ref=_wall_counts(pb.state0))
+    return pb
+
+
+def _steps(pb):
+    if pb.v_eps:
+        w_eps = pb.v_eps / float(pb.info["d_mean"] / 2)
+        n_ref = jnp.asarray(pb.info["n_ref"])
+        return (make_batched_smooth_step(pb.cfg_c, n_ref, pb.v_eps, w_eps),
+                make_batched_smooth_step(pb.cfg_s, n_ref, pb.v_eps, w_eps))
+    return engine.make_batched_step(pb.cfg_c), engine.make_batched_step(pb.cfg_s)
+
+
+def _wall_counts(states, gap=0.1):
+    """(B, W) number of disks within (1 + gap) r of each wall (at least 1): the servo's contact count."""
+    pos = np.asarray(states.pos)
+    r = np.asarray(states.radius)
+    p0 = np.asarray(states.wall_p0)
+    p1 = np.asarray(states.wall_p1)
+    t = p1 - p0
+    t /= np.linalg.norm(t, axis=-1, keepdims=True)
+    nrm = np.stack([-t[..., 1], t[..., 0]], axis=-1)                      # left normal = inside
+    d = np.einsum("bnk,bwk->bnw", pos, nrm) - np.einsum("bwk,bwk->bw", p0, nrm)[:, None, :]
+    return np.maximum(np.sum(d < (1 + gap) * r[..., None], axis=1), 1).astype(float)
+
+
+# ------------------------------------------------------------------------------------------------------
+# BEGIN copy of the engine's cycle (pembjax.dem.engine.physics_step / make_batched_step) with the two
+# changes of the calibration (tanh local damping, fixed servo contact count). Kept as it was written in
+# biaxial_fit.py: once the engine offers these choices as options, replace smooth_physics_step and
+# make_batched_smooth_step by the engine's step (only _steps above calls them).
+
+def smooth_physics_step(config, state, params, n_ref, v_eps: float, w_eps: float):
+    """:func:`pembjax.dem.engine.physics_step` with the local-damping sign(v) replaced by tanh(v / v_eps)
+    (and sign(omega) by tanh(omega / w_eps)); everything else is the engine's cycle.
+
+    Why: the linearisation of F_d = -alpha |F| sign(v) has no dissipation (sign has zero derivative; the
+    factor 1 -/+ alpha switches with every velocity reversal), so forward/reverse tangents grow
+    exponentially within a few hundred quasi-static steps (measured in benchmarks/calibration.md) and
+    ignore the force jumps at the reversals. With tanh the primal is continuous and its linearisation
+    holds a viscous term alpha |F| / v_eps near v = 0.
+
+    The servo gain a / (K_c dt) uses K_c = n_ref x the particle-wall contact stiffness with a fixed
+    contact count ``n_ref`` (W,) per wall instead of the engine's current count: the count jumps when a
+    contact opens or closes, which makes the wall velocity (hence q) a discontinuous function of
+    (kn, ks, mu) in discrete time.
+    """
+    from pembjax.dem.contact import pair_forces
+    from pembjax.dem.walls import wall_forces, wall_velocities
+    force, torque, shear, fn = pair_forces(config, params, state)
+    upd = dict(shear=shear, fn=fn)
+    fw, tw, wshear, wfn, wall_force, kc = wall_forces(config, params, state)
+    force = force + fw
+    torque = torque + tw
+    upd.update(wall_shear=wshear, wall_fn=wfn, wall_force=wall_force)
+    dt = params.dt
+    f_tot = force - params.damping * jnp.abs(force) * jnp.tanh(state.vel / v_eps)
+    vel = state.vel + f_tot * (dt / state.mass)[:, None]
+    pos = state.pos + vel * dt
+    upd.update(vel=vel, pos=pos, force=force, torque=torque)
+    if config.rotation:
+        t_tot = torque - params.damping * jnp.abs(torque) * jnp.tanh(state.omega / w_eps)
+        omega = state.omega + t_tot * dt / state.inertia
+        upd.update(omega=omega, angle=state.angle + omega * dt)
+    kn_p = jnp.mean(jnp.broadcast_to(params.kn, (config.n,)))
+    kc_ref = n_ref * kn_p * params.wall_kn / (kn_p + params.wall_kn)
+    del kc
+    wvel = wall_velocities(config, params, state, upd["wall_force"], kc_ref)
+    upd.update(wall_vel=wvel, wall_p0=state.wall_p0 + wvel * dt, wall_p1=state.wall_p1 + wvel * dt)
+    upd.update(step=state.step + 1, time=state.time + dt)
+    return state.replace(**upd)
+
+
+def make_batched_smooth_step(config, n_ref, v_eps: float, w_eps: float):
+    """:func:`pembjax.dem.engine.make_batched_step` with :func:`smooth_physics_step`."""
+    if config.gravity or config.dashpots or not config.local_damping or not config.n_walls:
+        raise ValueError("the smoothed step is written for the biaxial scene (walls, local damping, "
+                         "no gravity, no dashpots)")
+
+    def bstep(states, params):
+        need = jnp.any(jax.vmap(functools.partial(engine.needs_rebuild, config))(states))
+        states = jax.lax.cond(need, jax.vmap(functools.partial(engine.rebuild, config)), lambda s: s, states)
+        return jax.vmap(functools.partial(smooth_physics_step, config, v_eps=v_eps, w_eps=w_eps))(
+            states, params, n_ref)
+    return bstep
+# END copy of the engine's cycle
+# ------------------------------------------------------------------------------------------------------
+
+
+def _with_theta(p, theta):
+    B, W = p.wall_kn.shape
+    kn, ks, mu = theta[0], theta[1], theta[2]
+    one = jnp.ones((B,), p.kn.dtype)
+    return p.replace(kn=kn * one, ks=ks * one, mu=mu * one, wall_kn=kn * jnp.ones((B, W)),
+                     wall_ks=ks * jnp.ones((B, W)))
+
+
+def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidation_block: int = 500,
+                 tangent_decay: Optional[float] = None) -> Callable:
+    """``forward(theta) -> (curves, aux)`` for theta = (kn [N/m], ks [N/m], mu [-]) (not jitted).
+
+    curves: ``eps_a``, ``q`` [Pa], ``eps_v`` of shape (S, R + 1) (ensemble means over the packings; record 0
+    is the consolidated state) and ``*_members`` of shape (P, S, R + 1). aux: ``overflow`` (bool: a
+    neighbour or cell capacity was exceeded somewhere; the result is then invalid), ``sigma3_c``
+    (B,) sigma_3 reached by the consolidation [Pa], ``sigma1_c`` (B,).
+    ``checkpoint``: rematerialise each record block (and consolidation block) in reverse mode.
+    ``tangent_decay`` (gamma, default ``problem.tangent_decay``): at every block boundary the state's
+    derivative is multiplied by gamma (``s = sg(s) + gamma (s - sg(s))``; the primal is unchanged):
+    1 = the exact derivative, 0 = truncated to one block. Chaos makes the exact derivative of a long
+    quasi-static run grow exponentially (see benchmarks/calibration.md); gamma < 1 keeps the
+    short-horizon part, which carries the stiffness/friction signal.
+    """
+    if tangent_decay is None:
+        tangent_decay = problem.tangent_decay
+    tangent_decay = float(tangent_decay)
+    pb = problem
+    step_c, step_s = _steps(pb)
+    obs = jax.vmap(bx.observe_walls)
+    nblk, rem = divmod(pb.consolidation_steps, consolidation_block)
+    S, P, R = len(pb.confining), pb.n_packings, pb.n_records
+
+    def decay(st):
+        if tangent_decay >= 1.0:
+            return st
+        sg = jax.lax.stop_gradient(st)
+        return jax.tree_util.tree_map(
+            lambda a, b: b + tangent_decay * (a - b) if jnp.issubdtype(a.dtype, jnp.floating) else a, st, sg)
+
+    def blocks(step, st, pr, n_blocks, length, observe):
+        return engine.scan_observe(step, st, pr, n_blocks, length, observe, checkpoint=checkpoint,
+                                   between=decay)
+
+    def forward(theta):
+        theta = jnp.asarray(theta)
+        prc = _with_theta(pb.params_c, theta)
+        prs = _with_theta(pb.params_s, theta)
+        st = pb.state0
+        if rem:
+            st = engine.scan_steps(step_c, st, prc, rem)
+        if nblk:
+            st, _ = blocks(step_c, st, prc, nblk, consolidation_block, lambda s: None)
+        st = st.replace(wall_vel=jnp.zeros_like(st.wall_vel))
+        rec0 = obs(st)
+        st_f, recs = blocks(step_s, st, prs, R, pb.every, obs)
+        rec = {k: jnp.concatenate([rec0[k][:, None], recs[k].T], axis=1) for k in rec0}  # (B, R+1)
+        s1, s3, w, h = bx.wall_stresses(rec)
+        eps_a = 1 - h / h[:, :1]
+        eps_v = 1 - (w * h) / (w[:, :1] * h[:, :1])
+        q = s1 - s3
+        m = lambda x: x.reshape(P, S, R + 1)  # noqa: E731
+        curves = dict(eps_a=m(eps_a).mean(0), q=m(q).mean(0), eps_v=m(eps_v).mean(0),
+                      eps_a_members=m(eps_a), q_members=m(q), eps_v_members=m(eps_v))
+        aux = dict(overflow=st_f.overflow.any() | st.overflow.any(), sigma3_c=s3[:, 0], sigma1_c=s1[:, 0])
+        return curves, aux
+    return forward
+
+
+def simulate(problem: BiaxialProblem, theta: Optional[Sequence[float]] = None) -> dict:
+    """Run the forward model once (jitted) and return host arrays; raises if a capacity overflowed."""
+    th = THETA_REF if theta is None else np.asarray(theta, float)
+    curves, aux = jax.jit(make_forward(problem, checkpoint=False))(jnp.asarray(th))
+    check_aux(aux)
+    out = {k: np.asarray(v) for k, v in curves.items()}
+    out.update(sigma3_c=np.asarray(aux["sigma3_c"]), sigma1_c=np.asarray(aux["sigma1_c"]))
+    return out
+
+
+def check_aux(aux: dict) -> None:
+    """Raise RuntimeError if the forward model's ``aux["overflow"]`` says a capacity was exceeded (the
+    curves of that evaluation are then invalid)."""
+    if bool(aux["overflow"]):
+        raise RuntimeError("a neighbour/cell capacity overflowed inside the calibration graph; "
+                           "the curves are invalid (rebuild the problem with larger capacities)")
+
+

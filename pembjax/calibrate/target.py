@@ -1,0 +1,169 @@
+"""Target curves of the calibration: the CSV format, in-silico targets and the cached sample packings.
+
+- :class:`Target` / :func:`load_target_csv` / :meth:`Target.to_csv`: curves q(eps_a) (and optionally
+  eps_v(eps_a)) per confining stress, read with one-line errors (:class:`TargetError`);
+- :func:`target_from_simulation`: the forward model's curves at given parameters as a target;
+- :func:`make_packings`: square samples by radius expansion, cached in :mod:`pembjax.store` files keyed
+  by every generation option.
+
+Units SI (Pa, m); strains compression positive.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+from dataclasses import dataclass
+from typing import Optional, Sequence, Union
+
+import numpy as np
+
+from pembjax.calibrate.forward import BiaxialProblem, simulate
+from pembjax.errors import read_text_file
+from pembjax.scenes import biaxial as bx
+from pembjax.study import POROSITY
+
+class TargetError(ValueError):
+    """A target CSV that cannot be used (missing columns, bad numbers, too few points)."""
+
+
+@dataclass
+class Target:
+    """Target curves per confining stress: ``curves[sigma3] = (eps_a, q, eps_v or None)`` (SI, sorted)."""
+    curves: dict
+    source: str = ""
+    label: str = ""
+
+    @property
+    def confining(self) -> np.ndarray:
+        """The confining stresses [Pa], ascending."""
+        return np.array(sorted(self.curves))
+
+    def to_csv(self, path, comment: str = "") -> None:
+        """Write the curves in the format :func:`load_target_csv` reads (``comment`` as ``#`` lines; the
+        volumetric_strain column only when every curve has eps_v; floats written exactly)."""
+        with open(path, "w", newline="") as f:
+            if comment:
+                for line in comment.splitlines():
+                    f.write(f"# {line}\n")
+            has_v = all(c[2] is not None for c in self.curves.values())
+            w = csv.writer(f)
+            w.writerow(["sigma3", "axial_strain", "q"] + (["volumetric_strain"] if has_v else []))
+            for s3 in self.confining:
+                e, q, v = self.curves[s3]
+                for k in range(len(e)):
+                    w.writerow([repr(float(s3)), repr(float(e[k])), repr(float(q[k]))]
+                               + ([repr(float(v[k]))] if has_v else []))
+
+
+def load_target_csv(path: Union[str, os.PathLike]) -> Target:
+    """Read target curves: columns ``sigma3`` [Pa], ``axial_strain`` [-], ``q`` [Pa] and optionally
+    ``volumetric_strain`` [-] (compression positive); ``#`` lines are comments. Raises
+    :class:`TargetError` naming the file, line and column for anything unusable."""
+    path = str(path)
+    text = read_text_file(path, TargetError)
+    lines = [(i + 1, ln) for i, ln in enumerate(io.StringIO(text, newline=""))
+             if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise TargetError(f"{path}: empty (expected a header sigma3,axial_strain,q[,volumetric_strain])")
+    header = [h.strip().lower() for h in next(csv.reader([lines[0][1]]))]
+    need = ["sigma3", "axial_strain", "q"]
+    missing = [c for c in need if c not in header]
+    if missing:
+        raise TargetError(f"{path}: missing column(s) {missing}; header is {header} "
+                          f"(expected sigma3,axial_strain,q[,volumetric_strain], SI units)")
+    cols = need + (["volumetric_strain"] if "volumetric_strain" in header else [])
+    idx = [header.index(c) for c in cols]
+    rows = []
+    for lineno, ln in lines[1:]:
+        vals = next(csv.reader([ln]))
+        if len(vals) < len(header):
+            raise TargetError(f"{path}:{lineno}: {len(vals)} fields, the header has {len(header)}")
+        row = []
+        for c, j in zip(cols, idx):
+            try:
+                x = float(vals[j])
+            except ValueError:
+                raise TargetError(f"{path}:{lineno}: column {c!r} is not a number: {vals[j]!r}") from None
+            if not math.isfinite(x):
+                raise TargetError(f"{path}:{lineno}: column {c!r} is not finite: {vals[j]!r}")
+            row.append(x)
+        rows.append(row)
+    if not rows:
+        raise TargetError(f"{path}: header only, no data rows")
+    a = np.array(rows)
+    if np.any(a[:, 0] <= 0):
+        k = int(np.argmax(a[:, 0] <= 0))
+        raise TargetError(f"{path}: sigma3 must be > 0 Pa (compression positive); data row {k + 1} has {a[k, 0]}")
+    bad = (a[:, 1] < -1e-9) | (a[:, 1] >= 0.5)  # (-1e-9 tolerates the round-off of a recorded zero)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise TargetError(f"{path}:{lines[k + 1][0]}: column 'axial_strain' must be in [0, 0.5); "
+                          f"got {float(a[k, 1])!r}")
+    curves = {}
+    for s3 in np.unique(a[:, 0]):
+        sub = a[a[:, 0] == s3]
+        sub = sub[np.argsort(sub[:, 1], kind="stable")]
+        if len(sub) < 2:
+            raise TargetError(f"{path}: sigma3={s3:g} Pa has {len(sub)} point(s); need at least 2")
+        if np.any(np.diff(sub[:, 1]) <= 0):
+            raise TargetError(f"{path}: sigma3={s3:g} Pa has repeated axial_strain values")
+        curves[float(s3)] = (sub[:, 1], sub[:, 2], sub[:, 3] if a.shape[1] > 3 else None)
+    return Target(curves=curves, source=path)
+
+
+def target_from_simulation(problem: BiaxialProblem, theta: Optional[Sequence[float]] = None,
+                           label: str = "in-silico") -> Target:
+    """Curves of the forward model at ``theta`` (default Table 1) as a :class:`Target` (ensemble means)."""
+    out = simulate(problem, theta)
+    curves = {float(s3): (out["eps_a"][k], out["q"][k], out["eps_v"][k])
+              for k, s3 in enumerate(problem.confining)}
+    return Target(curves=curves, label=label)
+
+
+# ---------------------------------------------------------------------------------------- samples
+
+SAMPLE_CACHE_VERSION = 1
+
+
+def sample_cache_key(size: float, seed: int, porosity: float, kw: dict) -> dict:
+    """Key of a cached calibration sample: every argument of the sample's generation, exactly."""
+    import jax.numpy as jnp
+    return dict(kind="pembjax.calibrate.sample", version=SAMPLE_CACHE_VERSION, size=float(size),
+                seed=int(seed), porosity=float(porosity), options=kw,
+                x64=bool(jnp.zeros(()).dtype == jnp.float64))
+
+
+def make_packings(size: float, seeds: Sequence[int] = (0,), porosity: float = POROSITY,
+                  cache_dir: Optional[str] = None, force: bool = False, **kw) -> list:
+    """Square samples [m] by radius expansion for each seed (cached in ``cache_dir`` if given): a list
+    of (pos (N, 2), radii (N,)) [m], the ``packings`` of :func:`pembjax.calibrate.forward.make_problem`.
+
+    A cached sample is a :mod:`pembjax.store` file named by its size and the sha256 of its full key
+    (size and porosity as exact floats, seed, the generation options ``kw``, the precision): it is reused
+    only for exactly these settings; a damaged file is regenerated with a StoreWarning and rewritten
+    atomically; ``force=True`` regenerates without reading.
+    """
+    import hashlib
+    import json
+
+    from pembjax import store
+    out = []
+    for s in seeds:
+        path = key = None
+        if cache_dir:
+            os.makedirs(cache_dir, exist_ok=True)
+            key = sample_cache_key(size, s, porosity, kw)
+            digest = hashlib.sha256(json.dumps(store.canonical(key), sort_keys=True).encode()).hexdigest()
+            path = os.path.join(cache_dir, f"biaxial_{size * 1000:.4g}mm_seed{s}_{digest[:16]}.npz")
+            found = None if force else store.load(path, key, what="calibration sample cache",
+                                                  on_mismatch="recompute")
+            if found is not None:
+                out.append((found.arrays["pos"], found.arrays["radii"]))
+                continue
+        pos, r, _ = bx.biaxial_sample(size, porosity, seed=s, **kw)
+        if path:
+            store.save(path, key, dict(pos=np.asarray(pos), radii=np.asarray(r)))
+        out.append((pos, r))
+    return out
