@@ -18,17 +18,19 @@ friction the smaller of the two coefficients. The history of contacts that open 
 """
 from __future__ import annotations
 
+from typing import Optional, Tuple
+
 import jax
 import jax.numpy as jnp
 
+from pembjax.dem.stiffness import pair_values, series
+from pembjax.dem.types import Config, Params, State
 
-def series(a, b):
-    """Series combination a b / (a + b) of two stiffnesses [N/m]."""
-    return a * b / (a + b)
+__all__ = ["linear_contact", "pair_forces", "series"]
 
 
 def linear_contact(delta, nx, ny, dvx, dvy, wsum, shear_old, touch, kn_c, ks_c, mu_c, dt,
-                   m_eff=None, beta_n=None, beta_s=None):
+                   m_eff: Optional[jax.Array] = None, beta_n=None, beta_s=None) -> Tuple[jax.Array, ...]:
     """Evaluate the linear contact law element-wise (components kept as separate arrays, which
     vectorises far better on CPU than trailing (...,2) axes).
 
@@ -69,7 +71,7 @@ def linear_contact(delta, nx, ny, dvx, dvy, wsum, shear_old, touch, kn_c, ks_c, 
     return Fx, Fy, fs, fn, s
 
 
-def pair_forces(config, params, state):
+def pair_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array, ...]:
     """Contact forces between particles, each listed pair evaluated once (Newton's third law).
 
     The contact law runs on the pair list (``state.pairs``, (2,P), i < j): one pass of (P,) columns.
@@ -100,13 +102,7 @@ def pair_forces(config, params, state):
         wsum = wr[i] + wr[j]
     else:
         wsum = None
-    if config.uniform_stiffness:
-        knc, ksc, muc = 0.5 * params.kn, 0.5 * params.ks, params.mu
-    else:
-        kn = jnp.broadcast_to(params.kn, (n,))
-        ks = jnp.broadcast_to(params.ks, (n,))
-        mu = jnp.broadcast_to(params.mu, (n,))
-        knc, ksc, muc = series(kn[i], kn[j]), series(ks[i], ks[j]), jnp.minimum(mu[i], mu[j])
+    knc, ksc, muc = pair_values(config, params, i, j)
     m_eff = series(state.mass[i], state.mass[j]) if config.dashpots else None
     fx, fy, fs, fn, shear = linear_contact(delta, dx * inv, dy * inv, vx[i] - vx[j], vy[i] - vy[j], wsum,
                                            state.shear, touch, knc, ksc, muc, params.dt, m_eff,

@@ -3,20 +3,33 @@
 One step (PFC's cycle, a central-difference / leapfrog scheme, equivalent in positions to LAMMPS's
 velocity Verlet):
 
-1. rebuild the neighbour list if a particle moved more than skin/2 since the last build
-   (or every ``rebuild_every`` steps), carrying shear history by partner id;
+1. rebuild the neighbour list if a particle (or a wall with candidate lists) moved more than skin/2 since
+   the last build (or every ``rebuild_every`` steps), carrying shear history by partner id;
 2. contact forces at x_n from the half-step velocities v_{n-1/2} (shear increments vt dt);
 3. body force m g (if compiled in);
-4. local damping per degree of freedom, F_d = -alpha |F| sign(v_{n-1/2});
+4. local damping per degree of freedom, F_d = -alpha |F| s(v_{n-1/2}), s = sign by default
+   (``Config.damping_law``, :mod:`pembjax.dem.damping`);
 5. v_{n+1/2} = v_{n-1/2} + (F + F_d) dt / m,  x_{n+1} = x_n + v_{n+1/2} dt (and the same for rotation);
-6. walls move with their prescribed or servo velocity.
+6. walls move with their prescribed or servo velocity (the servo's contact stiffness by
+   ``Config.servo_stiffness``, :func:`pembjax.dem.walls.servo_stiffness`).
 
 Only what the Config asks for is traced: no gravity term without gravity, no wall kernel without walls,
-no servo without servo walls, no dashpots unless enabled, no rotation if frozen.
+no servo without servo walls, no dashpots unless enabled, no rotation if frozen. The step's named
+choices (damping law, servo-stiffness rule) are Config fields too, so every builder here
+(:func:`make_step`, :func:`make_advance`, :func:`make_batched_step`, :func:`start_from_synchronous`)
+and the runner take them without further arguments; their defaults are the PFC cycle, bit for bit.
+A parameter that the Config compiles out is refused by :func:`check_params` (called by
+:func:`make_params` and :func:`pembjax.dem.run`); a derivative with respect to such a leaf is exactly 0.
+
+The rebuild is a real branch (``lax.cond``, or the rebuild between two inner loops of
+:func:`make_advance`): the neighbour build (:func:`pembjax.dem.neighbors.build`) materialises its
+candidate ids with ``lax.optimization_barrier`` so that XLA does not recompute its gathers and distances
+in every consumer; the physics step itself has no barrier.
 """
 from __future__ import annotations
 
 import functools
+from typing import Callable, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -24,14 +37,19 @@ import numpy as np
 
 from pembjax.dem import neighbors
 from pembjax.dem.contact import pair_forces
+from pembjax.dem.damping import damped
+from pembjax.dem.parameters import check_params, make_params
 from pembjax.dem.types import Config, Params, State
 from pembjax.dem.walls import candidates as wall_candidates
 from pembjax.dem.walls import dense_candidates, wall_forces, wall_velocities
 from pembjax.precision import resolve_dtype
-from pembjax.study import DAMPING, DT, GRAVITY, KN, KS, MU
+
+__all__ = ["needs_rebuild", "rebuild", "maybe_rebuild", "physics_step", "make_step", "make_advance",
+           "start_from_synchronous", "make_batched_step", "scan_steps", "scan_observe", "make_params",
+           "check_params", "init_state", "reallocate"]
 
 
-def needs_rebuild(config: Config, state: State):
+def needs_rebuild(config: Config, state: State) -> jax.Array:
     """Rebuild when a particle moved more than skin/2 since the last rebuild, or a wall did (walls with
     candidate lists only; a wall translates, so its p0 tells), or every ``rebuild_every`` steps."""
     if config.rebuild_every > 0:
@@ -63,6 +81,7 @@ def rebuild(config: Config, state: State) -> State:
 
 
 def maybe_rebuild(config: Config, state: State) -> State:
+    """:func:`rebuild` if :func:`needs_rebuild` (a ``lax.cond``), else the state itself."""
     return jax.lax.cond(needs_rebuild(config, state), functools.partial(rebuild, config),
                         lambda s: s, state)
 
@@ -87,12 +106,7 @@ def physics_step(config: Config, state: State, params: Params, synchronous_start
         force = force + state.mass[:, None] * params.gravity
     dt = params.dt
     kick = 0.5 * dt if synchronous_start else dt
-    f_tot = force
-    t_tot = torque
-    if config.local_damping:
-        f_tot = force - params.damping * jnp.abs(force) * jnp.sign(state.vel)
-        if config.rotation:
-            t_tot = torque - params.damping * jnp.abs(torque) * jnp.sign(state.omega)
+    f_tot, t_tot = damped(config, params, state, force, torque)
     vel = state.vel + f_tot * (kick / state.mass)[:, None]
     pos = state.pos + vel * dt
     upd.update(vel=vel, pos=pos, force=force, torque=torque)
@@ -107,14 +121,18 @@ def physics_step(config: Config, state: State, params: Params, synchronous_start
     return state.replace(**upd)
 
 
-def make_step(config: Config):
-    """``step_fn(state, params) -> state``: one full DEM cycle (pure, jit/vmap/grad-able)."""
+def make_step(config: Config) -> Callable[[State, Params], State]:
+    """``step_fn(state, params) -> state``: one full DEM cycle (pure, jit/vmap/grad-able).
+
+    The cycle's named choices come with the Config, e.g. the calibration's smooth model is
+    ``make_step(config.replace(damping_law="tanh", damping_v_eps=v_eps, damping_w_eps=w_eps,
+    servo_stiffness="fixed"))`` with ``params.servo_contacts`` holding the fixed counts."""
     def step_fn(state: State, params: Params) -> State:
         return physics_step(config, maybe_rebuild(config, state), params)
     return step_fn
 
 
-def make_advance(config: Config):
+def make_advance(config: Config) -> Callable[[State, Params, int], State]:
     """``advance(state, params, n_steps) -> state``: ``n_steps`` cycles, for the primal only.
 
     The same cycles as ``scan_steps(make_step(config), ...)``, bit for bit, but without a conditional
@@ -152,7 +170,7 @@ def start_from_synchronous(config: Config, state: State, params: Params) -> Stat
                                              synchronous_start=True))(state, params)
 
 
-def make_batched_step(config: Config):
+def make_batched_step(config: Config) -> Callable[[State, Params], State]:
     """One cycle for a batch of scenes of the same shape (leading axis on state *and* params).
 
     The rebuild decision is taken once for the whole batch (rebuild all if any member needs it) so
@@ -168,7 +186,8 @@ def make_batched_step(config: Config):
     return bstep
 
 
-def scan_steps(step_fn, state, params, n_steps: int, checkpoint_every: int = 0):
+def scan_steps(step_fn: Callable, state: State, params: Params, n_steps: int,
+               checkpoint_every: int = 0) -> State:
     """Run ``n_steps`` steps with ``lax.scan``.
 
     checkpoint_every > 0 nests the scan in chunks of that many steps wrapped in ``jax.checkpoint``:
@@ -192,8 +211,9 @@ def scan_steps(step_fn, state, params, n_steps: int, checkpoint_every: int = 0):
     return jax.lax.scan(body, state, None, length=n_steps)[0]
 
 
-def scan_observe(step_fn, state, params, n_records: int, every: int, observe,
-                 checkpoint: bool = False, between=None):
+def scan_observe(step_fn: Callable, state: State, params: Params, n_records: int, every: int,
+                 observe: Callable, checkpoint: bool = False,
+                 between: Optional[Callable] = None) -> Tuple[State, object]:
     """Run ``n_records * every`` steps, recording ``observe(state)`` after every ``every`` steps.
 
     Returns ``(final_state, records)`` with records stacked along a leading axis. With
@@ -216,83 +236,6 @@ def scan_observe(step_fn, state, params, n_records: int, every: int, observe,
 
 
 # ------------------------------------------------------------------ construction helpers
-
-def make_params(config: Config, *, kn=KN, ks=KS, mu=MU, damping=DAMPING, beta_n=0.0, beta_s=0.0,
-                gravity=(0.0, -GRAVITY), dt=DT, wall_kn=None, wall_ks=None, wall_mu=None,
-                wall_velocity=None, servo_stress=None, servo_length=None, servo_gain=0.8,
-                servo_vmax=0.1) -> Params:
-    """Build a :class:`Params` with validated values (defaults: the study's Table 1, SI units).
-
-    Wall values default to the particle values (kn, ks, mu) for every wall. Raises ``ValueError``
-    naming the parameter and its range for out-of-range values (negative stiffness, friction, damping
-    outside [0, 1), non-positive dt) and for NaN or infinity in any parameter. Traced values (under
-    jit/grad/vmap) cannot be checked and are passed through.
-    """
-    dtype = resolve_dtype(config.dtype)
-    W = config.n_walls
-
-    def arr(x, shape=None):
-        a = jnp.asarray(x, dtype=dtype)
-        return a if shape is None else jnp.broadcast_to(a, shape)
-
-    def check(name, x, lo=-np.inf, hi=np.inf, lo_open=False, hi_open=True, unit=""):
-        """Refuse values outside the range, and NaN/inf anywhere (traced values cannot be checked)."""
-        if x is None:
-            return
-        try:
-            v = np.asarray(x, dtype=float)
-        except Exception:  # traced values cannot be checked
-            return
-        bad = ~np.isfinite(v)
-        bad = bad | ((v <= lo) if lo_open else (v < lo))
-        bad = bad | ((v >= hi) if hi_open else (v > hi))
-        if np.any(bad):
-            lo_b = "(" if lo_open or not np.isfinite(lo) else "["
-            hi_b = ")" if hi_open or not np.isfinite(hi) else "]"
-            first = float(v.reshape(-1)[np.argmax(bad.reshape(-1))])
-            raise ValueError(f"{name} must be in {lo_b}{lo}, {hi}{hi_b}{unit} and finite; got "
-                             f"{first!r}" + ("" if v.ndim == 0 else f" (in {name} of shape {v.shape})"))
-
-    if not config.uniform_stiffness:
-        for name, x in (("kn", kn), ("ks", ks), ("mu", mu)):
-            if np.ndim(x) not in (0, 1) or (np.ndim(x) == 1 and np.shape(x)[0] != config.n):
-                raise ValueError(f"{name} must be a scalar or have shape ({config.n},); got {np.shape(x)}")
-    elif any(np.ndim(x) != 0 for x in (kn, ks, mu)):
-        raise ValueError("per-particle kn/ks/mu need Config(uniform_stiffness=False)")
-    def wall_default(x, particle):
-        if x is not None:
-            return x
-        return particle if np.ndim(particle) == 0 else jnp.mean(jnp.asarray(particle))
-
-    wall_kn, wall_ks, wall_mu = (wall_default(wall_kn, kn), wall_default(wall_ks, ks),
-                                 wall_default(wall_mu, mu))
-    check("kn", kn, 0.0, lo_open=True, unit=" N/m")
-    check("ks", ks, 0.0, lo_open=True, unit=" N/m")
-    check("mu", mu, 0.0)
-    check("damping", damping, 0.0, 1.0)
-    check("beta_n", beta_n, 0.0)
-    check("beta_s", beta_s, 0.0)
-    check("gravity", gravity, unit=" m/s^2")
-    check("dt", dt, 0.0, lo_open=True, unit=" s")
-    check("wall_kn", wall_kn, 0.0, lo_open=True, unit=" N/m")
-    check("wall_ks", wall_ks, 0.0, lo_open=True, unit=" N/m")
-    check("wall_mu", wall_mu, 0.0)
-    check("wall_velocity", wall_velocity, unit=" m/s")
-    check("servo_stress", servo_stress, unit=" Pa")
-    check("servo_length", servo_length, 0.0, lo_open=True, unit=" m")
-    check("servo_gain", servo_gain, 0.0, 1.0, lo_open=True, hi_open=False)
-    check("servo_vmax", servo_vmax, 0.0, lo_open=True, unit=" m/s")
-    if config.dashpots is False and (np.any(np.asarray(beta_n) != 0) or np.any(np.asarray(beta_s) != 0)):
-        raise ValueError("beta_n/beta_s given but the Config has dashpots=False")
-    return Params(
-        kn=arr(kn), ks=arr(ks), mu=arr(mu), damping=arr(damping), beta_n=arr(beta_n),
-        beta_s=arr(beta_s), gravity=arr(gravity, (2,)), dt=arr(dt),
-        wall_kn=arr(wall_kn, (W,)), wall_ks=arr(wall_ks, (W,)), wall_mu=arr(wall_mu, (W,)),
-        wall_velocity=arr(0.0 if wall_velocity is None else wall_velocity, (W, 2)),
-        servo_stress=arr(0.0 if servo_stress is None else servo_stress, (W,)),
-        servo_length=arr(1.0 if servo_length is None else servo_length, (W,)),
-        servo_gain=arr(servo_gain, (W,)), servo_vmax=arr(servo_vmax, (W,)))
-
 
 def init_state(config: Config, pos, radius, *, density=None, mass=None, vel=None, omega=None,
                wall_p0=None, wall_p1=None, max_overlap=0.05) -> State:

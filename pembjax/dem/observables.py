@@ -1,14 +1,18 @@
 """Observables of a DEM state: energies, momenta, contact lists, coordination, stresses (SI units)."""
 from __future__ import annotations
 
+from typing import Optional, Tuple
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from pembjax.dem.neighbors import full_view
+from pembjax.dem.stiffness import pair_values
 from pembjax.dem.types import Config, Params, State
 
 
-def synchronous_velocity(state: State, dt):
+def synchronous_velocity(state: State, dt) -> Tuple[jax.Array, jax.Array]:
     """Velocities at the time of the last force evaluation.
 
     After a step the state holds x_{n+1}, v_{n+1/2} and the forces F_n evaluated at x_n; the
@@ -20,7 +24,7 @@ def synchronous_velocity(state: State, dt):
     return v, w
 
 
-def kinetic_energy(state: State, dt=None):
+def kinetic_energy(state: State, dt=None) -> jax.Array:
     """Translational + rotational kinetic energy [J] (per metre of thickness).
 
     With ``dt`` the synchronous velocities are used (the right choice for energy balances of the
@@ -35,17 +39,13 @@ def kinetic_energy(state: State, dt=None):
 
 def _pair_stiffness(config: Config, params: Params, state: State):
     """Contact stiffnesses (kn_c, ks_c) of the listed pairs (scalars for uniform stiffness)."""
-    if config.uniform_stiffness:
-        return 0.5 * params.kn, 0.5 * params.ks
     n = config.n
     i = jnp.where(state.pairs[0] < n, state.pairs[0], 0)
     j = jnp.where(state.pairs[1] < n, state.pairs[1], 0)
-    kn = jnp.broadcast_to(params.kn, (n,))
-    ks = jnp.broadcast_to(params.ks, (n,))
-    return kn[i] * kn[j] / (kn[i] + kn[j]), ks[i] * ks[j] / (ks[i] + ks[j])
+    return pair_values(config, params, i, j)[:2]
 
 
-def strain_energy(config: Config, state: State, params: Params):
+def strain_energy(config: Config, state: State, params: Params) -> jax.Array:
     """Elastic energy [J] stored in the normal and shear springs of the last force evaluation."""
     kn_c, ks_c = _pair_stiffness(config, params, state)
     e = 0.5 * jnp.sum(state.fn ** 2 / kn_c) + 0.5 * jnp.sum(ks_c * state.shear ** 2)
@@ -58,24 +58,25 @@ def strain_energy(config: Config, state: State, params: Params):
     return e
 
 
-def potential_energy(state: State, params: Params):
+def potential_energy(state: State, params: Params) -> jax.Array:
     """Gravitational potential energy [J] at x_n = x_{n+1} - v_{n+1/2} dt: -sum m g . x_n."""
     x_n = state.pos - state.vel * params.dt
     return -jnp.sum(state.mass * (x_n @ params.gravity))
 
 
-def total_energy(config: Config, state: State, params: Params):
+def total_energy(config: Config, state: State, params: Params) -> jax.Array:
+    """Kinetic (synchronous) + strain + gravitational potential energy [J]."""
     return kinetic_energy(state, params.dt) + strain_energy(config, state, params) + \
         potential_energy(state, params)
 
 
-def momentum(state: State, dt=None):
+def momentum(state: State, dt=None) -> jax.Array:
     """Total linear momentum (2,) [kg m/s]."""
     v = state.vel if dt is None else synchronous_velocity(state, dt)[0]
     return jnp.sum(state.mass[:, None] * v, axis=0)
 
 
-def contacts(config: Config, state: State):
+def contacts(config: Config, state: State) -> dict:
     """Host list of active particle-particle contacts (each once, i < j).
 
     Returns a dict of numpy arrays: i, j, fn [N], shear [m] (tangential spring displacement),
@@ -95,7 +96,7 @@ def contacts(config: Config, state: State):
     return dict(i=ii, j=jj, fn=fn[keep], shear=np.asarray(state.shear)[keep], normal=nrm, point=point)
 
 
-def normal_force_sum(state: State, include_walls: bool = True):
+def normal_force_sum(state: State, include_walls: bool = True) -> jax.Array:
     """Sum of the normal contact forces [N] on each particle (N,), walls included by default."""
     f = jnp.sum(full_view(state.pair_slot, state.fn), axis=0)
     if include_walls and state.wall_fn.shape[-1]:
@@ -103,7 +104,7 @@ def normal_force_sum(state: State, include_walls: bool = True):
     return f
 
 
-def coordination(config: Config, state: State, include_walls: bool = False):
+def coordination(config: Config, state: State, include_walls: bool = False) -> jax.Array:
     """Contacts per particle (N,) from the last force evaluation."""
     z = jnp.sum(full_view(state.pair_slot, state.fn) > 0, axis=0)
     if include_walls and config.n_walls:
@@ -111,7 +112,7 @@ def coordination(config: Config, state: State, include_walls: bool = False):
     return z
 
 
-def stress_moments(config: Config, state: State, params: Params):
+def stress_moments(config: Config, state: State, params: Params) -> jax.Array:
     """Per-particle stress moment M_p = sum_c (x_c - x_p) (x) F_c [N m] (N, 2, 2).
 
     Particle-particle contacts of the last force evaluation; the lever arm is the radius along the
@@ -127,7 +128,7 @@ def stress_moments(config: Config, state: State, params: Params):
     nvec = d / dist[..., None]
     t = jnp.stack([-nvec[..., 1], nvec[..., 0]], -1)
     ks_c = _pair_stiffness(config, params, state)[1]
-    if not config.uniform_stiffness:
+    if jnp.ndim(ks_c):                    # per pair (not one uniform value): to the (N, K) slots
         ks_c = full_view(state.pair_slot, ks_c).T
     fn_t = full_view(state.pair_slot, state.fn).T
     shear_t = full_view(state.pair_slot, state.shear).T
@@ -137,7 +138,7 @@ def stress_moments(config: Config, state: State, params: Params):
     return jnp.einsum("nki,nkj->nij", arm, F)
 
 
-def region_stress(config: Config, state: State, params: Params, mask, area):
+def region_stress(config: Config, state: State, params: Params, mask: jax.Array, area: float) -> jax.Array:
     """Average stress tensor [Pa] (2,2) over the particles selected by ``mask`` (N,) bool (eq. 6).
 
     sigma_ij = (1 - n) / sum_p S_p * sum_p sum_c (x_c - x_p)_i F_j. Since (1 - n) / sum S_p = 1 / A for a
@@ -149,7 +150,8 @@ def region_stress(config: Config, state: State, params: Params, mask, area):
     return jnp.sum(jnp.where(mask[:, None, None], m, 0.0), axis=0) / area
 
 
-def porosity(pos, radius, window, resolution=None):
+def porosity(pos, radius, window: Tuple[float, float, float, float],
+             resolution: Optional[float] = None) -> float:
     """Porosity (void area fraction) of the rectangle ``window = (x0, x1, y0, y1)`` [m] (host, numpy).
 
     The disks are rasterised on a grid of pixels of size ``resolution`` [m] (default: min radius / 8,

@@ -28,16 +28,17 @@ import functools
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Optional
+from typing import Callable, Iterator, Optional, Sequence, Tuple, Union
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from pembjax import store
-from pembjax.dem import engine, neighbors
+from pembjax.dem import engine, neighbors, stiffness
+from pembjax.dem.parameters import check_params
 from pembjax.dem.timestep import check_timestep
-from pembjax.dem.types import Config, Params, State, WallSpec
+from pembjax.dem.types import STEP_OPTION_DEFAULTS, Config, Params, State, WallSpec
 from pembjax.progress import ChunkProgress
 
 
@@ -48,7 +49,7 @@ _CHUNK_HOOKS: contextvars.ContextVar = contextvars.ContextVar("pembjax_chunk_hoo
 
 
 @contextlib.contextmanager
-def chunk_hook(fn: Callable, labels=None):
+def chunk_hook(fn: Callable, labels: Union[str, Sequence[str], None] = None) -> Iterator[Callable]:
     """Call ``fn(done, total, state)`` in every :func:`run` inside the ``with`` block.
 
     ``fn`` is called once when a run starts (``done = 0``, the run's initial state, after its checks) and
@@ -124,11 +125,7 @@ def _diagnose(config: Config):
         valid = state.pairs[0] < n
         i = jnp.where(valid, state.pairs[0], 0)
         j = jnp.where(valid, state.pairs[1], 0)
-        if config.uniform_stiffness:
-            kn_c = 0.5 * params.kn
-        else:
-            kn = jnp.broadcast_to(params.kn, (n,))
-            kn_c = kn[i] * kn[j] / (kn[i] + kn[j])
+        kn_c = stiffness.pair_values(config, params, i, j)[0]
         rel = jnp.where(valid, (state.fn / kn_c) / jnp.minimum(state.radius[i], state.radius[j]), 0.0)
         rel_p = jnp.max(neighbors.full_view(state.pair_slot, rel), axis=0)
         return bad, out, rel_p
@@ -224,6 +221,7 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
     every = chunk if observe_every is None else observe_every
     if observe is not None and chunk % every:
         raise ValueError(f"observe_every={every} must divide chunk={chunk}")
+    check_params(config, params, batched=batched)
     if batched:
         for b in range(int(state.pos.shape[0])):
             check_timestep(config, _member(state, b), _member(params, b), allow_unstable_dt)
@@ -367,12 +365,22 @@ def _callable_name(f) -> Optional[str]:
     return f"{getattr(f, '__module__', '?')}.{getattr(f, '__qualname__', type(f).__name__)}"
 
 
-def checkpoint_key(config: Config, state: State, params: Params, *, kind: str = "pembjax.dem.run", **settings):
+def checkpoint_key(config: Config, state: State, params: Params, *, kind: str = "pembjax.dem.run",
+                   **settings) -> dict:
     """The key of a checkpoint: ``kind`` and version, the Config, every Params value, the initial state's
     fingerprint (sha256 of all its leaves, so also its step and dtype) and the caller's ``settings``
-    (the runner: n_steps, chunk, observe_every, the observer's name, batched)."""
-    return dict(kind=kind, version=CHECKPOINT_VERSION, config=config,
-                params={f.name: np.asarray(getattr(params, f.name)) for f in dataclasses.fields(Params)},
+    (the runner: n_steps, chunk, observe_every, the observer's name, batched).
+
+    The step's named choices of the Config (``damping_law``, its widths, ``servo_stiffness``) enter the key
+    only where they differ from their defaults, and ``params.servo_contacts`` only with
+    ``servo_stiffness="fixed"`` (the one rule that uses it): keys of the default cycle are those written
+    before these choices existed, so such checkpoints still resume."""
+    cfg = {f.name: getattr(config, f.name) for f in dataclasses.fields(Config)
+           if not (f.name in STEP_OPTION_DEFAULTS and getattr(config, f.name) == STEP_OPTION_DEFAULTS[f.name])}
+    unused = () if config.servo_stiffness == "fixed" else ("servo_contacts",)
+    return dict(kind=kind, version=CHECKPOINT_VERSION, config=cfg,
+                params={f.name: np.asarray(getattr(params, f.name)) for f in dataclasses.fields(Params)
+                        if f.name not in unused},
                 initial_state=store.fingerprint(state),
                 **{k: (_callable_name(v) if callable(v) else v) for k, v in settings.items()})
 
@@ -386,8 +394,8 @@ def _config_from_dict(d: dict) -> Config:
     return Config(**d)
 
 
-def save_checkpoint(path: str, key: dict, config: Config, state: State, records, wall_time_s: float = 0.0,
-                    extra: Optional[dict] = None):
+def save_checkpoint(path: str, key: dict, config: Config, state: State, records: list, wall_time_s: float = 0.0,
+                    extra: Optional[dict] = None) -> None:
     """Write a keyed, checksummed, atomic checkpoint (state leaves, config, records, wall time so far [s],
     and the JSON-ready ``extra`` dict)."""
     arrays = {f"state__{f.name}": np.asarray(getattr(state, f.name)) for f in dataclasses.fields(State)}
@@ -400,7 +408,7 @@ def checkpoint_wall_time(path: str) -> float:
     return float(store.peek_meta(path)["wall_time_s"])
 
 
-def load_checkpoint(path: str, key: dict):
+def load_checkpoint(path: str, key: dict) -> Optional[Tuple[Config, State, list, dict]]:
     """``(config, state, records, meta)`` of a checkpoint of exactly ``key``; None if there is none or it is
     damaged (with a StoreWarning); StoreMismatch (ValueError) if it belongs to another run."""
     found = store.load(path, key, what="checkpoint", on_mismatch="refuse")

@@ -11,12 +11,12 @@ neighbour list is tight; the runner grows them if the packing densifies.
 """
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
-from pembjax.dem import engine
-from pembjax.dem.types import FIXED, PLANE, SEGMENT, SERVO, VELOCITY, Config, WallSpec
+from pembjax.dem import engine, stiffness
+from pembjax.dem.types import FIXED, PLANE, SEGMENT, SERVO, VELOCITY, Config, Params, State, WallSpec
 from pembjax.study import DAMPING, DENSITY, DT, GRAVITY, KN, KS, MU
 
 _KINDS = {"segment": SEGMENT, "plane": PLANE}
@@ -26,7 +26,7 @@ _MODES = {"fixed": FIXED, "velocity": VELOCITY, "servo": SERVO}
 class Scene:
     """Collects particles and walls; :meth:`build` validates and returns (config, state, params)."""
 
-    def __init__(self, positions, radii, *, density: float = DENSITY, velocities=None, omegas=None):
+    def __init__(self, positions, radii, *, density: float = DENSITY, velocities=None, omegas=None) -> None:
         self.positions = np.asarray(positions, dtype=np.float64)
         self.radii = np.asarray(radii, dtype=np.float64)
         self.density = density
@@ -64,7 +64,7 @@ class Scene:
               dtype: str = "float64", rebuild_every: int = 0, servo_gain=0.8, servo_vmax=0.1,
               nbr_capacity: Optional[int] = None, cell_capacity: Optional[int] = None,
               pair_capacity: Optional[int] = None, wall_capacity: Optional[int] = None,
-              max_overlap: float = 0.05):
+              max_overlap: float = 0.05) -> Tuple[Config, State, Params]:
         """Validate and build ``(Config, State, Params)``.
 
         gravity=None (or zeros) compiles no gravity; damping=0 compiles no local damping; dashpots are
@@ -106,7 +106,7 @@ class Scene:
             dashpots = bool(np.any(np.asarray(beta_n) != 0) or np.any(np.asarray(beta_s) != 0))
         if local_damping is None:
             local_damping = bool(np.any(np.asarray(damping) != 0))
-        uniform = all(np.ndim(x) == 0 for x in (kn, ks, mu))
+        uniform = stiffness.is_uniform(kn, ks, mu)
         walls = tuple(WallSpec(kind=w["kind"], mode=w["mode"], servo_length_walls=w["servo_length_walls"],
                                name=w["name"]) for w in self.walls)
         probe = Config(n=n, nbr_capacity=1, cell_capacity=1, box=box, cell_size=cell, skin=skin,
@@ -174,7 +174,7 @@ def measure_wall_capacity(config: Config, pos, rad, walls, pad: float = 1.5) -> 
 
 
 def measure_capacities(config: Config, pos, rad, pad: float = 1.5, pair_pad: float = 1.1,
-                       pairs_dense: float = 3.0):
+                       pairs_dense: float = 3.0) -> Tuple[int, int, int]:
     """Host estimate of (neighbour, cell, pair capacity) for a packing.
 
     Neighbour and cell capacities are padded by ``pad``; the pair capacity by ``pair_pad`` and never

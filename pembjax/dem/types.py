@@ -3,8 +3,9 @@
 Three kinds of data, kept apart on purpose:
 
 * :class:`Config` -- *static*, hashable: array shapes (particle count, neighbour capacity, grid),
-  which physics is compiled in (gravity, walls, servo, dashpots, rotation, local damping) and the
-  precision. One compiled program per ``Config``.
+  which physics is compiled in (gravity, walls, servo, dashpots, rotation, local damping), the step's
+  named choices (the local-damping law, the servo-stiffness rule) and the precision. One compiled
+  program per ``Config``.
 * :class:`Params` -- *traced* pytree of physical parameters (kn, ks, mu, damping, gravity, dt,
   wall stiffness and speeds, servo targets). Changing a value never recompiles; ``jax.vmap`` and
   ``jax.grad`` work over any leaf.
@@ -17,6 +18,7 @@ disk of radius r and density rho has mass rho*pi*r^2 [kg] and moment of inertia 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
@@ -64,9 +66,24 @@ class Config:
     skin: Verlet skin [m]; the list is rebuilt when a particle moved more than skin/2.
     walls: tuple of :class:`WallSpec`.
     gravity, rotation, dashpots, local_damping: which physics to compile in.
-    uniform_stiffness: particle kn/ks/mu are scalars (no per-particle gathers in the pair kernel).
+    uniform_stiffness: particle kn/ks/mu are scalars (no per-particle gathers in the pair kernel;
+        :mod:`pembjax.dem.stiffness` decides).
     rebuild_every: 0 = rebuild by the skin criterion; k > 0 = rebuild unconditionally every k steps.
     dtype: "float64" (default) or "float32".
+
+    Named choices of the step (static, like the flags above; the defaults are the engine's PFC cycle,
+    bit for bit; see :mod:`pembjax.dem.damping` and :func:`pembjax.dem.walls.servo_stiffness`):
+
+    damping_law: the direction factor of the local damping F_d = -alpha |F| s(v): ``"sign"`` (PFC,
+        s = sign(v), default) or ``"tanh"`` (s = tanh(v / damping_v_eps) for forces and
+        tanh(omega / damping_w_eps) for torques: continuous, with a viscous linearisation, for
+        derivatives). Only with ``local_damping=True``.
+    damping_v_eps, damping_w_eps: widths [m/s], [rad/s] of the ``"tanh"`` law (> 0 and finite; 0 with
+        ``"sign"``).
+    servo_stiffness: the contact stiffness K_c in a servo wall's gain a / (K_c dt): ``"contacts"``
+        (default: summed over the wall's current contacts) or ``"fixed"`` (``params.servo_contacts`` x the
+        particle-wall contact stiffness: a fixed contact count, so that the gain does not jump when a
+        contact opens or closes). ``"fixed"`` needs a servo wall.
     """
     n: int
     nbr_capacity: int
@@ -84,6 +101,10 @@ class Config:
     uniform_stiffness: bool = True
     rebuild_every: int = 0
     dtype: str = "float64"
+    damping_law: str = "sign"
+    damping_v_eps: float = 0.0
+    damping_w_eps: float = 0.0
+    servo_stiffness: str = "contacts"
 
     @property
     def n_walls(self) -> int:
@@ -105,9 +126,42 @@ class Config:
             object.__setattr__(self, "pair_capacity", max(1, (self.n * self.nbr_capacity) // 2 + 1))
         if self.wall_capacity <= 0 or self.wall_capacity > self.n:  # default (and most): every particle
             object.__setattr__(self, "wall_capacity", self.n)
+        _check_step_options(self)
 
     def replace(self, **kw) -> "Config":
         return dataclasses.replace(self, **kw)
+
+
+DAMPING_LAWS = ("sign", "tanh")
+SERVO_STIFFNESS_RULES = ("contacts", "fixed")
+# the step's named choices at their defaults (checkpoint keys leave these out, so that checkpoints written
+# before the choices existed still resume)
+STEP_OPTION_DEFAULTS = dict(damping_law="sign", damping_v_eps=0.0, damping_w_eps=0.0,
+                            servo_stiffness="contacts")
+
+
+def _check_step_options(c: "Config") -> None:
+    """Refuse unknown named choices, and choices that the rest of the Config compiles out (ValueError
+    naming the field)."""
+    if c.damping_law not in DAMPING_LAWS:
+        raise ValueError(f"damping_law must be one of {DAMPING_LAWS}; got {c.damping_law!r}")
+    widths = (("damping_v_eps", c.damping_v_eps, "m/s"), ("damping_w_eps", c.damping_w_eps, "rad/s"))
+    if c.damping_law == "tanh":
+        if not c.local_damping:
+            raise ValueError("damping_law='tanh' needs local_damping=True (the Config compiles no local "
+                             "damping)")
+        for name, v, unit in widths:
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0 {unit} and finite with damping_law='tanh'; got {v!r}")
+    else:
+        for name, v, unit in widths:
+            if v != 0:
+                raise ValueError(f"{name} is the width of damping_law='tanh'; the Config has damping_law="
+                                 f"{c.damping_law!r}, so it must be 0 (got {v!r} {unit})")
+    if c.servo_stiffness not in SERVO_STIFFNESS_RULES:
+        raise ValueError(f"servo_stiffness must be one of {SERVO_STIFFNESS_RULES}; got {c.servo_stiffness!r}")
+    if c.servo_stiffness == "fixed" and not c.has_servo:
+        raise ValueError("servo_stiffness='fixed' needs a servo wall (the Config has none)")
 
 
 def _register(cls, data, meta=()):
@@ -132,6 +186,8 @@ class Params:
     servo_length: (W,) fixed length [m] used when a servo wall has no ``servo_length_walls``.
     servo_gain: (W,) relaxation factor a in G = a / (K_c dt) [-].
     servo_vmax: (W,) speed cap [m/s].
+    servo_contacts: (W,) contact count [-] of the ``Config(servo_stiffness="fixed")`` rule (K_c =
+        servo_contacts x the particle-wall contact stiffness); unused (1) with the default rule.
     """
     kn: jax.Array
     ks: jax.Array
@@ -149,6 +205,7 @@ class Params:
     servo_length: jax.Array
     servo_gain: jax.Array
     servo_vmax: jax.Array
+    servo_contacts: jax.Array
 
     def replace(self, **kw) -> "Params":
         return dataclasses.replace(self, **kw)

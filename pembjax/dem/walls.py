@@ -11,27 +11,32 @@ same stiffness) and friction min(mu, mu_w); the effective mass is the particle's
 keeps its own shear history.
 
 Servo law (PFC): v = clip(G (F_target - F_measured), -vmax, vmax) along the inward normal,
-G = a / (K_c dt) with K_c the summed normal stiffness of the wall's contacts (floored at one wall-contact
+G = a / (K_c dt) with K_c the normal stiffness of the wall's contacts (floored at one wall-contact
 stiffness so an empty wall approaches at the capped speed), F_measured the normal force the particles
-exert on the wall, F_target = stress x length x 1 m.
+exert on the wall, F_target = stress x length x 1 m. K_c follows the Config's ``servo_stiffness`` rule
+(:func:`servo_stiffness`): summed over the current contacts (default), or a fixed contact count.
 """
 from __future__ import annotations
+
+from typing import Optional, Tuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pembjax.dem.contact import linear_contact, series
-from pembjax.dem.types import PLANE, SERVO, VELOCITY
+from pembjax.dem.contact import linear_contact
+from pembjax.dem.stiffness import mean_particle_kn, particle_values, series
+from pembjax.dem.types import PLANE, SERVO, VELOCITY, Config, Params, State, WallSpec
 
 
-def inward_normal(p0, p1):
+def inward_normal(p0: jax.Array, p1: jax.Array) -> jax.Array:
+    """Unit inward (left) normal of the walls p0 -> p1 (..., 2)."""
     e = p1 - p0
     L = jnp.sqrt(jnp.sum(e * e, axis=-1, keepdims=True))
     return jnp.stack([-e[..., 1], e[..., 0]], axis=-1) / L
 
 
-def _geometry(spec, p0, p1, x, y):
+def _geometry(spec: WallSpec, p0, p1, x, y):
     """Distance of centres (x, y) to a wall and the unit normal from the particle towards the wall.
 
     Returns ``(dist, nx, ny, valid)``: a PLANE gives the signed distance (negative behind it) and its
@@ -51,12 +56,13 @@ def _geometry(spec, p0, p1, x, y):
     return d2 * inv, -dxc * inv, -dyc * inv, d2 > 0
 
 
-def dense_candidates(config):
+def dense_candidates(config: Config) -> jax.Array:
     """The candidate rows of a Config without wall lists (``wall_capacity == n``): every particle."""
     return jnp.broadcast_to(jnp.arange(config.n, dtype=jnp.int32), (config.n_walls, config.n))
 
 
-def candidates(config, pos, radius, wall_p0, wall_p1):
+def candidates(config: Config, pos: jax.Array, radius: jax.Array, wall_p0: jax.Array,
+               wall_p1: jax.Array) -> Tuple[jax.Array, jax.Array]:
     """Contact candidates of every wall: ``(cand (W,Cw) int32, overflow)``.
 
     Row w lists, ascending and padded with N, the particles whose centre lies within radius + skin of
@@ -80,7 +86,7 @@ def candidates(config, pos, radius, wall_p0, wall_p1):
     return jnp.stack(rows), over
 
 
-def wall_forces(config, params, state):
+def wall_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array, ...]:
     """Particle-wall contact forces, evaluated on each wall's contact candidates (``state.wall_cand``).
 
     Walls are few and their kinds static, so the kernel is a Python loop over walls, each working on its
@@ -99,12 +105,6 @@ def wall_forces(config, params, state):
     vx, vy = state.vel[:, 0], state.vel[:, 1]
     r = state.radius
     wr = state.omega * r if config.rotation else None
-    if config.uniform_stiffness:
-        kn_all = ks_all = mu_all = None
-    else:
-        kn_all = jnp.broadcast_to(params.kn, (n,))
-        ks_all = jnp.broadcast_to(params.ks, (n,))
-        mu_all = jnp.broadcast_to(params.mu, (n,))
     dense = config.wall_capacity >= n           # every particle is a candidate: no gathers needed
     fx_tot = jnp.zeros_like(x)
     fy_tot = jnp.zeros_like(x)
@@ -113,7 +113,7 @@ def wall_forces(config, params, state):
     wforces, kcs = [], []
     for w, spec in enumerate(config.walls):
         if dense:
-            idx = None
+            idx = i = None
             g = (lambda a: a)  # noqa: E731
         else:
             idx = state.wall_cand[w]
@@ -125,10 +125,7 @@ def wall_forces(config, params, state):
         touch = delta > 0 if dense else (idx < n) & (delta > 0)
         if ok is not None:
             touch = touch & ok
-        if config.uniform_stiffness:
-            kn_p, ks_p, mu_p = params.kn, params.ks, params.mu
-        else:
-            kn_p, ks_p, mu_p = g(kn_all), g(ks_all), g(mu_all)
+        kn_p, ks_p, mu_p = particle_values(config, params, i)
         kn_c = series(kn_p, params.wall_kn[w])
         ks_c = series(ks_p, params.wall_ks[w])
         mu_c = jnp.minimum(mu_p, params.wall_mu[w])
@@ -154,7 +151,7 @@ def wall_forces(config, params, state):
     return force, torque, wall_shear, wall_fn, jnp.stack(wforces), jnp.stack(kcs)
 
 
-def servo_length(config, params, state):
+def servo_length(config: Config, params: Params, state: State) -> jax.Array:
     """Length [m] that multiplies each servo wall's target stress."""
     lengths = []
     mid = 0.5 * (state.wall_p0 + state.wall_p1)
@@ -168,16 +165,36 @@ def servo_length(config, params, state):
     return jnp.stack(lengths)
 
 
-def wall_velocities(config, params, state, wall_force, kc):
-    """Velocity (W,2) [m/s] of every wall for the coming step (fixed, prescribed or servo)."""
+def servo_stiffness(config: Config, params: Params, kc: Optional[jax.Array]) -> jax.Array:
+    """K_c (W,) [N/m] of the servo gain a / (K_c dt), by the Config's ``servo_stiffness`` rule.
+
+    ``"contacts"`` (default): ``kc``, the normal stiffness summed over each wall's current contacts
+    (from :func:`wall_forces`). ``"fixed"``: ``params.servo_contacts`` x the contact stiffness of the
+    mean particle kn with the wall's (series), whatever the contacts (``kc`` is not used): the count of
+    the default rule jumps when a contact opens or closes, which makes the wall velocity a discontinuous
+    function of the parameters in discrete time (the calibration's smooth model uses a count measured
+    once on the initial packing).
+    """
+    if config.servo_stiffness == "fixed":
+        kn_p = mean_particle_kn(config, params)
+        return params.servo_contacts * kn_p * params.wall_kn / (kn_p + params.wall_kn)
+    return kc
+
+
+def wall_velocities(config: Config, params: Params, state: State, wall_force: jax.Array,
+                    kc: Optional[jax.Array]) -> jax.Array:
+    """Velocity (W,2) [m/s] of every wall for the coming step (fixed, prescribed or servo); ``kc`` (W,):
+    the summed contact normal stiffness of each wall (:func:`wall_forces`), which the default
+    servo-stiffness rule uses (:func:`servo_stiffness`)."""
     modes = np.array([w.mode for w in config.walls])
     zero = jnp.zeros_like(params.wall_velocity)
     vel = jnp.where((modes == VELOCITY)[:, None], params.wall_velocity, zero)
     if config.has_servo:
+        kc = servo_stiffness(config, params, kc)
         nw = inward_normal(state.wall_p0, state.wall_p1)
         f_meas = -jnp.sum(wall_force * nw, axis=-1)
         f_target = params.servo_stress * servo_length(config, params, state)
-        k_floor = series(jnp.mean(jnp.broadcast_to(params.kn, (config.n,))), params.wall_kn)
+        k_floor = series(mean_particle_kn(config, params), params.wall_kn)
         gain = params.servo_gain / (jnp.maximum(kc, k_floor) * params.dt)
         speed = jnp.clip(gain * (f_target - f_meas), -params.servo_vmax, params.servo_vmax)
         vel = jnp.where((modes == SERVO)[:, None], speed[:, None] * nw, vel)
