@@ -29,8 +29,11 @@ from pembjax.dem.types import Config, Params, State
 __all__ = ["linear_contact", "pair_forces", "series"]
 
 
-def linear_contact(delta, nx, ny, dvx, dvy, wsum, shear_old, touch, kn_c, ks_c, mu_c, dt,
-                   m_eff: Optional[jax.Array] = None, beta_n=None, beta_s=None) -> Tuple[jax.Array, ...]:
+def linear_contact(delta: jax.Array, nx: jax.Array, ny: jax.Array, dvx: jax.Array, dvy: jax.Array,
+                   wsum: Optional[jax.Array], shear_old: jax.Array, touch: jax.Array, kn_c: jax.Array,
+                   ks_c: jax.Array, mu_c: jax.Array, dt: jax.Array, m_eff: Optional[jax.Array] = None,
+                   beta_n: Optional[jax.Array] = None,
+                   beta_s: Optional[jax.Array] = None) -> Tuple[jax.Array, ...]:
     """Evaluate the linear contact law element-wise (components kept as separate arrays, which
     vectorises far better on CPU than trailing (...,2) axes).
 

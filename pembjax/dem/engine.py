@@ -34,6 +34,7 @@ from typing import Callable, Optional, Tuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pembjax.dem import neighbors
 from pembjax.dem.contact import pair_forces
@@ -237,8 +238,10 @@ def scan_observe(step_fn: Callable, state: State, params: Params, n_records: int
 
 # ------------------------------------------------------------------ construction helpers
 
-def init_state(config: Config, pos, radius, *, density=None, mass=None, vel=None, omega=None,
-               wall_p0=None, wall_p1=None, max_overlap=0.05) -> State:
+def init_state(config: Config, pos: ArrayLike, radius: ArrayLike, *, density: Optional[ArrayLike] = None,
+               mass: Optional[ArrayLike] = None, vel: Optional[ArrayLike] = None,
+               omega: Optional[ArrayLike] = None, wall_p0: Optional[ArrayLike] = None,
+               wall_p1: Optional[ArrayLike] = None, max_overlap: float = 0.05) -> State:
     """Build the initial :class:`State` (host-side validation, then the first neighbour list).
 
     pos (N,2) [m], radius (N,) [m], density [kg/m^3] (unit-thickness disks: m = rho pi r^2) or mass

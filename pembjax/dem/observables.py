@@ -6,13 +6,14 @@ from typing import Optional, Tuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pembjax.dem.neighbors import full_view
 from pembjax.dem.stiffness import pair_values
 from pembjax.dem.types import Config, Params, State
 
 
-def synchronous_velocity(state: State, dt) -> Tuple[jax.Array, jax.Array]:
+def synchronous_velocity(state: State, dt: ArrayLike) -> Tuple[jax.Array, jax.Array]:
     """Velocities at the time of the last force evaluation.
 
     After a step the state holds x_{n+1}, v_{n+1/2} and the forces F_n evaluated at x_n; the
@@ -24,7 +25,7 @@ def synchronous_velocity(state: State, dt) -> Tuple[jax.Array, jax.Array]:
     return v, w
 
 
-def kinetic_energy(state: State, dt=None) -> jax.Array:
+def kinetic_energy(state: State, dt: Optional[ArrayLike] = None) -> jax.Array:
     """Translational + rotational kinetic energy [J] (per metre of thickness).
 
     With ``dt`` the synchronous velocities are used (the right choice for energy balances of the
@@ -70,7 +71,7 @@ def total_energy(config: Config, state: State, params: Params) -> jax.Array:
         potential_energy(state, params)
 
 
-def momentum(state: State, dt=None) -> jax.Array:
+def momentum(state: State, dt: Optional[ArrayLike] = None) -> jax.Array:
     """Total linear momentum (2,) [kg m/s]."""
     v = state.vel if dt is None else synchronous_velocity(state, dt)[0]
     return jnp.sum(state.mass[:, None] * v, axis=0)
@@ -150,7 +151,7 @@ def region_stress(config: Config, state: State, params: Params, mask: jax.Array,
     return jnp.sum(jnp.where(mask[:, None, None], m, 0.0), axis=0) / area
 
 
-def porosity(pos, radius, window: Tuple[float, float, float, float],
+def porosity(pos: ArrayLike, radius: ArrayLike, window: Tuple[float, float, float, float],
              resolution: Optional[float] = None) -> float:
     """Porosity (void area fraction) of the rectangle ``window = (x0, x1, y0, y1)`` [m] (host, numpy).
 

@@ -3,15 +3,11 @@
 :func:`make_params` validates values and ranges; :func:`check_params` refuses parameters that the Config
 compiles out (a value the step would silently ignore), naming the Config flag and the parameter:
 
-==============================  ============================================
-Config                          refused in Params
-==============================  ============================================
-``gravity=False``               ``gravity`` other than (0, 0)
-``local_damping=False``         ``damping`` other than 0
-``dashpots=False``              ``beta_n`` / ``beta_s`` other than 0
-``uniform_stiffness=True``      per-particle (array) ``kn`` / ``ks`` / ``mu``
-``servo_stiffness="contacts"``  ``servo_contacts`` other than 1
-==============================  ============================================
+* ``gravity=False``: ``gravity`` other than (0, 0);
+* ``local_damping=False``: ``damping`` other than 0;
+* ``dashpots=False``: ``beta_n`` / ``beta_s`` other than 0;
+* ``uniform_stiffness=True``: per-particle (array) ``kn`` / ``ks`` / ``mu``;
+* ``servo_stiffness="contacts"``: ``servo_contacts`` other than 1.
 
 :func:`make_params` and :func:`pembjax.dem.run` call it; ``Params.replace`` cannot (a Params does not
 know its Config), so a script that replaces leaves and steps with :func:`pembjax.dem.make_step` itself can
@@ -28,6 +24,7 @@ from typing import Optional
 
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pembjax.dem import stiffness
 from pembjax.dem.types import Config, Params
@@ -52,7 +49,7 @@ def _nonzero(x, neutral=0.0) -> bool:
 
 def check_params(config: Config, params: Params, batched: bool = False) -> None:
     """Raise ``ValueError`` naming the Config flag and the parameter when ``params`` sets a parameter that
-    ``config`` compiles out (table in the module docstring). ``batched``: every leaf of ``params`` has a
+    ``config`` compiles out (list in the module docstring). ``batched``: every leaf of ``params`` has a
     leading batch axis (as in ``dem.run(..., batched=True)``)."""
     if not config.gravity and _nonzero(params.gravity):
         raise ValueError(f"gravity is {_concrete(params.gravity).tolist()} m/s^2 but the Config has gravity=False "
@@ -77,10 +74,13 @@ def check_params(config: Config, params: Params, batched: bool = False) -> None:
                          f"ignored)")
 
 
-def make_params(config: Config, *, kn=KN, ks=KS, mu=MU, damping=None, beta_n=0.0, beta_s=0.0,
-                gravity=None, dt=DT, wall_kn=None, wall_ks=None, wall_mu=None,
-                wall_velocity=None, servo_stress=None, servo_length=None, servo_gain=0.8,
-                servo_vmax=0.1, servo_contacts=None) -> Params:
+def make_params(config: Config, *, kn: ArrayLike = KN, ks: ArrayLike = KS, mu: ArrayLike = MU,
+                damping: Optional[ArrayLike] = None, beta_n: ArrayLike = 0.0, beta_s: ArrayLike = 0.0,
+                gravity: Optional[ArrayLike] = None, dt: ArrayLike = DT, wall_kn: Optional[ArrayLike] = None,
+                wall_ks: Optional[ArrayLike] = None, wall_mu: Optional[ArrayLike] = None,
+                wall_velocity: Optional[ArrayLike] = None, servo_stress: Optional[ArrayLike] = None,
+                servo_length: Optional[ArrayLike] = None, servo_gain: ArrayLike = 0.8,
+                servo_vmax: ArrayLike = 0.1, servo_contacts: Optional[ArrayLike] = None) -> Params:
     """Build a :class:`Params` with validated values (defaults: the study's Table 1, SI units).
 
     damping defaults to the study's 0.7 with ``local_damping`` and to 0 without; gravity to (0, -9.81)

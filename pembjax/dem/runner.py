@@ -73,7 +73,9 @@ def _context_hooks(label: str):
 class SimulationError(RuntimeError):
     """A run stopped on a failed check. ``state`` is the last good state, ``records`` all records."""
 
-    def __init__(self, message, *, cause, step, particle=None, state=None, records=None, config=None):
+    def __init__(self, message: str, *, cause: str, step: int, particle: Optional[int] = None,
+                 state: Optional[State] = None, records: Optional[dict] = None,
+                 config: Optional[Config] = None) -> None:
         super().__init__(message)
         self.cause = cause
         self.step = step

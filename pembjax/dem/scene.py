@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pembjax.dem import engine, stiffness
 from pembjax.dem.types import FIXED, PLANE, SEGMENT, SERVO, VELOCITY, Config, Params, State, WallSpec
@@ -26,7 +27,8 @@ _MODES = {"fixed": FIXED, "velocity": VELOCITY, "servo": SERVO}
 class Scene:
     """Collects particles and walls; :meth:`build` validates and returns (config, state, params)."""
 
-    def __init__(self, positions, radii, *, density: float = DENSITY, velocities=None, omegas=None) -> None:
+    def __init__(self, positions: ArrayLike, radii: ArrayLike, *, density: float = DENSITY,
+                 velocities: Optional[ArrayLike] = None, omegas: Optional[ArrayLike] = None) -> None:
         self.positions = np.asarray(positions, dtype=np.float64)
         self.radii = np.asarray(radii, dtype=np.float64)
         self.density = density
@@ -34,7 +36,8 @@ class Scene:
         self.omegas = omegas
         self.walls: list[dict] = []
 
-    def add_wall(self, p0, p1, *, kind: str = "segment", mode: str = "fixed", velocity=(0.0, 0.0),
+    def add_wall(self, p0: ArrayLike, p1: ArrayLike, *, kind: str = "segment", mode: str = "fixed",
+                 velocity: ArrayLike = (0.0, 0.0),
                  kn: Optional[float] = None, ks: Optional[float] = None, mu: Optional[float] = None,
                  servo_stress: float = 0.0, servo_length: float = 1.0,
                  servo_length_walls: Optional[Sequence[int]] = None, name: str = "") -> int:
@@ -58,10 +61,13 @@ class Scene:
                                else tuple(int(i) for i in servo_length_walls), name=name))
         return len(self.walls) - 1
 
-    def build(self, *, kn=KN, ks=KS, mu=MU, damping=DAMPING, gravity=(0.0, -GRAVITY), dt=DT,
-              beta_n=0.0, beta_s=0.0, skin: Optional[float] = None, box=None,
+    def build(self, *, kn: ArrayLike = KN, ks: ArrayLike = KS, mu: ArrayLike = MU, damping: float = DAMPING,
+              gravity: Optional[ArrayLike] = (0.0, -GRAVITY), dt: float = DT, beta_n: float = 0.0,
+              beta_s: float = 0.0, skin: Optional[float] = None,
+              box: Optional[Tuple[float, float, float, float]] = None,
               rotation: bool = True, dashpots: Optional[bool] = None, local_damping: Optional[bool] = None,
-              dtype: str = "float64", rebuild_every: int = 0, servo_gain=0.8, servo_vmax=0.1,
+              dtype: str = "float64", rebuild_every: int = 0, servo_gain: ArrayLike = 0.8,
+              servo_vmax: ArrayLike = 0.1,
               nbr_capacity: Optional[int] = None, cell_capacity: Optional[int] = None,
               pair_capacity: Optional[int] = None, wall_capacity: Optional[int] = None,
               max_overlap: float = 0.05) -> Tuple[Config, State, Params]:
@@ -140,7 +146,7 @@ class Scene:
         return config, state, params
 
 
-def measure_wall_capacity(config: Config, pos, rad, walls, pad: float = 1.5) -> int:
+def measure_wall_capacity(config: Config, pos: ArrayLike, rad: ArrayLike, walls: Sequence, pad: float = 1.5) -> int:
     """Host estimate of the wall-candidate capacity (particles within radius + skin of one wall).
 
     The larger of ``pad`` x the most candidates of a wall now and one row of the smallest disks along the
@@ -173,7 +179,7 @@ def measure_wall_capacity(config: Config, pos, rad, walls, pad: float = 1.5) -> 
     return cw if cw < n // 4 else n
 
 
-def measure_capacities(config: Config, pos, rad, pad: float = 1.5, pair_pad: float = 1.1,
+def measure_capacities(config: Config, pos: ArrayLike, rad: ArrayLike, pad: float = 1.5, pair_pad: float = 1.1,
                        pairs_dense: float = 3.0) -> Tuple[int, int, int]:
     """Host estimate of (neighbour, cell, pair capacity) for a packing.
 

@@ -18,24 +18,25 @@ from typing import Optional, Tuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pembjax.dem.types import Config, Params
 
 PROPERTIES = ("kn", "ks", "mu")
 
 
-def series(a, b):
+def series(a: ArrayLike, b: ArrayLike) -> jax.Array:
     """Series combination a b / (a + b) of two stiffnesses [N/m]."""
     return a * b / (a + b)
 
 
-def is_uniform(kn, ks, mu) -> bool:
+def is_uniform(kn: ArrayLike, ks: ArrayLike, mu: ArrayLike) -> bool:
     """Whether host values kn, ks, mu are all scalars, i.e. the ``Config.uniform_stiffness`` of a scene
     built from them (:meth:`pembjax.dem.Scene.build`)."""
     return all(np.ndim(x) == 0 for x in (kn, ks, mu))
 
 
-def check_shapes(config: Config, kn, ks, mu) -> None:
+def check_shapes(config: Config, kn: ArrayLike, ks: ArrayLike, mu: ArrayLike) -> None:
     """Refuse kn/ks/mu of a shape the Config cannot take (ValueError naming the parameter): scalars for
     uniform stiffness, scalars or (N,) arrays otherwise."""
     if config.uniform_stiffness:
@@ -49,7 +50,7 @@ def check_shapes(config: Config, kn, ks, mu) -> None:
             raise ValueError(f"{name} must be a scalar or have shape ({config.n},); got {np.shape(x)}")
 
 
-def wall_default(value):
+def wall_default(value: ArrayLike) -> ArrayLike:
     """The wall value that defaults to a particle value: the value itself, or the mean of per-particle
     values (walls have one value each)."""
     return value if np.ndim(value) == 0 else jnp.mean(jnp.asarray(value))
