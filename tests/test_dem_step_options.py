@@ -7,9 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pembjax import dem, store
-from pembjax.calibrate import biaxial_fit as bf
+from pembjax import calibrate, dem, store
 from pembjax.dem import engine, runner, stiffness, walls
+
+try:   # the calibration's copy of the engine's cycle (the reference), before and after its module split
+    from pembjax.calibrate.forward import make_batched_smooth_step
+except ImportError:
+    from pembjax.calibrate.biaxial_fit import make_batched_smooth_step
 
 from dem_helpers import KN, KS, RHO, compressed_box, lattice_packing
 
@@ -32,7 +36,7 @@ def biaxial():
     pos, r = lattice_packing(6, 6, seed=2, jitter=3e-4)
     pos = pos - pos.min(0) + r.max()
     w, h = float((pos[:, 0] + r).max()), float((pos[:, 1] + r).max())
-    return bf.make_problem([(pos, r)], w, h, (20e3, 40e3), axial_strain=0.002, n_records=2,
+    return calibrate.make_problem([(pos, r)], w, h, (20e3, 40e3), axial_strain=0.002, n_records=2,
                            consolidation_steps=300)
 
 
@@ -43,12 +47,12 @@ def test_composed_step_is_the_calibrations_smooth_cycle_bit_for_bit(biaxial):
     opts = _smooth(pb.v_eps, w_eps)
     run = lambda step, n: jax.jit(lambda s, p: engine.scan_steps(step, s, p, n))  # noqa: E731
     # consolidation (three servo walls), then shear (two servo walls and the moving platen)
-    ref = run(bf.make_batched_smooth_step(pb.cfg_c, n_ref, pb.v_eps, w_eps), 300)(pb.state0, pb.params_c)
+    ref = run(make_batched_smooth_step(pb.cfg_c, n_ref, pb.v_eps, w_eps), 300)(pb.state0, pb.params_c)
     new = run(engine.make_batched_step(pb.cfg_c.replace(**opts)), 300)(
         pb.state0, pb.params_c.replace(servo_contacts=n_ref))
     assert int(np.max(ref.n_rebuilds)) > 1 and float(jnp.max(ref.fn)) > 0     # contacts formed, lists rebuilt
     assert _differing_leaves(ref, new) == []
-    ref_s = run(bf.make_batched_smooth_step(pb.cfg_s, n_ref, pb.v_eps, w_eps), 300)(ref, pb.params_s)
+    ref_s = run(make_batched_smooth_step(pb.cfg_s, n_ref, pb.v_eps, w_eps), 300)(ref, pb.params_s)
     new_s = run(engine.make_batched_step(pb.cfg_s.replace(**opts)), 300)(
         new, pb.params_s.replace(servo_contacts=n_ref))
     assert _differing_leaves(ref_s, new_s) == []
