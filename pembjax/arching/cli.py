@@ -5,6 +5,7 @@ Angles are given in **degrees** on the command line (``--phi``, ``--alpha``); ev
 """
 from __future__ import annotations
 
+import argparse
 import math
 import pathlib
 import sys
@@ -69,7 +70,7 @@ def _parse_init(text, names):
     return init
 
 
-def cmd_arching(args) -> int:
+def cmd_arching(args: argparse.Namespace) -> int:
     import jax
     from pembjax.arching.api import evaluate
 
@@ -88,9 +89,8 @@ def cmd_arching(args) -> int:
         kw["K"] = args.k
     try:
         r = evaluate(args.model, args.s, args.b, args.h, math.radians(args.phi), args.gamma, args.q, **kw)
-    except ValueError as e:
-        print(f"pembjax arching: error: {e}", file=sys.stderr)
-        return 2
+    except ValueError as e:   # a model's range check (one line; pembjax.cli prints it, exit status 2)
+        raise UsageError(str(e)) from None
     out = {"efficacy": float(r.efficacy), "p_soil": float(r.p_soil), "p_pile": float(r.p_pile),
            "model": args.model, "area_ratio": float(r.area_ratio),
            "inputs": {"s": args.s, "b": args.b, "h": args.h, "phi_deg": args.phi, "gamma": args.gamma,
@@ -106,7 +106,7 @@ def cmd_arching(args) -> int:
     return 0
 
 
-def cmd_sweep(args) -> int:
+def cmd_sweep(args: argparse.Namespace) -> int:
     from pembjax.arching.sweep import fig13_sweep, plot_sweep, write_sweep_csv
 
     check_args(args, dict({k: v for k, v in CHECKS.items() if k != "h"}, models=choice_list(_models())))
@@ -143,7 +143,7 @@ def cmd_sweep(args) -> int:
     return 0 if written else 1
 
 
-def cmd_fit(args) -> int:
+def cmd_fit(args: argparse.Namespace) -> int:
     from pembjax.arching.api import evaluate
     from pembjax.arching.data import load_efficacy_csv
     import warnings
@@ -213,7 +213,7 @@ def _add_common(p, with_geometry=True):
     add_json_option(p, "print one JSON object")
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     models = _models()
     p = subparsers.add_parser("arching", help="efficacy of one embankment by an arching model",
                               description="Prints E, p_soil and p_pile (Pa) for one geometry.")

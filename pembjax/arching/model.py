@@ -66,15 +66,18 @@ solve with the closed form needs float64 (``pembjax.enable_x64()``); in float32 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from pembjax.precision import default_float
 from pembjax.arching import validate as _v
+from pembjax.arching.grid import as_float, finish, map_batch, prepare, zgrid
+
+if TYPE_CHECKING:
+    from jax.typing import ArrayLike
 
 VARIANTS = ("published", "projected")
 
@@ -85,7 +88,7 @@ DEFAULT_MAX_STEPS = 16384
 DEFAULT_DTMAX = 0.125  # largest step, as a fraction of the integration interval [z_start, 0]
 
 
-def default_solver():
+def default_solver() -> diffrax.AbstractSolver:
     """The default diffrax solver of :func:`inclined` (see benchmarks/arching.md for the choice)."""
     return diffrax.Dopri8()
 
@@ -128,17 +131,18 @@ class InclinedCoefficients(NamedTuple):
     n: jax.Array  # kappa / tan(alpha), the exponent of the closed form
 
 
-def default_alpha(phi):
+def default_alpha(phi: ArrayLike) -> jax.Array:
     """alpha = pi/4 + phi/2 (radians)."""
     return jnp.pi / 4 + jnp.asarray(phi) / 2
 
 
-def default_ka(phi):
+def default_ka(phi: ArrayLike) -> jax.Array:
     """Rankine active coefficient ka = tan^2(pi/4 - phi/2) (phi in radians)."""
     return jnp.tan(jnp.pi / 4 - jnp.asarray(phi) / 2) ** 2
 
 
-def inclined_coefficients(phi, alpha=None, ka=None, ka_factor=1.0, variant="published"):
+def inclined_coefficients(phi: ArrayLike, alpha: ArrayLike | None = None, ka: ArrayLike | None = None,
+                          ka_factor: ArrayLike = 1.0, variant: str = "published") -> InclinedCoefficients:
     """Coefficients of eq. 13 for friction angle ``phi`` (rad); ``alpha``/``ka`` default as published."""
     if variant not in VARIANTS:
         raise ValueError(f"variant must be one of {VARIANTS}; got {variant!r}")
@@ -153,7 +157,7 @@ def inclined_coefficients(phi, alpha=None, ka=None, ka_factor=1.0, variant="publ
     return InclinedCoefficients(alpha, ka, t, a1, c, kappa, kappa / t)
 
 
-def degenerate_phi(variant="published"):
+def degenerate_phi(variant: str = "published") -> float:
     """The friction angle (rad) where the closed-form exponent n equals 1 (default ka and alpha)."""
     from scipy.optimize import brentq
 
@@ -171,55 +175,9 @@ def _exprel(x):
 
 
 # ----------------------------------------------------------------------------------------------------
-# shared plumbing: dtype, broadcasting, validation, safe substitution, NaN masking
+# the inclined model's inputs (the shared plumbing -- dtype, broadcasting, validation, safe
+# substitution, NaN masking -- is pembjax.arching.grid)
 # ----------------------------------------------------------------------------------------------------
-
-def _as_float(x):
-    return jnp.asarray(x, dtype=default_float())
-
-
-def _prepare(names, values, checks, safe, check):
-    """Cast, validate (eagerly or as a mask), substitute safe values for invalid entries, broadcast."""
-    vals = {k: _as_float(v) for k, v in zip(names, values)}
-    if check and _v.is_concrete(*vals.values()):
-        _v.raise_if_invalid(checks, vals)
-    shape = jnp.broadcast_shapes(*(v.shape for v in vals.values()))
-    vals = {k: jnp.broadcast_to(v, shape) for k, v in vals.items()}
-    valid = jnp.broadcast_to(_v.validity_mask(checks, vals), shape)
-    safe_vals = {k: jnp.where(valid, v, jnp.asarray(safe[k], v.dtype)) for k, v in vals.items()}
-    return safe_vals, valid, shape
-
-
-def _map(fn, vals: dict, shape, chunk_size=0):
-    """Apply a scalar function over the broadcast inputs (vmap over the flattened batch, in chunks)."""
-    if shape == ():
-        return fn(vals)
-    flat = {k: v.reshape(-1) for k, v in vals.items()}
-    size = next(iter(flat.values())).shape[0]
-    if chunk_size and size > chunk_size:
-        out = jax.lax.map(fn, flat, batch_size=chunk_size)
-    else:
-        out = jax.vmap(fn)(flat)
-    return jax.tree_util.tree_map(lambda a: a.reshape(shape + a.shape[1:]), out)
-
-
-def _finish(y0, y_prof, zgrid, s, b, h, gamma, q, valid, num_steps, ok):
-    """Build an ArchingResult from the dimensionless soil stress y = Ps / (gamma h + q)."""
-    valid = valid & ok
-    P = gamma * h + q
-    m = b / s
-    E = 1.0 - (1.0 - m) * y0
-    p_soil = P * y0
-    p_pile = P * E / m
-    nan = jnp.asarray(jnp.nan, P.dtype)
-
-    def mask(x):
-        v = valid.reshape(valid.shape + (1,) * (x.ndim - valid.ndim))
-        return jnp.where(v, x, nan)
-
-    return ArchingResult(mask(E), mask(p_soil), mask(p_pile), mask(m), mask(zgrid),
-                         mask(P[..., None] * y_prof), valid, num_steps)
-
 
 _NAMES = ("s", "b", "h", "phi", "gamma", "q", "alpha", "ka")
 _SAFE = dict(s=1.0, b=0.25, h=1.0, phi=0.4, gamma=1.0, q=0.0,
@@ -227,11 +185,11 @@ _SAFE = dict(s=1.0, b=0.25, h=1.0, phi=0.4, gamma=1.0, q=0.0,
 
 
 def _inclined_inputs(s, b, h, phi, gamma, q, alpha, ka, ka_factor, check):
-    phi_ = _as_float(phi)
+    phi_ = as_float(phi)
     alpha_v = default_alpha(phi_) if alpha is None else alpha
-    ka_v = (default_ka(phi_) if ka is None else _as_float(ka)) * _as_float(ka_factor)
+    ka_v = (default_ka(phi_) if ka is None else as_float(ka)) * as_float(ka_factor)
     checks = _v.inclined_checks(alpha is not None, ka is not None)
-    return _prepare(_NAMES, (s, b, h, phi, gamma, q, alpha_v, ka_v), checks, _SAFE, check)
+    return prepare(_NAMES, (s, b, h, phi, gamma, q, alpha_v, ka_v), checks, _SAFE, check)
 
 
 def _geometry(p):
@@ -249,10 +207,6 @@ def _coeffs(p, variant):
     return inclined_coefficients(p["phi"], alpha=p["alpha"], ka=p["ka"], variant=variant)
 
 
-def _zgrid(h, n_profile):
-    return jnp.linspace(0.0, 1.0, n_profile, dtype=h.dtype) * h
-
-
 # ----------------------------------------------------------------------------------------------------
 # closed form (eq. 13 integrated exactly)
 # ----------------------------------------------------------------------------------------------------
@@ -260,7 +214,7 @@ def _zgrid(h, n_profile):
 def _closed_scalar(p, variant, n_profile):
     co = _coeffs(p, variant)
     t, zst, P, y_st = _geometry(p)
-    z = _zgrid(p["h"], n_profile)
+    z = zgrid(p["h"], n_profile)
     below = z < zst
     zz = jnp.where(below, z, 0.0)
     Dst = p["s"] - p["b"] + 2 * zst * t
@@ -273,8 +227,10 @@ def _closed_scalar(p, variant, n_profile):
     return y[0], y, z
 
 
-def inclined_closed_form(s, b, h, phi, gamma, q=0.0, *, alpha=None, ka=None, ka_factor=1.0,
-                         variant="published", n_profile=33, check=True) -> ArchingResult:
+def inclined_closed_form(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: ArrayLike,
+                         q: ArrayLike = 0.0, *, alpha: ArrayLike | None = None, ka: ArrayLike | None = None,
+                         ka_factor: ArrayLike = 1.0, variant: str = "published", n_profile: int = 33,
+                         check: bool = True) -> ArchingResult:
     """Exact solution of the inclined model (eq. 13 with the boundary condition of eq. 14).
 
     Arguments are SI: ``s``, ``b``, ``h`` in m, ``phi`` and ``alpha`` in rad, ``gamma`` in N/m^3, ``q``
@@ -288,8 +244,8 @@ def inclined_closed_form(s, b, h, phi, gamma, q=0.0, *, alpha=None, ka=None, ka_
         y0, y, z = _closed_scalar(p, variant, n_profile)
         return y0, y, z
 
-    y0, y, z = _map(one, vals, shape)
-    return _finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid,
+    y0, y, z = map_batch(one, vals, shape)
+    return finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid,
                    jnp.zeros(shape, jnp.int32), jnp.asarray(True))
 
 
@@ -329,7 +285,7 @@ def _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_
     g = p["gamma"] * L / P
     u1 = zst / L
     args = (w0, t, u1, 2 * co.kappa, g)
-    z = _zgrid(p["h"], n_profile)
+    z = zgrid(p["h"], n_profile)
     one = jnp.ones_like(u1)
     if n_profile > 2:
         # ascending in tau; points with z >= z_start are clipped to tau = 0
@@ -361,14 +317,18 @@ def _inclined_impl(vals, valid, shape, variant, solver, controller, rtol, atol, 
         return _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_profile,
                            adjoint, dt0)
 
-    y0, y, z, steps, ok = _map(one, vals, shape, chunk_size)
-    return _finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid, steps, ok)
+    y0, y, z, steps, ok = map_batch(one, vals, shape, chunk_size)
+    return finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid, steps, ok)
 
 
-def inclined(s, b, h, phi, gamma, q=0.0, *, alpha=None, ka=None, ka_factor=1.0, variant="published",
-             solver=None, rtol=DEFAULT_RTOL, atol=DEFAULT_ATOL, max_steps=DEFAULT_MAX_STEPS,
-             dtmax=DEFAULT_DTMAX, stepsize_controller=None, dt0=None, n_profile=33, adjoint="reverse",
-             chunk_size=1024, check=True) -> ArchingResult:
+def inclined(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: ArrayLike, q: ArrayLike = 0.0, *,
+             alpha: ArrayLike | None = None, ka: ArrayLike | None = None, ka_factor: ArrayLike = 1.0,
+             variant: str = "published", solver: diffrax.AbstractSolver | None = None,
+             rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL, max_steps: int = DEFAULT_MAX_STEPS,
+             dtmax: float = DEFAULT_DTMAX,
+             stepsize_controller: diffrax.AbstractStepSizeController | None = None, dt0: float | None = None,
+             n_profile: int = 33, adjoint: str = "reverse", chunk_size: int = 1024,
+             check: bool = True) -> ArchingResult:
     """The inclined-failure-surface model, eq. 13 solved numerically with diffrax.
 
     Parameters (SI units):

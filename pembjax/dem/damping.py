@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from pembjax.dem.types import Config, Params, State
+from pembjax.dem.walls import affine_velocity
 
 
 def direction(config: Config, x: jax.Array, width: float) -> jax.Array:
@@ -41,10 +42,15 @@ def direction(config: Config, x: jax.Array, width: float) -> jax.Array:
 def damped(config: Config, params: Params, state: State, force: jax.Array,
            torque: jax.Array) -> Tuple[jax.Array, jax.Array]:
     """``(force, torque)`` with the local damping of the Config added (unchanged without local damping;
-    the torque only with rotation). Evaluated at the half-step velocities ``state.vel``/``omega``."""
+    the torque only with rotation). Evaluated at the half-step velocities ``state.vel``/``omega``; with
+    ``Config.damping_frame`` the force's law sees the velocity relative to the walls' affine field
+    (:func:`pembjax.dem.walls.affine_velocity`), the torque's the absolute spin."""
     if not config.local_damping:
         return force, torque
-    f_tot = force - params.damping * jnp.abs(force) * direction(config, state.vel, config.damping_v_eps)
+    v_d = state.vel              # PFC: damping opposes the absolute velocity
+    if config.damping_frame is not None:   # ... or the velocity relative to the walls' affine field
+        v_d = state.vel - affine_velocity(config.damping_frame, state.pos, state.wall_p0, state.wall_vel)
+    f_tot = force - params.damping * jnp.abs(force) * direction(config, v_d, config.damping_v_eps)
     t_tot = torque
     if config.rotation:
         t_tot = torque - params.damping * jnp.abs(torque) * direction(config, state.omega,

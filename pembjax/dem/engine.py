@@ -8,7 +8,8 @@ velocity Verlet):
 2. contact forces at x_n from the half-step velocities v_{n-1/2} (shear increments vt dt);
 3. body force m g (if compiled in);
 4. local damping per degree of freedom, F_d = -alpha |F| s(v_{n-1/2}), s = sign by default
-   (``Config.damping_law``, :mod:`pembjax.dem.damping`);
+   (``Config.damping_law``, :mod:`pembjax.dem.damping`), v relative to the walls' affine field with
+   ``Config.damping_frame``;
 5. v_{n+1/2} = v_{n-1/2} + (F + F_d) dt / m,  x_{n+1} = x_n + v_{n+1/2} dt (and the same for rotation);
 6. walls move with their prescribed or servo velocity (the servo's contact stiffness by
    ``Config.servo_stiffness``, :func:`pembjax.dem.walls.servo_stiffness`).
