@@ -10,10 +10,7 @@ import pytest
 from pembjax import calibrate, dem, store
 from pembjax.dem import engine, runner, stiffness, walls
 
-try:   # the calibration's copy of the engine's cycle (the reference), before and after its module split
-    from pembjax.calibrate.forward import make_batched_smooth_step
-except ImportError:
-    from pembjax.calibrate.biaxial_fit import make_batched_smooth_step
+from calibration_reference_cycle import make_batched_smooth_step   # the calibration's former copy
 
 from dem_helpers import KN, KS, RHO, compressed_box, lattice_packing
 

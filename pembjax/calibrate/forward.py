@@ -18,7 +18,7 @@ whose :func:`~pembjax.scenes.biaxial.build_phase`, :func:`~pembjax.scenes.biaxia
 Everything is differentiable in forward and reverse mode.
 
 Derivatives: the engine's cycle is used with two changes that make the model piecewise smooth
-(:func:`smooth_physics_step`: tanh instead of sign(v) in the local damping, a fixed contact count in the
+(:func:`smooth_options`: tanh instead of sign(v) in the local damping, a fixed contact count in the
 servo gain), and by default the state's derivative is truncated at every record block
 (``tangent_decay=0``): the exact derivative of a quasi-static run grows exponentially with the horizon
 (measured in benchmarks/calibration.md).
@@ -27,7 +27,6 @@ Units SI (Pa, N/m); float64 required.
 """
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence
 
@@ -149,7 +148,7 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
                                   n_ref=_wall_counts(state0)))
     if preconsolidation_steps > 0:
         step = _steps(pb)[0]
-        pr = _with_theta(prc, jnp.asarray(th))
+        pr = _servo_counts(pb, _with_theta(prc, jnp.asarray(th)))
         st = jax.jit(lambda s: engine.scan_steps(step, s, pr, int(preconsolidation_steps)))(state0)
         if bool(np.any(np.asarray(st.overflow))):
             raise RuntimeError("neighbour/cell capacity overflow during the pre-consolidation")
@@ -158,13 +157,28 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
     return pb
 
 
+def smooth_options(pb: "BiaxialProblem") -> dict:
+    """The smooth model's choices of the engine's step (:mod:`pembjax.dem.damping`, Config fields):
+    tanh(v / v_eps) damping of forces (tanh(omega / w_eps), w_eps = v_eps / mean radius, of torques) and a
+    fixed servo contact count (``Params.servo_contacts``, ``pb.info["n_ref"]``). Empty when ``v_eps`` = 0
+    (the production cycle, sign(v))."""
+    if not pb.v_eps:
+        return {}
+    return dict(damping_law="tanh", damping_v_eps=pb.v_eps, damping_w_eps=pb.v_eps / float(pb.info["d_mean"] / 2),
+                servo_stiffness="fixed")
+
+
 def _steps(pb):
-    if pb.v_eps:
-        w_eps = pb.v_eps / float(pb.info["d_mean"] / 2)
-        n_ref = jnp.asarray(pb.info["n_ref"])
-        return (make_batched_smooth_step(pb.cfg_c, n_ref, pb.v_eps, w_eps),
-                make_batched_smooth_step(pb.cfg_s, n_ref, pb.v_eps, w_eps))
-    return engine.make_batched_step(pb.cfg_c), engine.make_batched_step(pb.cfg_s)
+    """The engine's batched steps of the consolidation and shear phases, with :func:`smooth_options`."""
+    opts = smooth_options(pb)
+    return engine.make_batched_step(pb.cfg_c.replace(**opts)), engine.make_batched_step(pb.cfg_s.replace(**opts))
+
+
+def _servo_counts(pb, params):
+    """``params`` with the fixed servo contact counts of the smooth model (unchanged without it)."""
+    if not pb.v_eps:
+        return params
+    return params.replace(servo_contacts=jnp.asarray(pb.info["n_ref"]))
 
 
 def _wall_counts(states, gap=0.1):
@@ -181,65 +195,6 @@ def _wall_counts(states, gap=0.1):
 
 
 # ------------------------------------------------------------------------------------------------------
-# BEGIN copy of the engine's cycle (pembjax.dem.engine.physics_step / make_batched_step) with the two
-# changes of the calibration (tanh local damping, fixed servo contact count). Kept as it was written in
-# biaxial_fit.py: once the engine offers these choices as options, replace smooth_physics_step and
-# make_batched_smooth_step by the engine's step (only _steps above calls them).
-
-def smooth_physics_step(config, state, params, n_ref, v_eps: float, w_eps: float):
-    """:func:`pembjax.dem.engine.physics_step` with the local-damping sign(v) replaced by tanh(v / v_eps)
-    (and sign(omega) by tanh(omega / w_eps)); everything else is the engine's cycle.
-
-    Why: the linearisation of F_d = -alpha |F| sign(v) has no dissipation (sign has zero derivative; the
-    factor 1 -/+ alpha switches with every velocity reversal), so forward/reverse tangents grow
-    exponentially within a few hundred quasi-static steps (measured in benchmarks/calibration.md) and
-    ignore the force jumps at the reversals. With tanh the primal is continuous and its linearisation
-    holds a viscous term alpha |F| / v_eps near v = 0.
-
-    The servo gain a / (K_c dt) uses K_c = n_ref x the particle-wall contact stiffness with a fixed
-    contact count ``n_ref`` (W,) per wall instead of the engine's current count: the count jumps when a
-    contact opens or closes, which makes the wall velocity (hence q) a discontinuous function of
-    (kn, ks, mu) in discrete time.
-    """
-    from pembjax.dem.contact import pair_forces
-    from pembjax.dem.walls import wall_forces, wall_velocities
-    force, torque, shear, fn = pair_forces(config, params, state)
-    upd = dict(shear=shear, fn=fn)
-    fw, tw, wshear, wfn, wall_force, kc = wall_forces(config, params, state)
-    force = force + fw
-    torque = torque + tw
-    upd.update(wall_shear=wshear, wall_fn=wfn, wall_force=wall_force)
-    dt = params.dt
-    f_tot = force - params.damping * jnp.abs(force) * jnp.tanh(state.vel / v_eps)
-    vel = state.vel + f_tot * (dt / state.mass)[:, None]
-    pos = state.pos + vel * dt
-    upd.update(vel=vel, pos=pos, force=force, torque=torque)
-    if config.rotation:
-        t_tot = torque - params.damping * jnp.abs(torque) * jnp.tanh(state.omega / w_eps)
-        omega = state.omega + t_tot * dt / state.inertia
-        upd.update(omega=omega, angle=state.angle + omega * dt)
-    kn_p = jnp.mean(jnp.broadcast_to(params.kn, (config.n,)))
-    kc_ref = n_ref * kn_p * params.wall_kn / (kn_p + params.wall_kn)
-    del kc
-    wvel = wall_velocities(config, params, state, upd["wall_force"], kc_ref)
-    upd.update(wall_vel=wvel, wall_p0=state.wall_p0 + wvel * dt, wall_p1=state.wall_p1 + wvel * dt)
-    upd.update(step=state.step + 1, time=state.time + dt)
-    return state.replace(**upd)
-
-
-def make_batched_smooth_step(config, n_ref, v_eps: float, w_eps: float):
-    """:func:`pembjax.dem.engine.make_batched_step` with :func:`smooth_physics_step`."""
-    if config.gravity or config.dashpots or not config.local_damping or not config.n_walls:
-        raise ValueError("the smoothed step is written for the biaxial scene (walls, local damping, "
-                         "no gravity, no dashpots)")
-
-    def bstep(states, params):
-        need = jnp.any(jax.vmap(functools.partial(engine.needs_rebuild, config))(states))
-        states = jax.lax.cond(need, jax.vmap(functools.partial(engine.rebuild, config)), lambda s: s, states)
-        return jax.vmap(functools.partial(smooth_physics_step, config, v_eps=v_eps, w_eps=w_eps))(
-            states, params, n_ref)
-    return bstep
-# END copy of the engine's cycle
 # ------------------------------------------------------------------------------------------------------
 
 
@@ -288,8 +243,8 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
 
     def forward(theta):
         theta = jnp.asarray(theta)
-        prc = _with_theta(pb.params_c, theta)
-        prs = _with_theta(pb.params_s, theta)
+        prc = _servo_counts(pb, _with_theta(pb.params_c, theta))
+        prs = _servo_counts(pb, _with_theta(pb.params_s, theta))
         st = pb.state0
         if rem:
             st = engine.scan_steps(step_c, st, prc, rem)
