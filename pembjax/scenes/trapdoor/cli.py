@@ -183,7 +183,7 @@ def _grid_disks(args):
     """--cpus auto for the grid: its parent runs no scene unless --jobs 1 (workers pin themselves)."""
     if args.jobs != 1:
         return "none"
-    values = lambda text: [float(x) for x in str(text).split(",") if x.strip()]  # noqa: E731
+    values = float_list()       # the one list parser; a bad list is refused later by the command's checks
     return max(_case_disks(s, h) for s in values(args.s) for h in values(args.h))
 
 
