@@ -13,10 +13,22 @@ SIZE = 0.06
 
 
 @pytest.fixture(scope="module")
-def result():
-    pos, r, info = biaxial_sample(SIZE, 0.18, seed=1)
+def sample():
+    return biaxial_sample(SIZE, 0.18, seed=1)
+
+
+@pytest.fixture(scope="module")
+def result(sample):
+    pos, r, info = sample
     return biaxial_test(pos, r, SIZE, SIZE, (20e3, 40e3), axial_strain=0.03, n_records=20,
                         inertial_number=1e-3), info
+
+
+@pytest.fixture(scope="module")
+def result_absolute(sample):
+    pos, r, _ = sample
+    return biaxial_test(pos, r, SIZE, SIZE, (20e3, 40e3), axial_strain=0.03, n_records=20,
+                        inertial_number=1e-3, damping_frame="absolute")
 
 
 def test_mohr_coulomb_fit_recovers_a_known_envelope():
@@ -72,23 +84,49 @@ def test_confinement_is_held_and_the_sample_shears(result):
     ip = int(np.argmax(res.q[k]))
     s1, s3 = res.sigma1[k, ip], res.sigma3[k, ip]
     assert res.peak_friction_angle_deg[k] == pytest.approx(np.degrees(np.arcsin((s1 - s3) / (s1 + s3))))
-    # the c = 0 envelope is a weighted mean of the per-pressure sin(phi): between their extremes
-    assert res.peak_friction_angle_deg.min() - 1e-9 <= res.friction_angle_origin_deg
-    assert res.friction_angle_origin_deg <= res.peak_friction_angle_deg.max() + 1e-9
+    # friction_angle_deg is the study's eq. 4 with c = 0, the envelope through the origin; a weighted
+    # mean of the per-pressure sin(phi): between their extremes
+    rows = np.arange(len(res.confining))
+    ipk = np.argmax(res.q, axis=1)
+    s1p, s3p = res.sigma1[rows, ipk], res.sigma3[rows, ipk]
+    assert res.peak_friction_angle_deg.min() - 1e-9 <= res.friction_angle_deg
+    assert res.friction_angle_deg <= res.peak_friction_angle_deg.max() + 1e-9
+    assert (res.friction_angle_deg, res.friction_angle_se_deg) == friction_angle_through_origin(s1p, s3p)
+    np.testing.assert_array_equal([res.mohr_coulomb_friction_angle_deg, res.mohr_coulomb_friction_angle_se_deg,
+                                   res.cohesion_pa, res.cohesion_se_pa], mohr_coulomb_fit(s1p, s3p))   # nan: 2 points
     # eq. 4 at the residual state (tail means of q and sigma_3)
     tail = max(1, res.q.shape[1] // 10)
     qr, s3r = res.q[:, -tail:].mean(axis=1), res.sigma3[:, -tail:].mean(axis=1)
     np.testing.assert_allclose(res.residual_friction_angle_deg, np.degrees(np.arcsin(qr / (qr + 2 * s3r))))
-    # sigma_1 from the floor: equal to the platen's in the consolidated state; while shearing the floor
-    # carries less (local damping opposes the particles' downward velocity: a drag towards the platen)
+    # sigma_1 from the floor: equal to the platen's in the consolidated state
     assert res.sigma1_floor.shape == res.sigma1.shape
     np.testing.assert_allclose(res.sigma1_floor[:, 0], res.sigma1[:, 0], rtol=0.03)
-    assert np.all(res.sigma1_floor[:, 1:].mean(axis=1) < res.sigma1[:, 1:].mean(axis=1))
+    for k in rows:     # the ratio over the loading to the peak, as reported
+        assert res.floor_over_top_to_peak[k] == pytest.approx(res.sigma1_floor[k, 1:ipk[k] + 1].mean()
+                                                              / res.sigma1[k, 1:ipk[k] + 1].mean())
+    assert res.damping_frame == "affine"
     assert np.all(res.inertial_number <= 1e-3 + 1e-12)
-    assert 10 < res.friction_angle_deg < 45
+    assert 10 < res.mohr_coulomb_friction_angle_deg < 45
     assert abs(res.porosity - 0.18) < 0.02
     # strain bookkeeping
     assert res.axial_strain[0, 0] == 0 and res.axial_strain[0, -1] == pytest.approx(0.03, rel=0.05)
+
+
+def test_affine_damping_frame_removes_the_drag_on_the_platen(result, result_absolute):
+    """PFC's local damping opposes every particle's absolute velocity, which in a sample compressed by a
+    moving platen points towards the floor: the damping pushes the particles towards the platen, and the
+    floor carries less than the platen pushes (sigma_1 over-stated, benchmarks/biaxial.md). Relative to
+    the walls' affine field (the default) the drag is gone: the floor carries what the platen pushes, to
+    the sample's inertia, and the strength is lower."""
+    res, _ = result
+    ab = result_absolute
+    assert ab.damping_frame == "absolute"
+    assert np.all(ab.sigma1_floor[:, 1:].mean(axis=1) < 0.97 * ab.sigma1[:, 1:].mean(axis=1))
+    assert np.all(res.floor_over_top_to_peak > ab.floor_over_top_to_peak)
+    assert np.all(np.abs(res.floor_over_top_to_peak - 1) < 0.05)
+    assert res.friction_angle_deg < ab.friction_angle_deg
+    # the same sample and the same consolidation target: only the damping's frame differs
+    np.testing.assert_array_equal(res.confining, ab.confining)
 
 
 def test_bad_inputs():
@@ -126,7 +164,8 @@ def test_cli_json(tmp_path):
                           str(tmp_path)], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     d = json.loads(out.stdout.strip().splitlines()[-1])
-    for key in ("friction_angle_deg", "cohesion_pa", "peak_q_pa", "porosity", "friction_angle_origin_deg",
+    for key in ("friction_angle_deg", "mohr_coulomb_friction_angle_deg", "cohesion_pa", "peak_q_pa", "porosity",
+                "floor_over_top_to_peak",
                 "floor_over_top_mean"):
         assert key in d
     assert len(d["floor_over_top_mean"]) == 2 and all(0.3 < x < 1.2 for x in d["floor_over_top_mean"])

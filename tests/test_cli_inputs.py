@@ -379,7 +379,7 @@ def test_reproduce_stage_without_result_is_recomputed_and_report_keeps_full_argv
 def test_stage_fit_stores_only_expected_fit_failures(monkeypatch):
     from pembjax.scenes import reproduce as R
     trap = dict(s=0.16, b=0.05, h=0.2, efficacy=0.6, sigma_E=0.01, unit_weight=6.2e4)
-    biax = dict(friction_angle_origin_deg=22.0)
+    biax = dict(friction_angle_deg=22.0)
     cfg = dict(model_phi="origin", closed_form=True)
 
     def fail(exc):
@@ -457,7 +457,7 @@ def test_reproduce_keeps_a_finished_stage_when_its_file_cannot_be_written(tmp_pa
     monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
     import dataclasses
     from pembjax import store
-    fake = dict(biaxial=dict(friction_angle_mc_deg=22.0, friction_angle_eq4_mean_deg=23.0),
+    fake = dict(biaxial=dict(mohr_coulomb_friction_angle_deg=22.0, friction_angle_eq4_mean_deg=23.0),
                 trapdoor=dict(s=0.06, b=0.03, h=0.045, efficacy=0.7, sigma_E=0.01, unit_weight=6e4),
                 models=dict(m=1.0), fit=dict(f=2.0))
     for name, result in fake.items():      # the runner walks the registry: replace each stage's run function

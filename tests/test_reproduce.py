@@ -49,7 +49,7 @@ def test_physical_sanity(run):
     # friction angles of a dense 3/4/5 mm disk packing at mu = 0.7
     assert len(b["friction_angle_eq4_deg"]) == 3
     assert all(15.0 < p < 45.0 for p in b["friction_angle_eq4_deg"])
-    assert 5.0 < b["friction_angle_mc_deg"] < 45.0
+    assert 5.0 < b["mohr_coulomb_friction_angle_deg"] < 45.0
     # efficacy: a fraction of the weight, starting near b / s, rising as the door moves (arching)
     assert 0.0 < t["efficacy_initial"] < 1.0 and 0.0 < t["efficacy"] < 1.0
     assert abs(t["efficacy_initial"] - t["area_ratio"]) < 0.1

@@ -11,12 +11,22 @@ whole batch of confining stresses (``dem.run(..., batched=True)``):
 Stresses come from the wall forces (unit thickness): sigma_1 = F_top / width, sigma_3 = mean side force /
 height; compression positive. Volumetric (area) strain eps_v = 1 - A / A_0 (compression positive).
 The platen speed follows from a target inertial number I = (v / H) d_mean / sqrt(sigma_3 / rho) at the
-smallest sigma_3. Default I = 2.5e-4: with the study's local damping (0.7) the damping force opposes
-every particle's absolute velocity, so the moving platen pushes through a drag that the floor never
-feels, and sigma_1 = F_top / width over-states the strength in proportion to the speed. Measured
-(benchmarks/biaxial.md): the c = 0 friction angle at 100 mm is 36.5 / 30.2 / 26.5 / 24.6 deg at
-I = 2e-3 / 1e-3 / 5e-4 / 2.5e-4 (23.1 deg extrapolated to I -> 0); at 200 mm it needs I ~ 1.25e-4
-(25.1 deg). ``sigma1_floor`` and the floor/platen force ratio tell how quasi-static a run was.
+smallest sigma_3. The friction angle (``friction_angle_deg``) is the study's: eq. 4 with c = 0, the
+envelope through the origin of the peak circles; the Mohr-Coulomb fit with a free cohesion is kept
+under ``mohr_coulomb_friction_angle_deg`` / ``cohesion_pa``.
+
+Local damping (one departure from PFC's convention, named ``damping_frame``): PFC's local damping
+opposes every particle's *absolute* velocity; in a sample compressed by a moving platen that velocity
+is the imposed deformation itself, so the damping pushes the particles towards the platen, the floor
+carries less than the platen pushes and sigma_1 = F_top / width over-states the strength in proportion
+to the speed (at 200 mm: 37.8 deg at I = 1e-3, 25.1 deg at 1.25e-4, benchmarks/biaxial.md). By default
+(``damping_frame="affine"``) the damping acts on the velocity relative to the affine field of the four
+walls, i.e. on the particles' non-affine motion, which is what local damping is for (removing the
+kinetic energy of unbalanced motion); the imposed deformation is not damped. Measured at 200 mm
+(benchmarks/biaxial.md, three packings): floor / top force 0.99-1.00 over the loading to the peak from
+I = 2.5e-4 down, and a c = 0 angle that converges as I -> 0. Default I = 1e-4 (the rate at which the
+c = 0 angle is within 0.5 deg of its extrapolated I -> 0 limit). ``damping_frame="absolute"`` is PFC's
+convention. ``sigma1_floor`` and ``floor_over_top_to_peak`` tell how quasi-static a run was.
 """
 from __future__ import annotations
 
@@ -54,8 +64,12 @@ class BiaxialResult:
     peak_friction_angle_deg: np.ndarray
     residual_q: np.ndarray
     initial_modulus: np.ndarray          # E50 = (q_peak / 2) / eps_a at q_peak / 2 [Pa]
-    friction_angle_deg: float            # Mohr-Coulomb fit over the confining stresses
+    # the study's friction angle: eq. 4 with c = 0, the envelope through the origin over the peak states
+    friction_angle_deg: float
     friction_angle_se_deg: float
+    # the Mohr-Coulomb fit with a free cohesion over the peak states (not the study's definition)
+    mohr_coulomb_friction_angle_deg: float
+    mohr_coulomb_friction_angle_se_deg: float
     cohesion_pa: float
     cohesion_se_pa: float
     porosity: float
@@ -66,12 +80,13 @@ class BiaxialResult:
     wall_time_s: dict = field(default_factory=dict)
     # eq. 4 at the residual state (mean q and sigma_3 over the last 10 % of the records), per sigma_3
     residual_friction_angle_deg: np.ndarray = None
-    # Mohr-Coulomb envelope through the origin (c = 0) over the peak states
-    friction_angle_origin_deg: float = float("nan")
-    friction_angle_origin_se_deg: float = float("nan")
     # sigma_1 from the floor's force (the top platen's is ``sigma1``); they differ by the net force on the
-    # particles (inertia, and local damping, which opposes each particle's absolute velocity)
+    # particles (inertia, and PFC's local damping on the absolute velocity: ``damping_frame="absolute"``)
     sigma1_floor: np.ndarray = None
+    # mean floor force / mean top-platen force over the loading up to the peak of q, per sigma_3 (1 in
+    # a quasi-static test)
+    floor_over_top_to_peak: np.ndarray = None
+    damping_frame: str = "affine"
 
     def to_json(self):
         out = {}
@@ -93,10 +108,14 @@ def _walls(scene, width, height, phase):
     scene.add_wall((0.0, height), (0.0, 0.0), name="left", **servo_side)
 
 
+DAMPING_FRAMES = {"affine": (LEFT, RIGHT, FLOOR, TOP), "absolute": None}
+
+
 def build_phase(pos, radii, width: float, height: float, phase: str, *, kn: float, ks: float, mu: float,
                 wall_mu: float, density: float, damping: float, dt: float, box: tuple, servo_vmax: float,
                 nbr_capacity: int | None = None, cell_capacity: int | None = None,
-                pair_capacity: int | None = None, wall_capacity: int | None = None):
+                pair_capacity: int | None = None, wall_capacity: int | None = None,
+                damping_frame: str = "absolute"):
     """The engine's ``(config, state, params)`` of one sample in one phase of the biaxial test.
 
     ``pos`` (N, 2), ``radii`` (N,) [m] fill 0 <= x <= width, 0 <= y <= height; ``phase`` is
@@ -104,15 +123,20 @@ def build_phase(pos, radii, width: float, height: float, phase: str, *, kn: floa
     walls numbered :data:`FLOOR`, :data:`RIGHT`, :data:`TOP`, :data:`LEFT`, no gravity. kn, ks [N/m], mu,
     wall_mu [-], density [kg/m^3], damping [-], dt [s], box (x0, x1, y0, y1) [m], servo_vmax [m/s]; the
     capacities default to the engine's estimate (give them to share one config between samples/phases).
+    damping_frame: ``"absolute"`` (PFC's local damping on the absolute velocity; the default here, which
+    the calibration's forward model uses) or ``"affine"`` (on the velocity relative to the four walls'
+    affine field, :data:`DAMPING_FRAMES`; :func:`biaxial_test`'s default).
     """
     if phase not in ("consolidate", "shear"):
         raise ValueError(f"phase must be 'consolidate' or 'shear'; got {phase!r}")
+    if damping_frame not in DAMPING_FRAMES:
+        raise ValueError(f"damping_frame must be one of {sorted(DAMPING_FRAMES)}; got {damping_frame!r}")
     sc = dem.Scene(pos, radii, density=density)
     _walls(sc, width, height, phase)
     return sc.build(kn=kn, ks=ks, mu=mu, damping=damping, gravity=None, dt=dt, box=box,
                     servo_vmax=servo_vmax, nbr_capacity=nbr_capacity, cell_capacity=cell_capacity,
                     pair_capacity=pair_capacity, wall_capacity=wall_capacity,
-                    max_overlap=0.5)
+                    max_overlap=0.5, damping_frame=DAMPING_FRAMES[damping_frame])
 
 
 def stack_members(tree, n: int):
@@ -202,15 +226,25 @@ def biaxial_sample(size=0.2, porosity=POROSITY, *, seed=0, **kw):
 
 def biaxial_test(pos, radii, width, height, confining=CONFINING_PA, *, kn=KN, ks=KS, mu=MU,
                  wall_mu=0.0, density=DENSITY, damping=DAMPING, dt=DT, axial_strain=0.1,
-                 inertial_number=2.5e-4, n_records=100, consolidation_steps=20000, consolidation_tol=0.01,
-                 chunk=2000, servo_vmax=0.5, ramp_records=5, progress=False) -> BiaxialResult:
+                 inertial_number=1e-4, n_records=100, consolidation_steps=20000, consolidation_tol=0.01,
+                 chunk=2000, servo_vmax=0.5, ramp_records=5, damping_frame="affine",
+                 progress=False) -> BiaxialResult:
     """Run the biaxial test on a sample (pos (N,2), radii (N,) [m], occupying [0,width] x [0,height]).
 
     confining: sigma_3 values [Pa], run as one batch. axial_strain: final eps_a. Consolidation runs in
     chunks until sigma_1 and sigma_3 are within ``consolidation_tol`` of the target (at most
     ``consolidation_steps``). The platen speed ramps up linearly over the first ``ramp_records``
     records (0: start at full speed). Returns a :class:`BiaxialResult`.
+
+    damping_frame: ``"affine"`` (default): the local damping acts on each particle's velocity relative
+    to the affine field of the four walls (the homogeneous deformation they impose), so that it damps
+    the particles' non-affine motion and puts no drag on the imposed deformation; ``"absolute"``: PFC's
+    convention, damping on the absolute velocity, which drags the sample against the moving platen in
+    proportion to the platen speed (benchmarks/biaxial.md: the floor then carries 56-89 % of the platen
+    force at 200 mm and the friction angle rises with the rate).
     """
+    if damping_frame not in DAMPING_FRAMES:
+        raise ValueError(f"damping_frame must be one of {sorted(DAMPING_FRAMES)}; got {damping_frame!r}")
     confining = np.atleast_1d(np.asarray(confining, float))
     if np.any(confining <= 0):
         raise ValueError(f"confining stresses must be > 0 Pa; got {confining.tolist()}")
@@ -222,7 +256,7 @@ def biaxial_test(pos, radii, width, height, confining=CONFINING_PA, *, kn=KN, ks
     margin = 0.25 * max(width, height)
     box = (-margin, width + margin, -margin, height + margin)
     kw = dict(kn=kn, ks=ks, mu=mu, wall_mu=wall_mu, density=density, damping=damping, dt=dt, box=box,
-              servo_vmax=servo_vmax)
+              servo_vmax=servo_vmax, damping_frame=damping_frame)
     cfg_c, st, pr_c = build_phase(pos, radii, width, height, "consolidate", **kw)
     pr_c = pr_c.replace(wall_mu=jnp.full_like(pr_c.wall_mu, wall_mu))
     t0 = time.perf_counter()
@@ -312,14 +346,18 @@ def biaxial_test(pos, radii, width, height, confining=CONFINING_PA, *, kn=KN, ks
     y0c, y1c = float(rec0["floor"][0]), float(rec0["top"][0])
     por0 = observables.porosity(np.asarray(st0.pos), r0, (x0c + inset, x1c - inset, y0c + inset, y1c - inset))
     inertial = (v / h0) * d_mean / np.sqrt(confining / density)
+    s1f = rec["f_floor"] / w
+    to_peak = np.array([s1f[k, 1:ip[k] + 1].mean() / s1[k, 1:ip[k] + 1].mean() if ip[k] > 0 else np.nan
+                        for k in range(nP)])
     return BiaxialResult(
         confining=confining, axial_strain=eps_a, volumetric_strain=eps_v, sigma1=s1, sigma3=s3, q=q,
         peak_q=peak_q, peak_friction_angle_deg=phi_peak, residual_q=residual, initial_modulus=e50,
-        friction_angle_deg=phi, friction_angle_se_deg=phi_se, cohesion_pa=c, cohesion_se_pa=c_se,
+        friction_angle_deg=phi0, friction_angle_se_deg=phi0_se, mohr_coulomb_friction_angle_deg=phi,
+        mohr_coulomb_friction_angle_se_deg=phi_se, cohesion_pa=c, cohesion_se_pa=c_se,
         porosity=por0, platen_speed=float(v), inertial_number=inertial, n_particles=int(len(radii)),
         steps={"consolidation": done, "shear": n_steps},
         wall_time_s={"consolidation": t_cons, "shear": t_shear}, residual_friction_angle_deg=phi_res,
-        friction_angle_origin_deg=phi0, friction_angle_origin_se_deg=phi0_se, sigma1_floor=rec["f_floor"] / w)
+        sigma1_floor=s1f, floor_over_top_to_peak=to_peak, damping_frame=damping_frame)
 
 
 def _member(tree, b):

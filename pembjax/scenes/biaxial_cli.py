@@ -49,9 +49,13 @@ def register(sub):
     p.add_argument("--wall-mu", type=float, default=0.0, help="wall friction coefficient [-] (default 0)")
     p.add_argument("--porosity", type=float, default=POROSITY, help="sample porosity [-] (default %(default)s)")
     p.add_argument("--strain", type=float, default=0.1, help="final axial strain [-] (default 0.1)")
-    p.add_argument("--inertial", type=float, default=2.5e-4,
-                   help="inertial number of the shearing [-] (default 2.5e-4; the local damping's drag on the "
-                        "platen grows with it: benchmarks/biaxial.md)")
+    p.add_argument("--inertial", type=float, default=1e-4,
+                   help="inertial number of the shearing [-] (default 1e-4: the c = 0 friction angle within 0.5 deg "
+                        "of its quasi-static limit at 200 mm, benchmarks/biaxial.md)")
+    p.add_argument("--damping-frame", choices=("affine", "absolute"), default="affine", dest="damping_frame",
+                   help="local damping on the velocity relative to the walls' affine field (affine: no drag on "
+                        "the imposed deformation) or on the absolute velocity (absolute: PFC's convention, "
+                        "rate-dependent at 200 mm; benchmarks/biaxial.md)")
     p.add_argument("--records", type=int, default=100, help="curve points [-]")
     p.add_argument("--seed", type=int, default=0, help="random seed of the sample (integer >= 0)")
     add_output_options(p, "pembjax-out/biaxial", json_help="print one JSON object only")
@@ -83,14 +87,19 @@ def main(args) -> int:
     with chunk_hook(dumper, labels="biaxial:") if dumper else contextlib.nullcontext():
         res = biaxial_test(pos, r, args.size, args.size, conf, kn=args.kn, ks=args.ks, mu=args.mu,
                            wall_mu=args.wall_mu, axial_strain=args.strain, inertial_number=args.inertial,
-                           n_records=args.records, progress=not args.json)
+                           n_records=args.records, damping_frame=args.damping_frame, progress=not args.json)
+    # friction_angle_deg: the study's definition, eq. 4 with c = 0 (the envelope through the origin over the
+    # peak states); the Mohr-Coulomb fit with a free cohesion under its own keys
     summary = {"friction_angle_deg": res.friction_angle_deg, "friction_angle_se_deg": res.friction_angle_se_deg,
+               "mohr_coulomb_friction_angle_deg": res.mohr_coulomb_friction_angle_deg,
+               "mohr_coulomb_friction_angle_se_deg": res.mohr_coulomb_friction_angle_se_deg,
                "cohesion_pa": res.cohesion_pa, "cohesion_se_pa": res.cohesion_se_pa,
                "peak_q_pa": res.peak_q.tolist(), "peak_friction_angle_deg": res.peak_friction_angle_deg.tolist(),
-               "friction_angle_origin_deg": res.friction_angle_origin_deg,
                "residual_friction_angle_deg": res.residual_friction_angle_deg.tolist(),
                # quasi-static check (1 = the floor carries what the platen pushes); see benchmarks/biaxial.md
+               "floor_over_top_to_peak": res.floor_over_top_to_peak.tolist(),
                "floor_over_top_mean": (res.sigma1_floor[:, 1:].mean(axis=1) / res.sigma1[:, 1:].mean(axis=1)).tolist(),
+               "damping_frame": res.damping_frame,
                "residual_q_pa": res.residual_q.tolist(), "e50_pa": res.initial_modulus.tolist(),
                "confining_pa": res.confining.tolist(), "porosity": res.porosity,
                "n_particles": res.n_particles, "platen_speed_m_s": res.platen_speed,

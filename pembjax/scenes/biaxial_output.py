@@ -54,12 +54,13 @@ def plot_mohr(res):
         c, r = 0.5 * (a + b), 0.5 * (a - b)
         ax.plot(c + r * np.cos(th), r * np.sin(th), label=f"peak, $\\sigma_3$ = {s3c / 1e3:g} kPa")
     sig = np.linspace(0, s1.max() * 1.05, 50)
-    phi = np.radians(res.friction_angle_deg)
+    ax.plot(sig, sig * np.tan(np.radians(res.friction_angle_deg)), "k-",
+            label=f"c = 0 (eq. 4, the study's): $\\varphi$ = {res.friction_angle_deg:.1f} $\\pm$ "
+                  f"{res.friction_angle_se_deg:.1f}$^\\circ$")
+    phi = np.radians(res.mohr_coulomb_friction_angle_deg)
     ax.plot(sig, res.cohesion_pa / 1e3 + sig * np.tan(phi), "k--",
-            label=f"Mohr-Coulomb fit: $\\varphi$ = {res.friction_angle_deg:.1f} $\\pm$ {res.friction_angle_se_deg:.1f}"
-                  f"$^\\circ$ (std. error), c = {res.cohesion_pa / 1e3:.1f} kPa")
-    ax.plot(sig, sig * np.tan(np.radians(res.friction_angle_origin_deg)), "k:",
-            label=f"c = 0: $\\varphi$ = {res.friction_angle_origin_deg:.1f}$^\\circ$")
+            label=f"Mohr-Coulomb fit: $\\varphi$ = {res.mohr_coulomb_friction_angle_deg:.1f} $\\pm$ "
+                  f"{res.mohr_coulomb_friction_angle_se_deg:.1f}$^\\circ$ (std. error), c = {res.cohesion_pa / 1e3:.1f} kPa")
     ax.set_xlabel("normal stress $\\sigma$ [kPa]")
     ax.set_ylabel("shear stress $\\tau$ [kPa]")
     ax.set_title("peak Mohr circles (one per $\\sigma_3$) and envelopes", fontsize=10)

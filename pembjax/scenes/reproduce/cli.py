@@ -80,8 +80,9 @@ def main(args) -> int:
 def print_summary(rep: dict, out: str) -> None:
     """The run's results in a few lines on stdout."""
     b, t, m, fi = rep["biaxial"], rep["trapdoor"], rep["models"], rep["fit"]
-    print(f"biaxial: phi (c = 0) = {fmt(b.get('friction_angle_origin_deg'), '.2f')} deg, "
-          f"phi (MC) = {fmt(b['friction_angle_mc_deg'], '.2f')} +- {fmt(b['friction_angle_mc_se_deg'], '.2f')} deg, "
+    print(f"biaxial: phi (eq. 4, c = 0) = {fmt(b.get('friction_angle_deg'), '.2f')} deg, "
+          f"phi (MC) = {fmt(b['mohr_coulomb_friction_angle_deg'], '.2f')} +- "
+          f"{fmt(b['mohr_coulomb_friction_angle_se_deg'], '.2f')} deg, "
           f"eq. 4 per sigma_3: {', '.join(f'{x:.2f}' for x in b['friction_angle_eq4_deg'])} deg")
     print(f"trapdoor: {t['n_particles']} disks, gamma = {t['unit_weight'] / 1e3:.2f} kN/m^3, I = {t['inertial_number']:.2g}, "
           f"E {t['efficacy_initial']:.4f} -> {t['efficacy']:.4f}, external surface {t['external_failure_surface']}, "

@@ -22,23 +22,23 @@ SCALES = {
     # the test-suite's size (hidden option --scale tiny): the whole pipeline in well under a minute of CPU
     "tiny": dict(
         biaxial=dict(size=0.04, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.02, records=10,
-                     inertial_number=1e-3, chunk=300, sample_kwargs=dict(stages=6, steps_per_stage=400)),
+                     inertial_number=1e-3, damping_frame="affine", chunk=300, sample_kwargs=dict(stages=6, steps_per_stage=400)),
         trapdoor=dict(s=0.06, b=0.03, h=0.045, delta=0.0015, stages=3, inertial_number=1e-3, records=12,
                       sample="radius_expansion", sample_kwargs=dict(stages=6, steps_per_stage=400)),
         fit=dict(closed_form=True), models=dict(closed_form=True)),
     "quick": dict(
         biaxial=dict(size=0.05, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.03, records=20,
-                     inertial_number=1e-3, sample_kwargs=dict(stages=10, steps_per_stage=500)),
+                     inertial_number=1e-3, damping_frame="affine", sample_kwargs=dict(stages=10, steps_per_stage=500)),
         trapdoor=dict(s=0.08, b=0.04, h=0.06, delta=0.002, stages=4, inertial_number=1e-3, records=20,
                       sample="radius_expansion", sample_kwargs=dict(stages=10, steps_per_stage=500))),
     "default": dict(
         biaxial=dict(size=0.1, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.06, records=60,
-                     inertial_number=2.5e-4),
+                     inertial_number=2.5e-4, damping_frame="affine"),
         trapdoor=dict(s=0.16, b=0.05, h=0.2, delta=0.01, stages=5, inertial_number=1e-4, records=50,
                       sample="multilayer", sample_kwargs={})),
     "full": dict(
         biaxial=dict(size=0.2, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.1, records=100,
-                     inertial_number=1.25e-4),
+                     inertial_number=1e-4, damping_frame="affine"),
         trapdoor=dict(s=0.32, b=0.1, h=0.4, delta=0.01725, stages=5, inertial_number=1e-4, records=50,
                       sample="multilayer", sample_kwargs={})),
 }

@@ -47,7 +47,7 @@ class Stage:
 
 
 def _biaxial_fingerprint(r: dict) -> dict:
-    return dict(mc=r["friction_angle_mc_deg"], eq4=r["friction_angle_eq4_mean_deg"])
+    return dict(mc=r["mohr_coulomb_friction_angle_deg"], eq4=r["friction_angle_eq4_mean_deg"])
 
 
 def _trapdoor_fingerprint(r: dict) -> dict:

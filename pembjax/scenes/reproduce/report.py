@@ -69,11 +69,13 @@ def markdown(rep: dict) -> str:
               "| sigma_3 [kPa] | peak q [kPa] | phi by eq. 4 [deg] |", "| --- | --- | --- |"]
         for c, q, p in zip(b["confining_pa"], b["peak_q_pa"], b["friction_angle_eq4_deg"]):
             L.append(f"| {c / 1e3:g} | {q / 1e3:.2f} | {p:.2f} |")
-        L += ["", f"Mohr-Coulomb fit over the three peaks: phi = {fmt(b['friction_angle_mc_deg'], '.2f')} +- "
-              f"{fmt(b['friction_angle_mc_se_deg'], '.2f')} deg, c = {fmt(b['cohesion_mc_pa'] / 1e3, '.2f')} kPa; "
-              f"mean of eq. 4: {b['friction_angle_eq4_mean_deg']:.2f} deg; c = 0 envelope (eq. 4 as the study "
-              f"uses it): {fmt(b.get('friction_angle_origin_deg'), '.2f')} +- "
-              f"{fmt(b.get('friction_angle_origin_se_deg'), '.2f')} deg (study: 24.4 deg by eq. 4). Inertial "
+        L += ["", f"Friction angle (the study's definition: eq. 4 with c = 0, the envelope through the origin of "
+              f"the three peak circles): {fmt(b.get('friction_angle_deg'), '.2f')} +- "
+              f"{fmt(b.get('friction_angle_se_deg'), '.2f')} deg (study: 24.4 deg by eq. 4); mean of eq. 4 over "
+              f"the pressures: {b['friction_angle_eq4_mean_deg']:.2f} deg; Mohr-Coulomb fit with a free cohesion "
+              f"(not the study's definition): {fmt(b['mohr_coulomb_friction_angle_deg'], '.2f')} +- "
+              f"{fmt(b['mohr_coulomb_friction_angle_se_deg'], '.2f')} deg, c = {fmt(b['cohesion_pa'] / 1e3, '.2f')} kPa. "
+              f"Local damping frame: {b.get('damping_frame', 'absolute')}. Inertial "
               f"number of the shearing {fmt(b['inertial_number'][0] if b.get('inertial_number') else None, '.2g')} "
               f"(see benchmarks/biaxial.md: the local damping's drag on the platen grows with it).",
               "", "![biaxial](biaxial_curves.png) ![mohr](biaxial_mohr.png)", ""]

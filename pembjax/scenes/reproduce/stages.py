@@ -61,17 +61,18 @@ def stage_biaxial(cfg: dict, out: str, progress: bool = True, force: bool = Fals
             f"eps_a to {cfg['strain']:.0%}")
     res = biaxial_test(pos, r, cfg["size"], cfg["size"], cfg["confining"], axial_strain=cfg["strain"],
                        inertial_number=cfg["inertial_number"], n_records=cfg["records"],
-                       chunk=cfg.get("chunk", 2000), progress=progress)
+                       chunk=cfg.get("chunk", 2000), damping_frame=cfg["damping_frame"], progress=progress)
     write_outputs(res, out)   # biaxial_curves.csv, biaxial_curves.png, biaxial_mohr.png
     return dict(
         n_particles=res.n_particles, sample_porosity=por, porosity=res.porosity,
         confining_pa=res.confining, peak_q_pa=res.peak_q,
         friction_angle_eq4_deg=res.peak_friction_angle_deg,
         friction_angle_eq4_mean_deg=float(np.mean(res.peak_friction_angle_deg)),
-        friction_angle_mc_deg=res.friction_angle_deg, friction_angle_mc_se_deg=res.friction_angle_se_deg,
-        friction_angle_origin_deg=res.friction_angle_origin_deg,
-        friction_angle_origin_se_deg=res.friction_angle_origin_se_deg,
-        cohesion_mc_pa=res.cohesion_pa, cohesion_mc_se_pa=res.cohesion_se_pa,
+        friction_angle_deg=res.friction_angle_deg, friction_angle_se_deg=res.friction_angle_se_deg,
+        mohr_coulomb_friction_angle_deg=res.mohr_coulomb_friction_angle_deg,
+        mohr_coulomb_friction_angle_se_deg=res.mohr_coulomb_friction_angle_se_deg,
+        cohesion_pa=res.cohesion_pa, cohesion_se_pa=res.cohesion_se_pa,
+        floor_over_top_to_peak=res.floor_over_top_to_peak, damping_frame=res.damping_frame,
         residual_q_pa=res.residual_q, e50_pa=res.initial_modulus, platen_speed_m_s=res.platen_speed,
         inertial_number=res.inertial_number, steps=res.steps,
         files=dict(curves_png="biaxial_curves.png", mohr_png="biaxial_mohr.png", curves_csv="biaxial_curves.csv"))
@@ -138,7 +139,7 @@ def stage_trapdoor(cfg: dict, out: str, progress: bool = True, force: bool = Fal
 
 # ------------------------------------------------------------------ stage 3: models
 
-MODEL_PHI = {"origin": "friction_angle_origin_deg", "mc": "friction_angle_mc_deg", "eq4": "friction_angle_eq4_mean_deg"}
+MODEL_PHI = {"origin": "friction_angle_deg", "mc": "mohr_coulomb_friction_angle_deg", "eq4": "friction_angle_eq4_mean_deg"}
 
 
 def model_phi_deg(biax: dict, which: str) -> float:
