@@ -24,8 +24,9 @@ to the speed (at 200 mm: 37.8 deg at I = 1e-3, 25.1 deg at 1.25e-4, benchmarks/b
 walls, i.e. on the particles' non-affine motion, which is what local damping is for (removing the
 kinetic energy of unbalanced motion); the imposed deformation is not damped. Measured at 200 mm
 (benchmarks/biaxial.md, three packings): floor / top force 0.99-1.00 over the loading to the peak from
-I = 2.5e-4 down, and a c = 0 angle that converges as I -> 0. Default I = 1e-4 (the rate at which the
-c = 0 angle is within 0.5 deg of its extrapolated I -> 0 limit). ``damping_frame="absolute"`` is PFC's
+I = 2.5e-4 down, and a c = 0 angle that converges as I -> 0 (23.3 +- 0.2 deg extrapolated). Default
+I = 1.25e-4: the c = 0 angle is then within 0.5 deg of that limit (seed 0: 23.5 deg; three packings:
+23.8 +- 0.3 deg). ``damping_frame="absolute"`` is PFC's
 convention. ``sigma1_floor`` and ``floor_over_top_to_peak`` tell how quasi-static a run was.
 """
 from __future__ import annotations
@@ -226,7 +227,7 @@ def biaxial_sample(size=0.2, porosity=POROSITY, *, seed=0, **kw):
 
 def biaxial_test(pos, radii, width, height, confining=CONFINING_PA, *, kn=KN, ks=KS, mu=MU,
                  wall_mu=0.0, density=DENSITY, damping=DAMPING, dt=DT, axial_strain=0.1,
-                 inertial_number=1e-4, n_records=100, consolidation_steps=20000, consolidation_tol=0.01,
+                 inertial_number=1.25e-4, n_records=100, consolidation_steps=20000, consolidation_tol=0.01,
                  chunk=2000, servo_vmax=0.5, ramp_records=5, damping_frame="affine",
                  progress=False) -> BiaxialResult:
     """Run the biaxial test on a sample (pos (N,2), radii (N,) [m], occupying [0,width] x [0,height]).

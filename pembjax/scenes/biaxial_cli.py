@@ -49,9 +49,9 @@ def register(sub):
     p.add_argument("--wall-mu", type=float, default=0.0, help="wall friction coefficient [-] (default 0)")
     p.add_argument("--porosity", type=float, default=POROSITY, help="sample porosity [-] (default %(default)s)")
     p.add_argument("--strain", type=float, default=0.1, help="final axial strain [-] (default 0.1)")
-    p.add_argument("--inertial", type=float, default=1e-4,
-                   help="inertial number of the shearing [-] (default 1e-4: the c = 0 friction angle within 0.5 deg "
-                        "of its quasi-static limit at 200 mm, benchmarks/biaxial.md)")
+    p.add_argument("--inertial", type=float, default=1.25e-4,
+                   help="inertial number of the shearing [-] (default 1.25e-4: the c = 0 friction angle within 0.5 "
+                        "deg of its quasi-static limit at 200 mm, benchmarks/biaxial.md)")
     p.add_argument("--damping-frame", choices=("affine", "absolute"), default="affine", dest="damping_frame",
                    help="local damping on the velocity relative to the walls' affine field (affine: no drag on "
                         "the imposed deformation) or on the absolute velocity (absolute: PFC's convention, "

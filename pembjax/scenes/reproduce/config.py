@@ -38,7 +38,7 @@ SCALES = {
                       sample="multilayer", sample_kwargs={})),
     "full": dict(
         biaxial=dict(size=0.2, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.1, records=100,
-                     inertial_number=1e-4, damping_frame="affine"),
+                     inertial_number=1.25e-4, damping_frame="affine"),
         trapdoor=dict(s=0.32, b=0.1, h=0.4, delta=0.01725, stages=5, inertial_number=1e-4, records=50,
                       sample="multilayer", sample_kwargs={})),
 }
