@@ -1,5 +1,5 @@
 """Frozen reference for tests/test_dem_step_options.py: the calibration's own copy of the engine's cycle
-(tanh local damping, fixed servo contact count), as pembjax/calibrate/biaxial_fit.py had it before the
+(tanh local damping, fixed servo contact count), as the former calibrate module biaxial_fit had it before the
 engine took these choices as Config options (``damping_law="tanh"``, ``servo_stiffness="fixed"``).
 The engine's composed step must stay equal to it bit for bit."""
 import functools
