@@ -31,7 +31,9 @@ import multiprocessing
 import os
 import sys
 import uuid
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 
 def usable_cores() -> list[int]:
@@ -41,7 +43,7 @@ def usable_cores() -> list[int]:
     return list(range(os.cpu_count() or 1))
 
 
-def core_sets(jobs: int, cores=None) -> list[list[int]]:
+def core_sets(jobs: int, cores: Iterable[int] | None = None) -> list[list[int]]:
     """Split ``cores`` (default: :func:`usable_cores`) into ``jobs`` disjoint sets of ``len(cores) // jobs``
     consecutive cores; ValueError unless 1 <= jobs <= len(cores)."""
     cores = usable_cores() if cores is None else sorted(int(c) for c in cores)
@@ -51,7 +53,7 @@ def core_sets(jobs: int, cores=None) -> list[list[int]]:
     return [cores[i * k:(i + 1) * k] for i in range(int(jobs))]
 
 
-def pin_process(cores) -> list[int]:
+def pin_process(cores: Iterable[int]) -> list[int]:
     """Pin this process (every thread it has) to ``cores`` before JAX starts; returns the cores now allowed.
 
     :func:`pembjax.runtime.limit_cpus` pins the calling thread and refuses once JAX's backend exists; the
@@ -118,18 +120,18 @@ class InProcess:
     kind = "in-process"
     workers = 1
 
-    def submit(self, fn, *args, name=None, priority=0):
+    def submit(self, fn: Callable, *args: Any, name: str | None = None, priority: int = 0) -> cf.Future:
         return _Deferred(fn, args)
 
-    def as_completed(self, futures):
+    def as_completed(self, futures: Iterable[cf.Future]) -> Iterator[cf.Future]:
         for f in futures:
             f._run()
             yield f
 
-    def describe(self):
+    def describe(self) -> dict:
         return dict(backend=self.kind, workers=1)
 
-    def close(self):
+    def close(self) -> None:
         pass
 
     def __enter__(self):
@@ -151,7 +153,7 @@ class LocalPool(InProcess):
     """``jobs`` spawned worker processes on this machine, each pinned to its own cores."""
     kind = "local-pool"
 
-    def __init__(self, jobs, cores=None):
+    def __init__(self, jobs: int, cores: Iterable[int] | None = None) -> None:
         self.sets = core_sets(jobs, cores)
         self.workers = len(self.sets)
         ctx = multiprocessing.get_context("spawn")
@@ -162,16 +164,16 @@ class LocalPool(InProcess):
         self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
                                             initializer=_init_pool_worker, initargs=(queue, _x64()))
 
-    def submit(self, fn, *args, name=None, priority=0):
+    def submit(self, fn: Callable, *args: Any, name: str | None = None, priority: int = 0) -> cf.Future:
         return self._pool.submit(_call, fn, args, _x64())
 
-    def as_completed(self, futures):
+    def as_completed(self, futures: Iterable[cf.Future]) -> Iterator[cf.Future]:
         return cf.as_completed(futures)
 
-    def describe(self):
+    def describe(self) -> dict:
         return dict(backend=self.kind, workers=self.workers, cores=self.sets)
 
-    def close(self):
+    def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._queue.close()
 
@@ -226,7 +228,8 @@ class Dask(InProcess):
     of ``local`` single-thread worker processes, pinned to ``len(cores) // local`` cores each."""
     kind = "dask"
 
-    def __init__(self, scheduler=None, local=None, cores=None, timeout=30):
+    def __init__(self, scheduler: str | None = None, local: int | None = None, cores: Iterable[int] | None = None,
+                 timeout: float = 30) -> None:
         if (scheduler is None) == (local is None):
             raise ValueError("give exactly one of scheduler (an address) and local (a worker count)")
         if not dask_available():
@@ -246,27 +249,28 @@ class Dask(InProcess):
             self.sets = None
         self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
 
-    def submit(self, fn, *args, name=None, priority=0):
+    def submit(self, fn: Callable, *args: Any, name: str | None = None, priority: int = 0) -> Any:
         key = f"{name or 'task'}-{uuid.uuid4().hex[:8]}"
         return self.client.submit(_call, fn, args, _x64(), key=key, pure=False, priority=priority)
 
-    def as_completed(self, futures):
+    def as_completed(self, futures: Iterable[Any]) -> Iterator[Any]:
         from distributed import as_completed
         return as_completed(futures)
 
-    def describe(self):
+    def describe(self) -> dict:
         d = dict(backend=self.kind, workers=self.workers, scheduler=self.client.scheduler.address)
         if self.sets is not None:
             d["cores"] = self.sets
         return d
 
-    def close(self):
+    def close(self) -> None:
         self.client.close()
         if self.cluster is not None:
             self.cluster.close()
 
 
-def open_backend(jobs=None, scheduler=None, dask_local=None, cores=None):
+def open_backend(jobs: int | None = None, scheduler: str | None = None, dask_local: int | None = None,
+                 cores: Iterable[int] | None = None) -> InProcess:
     """The backend for ``jobs`` local workers (1: in this process), a dask ``scheduler`` address or a
     LocalCluster of ``dask_local`` workers (at most one of the three). ValueError for a bad count."""
     if sum(x is not None for x in (jobs, scheduler, dask_local)) > 1:
@@ -278,7 +282,7 @@ def open_backend(jobs=None, scheduler=None, dask_local=None, cores=None):
     return InProcess() if jobs == 1 else LocalPool(jobs, cores)
 
 
-def run(backend, tasks):
+def run(backend: InProcess, tasks: Iterable[Task]) -> Iterator[tuple[Task, Any, BaseException | None]]:
     """Submit ``tasks`` to ``backend`` and yield ``(task, result, error)`` as each finishes (``error`` the
     exception a task raised, else None). With several workers the costliest tasks go first (ties keep
     the list's order); one worker keeps the list's order."""

@@ -14,13 +14,20 @@ objects; the others read ``(config, state, params)`` of :mod:`pembjax.dem`.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax.numpy as jnp
 import numpy as np
 
 from pembjax.dem import observables
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
-def surface_height(pos, radii, s, n_columns=None):
+    from pembjax.dem.types import Config, Params, State
+
+
+def surface_height(pos: ArrayLike, radii: ArrayLike, s: float, n_columns: int | None = None) -> float:
     """Mean height [m] of the free surface: the top of the highest disk in columns of width 2 d_max."""
     pos, radii = np.asarray(pos), np.asarray(radii)
     w = 4.0 * float(radii.max())
@@ -31,7 +38,8 @@ def surface_height(pos, radii, s, n_columns=None):
     return float(np.mean(tops))
 
 
-def stress_depth(config, state, params, s, *, band=None):
+def stress_depth(config: Config, state: State, params: Params, s: float, *,
+                 band: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Vertical and horizontal stress [Pa] (eq. 6, compression positive) in horizontal bands.
 
     Bands of height ``band`` (default 2 d_max) span the full cell width, from d_max above the base
@@ -54,7 +62,7 @@ def stress_depth(config, state, params, s, *, band=None):
     return np.asarray(ys), np.asarray(szz), np.asarray(sxx), top
 
 
-def unit_weight_from_slope(y, sigma_zz):
+def unit_weight_from_slope(y: ArrayLike, sigma_zz: ArrayLike) -> float:
     """Unit weight [N/m^3] = -d sigma_zz / d y by least squares (needs >= 2 bands)."""
     if len(y) < 2:
         raise ValueError("need at least two stress bands to fit a unit weight (embankment too thin)")
@@ -62,7 +70,7 @@ def unit_weight_from_slope(y, sigma_zz):
     return float(-slope)
 
 
-def displacement_field(pos0, pos1, s, top, cell=0.01):
+def displacement_field(pos0: ArrayLike, pos1: ArrayLike, s: float, top: float, cell: float = 0.01) -> dict:
     """Mean particle displacement per grid cell (host numpy).
 
     pos0, pos1: (N, 2) positions [m] at the start of lowering and now; the grid tiles [0, s] x [0, top]
@@ -91,7 +99,7 @@ def displacement_field(pos0, pos1, s, top, cell=0.01):
                 count=cnt)
 
 
-def particle_stress_moments(config, state, params):
+def particle_stress_moments(config: Config, state: State, params: Params) -> np.ndarray:
     """Per-particle stress moment M_p = sum_c (x_c - x_p) (x) F_c [N m] (N, 2, 2), host numpy.
 
     The same sum as :func:`pembjax.dem.observables.region_stress` (eq. 6, particle-particle contacts
@@ -102,7 +110,8 @@ def particle_stress_moments(config, state, params):
     return np.asarray(observables.stress_moments(config, state, params))
 
 
-def circle_stresses(moments, pos, radii, centres, radius, walls_clear=None):
+def circle_stresses(moments: np.ndarray, pos: ArrayLike, radii: ArrayLike, centres: ArrayLike, radius: float,
+                    walls_clear: object | None = None) -> np.ndarray:
     """Measurement circles (eq. 6): stress [Pa] (M, 2, 2) of circles of ``radius`` [m] at ``centres``.
 
     sigma_ij = (1 - n) / sum S_p sum_{p in circle} M_p,ij, with n the porosity in the circle; with the
@@ -120,7 +129,8 @@ def circle_stresses(moments, pos, radii, centres, radius, walls_clear=None):
     return out
 
 
-def stress_field(config, state, params, s, top, *, radius=None, spacing=None):
+def stress_field(config: Config, state: State, params: Params, s: float, top: float, *,
+                 radius: float | None = None, spacing: float | None = None) -> dict:
     """sigma_xx, sigma_zz [Pa] (compression positive) and k = sigma_xx / sigma_zz on a grid of circles.
 
     Circles of ``radius`` (default 2.5 d_max) on a grid of ``spacing`` (default one radius... 2 R) that
@@ -147,7 +157,8 @@ def stress_field(config, state, params, s, top, *, radius=None, spacing=None):
     return dict(x=xs, y=ys, sxx=sxx, szz=szz, k=k, radius=R)
 
 
-def failure_surfaces(disp, s, b, delta, *, f_external=0.1, f_internal=0.9, reference="pile_column"):
+def failure_surfaces(disp: dict, s: float, b: float, delta: float, *, f_external: float = 0.1,
+                     f_internal: float = 0.9, reference: str = "pile_column") -> dict:
     """Zones and failure surfaces from the binned displacement field (criterion documented here).
 
     w = -u_y / delta, the settlement normalised by the trapdoor displacement, mirror-averaged about the
@@ -226,13 +237,14 @@ def failure_surfaces(disp, s, b, delta, *, f_external=0.1, f_internal=0.9, refer
                 point_b=pb, rows_stable=stable_rows, outward_reach=outward_reach(ext, b))
 
 
-def outward_reach(external, b):
+def outward_reach(external: list, b: float) -> float | None:
     """b/2 - min x [m] of the external boundary points ((x, y) pairs), or None without points."""
     xs = [float(p[0]) for p in external]
     return float(0.5 * b - min(xs)) if xs else None
 
 
-def k_along(config, state, params, points, s, top, radius=None):
+def k_along(config: Config, state: State, params: Params, points: ArrayLike, s: float, top: float,
+            radius: float | None = None) -> tuple[float | None, np.ndarray]:
     """k = sum sigma_xx / sum sigma_zz over measurement circles at ``points`` and their mirror images.
 
     Circles (default radius 2.5 d_max) closer than R + d_max/2 to a side wall or the base, or than

@@ -112,7 +112,7 @@ class TrapdoorCase:
         if self.reference not in REFERENCES:
             raise ValueError(f"reference must be 'pile_column' or 'absolute'; got {self.reference!r}")
 
-    def key(self, sample=None) -> dict:
+    def key(self, sample: tuple | None = None) -> dict:
         """JSON-ready key of the trajectory: every field but the analysis ones, float64 on/off (``x64``)
         and the sample -- its method, seed and keywords, or, for ``sample=(positions, radii)`` given by
         the caller, the checksum of those arrays. The content of ``case.json`` and of the sample file
@@ -127,17 +127,17 @@ class TrapdoorCase:
         return json.loads(json.dumps(case, default=float))
 
 
-def option_names():
+def option_names() -> tuple[str, ...]:
     """The field names of :class:`TrapdoorCase`, in order."""
     return tuple(f.name for f in dataclasses.fields(TrapdoorCase))
 
 
-def analysis_options():
+def analysis_options() -> tuple[str, ...]:
     """The fields that change the analysis only (not in :meth:`TrapdoorCase.key`)."""
     return tuple(f.name for f in dataclasses.fields(TrapdoorCase) if f.metadata["kind"] == "analysis")
 
 
-def validate(s, b, h, delta_max=DELTA_MAX_1A, speed=None):
+def validate(s: float, b: float, h: float, delta_max: float = DELTA_MAX_1A, speed: float | None = None) -> None:
     """Raise ValueError naming the first bad geometry parameter (SI units)."""
     for name, v in (("s", s), ("b", b), ("h", h), ("delta_max", delta_max)):
         try:
@@ -152,18 +152,18 @@ def validate(s, b, h, delta_max=DELTA_MAX_1A, speed=None):
         raise ValueError(f"speed must be a finite number > 0 m/s; got {speed!r}")
 
 
-def case_name(s, b, h):
+def case_name(s: float, b: float, h: float) -> str:
     """Folder name of one grid case (lengths in mm)."""
     return f"s{s * 1e3:g}_b{b * 1e3:g}_h{h * 1e3:g}mm"
 
 
-def open_checkpoint_dir(folder, key):
+def open_checkpoint_dir(folder: str, key: dict) -> str:
     """Create ``folder`` (or check that it belongs to ``key``, a JSON-ready dict such as
     :meth:`TrapdoorCase.key`); returns its path (:func:`pembjax.checkpoints.open_case_folder`)."""
     return checkpoints.open_case_folder(folder, dict(kind="pembjax.scenes.trapdoor.case", version=CASE_VERSION,
                                                      case=key))
 
 
-def sample_file_key(key):
+def sample_file_key(key: dict) -> dict:
     """Key of the checkpoint folder's ``sample.npz`` for the case key ``key``."""
     return dict(kind="pembjax.scenes.trapdoor.sample", version=CASE_VERSION, case=key)

@@ -50,12 +50,14 @@ The options build one :class:`pembjax.scenes.trapdoor.case.TrapdoorCase` per (s,
 """
 from __future__ import annotations
 
+import argparse
 import contextlib
 import inspect
 import json
 import math
 import os
 import sys
+from typing import Any
 
 from pembjax import atomic
 from pembjax.cli_common import (add_json_option, add_out_option, add_output_options, add_plots_option, check_args,
@@ -97,7 +99,7 @@ FIXED_BY_CLI = ("lag_fraction", "hold_tol", "hold_v_tol", "eq_tol", "v_tol", "ma
                 "density", "damping", "dt", "grid_cell", "f_external", "f_internal", "reference")
 
 
-def case_from_args(args, s=None, h=None) -> TrapdoorCase:
+def case_from_args(args: argparse.Namespace, s: float | None = None, h: float | None = None) -> TrapdoorCase:
     """The :class:`TrapdoorCase` of the parsed options (``s``, ``h``: one grid case's values, default
     ``args.s`` / ``args.h``); every other field at its default (:data:`FIXED_BY_CLI`)."""
     s = args.s if s is None else s
@@ -121,7 +123,7 @@ def _check(args, table):
     check_memory(round(disks_in_area(max(S) * max(H))), f"--s {max(S):g} m x --h {max(H):g} m", "--s/--h")
 
 
-def cmd_trapdoor(args) -> int:
+def cmd_trapdoor(args: argparse.Namespace) -> int:
     from pembjax.scenes import trapdoor as T
 
     _check(args, ONE_CASE)
@@ -187,7 +189,7 @@ def _grid_disks(args):
     return max(_case_disks(s, h) for s in values(args.s) for h in values(args.h))
 
 
-def register(sub):
+def register(sub: Any) -> None:
     p = sub.add_parser("trapdoor", help="DEM trapdoor test of a pile-supported embankment unit cell")
     p.add_argument("--s", type=float, default=0.32, help="pile spacing = cell width [m] (default 0.32)")
     p.add_argument("--h", type=float, default=0.4, help="embankment height [m] (default 0.4)")
@@ -337,7 +339,7 @@ def _backend_option(args):
 
 
 
-def cmd_grid(args) -> int:
+def cmd_grid(args: argparse.Namespace) -> int:
     import time
     from pembjax import parallel
 

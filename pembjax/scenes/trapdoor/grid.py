@@ -14,10 +14,15 @@ import logging
 import math
 import os
 import sys
+from collections.abc import Iterable
+from typing import TYPE_CHECKING
 
 from pembjax import atomic
 from pembjax.errors import UsageError
 from pembjax.scenes.trapdoor.case import TrapdoorCase, case_name
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 logger = logging.getLogger("pembjax.trapdoor")
 
@@ -40,7 +45,8 @@ def grid_key(case: TrapdoorCase) -> dict:
     return json.loads(json.dumps({k: getattr(case, k) for k in GRID_KEY_FIELDS}))
 
 
-def model_efficacies(s, b, h, phi_deg, gamma, models=None):
+def model_efficacies(s: float, b: float, h: float, phi_deg: float, gamma: float,
+                     models: Iterable[str] | None = None) -> dict:
     """E of the analytic models (pembjax.arching) for the same geometry; errors are reported, not raised."""
     out = {}
     try:
@@ -55,7 +61,7 @@ def model_efficacies(s, b, h, phi_deg, gamma, models=None):
     return out
 
 
-def read_summary(path):
+def read_summary(path: str) -> dict:
     """A finished case's summary.json; UsageError naming the file when it is unreadable or incomplete."""
     try:
         with open(path) as f:
@@ -80,7 +86,7 @@ TABLE_COLUMNS = ("s", "b", "h", "s_minus_b", "n_particles", "E", "sigma_E", "E_i
 
 
 
-def sigma_E(held_efficacy):
+def sigma_E(held_efficacy: ArrayLike) -> float:
     """Standard deviation of the held E over the second half of the stages (nan with fewer than 2)."""
     import numpy as np
     held = np.asarray(held_efficacy[1:], float)
@@ -88,7 +94,7 @@ def sigma_E(held_efficacy):
     return float(np.std(tail, ddof=1)) if tail.size > 1 else float("nan")
 
 
-def table_row(c):
+def table_row(c: dict) -> dict:
     """One row of the grid table (a dict keyed by TABLE_COLUMNS) from a case summary."""
     models = c.get("models") or {}
     m = lambda k: models.get(k) if isinstance(models.get(k), float) else None  # noqa: E731
@@ -105,7 +111,7 @@ def table_row(c):
                 E_inclined=m("inclined"), E_terzaghi=m("terzaghi"))
 
 
-def write_grid_outputs(out, cases):
+def write_grid_outputs(out: str, cases: list[dict]) -> dict:
     """(Re)write the grid files from the finished case summaries; returns their paths."""
     import csv
     import io
@@ -132,7 +138,8 @@ def write_grid_outputs(out, cases):
     return files
 
 
-def plot_grid(cases, path, *, phi_deg=24.0, gamma=None, models=("inclined", "terzaghi")):
+def plot_grid(cases: list[dict], path: str, *, phi_deg: float = 24.0, gamma: float | None = None,
+              models: Iterable[str] = ("inclined", "terzaghi")) -> str:
     """E(h) per spacing: DEM (filled marker = external surface found) beside the analytic models.
 
     The models are evaluated with ``phi_deg`` and ``gamma`` (default: the median DEM unit weight of the
@@ -180,7 +187,7 @@ def plot_grid(cases, path, *, phi_deg=24.0, gamma=None, models=("inclined", "ter
     return path
 
 
-def estimated_cost(case: TrapdoorCase):
+def estimated_cost(case: TrapdoorCase) -> float:
     """Relative cost of one grid case, for ordering the queue (costliest first): disks x steps.
 
     Disks ~ s h (the same sample density for every case). Steps: ~250,000 of settling and holds, the
@@ -200,7 +207,7 @@ def estimated_cost(case: TrapdoorCase):
     return s * h * (250e3 + case.delta_max / (speed * case.dt) + 60e3 * lifts)
 
 
-def run_grid_case(spec):
+def run_grid_case(spec: dict) -> tuple[dict, float]:
     """Run (or resume from its checkpoint) one grid case in its folder; returns ``(summary, wall time [s])``.
 
     ``spec``: case (a :class:`TrapdoorCase`), key (the options stored with the summary), phi [deg],
@@ -233,8 +240,9 @@ def run_grid_case(spec):
     return sm, time.perf_counter() - t0
 
 
-def run_grid(out, cases, *, phi, checkpoint_every, report=False, quiet=False, jobs=None, scheduler=None,
-             dask_local=None, backend_option="--jobs"):
+def run_grid(out: str, cases: list[TrapdoorCase], *, phi: float, checkpoint_every: int, report: bool = False,
+             quiet: bool = False, jobs: int | None = None, scheduler: str | None = None,
+             dask_local: int | None = None, backend_option: str = "--jobs") -> dict:
     """Run the cases of a grid (a list of :class:`TrapdoorCase` in grid order) in ``out``/cases/.
 
     A case whose ``summary.json`` exists is skipped (refused, :class:`GridError`, when it was written

@@ -5,12 +5,20 @@ pass ``path`` to save a PNG.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from pembjax.scenes.trapdoor.result import TrapdoorResult
 
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+    from numpy.typing import ArrayLike
 
-def plot_displacement(result: TrapdoorResult, path=None, *, component="magnitude", levels=None):
+
+def plot_displacement(result: TrapdoorResult, path: str | None = None, *, component: str = "magnitude",
+                      levels: ArrayLike | None = None) -> tuple[Figure, Axes]:
     """Contours of the binned displacement since the start of lowering, normalised by delta_max.
 
     component: "magnitude", "vertical" (-u_y) or "horizontal" (u_x). Saves a PNG when ``path`` is given.
@@ -62,7 +70,7 @@ def plot_displacement(result: TrapdoorResult, path=None, *, component="magnitude
     return fig, ax
 
 
-def plot_efficacy(result: TrapdoorResult, path=None):
+def plot_efficacy(result: TrapdoorResult, path: str | None = None) -> tuple[Figure, Axes]:
     """E(delta) with the area ratio b / s (the geostatic value) for reference."""
     from pembjax.plotting import figure
     fig, ax = figure(figsize=(5.5, 3.8))

@@ -13,21 +13,22 @@ import numpy as np
 from pembjax.study import DAMPING, DENSITY, GRAVITY
 
 
-def inertial_number(speed, h, d_mean, unit_weight, density=DENSITY):
+def inertial_number(speed: float, h: float, d_mean: float, unit_weight: float, density: float = DENSITY) -> float:
     """I = (v / h) d / sqrt(gamma h / rho) (quasi-static for I << 1e-3)."""
     return float(speed / h * d_mean / np.sqrt(unit_weight * h / density))
 
 
-def free_fall_lag(speed, damping=DAMPING, gravity=GRAVITY):
+def free_fall_lag(speed: float, damping: float = DAMPING, gravity: float = GRAVITY) -> float:
     """L = v^2 / (2 (1 - alpha) g) [m]: how far a disk released from rest trails a door moving at v."""
     return float(speed ** 2 / (2.0 * (1.0 - damping) * gravity))
 
 
-def speed_for_lag(lag, damping=DAMPING, gravity=GRAVITY):
+def speed_for_lag(lag: float, damping: float = DAMPING, gravity: float = GRAVITY) -> float:
     """Speed [m/s] whose free-fall lag is ``lag`` [m]."""
     return float(np.sqrt(2.0 * (1.0 - damping) * gravity * lag))
 
 
-def speed_for_inertial_number(I, h, d_mean, unit_weight, density=DENSITY):
+def speed_for_inertial_number(I: float, h: float, d_mean: float, unit_weight: float,
+                              density: float = DENSITY) -> float:
     """Trapdoor speed [m/s] that gives the inertial number ``I``."""
     return float(I * h * np.sqrt(unit_weight * h / density) / d_mean)

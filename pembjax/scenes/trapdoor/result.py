@@ -60,29 +60,29 @@ class TrapdoorResult:
     checkpoint: dict = field(default_factory=dict)  # dir, resumed (phases found saved) when checkpointed
 
     @property
-    def area_ratio(self):
+    def area_ratio(self) -> float:
         return self.b / self.s
 
     @property
-    def h_exceeds_clear_span(self):
+    def h_exceeds_clear_span(self) -> bool:
         """h > s - b: where the study finds external failure surfaces (nominal h; h = s - b within 1e-9
         relative, e.g. 0.04 vs 0.06 - 0.02 in binary floating point, counts as not greater)."""
         return bool(self.h > (self.s - self.b) * (1.0 + 1e-9))
 
     @property
-    def external_matches_study(self):
+    def external_matches_study(self) -> bool:
         """Whether the DEM's external surface yes/no agrees with the study's rule (surface iff h > s - b)."""
         return bool(self.external_failure_surface == self.h_exceeds_clear_span)
 
     @property
-    def final(self):
+    def final(self) -> tuple[float, float, float]:
         """(E, pile stress, soil stress) at delta_max: held equilibrium if there is one, else moving."""
         if len(self.held_delta) > 1:
             return (float(self.held_efficacy[-1]), float(self.held_pile_stress[-1]),
                     float(self.held_soil_stress[-1]))
         return float(self.efficacy[-1]), float(self.pile_stress[-1]), float(self.soil_stress[-1])
 
-    def summary(self):
+    def summary(self) -> dict:
         """JSON-ready dict of the scalar results and the E(delta) curves (no per-particle arrays).
 
         ``efficacy`` is E at delta_max at equilibrium (door held) when the run held, else while moving.
@@ -118,7 +118,7 @@ def _nanmean_or_none(a):
     return float(np.nanmean(a)) if np.any(np.isfinite(a)) else None
 
 
-def result_to_npz(result: TrapdoorResult, path):
+def result_to_npz(result: TrapdoorResult, path: str) -> None:
     """Save the arrays of a result (curves, positions, displacement grid) to an ``.npz``."""
     arrays = {}
     for f in dataclasses.fields(result):

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import os
 import time
+from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
@@ -43,8 +44,8 @@ def make_case(*args, **options) -> TrapdoorCase:
     return TrapdoorCase.from_options(**options)
 
 
-def trapdoor_test(*args, sample=None, progress=False, checkpoint_dir=None, checkpoint_every=10,
-                  **options) -> TrapdoorResult:
+def trapdoor_test(*args: Any, sample: tuple | None = None, progress: bool = False, checkpoint_dir: str | None = None,
+                  checkpoint_every: int = 10, **options: Any) -> TrapdoorResult:
     """Build, settle and run a trapdoor test of the unit cell ``s x h`` with pile caps ``b`` [m].
 
     Called as ``trapdoor_test(case)`` with a :class:`~pembjax.scenes.trapdoor.case.TrapdoorCase`

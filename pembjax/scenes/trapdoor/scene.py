@@ -26,6 +26,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from typing import TYPE_CHECKING, Any
 
 import jax.numpy as jnp
 import numpy as np
@@ -33,13 +34,19 @@ import numpy as np
 from pembjax import checkpoints, dem
 from pembjax.study import DAMPING, DELTA_MAX_1A, DENSITY, DT, GRAVITY, KN, KS, MU
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from pembjax.dem.types import Config, Params, State
+
 logger = logging.getLogger("pembjax.scenes.trapdoor")
 
 CAP_LEFT, CAP_RIGHT, TRAPDOOR, SIDE_LEFT, SIDE_RIGHT, SYM_LEFT, SYM_RIGHT = range(7)
 PILE_WALLS = (CAP_LEFT, CAP_RIGHT, SIDE_LEFT, SIDE_RIGHT)
 
 
-def trapdoor_sample(s, h, *, method="multilayer", lift=0.1, seed=0, **kw):
+def trapdoor_sample(s: float, h: float, *, method: str = "multilayer", lift: float = 0.1, seed: int = 0,
+                    **kw: Any) -> tuple[np.ndarray, np.ndarray, dict]:
     """Embankment sample of width ``s`` and height ``h`` [m]: ``(positions, radii, info)``.
 
     method: "multilayer" (the study's improved multilayer compaction in lifts of ``lift``, default 0.1 m)
@@ -53,8 +60,10 @@ def trapdoor_sample(s, h, *, method="multilayer", lift=0.1, seed=0, **kw):
     raise ValueError(f"method must be 'multilayer' or 'radius_expansion'; got {method!r}")
 
 
-def build_trapdoor(pos, radii, s, b, *, delta_max=DELTA_MAX_1A, kn=KN, ks=KS, mu=MU, density=DENSITY,
-                   damping=DAMPING, dt=DT, gravity=GRAVITY, dtype="float64"):
+def build_trapdoor(pos: ArrayLike, radii: ArrayLike, s: float, b: float, *, delta_max: float = DELTA_MAX_1A,
+                   kn: float = KN, ks: float = KS, mu: float = MU, density: float = DENSITY,
+                   damping: float = DAMPING, dt: float = DT, gravity: float = GRAVITY,
+                   dtype: str = "float64") -> tuple[Config, State, Params]:
     """Build ``(config, state, params)`` of the unit cell (walls as in the module docstring).
 
     The trapdoor is a VELOCITY wall at rest (``params.wall_velocity`` zero); set its velocity to lower it.
@@ -78,7 +87,7 @@ def build_trapdoor(pos, radii, s, b, *, delta_max=DELTA_MAX_1A, kn=KN, ks=KS, mu
                     dtype=dtype, max_overlap=0.5)
 
 
-def observe(state):
+def observe(state: State) -> dict:
     """Per-step observables: vertical support of the piles, the trapdoor and all walls [N/m], door
     height [m], largest disk speed [m/s]."""
     fy = -state.wall_force[:, 1]                     # upward support from each wall [N/m]
@@ -87,13 +96,14 @@ def observe(state):
                 door_y=state.wall_p0[TRAPDOOR, 1], vmax=jnp.sqrt(jnp.max(v2)))
 
 
-def weight(state, params):
+def weight(state: State, params: Params) -> float:
     """Total weight W [N per m of thickness]."""
     return float(np.sum(np.asarray(state.mass))) * float(-np.asarray(params.gravity)[1])
 
 
-def settle(config, state, params, *, eq_tol=1e-4, v_tol=1e-4, max_steps=200_000, chunk=1000,
-           min_steps=2000, progress=False, checkpoint=None, checkpoint_every=10):
+def settle(config: Config, state: State, params: Params, *, eq_tol: float = 1e-4, v_tol: float = 1e-4,
+           max_steps: int = 200_000, chunk: int = 1000, min_steps: int = 2000, progress: bool = False,
+           checkpoint: str | None = None, checkpoint_every: int = 10) -> tuple[Config, State, dict]:
     """Cycle (trapdoor at rest) until |sum F_y - W| / W < eq_tol and max speed < v_tol.
 
     Returns ``(config, state, info)``; raises RuntimeError if not reached within ``max_steps``.
@@ -146,9 +156,11 @@ def settle(config, state, params, *, eq_tol=1e-4, v_tol=1e-4, max_steps=200_000,
                                resumed_wall_time_s=prior)
 
 
-def lower_trapdoor(config, state, params, delta_max, speed, *, n_records=50, stages=1, hold=True,
-                   eq_tol=1e-4, v_tol=1e-4, max_hold_steps=200_000, chunk=None, progress=False,
-                   checkpoint_dir=None, checkpoint_every=10):
+def lower_trapdoor(config: Config, state: State, params: Params, delta_max: float, speed: float, *,
+                   n_records: int = 50, stages: int = 1, hold: bool = True, eq_tol: float = 1e-4,
+                   v_tol: float = 1e-4, max_hold_steps: int = 200_000, chunk: int | None = None,
+                   progress: bool = False, checkpoint_dir: str | None = None,
+                   checkpoint_every: int = 10) -> tuple[Config, State, dict, dict, dict]:
     """Lower the trapdoor at ``speed`` [m/s] by ``delta_max`` [m] in ``stages`` equal stages.
 
     Within a stage the forces are recorded ``n_records // stages`` times while the door moves (the step
