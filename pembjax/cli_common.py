@@ -19,6 +19,8 @@ import argparse
 import math
 import os
 import tempfile
+from collections.abc import Callable, Iterable
+from typing import Any
 
 from pembjax.atomic import save_outputs  # noqa: F401 - re-exported for the CLI modules
 from pembjax.errors import UsageError
@@ -41,7 +43,8 @@ def _as_float(value) -> float:
         raise InvalidValue(f"must be a number; got {value!r}") from None
 
 
-def float_in(lo=-math.inf, hi=math.inf, *, lo_open=True, hi_open=True, unit=""):
+def float_in(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = True, hi_open: bool = True,
+             unit: str = "") -> Callable[[Any], Any]:
     """Validator: a finite float in the interval (lo, hi) / [lo, hi] (``lo_open``, ``hi_open``)."""
     unit = f" {unit}" if unit else ""
     lo_open = lo_open or lo == -math.inf
@@ -59,22 +62,22 @@ def float_in(lo=-math.inf, hi=math.inf, *, lo_open=True, hi_open=True, unit=""):
     return check
 
 
-def positive_float(unit="", hi=math.inf, hi_open=True):
+def positive_float(unit: str = "", hi: float = math.inf, hi_open: bool = True) -> Callable[[Any], Any]:
     """Validator: a finite float > 0 (and below ``hi``)."""
     return float_in(0.0, hi, lo_open=True, hi_open=hi_open, unit=unit)
 
 
-def nonnegative_float(unit="", hi=math.inf, hi_open=True):
+def nonnegative_float(unit: str = "", hi: float = math.inf, hi_open: bool = True) -> Callable[[Any], Any]:
     """Validator: a finite float >= 0 (and below ``hi``)."""
     return float_in(0.0, hi, lo_open=False, hi_open=hi_open, unit=unit)
 
 
-def probability():
+def probability() -> Callable[[Any], Any]:
     """Validator: a float in [0, 1]."""
     return float_in(0.0, 1.0, lo_open=False, hi_open=False)
 
 
-def int_in(lo=None, hi=None):
+def int_in(lo: int | None = None, hi: int | None = None) -> Callable[[Any], Any]:
     """Validator: an integer in [lo, hi] (either bound may be None)."""
     if lo is not None and hi is not None:
         rng = f"an integer in [{lo}, {hi}]"
@@ -104,7 +107,8 @@ def int_in(lo=None, hi=None):
     return check
 
 
-def float_list(item=None, *, min_len=1, max_len=None, unit="", distinct=False):
+def float_list(item: Callable[[Any], Any] | None = None, *, min_len: int = 1, max_len: int | None = None, unit: str = "",
+               distinct: bool = False) -> Callable[[Any], Any]:
     """Validator: a comma-separated list of numbers (text or a sequence), each checked by ``item``.
 
     Empty entries (``"1,,2"``) and an empty list are refused; returns a list of floats.
@@ -139,7 +143,7 @@ def float_list(item=None, *, min_len=1, max_len=None, unit="", distinct=False):
     return check
 
 
-def choice_list(choices, *, min_len=1, distinct=True):
+def choice_list(choices: Iterable[str], *, min_len: int = 1, distinct: bool = True) -> Callable[[Any], Any]:
     """Validator: a comma-separated list of names from ``choices``, each at most once."""
     choices = tuple(choices)
 
@@ -164,7 +168,7 @@ def option_name(dest: str) -> str:
     return "--" + dest.replace("_", "-")
 
 
-def check_args(args, table: dict) -> None:
+def check_args(args: argparse.Namespace, table: dict) -> None:
     """Apply ``{dest: validator}`` to ``args`` (skipping options left at None); store the converted
     values back. Raises :class:`UsageError` naming the option for the first bad one."""
     for dest, check in table.items():
@@ -177,7 +181,7 @@ def check_args(args, table: dict) -> None:
             raise UsageError(f"{option_name(dest)} {e}") from None
 
 
-def check_value(name: str, value, check):
+def check_value(name: str, value: Any, check: Callable[[Any], Any]) -> Any:
     """Run one validator on ``value``; :class:`UsageError` names ``name`` (an option or a parameter)."""
     try:
         return check(value)
@@ -194,23 +198,23 @@ def refuse_float32(command: str, reason: str = "DEM positions need float64 (pemb
 
 # ------------------------------------------------------------------ shared options
 
-def add_out_option(p, default, help: str = None) -> None:
+def add_out_option(p: argparse.ArgumentParser, default: str, help: str | None = None) -> None:
     """``--out DIR``: the command's output folder (checked by :func:`prepare_out` before any work)."""
     p.add_argument("--out", default=default, help=help or f"output folder (default {default})")
 
 
-def add_json_option(p, help: str = "print only the JSON object") -> None:
+def add_json_option(p: argparse.ArgumentParser, help: str = "print only the JSON object") -> None:
     """``--json``: print one JSON object (valid JSON, NaN as null) instead of progress lines."""
     p.add_argument("--json", action="store_true", help=help)
 
 
-def add_plots_option(p, help: str = "skip the PNG figures") -> None:
+def add_plots_option(p: argparse.ArgumentParser, help: str = "skip the PNG figures") -> None:
     """``--no-plots`` (``args.no_plots``): write no figures."""
     p.add_argument("--no-plots", action="store_true", dest="no_plots", help=help)
 
 
-def add_output_options(p, default_out, *, out_help: str = None, json_help: str = "print only the JSON object",
-                       plots_help: str = None) -> None:
+def add_output_options(p: argparse.ArgumentParser, default_out: str, *, out_help: str | None = None,
+                       json_help: str = "print only the JSON object", plots_help: str | None = None) -> None:
     """The options every result-writing command shares: ``--out``, ``--json`` and, when ``plots_help`` is
     given, ``--no-plots``."""
     add_out_option(p, default_out, out_help)
@@ -221,7 +225,7 @@ def add_output_options(p, default_out, *, out_help: str = None, json_help: str =
 
 # ------------------------------------------------------------------ output folders
 
-def prepare_out(path, option: str = "--out") -> str:
+def prepare_out(path: str | os.PathLike, option: str = "--out") -> str:
     """Create the output folder ``path`` and prove it writable with a probe file, before any work.
 
     Raises :class:`UsageError` when ``path`` is a file, cannot be created or is not writable.

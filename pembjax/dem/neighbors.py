@@ -22,14 +22,19 @@ Shear history survives every rebuild and every re-allocation: pairs are matched 
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from pembjax.dem.types import Config
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
-def cell_coords(config: Config, pos):
+
+def cell_coords(config: Config, pos: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Integer cell coordinates (cx, cy) of each position, clipped to the grid."""
     xlo, xhi, ylo, yhi = config.box
     nx, ny = config.grid_shape
@@ -39,7 +44,7 @@ def cell_coords(config: Config, pos):
     return cx, cy
 
 
-def build(config: Config, pos, radius):
+def build(config: Config, pos: jax.Array, radius: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Build the neighbour list for positions ``pos`` (N,2) and radii (N,).
 
     Returns ``(nbr, overflow)``: nbr (K,N) int32 (slot-major; column i = partners of i, sorted
@@ -102,7 +107,7 @@ def build(config: Config, pos, radius):
     return nbr, cell_overflow | row_overflow
 
 
-def remap_history(old_nbr, old_vals, new_nbr, sentinel):
+def remap_history(old_nbr: jax.Array, old_vals: jax.Array, new_nbr: jax.Array, sentinel: int) -> jax.Array:
     """Carry per-slot history ``old_vals`` (K_old,N) from ``old_nbr`` to the slots of ``new_nbr``
     (slot-major layouts, (K_old,N) and (K_new,N)).
 
@@ -113,7 +118,7 @@ def remap_history(old_nbr, old_vals, new_nbr, sentinel):
     return jnp.sum(jnp.where(match, old_vals[None, :, :], jnp.zeros((), old_vals.dtype)), axis=1)
 
 
-def pair_list(nbr, pair_capacity: int):
+def pair_list(nbr: jax.Array, pair_capacity: int) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Compact the full list ``nbr`` (K,N) into the pair list.
 
     Returns ``(pairs, pair_slot, kpos, overflow)``: pairs (2,P) int32, the pairs (i, j) with i < j in
@@ -150,13 +155,14 @@ def pair_list(nbr, pair_capacity: int):
     return pairs, pair_slot, kpos, count > P
 
 
-def full_view(pair_slot, values, fill=0.0):
+def full_view(pair_slot: jax.Array, values: jax.Array, fill: float = 0.0) -> jax.Array:
     """Per-pair ``values`` (P,) seen from every slot of the full list: (K,N) (``fill`` for empty slots)."""
     pad = jnp.concatenate([values, jnp.full((1,), fill, values.dtype)])
     return pad[pair_slot]
 
 
-def remap_pairs(old_nbr, old_pair_slot, old_vals, new_nbr, new_kpos, sentinel):
+def remap_pairs(old_nbr: jax.Array, old_pair_slot: jax.Array, old_vals: jax.Array, new_nbr: jax.Array,
+                new_kpos: jax.Array, sentinel: int) -> jax.Array:
     """Carry per-pair history ``old_vals`` (P_old,) to the pairs of a new list, matched by partner ids.
 
     Pairs absent from the old list start at zero. Works for any capacities (rebuild, re-allocation).
@@ -167,12 +173,13 @@ def remap_pairs(old_nbr, old_pair_slot, old_vals, new_nbr, new_kpos, sentinel):
     return flat[new_kpos]
 
 
-def max_displacement(pos, pos_ref):
+def max_displacement(pos: jax.Array, pos_ref: jax.Array) -> jax.Array:
     d = pos - pos_ref
     return jnp.sqrt(jnp.max(jnp.sum(d * d, axis=-1)))
 
 
-def suggest_grid(pos, radius, skin, margin=None):
+def suggest_grid(pos: ArrayLike, radius: ArrayLike, skin: float,
+                 margin: float | None = None) -> tuple[tuple[float, float, float, float], float]:
     """Host helper: a (box, cell_size) pair covering ``pos`` with a margin [m]."""
     pos = np.asarray(pos)
     radius = np.asarray(radius)
@@ -184,7 +191,7 @@ def suggest_grid(pos, radius, skin, margin=None):
     return (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])), cell
 
 
-def spatial_order(pos, cell_size):
+def spatial_order(pos: ArrayLike, cell_size: float) -> np.ndarray:
     """Host helper: a permutation that sorts particles by grid cell (row-major in x, then y).
 
     Cell-sorted particles keep a row's neighbours close in memory, which speeds up the gathers of the

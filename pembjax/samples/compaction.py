@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import logging
 import time
+from typing import TYPE_CHECKING
 
 import jax.numpy as jnp
 import numpy as np
@@ -51,6 +52,9 @@ from pembjax import checkpoints, dem
 from pembjax.dem import observables
 from pembjax.samples.generate import check_porosity, check_region, count_for_porosity, random_packing
 from pembjax.study import DAMPING, DENSITY, DT, INITIAL_POROSITY, KN, POROSITY, STUDY_DIAMETERS, polydisperse_radii
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 logger = logging.getLogger("pembjax.samples.compaction")
 
@@ -149,7 +153,8 @@ class _Sim:
         return done, vrms
 
 
-def porosity_profile(pos, radii, x0, x1, y0, y1, band=0.02, wall_margin=None):
+def porosity_profile(pos: ArrayLike, radii: ArrayLike, x0: float, x1: float, y0: float, y1: float, band: float = 0.02,
+                     wall_margin: float | None = None) -> tuple[float, np.ndarray, np.ndarray]:
     """Porosity of the whole window and of horizontal bands of height ``band`` [m].
 
     The window is ``[x0 + m, x1 - m] x [y0 + m, y1 - m]`` with m = ``wall_margin`` (default: the largest
@@ -213,12 +218,15 @@ def _finish(sim, pos_all, rad, width, height, band, wall_margin, t0, info):
     return pos, rad, info
 
 
-def multilayer_compaction(width, height, lift=0.1, n_initial=INITIAL_POROSITY, n_target=POROSITY, n_transitional=None, *,
-                          seed=0, platen_speed=0.5, release_speed=2.0, damping=DAMPING, dt=DT, kn=KN,
-                          density=DENSITY, v_tol=1e-3, max_equilibrium_steps=40_000, chunk=1000,
-                          wall_void=0.25e-3, band=0.02, wall_margin=None, separators="remove",
-                          release_damping=0.0, mix_steps=None, diameters=STUDY_DIAMETERS, area_fractions=None,
-                          progress=False, checkpoint=None):
+def multilayer_compaction(width: float, height: float, lift: float = 0.1, n_initial: float = INITIAL_POROSITY,
+                          n_target: float = POROSITY, n_transitional: float | None = None, *, seed: int = 0,
+                          platen_speed: float = 0.5, release_speed: float = 2.0, damping: float = DAMPING,
+                          dt: float = DT, kn: float = KN, density: float = DENSITY, v_tol: float = 1e-3,
+                          max_equilibrium_steps: int = 40_000, chunk: int = 1000, wall_void: float = 0.25e-3,
+                          band: float = 0.02, wall_margin: float | None = None, separators: str = "remove",
+                          release_damping: float = 0.0, mix_steps: int | None = None,
+                          diameters: ArrayLike = STUDY_DIAMETERS, area_fractions: ArrayLike | None = None,
+                          progress: bool = False, checkpoint: str | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """The study's improved multilayer compaction (g = 0, mu = 0) of a ``width x height`` [m] sample.
 
     lift: design thickness of a lift [m] (the last lift takes the remainder of ``height``);
@@ -354,11 +362,13 @@ def _load_lifts(path, key):
     return pos, radii, int(m["lifts_done"]), int(m["steps"]), float(m["spent"]), list(m["lifts"])
 
 
-def single_platen_compaction(width, height, n_initial=INITIAL_POROSITY, n_target=POROSITY, *, seed=0, platen_speed=0.5,
-                             damping=DAMPING, dt=DT, kn=KN, density=DENSITY, v_tol=1e-3,
-                             max_equilibrium_steps=40_000, chunk=1000, wall_void=0.25e-3, band=0.02,
-                             wall_margin=None, remove_platen=True, diameters=STUDY_DIAMETERS,
-                             area_fractions=None):
+def single_platen_compaction(width: float, height: float, n_initial: float = INITIAL_POROSITY,
+                             n_target: float = POROSITY, *, seed: int = 0, platen_speed: float = 0.5,
+                             damping: float = DAMPING, dt: float = DT, kn: float = KN, density: float = DENSITY,
+                             v_tol: float = 1e-3, max_equilibrium_steps: int = 40_000, chunk: int = 1000,
+                             wall_void: float = 0.25e-3, band: float = 0.02, wall_margin: float | None = None,
+                             remove_platen: bool = True, diameters: ArrayLike = STUDY_DIAMETERS,
+                             area_fractions: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Compaction of the whole sample straight to ``n_target`` with one top platen (for comparison).
 
     All disks are generated at ``n_initial`` in ``width x height (1 - n_r) / (1 - n_i)``, the platen
@@ -395,10 +405,12 @@ def single_platen_compaction(width, height, n_initial=INITIAL_POROSITY, n_target
     return _finish(sim, pos, rad, width, height, band, wall_margin, t0, info)
 
 
-def radius_expansion(width, height, n_initial=INITIAL_POROSITY, n_target=POROSITY, *, seed=0, stages=20, steps_per_stage=1000,
-                     damping=DAMPING, dt=DT, kn=KN, density=DENSITY, v_tol=1e-3, max_equilibrium_steps=40_000,
-                     chunk=1000, wall_void=0.25e-3, band=0.02, wall_margin=None, diameters=STUDY_DIAMETERS,
-                     area_fractions=None):
+def radius_expansion(width: float, height: float, n_initial: float = INITIAL_POROSITY, n_target: float = POROSITY, *,
+                     seed: int = 0, stages: int = 20, steps_per_stage: int = 1000, damping: float = DAMPING,
+                     dt: float = DT, kn: float = KN, density: float = DENSITY, v_tol: float = 1e-3,
+                     max_equilibrium_steps: int = 40_000, chunk: int = 1000, wall_void: float = 0.25e-3,
+                     band: float = 0.02, wall_margin: float | None = None, diameters: ArrayLike = STUDY_DIAMETERS,
+                     area_fractions: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Radius expansion in a closed ``width x height`` box of plane walls (g = 0, mu = 0).
 
     The final disks are the mix (3/4/5 mm by default) sized for ``n_target`` (with the ``wall_void``

@@ -17,6 +17,7 @@ fraction 0.41) is far below the RSA jamming limit (~0.55), so placement never st
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -24,14 +25,17 @@ import numpy as np
 
 from pembjax.study import INITIAL_POROSITY, STUDY_DIAMETERS, polydisperse_radii
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
-def check_porosity(name: str, value) -> None:
+
+def check_porosity(name: str, value: float) -> None:
     """ValueError naming ``name`` unless ``value`` is a porosity in (0, 1)."""
     if not (0.0 < float(value) < 1.0):
         raise ValueError(f"{name} must be in (0, 1); got {value!r}")
 
 
-def check_region(width, height) -> None:
+def check_region(width: float, height: float) -> None:
     """ValueError unless the region's width and height [m] are > 0."""
     if not (float(width) > 0):
         raise ValueError(f"width must be > 0 m; got {width!r}")
@@ -39,7 +43,8 @@ def check_region(width, height) -> None:
         raise ValueError(f"height must be > 0 m; got {height!r}")
 
 
-def count_for_porosity(area, porosity, diameters=STUDY_DIAMETERS, area_fractions=None, seed=0):
+def count_for_porosity(area: float, porosity: float, diameters: ArrayLike = STUDY_DIAMETERS,
+                       area_fractions: ArrayLike | None = None, seed: int = 0) -> int:
     """Number of disks of the mix whose total area best matches ``(1 - porosity) * area`` [m^2]."""
     check_porosity("porosity", porosity)
     target = (1.0 - porosity) * area
@@ -57,8 +62,10 @@ def count_for_porosity(area, porosity, diameters=STUDY_DIAMETERS, area_fractions
     return best
 
 
-def random_packing(width, height, porosity=INITIAL_POROSITY, *, seed=0, origin=(0.0, 0.0), gap=0.0,
-                   diameters=STUDY_DIAMETERS, area_fractions=None, n=None, max_tries=20000):
+def random_packing(width: float, height: float, porosity: float = INITIAL_POROSITY, *, seed: int = 0,
+                   origin: tuple[float, float] = (0.0, 0.0), gap: float = 0.0, diameters: ArrayLike = STUDY_DIAMETERS,
+                   area_fractions: ArrayLike | None = None, n: int | None = None,
+                   max_tries: int = 20000) -> tuple[np.ndarray, np.ndarray]:
     """Non-overlapping random disks in ``[x0, x0 + width] x [y0, y0 + height]`` at ``porosity``.
 
     Returns ``(positions (N, 2), radii (N,))`` [m], numpy float64. ``gap`` [m] is a clearance kept
@@ -113,7 +120,9 @@ def random_packing(width, height, porosity=INITIAL_POROSITY, *, seed=0, origin=(
     return pos, r
 
 
-def lattice_shape(width, height, porosity=INITIAL_POROSITY, *, diameters=STUDY_DIAMETERS, area_fractions=None):
+def lattice_shape(width: float, height: float, porosity: float = INITIAL_POROSITY, *,
+                  diameters: ArrayLike = STUDY_DIAMETERS,
+                  area_fractions: ArrayLike | None = None) -> tuple[int, int, int]:
     """Static layout ``(n, nx, ny)`` of :func:`lattice_packing` (host side)."""
     check_porosity("porosity", porosity)
     check_region(width, height)
@@ -129,8 +138,10 @@ def lattice_shape(width, height, porosity=INITIAL_POROSITY, *, diameters=STUDY_D
     return n, nx, ny
 
 
-def lattice_packing(key, width, height, porosity=INITIAL_POROSITY, *, origin=(0.0, 0.0), diameters=STUDY_DIAMETERS,
-                    area_fractions=None, dtype=None):
+def lattice_packing(key: jax.Array, width: float, height: float, porosity: float = INITIAL_POROSITY, *,
+                    origin: tuple[float, float] = (0.0, 0.0), diameters: ArrayLike = STUDY_DIAMETERS,
+                    area_fractions: ArrayLike | None = None,
+                    dtype: Any | None = None) -> tuple[jax.Array, jax.Array]:
     """JAX jittered-lattice sample: ``(positions (n, 2), radii (n,))`` from a PRNG ``key``.
 
     ``width``, ``height``, ``porosity`` are static (Python floats); ``key`` may be batched with
@@ -155,7 +166,7 @@ def lattice_packing(key, width, height, porosity=INITIAL_POROSITY, *, origin=(0.
     return pos, r
 
 
-def min_gap(pos, radii):
+def min_gap(pos: ArrayLike, radii: ArrayLike) -> float:
     """Smallest surface gap [m] between any two disks (negative = overlap); O(N^2) host check."""
     pos = np.asarray(pos, float)
     r = np.asarray(radii, float)
