@@ -16,10 +16,12 @@ import math
 import os
 import sys
 import tempfile
+from collections.abc import Callable, Iterator
+from typing import Any
 
 
 @contextlib.contextmanager
-def atomic_path(path: str, suffix: str = ""):
+def atomic_path(path: str, suffix: str = "") -> Iterator[str]:
     """Yield a temporary path beside ``path``; on a clean exit it replaces ``path`` (``os.replace``).
 
     suffix: ending the temporary name needs (``".npz"``: ``np.savez`` appends it otherwise). On an
@@ -47,7 +49,7 @@ def savez(path: str, **arrays) -> None:
         np.savez(tmp, **arrays)
 
 
-def json_ready(x):
+def json_ready(x: Any) -> Any:
     """``x`` with numpy values made plain Python and every non-finite float replaced by ``None``."""
     if isinstance(x, dict):
         return {str(k): json_ready(v) for k, v in x.items()}
@@ -65,17 +67,17 @@ def json_ready(x):
         return str(x)
 
 
-def dumps_json(obj, indent=None) -> str:
+def dumps_json(obj: Any, indent: int | None = None) -> str:
     """Strict JSON text of ``obj`` (NaN/inf -> null); for printing to stdout."""
     return json.dumps(json_ready(obj), indent=indent, allow_nan=False)
 
 
-def write_json(path: str, obj, indent=2) -> None:
+def write_json(path: str, obj: Any, indent: int | None = 2) -> None:
     """Atomically write ``obj`` as strict JSON (NaN/inf -> null) to ``path``."""
     write_text(path, dumps_json(obj, indent=indent) + "\n")
 
 
-def save_outputs(out: str, write, command: str):
+def save_outputs(out: str, write: Callable[[str], Any], command: str) -> tuple[str, Any, bool]:
     """Call ``write(folder)`` with ``out``; if that raises ``OSError`` (the folder vanished, the disk
     filled, permissions changed during the run), call it again with a fresh temporary folder and say
     where on stderr (``command`` names the program in that line). Returns ``(folder, value of write,

@@ -6,10 +6,20 @@ interactive session, the inline backend of a notebook) as it was.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.colorbar import Colorbar
+    from matplotlib.figure import Figure
 
-def figure(nrows=1, ncols=1, *, figsize=None, layout="constrained", **subplot_kw):
+    from pembjax.dem.types import Config, State
+
+
+def figure(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float] | None = None, layout: str = "constrained",
+           **subplot_kw: Any) -> tuple[Figure, Any]:
     """A new figure and its axes, independent of pyplot: ``(fig, ax)`` or ``(fig, axes array)``.
 
     The figure gets its own Agg canvas and is not registered with pyplot, so pembjax never changes
@@ -25,14 +35,15 @@ def figure(nrows=1, ncols=1, *, figsize=None, layout="constrained", **subplot_kw
     return fig, fig.subplots(nrows, ncols, squeeze=True, **subplot_kw)
 
 
-def colorbar(fig, mappable, ax, label=None, **kw):
+def colorbar(fig: Figure, mappable: Any, ax: Axes, label: str | None = None, **kw: Any) -> Colorbar:
     """A colour bar exactly as tall as ``ax`` (also for equal-aspect axes), placed to its right."""
     cax = ax.inset_axes([1.03, 0.0, 0.045, 1.0])
     cb = fig.colorbar(mappable, cax=cax, label=label, **kw)
     return cb
 
 
-def plot_packing(config, state, *, ax=None, title=None, chains=True, cmap="viridis"):
+def plot_packing(config: Config, state: State, *, ax: Axes | None = None, title: str | None = None, chains: bool = True,
+                 cmap: str = "viridis") -> tuple[Figure, Axes]:
     """Disks coloured by the sum of their contact normal forces, sum F_n [N], with force chains (line width
     proportional to the contact normal force); walls in red."""
     from matplotlib.collections import LineCollection, PatchCollection

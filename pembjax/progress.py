@@ -158,7 +158,7 @@ class ChunkProgress:
     def compile_s(self) -> Optional[float]:
         return None if self.timer is None else self.timer.seconds
 
-    def rates(self):
+    def rates(self) -> tuple[float, float, float]:
         """(steps/s, particle-steps/s, eta [s]) from the time spent stepping (compile time excluded)."""
         stepping = self.elapsed - (self.compile_s or 0.0)
         rate = self.done / stepping if stepping > 0 and self.done > 0 else float("nan")
@@ -175,7 +175,7 @@ class ChunkProgress:
 
     # ---------------------------------------------------------------- events
 
-    def update(self, done: int):
+    def update(self, done: int) -> None:
         done = int(done)
         step = done - self.done
         self.done = done
@@ -188,7 +188,7 @@ class ChunkProgress:
             logger.info("[%s] step %d/%d (%.0f%%)  %s", self.label, self.start_step + done,
                         self.start_step + self.total, 100.0 * done / max(self.total, 1), self.describe())
 
-    def close(self):
+    def close(self) -> None:
         if self._bar is not None:
             self._bar.close()
             self._bar = None

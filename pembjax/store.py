@@ -36,7 +36,7 @@ import math
 import os
 import warnings
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
@@ -65,7 +65,7 @@ class Stored:
 
 # ------------------------------------------------------------------ keys
 
-def canonical(x):
+def canonical(x: Any) -> Any:
     """JSON-ready canonical form of a key: dict keys as sorted strings, tuples as lists, numpy scalars as
     Python numbers, non-finite floats as the strings "nan"/"inf"/"-inf", arrays of up to 64 elements as
     (nested) lists and larger ones as ``{"sha256": ..., "shape": ..., "dtype": ...}``, dataclasses as
@@ -127,7 +127,7 @@ def _leaves(tree):
         yield tree
 
 
-def key_diff(stored, wanted, prefix="", limit=6) -> list:
+def key_diff(stored: Any, wanted: Any, prefix: str = "", limit: int = 6) -> list:
     """Paths (``a.b[2]``) of the entries in which two canonical keys differ (at most ``limit``)."""
     out = []
 
@@ -177,7 +177,7 @@ def save(path: str, key: dict, arrays: Optional[dict] = None, meta: Optional[dic
     atomic.savez(path, **arrays, **{_HEADER: np.array(_dumps(header))})
 
 
-def read(path: str, key: dict):
+def read(path: str, key: dict) -> tuple[Stored | None, str]:
     """``(Stored or None, reason)``; reason is "ok", "missing", "damaged: ..." or "mismatch: ..."."""
     if not os.path.exists(path):
         return None, "missing"
@@ -264,7 +264,7 @@ def save_json(path: str, key: dict, data: dict) -> None:
     atomic.write_text(path, json.dumps({_HEADER: body, **data}, indent=2, allow_nan=False))
 
 
-def read_json(path: str, key: dict):
+def read_json(path: str, key: dict) -> tuple[dict | None, str]:
     """``(data or None, reason)`` like :func:`read`, for a file written by :func:`save_json`."""
     if not os.path.exists(path):
         return None, "missing"
@@ -292,7 +292,7 @@ def read_json(path: str, key: dict):
     return doc, "ok"
 
 
-def load_json(path: str, key: dict, *, what: str = "stored result", on_mismatch: str = "refuse"):
+def load_json(path: str, key: dict, *, what: str = "stored result", on_mismatch: str = "refuse") -> dict | None:
     """The stored dict if ``path`` is a sound JSON store of exactly ``key``, else None (as :func:`load`)."""
     if on_mismatch not in ("refuse", "recompute"):
         raise ValueError(f"on_mismatch must be 'refuse' or 'recompute'; got {on_mismatch!r}")

@@ -35,6 +35,7 @@ import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -43,6 +44,11 @@ import numpy as np
 from pembjax import dem
 from pembjax.dem import observables
 from pembjax.study import CONFINING_PA, DAMPING, DENSITY, DT, KN, KS, MU, POROSITY
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from pembjax.dem.types import Config, Params, State
 
 logger = logging.getLogger("pembjax.scenes.biaxial")
 
@@ -89,7 +95,7 @@ class BiaxialResult:
     floor_over_top_to_peak: np.ndarray = None
     damping_frame: str = "affine"
 
-    def to_json(self):
+    def to_json(self) -> dict:
         out = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
@@ -112,11 +118,11 @@ def _walls(scene, width, height, phase):
 DAMPING_FRAMES = {"affine": (LEFT, RIGHT, FLOOR, TOP), "absolute": None}
 
 
-def build_phase(pos, radii, width: float, height: float, phase: str, *, kn: float, ks: float, mu: float,
+def build_phase(pos: ArrayLike, radii: ArrayLike, width: float, height: float, phase: str, *, kn: float, ks: float, mu: float,
                 wall_mu: float, density: float, damping: float, dt: float, box: tuple, servo_vmax: float,
                 nbr_capacity: int | None = None, cell_capacity: int | None = None,
                 pair_capacity: int | None = None, wall_capacity: int | None = None,
-                damping_frame: str = "absolute"):
+                damping_frame: str = "absolute") -> tuple[Config, State, Params]:
     """The engine's ``(config, state, params)`` of one sample in one phase of the biaxial test.
 
     ``pos`` (N, 2), ``radii`` (N,) [m] fill 0 <= x <= width, 0 <= y <= height; ``phase`` is
@@ -140,12 +146,12 @@ def build_phase(pos, radii, width: float, height: float, phase: str, *, kn: floa
                     max_overlap=0.5, damping_frame=DAMPING_FRAMES[damping_frame])
 
 
-def stack_members(tree, n: int):
+def stack_members(tree: Any, n: int) -> Any:
     """``n`` copies of a pytree (a State or Params) stacked on a new leading batch axis."""
     return jax.tree_util.tree_map(lambda x: jnp.stack([x] * n), tree)
 
 
-def observe_walls(s) -> dict:
+def observe_walls(s: State) -> dict:
     """The record of one (unbatched) state: wall positions ``top``, ``floor`` (y), ``right``, ``left`` (x)
     [m] and the compressive wall forces ``f_top``, ``f_floor``, ``f_right``, ``f_left`` [N/m] (unit
     thickness, compression positive). Traceable (an ``observe`` for :func:`pembjax.dem.run`; vmap it for a
@@ -156,7 +162,7 @@ def observe_walls(s) -> dict:
                 f_left=-s.wall_force[LEFT, 0])
 
 
-def wall_stresses(rec: dict):
+def wall_stresses(rec: dict) -> tuple[Any, Any, Any, Any]:
     """``(sigma_1, sigma_3, width, height)`` from records of :func:`observe_walls` (any shape, numpy or
     jax): sigma_1 = F_top / width, sigma_3 = mean side force / height [Pa], compression positive; width,
     height [m] the current gaps between the walls."""
@@ -167,7 +173,7 @@ def wall_stresses(rec: dict):
     return s1, s3, w, h
 
 
-def mohr_coulomb_fit(sigma1, sigma3):
+def mohr_coulomb_fit(sigma1: ArrayLike, sigma3: ArrayLike) -> tuple[float, float, float, float]:
     """Least-squares Mohr-Coulomb envelope through peak states: t = c cos(phi) + s sin(phi).
 
     t = (s1 - s3) / 2, s = (s1 + s3) / 2. Returns (phi_deg, phi_se_deg, c, c_se); standard errors from
@@ -197,7 +203,7 @@ def mohr_coulomb_fit(sigma1, sigma3):
     return float(np.degrees(phi)), float(np.degrees(se_phi)), float(c), float(se_c)
 
 
-def friction_angle_through_origin(sigma1, sigma3):
+def friction_angle_through_origin(sigma1: ArrayLike, sigma3: ArrayLike) -> tuple[float, float]:
     """Least-squares envelope through the origin (c = 0): t = s sin(phi), t = (s1 - s3)/2, s = (s1 + s3)/2.
 
     sin(phi) = sum(t s) / sum(s^2). Returns (phi_deg, phi_se_deg); the standard error from the residuals
@@ -219,17 +225,19 @@ def friction_angle_through_origin(sigma1, sigma3):
     return float(np.degrees(phi)), float(np.degrees(se_phi))
 
 
-def biaxial_sample(size=0.2, porosity=POROSITY, *, seed=0, **kw):
+def biaxial_sample(size: float = 0.2, porosity: float = POROSITY, *, seed: int = 0,
+                   **kw: Any) -> tuple[np.ndarray, np.ndarray, dict]:
     """A square sample [m] at ``porosity`` by radius expansion (g = 0, mu = 0); returns (pos, radii, info)."""
     from pembjax.samples import radius_expansion
     return radius_expansion(size, size, n_target=porosity, seed=seed, **kw)
 
 
-def biaxial_test(pos, radii, width, height, confining=CONFINING_PA, *, kn=KN, ks=KS, mu=MU,
-                 wall_mu=0.0, density=DENSITY, damping=DAMPING, dt=DT, axial_strain=0.1,
-                 inertial_number=1.25e-4, n_records=100, consolidation_steps=20000, consolidation_tol=0.01,
-                 chunk=2000, servo_vmax=0.5, ramp_records=5, damping_frame="affine",
-                 progress=False) -> BiaxialResult:
+def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, confining: ArrayLike = CONFINING_PA, *,
+                 kn: float = KN, ks: float = KS, mu: float = MU, wall_mu: float = 0.0, density: float = DENSITY,
+                 damping: float = DAMPING, dt: float = DT, axial_strain: float = 0.1,
+                 inertial_number: float = 1.25e-4, n_records: int = 100, consolidation_steps: int = 20000,
+                 consolidation_tol: float = 0.01, chunk: int = 2000, servo_vmax: float = 0.5, ramp_records: int = 5,
+                 damping_frame: str = "affine", progress: bool = False) -> BiaxialResult:
     """Run the biaxial test on a sample (pos (N,2), radii (N,) [m], occupying [0,width] x [0,height]).
 
     confining: sigma_3 values [Pa], run as one batch. axial_strain: final eps_a. Consolidation runs in

@@ -5,10 +5,12 @@ generation) into one sub-folder per confining stress (``sigma3_<kPa>kPa``), see 
 """
 from __future__ import annotations
 
+import argparse
 import contextlib
 import math
 import os
 import time
+from typing import Any
 
 from pembjax import atomic
 from pembjax.cli_common import (add_output_options, check_args, check_memory, float_in, float_list, int_in,
@@ -39,7 +41,7 @@ def _disks(args):
     return round(disks_in_area(float(args.size) ** 2, float(args.porosity)))
 
 
-def register(sub):
+def register(sub: Any) -> None:
     p = sub.add_parser("biaxial", help="biaxial test: q and eps_v vs eps_a, friction angle (eq. 4), Mohr-Coulomb")
     p.add_argument("--size", type=float, default=0.2, help="sample width = height [m] (default 0.2)")
     p.add_argument("--confining", default="20e3,30e3,40e3", help="sigma_3 values [Pa], comma-separated")
@@ -63,7 +65,7 @@ def register(sub):
     p.set_defaults(func=main, cpu_policy=_disks)   # disks of the scene (--cpus auto)
 
 
-def main(args) -> int:
+def main(args: argparse.Namespace) -> int:
     from pembjax.scenes.biaxial import biaxial_sample, biaxial_test
 
     check_args(args, CHECKS)

@@ -8,11 +8,17 @@ from __future__ import annotations
 
 import csv
 import os
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
-def write_outputs(res, out: str) -> None:
+    from pembjax.scenes.biaxial import BiaxialResult
+
+
+def write_outputs(res: BiaxialResult, out: str) -> None:
     """CSV of the curves and two PNG figures (curves; Mohr circles with the fitted envelope)."""
     with open(os.path.join(out, "biaxial_curves.csv"), "w", newline="") as f:
         w = csv.writer(f)
@@ -26,7 +32,7 @@ def write_outputs(res, out: str) -> None:
     plot_mohr(res).savefig(os.path.join(out, "biaxial_mohr.png"), dpi=130, bbox_inches="tight")
 
 
-def plot_curves(res):
+def plot_curves(res: BiaxialResult) -> Figure:
     """q [kPa] and volumetric strain [%] against axial strain [%], one line per sigma_3."""
     from pembjax.plotting import figure
     fig, (a1, a2) = figure(1, 2, figsize=(11, 4.2))
@@ -42,7 +48,7 @@ def plot_curves(res):
     return fig
 
 
-def plot_mohr(res):
+def plot_mohr(res: BiaxialResult) -> Figure:
     """Peak Mohr circles (one per sigma_3) with the Mohr-Coulomb and c = 0 envelopes [kPa]."""
     from pembjax.plotting import figure
     fig, ax = figure(figsize=(7, 4.2))
