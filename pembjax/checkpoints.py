@@ -22,21 +22,27 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Optional
+from typing import TYPE_CHECKING, Any, Optional
 
 import numpy as np
 
 from pembjax import store
 from pembjax.errors import UsageError
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
-def save_sample(path: str, key: dict, pos, radii, meta: Optional[dict] = None) -> None:
+    from pembjax.dem.types import Config, Params, State
+
+
+def save_sample(path: str, key: dict, pos: ArrayLike, radii: ArrayLike, meta: Optional[dict] = None) -> None:
     """Atomic keyed file of a sample: ``pos`` (N, 2) and ``radii`` (N,) [m], ``meta`` JSON-ready."""
     store.save(path, key, dict(pos=np.asarray(pos, float), radii=np.asarray(radii, float)),
                meta=json.loads(json.dumps(meta or {}, default=float)))
 
 
-def load_sample(path: str, key: dict, *, what: str = "sample checkpoint", on_mismatch: str = "refuse"):
+def load_sample(path: str, key: dict, *, what: str = "sample checkpoint",
+                on_mismatch: str = "refuse") -> tuple[np.ndarray, np.ndarray, dict] | None:
     """``(pos, radii, meta)`` of the sample file of ``key``, or None (missing; damaged: StoreWarning;
     another key: refused with ValueError, or None when ``on_mismatch="recompute"``)."""
     found = store.load(path, key, what=what, on_mismatch=on_mismatch)
@@ -50,20 +56,20 @@ def fingerprint_arrays(*arrays) -> str:
     return store.fingerprint(*(np.asarray(a, float) for a in arrays))
 
 
-def loop_key(config, state, params, *, kind: str, **settings) -> dict:
+def loop_key(config: Config, state: State, params: Params, *, kind: str, **settings: Any) -> dict:
     """Key of a loop's checkpoint: the runner's key (Config, Params, initial state) and the settings."""
     from pembjax.dem.runner import checkpoint_key
     return checkpoint_key(config, state, params, kind=kind, **settings)
 
 
-def save_loop(path: str, key: dict, config, state, **counters) -> None:
+def save_loop(path: str, key: dict, config: Config, state: State, **counters: Any) -> None:
     """Atomic keyed checkpoint of a loop's state; ``counters`` (JSON scalars, with ``spent``, the wall
     time so far [s]) go into its metadata."""
     from pembjax.dem.runner import save_checkpoint
     save_checkpoint(path, key, config, state, [], wall_time_s=counters["spent"], extra=counters)
 
 
-def load_loop(path: str, key: dict):
+def load_loop(path: str, key: dict) -> tuple[Config, State, dict] | None:
     """``(config, state, counters)`` of a loop's checkpoint of ``key``, or None (see the runner)."""
     from pembjax.dem.runner import load_checkpoint
     found = load_checkpoint(path, key)

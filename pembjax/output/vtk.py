@@ -16,11 +16,14 @@ from __future__ import annotations
 import base64
 import os
 import xml.etree.ElementTree as ET
-from typing import Iterable, Optional
+from typing import TYPE_CHECKING, Iterable, Optional
 
 import numpy as np
 
 from pembjax import atomic
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 _TYPES = {("f", 8): "Float64", ("f", 4): "Float32", ("i", 8): "Int64", ("i", 4): "Int32", ("u", 1): "UInt8"}
 
@@ -33,7 +36,7 @@ def _as3(v):
     return v
 
 
-def data_array(name: Optional[str], values, encoding: str = "binary") -> ET.Element:
+def data_array(name: Optional[str], values: ArrayLike, encoding: str = "binary") -> ET.Element:
     """One ``<DataArray>``: (M,) -> 1 component, (M,C) -> C components."""
     a = np.asarray(values)
     if a.dtype == np.bool_:
@@ -65,8 +68,8 @@ def data_array(name: Optional[str], values, encoding: str = "binary") -> ET.Elem
     return el
 
 
-def polydata(points, *, verts: bool = False, lines=None, point_data=None, cell_data=None,
-             field_data=None, encoding: str = "binary") -> ET.ElementTree:
+def polydata(points: ArrayLike, *, verts: bool = False, lines: ArrayLike | None = None, point_data: dict | None = None,
+             cell_data: dict | None = None, field_data: dict | None = None, encoding: str = "binary") -> ET.ElementTree:
     """A PolyData document: ``points`` (M,2|3) [m]; ``verts``: one vertex cell per point; ``lines``:
     (L,2) point indices, one line cell each; ``point_data`` / ``cell_data`` / ``field_data``: name ->
     array (cell data follow the cells: the vertices first, then the lines)."""
@@ -118,7 +121,8 @@ def _field_data(time, step):
     return fd
 
 
-def write_particles(path: str, fields: dict, *, time=None, step=None, encoding: str = "binary") -> None:
+def write_particles(path: str, fields: dict, *, time: float | None = None, step: int | None = None,
+                    encoding: str = "binary") -> None:
     """Particles of :func:`pembjax.output.frames.particle_fields` as points with one vertex each.
 
     Point data: ``id``, ``radius`` [m], ``velocity`` [m/s], ``omega_z`` [rad/s], ``displacement`` [m],
@@ -132,7 +136,8 @@ def write_particles(path: str, fields: dict, *, time=None, step=None, encoding: 
                               encoding=encoding))
 
 
-def write_walls(path: str, walls: dict, *, time=None, step=None, encoding: str = "binary") -> None:
+def write_walls(path: str, walls: dict, *, time: float | None = None, step: int | None = None,
+                encoding: str = "binary") -> None:
     """Walls of :func:`pembjax.output.frames.wall_fields` as line cells p0 -> p1 (points 2w, 2w + 1).
 
     Cell data: ``id``, ``force`` [N] (by the particles on the wall), ``velocity`` [m/s]."""
@@ -144,7 +149,8 @@ def write_walls(path: str, walls: dict, *, time=None, step=None, encoding: str =
                               field_data=_field_data(time, step), encoding=encoding))
 
 
-def write_contacts(path: str, pos, contacts: dict, *, time=None, step=None, encoding: str = "binary") -> None:
+def write_contacts(path: str, pos: ArrayLike, contacts: dict, *, time: float | None = None, step: int | None = None,
+                   encoding: str = "binary") -> None:
     """Force chains: the particle centres ``pos`` (N,2) as points, one line cell per contact
     (:func:`pembjax.output.frames.contact_fields`) with cell data ``fn`` [N] (normal force), ``shear`` [m],
     ``i``, ``j``. In ParaView: Tube filter, radius by ``fn`` (cell data to point data first)."""

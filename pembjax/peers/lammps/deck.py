@@ -5,15 +5,18 @@ script (``in.pembjax``). numpy only. Units SI (m, kg/m^3, N/m, s).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 FMT = "%.17g"    #: float format of the dumps LAMMPS writes (round-trips float64)
 ZSLAB = 0.001    #: half thickness of the thin periodic z slab [m] (as in shared/peers/lammps/in.bench)
 
 
-def as_float(name: str, value) -> float:
+def as_float(name: str, value: Any) -> float:
     """``value`` as a finite float, or ValueError naming ``name``."""
     try:
         v = float(value)
@@ -24,8 +27,9 @@ def as_float(name: str, value) -> float:
     return v
 
 
-def validate(positions, radii, density, velocities, omegas, kn, kt, mu, dt, n_steps, gravity, gamma_n,
-             gamma_t) -> tuple:
+def validate(positions: ArrayLike, radii: ArrayLike, density: float, velocities: ArrayLike | None,
+             omegas: ArrayLike | None, kn: float, kt: float, mu: float, dt: float, n_steps: int, gravity: float,
+             gamma_n: float, gamma_t: float | None) -> tuple:
     """The checked inputs of :func:`pembjax.peers.lammps.run_lammps` as float64 arrays and floats:
     ``(pos, rad, rho, vel, om, kn, kt, mu, dt, n_steps, gravity, gamma_n, gamma_t)``; ValueError names a
     bad one."""
@@ -81,7 +85,7 @@ def validate(positions, radii, density, velocities, omegas, kn, kt, mu, dt, n_st
 WALL_KEYS = {"xplane": 0, "yplane": 1}
 
 
-def validate_walls(walls) -> list:
+def validate_walls(walls: Mapping | None) -> list:
     """``walls`` (a dict ``{'xplane': (lo, hi), 'yplane': (lo, None)}`` [m], or None) as a list of
     ``(style, lo, hi)``; ValueError names a bad entry."""
     out = []
@@ -106,7 +110,7 @@ def validate_walls(walls) -> list:
     return out
 
 
-def default_box(pos, rad, walls) -> tuple:
+def default_box(pos: np.ndarray, rad: np.ndarray, walls: list) -> tuple:
     """``(xlo, xhi, ylo, yhi)`` [m]: the disks' and walls' bounding box padded by 2 r_max + 1 mm."""
     rmax = float(rad.max())
     lo = (pos - rad[:, None]).min(axis=0)
@@ -123,7 +127,8 @@ def default_box(pos, rad, walls) -> tuple:
     return (float(lo[0] - pad), float(hi[0] + pad), float(lo[1] - pad), float(hi[1] + pad))
 
 
-def write_data(path, pos, rad, rho, vel, om, box) -> None:
+def write_data(path: str | Path, pos: np.ndarray, rad: np.ndarray, rho: float, vel: np.ndarray, om: np.ndarray,
+               box: tuple) -> None:
     """The LAMMPS data file (atom_style sphere, ids 1..N in input order, velocities) at ``path``."""
     n = len(rad)
     lines = ["LAMMPS data file written by pembjax.peers.lammps (atom_style sphere, dimension 2)", "",
@@ -143,13 +148,14 @@ def write_data(path, pos, rad, rho, vel, om, box) -> None:
     Path(path).write_text("\n".join(lines) + "\n")
 
 
-def num(v) -> str:
+def num(v: float | None) -> str:
     """``NULL`` for None, else the float with 17 significant digits."""
     return "NULL" if v is None else f"{v:.17g}"
 
 
-def input_script(*, rho, kn, kt, mu, dt, n_steps, gravity, walls, gamma_n, gamma_t, dampflag, box_given,
-                 dump_every, timing_only, skin, atom_sort, thermo_every) -> str:
+def input_script(*, rho: float, kn: float, kt: float, mu: float, dt: float, n_steps: int, gravity: float, walls: list,
+                 gamma_n: float, gamma_t: float | None, dampflag: int | bool, box_given: bool, dump_every: int,
+                 timing_only: bool, skin: float, atom_sort: bool, thermo_every: int) -> str:
     """The text of the LAMMPS input script (the physics of shared/peers/lammps/in.bench)."""
     gran = f"{kn:.17g} {kt:.17g} {gamma_n:.17g} {num(gamma_t)} {mu:.17g} {int(dampflag)}"
     bnd = "f f p" if box_given else "fm fm p"
