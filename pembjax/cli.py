@@ -113,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     as_program = argv is None  # the console script / python -m pembjax (not a call from Python code)
     argv = sys.argv[1:] if argv is None else list(argv)
     # precision must be chosen before any array exists

@@ -107,8 +107,8 @@ def int_in(lo: int | None = None, hi: int | None = None) -> Callable[[Any], Any]
     return check
 
 
-def float_list(item: Callable[[Any], Any] | None = None, *, min_len: int = 1, max_len: int | None = None, unit: str = "",
-               distinct: bool = False) -> Callable[[Any], Any]:
+def float_list(item: Callable[[Any], Any] | None = None, *, min_len: int = 1, max_len: int | None = None,
+               unit: str = "", distinct: bool = False) -> Callable[[Any], Any]:
     """Validator: a comma-separated list of numbers (text or a sequence), each checked by ``item``.
 
     Empty entries (``"1,,2"``) and an empty list are refused; returns a list of floats.

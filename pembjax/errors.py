@@ -13,7 +13,7 @@ class UsageError(ValueError):
     """An input (option, parameter, data file) outside its allowed range; the message says which."""
 
 
-def read_text_file(path, error=UsageError, what: str = "CSV file") -> str:
+def read_text_file(path: str, error: type[Exception] = UsageError, what: str = "CSV file") -> str:
     """The text of a user's data file (UTF-8, a byte-order mark dropped), or ``error`` with one line
     naming the file: missing, a folder, unreadable, or not UTF-8 text (the byte that is not)."""
     import pathlib

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from typing import Any
+
 import numpy as np
 
 
@@ -27,12 +29,12 @@ def x64_enabled() -> bool:
     return bool(jax.config.jax_enable_x64)
 
 
-def default_float():
+def default_float() -> Any:
     """float64 when x64 is enabled, else float32."""
     return jnp.float64 if x64_enabled() else jnp.float32
 
 
-def resolve_dtype(dtype) -> np.dtype:
+def resolve_dtype(dtype: Any) -> np.dtype:
     """Validate a requested floating dtype (``"float64"``, ``"float32"`` or a numpy dtype).
 
     Raises :class:`PrecisionError` when float64 is requested but x64 is disabled, and ``ValueError``

@@ -10,6 +10,7 @@ per-slot kernels are too small to split; see ``benchmarks/README.md``), so the C
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 
 
 def backend_started() -> bool:
@@ -21,7 +22,7 @@ def backend_started() -> bool:
         return False
 
 
-def limit_cpus(n: int | None = None, cores=None) -> list[int]:
+def limit_cpus(n: int | None = None, cores: Iterable[int] | None = None) -> list[int]:
     """Pin this process to ``n`` of its allowed cores (or to the explicit list ``cores``).
 
     Must run before JAX's first computation; raises ``RuntimeError`` afterwards (the thread pool is

@@ -7,7 +7,12 @@ change of the study's values is one edit. This module imports nothing from pembj
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 # Table 1 (per-particle stiffnesses, combined in series per contact as in eq. 3).
 KN = 2.25e7          # N/m, particle normal stiffness
@@ -28,7 +33,8 @@ PILE_WIDTH = 0.1                     # m, pile (cap) width b
 DELTA_MAX_1A = 0.01725               # m, trapdoor displacement of reference case 1A
 
 
-def polydisperse_radii(n: int, diameters=DIAMETERS, area_fractions=None, seed: int = 0) -> np.ndarray:
+def polydisperse_radii(n: int, diameters: ArrayLike = DIAMETERS, area_fractions: ArrayLike | None = None,
+                       seed: int = 0) -> np.ndarray:
     """``n`` radii [m] drawn so that each diameter class holds the given share of the solid *area*.
 
     Equal area shares (the study's 1:1:1 "by volume" in 2D) mean number fractions proportional to

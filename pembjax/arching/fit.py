@@ -80,7 +80,7 @@ class FitResult:
     at_bound: tuple = ()  # names of the parameters that ended at or outside their range
     warnings: tuple = ()  # one line per such parameter (units: deg for angles)
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["cov"] = self.cov.tolist()
         d["residuals"] = self.residuals.tolist()

@@ -4,10 +4,13 @@ Register with ``register(subparsers)`` (pembjax/cli.py collects the command modu
 """
 from __future__ import annotations
 
+import argparse
 import csv
 import logging
 import os
 import time
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -15,13 +18,16 @@ from pembjax import atomic
 from pembjax.cli_common import (add_output_options, check_args, check_memory, check_value, float_in, float_list,
                                 int_in, positive_float, prepare_out, save_outputs)
 from pembjax.errors import UsageError
+
+if TYPE_CHECKING:
+    from pembjax.calibrate.target import Target
 logger = logging.getLogger("pembjax.calibrate")
 
 DEFAULT_OUT = "pembjax-out/calibrate"
 HISTORY_FIELDS = ["iter", "evals", "loss", "kn", "ks", "mu", "grad_norm", "wall_s"]
 
 
-def write_history(path, history):
+def write_history(path: str, history: Sequence[dict]) -> None:
     """The optimiser history as CSV (kn, ks [N/m], mu [-], wall_s [s])."""
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=HISTORY_FIELDS, extrasaction="ignore")
@@ -30,7 +36,7 @@ def write_history(path, history):
             w.writerow(h)
 
 
-def plot_fit(path, target, curves, confining, title=""):
+def plot_fit(path: str, target: Target, curves: dict, confining: Sequence[float], title: str = "") -> None:
     """q(eps_a) of the target (markers) and of the model (lines), one colour per sigma_3 (PNG)."""
     from pembjax.plotting import figure
     fig, ax = figure(figsize=(6, 4.2))
@@ -74,7 +80,7 @@ def _problem(args, confining, strain):
                             inertial_number=args.inertial_number)
 
 
-def cmd_calibrate(args) -> int:
+def cmd_calibrate(args: argparse.Namespace) -> int:
     from pembjax import calibrate as cal
     from pembjax.dem.memory import disks_in_area
     check_args(args, CHECKS)
@@ -151,7 +157,7 @@ def cmd_calibrate(args) -> int:
     return 0 if written else 1
 
 
-def register(subparsers) -> None:
+def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "calibrate", help="fit kn, ks, mu to biaxial q(eps_a) curves by gradients",
         description="TARGET: CSV with columns sigma3 [Pa], axial_strain [-], q [Pa] (optional volumetric_strain "

@@ -66,11 +66,11 @@ class BiaxialProblem:
     info: dict = field(default_factory=dict)
 
     @property
-    def shear_steps(self):
+    def shear_steps(self) -> int:
         return self.n_records * self.every
 
     @property
-    def batch(self):
+    def batch(self) -> int:
         return self.n_packings * len(self.confining)
 
 

@@ -81,7 +81,7 @@ def _interp_lin(x, xp, fp):
     return jnp.where(x < xp[0], lo, jnp.where(x > xp[-1], hi, y))
 
 
-def loss_from_residuals(r):
+def loss_from_residuals(r: jax.Array) -> jax.Array:
     """The loss of residuals ``r``: mean(r^2)."""
     return jnp.mean(r ** 2)
 
@@ -111,7 +111,7 @@ def make_value(residuals: Callable) -> Callable:
     return jax.jit(lambda z: (lambda r, a: (jnp.mean(r ** 2), r, a))(*residuals(z)))
 
 
-def peak_friction_angle(curves: dict, confining: Sequence[float], temperature: float = 0.02):
+def peak_friction_angle(curves: dict, confining: Sequence[float], temperature: float = 0.02) -> jax.Array:
     """Smooth peak friction angle [deg] per confining stress, eq. 4 at the peak of q:
     sin(phi) = q_pk / (q_pk + 2 sigma_3), q_pk a soft maximum (log-sum-exp, ``temperature`` x max q)."""
     q = curves["q"]

@@ -146,7 +146,7 @@ def levenberg_marquardt(damping0: float = 1e-3, *, max_step: Optional[float] = 0
     return LevenbergMarquardt(init=init, update=update, propose=propose, tell=tell)
 
 
-def gauss_newton_se(r, J) -> Tuple[np.ndarray, float, np.ndarray]:
+def gauss_newton_se(r: np.ndarray, J: np.ndarray) -> Tuple[np.ndarray, float, np.ndarray]:
     """Standard errors of z from the Gauss-Newton covariance s^2 (J^T J)^-1, s^2 = RSS / (m - p).
 
     ``r`` (m,) residuals and ``J`` (m, p) their Jacobian at the fit (zero the columns of fixed

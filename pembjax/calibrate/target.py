@@ -40,7 +40,7 @@ class Target:
         """The confining stresses [Pa], ascending."""
         return np.array(sorted(self.curves))
 
-    def to_csv(self, path, comment: str = "") -> None:
+    def to_csv(self, path: str, comment: str = "") -> None:
         """Write the curves in the format :func:`load_target_csv` reads (``comment`` as ``#`` lines; the
         volumetric_strain column only when every curve has eps_v; floats written exactly)."""
         with open(path, "w", newline="") as f:

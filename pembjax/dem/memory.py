@@ -11,6 +11,8 @@ copies are not counted): a size it refuses cannot run; a size it accepts may sti
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from pembjax.study import DIAMETERS, POROSITY
 
 #: per-disk float vectors of a State: pos 2, vel 2, angle, omega, force 2, torque, radius, mass,
@@ -32,7 +34,7 @@ def estimate_bytes(n: int, *, nbr_capacity: int = DEFAULT_CAPACITY, n_walls: int
     return int(batch) * (2 * state + temporaries)
 
 
-def disks_in_area(area: float, porosity: float = POROSITY, diameters=DIAMETERS) -> float:
+def disks_in_area(area: float, porosity: float = POROSITY, diameters: Sequence[float] = DIAMETERS) -> float:
     """Number of disks of the study's mix (equal area fractions) filling ``area`` [m^2] at ``porosity``."""
     import math
     # equal area fractions: number fraction ~ 1/d^2, so the mean disk area by number is the harmonic mean

@@ -15,14 +15,19 @@ estimate of its smallest disk).
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from pembjax.dem.types import Config, Params, State
 
 
 class TimeStepError(ValueError):
     """dt above the critical time-step estimate."""
 
 
-def critical_timestep(config, state, params) -> float:
+def critical_timestep(config: Config, state: State, params: Params) -> float:
     """The estimate above [s] for ``state``'s particles and ``params``' stiffnesses (host floats)."""
     m = np.asarray(state.mass, dtype=np.float64)
     r = np.asarray(state.radius, dtype=np.float64)
@@ -42,7 +47,7 @@ def critical_timestep(config, state, params) -> float:
     return float(dt_n.min())
 
 
-def check_timestep(config, state, params, allow_unstable: bool = False) -> float:
+def check_timestep(config: Config, state: State, params: Params, allow_unstable: bool = False) -> float:
     """Raise :class:`TimeStepError` when params.dt exceeds the estimate (unless allowed).
 
     NaN, infinite or non-positive dt, stiffnesses, masses or radii raise ``ValueError`` naming the value

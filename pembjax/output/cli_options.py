@@ -6,16 +6,17 @@
 """
 from __future__ import annotations
 
+import argparse
 import math
 import os
-from typing import Optional
+from typing import Optional, Sequence
 
 from pembjax.output.dump import FORMATS, Dumper
 
 DEFAULT_SUBDIR = "frames"
 
 
-def add_dump_options(p) -> None:
+def add_dump_options(p: argparse.ArgumentParser) -> None:
     """Add ``--dump-every``, ``--dump-format`` and ``--dump-dir`` to the sub-command parser ``p``."""
     g = p.add_argument_group("frame output for ParaView / OVITO")
     g.add_argument("--dump-every", default=None, metavar="N", dest="dump_every",
@@ -31,7 +32,7 @@ def add_dump_options(p) -> None:
                         "dump there are replaced)")
 
 
-def dump_options_error(args) -> Optional[str]:
+def dump_options_error(args: argparse.Namespace) -> Optional[str]:
     """One-line message for bad frame options (None when fine); normalises ``args.dump_every`` to an
     int and ``args.dump_format`` to a tuple of formats."""
     every = getattr(args, "dump_every", None)
@@ -65,7 +66,7 @@ def dump_options_error(args) -> Optional[str]:
     return None
 
 
-def check_dump_options(args, command: str = "") -> None:
+def check_dump_options(args: argparse.Namespace, command: str = "") -> None:
     """Raise :class:`pembjax.errors.UsageError` (one line, exit status 2 from the CLI) for bad options."""
     from pembjax.errors import UsageError
     msg = dump_options_error(args)
@@ -73,7 +74,7 @@ def check_dump_options(args, command: str = "") -> None:
         raise UsageError(msg)
 
 
-def make_dumper(args, members=None) -> Optional[Dumper]:
+def make_dumper(args: argparse.Namespace, members: Optional[Sequence[str]] = None) -> Optional[Dumper]:
     """The :class:`Dumper` the (checked) options ask for, or None without ``--dump-every``."""
     if args.dump_every is None:
         return None

@@ -40,11 +40,14 @@ from __future__ import annotations
 
 import os
 import re
-from typing import Optional, Sequence
+from typing import TYPE_CHECKING, Optional, Sequence
 
 import numpy as np
 
 from pembjax.output import frames, lammps_dump, vtk
+
+if TYPE_CHECKING:
+    from pembjax.dem.types import State
 
 FORMATS = ("vtk", "lammps")
 _OWN = re.compile(r"^(particles|walls|contacts)(_\d+\.(vtp|lammpstrj)|\.pvd)$")
@@ -147,7 +150,7 @@ class Dumper:
         self._streams = [_Stream(os.path.join(self.directory, nm), self.formats, self.encoding, self.walls,
                                  self.contacts) for nm in names]
 
-    def write(self, state) -> list:
+    def write(self, state: State) -> list:
         """Write a frame of ``state`` now (whatever its step); returns the files written."""
         batched = np.asarray(state.pos).ndim == 3
         step = int(np.max(np.asarray(state.step)))
@@ -173,7 +176,7 @@ class Dumper:
         self._next = (step // self.every + 1) * self.every
         return files
 
-    def write_final(self, state) -> list:
+    def write_final(self, state: State) -> list:
         """Write ``state`` unless its step is the last one written (the end of a run that is not a
         multiple of ``every``); returns the files written."""
         if int(np.max(np.asarray(state.step))) == self.last_step:

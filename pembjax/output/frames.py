@@ -5,7 +5,14 @@ tests compare the files with them. Vectors are 2D here; the writers add z = 0.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from pembjax.dem.types import State
 
 
 def _per_slot(state):
@@ -14,7 +21,7 @@ def _per_slot(state):
     return fn[np.asarray(state.pair_slot)]
 
 
-def particle_fields(state, reference=None) -> dict:
+def particle_fields(state: State, reference: ArrayLike | None = None) -> dict:
     """Per-particle arrays of one (unbatched) state.
 
     Keys: ``id`` (0-based index), ``pos`` (N,2) [m], ``radius`` (N,) [m], ``velocity`` (N,2) [m/s] and
@@ -46,7 +53,7 @@ def particle_fields(state, reference=None) -> dict:
                 displacement=disp, fn_sum=fn_sum, coordination=coord.astype(np.int64))
 
 
-def wall_fields(state) -> dict:
+def wall_fields(state: State) -> dict:
     """Per-wall arrays: ``p0``, ``p1`` (W,2) [m] (end points; a plane is drawn as its segment p0 -> p1),
     ``id`` (W,), ``force`` (W,2) [N] (exerted by the particles on the wall), ``velocity`` (W,2) [m/s]."""
     p0 = np.asarray(state.wall_p0, dtype=np.float64).reshape(-1, 2)
@@ -56,7 +63,7 @@ def wall_fields(state) -> dict:
                 velocity=np.asarray(state.wall_vel, dtype=np.float64).reshape(-1, 2))
 
 
-def contact_fields(state) -> dict:
+def contact_fields(state: State) -> dict:
     """Particle-particle contacts with a normal force > 0, each pair once (i < j), in the order of
     particle i then j (the pair list's order): ``i``, ``j`` (C,), ``fn`` (C,) [N] normal force, ``shear`` (C,)
     [m] tangential spring displacement (the stored contact history)."""

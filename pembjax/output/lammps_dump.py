@@ -36,7 +36,7 @@ COLUMNS = ("id", "type", "x", "y", "z", "radius", "vx", "vy", "vz", "omegaz", "f
 FLOAT_FORMAT = "%.17g"
 
 
-def bounding_box(fields: dict, walls: dict | None = None):
+def bounding_box(fields: dict, walls: dict | None = None) -> tuple:
     """(xlo, xhi, ylo, yhi, zlo, zhi) [m] around the disks (and wall end points)."""
     pos, r = fields["pos"], fields["radius"]
     lo = (pos - r[:, None]).min(axis=0) if len(r) else np.zeros(2)
@@ -48,7 +48,7 @@ def bounding_box(fields: dict, walls: dict | None = None):
     return (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]), -rz, rz)
 
 
-def frame_text(step: int, fields: dict, box) -> str:
+def frame_text(step: int, fields: dict, box: tuple) -> str:
     """The text of one frame (see the module docstring) from :func:`pembjax.output.frames.particle_fields`."""
     n = fields["pos"].shape[0]
     zero = np.zeros(n)
@@ -70,7 +70,7 @@ def frame_text(step: int, fields: dict, box) -> str:
     return buf.getvalue()
 
 
-def write_frame(path: str, step: int, fields: dict, box) -> None:
+def write_frame(path: str, step: int, fields: dict, box: tuple) -> None:
     """Write one frame to ``path`` atomically (one file per frame; OVITO reads ``name_*.lammpstrj`` as a
     sequence, ``cat`` joins them into one multi-frame dump)."""
     atomic.write_text(path, frame_text(step, fields, box))

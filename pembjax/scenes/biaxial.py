@@ -118,8 +118,8 @@ def _walls(scene, width, height, phase):
 DAMPING_FRAMES = {"affine": (LEFT, RIGHT, FLOOR, TOP), "absolute": None}
 
 
-def build_phase(pos: ArrayLike, radii: ArrayLike, width: float, height: float, phase: str, *, kn: float, ks: float, mu: float,
-                wall_mu: float, density: float, damping: float, dt: float, box: tuple, servo_vmax: float,
+def build_phase(pos: ArrayLike, radii: ArrayLike, width: float, height: float, phase: str, *, kn: float, ks: float,
+                mu: float, wall_mu: float, density: float, damping: float, dt: float, box: tuple, servo_vmax: float,
                 nbr_capacity: int | None = None, cell_capacity: int | None = None,
                 pair_capacity: int | None = None, wall_capacity: int | None = None,
                 damping_frame: str = "absolute") -> tuple[Config, State, Params]:

@@ -8,9 +8,11 @@ otherwise each frame is at the first chunk end at or after a multiple of N).
 """
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import time
+from typing import Any
 
 import numpy as np
 
@@ -26,7 +28,7 @@ CHECKS = dict(n=int_in(1), time=positive_float("s"), width=float_in(0.02, unit="
               chunk=int_in(1))
 
 
-def register(sub):
+def register(sub: Any) -> None:
     p = sub.add_parser("demo", help="pour disks into a box under gravity; PNG + JSON summary")
     p.add_argument("--n", type=int, default=2000, help="number of disks [-] (default 2000)")
     p.add_argument("--time", type=float, default=2.0, help="physical time [s] (default 2.0)")
@@ -38,7 +40,7 @@ def register(sub):
     p.set_defaults(func=main, cpu_policy=lambda a: int(a.n))   # disks of the scene (--cpus auto)
 
 
-def main(args) -> int:
+def main(args: argparse.Namespace) -> int:
     from pembjax import dem, plotting
     from pembjax.dem import observables
     from pembjax.scenes.pour import pour_scene

@@ -1,15 +1,20 @@
 """Pour scene: polydisperse disks released from a loose jittered lattice into a box under gravity."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from pembjax import dem
 from pembjax.study import DAMPING, DENSITY, DT, KN, KS, MU, polydisperse_radii
 
+if TYPE_CHECKING:
+    from pembjax.dem.types import Config, Params, State
+
 
 def pour_scene(n: int = 2000, width: float = 0.2, *, seed: int = 0, mu: float = MU, kn: float = KN,
                ks: float = KS, damping: float = DAMPING, dt: float = DT, density: float = DENSITY,
-               dtype: str = "float64"):
+               dtype: str = "float64") -> tuple[Config, State, Params]:
     """A box of width ``width`` [m] (floor and two side walls, particle stiffness and friction) and
     ``n`` disks of the study's 3/4/5 mm mix on a jittered lattice above the floor, at rest.
 

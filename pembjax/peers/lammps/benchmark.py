@@ -9,16 +9,23 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
 from pembjax.peers.lammps.run import lammps_binary, run_lammps
 from pembjax.study import DT, GRAVITY, KN, KS, MU
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
-def benchmark_lammps(positions, radii, density, n_steps, *, velocities=None, omegas=None, kn_contact=KN,
-                     kt_contact=KS, mu=MU, dt=DT, gravity=GRAVITY, walls="box", gamma_n=1.0e3,
-                     box=None, repeats=3, warmup_steps=0, return_details=False, pin=True, skin=0.001):
+
+def benchmark_lammps(positions: ArrayLike, radii: ArrayLike, density: float, n_steps: int, *,
+                     velocities: ArrayLike | None = None, omegas: ArrayLike | None = None, kn_contact: float = KN,
+                     kt_contact: float = KS, mu: float = MU, dt: float = DT, gravity: float = GRAVITY,
+                     walls: str | Mapping | None = "box", gamma_n: float = 1.0e3, box: tuple | None = None,
+                     repeats: int = 3, warmup_steps: int = 0, return_details: bool = False, pin: bool = True,
+                     skin: float = 0.001) -> dict | float:
     """Throughput of LAMMPS [particle-steps/s] on one packing: median over ``repeats`` runs.
 
     Follows ``shared/peers/lammps/README.md`` / ``in.bench``: one rank, one thread

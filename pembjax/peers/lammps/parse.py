@@ -5,11 +5,12 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import numpy as np
 
 
-def read_dump(path) -> list:
+def read_dump(path: str | Path) -> list:
     """Read a LAMMPS custom dump (one or more snapshots). Returns a list of (step, {column: array})."""
     frames = []
     with open(path) as f:

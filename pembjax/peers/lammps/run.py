@@ -11,12 +11,15 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Mapping, Optional, Sequence
 
 import numpy as np
 
 from pembjax.peers.lammps.deck import as_float, default_box, input_script, validate, validate_walls, write_data
 from pembjax.peers.lammps.parse import ordered, parse_loop, read_dump
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
 def lammps_binary() -> Optional[str]:
@@ -53,7 +56,7 @@ class LammpsResult:
 
 
 
-def run_lmp(wd, threads: int, pin_core: Optional[int] = None, extra_args=()) -> tuple:
+def run_lmp(wd: str | Path, threads: int, pin_core: Optional[int] = None, extra_args: Sequence[str] = ()) -> tuple:
     """Run ``lmp -in in.pembjax`` in the folder ``wd`` (``OMP_NUM_THREADS=threads``, pinned to core
     ``pin_core`` with taskset when given); ``(log text, wall seconds)``, RuntimeError with the log's
     tail when LAMMPS fails."""
@@ -76,10 +79,13 @@ def run_lmp(wd, threads: int, pin_core: Optional[int] = None, extra_args=()) -> 
     return log_text, wall
 
 
-def run_lammps(positions, radii, density, *, velocities=None, omegas=None, kn_contact, kt_contact, mu, dt,
-               n_steps, gravity=0.0, walls=None, gamma_n=0.0, gamma_t=None, dampflag=1, box=None,
-               dump_every=0, timing_only=False, workdir=None, keep_files=False, threads=1, skin=0.001,
-               atom_sort=True, thermo_every=0, _pin_core=None) -> LammpsResult:
+def run_lammps(positions: ArrayLike, radii: ArrayLike, density: float, *, velocities: ArrayLike | None = None,
+               omegas: ArrayLike | None = None, kn_contact: float, kt_contact: float, mu: float, dt: float,
+               n_steps: int, gravity: float = 0.0, walls: Mapping | None = None, gamma_n: float = 0.0,
+               gamma_t: float | None = None, dampflag: int = 1, box: tuple | None = None, dump_every: int = 0,
+               timing_only: bool = False, workdir: str | None = None, keep_files: bool = False, threads: int = 1,
+               skin: float = 0.001, atom_sort: bool = True, thermo_every: int = 0,
+               _pin_core: int | None = None) -> LammpsResult:
     """Run ``n_steps`` velocity-Verlet steps of the 2D disk DEM in LAMMPS and return the final state.
 
     Parameters

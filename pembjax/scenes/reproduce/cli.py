@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+from typing import Any
 
 from pembjax import atomic
 from pembjax.cli_common import add_json_option, add_out_option, prepare_out
@@ -17,7 +18,7 @@ from pembjax.scenes.reproduce.pipeline import run
 from pembjax.scenes.reproduce.report import fmt
 
 
-def register(sub) -> None:
+def register(sub: Any) -> None:
     """Add the ``reproduce`` sub-command to the argparse sub-parsers ``sub``."""
     p = sub.add_parser("reproduce", help="the study's pipeline at a reduced scale: biaxial phi, one trapdoor "
                                          "case, arching models, fit; figures + report.md/json")
@@ -46,7 +47,7 @@ def register(sub) -> None:
     p.set_defaults(func=main, cpu_policy=lambda a: None)   # scenes of 700-9,500 disks: one core (--cpus auto)
 
 
-def validate_args(args) -> None:
+def validate_args(args: argparse.Namespace) -> None:
     """Raise :class:`UsageError` (a ValueError) naming the bad option and its allowed range."""
     if args.seed < 0:
         raise UsageError(f"--seed must be an integer >= 0; got {args.seed}")
@@ -59,7 +60,7 @@ def validate_args(args) -> None:
         raise UsageError(f"--inertial-number must be in (0, 1e-3]; got {args.inertial_number!r}")
 
 
-def main(args) -> int:
+def main(args: argparse.Namespace) -> int:
     """Run ``pembjax reproduce``; a bad option raises :class:`UsageError` (``pembjax.cli`` prints it as
     ``pembjax reproduce: error: ...`` and exits with status 2)."""
     validate_args(args)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from typing import Any
 
 import numpy as np
 
@@ -52,7 +53,7 @@ def log(msg: str) -> None:
     logger.info("[reproduce] %s", msg)
 
 
-def clean(x):
+def clean(x: Any) -> Any:
     """JSON-ready: numpy -> python, non-finite floats -> None."""
     if isinstance(x, dict):
         return {str(k): clean(v) for k, v in x.items()}
@@ -70,7 +71,7 @@ def clean(x):
     return x
 
 
-def write_json(path: str, obj) -> None:
+def write_json(path: str, obj: Any) -> None:
     """Atomic strict-JSON write (a killed run leaves either the old file or the new one, never half a file)."""
     atomic.write_json(path, clean(obj))
 
@@ -81,7 +82,8 @@ def x64() -> bool:
     return bool(jnp.zeros(()).dtype == jnp.float64)
 
 
-def make_config(scale: str, *, seed: int = 0, delta=None, stages=None, inertial_number=None,
+def make_config(scale: str, *, seed: int = 0, delta: float | None = None, stages: int | None = None,
+                inertial_number: float | None = None,
                 model_phi: str = "origin") -> dict:
     """The configuration of every stage at ``scale`` (a key of :data:`SCALES`) with the overrides of the
     command line (trapdoor displacement [m], stages, inertial number; the DEM friction angle the models

@@ -5,13 +5,17 @@ when given a path; the user's matplotlib backend is left alone (:mod:`pembjax.pl
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pembjax.scenes.reproduce.config import STUDY_PHI_DEG
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
-def plot_stress(field0: dict, field1: dict, s: float, b: float, path: str | None = None, title: str = ""):
+
+def plot_stress(field0: dict, field1: dict, s: float, b: float, path: str | None = None, title: str = "") -> Figure:
     """sigma_zz contours [kPa] before and after lowering and k = sigma_xx / sigma_zz after."""
     from pembjax.plotting import figure
     # height from the cell's aspect (equal-aspect axes): no empty band between the title and the axes
@@ -58,7 +62,7 @@ def _field(fig, ax, fld, z, lim, cmap, label):
 
 
 
-def plot_arching(models: dict, fit: dict | None, path: str | None = None):
+def plot_arching(models: dict, fit: dict | None, path: str | None = None) -> Figure:
     """E(h) of the arching models at the DEM phi and gamma (and the fitted phi) beside the DEM point."""
     from pembjax.arching import evaluate
     from pembjax.plotting import figure

@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from typing import Callable, Optional
+from typing import Any, Callable, Optional, Sequence
 
 from pembjax import atomic, store
 from pembjax.scenes.reproduce import report, stages
@@ -121,7 +121,7 @@ class Timer:
 # ------------------------------------------------------------------ runner
 
 def run(out: str = DEFAULT_OUT, scale: str = "default", *, force: bool = False, progress: bool = True,
-        argv=(), **overrides) -> dict:
+        argv: Sequence[str] = (), **overrides: Any) -> dict:
     """Run (or resume) the pipeline; returns the report dict (also written to ``out``).
 
     overrides: :func:`make_config`'s keyword options (seed, delta, stages, inertial_number, model_phi).

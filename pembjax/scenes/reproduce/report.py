@@ -6,13 +6,15 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
+from typing import Any
 
 from pembjax import atomic
 from pembjax.scenes.reproduce.config import DATA_LABEL, write_json
 from pembjax.scenes.reproduce.figures import plot_arching
 
 
-def fmt(x, spec: str = ".4g") -> str:
+def fmt(x: Any, spec: str = ".4g") -> str:
     """``x`` formatted by ``spec``; None is ``n/a``, text stays text."""
     if x is None:
         return "n/a"
@@ -21,7 +23,7 @@ def fmt(x, spec: str = ".4g") -> str:
     return format(x, spec)
 
 
-def command_line(argv) -> str:
+def command_line(argv: Sequence[str]) -> str:
     """``pembjax`` + the full argument list (global options before the subcommand included), shell-quoted.
 
     Older callers passed only the arguments after ``reproduce``; those get the subcommand put back."""
@@ -32,7 +34,7 @@ def command_line(argv) -> str:
     return "pembjax " + shlex.join(argv)
 
 
-def build_report(out: str, scale: str, results: dict, timing: dict, argv) -> dict:
+def build_report(out: str, scale: str, results: dict, timing: dict, argv: Sequence[str]) -> dict:
     """Write report.json, report.md and arching_vs_dem.png into ``out`` from the stage ``results`` (by
     stage name) and ``timing``; returns the report dict."""
     biax, trap, mod, fit = (results.get(k) for k in ("biaxial", "trapdoor", "models", "fit"))

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,8 +26,11 @@ from pembjax.scenes.reproduce.config import (DATA_LABEL, PHI_MAX_DEG, STORE_VERS
                                              log, x64)
 from pembjax.scenes.reproduce.figures import plot_stress
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
-def load_sample(path: str, key: dict, force: bool):
+
+def load_sample(path: str, key: dict, force: bool) -> tuple[np.ndarray, np.ndarray, dict] | None:
     """A cached sample (a :mod:`pembjax.store` file of exactly ``key``) or None: missing, other settings
     (made again), damaged (made again, with a StoreWarning), or ``force``."""
     if force:
@@ -80,7 +84,7 @@ def stage_biaxial(cfg: dict, out: str, progress: bool = True, force: bool = Fals
 
 # ------------------------------------------------------------------ stage 2: trapdoor
 
-def held_sigma(held_efficacy) -> float | None:
+def held_sigma(held_efficacy: ArrayLike) -> float | None:
     """Scatter (sample std) of the held E over the second half of the stages (None if < 2 values)."""
     held = np.asarray(held_efficacy[1:], float)
     tail = held[len(held) // 2:]
