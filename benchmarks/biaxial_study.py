@@ -7,7 +7,7 @@
     python benchmarks/biaxial_study.py report       # print the tables from the stored runs (no simulation)
 
 Baseline: Table 1 (kn = 2.25e7, ks = 1.5e7 N/m as particle stiffnesses combined in series, mu = 0.7), local
-damping 0.7, frictionless walls, inertial number 1e-3, radius-expansion sample at porosity 0.18 (seed 0),
+damping 0.7 in PFC's absolute-velocity frame (``damping_frame="absolute"``, not the scene's affine default), frictionless walls, inertial number 1e-3, radius-expansion sample at porosity 0.18 (seed 0),
 sigma_3 = 20/30/40 kPa, eps_a up to 10 %. Every run reports: N, porosity after consolidation, the peak
 friction angle by eq. 4 per sigma_3, the Mohr-Coulomb fit over the three peaks (phi, c, standard errors),
 the fit through the origin (c = 0), eq. 4 at the residual state (last 10 % of the records), E50 and the
@@ -98,7 +98,8 @@ def run_case(case, args, db):
         t1 = time.perf_counter()
         res = biaxial_test(pos, r, c["size"], c["size"], CONF, kn=c["kn"], ks=c["ks"], mu=c["mu"],
                            wall_mu=c["wall_mu"], damping=c["damping"], inertial_number=c["inertial_number"],
-                           axial_strain=args.strain, n_records=args.records, consolidation_steps=40000)
+                           axial_strain=args.strain, n_records=args.records, consolidation_steps=40000,
+                           damping_frame="absolute")   # this study is of PFC's convention (biaxial.md)
         t_run = time.perf_counter() - t1
     except RuntimeError as e:  # consolidation did not converge: report, do not hide
         out["error"] = str(e)
@@ -108,9 +109,9 @@ def run_case(case, args, db):
         return out
     out.update(
         porosity=res.porosity, peak_phi_deg=res.peak_friction_angle_deg.tolist(),
-        mc_phi_deg=res.friction_angle_deg, mc_phi_se_deg=res.friction_angle_se_deg,
+        mc_phi_deg=res.mohr_coulomb_friction_angle_deg, mc_phi_se_deg=res.mohr_coulomb_friction_angle_se_deg,
         mc_c_pa=res.cohesion_pa, mc_c_se_pa=res.cohesion_se_pa,
-        origin_phi_deg=res.friction_angle_origin_deg, origin_phi_se_deg=res.friction_angle_origin_se_deg,
+        origin_phi_deg=res.friction_angle_deg, origin_phi_se_deg=res.friction_angle_se_deg,
         residual_phi_deg=res.residual_friction_angle_deg.tolist(), peak_q_pa=res.peak_q.tolist(),
         residual_q_pa=res.residual_q.tolist(), e50_pa=res.initial_modulus.tolist(),
         peak_strain=[float(res.axial_strain[i, int(np.argmax(res.q[i]))]) for i in range(len(CONF))],
