@@ -436,12 +436,28 @@ def test_sigint_is_one_line_and_status_130(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "pembjax", "demo", "--n", "30", "--time", "10000", "--chunk", "200",
                              "--out", str(out)], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    import threading
+    seen = []
+    stepping = threading.Event()
+
+    def read_stderr():       # the progress bar says "compiled in" once the first chunk has run
+        for ch in iter(lambda: proc.stderr.read(1), ""):
+            seen.append(ch)
+            if not stepping.is_set() and ch == "]" and "compiled in" in "".join(seen[-200:]):
+                stepping.set()
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
     try:
         header = proc.stdout.readline()          # printed once the scene is built, before the run
         assert header.startswith("pembjax demo:"), header
-        time.sleep(2.0)
+        reader.start()
+        # interrupt the run while it steps (a Ctrl-C during XLA's compilation can be lost inside JAX)
+        assert stepping.wait(240), "".join(seen)
+        time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=300)
+        proc.wait(timeout=300)
+        reader.join(30)
+        err = "".join(seen)
     finally:
         if proc.poll() is None:
             proc.kill()
