@@ -252,8 +252,6 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     proportion to the platen speed (benchmarks/biaxial.md: the floor then carries 56-89 % of the platen
     force at 200 mm and the friction angle rises with the rate).
     """
-    if damping_frame not in DAMPING_FRAMES:
-        raise ValueError(f"damping_frame must be one of {sorted(DAMPING_FRAMES)}; got {damping_frame!r}")
     confining = np.atleast_1d(np.asarray(confining, float))
     if np.any(confining <= 0):
         raise ValueError(f"confining stresses must be > 0 Pa; got {confining.tolist()}")
