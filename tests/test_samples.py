@@ -91,7 +91,7 @@ def test_multilayer_reproducible(multilayer):
 
 def test_multilayer_resumes_from_its_lift_checkpoint_bit_for_bit(multilayer, tmp_path, monkeypatch):
     """A run killed while generating lift 2 restarts at lift 2 and ends where an uninterrupted run ends."""
-    from pembjax.samples import compaction
+    from pembjax.samples import multilayer as compaction
     ck = str(tmp_path / "lifts.npz")
     real = compaction.random_packing
 

@@ -357,7 +357,7 @@ class _Stop(Exception):
 
 
 def test_multilayer_lift_checkpoint_faults(tmp_path, monkeypatch):
-    from pembjax.samples import compaction
+    from pembjax.samples import multilayer as compaction
     ck = str(tmp_path / "lifts.npz")
     real = compaction.random_packing
     origins = []

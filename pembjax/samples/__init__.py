@@ -2,8 +2,11 @@
 
 - :mod:`~pembjax.samples.generate`    non-overlapping placement at a porosity: RSA with a cell hash
   (numpy, :func:`random_packing`) and a jittered lattice in JAX (:func:`lattice_packing`, vmap over keys)
-- :mod:`~pembjax.samples.compaction`  radius expansion, single-platen compaction and the study's improved
-  multilayer compaction (over-compaction and release, g = 0, mu = 0), porosity profiles
+- :mod:`~pembjax.samples.driver`      the compaction scene: disks, plane walls and platens on the DEM
+- :mod:`~pembjax.samples.compaction`  radius expansion, single-platen compaction, porosity profiles
+- :mod:`~pembjax.samples.multilayer`  the study's improved multilayer compaction (over-compaction and
+  release, g = 0, mu = 0), lift by lift
+- :mod:`~pembjax.samples.lifts`       lifts shared between samples of one width and seed (a grid's heights)
 
 Only the placement is vmap-able (:func:`lattice_packing`, fixed shapes per geometry). The compactions
 are host loops over :func:`pembjax.dem.run` (the scene is rebuilt when lifts are added or platens
@@ -12,8 +15,9 @@ seed at a time.
 """
 from pembjax.samples.generate import (count_for_porosity, lattice_packing, lattice_shape, min_gap,
                                       random_packing)
-from pembjax.samples.compaction import (multilayer_compaction, porosity_profile, radius_expansion,
-                                        single_platen_compaction)
+from pembjax.samples.compaction import porosity_profile, radius_expansion, single_platen_compaction
+from pembjax.samples.lifts import LiftStore
+from pembjax.samples.multilayer import multilayer_compaction
 
 __all__ = ["count_for_porosity", "lattice_packing", "lattice_shape", "min_gap", "random_packing",
-           "multilayer_compaction", "porosity_profile", "radius_expansion", "single_platen_compaction"]
+           "multilayer_compaction", "LiftStore", "porosity_profile", "radius_expansion", "single_platen_compaction"]

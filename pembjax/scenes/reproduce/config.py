@@ -45,7 +45,7 @@ SCALES = {
 }
 STUDY_PHI_DEG = 24.0
 PHI_MAX_DEG = 30.0  # a1 = cos(alpha) - tan(phi) sin(alpha) = 0 at 30 deg (alpha = pi/4 + phi/2): undefined from there
-STORE_VERSION = 1   # of the stage files and sample caches (their keys carry it)
+STORE_VERSION = 2   # of the stage files and sample caches (their keys carry it); 2: multilayer lifts in their own box
 
 
 def log(msg: str) -> None:
