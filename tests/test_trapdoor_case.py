@@ -45,7 +45,7 @@ def test_every_field_but_the_analysis_ones_changes_the_key():
 def test_key_content_is_that_of_case_version_1():
     """The key trapdoor_test wrote by hand before the case existed (so old checkpoint folders resume)."""
     x64 = bool(jnp.zeros(()).dtype == jnp.float64)
-    assert T.CASE_VERSION == 1
+    assert T.CASE_VERSION == 2
     assert T.TrapdoorCase(s=0.16, b=0.05, h=0.2, stages=5, seed=3).key() == dict(
         s=0.16, b=0.05, h=0.2, delta_max=0.01725, speed=None, inertial_number_target=1e-4, lag_fraction=0.01,
         stages=5, hold=True, hold_tol=1e-3, hold_v_tol=1e-3, settle_frictionless=False, n_records=50,
@@ -141,6 +141,17 @@ def test_checkpoint_folder_is_keyed_by_the_case(tmp_path):
     T.open_checkpoint_dir(str(tmp_path), dataclasses.replace(c, f_external=0.2).key())   # analysis only
     with pytest.raises(UsageError, match="other parameters"):
         T.open_checkpoint_dir(str(tmp_path), dataclasses.replace(c, mu=0.5).key())
+
+
+def test_a_grid_shares_lifts_between_the_heights_of_one_spacing_and_seed():
+    cases = [T.TrapdoorCase(s=s, h=h, seed=seed) for s in (0.32, 0.45) for h in (0.1, 0.3, 0.6) for seed in (0, 1)]
+    cases.append(T.TrapdoorCase(s=0.32, h=0.2, sample_method="radius_expansion"))
+    flags = grid.shares_lifts(cases)
+    assert flags == [c.h < 0.6 and c.sample_method == "multilayer" for c in cases]
+    assert grid.shares_lifts([T.TrapdoorCase(s=0.32, h=0.3, sample_kwargs=dict(v_tol=2e-3)),
+                              T.TrapdoorCase(s=0.32, h=0.2)]) == [False, False]     # other compaction
+    tall = T.TrapdoorCase(s=0.32, h=0.6)
+    assert grid.estimated_cost(tall, own_lifts=2) < grid.estimated_cost(tall)
 
 
 def test_estimated_cost_follows_the_case():

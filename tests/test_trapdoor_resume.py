@@ -239,6 +239,8 @@ def test_several_workers_take_the_costliest_cases_first_and_the_table_keeps_grid
     # cost ~ disks x steps: s h x (settle/holds + lowering, slow at small h + multilayer lifts)
     assert [(c[0], c[1]) for c in fake.calls] == [(0.2, 0.15), (0.2, 0.05), (0.1, 0.15), (0.1, 0.05)]
     assert not any(c[3]["progress"] for c in fake.calls)      # no interleaved runner progress from workers
+    # every case's multilayer sample can take its first lifts from the grid's lift store
+    assert {c[3]["lift_store"] for c in fake.calls} == {str(tmp_path / "lifts")}
     out = json.loads(capsys.readouterr().out)
     assert [(r["s"], r["h"]) for r in out["cases"]] == [(0.1, 0.05), (0.1, 0.15), (0.2, 0.05), (0.2, 0.15)]
     assert [(float(r["s"]), float(r["h"])) for r in _table(tmp_path)] == [(r["s"], r["h"]) for r in out["cases"]]

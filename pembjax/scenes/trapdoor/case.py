@@ -27,7 +27,8 @@ from pembjax import checkpoints
 from pembjax.study import DAMPING, DELTA_MAX_1A, DENSITY, DT, KN, KS, MU, PILE_WIDTH
 
 #: format version of the key (case.json and sample.npz of a checkpoint folder); bump when its content changes
-CASE_VERSION = 1
+#: or when the numbers it stands for change (2: the multilayer compaction's per-lift neighbour box)
+CASE_VERSION = 2
 
 REFERENCES = ("pile_column", "absolute")
 

@@ -4,8 +4,12 @@ the grid's table, CSV and figure (the command itself: :mod:`pembjax.scenes.trapd
 Layout of a grid folder: ``cases/<case>/`` (:func:`~pembjax.scenes.trapdoor.case.case_name`) with
 ``checkpoint/`` while the case runs, then ``summary.json`` and ``result.npz``; beside ``cases/``
 ``trapdoor_grid.csv``, ``trapdoor_grid_table.csv``, ``trapdoor_grid.json`` (rewritten after each
-finished case, in grid order) and ``trapdoor_grid_efficacy.png``. The cases go to the execution layer
-:mod:`pembjax.parallel` (:func:`run_grid`), costliest first (:func:`estimated_cost`).
+finished case, in grid order) and ``trapdoor_grid_efficacy.png``; ``lifts/`` is the grid's
+:class:`pembjax.samples.LiftStore`: the multilayer samples of one s and seed compute their common first
+lifts once (the h = 600 mm sample's first five serve h = 200 ... 500 mm), bit for bit what each case
+would compute alone. The cases go to the execution layer :mod:`pembjax.parallel` (:func:`run_grid`),
+costliest first (:func:`estimated_cost`, counting for a case whose first lifts a taller case computes
+only its own last lift).
 """
 from __future__ import annotations
 
@@ -187,7 +191,7 @@ def plot_grid(cases: list[dict], path: str, *, phi_deg: float = 24.0, gamma: flo
     return path
 
 
-def estimated_cost(case: TrapdoorCase) -> float:
+def estimated_cost(case: TrapdoorCase, own_lifts: int | None = None) -> float:
     """Relative cost of one grid case, for ordering the queue (costliest first): disks x steps.
 
     Disks ~ s h (the same sample density for every case). Steps: ~250,000 of settling and holds, the
@@ -195,7 +199,8 @@ def estimated_cost(case: TrapdoorCase) -> float:
     number with gamma ~ 60 kN/m^3 and d_mean ~ 3.4 mm of the default sample, capped by the free-fall lag,
     as :func:`pembjax.scenes.trapdoor.trapdoor_test` picks it), and ~60,000 step-equivalents per 0.1 m
     lift of the multilayer compaction. On the 18 full-size cases of benchmarks/README.md this correlates
-    with the measured wall times at r = 0.97.
+    with the measured wall times at r = 0.97. ``own_lifts``: the lifts this case computes itself when
+    its first lifts come from a taller case of the grid (:func:`shares_lifts`; default all).
     """
     from pembjax.scenes.trapdoor.quasistatic import speed_for_inertial_number, speed_for_lag
     s, h = case.s, case.h
@@ -204,7 +209,30 @@ def estimated_cost(case: TrapdoorCase) -> float:
         speed = min(speed_for_inertial_number(case.inertial_number_target, h, 3.4e-3, 60e3),
                     speed_for_lag(case.lag_fraction * case.delta_max))
     lifts = math.ceil(h / 0.1 - 1e-9) if case.sample_method == "multilayer" else 1
+    if own_lifts is not None:
+        lifts = min(lifts, own_lifts)
     return s * h * (250e3 + case.delta_max / (speed * case.dt) + 60e3 * lifts)
+
+
+def sample_chain(case: TrapdoorCase) -> str | None:
+    """What a case's multilayer sample shares with the grid's other heights -- its width s, seed and
+    compaction keywords -- as a string; None for another sample method. (Only for ordering the queue:
+    the lift store's own keys decide what is shared.)"""
+    if case.sample_method != "multilayer":
+        return None
+    return json.dumps(dict(s=float(case.s), seed=int(case.seed), kwargs=case.sample_kwargs or {}),
+                      sort_keys=True, default=float)
+
+
+def shares_lifts(cases: list[TrapdoorCase]) -> list[bool]:
+    """For each case: whether a taller case of the list has the same sample chain (:func:`sample_chain`),
+    so that its first lifts come from the grid's lift store."""
+    tallest: dict = {}
+    for c in cases:
+        chain = sample_chain(c)
+        if chain is not None:
+            tallest[chain] = max(tallest.get(chain, 0.0), c.h)
+    return [sample_chain(c) is not None and c.h < tallest[sample_chain(c)] for c in cases]
 
 
 def run_grid_case(spec: dict) -> tuple[dict, float]:
@@ -228,7 +256,7 @@ def run_grid_case(spec: dict) -> tuple[dict, float]:
               f"[pid {os.getpid()}, cores {cores}]", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     res = T.trapdoor_test(case, progress=spec.get("progress", False), checkpoint_dir=ck,
-                          checkpoint_every=spec["checkpoint_every"])
+                          checkpoint_every=spec["checkpoint_every"], lift_store=spec.get("lift_store"))
     sm = res.summary()
     sm["sigma_E"] = sigma_E(res.held_efficacy)
     sm["models"] = model_efficacies(s, b, h, spec["phi"], res.unit_weight, models=("inclined", "terzaghi"))
@@ -256,6 +284,7 @@ def run_grid(out: str, cases: list[TrapdoorCase], *, phi: float, checkpoint_ever
     from pembjax import parallel
     log = (lambda *a: None) if quiet else (lambda msg: logger.info("[trapdoor-grid] %s", msg))
     done, tasks, missing = {}, [], []
+    sharing = shares_lifts(cases)
     for i, case in enumerate(cases):
         s, h = case.s, case.h
         folder = os.path.join(out, "cases", case_name(s, case.b, h))
@@ -277,9 +306,10 @@ def run_grid(out: str, cases: list[TrapdoorCase], *, phi: float, checkpoint_ever
             log(f"case {i + 1}/{len(cases)} s = {s} m, h = {h} m: not finished, left out (--report)")
             continue
         spec = dict(case=case, key=key, phi=phi, folder=folder, checkpoint_every=checkpoint_every,
-                    label=f"case {i + 1}/{len(cases)}", log=not quiet)
+                    label=f"case {i + 1}/{len(cases)}", log=not quiet, lift_store=os.path.join(out, "lifts"))
         tasks.append(parallel.Task(case_name(s, case.b, h), run_grid_case, (spec,),
-                                   cost=estimated_cost(case), data=dict(index=i, s=s, h=h)))
+                                   cost=estimated_cost(case, own_lifts=2 if sharing[i] else None),
+                                   data=dict(index=i, s=s, h=h)))
     failed, errors, walls = [], [], []
     if tasks:
         if jobs is None and scheduler is None and dask_local is None:    # one per core, <= cases

@@ -45,7 +45,7 @@ def make_case(*args, **options) -> TrapdoorCase:
 
 
 def trapdoor_test(*args: Any, sample: tuple | None = None, progress: bool = False, checkpoint_dir: str | None = None,
-                  checkpoint_every: int = 10, **options: Any) -> TrapdoorResult:
+                  checkpoint_every: int = 10, lift_store: str | None = None, **options: Any) -> TrapdoorResult:
     """Build, settle and run a trapdoor test of the unit cell ``s x h`` with pile caps ``b`` [m].
 
     Called as ``trapdoor_test(case)`` with a :class:`~pembjax.scenes.trapdoor.case.TrapdoorCase`
@@ -76,6 +76,10 @@ def trapdoor_test(*args: Any, sample: tuple | None = None, progress: bool = Fals
     without stepping). A folder written with other parameters is refused (ValueError). The analysis
     options (``f_external``, ``f_internal``, ``reference``, ``grid_cell``) are not part of the
     checkpoint (:meth:`TrapdoorCase.key`).
+
+    lift_store: folder of multilayer lifts shared with samples of other heights (the grid's
+    ``lifts/``, :class:`pembjax.samples.LiftStore`); it changes no number, only what is computed
+    (``info`` of the sample counts the ``shared_lifts``).
     """
     c = make_case(*args, **options)
     s, b, h, delta_max, speed = c.s, c.b, c.h, c.delta_max, c.speed
@@ -103,6 +107,8 @@ def trapdoor_test(*args: Any, sample: tuple | None = None, progress: bool = Fals
         kw = dict(c.sample_kwargs or {})
         if sample_path and c.sample_method == "multilayer":      # per-lift checkpoint of the compaction
             kw["checkpoint"] = ck("sample_lifts.npz")
+        if lift_store is not None and c.sample_method == "multilayer":
+            kw["lift_store"] = lift_store
         pos, radii, info = trapdoor_sample(s, h, method=c.sample_method, seed=c.seed, **kw)
         n_resumed = info.pop("resumed_lifts", 0)
         credited += float(info.pop("resumed_wall_time_s", 0.0))
