@@ -62,21 +62,26 @@ def needs_rebuild(config: Config, state: State) -> jax.Array:
     return moved
 
 
-def _relist(config: Config, state: State, pos):
+def _relist(config: Config, state: State, pos, carry_fn: bool = True):
     """(nbr, pairs, pair_slot, shear, fn, wall_cand, overflow) of new lists at ``pos`` (walls at their
-    current positions), history carried by partner id."""
+    current positions), history carried by partner id. ``carry_fn=False`` leaves ``fn`` (an output of
+    the step, not a history) at zero: the step that follows recomputes it for every pair."""
     nbr, ovf = neighbors.build(config, pos, state.radius)
     pairs, pair_slot, kpos, povf = neighbors.pair_list(nbr, config.pair_capacity)
     shear = neighbors.remap_pairs(state.nbr, state.pair_slot, state.shear, nbr, kpos, config.n)
-    fn = neighbors.remap_pairs(state.nbr, state.pair_slot, state.fn, nbr, kpos, config.n)
+    if carry_fn:
+        fn = neighbors.remap_pairs(state.nbr, state.pair_slot, state.fn, nbr, kpos, config.n)
+    else:
+        fn = jnp.zeros_like(state.fn, shape=(config.pair_capacity,))
     cand, wovf = wall_candidates(config, pos, state.radius, state.wall_p0, state.wall_p1)
     return nbr, pairs, pair_slot, shear, fn, cand, ovf | povf | wovf
 
 
-def rebuild(config: Config, state: State) -> State:
+def rebuild(config: Config, state: State, carry_fn: bool = True) -> State:
     """Rebuild the neighbour, pair and wall-candidate lists at the current positions, carrying the shear
-    history."""
-    nbr, pairs, pair_slot, shear, fn, cand, ovf = _relist(config, state, state.pos)
+    history (and the last step's normal forces, unless ``carry_fn=False``: the rebuild at the start of
+    a step skips them, since the step recomputes ``fn`` -- 17 % of a rebuild at 25k disks)."""
+    nbr, pairs, pair_slot, shear, fn, cand, ovf = _relist(config, state, state.pos, carry_fn)
     return state.replace(nbr=nbr, pairs=pairs, pair_slot=pair_slot, shear=shear, fn=fn, wall_cand=cand,
                          pos_ref=state.pos, wall_ref=state.wall_p0, overflow=state.overflow | ovf,
                          n_rebuilds=state.n_rebuilds + 1)
@@ -84,7 +89,7 @@ def rebuild(config: Config, state: State) -> State:
 
 def maybe_rebuild(config: Config, state: State) -> State:
     """:func:`rebuild` if :func:`needs_rebuild` (a ``lax.cond``), else the state itself."""
-    return jax.lax.cond(needs_rebuild(config, state), functools.partial(rebuild, config),
+    return jax.lax.cond(needs_rebuild(config, state), functools.partial(rebuild, config, carry_fn=False),
                         lambda s: s, state)
 
 
@@ -182,7 +187,7 @@ def make_batched_step(config: Config) -> Callable[[State, Params], State]:
     """
     def bstep(states: State, params: Params) -> State:
         need = jnp.any(jax.vmap(functools.partial(needs_rebuild, config))(states))
-        states = jax.lax.cond(need, jax.vmap(functools.partial(rebuild, config)),
+        states = jax.lax.cond(need, jax.vmap(functools.partial(rebuild, config, carry_fn=False)),
                               lambda s: s, states)
         return jax.vmap(functools.partial(physics_step, config))(states, params)
     return bstep
