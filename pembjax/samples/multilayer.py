@@ -10,11 +10,13 @@ walls and floor, linear contacts with the study's kn and wall stiffness = partic
 2. over-compaction: a top platen (a VELOCITY plane wall) moves down until the bulk porosity under it
    is the transitional n_g < n_r (the solid area of all lifts over the area between floor and platen;
    with ``separators="keep"`` the lift's own solid area between its separator and the platen);
-3. release: the platen moves back up to the design height of the lift; the compressed disks "bounce
-   off" (the study's words): during the release and ``mix_steps`` cycles after it the local damping is
-   ``release_damping`` (default 0, so the stored elastic energy spreads the disks over the column;
-   default mix_steps: 2 s per metre of column height, at least 0.1 s), then the sample is cycled to
-   equilibrium with the compaction damping;
+3. release: the over-compacted column is cycled to equilibrium under the platen (``hold_over``), then
+   the platen moves back up to the design height of the lift; the compressed disks "bounce off" (the
+   study's words): during the release and ``mix_steps`` cycles after it the local damping is
+   ``release_damping`` (default 0, so the stored elastic energy spreads the disks over the column), then
+   the sample is cycled to equilibrium with the compaction damping. Default mixing: 0.1 s after every
+   lift, and ``mix_time`` = 4 s per metre of column height after the last one (``mix_lifts="last"``;
+   ``"every"`` mixes ``mix_time`` x column height after every lift);
 4. the platen is removed and the next lift is generated on top (``separators="remove"``, default), or
    the platen stays as a fixed two-sided separator under the next lift until the end
    (``separators="keep"``, the literal reading of "the platen between the layers is removed" as the
@@ -33,7 +35,16 @@ loose layer under the platen (20 mm band at 0.197); kept separators leave a wall
 every interface (band at 0.194-0.198). Remove + bounce gives bands within 0.01 of 0.18 when the
 bounce lasts long enough: on a 100 mm x 200 mm column (two 100 mm lifts) 0.1 s of undamped bounce
 left a gradient (20 mm bands 0.205 at the floor to 0.165 at the top), 0.42 s removed it (bands within
-0.01 of the mean); hence the default mixing time of 2 s per metre of column.
+0.01 of the mean).
+
+The mixing schedule (measured on a 100 mm x 600 mm column, six lifts, 29 bands of 20 mm;
+benchmarks/compaction.md): 2 s per metre after every lift (the former default) left a gradient over
+the tall column -- loose at the floor (0.196), dense above mid-height (0.162) -- with 7 bands more than
+0.012 from 0.18; 4 or 6 s per metre after every lift, or 4 or 6 s per metre after the last lift only,
+left none (bands 0.168-0.189). Mixing after the last lift only is the cheapest of these (the column is
+mixed once, at its full height), and the platen's approach at 1 m/s (was 0.5) changed nothing
+measurable (bands 0.171-0.187). Skipping the hold at the over-compacted state left 5 bands outside
+0.012, so the hold stays.
 """
 from __future__ import annotations
 
@@ -58,7 +69,8 @@ if TYPE_CHECKING:
 logger = logging.getLogger("pembjax.samples.multilayer")
 
 #: format version of the compaction's checkpoint and lift files. 2: one neighbour box per lift (was: the
-#: final sample's box for every lift), so that the first lifts do not depend on the final height.
+#: final sample's box for every lift), so that the first lifts do not depend on the final height; the
+#: mixing schedule of step 3 and the platen speed 1 m/s.
 MULTILAYER_VERSION = 2
 
 
@@ -74,11 +86,12 @@ class _Column:
 
 def multilayer_compaction(width: float, height: float, lift: float = 0.1, n_initial: float = INITIAL_POROSITY,
                           n_target: float = POROSITY, n_transitional: float | None = None, *, seed: int = 0,
-                          platen_speed: float = 0.5, release_speed: float = 2.0, damping: float = DAMPING,
+                          platen_speed: float = 1.0, release_speed: float = 2.0, damping: float = DAMPING,
                           dt: float = DT, kn: float = KN, density: float = DENSITY, v_tol: float = 1e-3,
                           max_equilibrium_steps: int = 40_000, chunk: int = 1000, wall_void: float = 0.25e-3,
                           band: float = 0.02, wall_margin: float | None = None, separators: str = "remove",
-                          release_damping: float = 0.0, mix_steps: int | None = None,
+                          release_damping: float = 0.0, mix_steps: int | None = None, mix_time: float = 4.0,
+                          mix_lifts: str = "last", hold_over: bool = True, skin: float | None = None,
                           diameters: ArrayLike = STUDY_DIAMETERS, area_fractions: ArrayLike | None = None,
                           progress: bool = False, checkpoint: str | None = None,
                           lift_store: str | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -88,8 +101,11 @@ def multilayer_compaction(width: float, height: float, lift: float = 0.1, n_init
     n_initial: porosity at generation; n_target: design porosity n_r; n_transitional: n_g < n_r of the
     over-compaction (default n_r - 0.03); platen_speed / release_speed [m/s]: platen speed down / up
     (upper bounds: every move lasts a whole number of ``chunk`` cycles, so short moves are slower);
-    damping: local damping alpha during compaction (the study's 0.7); release_damping, mix_steps: see
-    step 3 of the module docstring; separators: "remove" or "keep" (step 4); v_tol [m/s]: rms speed that
+    damping: local damping alpha during compaction (the study's 0.7); release_damping, mix_steps (a
+    fixed number of mixing cycles after every lift, instead of the schedule), mix_time [s per m of
+    column], mix_lifts ("last" or "every"), hold_over: see step 3 of the module docstring; skin [m]:
+    Verlet skin of the neighbour list (default half the mean radius; it changes no number, only the
+    speed); separators: "remove" or "keep" (step 4); v_tol [m/s]: rms speed that
     counts as equilibrium (capped at max_equilibrium_steps per stage; residual velocities are zeroed at
     the end of each equilibrium stage); wall_void [m]: excess void per metre of the final sample's walls
     used to size the lifts (a plane wall leaves a looser layer; 0.25 mm measured on these samples;
@@ -121,6 +137,15 @@ def multilayer_compaction(width: float, height: float, lift: float = 0.1, n_init
         n_transitional = n_target - 0.03
     if separators not in ("keep", "remove"):
         raise ValueError(f"separators must be 'keep' or 'remove'; got {separators!r}")
+    if mix_lifts not in ("last", "every"):
+        raise ValueError(f"mix_lifts must be 'last' or 'every'; got {mix_lifts!r}")
+    if not (np.isfinite(float(mix_time)) and float(mix_time) >= 0):
+        raise ValueError(f"mix_time must be a finite number >= 0 s/m; got {mix_time!r}")
+    if skin is not None and not (np.isfinite(float(skin)) and float(skin) > 0):
+        raise ValueError(f"skin must be a finite number > 0 m; got {skin!r}")
+    for name, v in (("platen_speed", platen_speed), ("release_speed", release_speed)):
+        if not (np.isfinite(float(v)) and float(v) > 0):
+            raise ValueError(f"{name} must be a finite number > 0 m/s; got {v!r}")
     validate_options(width, height, n_initial, n_target, n_transitional, lift)
     t0 = time.perf_counter()
     n_lifts = max(1, int(np.ceil(height / lift - 1e-9)))
@@ -130,7 +155,8 @@ def multilayer_compaction(width: float, height: float, lift: float = 0.1, n_init
                    release_speed=release_speed, damping=damping, dt=dt, kn=kn, density=density,
                    v_tol=v_tol, max_equilibrium_steps=max_equilibrium_steps, chunk=chunk,
                    wall_void=wall_void, separators=separators, release_damping=release_damping,
-                   mix_steps=mix_steps, diameters=np.asarray(diameters, float),
+                   mix_steps=mix_steps, mix_time=mix_time, mix_lifts=mix_lifts, hold_over=hold_over, skin=skin,
+                   diameters=np.asarray(diameters, float),
                    area_fractions=None if area_fractions is None else np.asarray(area_fractions, float),
                    x64=bool(jnp.zeros(()).dtype == jnp.float64))
     prefix = dict(kind="pembjax.samples.multilayer_compaction", version=MULTILAYER_VERSION, **options)
@@ -191,7 +217,7 @@ def multilayer_compaction(width: float, height: float, lift: float = 0.1, n_init
     top_box = _lift_box(n_lifts - 1, thick, options)[3]
     if sim is None:       # every lift came from a file: the scene rebuild() would make
         sim = CompactionScene(col.pos, col.rad, box_walls(width, top_box), box=_lift_box(n_lifts - 1, thick, options),
-                              kn=kn, dt=dt, damping=damping, density=density, chunk=chunk)
+                              kn=kn, dt=dt, damping=damping, density=density, chunk=chunk, skin=skin)
     else:
         sim.rebuild(box_walls(width, top_box))
     sim.steps = col.steps
@@ -237,7 +263,7 @@ def _lift(k: int, col: _Column, thick: list, o: dict) -> CompactionScene:
     walls.append(dict(p0=(width, base + h_gen), p1=(0.0, base + h_gen), mode="velocity", name="platen"))
     damping, chunk, dt = o["damping"], o["chunk"], o["dt"]
     sim = CompactionScene(pos_all, rad, walls, box=box, kn=o["kn"], dt=dt, damping=damping,
-                          density=o["density"], chunk=chunk)
+                          density=o["density"], chunk=chunk, skin=o["skin"])
     sim.steps = col.steps
     if o["separators"] == "keep":      # the lift alone between its separator and the platen
         y_g = base + float(np.sum(np.pi * r_k ** 2)) / ((1.0 - o["n_transitional"]) * width)
@@ -246,12 +272,14 @@ def _lift(k: int, col: _Column, thick: list, o: dict) -> CompactionScene:
     w = sim.wall_index("platen")
     sim.platen_to("platen", y_g, o["platen_speed"])
     f_over = float(sim.state.wall_force[w, 1])
-    sim.equilibrate(o["max_equilibrium_steps"], o["v_tol"])
+    if o["hold_over"]:
+        sim.equilibrate(o["max_equilibrium_steps"], o["v_tol"])
     if o["release_damping"] is not None:
         sim.params = sim.params.replace(damping=jnp.asarray(o["release_damping"], sim.params.dt.dtype))
     sim.platen_to("platen", base + t, o["release_speed"])
     mix = o["mix_steps"]
-    n_mix = int(np.ceil(max(0.1, 2.0 * (base + t)) / dt)) if mix is None else int(mix)
+    mix_time = o["mix_time"] if (o["mix_lifts"] == "every" or k == n_lifts - 1) else 0.0
+    n_mix = int(np.ceil(max(0.1, mix_time * (base + t)) / dt)) if mix is None else int(mix)
     if n_mix:
         sim.advance(-(-n_mix // chunk) * chunk)
     sim.params = sim.params.replace(damping=jnp.asarray(damping, sim.params.dt.dtype))
