@@ -156,9 +156,13 @@ def bare():
     ("beta_n", 0.1, "beta_n/beta_s given but the Config has dashpots=False"),
     ("kn", np.full(16, KN), r"kn is per-particle \(shape \(16,\)\) but the Config has uniform_stiffness=True"),
     ("servo_contacts", [3.0], "servo_contacts is \\[3.0\\] but the Config has servo_stiffness='contacts'"),
+    ("mu", 0.5, "mu/wall_mu is non-zero but the Config has friction=False"),
+    ("wall_mu", [0.5], "mu/wall_mu is non-zero but the Config has friction=False"),
 ])
 def test_a_compiled_out_parameter_is_refused(bare, leaf, value, match):
     cfg, st, pr = bare
+    if leaf in ("mu", "wall_mu"):
+        cfg, pr = cfg.replace(friction=False), pr.replace(mu=jnp.zeros_like(pr.mu), wall_mu=jnp.zeros_like(pr.wall_mu))
     bad = pr.replace(**{leaf: jnp.asarray(value, pr.dt.dtype)})
     with pytest.raises(ValueError, match=match):
         dem.run(cfg, st, bad, 10, chunk=10)                 # before any step
@@ -167,6 +171,23 @@ def test_a_compiled_out_parameter_is_refused(bare, leaf, value, match):
     if leaf != "kn":                                        # (kn arrays: make_params's own message)
         with pytest.raises(ValueError, match=match):
             dem.make_params(cfg, **{leaf: value})
+
+
+def test_friction_compiled_out_gives_the_mu_0_run(bare):
+    """friction=False: the frictionless cycle without the tangential spring is the mu = 0 cycle, bit for
+    bit (positions, velocities, normal forces, wall forces), and keeps no shear history."""
+    cfg, st, pr = bare
+    zero = pr.replace(mu=jnp.zeros_like(pr.mu), wall_mu=jnp.zeros_like(pr.wall_mu))
+    for steps in (20, 150):              # in contact; then flown apart (no damping, no gravity), relisted
+        a = dem.run(cfg, st, zero, steps, chunk=10).state
+        b = dem.run(cfg.replace(friction=False), st, zero, steps, chunk=10).state
+        for name in ("pos", "vel", "omega", "fn", "wall_force", "wall_fn"):
+            np.testing.assert_array_equal(np.asarray(getattr(b, name)), np.asarray(getattr(a, name)), err_msg=name)
+        assert float(jnp.max(jnp.abs(b.shear))) == 0.0 and float(jnp.max(jnp.abs(b.wall_shear))) == 0.0
+        assert float(jnp.max(a.fn)) > 0 if steps == 20 else int(a.n_rebuilds) > int(st.n_rebuilds)
+    # the default stays out of the checkpoint key (old checkpoints resume); the choice is named
+    assert "friction" not in runner.checkpoint_key(cfg, st, zero)["config"]
+    assert runner.checkpoint_key(cfg.replace(friction=False), st, zero)["config"]["friction"] is False
 
 
 def test_make_params_defaults_follow_the_config(bare):

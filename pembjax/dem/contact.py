@@ -33,7 +33,7 @@ def linear_contact(delta: jax.Array, nx: jax.Array, ny: jax.Array, dvx: jax.Arra
                    wsum: Optional[jax.Array], shear_old: jax.Array, touch: jax.Array, kn_c: jax.Array,
                    ks_c: jax.Array, mu_c: jax.Array, dt: jax.Array, m_eff: Optional[jax.Array] = None,
                    beta_n: Optional[jax.Array] = None,
-                   beta_s: Optional[jax.Array] = None) -> Tuple[jax.Array, ...]:
+                   beta_s: Optional[jax.Array] = None, friction: bool = True) -> Tuple[jax.Array, ...]:
     """Evaluate the linear contact law element-wise (components kept as separate arrays, which
     vectorises far better on CPU than trailing (...,2) axes).
 
@@ -42,6 +42,7 @@ def linear_contact(delta: jax.Array, nx: jax.Array, ny: jax.Array, dvx: jax.Arra
     (omega_i r_i + omega_j r_j) [m/s] or None; shear_old: stored tangential displacement [m];
     touch: bool contact mask. Returns ``(Fx, Fy, fs, fn, shear_new)``: the force on the particle [N],
     the signed tangential force along t = (-ny, nx) [N] and the normal force fn >= 0 [N].
+    friction=False (static): no tangential force (fs = 0, shear_new = 0), as with mu_c = 0.
     """
     tx, ty = -ny, nx
     vt = dvx * tx + dvy * ty
@@ -54,6 +55,9 @@ def linear_contact(delta: jax.Array, nx: jax.Array, ny: jax.Array, dvx: jax.Arra
         vn = dvx * nx + dvy * ny
         fn = fn + 2.0 * beta_n * jnp.sqrt(m_eff * kn_c) * vn
     fn = jnp.where(touch, jnp.maximum(fn, zero), zero)
+    if not friction:
+        zeros = jnp.zeros_like(fn)
+        return -fn * nx, -fn * ny, zeros, fn, zeros
     s = jnp.where(touch, shear_old + vt * dt, zero)
     fs = -ks_c * s
     if damped:
@@ -109,7 +113,7 @@ def pair_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
     m_eff = series(state.mass[i], state.mass[j]) if config.dashpots else None
     fx, fy, fs, fn, shear = linear_contact(delta, dx * inv, dy * inv, vx[i] - vx[j], vy[i] - vy[j], wsum,
                                            state.shear, touch, knc, ksc, muc, params.dt, m_eff,
-                                           params.beta_n, params.beta_s)
+                                           params.beta_n, params.beta_s, config.friction)
     zero = jnp.zeros((1,), fx.dtype)
     fx, fy, fs = (jnp.concatenate([a, zero]) for a in (fx, fy, fs))
     iota = jnp.arange(n, dtype=state.nbr.dtype)

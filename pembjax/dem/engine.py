@@ -68,7 +68,10 @@ def _relist(config: Config, state: State, pos, carry_fn: bool = True):
     the step, not a history) at zero: the step that follows recomputes it for every pair."""
     nbr, ovf = neighbors.build(config, pos, state.radius)
     pairs, pair_slot, kpos, povf = neighbors.pair_list(nbr, config.pair_capacity)
-    shear = neighbors.remap_pairs(state.nbr, state.pair_slot, state.shear, nbr, kpos, config.n)
+    if config.friction:
+        shear = neighbors.remap_pairs(state.nbr, state.pair_slot, state.shear, nbr, kpos, config.n)
+    else:                    # no tangential history without friction
+        shear = jnp.zeros_like(state.shear, shape=(config.pair_capacity,))
     if carry_fn:
         fn = neighbors.remap_pairs(state.nbr, state.pair_slot, state.fn, nbr, kpos, config.n)
     else:

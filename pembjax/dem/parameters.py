@@ -6,6 +6,7 @@ compiles out (a value the step would silently ignore), naming the Config flag an
 * ``gravity=False``: ``gravity`` other than (0, 0);
 * ``local_damping=False``: ``damping`` other than 0;
 * ``dashpots=False``: ``beta_n`` / ``beta_s`` other than 0;
+* ``friction=False``: ``mu`` / ``wall_mu`` other than 0;
 * ``uniform_stiffness=True``: per-particle (array) ``kn`` / ``ks`` / ``mu``;
 * ``servo_stiffness="contacts"``: ``servo_contacts`` other than 1.
 
@@ -59,6 +60,9 @@ def check_params(config: Config, params: Params, batched: bool = False) -> None:
         raise ValueError(f"damping is {_concrete(params.damping).tolist()} but the Config has local_damping=False "
                          f"(compiled out, it would be ignored): build the scene with damping, or set damping "
                          f"to 0")
+    if not config.friction and (_nonzero(params.mu) or _nonzero(params.wall_mu)):
+        raise ValueError("mu/wall_mu is non-zero but the Config has friction=False (tangential forces compiled "
+                         "out, it would be ignored): build the scene with friction, or set mu and wall_mu to 0")
     if not config.dashpots and (_nonzero(params.beta_n) or _nonzero(params.beta_s)):
         raise ValueError("beta_n/beta_s given but the Config has dashpots=False (compiled out, they would be "
                          "ignored)")

@@ -66,7 +66,7 @@ class Scene:
               beta_s: float = 0.0, skin: Optional[float] = None,
               box: Optional[Tuple[float, float, float, float]] = None,
               rotation: bool = True, dashpots: Optional[bool] = None, local_damping: Optional[bool] = None,
-              dtype: str = "float64", rebuild_every: int = 0, servo_gain: ArrayLike = 0.8,
+              friction: bool = True, dtype: str = "float64", rebuild_every: int = 0, servo_gain: ArrayLike = 0.8,
               servo_vmax: ArrayLike = 0.1,
               nbr_capacity: Optional[int] = None, cell_capacity: Optional[int] = None,
               pair_capacity: Optional[int] = None, wall_capacity: Optional[int] = None,
@@ -75,7 +75,8 @@ class Scene:
         """Validate and build ``(Config, State, Params)``.
 
         gravity=None (or zeros) compiles no gravity; damping=0 compiles no local damping; dashpots are
-        compiled in when beta_n or beta_s is non-zero. skin defaults to 0.25 x the mean diameter.
+        compiled in when beta_n or beta_s is non-zero; friction=False compiles the tangential forces
+        out (mu and every wall's mu must then be 0). skin defaults to 0.25 x the mean diameter.
         damping_frame: None (PFC's local damping on the absolute velocity) or the indices (left, right,
         floor, top) of four plane walls: damping on the velocity relative to their affine field
         (:class:`pembjax.dem.types.Config`).
@@ -126,7 +127,7 @@ class Scene:
         config = Config(n=n, nbr_capacity=nbr_capacity or K, cell_capacity=cell_capacity or C,
                         pair_capacity=pair_capacity or P, wall_capacity=wall_capacity or Cw,
                         box=box, cell_size=cell, skin=skin, walls=walls, gravity=has_gravity,
-                        rotation=rotation, dashpots=dashpots, local_damping=local_damping,
+                        rotation=rotation, dashpots=dashpots, local_damping=local_damping, friction=friction,
                         uniform_stiffness=uniform, rebuild_every=rebuild_every, dtype=dtype,
                         damping_frame=damping_frame)
 

@@ -66,6 +66,9 @@ class Config:
     skin: Verlet skin [m]; the list is rebuilt when a particle moved more than skin/2.
     walls: tuple of :class:`WallSpec`.
     gravity, rotation, dashpots, local_damping: which physics to compile in.
+    friction: tangential contact forces compiled in (default). ``False`` compiles them out for
+        frictionless scenes (mu = 0 for particles and walls, as the sample preparations use): no
+        tangential spring, no shear history carried at rebuilds; the forces equal those of mu = 0.
     damping_frame: None (default, PFC's convention) or four wall indices ``(left, right, floor, top)`` of
         plane walls that bound the sample: local damping then acts on each particle's velocity relative
         to the affine field those walls impose (x-velocity interpolated linearly between the left and
@@ -102,6 +105,7 @@ class Config:
     walls: Tuple[WallSpec, ...] = ()
     gravity: bool = True
     rotation: bool = True
+    friction: bool = True
     dashpots: bool = False
     local_damping: bool = True
     damping_frame: Optional[Tuple[int, int, int, int]] = None
@@ -152,7 +156,7 @@ SERVO_STIFFNESS_RULES = ("contacts", "fixed")
 # the step's named choices at their defaults (checkpoint keys leave these out, so that checkpoints written
 # before the choices existed still resume)
 STEP_OPTION_DEFAULTS = dict(damping_law="sign", damping_v_eps=0.0, damping_w_eps=0.0,
-                            servo_stiffness="contacts")
+                            servo_stiffness="contacts", friction=True)
 
 
 def _check_step_options(c: "Config") -> None:

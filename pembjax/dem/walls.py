@@ -133,7 +133,7 @@ def wall_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
         fx, fy, fs, fn, s_new = linear_contact(
             delta, nx, ny, g(vx) - state.wall_vel[w, 0], g(vy) - state.wall_vel[w, 1],
             g(wr) if wr is not None else None, g(state.wall_shear[:, w]), touch, kn_c, ks_c, mu_c,
-            params.dt, m_eff, params.beta_n, params.beta_s)
+            params.dt, m_eff, params.beta_n, params.beta_s, config.friction)
         if dense:
             fx_tot, fy_tot, fs_tot = fx_tot + fx, fy_tot + fy, fs_tot + fs
             wall_shear = wall_shear.at[:, w].set(s_new)

@@ -33,7 +33,7 @@ class CompactionScene:
         self.rad = np.asarray(rad, float)
         self.box = box
         self.kw = dict(kn=kn, ks=kn / 1.5, mu=0.0, damping=damping, gravity=None, dt=dt, rotation=False,
-                       box=box, skin=skin)
+                       friction=False, box=box, skin=skin)
         self.density = density
         self.chunk = int(chunk)
         self.steps = 0
