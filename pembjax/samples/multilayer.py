@@ -214,12 +214,12 @@ def multilayer_compaction(width: float, height: float, lift: float = 0.1, n_init
                         "released; %d steps, %.1f s", k + 1, n_lifts, rec["n_particles"],
                         rec["platen_stress_over"], rec["platen_stress_released"], col.steps,
                         time.perf_counter() - t0)
-    top_box = _lift_box(n_lifts - 1, thick, options)[3]
-    if sim is None:       # every lift came from a file: the scene rebuild() would make
-        sim = CompactionScene(col.pos, col.rad, box_walls(width, top_box), box=_lift_box(n_lifts - 1, thick, options),
-                              kn=kn, dt=dt, damping=damping, density=density, chunk=chunk, skin=skin)
+    box = _lift_box(n_lifts - 1, thick, options)        # the last lift's: the final sample's
+    if sim is None:       # every lift came from the checkpoint: the scene rebuild() would make
+        sim = CompactionScene(col.pos, col.rad, box_walls(width, box[3]), box=box, kn=kn, dt=dt, damping=damping,
+                              density=density, chunk=chunk, skin=skin)
     else:
-        sim.rebuild(box_walls(width, top_box))
+        sim.rebuild(box_walls(width, box[3]))
     sim.steps = col.steps
     n_eq, vrms = sim.equilibrate(max_equilibrium_steps, v_tol)
     info = dict(method="multilayer", separators=separators, lifts=col.lifts, n_lifts=n_lifts,
