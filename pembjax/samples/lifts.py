@@ -36,15 +36,17 @@ try:                              # POSIX; without it the store works unlocked
 except ImportError:               # pragma: no cover
     fcntl = None
 
-#: format version of a prefix file (bump when the compaction changes the numbers)
+#: format version of a prefix file (the compaction's own version is in its options,
+#: :data:`pembjax.samples.multilayer.MULTILAYER_VERSION`)
 LIFTS_VERSION = 1
 
 
 class LiftStore:
     """A folder of shared multilayer-compaction prefixes (see the module docstring).
 
-    ``prefix_key``: the JSON-ready options of the compaction without its height (built by
-    :func:`pembjax.samples.multilayer.prefix_key`); ``j``: the number of lifts in the prefix (>= 1).
+    ``prefix_key``: the options of the compaction without its height (as
+    :func:`pembjax.samples.multilayer_compaction` builds them); ``j``: the number of lifts in the
+    prefix (>= 1).
     """
 
     def __init__(self, folder: str):
@@ -69,12 +71,11 @@ class LiftStore:
 
     def longest(self, prefix_key: dict, j_max: int, j_min: int = 1) -> tuple[int, Optional[tuple]]:
         """The longest stored prefix with ``j_min <= j <= j_max`` lifts: ``(j, (pos, radii, meta))``, or
-        ``(0, None)``. Files are checked from the longest down (only existing files are read)."""
+        ``(0, None)``. Files are checked from the longest down."""
         for j in range(int(j_max), int(j_min) - 1, -1):
-            if os.path.exists(self.path(prefix_key, j)):
-                found = self.load(prefix_key, j)
-                if found is not None:
-                    return j, found
+            found = self.load(prefix_key, j)
+            if found is not None:
+                return j, found
         return 0, None
 
     @contextlib.contextmanager
@@ -87,7 +88,7 @@ class LiftStore:
             if fcntl is not None:
                 fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
             try:
-                yield self.load(prefix_key, j) if os.path.exists(self.path(prefix_key, j)) else None
+                yield self.load(prefix_key, j)
             finally:
                 if fcntl is not None:
                     fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
