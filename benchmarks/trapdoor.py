@@ -18,6 +18,15 @@
         and, with ``--speed-pair`` (repeatable), the held E(delta) of a case at the default and at half the
         speed (two case folders of the same sample seed), pooled over the pairs.
 
+    python benchmarks/trapdoor.py seeds --grid-dir DIR [--seeds 0,1,2]
+        runs nothing: the study's grid in DIR with every listed sample seed (``pembjax trapdoor-grid
+        --report --seed``; the cases run with ``--seed 0,1,2`` or as one grid per seed in the same DIR),
+        per case (s, h) the seeds that found an external surface, theta and k along it (mean +- std over
+        those seeds), E mean +- std over the seeds, then the arching models fitted with ``pembjax
+        arching-fit`` to the seed-mean efficacies with the seeds' std as the error (cases with one seed:
+        the pooled std of the others, as trapdoor_grid_seed_mean.csv says), beside the same fits with the
+        plateau scatter of every run as the error.
+
 Each section prints a markdown table and writes ``<out>/trapdoor_<section>.json`` (default out:
 ``pembjax-bench-trapdoor`` in the system's temporary folder; paths in the JSON are written relative to the
 working directory, the interpreter as ``python``). Results are in benchmarks/trapdoor.md. Run pinned and niced on a shared
@@ -235,7 +244,8 @@ def study(args):
         sys.stderr.write(p.stderr[-4000:])
         raise SystemExit(p.returncode)
     rep = json.loads(p.stdout)
-    dirs = {(c["s"], c["h"]): os.path.join(folder, "cases", case_name(c["s"], c["b"], c["h"])) for c in rep["cases"]}
+    dirs = {(c["s"], c["h"]): os.path.join(folder, "cases", case_name(c["s"], c["b"], c["h"], c.get("seed", 0)))
+            for c in rep["cases"]}
     full = {k: _summary(d) for k, d in dirs.items()}
     for c in rep["cases"]:                     # rows of reconstructed cases take the reconstructed total
         c["wall_time_s"] = full[(c["s"], c["h"])]["wall_time_s"]["total"]
@@ -338,6 +348,80 @@ def _stage_surfaces(case_dir, sm):
         rows.append(dict(delta=dk, E=sm["held"]["efficacy"][k + 1], w_top_pile=float(wm[-1, 0]),
                          w_top_centre=float(np.nanmax(wm[-1])), outward_reach=reach, criteria=crit))
     return rows
+
+
+FITS = (("inclined", "phi", ()), ("inclined", "ka_factor", ("--phi", "24")), ("terzaghi", "K", ("--phi", "24")),
+        ("terzaghi", "phi,K", ()))
+
+
+def _arching_fits(csv_path, gamma):
+    """``pembjax arching-fit`` of an efficacy CSV with each option set of FITS (its JSON per fit)."""
+    rows = []
+    for model, params, extra in FITS:
+        cmd = [sys.executable, "-m", "pembjax.cli", "arching-fit", csv_path, "--gamma", f"{gamma:.0f}",
+               "--model", model, "--params", params, *extra, "--json"]
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        if p.returncode not in (0, 1, 3):
+            sys.stderr.write(p.stderr[-2000:])
+            raise SystemExit(p.returncode)
+        r = json.loads(p.stdout)
+        rows.append(dict(options=f"--model {model} --params {params}" + (" " + " ".join(extra) if extra else ""),
+                         exit_status=p.returncode, values=r["values"], stderr=r["stderr"], chi2=r["chi2"],
+                         chi2_reduced=r["chi2_reduced"], n_data=r["n_data"], at_bound=r["at_bound"],
+                         wall_s=r["wall_s"], compile_s=r["compile_s"]))
+    return rows
+
+
+def seeds(args):
+    folder = args.grid_dir
+    seed_list = args.seeds
+    cmd = [sys.executable, "-m", "pembjax.cli", "trapdoor-grid", "--s", ",".join(map(str, STUDY_S)), "--b",
+           str(STUDY_B), "--h", ",".join(map(str, STUDY_H)), "--seed", seed_list, "--out", folder, "--report",
+           "--json"]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        sys.stderr.write(p.stderr[-4000:])
+        raise SystemExit(p.returncode)
+    rep = json.loads(p.stdout)
+    scatter = rep.get("seed_scatter")
+    if not scatter:
+        raise SystemExit(f"no case of {folder} has more than one finished seed")
+    gamma = float(np.mean([c["unit_weight"] for c in rep["cases"]]))
+    out = dict(command=cmd, machine=machine(), cases=rep["cases"], missing=rep["missing"], seed_scatter=scatter,
+               unit_weight_mean=gamma, files=rep["files"],
+               fits_seed_std=_arching_fits(rep["files"]["seed_mean_csv"], gamma),
+               fits_plateau_std=_arching_fits(rep["files"]["csv"], gamma))
+    _dump(args, "seeds", out)
+    print(seeds_table(out))
+
+
+def seeds_table(out):
+    f = lambda x, fmt: "-" if x is None else format(x, fmt)  # noqa: E731
+    pm = lambda m, s, fmt: "-" if m is None else format(m, fmt) + ("" if s is None else " +- " + format(s, fmt))  # noqa: E731
+    runs = {}
+    for c in out["cases"]:
+        runs.setdefault((c["s"], c["h"]), []).append(c)
+    lines = ["| s [mm] | h [mm] | s - b [mm] | seeds | external (seeds) | agrees | theta [deg] | k ext. | E | "
+             "E per seed | plateau sigma_E (mean) | E inclined | E Terzaghi |", "|---" * 13 + "|"]
+    for r in out["seed_scatter"]:
+        cs = runs[(r["s"], r["h"])]
+        th = ", ".join(f(c["theta_deg"], ".0f") for c in cs)
+        lines.append(f"| {r['s'] * 1e3:g} | {r['h'] * 1e3:g} | {r['s_minus_b'] * 1e3:g} | {r['seeds']} | "
+                     f"{r['n_external']}/{r['n_seeds']} | {r['agrees_with_study']}/{r['n_seeds']} | "
+                     f"{pm(r['theta_deg_mean'], r['theta_deg_std'], '.1f')} ({th}) | "
+                     f"{pm(r['k_external_mean'], r['k_external_std'], '.2f')} | "
+                     f"{pm(r['E_mean'], r['E_std'], '.3f')} | {', '.join(format(c['E'], '.3f') for c in cs)} | "
+                     f"{f(r['sigma_E_plateau_mean'], '.3f')} | {f(r['E_inclined'], '.3f')} | "
+                     f"{f(r['E_terzaghi'], '.3f')} |")
+    for name, what in (("fits_seed_std", "seed-mean E, error = the seeds' std"),
+                       ("fits_plateau_std", "every run's E, error = its plateau std")):
+        lines += ["", f"arching-fit ({what}; gamma = {out['unit_weight_mean']:.0f} N/m^3):", "",
+                  "| options | fitted | chi2 / dof | data | exit |", "|---|---|---|---|---|"]
+        for r in out[name]:
+            vals = ", ".join(f"{k} = {v:.4g} +- {r['stderr'][k]:.2g}" for k, v in r["values"].items())
+            lines.append(f"| `{r['options']}` | {vals} | {r['chi2_reduced']:.3g} | {r['n_data']} | "
+                         f"{r['exit_status']} |")
+    return "\n".join(lines)
 
 
 def _estimate_missing(cases, missing):
@@ -470,7 +554,7 @@ def _dump(args, name, out):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("section", choices=["speed", "grid", "study"])
+    p.add_argument("section", choices=["speed", "grid", "study", "seeds"])
     p.add_argument("--grid-dir", default=None, dest="grid_dir", help="study: folder of the grid's cases/")
     p.add_argument("--speed-pair", action="append", default=None, dest="speed_pair",
                    help="study: two case folders (default speed, half speed) of one sample, comma-separated; "
@@ -485,14 +569,15 @@ def main(argv=None):
     p.add_argument("--records", type=int, default=8)
     p.add_argument("--sample", default="radius_expansion", choices=["radius_expansion", "multilayer"])
     p.add_argument("--scale", type=float, default=0.25)
-    p.add_argument("--seeds", default="0,1,2", help="speed: sample seeds, each run at both speeds (default 0,1,2)")
+    p.add_argument("--seeds", default="0,1,2", help="speed: sample seeds, each run at both speeds; seeds: the "
+                                                    "seeds to tabulate (default 0,1,2)")
     p.add_argument("--inertial-number", type=float, default=1e-4, dest="inertial_number",
                    help="target inertial number of the default speed (default 1e-4, the scene's default)")
     args = p.parse_args(argv)
-    if args.section == "study":
+    if args.section in ("study", "seeds"):
         if not args.grid_dir:
-            p.error("study needs --grid-dir")
-        study(args)
+            p.error(f"{args.section} needs --grid-dir")
+        (study if args.section == "study" else seeds)(args)
     elif args.section == "speed":
         args.h = float(args.h or 0.1)
         args.delta = 0.002 if args.delta is None else args.delta

@@ -88,6 +88,7 @@ GRID = [
     (["--s", "0.32,abc"], "--s"), (["--h", ","], "--h"), (["--h", "0.2,-1"], "--h"), (["--s", "0.32,0.32"], "--s"),
     (["--records", "0"], "--records"), (["--checkpoint-every", "0"], "--checkpoint-every"), (["--delta", "10"], "--delta"),
     (["--phi", "0"], "--phi"), (["--sample-options", '{"foo": 1}'], "--sample-options"),
+    (["--seed", "0,-1"], "--seed"), (["--seed", "1,1"], "--seed"), (["--seed", "0,1.5"], "--seed"),
 ]
 ARCHING = [
     (["--h", "1e305"], "--h"), (["--s", "nan"], "--s"), (["--gamma", "-1"], "--gamma"), (["--q", "nan"], "--q"),

@@ -171,7 +171,7 @@ def test_grid_writes_each_case_when_it_finishes_and_skips_finished_cases(templat
     assert args.func(args) == 0 and never.calls == []
     rep = json.loads(capsys.readouterr().out)
     assert [(r["s"], r["h"]) for r in rep["cases"]] == [(0.1, 0.05), (0.1, 0.15)]
-    assert rep["missing"] == [dict(s=0.2, h=0.05), dict(s=0.2, h=0.15)]
+    assert rep["missing"] == [dict(s=0.2, h=0.05, seed=0), dict(s=0.2, h=0.15, seed=0)]
     assert rep["case_wall_time_s"] == pytest.approx(sum(r["wall_time_s"] for r in rep["cases"]))
     assert len(_table(tmp_path)) == 2
     # the rerun skips the finished cases and runs the rest, each in its own checkpoint folder
@@ -212,7 +212,7 @@ def test_a_failed_case_is_reported_and_the_others_go_on(template, tmp_path, monk
     cap = capsys.readouterr()
     out = json.loads(cap.out)
     assert [(r["s"], r["h"]) for r in out["cases"]] == [(0.1, 0.05), (0.1, 0.15)]    # the third still ran
-    assert out["failed"] == [dict(s=0.1, h=0.1, case=T.case_name(0.1, 0.02, 0.1),
+    assert out["failed"] == [dict(s=0.1, h=0.1, seed=0, case=T.case_name(0.1, 0.02, 0.1),
                                   error="RuntimeError: the DEM run broke")]
     assert "s100_b20_h100mm (s = 0.1, h = 0.1) failed: RuntimeError: the DEM run broke" in cap.err
     assert len(_table(tmp_path)) == 2
@@ -271,3 +271,67 @@ def test_multilayer_sample_keeps_its_lift_checkpoint_in_the_run_folder(tmp_path,
         T.trapdoor_test(0.1, 0.1, 0.03, sample_method="radius_expansion", checkpoint_dir=str(tmp_path / "r"))
     assert seen[0]["checkpoint"] == str(tmp_path / "sample_lifts.npz")
     assert "checkpoint" not in seen[1] and "checkpoint" not in seen[2]
+
+
+def test_a_grid_of_several_seeds_reports_each_cases_scatter_over_its_seeds(template, tmp_path, monkeypatch,
+                                                                           capsys):
+    from pembjax.arching.data import load_efficacy_csv
+    from pembjax.scenes.trapdoor import grid
+
+    E_by_seed = {0: 0.50, 3: 0.56, 7: 0.59}
+
+    def by_seed(case, **kw):       # E, the surface and its inclination depend on the sample seed
+        fake.calls.append((case.s, case.h, case.seed, kw))
+        E = E_by_seed[case.seed] * (1 + case.h)
+        ext = case.h > 0.1 and case.seed != 7
+        return dataclasses.replace(template, s=case.s, h=case.h, b=case.b, external_failure_surface=ext,
+                                   theta_deg=(70.0 + case.seed) if ext else None, k_external=0.6 if ext else None,
+                                   held_efficacy=np.array([0.3, E, E, E, E]),
+                                   checkpoint={"dir": kw["checkpoint_dir"], "resumed": []})
+
+    fake = _Fake(template)
+    monkeypatch.setattr(T, "trapdoor_test", by_seed)
+    argv = ["trapdoor-grid", "--s", "0.2", "--h", "0.05,0.15", "--b", "0.02", "--seed", "0,3,7", "--json",
+            "--jobs", "1", "--out", str(tmp_path)]
+    args = _parser().parse_args(argv)
+    assert args.func(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    # one run per (s, h, seed), each in its own folder; seed 0 keeps the one-seed name
+    assert [(c[1], c[2]) for c in fake.calls] == [(h, k) for h in (0.05, 0.15) for k in (0, 3, 7)]
+    assert fake.calls[1][3]["checkpoint_dir"] == str(tmp_path / "cases" / "s200_b20_h50mm_seed3" / "checkpoint")
+    assert fake.calls[0][3]["checkpoint_dir"] == str(tmp_path / "cases" / T.case_name(0.2, 0.02, 0.05)
+                                                     / "checkpoint")
+    assert [r["seed"] for r in out["cases"]] == [0, 3, 7, 0, 3, 7]
+    assert [r["seed"] for r in _table(tmp_path)] == ["0", "3", "7", "0", "3", "7"]
+    low, high = out["seed_scatter"]
+    assert (low["h"], low["n_seeds"], low["n_external"], low["seeds"]) == (0.05, 3, 0, "0 3 7")
+    # h = 150 mm < s - b = 180 mm: the study expects no external surface, so only seed 7 agrees
+    assert (high["n_external"], high["agrees_with_study"], high["h_gt_s_minus_b"]) == (2, 1, False)
+    Es = np.array(list(E_by_seed.values())) * 1.15
+    assert high["E_mean"] == pytest.approx(Es.mean()) and high["E_std"] == pytest.approx(Es.std(ddof=1))
+    assert (high["E_min"], high["E_max"]) == (pytest.approx(Es.min()), pytest.approx(Es.max()))
+    assert high["theta_deg_mean"] == pytest.approx(71.5) and high["theta_deg_std"] == pytest.approx(np.std([70, 73], ddof=1))
+    assert high["k_external_mean"] == pytest.approx(0.6) and high["k_external_std"] == pytest.approx(0.0)
+    assert low["theta_deg_mean"] is None and low["theta_deg_std"] is None      # no seed found a surface
+    with open(out["files"]["seeds"]) as f:
+        rows = list(csv.DictReader(f))
+    assert [r["n_external"] for r in rows] == ["0", "2"] and rows[0]["theta_deg_mean"] == ""
+    # the seed-mean efficacy CSV: what arching-fit reads, sigma_E the seeds' std
+    data = load_efficacy_csv(out["files"]["seed_mean_csv"])
+    assert list(data["h"]) == [0.05, 0.15] and data["sigma_E"][1] == pytest.approx(Es.std(ddof=1))
+    assert os.path.getsize(out["files"]["figure"]) > 1000
+    # a case with one seed takes the pooled std of the others, said in the CSV's comment
+    rows = grid.seed_scatter(json.load(open(out["files"]["json"])) [:4])     # h = 50 mm x 3 seeds, 150 mm x 1
+    assert [r["n_seeds"] for r in rows] == [3, 1] and rows[1]["E_std"] is None
+    files = grid.write_grid_outputs(str(tmp_path / "part"), json.load(open(out["files"]["json"]))[:4])
+    data = load_efficacy_csv(files["seed_mean_csv"])
+    assert data["sigma_E"][1] == pytest.approx(grid.pooled_seed_std(rows)) == pytest.approx(rows[0]["E_std"])
+    assert "pooled std" in " ".join(data["comments"])
+    # a one-seed grid writes no seed files; a repeated seed is refused before any work
+    files = grid.write_grid_outputs(str(tmp_path / "one"), json.load(open(out["files"]["json"]))[::3])
+    assert "seeds" not in files and "seed_mean_csv" not in files
+    n = len(fake.calls)
+    args = _parser().parse_args(argv[:8] + ["0,3,3"] + argv[9:])
+    with pytest.raises(Exception, match="--seed"):
+        args.func(args)
+    assert len(fake.calls) == n

@@ -153,9 +153,10 @@ def validate(s: float, b: float, h: float, delta_max: float = DELTA_MAX_1A, spee
         raise ValueError(f"speed must be a finite number > 0 m/s; got {speed!r}")
 
 
-def case_name(s: float, b: float, h: float) -> str:
-    """Folder name of one grid case (lengths in mm)."""
-    return f"s{s * 1e3:g}_b{b * 1e3:g}_h{h * 1e3:g}mm"
+def case_name(s: float, b: float, h: float, seed: int = 0) -> str:
+    """Folder name of one grid case (lengths in mm; ``_seed<n>`` appended for a sample seed other than 0,
+    so that a grid of one seed keeps the names it had before seeds could be listed)."""
+    return f"s{s * 1e3:g}_b{b * 1e3:g}_h{h * 1e3:g}mm" + (f"_seed{int(seed)}" if seed else "")
 
 
 def open_checkpoint_dir(folder: str, key: dict) -> str:

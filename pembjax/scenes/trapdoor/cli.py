@@ -35,6 +35,15 @@ order, whatever order they finished in, so the files are the same as from a sequ
   unit weight, ``--phi``);
 * ``trapdoor_grid.json`` (every finished case's summary).
 
+``--seed 0,1,2`` runs each (s, h) once per sample seed (folders ``<case>_seed<n>`` for n > 0; seed 0
+keeps the one-seed name, so a one-seed grid folder can be extended with more seeds). The table then has
+one row per run (column ``seed``), and two more files give the scatter over the seeds
+(:func:`pembjax.scenes.trapdoor.grid.seed_scatter`): ``trapdoor_grid_seeds.csv`` (per case: seeds,
+how many found an external surface, how many agree with the study, E mean / std / range, theta and k
+along the surface, mean and std over the seeds that found one) and ``trapdoor_grid_seed_mean.csv``
+(the seed-mean E with sigma_E the seeds' std, for ``arching-fit``); the JSON has them under
+``seed_scatter``.
+
 ``--report`` runs nothing: it writes the same files from the cases of the grid already finished in
 ``--out`` and lists the others under ``missing`` (e.g. to look at a grid while it runs, or to gather
 cases run in several sessions; ``case_wall_time_s`` sums the cases' own wall times).
@@ -76,7 +85,8 @@ CHECKS = dict(b=positive_float("m"), delta=float_in(0.0, DELTA_MAX, hi_open=Fals
               seed=int_in(0, 2**32 - 1), records=int_in(1), stages=int_in(1, 1000), checkpoint_every=int_in(1),
               phi=float_in(0.0, 90.0, unit="deg"))
 ONE_CASE = dict(s=positive_float("m"), h=positive_float("m"))
-GRID = dict(s=float_list(positive_float("m"), distinct=True), h=float_list(positive_float("m"), distinct=True))
+GRID = dict(s=float_list(positive_float("m"), distinct=True), h=float_list(positive_float("m"), distinct=True),
+            seed=float_list(int_in(0, 2**32 - 1), distinct=True))
 
 #: how the command line sets each case field it reaches: ``field: f(args, s, h)`` (s, h: one case's values)
 CASE_FROM_ARGS = dict(
@@ -110,7 +120,7 @@ def case_from_args(args: argparse.Namespace, s: float | None = None, h: float | 
 def _check(args, table):
     """Options, geometry, sample options and memory of every case, before any work."""
     from pembjax.dem.memory import disks_in_area
-    check_args(args, dict(table, **CHECKS))
+    check_args(args, dict(CHECKS, **table))
     S = args.s if isinstance(args.s, list) else [args.s]
     H = args.h if isinstance(args.h, list) else [args.h]
     for s in S:
@@ -207,7 +217,7 @@ def register(sub: Any) -> None:
     g = sub.add_parser("trapdoor-grid", help="trapdoor tests over a grid of (s, h); efficacy CSV for fitting")
     g.add_argument("--s", default="0.32", help="pile spacings [m], comma-separated (default 0.32)")
     g.add_argument("--h", default="0.4", help="embankment heights [m], comma-separated (default 0.4)")
-    _common(g)
+    _common(g, grid=True)
     add_out_option(g, DEFAULT_OUT + "-grid",
                    help=f"output folder (default {DEFAULT_OUT}-grid); holds the cases' checkpoints, so "
                         "running the same command again skips finished cases and resumes an interrupted one")
@@ -235,7 +245,7 @@ def register(sub: Any) -> None:
     g.set_defaults(func=cmd_grid, cpu_policy=_grid_disks)
 
 
-def _common(p):
+def _common(p, grid=False):
     p.add_argument("--b", type=float, default=0.1, help="pile cap width [m] (default 0.1)")
     p.add_argument("--delta", type=float, default=0.01725,
                    help="final trapdoor displacement [m] (default 0.01725)")
@@ -246,7 +256,13 @@ def _common(p):
                         "(default 1e-4)")
     p.add_argument("--sample", choices=["multilayer", "radius_expansion"], default="multilayer",
                    help="sample preparation (default: the study's multilayer compaction, lifts of 0.1 m)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the sample (integer >= 0)")
+    if grid:
+        p.add_argument("--seed", default="0",
+                       help="random seeds of the samples, comma-separated integers >= 0 (default 0); with several, "
+                            "each (s, h) runs once per seed (folders <case>_seed<n> for n > 0) and "
+                            "trapdoor_grid_seeds.csv gives each case's scatter over its seeds")
+    else:
+        p.add_argument("--seed", type=int, default=0, help="random seed of the sample (integer >= 0)")
     p.add_argument("--records", type=int, default=50, help="number of E(delta) records [-] (default 50)")
     p.add_argument("--stages", type=int, default=10,
                    help="lowering stages [-]; the door is held to equilibrium after each (default 10)")
@@ -354,7 +370,8 @@ def cmd_grid(args: argparse.Namespace) -> int:
     else:
         prepare_out(args.out)
     t_grid = time.perf_counter()
-    cases = [case_from_args(args, s, h) for s in args.s for h in args.h]
+    cases = [case_from_args(argparse.Namespace(**dict(vars(args), seed=seed)), s, h)
+             for s in args.s for h in args.h for seed in args.seed]
     try:
         run = G.run_grid(args.out, cases, phi=args.phi, checkpoint_every=args.checkpoint_every,
                          report=args.report, quiet=args.json, jobs=args.jobs, scheduler=args.scheduler,
@@ -377,9 +394,12 @@ def cmd_grid(args: argparse.Namespace) -> int:
     _, files, written = save_outputs(args.out, write, "trapdoor-grid")
     rows = [G.table_row(c) for c in finished]
     agree = [r["agrees_with_study"] for r in rows]
-    out = {"cases": rows, "files": files, "agrees_with_study": f"{sum(agree)}/{len(agree)}",
-           "wall_time_s": time.perf_counter() - t_grid,
-           "case_wall_time_s": sum(r["wall_time_s"] or 0.0 for r in rows)}
+    out = {"cases": rows, "files": files, "agrees_with_study": f"{sum(agree)}/{len(agree)}"}
+    scatter = G.seed_scatter(finished)
+    if any(r["n_seeds"] > 1 for r in scatter):
+        out["seed_scatter"] = scatter
+    out |= {"wall_time_s": time.perf_counter() - t_grid,
+            "case_wall_time_s": sum(r["wall_time_s"] or 0.0 for r in rows)}
     if args.report:
         out["missing"] = run["missing"]
     if run["failed"]:
