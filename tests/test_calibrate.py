@@ -121,3 +121,40 @@ def test_truncated_tangent_keeps_the_primal_and_cli_writes_outputs(tiny, tmp_pat
     out = cal.simulate(pb)
     cli.plot_fit(tmp_path / "fit.png", tgt, out, pb.confining)
     assert (tmp_path / "fit.png").stat().st_size > 1000
+
+
+# ------------------------------------------------------------------- targets from the production test
+
+def test_production_target_averages_other_packings_with_their_spread():
+    """Two tiny packings through the production biaxial test: the mean curves on the common strain grid,
+    their std and every packing's peak q, checked against the two runs themselves."""
+    packs = [bx.biaxial_sample(SIZE, seed=s, stages=8, steps_per_stage=500)[:2] for s in (11, 12)]
+    kw = dict(axial_strain=0.01, n_records=10, inertial_number=1e-3)
+    tgt = cal.production_target(packs, SIZE, SIZE, (40e3, 20e3), fit_strain=0.006, n_points=7, **kw)
+    assert list(tgt.confining) == [20e3, 40e3] and "production biaxial" in tgt.label
+    runs = [bx.biaxial_test(p, r, SIZE, SIZE, (20e3, 40e3), **kw) for p, r in packs]   # deterministic
+    grid = np.linspace(0, 0.006, 7)
+    for k, s3 in enumerate((20e3, 40e3)):
+        e, q, v = tgt.curves[s3]
+        qs = np.array([np.interp(grid, b.axial_strain[k], b.q[k]) for b in runs])
+        vs = np.array([np.interp(grid, b.axial_strain[k], b.volumetric_strain[k]) for b in runs])
+        np.testing.assert_allclose(e, grid)
+        np.testing.assert_allclose(q, qs.mean(0), rtol=1e-12)
+        np.testing.assert_allclose(v, vs.mean(0), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(tgt.spread[s3][0], qs.std(0, ddof=1), rtol=1e-12)
+        np.testing.assert_allclose(tgt.peak_q[s3], [b.peak_q[k] for b in runs])
+        assert q[-1] > 0.1 * s3 and tgt.spread[s3][0][-1] > 0          # loaded; two packings differ
+    with pytest.raises(ValueError, match="fit_strain"):
+        cal.production_target(packs, SIZE, SIZE, (20e3,), fit_strain=0.02, **kw)
+
+
+def test_forward_model_takes_the_production_damping_frame():
+    packs = [bx.biaxial_sample(SIZE, seed=0, stages=8, steps_per_stage=500)[:2]]
+    kw = dict(axial_strain=0.002, n_records=2, consolidation_steps=50, preconsolidation_steps=500)
+    absolute = cal.simulate(cal.make_problem(packs, SIZE, SIZE, (20e3,), **kw))
+    pb = cal.make_problem(packs, SIZE, SIZE, (20e3,), damping_frame="affine", **kw)
+    assert pb.info["damping_frame"] == "affine"
+    affine = cal.simulate(pb)
+    assert np.all(np.isfinite(affine["q"])) and not np.allclose(affine["q"], absolute["q"])
+    with pytest.raises(ValueError, match="damping_frame"):
+        cal.make_problem(packs, SIZE, SIZE, (20e3,), damping_frame="lab", **kw)

@@ -2,7 +2,8 @@
 
 - :mod:`pembjax.calibrate.forward` -- the differentiable forward model (batched biaxial scenes ->
   q(eps_a), eps_v(eps_a)): :func:`make_problem`, :func:`make_forward`, :func:`simulate`
-- :mod:`pembjax.calibrate.target` -- target curves (CSV, in-silico) and the cached sample packings
+- :mod:`pembjax.calibrate.target` -- target curves (CSV, in-silico from the forward model or from the
+  production biaxial test on other packings, :func:`production_target`) and the cached sample packings
 - :mod:`pembjax.calibrate.loss` -- residuals, losses and their jitted derivatives; the macro-mode objective
 - :mod:`pembjax.calibrate.optim` -- Levenberg-Marquardt as an optax-style transform, Gauss-Newton errors
 - :mod:`pembjax.calibrate.fit` -- the fits: :func:`calibrate` (kn, ks, mu) and :func:`fit_friction_angle` (mu)
@@ -13,11 +14,11 @@ from pembjax.calibrate.forward import (NAMES, TABLE1, THETA_REF, BiaxialProblem,
 from pembjax.calibrate.loss import (loss_from_residuals, make_residuals, make_value, make_value_and_grad,
                                     peak_friction_angle)
 from pembjax.calibrate.optim import LevenbergMarquardt, LMState, gauss_newton_se, levenberg_marquardt
-from pembjax.calibrate.target import (Target, TargetError, load_target_csv, make_packings, sample_cache_key,
-                                      target_from_simulation)
+from pembjax.calibrate.target import (Target, TargetError, load_target_csv, make_packings, production_target,
+                                      sample_cache_key, target_from_simulation)
 
 __all__ = ["NAMES", "TABLE1", "THETA_REF", "BiaxialProblem", "CalibrationResult", "LMState", "LevenbergMarquardt",
            "Target", "TargetError", "calibrate", "check_aux", "fit_friction_angle", "gauss_newton_se",
            "levenberg_marquardt", "load_target_csv", "loss_from_residuals", "make_forward", "make_packings",
            "make_problem", "make_residuals", "make_value", "make_value_and_grad", "peak_friction_angle",
-           "sample_cache_key", "simulate", "target_from_simulation"]
+           "production_target", "sample_cache_key", "simulate", "target_from_simulation"]

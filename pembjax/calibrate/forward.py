@@ -80,7 +80,8 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
                  inertial_number: float = 2e-3, dt: float = DT, damping: float = DAMPING,
                  density: float = DENSITY, wall_mu: float = 0.0, servo_vmax: float = 0.5,
                  theta_build: Optional[Sequence[float]] = None, v_eps: float = 1e-3,
-                 tangent_decay: float = 0.0, preconsolidation_steps: int = 0) -> BiaxialProblem:
+                 tangent_decay: float = 0.0, preconsolidation_steps: int = 0,
+                 damping_frame: str = "absolute") -> BiaxialProblem:
     """Build the problem for ``packings``: a list of (pos (N,2), radii (N,)) of the same N, each filling
     the box 0 <= x <= width, 0 <= y <= height [m] (e.g. :func:`pembjax.scenes.biaxial.biaxial_sample`
     with several seeds; :func:`pembjax.calibrate.target.make_packings` caches them).
@@ -93,6 +94,10 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
     ``theta_build``, default Table 1) and starts the graph from there: the in-graph
     ``consolidation_steps`` then only re-adjust the sample to the traced (kn, ks, mu) instead of
     compacting it from the radius-expansion state (shorter graph, no violent start-up transient).
+
+    ``damping_frame``: the local damping's frame, as in :func:`pembjax.scenes.biaxial.build_phase`
+    (``"absolute"``, PFC's, or ``"affine"``, the production biaxial test's default, which puts no drag
+    on the imposed deformation).
     """
     confining = np.atleast_1d(np.asarray(confining, float))
     if np.any(confining <= 0):
@@ -106,7 +111,7 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
     margin = 0.25 * max(width, height)
     box = (-margin, width + margin, -margin, height + margin)
     kw = dict(kn=float(th[0]), ks=float(th[1]), mu=float(th[2]), wall_mu=wall_mu, density=density,
-              damping=damping, dt=dt, box=box, servo_vmax=servo_vmax)
+              damping=damping, dt=dt, box=box, servo_vmax=servo_vmax, damping_frame=damping_frame)
     # capacities large enough for every packing (checked after every forward run via overflow)
     caps = []
     for pos, r in packings:
@@ -145,7 +150,7 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
                         every=int(every), platen_speed=float(v), dt=float(dt), axial_strain=float(axial_strain),
                         v_eps=float(v_eps), tangent_decay=float(tangent_decay),
                         info=dict(inertial_number=inertial_number, d_mean=d_mean, box=box,
-                                  n_ref=_wall_counts(state0)))
+                                  n_ref=_wall_counts(state0), damping_frame=damping_frame))
     if preconsolidation_steps > 0:
         step = _steps(pb)[0]
         pr = _servo_counts(pb, _with_theta(prc, jnp.asarray(th)))

@@ -14,7 +14,7 @@ import csv
 import io
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional, Sequence, Union
 
 import numpy as np
@@ -30,10 +30,17 @@ class TargetError(ValueError):
 
 @dataclass
 class Target:
-    """Target curves per confining stress: ``curves[sigma3] = (eps_a, q, eps_v or None)`` (SI, sorted)."""
+    """Target curves per confining stress: ``curves[sigma3] = (eps_a, q, eps_v or None)`` (SI, sorted).
+
+    A target averaged over several samples (:func:`production_target`) also has ``spread[sigma3] =
+    (std of q, std of eps_v)`` at the same strains (sample std over the samples, ddof 1) and
+    ``peak_q[sigma3]``: each sample's peak q over its whole run [Pa].
+    """
     curves: dict
     source: str = ""
     label: str = ""
+    spread: dict = field(default_factory=dict)
+    peak_q: dict = field(default_factory=dict)
 
     @property
     def confining(self) -> np.ndarray:
@@ -120,6 +127,37 @@ def target_from_simulation(problem: BiaxialProblem, theta: Optional[Sequence[flo
     curves = {float(s3): (out["eps_a"][k], out["q"][k], out["eps_v"][k])
               for k, s3 in enumerate(problem.confining)}
     return Target(curves=curves, label=label)
+
+
+def production_target(packings: Sequence, width: float, height: float, confining: Sequence[float], *,
+                      fit_strain: float = 0.01, n_points: int = 21, label: str = "", **biaxial_kw) -> Target:
+    """In-silico target curves from the production biaxial test (:func:`pembjax.scenes.biaxial.biaxial_test`,
+    its defaults unless ``biaxial_kw`` says otherwise, e.g. ``axial_strain``) run on each of ``packings``
+    (a list of (pos, radii) [m] filling width x height): the mean over the packings of q and eps_v at
+    ``n_points`` axial strains from 0 to ``fit_strain`` (each run interpolated there), with their sample
+    std (``spread``) and every packing's peak q over its whole run (``peak_q``). The packings should be
+    ones the calibrated model never uses (other seeds), as a laboratory's samples are.
+    """
+    confining = np.asarray(sorted(float(s) for s in confining))
+    if not packings:
+        raise ValueError("give at least one packing")
+    if not 0 < fit_strain < float(biaxial_kw.get("axial_strain", 0.1)):
+        raise ValueError(f"fit_strain must be in (0, axial_strain); got {fit_strain}")
+    grid = np.linspace(0.0, fit_strain, int(n_points))
+    q_all, v_all, pk = [], [], []
+    for pos, r in packings:
+        res = bx.biaxial_test(pos, r, width, height, confining, **biaxial_kw)
+        q_all.append([np.interp(grid, res.axial_strain[k], res.q[k]) for k in range(len(confining))])
+        v_all.append([np.interp(grid, res.axial_strain[k], res.volumetric_strain[k]) for k in range(len(confining))])
+        pk.append(res.peak_q)
+    q_all, v_all, pk = np.asarray(q_all), np.asarray(v_all), np.asarray(pk)      # (P, S, n), (P, S)
+    ddof = 1 if len(packings) > 1 else 0
+    curves = {float(s3): (grid.copy(), q_all[:, k].mean(0), v_all[:, k].mean(0)) for k, s3 in enumerate(confining)}
+    spread = {float(s3): (q_all[:, k].std(0, ddof=ddof), v_all[:, k].std(0, ddof=ddof))
+              for k, s3 in enumerate(confining)}
+    peak_q = {float(s3): pk[:, k].copy() for k, s3 in enumerate(confining)}
+    return Target(curves=curves, label=label or f"in-silico: production biaxial test on {len(packings)} packing(s)",
+                  spread=spread, peak_q=peak_q)
 
 
 # ---------------------------------------------------------------------------------------- samples
