@@ -389,7 +389,8 @@ def seeds(args):
     gamma = float(np.mean([c["unit_weight"] for c in rep["cases"]]))
     out = dict(command=cmd, machine=machine(), cases=rep["cases"], missing=rep["missing"], seed_scatter=scatter,
                unit_weight_mean=gamma, files=rep["files"],
-               fits_seed_std=_arching_fits(rep["files"]["seed_mean_csv"], gamma),
+               fits_seed_std=(_arching_fits(rep["files"]["seed_mean_csv"], gamma)
+                              if "seed_mean_csv" in rep["files"] else []),
                fits_plateau_std=_arching_fits(rep["files"]["csv"], gamma))
     _dump(args, "seeds", out)
     print(seeds_table(out))

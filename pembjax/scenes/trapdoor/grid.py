@@ -212,8 +212,9 @@ def write_grid_outputs(out: str, cases: list[dict]) -> dict:
         atomic.write_text(files["seeds"], _csv_text(SEED_COLUMNS, rows))
         pooled = pooled_seed_std(rows)
         one = [r for r in rows if r["n_seeds"] == 1]
-        files["seed_mean_csv"] = os.path.join(out, "trapdoor_grid_seed_mean.csv")
+        # a zero spread (identical seeds) cannot be the error of a chi2: no seed-mean CSV then
         if pooled is not None and pooled > 0 and all(r["E_std"] is None or r["E_std"] > 0 for r in rows):
+            files["seed_mean_csv"] = os.path.join(out, "trapdoor_grid_seed_mean.csv")
             with atomic.atomic_path(files["seed_mean_csv"]) as tmp:
                 write_efficacy_csv(tmp, [r["s"] for r in rows], [r["b"] for r in rows], [r["h"] for r in rows],
                                    [r["E_mean"] for r in rows],
@@ -222,8 +223,6 @@ def write_grid_outputs(out: str, cases: list[dict]) -> dict:
                                            "sample seeds; sigma_E = the seeds' sample std"
                                            + (f" ({len(one)} case(s) with one seed take the pooled std "
                                               f"{pooled:.4g} of the others)" if one else ""))
-        else:     # a zero spread (identical seeds) cannot be an error for a chi2
-            del files["seed_mean_csv"]
     return files
 
 
