@@ -141,7 +141,9 @@ def production_target(packings: Sequence, width: float, height: float, confining
     confining = np.asarray(sorted(float(s) for s in confining))
     if not packings:
         raise ValueError("give at least one packing")
-    if not 0 < fit_strain < float(biaxial_kw.get("axial_strain", 0.1)):
+    import inspect
+    final = biaxial_kw.get("axial_strain", inspect.signature(bx.biaxial_test).parameters["axial_strain"].default)
+    if not 0 < fit_strain < float(final):
         raise ValueError(f"fit_strain must be in (0, axial_strain); got {fit_strain}")
     grid = np.linspace(0.0, fit_strain, int(n_points))
     q_all, v_all, pk = [], [], []

@@ -396,7 +396,7 @@ def cmd_grid(args: argparse.Namespace) -> int:
     agree = [r["agrees_with_study"] for r in rows]
     out = {"cases": rows, "files": files, "agrees_with_study": f"{sum(agree)}/{len(agree)}"}
     scatter = G.seed_scatter(finished)
-    if any(r["n_seeds"] > 1 for r in scatter):
+    if G.several_seeds(scatter):
         out["seed_scatter"] = scatter
     out |= {"wall_time_s": time.perf_counter() - t_grid,
             "case_wall_time_s": sum(r["wall_time_s"] or 0.0 for r in rows)}

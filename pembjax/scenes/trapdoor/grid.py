@@ -166,6 +166,11 @@ def seed_scatter(cases: list[dict]) -> list[dict]:
     return rows
 
 
+def several_seeds(rows: list[dict]) -> bool:
+    """Whether some case of :func:`seed_scatter`'s rows ran with more than one seed."""
+    return any(r["n_seeds"] > 1 for r in rows)
+
+
 def pooled_seed_std(rows: list[dict]) -> float | None:
     """The root-mean-square of the seed std of the cases with at least two seeds (None without any)."""
     import numpy as np
@@ -207,7 +212,7 @@ def write_grid_outputs(out: str, cases: list[dict]) -> dict:
     files["json"] = os.path.join(out, "trapdoor_grid.json")
     atomic.write_json(files["json"], cases)
     rows = seed_scatter(cases)
-    if any(r["n_seeds"] > 1 for r in rows):
+    if several_seeds(rows):
         files["seeds"] = os.path.join(out, "trapdoor_grid_seeds.csv")
         atomic.write_text(files["seeds"], _csv_text(SEED_COLUMNS, rows))
         pooled = pooled_seed_std(rows)
@@ -244,7 +249,7 @@ def plot_grid(cases: list[dict], path: str, *, phi_deg: float = 24.0, gamma: flo
     fig, ax = figure(figsize=(10, 4.8))
     spacings = sorted({(c["s"], c["b"]) for c in cases})
     scatter = seed_scatter(cases)
-    seeds = any(r["n_seeds"] > 1 for r in scatter)
+    seeds = several_seeds(scatter)
     h_all = np.array([c["h"] for c in cases])
     colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     styles = {"inclined": "-", "terzaghi": "--", "inclined-projected": "-.", "terzaghi-classical": ":"}
