@@ -312,7 +312,8 @@ def test_json_writer_is_strict_and_atomic(tmp_path):
 def test_cli_modules_write_json_only_through_the_strict_writer():
     # json.dump(s) writes NaN/Infinity (invalid JSON); every CLI module goes through pembjax.atomic instead
     for mod in ("scenes/demo.py", "scenes/biaxial_cli.py", "calibrate/cli.py", "scenes/trapdoor/cli.py",
-                "scenes/trapdoor/grid.py", "scenes/reproduce/cli.py", "scenes/reproduce/report.py", "arching/cli.py"):
+                "scenes/trapdoor/grid.py", "scenes/trapdoor/grid_tables.py",
+                "scenes/reproduce/cli.py", "scenes/reproduce/report.py", "arching/cli.py"):
         with open(os.path.join(ROOT, "pembjax", mod)) as f:
             src = f.read()
         assert "json.dump(" not in src and "print(json.dumps" not in src, mod

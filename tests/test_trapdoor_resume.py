@@ -276,7 +276,7 @@ def test_multilayer_sample_keeps_its_lift_checkpoint_in_the_run_folder(tmp_path,
 def test_a_grid_of_several_seeds_reports_each_cases_scatter_over_its_seeds(template, tmp_path, monkeypatch,
                                                                            capsys):
     from pembjax.arching.data import load_efficacy_csv
-    from pembjax.scenes.trapdoor import grid
+    from pembjax.scenes.trapdoor import grid, grid_tables
 
     E_by_seed = {0: 0.50, 3: 0.56, 7: 0.59}
 
@@ -321,14 +321,14 @@ def test_a_grid_of_several_seeds_reports_each_cases_scatter_over_its_seeds(templ
     assert list(data["h"]) == [0.05, 0.15] and data["sigma_E"][1] == pytest.approx(Es.std(ddof=1))
     assert os.path.getsize(out["files"]["figure"]) > 1000
     # a case with one seed takes the pooled std of the others, said in the CSV's comment
-    rows = grid.seed_scatter(json.load(open(out["files"]["json"])) [:4])     # h = 50 mm x 3 seeds, 150 mm x 1
+    rows = grid_tables.seed_scatter(json.load(open(out["files"]["json"])) [:4])     # h = 50 mm x 3 seeds, 150 mm x 1
     assert [r["n_seeds"] for r in rows] == [3, 1] and rows[1]["E_std"] is None
-    files = grid.write_grid_outputs(str(tmp_path / "part"), json.load(open(out["files"]["json"]))[:4])
+    files = grid_tables.write_grid_outputs(str(tmp_path / "part"), json.load(open(out["files"]["json"]))[:4])
     data = load_efficacy_csv(files["seed_mean_csv"])
-    assert data["sigma_E"][1] == pytest.approx(grid.pooled_seed_std(rows)) == pytest.approx(rows[0]["E_std"])
+    assert data["sigma_E"][1] == pytest.approx(grid_tables.pooled_seed_std(rows)) == pytest.approx(rows[0]["E_std"])
     assert "pooled std" in " ".join(data["comments"])
     # a one-seed grid writes no seed files; a repeated seed is refused before any work
-    files = grid.write_grid_outputs(str(tmp_path / "one"), json.load(open(out["files"]["json"]))[::3])
+    files = grid_tables.write_grid_outputs(str(tmp_path / "one"), json.load(open(out["files"]["json"]))[::3])
     assert "seeds" not in files and "seed_mean_csv" not in files
     n = len(fake.calls)
     args = _parser().parse_args(argv[:8] + ["0,3,3"] + argv[9:])

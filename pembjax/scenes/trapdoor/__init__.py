@@ -108,7 +108,8 @@ The package, one responsibility per module (this module re-exports their public 
 * :mod:`~pembjax.scenes.trapdoor.result`: :class:`TrapdoorResult` and :func:`result_to_npz`;
 * :mod:`~pembjax.scenes.trapdoor.plots`: the figures;
 * :mod:`~pembjax.scenes.trapdoor.run`: :func:`trapdoor_test`;
-* :mod:`~pembjax.scenes.trapdoor.grid`: the ``trapdoor-grid`` runner (cases, table, CSV, figure);
+* :mod:`~pembjax.scenes.trapdoor.grid`: the ``trapdoor-grid`` runner (cases, checkpoints, the queue);
+* :mod:`~pembjax.scenes.trapdoor.grid_tables`: the grid's table, CSVs (seed scatter too) and figure;
 * :mod:`~pembjax.scenes.trapdoor.cli`: the ``pembjax trapdoor`` and ``pembjax trapdoor-grid`` commands
   (the only module that reads command-line arguments; no library module imports it).
 """

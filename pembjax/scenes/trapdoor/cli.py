@@ -38,7 +38,7 @@ order, whatever order they finished in, so the files are the same as from a sequ
 ``--seed 0,1,2`` runs each (s, h) once per sample seed (folders ``<case>_seed<n>`` for n > 0; seed 0
 keeps the one-seed name, so a one-seed grid folder can be extended with more seeds). The table then has
 one row per run (column ``seed``), and two more files give the scatter over the seeds
-(:func:`pembjax.scenes.trapdoor.grid.seed_scatter`): ``trapdoor_grid_seeds.csv`` (per case: seeds,
+(:func:`pembjax.scenes.trapdoor.grid_tables.seed_scatter`): ``trapdoor_grid_seeds.csv`` (per case: seeds,
 how many found an external surface, how many agree with the study, E mean / std / range, theta and k
 along the surface, mean and std over the seeds that found one) and ``trapdoor_grid_seed_mean.csv``
 (the seed-mean E with sigma_E the seeds' std, for ``arching-fit``); the JSON has them under
@@ -74,6 +74,7 @@ from pembjax.cli_common import (add_json_option, add_out_option, add_output_opti
 from pembjax.errors import UsageError
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
 from pembjax.scenes.trapdoor import grid as G
+from pembjax.scenes.trapdoor import grid_tables as GT
 from pembjax.scenes.trapdoor.case import TrapdoorCase, validate
 
 DEFAULT_OUT = "pembjax-out/trapdoor"
@@ -385,18 +386,18 @@ def cmd_grid(args: argparse.Namespace) -> int:
         return status or 2
 
     def write(folder):
-        files = G.write_grid_outputs(folder, finished)
+        files = GT.write_grid_outputs(folder, finished)
         if not args.no_plots:
-            files["figure"] = G.plot_grid(finished, os.path.join(folder, "trapdoor_grid_efficacy.png"),
+            files["figure"] = GT.plot_grid(finished, os.path.join(folder, "trapdoor_grid_efficacy.png"),
                                           phi_deg=args.phi)
         return files
 
     _, files, written = save_outputs(args.out, write, "trapdoor-grid")
-    rows = [G.table_row(c) for c in finished]
+    rows = [GT.table_row(c) for c in finished]
     agree = [r["agrees_with_study"] for r in rows]
     out = {"cases": rows, "files": files, "agrees_with_study": f"{sum(agree)}/{len(agree)}"}
-    scatter = G.seed_scatter(finished)
-    if G.several_seeds(scatter):
+    scatter = GT.seed_scatter(finished)
+    if GT.several_seeds(scatter):
         out["seed_scatter"] = scatter
     out |= {"wall_time_s": time.perf_counter() - t_grid,
             "case_wall_time_s": sum(r["wall_time_s"] or 0.0 for r in rows)}
