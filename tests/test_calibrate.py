@@ -158,3 +158,22 @@ def test_forward_model_takes_the_production_damping_frame():
     assert np.all(np.isfinite(affine["q"])) and not np.allclose(affine["q"], absolute["q"])
     with pytest.raises(ValueError, match="damping_frame"):
         cal.make_problem(packs, SIZE, SIZE, (20e3,), damping_frame="lab", **kw)
+
+
+def test_production_problem_takes_the_production_rate_frame_and_block_length():
+    """production_problem: biaxial_test's default inertial number and damping frame, and as many records
+    as make the record blocks at most record_steps long; record_steps is checked."""
+    import inspect
+    packs = [bx.biaxial_sample(SIZE, seed=0, stages=8, steps_per_stage=500)[:2]]
+    d = inspect.signature(bx.biaxial_test).parameters
+    pb = cal.production_problem(packs, SIZE, SIZE, (20e3, 40e3), axial_strain=0.002, record_steps=50,
+                                consolidation_steps=20, preconsolidation_steps=0)
+    assert pb.info["inertial_number"] == d["inertial_number"].default
+    assert pb.info["damping_frame"] == d["damping_frame"].default
+    ref = cal.make_problem(packs, SIZE, SIZE, (20e3, 40e3), axial_strain=0.002, n_records=1,
+                           inertial_number=d["inertial_number"].default, consolidation_steps=20)
+    n = ref.shear_steps                                  # one block: the steps the strain needs
+    assert pb.every <= 50 and pb.n_records == -(-n // 50) and pb.shear_steps >= n
+    assert np.isclose(pb.platen_speed, ref.platen_speed)
+    with pytest.raises(ValueError, match="record_steps"):
+        cal.make_problem(packs, SIZE, SIZE, (20e3,), record_steps=0)

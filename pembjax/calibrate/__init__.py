@@ -1,7 +1,8 @@
 """Calibration of the DEM contact parameters (kn, ks, mu) from biaxial curves by gradients.
 
 - :mod:`pembjax.calibrate.forward` -- the differentiable forward model (batched biaxial scenes ->
-  q(eps_a), eps_v(eps_a)): :func:`make_problem`, :func:`make_forward`, :func:`simulate`
+  q(eps_a), eps_v(eps_a)): :func:`make_problem`, :func:`production_problem` (matched to the production
+  biaxial test), :func:`make_forward`, :func:`simulate`
 - :mod:`pembjax.calibrate.target` -- target curves (CSV, in-silico from the forward model or from the
   production biaxial test on other packings, :func:`production_target`) and the cached sample packings
 - :mod:`pembjax.calibrate.loss` -- residuals, losses and their jitted derivatives; the macro-mode objective
@@ -10,7 +11,7 @@
 """
 from pembjax.calibrate.fit import CalibrationResult, calibrate, fit_friction_angle
 from pembjax.calibrate.forward import (NAMES, TABLE1, THETA_REF, BiaxialProblem, check_aux, make_forward,
-                                       make_problem, simulate)
+                                       make_problem, production_problem, simulate)
 from pembjax.calibrate.loss import (loss_from_residuals, make_residuals, make_value, make_value_and_grad,
                                     peak_friction_angle)
 from pembjax.calibrate.optim import LevenbergMarquardt, LMState, gauss_newton_se, levenberg_marquardt
@@ -21,4 +22,4 @@ __all__ = ["NAMES", "TABLE1", "THETA_REF", "BiaxialProblem", "CalibrationResult"
            "Target", "TargetError", "calibrate", "check_aux", "fit_friction_angle", "gauss_newton_se",
            "levenberg_marquardt", "load_target_csv", "loss_from_residuals", "make_forward", "make_packings",
            "make_problem", "make_residuals", "make_value", "make_value_and_grad", "peak_friction_angle",
-           "production_target", "sample_cache_key", "simulate", "target_from_simulation"]
+           "production_problem", "production_target", "sample_cache_key", "simulate", "target_from_simulation"]

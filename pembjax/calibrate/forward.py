@@ -81,14 +81,16 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
                  density: float = DENSITY, wall_mu: float = 0.0, servo_vmax: float = 0.5,
                  theta_build: Optional[Sequence[float]] = None, v_eps: float = 1e-3,
                  tangent_decay: float = 0.0, preconsolidation_steps: int = 0,
-                 damping_frame: str = "absolute") -> BiaxialProblem:
+                 damping_frame: str = "absolute", record_steps: Optional[int] = None) -> BiaxialProblem:
     """Build the problem for ``packings``: a list of (pos (N,2), radii (N,)) of the same N, each filling
     the box 0 <= x <= width, 0 <= y <= height [m] (e.g. :func:`pembjax.scenes.biaxial.biaxial_sample`
     with several seeds; :func:`pembjax.calibrate.target.make_packings` caches them).
 
     The platen speed follows from ``inertial_number`` at the smallest sigma_3 (as in
     :func:`pembjax.scenes.biaxial.biaxial_test`); the shear phase has ``n_records`` records spread over
-    ``axial_strain`` (nominal, of the unconsolidated height).
+    ``axial_strain`` (nominal, of the unconsolidated height); ``record_steps`` instead sets the number of
+    records so that a record block has at most that many steps (the truncated derivative restarts at
+    every block, so the block length, not the record count, bounds its growth: benchmarks/calibration.md).
 
     ``preconsolidation_steps`` > 0 first consolidates the batch on the host (one jitted scan, at
     ``theta_build``, default Table 1) and starts the graph from there: the in-graph
@@ -139,6 +141,10 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
     d_mean = float(np.mean(2 * r_all))
     v = inertial_number * height * np.sqrt(confining.min() / density) / d_mean
     n_steps = int(np.ceil(axial_strain * height / (v * dt)))
+    if record_steps is not None:
+        if int(record_steps) < 1:
+            raise ValueError(f"record_steps must be >= 1; got {record_steps}")
+        n_records = max(1, -(-n_steps // int(record_steps)))
     every = max(1, -(-n_steps // n_records))
     prs = bx.stack_members(pr_s.replace(wall_mu=jnp.full_like(pr_s.wall_mu, wall_mu)), B)
     prs = prs.replace(servo_stress=jnp.asarray(np.outer(sig, [0.0, 1.0, 0.0, 1.0])),
@@ -160,6 +166,29 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
         pb.state0 = st.replace(wall_vel=jnp.zeros_like(st.wall_vel))
         pb.info.update(preconsolidation_steps=int(preconsolidation_steps), n_ref=_wall_counts(pb.state0))
     return pb
+
+
+def production_problem(packings: Sequence, width: float, height: float,
+                       confining: Sequence[float] = (20e3, 30e3, 40e3), *, axial_strain: float = 0.015,
+                       record_steps: int = 108, consolidation_steps: int = 500,
+                       preconsolidation_steps: int = 3000, **kw) -> BiaxialProblem:
+    """The forward model matched to the production biaxial test (:func:`pembjax.scenes.biaxial.biaxial_test`),
+    for calibrating against curves that test (or a laboratory's quasi-static test) produced: its default
+    inertial number and damping frame, and record blocks of at most ``record_steps`` steps.
+
+    Measured at 200 mm (benchmarks/calibration.md, "Against the production test"): the model's own error
+    against the production test on the same packings is dominated by the rate -- at twice the production
+    inertial number the eps_v misfit at 20 kPa is 12 % of its range, at the production rate 2.5 % -- and
+    blocks of ~108 steps keep the truncated derivative usable (431-step blocks gave gradient norms of
+    ~1e3). Other keywords go to :func:`make_problem`.
+    """
+    import inspect
+    defaults = inspect.signature(bx.biaxial_test).parameters
+    kw.setdefault("inertial_number", defaults["inertial_number"].default)
+    kw.setdefault("damping_frame", defaults["damping_frame"].default)
+    return make_problem(packings, width, height, confining, axial_strain=axial_strain, record_steps=record_steps,
+                        consolidation_steps=consolidation_steps, preconsolidation_steps=preconsolidation_steps,
+                        **kw)
 
 
 def smooth_options(pb: "BiaxialProblem") -> dict:

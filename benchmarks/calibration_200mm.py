@@ -1,0 +1,257 @@
+"""Calibration at the study's size (issue 13, item 2): 200 mm samples, a target from the production biaxial
+test on packings the model never uses, and what limits the identification.
+
+    python benchmarks/calibration_200mm.py target   # in-silico target: production test on seeds 101-103 (cached)
+    python benchmarks/calibration_200mm.py bias     # forward-model options vs the production test, same packing
+    python benchmarks/calibration_200mm.py noise    # linearised parameter shifts: model error, packing scatter
+    python benchmarks/calibration_200mm.py fit --start 1.4,0.6,1.4   # one calibration from a start, timed
+    python benchmarks/calibration_200mm.py check --theta KN,KS,MU    # fitted values through the production test
+
+Units SI. Each section prints its table and writes ``<out>/calibration200_<section><tag>.json``. Samples
+(radius expansion, porosity 0.18, 2,956 disks) and the target are cached in ``--cache``; the target file
+holds its key (seeds, size, stresses, strain grid, pembjax version) and is reused only when it matches.
+Results: benchmarks/calibration.md, section "At 200 mm against the production test".
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import pickle
+import time
+
+import numpy as np
+
+import pembjax
+
+pembjax.enable_x64()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from pembjax import calibrate as cal  # noqa: E402
+from pembjax.scenes import biaxial as bx  # noqa: E402
+
+SIZE = 0.2
+CONF = (20e3, 30e3, 40e3)
+TARGET_SEEDS = (101, 102, 103)
+
+
+def seeds_arg(text):
+    return tuple(int(x) for x in text.split(","))
+
+
+def target(args):
+    """The production biaxial test with its defaults (to 10 %) on the target seeds: mean q, eps_v on 0-2 %."""
+    key = dict(seeds=list(args.target_seeds), size=SIZE, confining=list(CONF), fit_strain=0.02, n_points=41,
+               version=pembjax.__version__, x64=True)
+    path = os.path.join(args.cache, "target_" + hashlib.sha256(json.dumps(key, sort_keys=True).encode())
+                        .hexdigest()[:16] + ".pkl")
+    if os.path.exists(path):
+        with open(path, "rb") as f:
+            stored = pickle.load(f)
+        if stored.get("key") == key:
+            return stored["target"], stored["wall_s"], path
+    packs = cal.make_packings(SIZE, args.target_seeds, cache_dir=args.cache)
+    t = time.perf_counter()
+    tgt = cal.production_target(packs, SIZE, SIZE, CONF, fit_strain=0.02, n_points=41,
+                                label=f"in-silico: production biaxial test, Table 1, seeds {args.target_seeds}")
+    wall = time.perf_counter() - t
+    os.makedirs(args.cache, exist_ok=True)
+    with open(path + ".tmp", "wb") as f:
+        pickle.dump(dict(key=key, target=tgt, wall_s=wall), f)
+    os.replace(path + ".tmp", path)
+    return tgt, wall, path
+
+
+def section_target(args):
+    tgt, wall, path = target(args)
+    out = dict(wall_s=wall, seeds=list(args.target_seeds), peak_q={str(k): v.tolist() for k, v in tgt.peak_q.items()})
+    for s3 in tgt.confining:
+        e, q, v = tgt.curves[s3]
+        print(f"sigma3 {s3 / 1e3:.0f} kPa: peak q per packing {np.round(tgt.peak_q[s3] / 1e3, 1).tolist()} kPa; "
+              f"q(1 %) {np.interp(0.01, e, q) / 1e3:.2f} +- {np.interp(0.01, e, tgt.spread[s3][0]) / 1e3:.2f} kPa")
+    print(f"target: {wall:.0f} s (0 if read from {os.path.basename(path)})")
+    return out
+
+
+def production_curves(packs, **kw):
+    """The production test to 2 % (record spacing 0.1 % and the 0.5 % speed ramp of the 10 % target run)."""
+    runs = []
+    for pos, r in packs:
+        t = time.perf_counter()
+        res = bx.biaxial_test(pos, r, SIZE, SIZE, CONF, axial_strain=0.02, n_records=20, **kw)
+        runs.append(dict(eps=np.asarray(res.axial_strain), q=np.asarray(res.q), v=np.asarray(res.volumetric_strain),
+                         peak_q=np.asarray(res.peak_q), wall_s=time.perf_counter() - t))
+    return runs
+
+
+def misfit(sim, run, tgt):
+    """rms of (model - production) over the model's records, q and eps_v, scaled as the loss scales them."""
+    rows = []
+    for k, s3 in enumerate(CONF):
+        _, tq, tv = tgt.curves[s3]
+        e = np.asarray(sim["eps_a"][k])
+        qp, vp = np.interp(e, run["eps"][k], run["q"][k]), np.interp(e, run["eps"][k], run["v"][k])
+        dq, dv = (np.asarray(sim["q"][k]) - qp) / np.abs(tq).max(), (np.asarray(sim["eps_v"][k]) - vp) / np.abs(tv).max()
+        rows.append(dict(q=float(np.sqrt(np.mean(dq ** 2))), v=float(np.sqrt(np.mean(dv ** 2))), v_mean=float(dv.mean())))
+    return rows
+
+
+BIAS_OPTIONS = {"I = 2.5e-4 (2x the production rate)": {},
+                "I = 2.5e-4, v_eps = 1e-4 m/s": dict(v_eps=1e-4),
+                "I = 2.5e-4, sign(v) damping (v_eps = 0)": dict(v_eps=0.0),
+                "I = 2.5e-4, 3,000 in-graph consolidation steps": dict(consolidation_steps=3000),
+                "I = 2.5e-4, 10,000 host consolidation steps": dict(preconsolidation_steps=10000),
+                "I = 1.25e-4 (the production rate): production_problem": dict(inertial_number=1.25e-4)}
+
+
+def section_bias(args):
+    tgt, _, _ = target(args)
+    packs = cal.make_packings(SIZE, (0,), cache_dir=args.cache)
+    run = production_curves(packs)[0]
+    rows = []
+    for name, kw in BIAS_OPTIONS.items():
+        t = time.perf_counter()
+        pb = cal.production_problem(packs, SIZE, SIZE, CONF, axial_strain=0.012, **{"inertial_number": 2.5e-4, **kw})
+        sim = cal.simulate(pb)
+        rows.append(dict(option=name, wall_s=time.perf_counter() - t, shear_steps=pb.shear_steps,
+                         misfit=misfit(sim, run, tgt)))
+        print(json.dumps(rows[-1]), flush=True)
+    print("\n| forward model (affine frame, 500 + 3,000 consolidation steps) | q misfit 20 / 30 / 40 kPa | "
+          "eps_v misfit 20 / 30 / 40 kPa | primal [s] |\n|---|---|---|---|")
+    for r in rows:
+        m = r["misfit"]
+        qs = " / ".join(f"{x['q']:.3f}" for x in m)
+        vs = " / ".join(f"{x['v']:.3f}" for x in m)
+        print(f"| {r['option']} | {qs} | {vs} | {r['wall_s']:.0f} |")
+    return dict(production_wall_s=run["wall_s"], rows=rows)
+
+
+def _residuals_like_loss(tgt, eps_model, get):
+    """(q, eps_v) - target at the model's record strains, scaled and masked as make_residuals does."""
+    out = []
+    for k, s3 in enumerate(CONF):
+        te, tq, tv = tgt.curves[s3]
+        e = eps_model[k]
+        half = 0.5 * (e[-1] - e[0]) / (len(e) - 1)
+        m = ((e >= te[0] - half) & (e <= te[-1] + half)).astype(float)
+        q, v = get(k, e)
+        out += [m * (q - np.interp(e, te, tq)) / np.abs(tq).max(), m * (v - np.interp(e, te, tv)) / np.abs(tv).max()]
+    return np.concatenate(out)
+
+
+def section_noise(args):
+    """J of the residuals at Table 1 (production_problem to 2 %, model packings), the residual vectors of
+    the model and of the production test on the same packings against the target, and per fit window the
+    Gauss-Newton shift dz = -pinv(J) r each of them implies; the packings' scatter from each packing's
+    production curve about their mean (the std of the shift between two independent 3-packing means)."""
+    tgt, _, _ = target(args)
+    packs = cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache)
+    runs = production_curves(packs)
+    pb = cal.production_problem(packs, SIZE, SIZE, CONF, axial_strain=0.02)
+    vg = cal.make_value_and_grad(cal.make_residuals(pb, tgt, checkpoint=False), "fwd")
+    t = time.perf_counter()
+    _, _, r, J, aux = vg(jnp.zeros(3))
+    t_jac = time.perf_counter() - t
+    r, J = np.asarray(r), np.asarray(J)
+    eps = np.asarray(aux["curves"]["eps_a"])
+    one = lambda p: (lambda k, e: (np.interp(e, p["eps"][k], p["q"][k]), np.interp(e, p["eps"][k], p["v"][k])))  # noqa: E731
+    mean = lambda k, e: tuple(np.mean([one(p)(k, e)[j] for p in runs], 0) for j in (0, 1))  # noqa: E731
+    r_prod = _residuals_like_loss(tgt, eps, mean)
+    r_each = [_residuals_like_loss(tgt, eps, one(p)) - r_prod for p in runs]
+    n = eps.shape[1]
+    eps_rows = np.concatenate([eps[k] for k in range(len(CONF)) for _ in (0, 1)])
+    kind = np.concatenate([np.full(n, j) for _ in CONF for j in (0, 1)])
+    rows = []
+    for w_v in (1, 0):
+        for win in (0.006, 0.01, 0.012, 0.015, 0.02):
+            sel = (eps_rows <= win + 1e-9) & ((kind == 0) | (w_v > 0))
+            P = np.linalg.pinv(J[sel])
+            shift = lambda rr: (np.exp(-P @ rr[sel]) - 1).tolist()  # noqa: E731
+            dz = np.array([-P @ x[sel] for x in r_each])
+            sig = np.sqrt((dz ** 2).sum(0) / max(len(runs) - 1, 1))      # one packing's std
+            rows.append(dict(w_v=w_v, window=win, loss_model=float(np.mean(r[sel] ** 2)),
+                             loss_production=float(np.mean(r_prod[sel] ** 2)),
+                             shift_model=shift(r), shift_model_minus_production=shift(r - r_prod),
+                             shift_production=shift(r_prod),
+                             std_two_means=(sig * np.sqrt(2 / len(runs))).tolist()))
+    print(f"\nJacobian at Table 1: {t_jac:.0f} s ({len(args.model_seeds)} packings x 3 stresses, {pb.shear_steps} "
+          "shear steps)\n")
+    print("| data | window | loss: model / production | shift: model error (model - production) | "
+          "shift: packings (production 0-2 vs target) | packing-scatter std of the shift (two 3-packing means) |")
+    print("|---|---|---|---|---|---|")
+    pc = lambda v: ", ".join(f"{100 * x:+.1f}" for x in v)  # noqa: E731
+    for x in rows:
+        print(f"| {'q, eps_v' if x['w_v'] else 'q'} | {100 * x['window']:.1f} % | {x['loss_model']:.5f} / "
+              f"{x['loss_production']:.5f} | {pc(x['shift_model_minus_production'])} | {pc(x['shift_production'])} | "
+              f"{', '.join(f'{100 * s:.1f}' for s in x['std_two_means'])} |")
+    return dict(model_seeds=list(args.model_seeds), jacobian_s=t_jac, shear_steps=pb.shear_steps,
+                production_wall_s=[p["wall_s"] for p in runs], rows=rows)
+
+
+def section_fit(args):
+    tgt, _, _ = target(args)
+    packs = cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache)
+    t0 = time.perf_counter()
+    pb = cal.production_problem(packs, SIZE, SIZE, CONF, axial_strain=args.strain)
+    t_build = time.perf_counter() - t0
+    start = np.array([float(x) for x in args.start.split(",")])
+    w_v = 0.0 if args.q_only else None
+    r = cal.calibrate(pb, tgt, start * cal.THETA_REF, iters=args.iters, w_v=w_v,
+                      callback=lambda e: print(json.dumps(e), flush=True))
+    rel = r.theta / cal.THETA_REF - 1
+    total = time.perf_counter() - t0
+    out = dict(r.to_json(), start=start.tolist(), rel_err=dict(zip(cal.NAMES, rel.tolist())), build_s=t_build,
+               total_s=total, model_seeds=list(args.model_seeds), strain=args.strain, q_only=bool(args.q_only),
+               shear_steps=pb.shear_steps, n_records=pb.n_records)
+    print(f"\nstart {start.tolist()} x Table 1 -> kn {100 * rel[0]:+.1f} %, ks {100 * rel[1]:+.1f} %, "
+          f"mu {100 * rel[2]:+.1f} %; loss {r.loss0:.4g} -> {r.loss:.4g} in {r.n_evals} evaluations, "
+          f"{total:.0f} s (build {t_build:.0f} s)")
+    return out
+
+
+def section_check(args):
+    """The given (kn, ks, mu) through the production biaxial test (its defaults, to 10 %) on the target
+    packings: peak q against the target's (same packings, Table 1)."""
+    tgt, _, _ = target(args)
+    kn, ks, mu = (float(x) for x in args.theta.split(","))
+    packs = cal.make_packings(SIZE, args.target_seeds, cache_dir=args.cache)
+    t = time.perf_counter()
+    pk = np.array([bx.biaxial_test(p, r, SIZE, SIZE, CONF, kn=kn, ks=ks, mu=mu).peak_q for p, r in packs])
+    wall = time.perf_counter() - t
+    rows = []
+    for k, s3 in enumerate(CONF):
+        ref = tgt.peak_q[s3]
+        rows.append(dict(sigma3=s3, peak_q=pk[:, k].tolist(), target_peak_q=ref.tolist(),
+                         mean_diff=float(pk[:, k].mean() - ref.mean()), target_std=float(ref.std(ddof=1))))
+        print(f"sigma3 {s3 / 1e3:.0f} kPa: peak q {np.round(pk[:, k] / 1e3, 2).tolist()} kPa (mean "
+              f"{pk[:, k].mean() / 1e3:.2f}); target {np.round(ref / 1e3, 2).tolist()} (mean {ref.mean() / 1e3:.2f}, "
+              f"std {ref.std(ddof=1) / 1e3:.2f})")
+    return dict(theta=[kn, ks, mu], wall_s=wall, rows=rows)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("section", choices=["target", "bias", "noise", "fit", "check"])
+    ap.add_argument("--out", default="/tmp")
+    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/pembjax-calibration"))
+    ap.add_argument("--target-seeds", type=seeds_arg, default=TARGET_SEEDS)
+    ap.add_argument("--model-seeds", type=seeds_arg, default=(0, 1, 2))
+    ap.add_argument("--strain", type=float, default=0.015, help="fit: axial strain of the fit window")
+    ap.add_argument("--q-only", action="store_true", help="fit: q only (no eps_v residuals)")
+    ap.add_argument("--start", default="1.4,0.6,1.4", help="fit: start as multiples of Table 1 (kn,ks,mu)")
+    ap.add_argument("--iters", type=int, default=15)
+    ap.add_argument("--theta", default=",".join(str(x) for x in cal.THETA_REF), help="check: kn,ks,mu")
+    ap.add_argument("--tag", default="")
+    args = ap.parse_args()
+    t = time.perf_counter()
+    out = globals()["section_" + args.section](args)
+    print(f"\n[{args.section}] {time.perf_counter() - t:.0f} s on {os.cpu_count()} CPU cores, jax {jax.__version__}")
+    with open(os.path.join(args.out, f"calibration200_{args.section}{args.tag}.json"), "w") as f:
+        json.dump(out, f, indent=1, default=float)
+
+
+if __name__ == "__main__":
+    main()
