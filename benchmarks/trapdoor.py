@@ -23,9 +23,9 @@
         --report --seed``; the cases run with ``--seed 0,1,2`` or as one grid per seed in the same DIR),
         per case (s, h) the seeds that found an external surface, theta and k along it (mean +- std over
         those seeds), E mean +- std over the seeds, then the arching models fitted with ``pembjax
-        arching-fit`` to the seed-mean efficacies with the seeds' std as the error (cases with one seed:
-        the pooled std of the others, as trapdoor_grid_seed_mean.csv says), beside the same fits with the
-        plateau scatter of every run as the error.
+        arching-fit`` to the seed-mean efficacies with the pooled seed std as the error of every case
+        (trapdoor_grid_seed_mean.csv), beside the same fits with the plateau scatter of every run as the
+        error.
 
 Each section prints a markdown table and writes ``<out>/trapdoor_<section>.json`` (default out:
 ``pembjax-bench-trapdoor`` in the system's temporary folder; paths in the JSON are written relative to the
@@ -414,7 +414,7 @@ def seeds_table(out):
                      f"{pm(r['E_mean'], r['E_std'], '.3f')} | {', '.join(format(c['E'], '.3f') for c in cs)} | "
                      f"{f(r['sigma_E_plateau_mean'], '.3f')} | {f(r['E_inclined'], '.3f')} | "
                      f"{f(r['E_terzaghi'], '.3f')} |")
-    for name, what in (("fits_seed_std", "seed-mean E, error = the seeds' std"),
+    for name, what in (("fits_seed_std", "seed-mean E, error = the pooled seed std"),
                        ("fits_plateau_std", "every run's E, error = its plateau std")):
         lines += ["", f"arching-fit ({what}; gamma = {out['unit_weight_mean']:.0f} N/m^3):", "",
                   "| options | fitted | chi2 / dof | data | exit |", "|---|---|---|---|---|"]

@@ -316,17 +316,19 @@ def test_a_grid_of_several_seeds_reports_each_cases_scatter_over_its_seeds(templ
     with open(out["files"]["seeds"]) as f:
         rows = list(csv.DictReader(f))
     assert [r["n_external"] for r in rows] == ["0", "2"] and rows[0]["theta_deg_mean"] == ""
-    # the seed-mean efficacy CSV: what arching-fit reads, sigma_E the seeds' std
+    # the seed-mean efficacy CSV: what arching-fit reads, sigma_E the pooled seed std of the two cases
     data = load_efficacy_csv(out["files"]["seed_mean_csv"])
-    assert list(data["h"]) == [0.05, 0.15] and data["sigma_E"][1] == pytest.approx(Es.std(ddof=1))
+    pooled = np.sqrt((Es.std(ddof=1) ** 2 + low["E_std"] ** 2) / 2)
+    assert list(data["h"]) == [0.05, 0.15] and list(data["E"]) == pytest.approx([low["E_mean"], high["E_mean"]])
+    assert list(data["sigma_E"]) == pytest.approx([pooled, pooled]) and low["E_std"] != pytest.approx(pooled)
     assert os.path.getsize(out["files"]["figure"]) > 1000
-    # a case with one seed takes the pooled std of the others, said in the CSV's comment
+    # a case with one seed takes the pooled std of the others too, said in the CSV's comment
     rows = grid_tables.seed_scatter(json.load(open(out["files"]["json"])) [:4])     # h = 50 mm x 3 seeds, 150 mm x 1
     assert [r["n_seeds"] for r in rows] == [3, 1] and rows[1]["E_std"] is None
     files = grid_tables.write_grid_outputs(str(tmp_path / "part"), json.load(open(out["files"]["json"]))[:4])
     data = load_efficacy_csv(files["seed_mean_csv"])
     assert data["sigma_E"][1] == pytest.approx(grid_tables.pooled_seed_std(rows)) == pytest.approx(rows[0]["E_std"])
-    assert "pooled std" in " ".join(data["comments"])
+    assert "pooled seed std" in " ".join(data["comments"])
     # a one-seed grid writes no seed files; a repeated seed is refused before any work
     files = grid_tables.write_grid_outputs(str(tmp_path / "one"), json.load(open(out["files"]["json"]))[::3])
     assert "seeds" not in files and "seed_mean_csv" not in files

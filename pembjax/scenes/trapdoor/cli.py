@@ -41,7 +41,7 @@ one row per run (column ``seed``), and two more files give the scatter over the 
 (:func:`pembjax.scenes.trapdoor.grid_tables.seed_scatter`): ``trapdoor_grid_seeds.csv`` (per case: seeds,
 how many found an external surface, how many agree with the study, E mean / std / range, theta and k
 along the surface, mean and std over the seeds that found one) and ``trapdoor_grid_seed_mean.csv``
-(the seed-mean E with sigma_E the seeds' std, for ``arching-fit``); the JSON has them under
+(the seed-mean E with sigma_E the pooled seed std, for ``arching-fit``); the JSON has them under
 ``seed_scatter``.
 
 ``--report`` runs nothing: it writes the same files from the cases of the grid already finished in

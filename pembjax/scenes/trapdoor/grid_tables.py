@@ -127,9 +127,11 @@ def write_grid_outputs(out: str, cases: list[dict]) -> dict:
 
     With several seeds of one case (s, b, h) also ``trapdoor_grid_seeds.csv`` (:func:`seed_scatter`)
     and ``trapdoor_grid_seed_mean.csv``: an efficacy CSV (:mod:`pembjax.arching.data`) of the seed
-    mean of E per case with sigma_E the seeds' std -- for a case with one seed, the pooled std of the
-    others (:func:`pooled_seed_std`; the CSV's comment says so) -- for ``arching-fit`` with the seed
-    scatter as the error.
+    mean of E per case, for ``arching-fit`` with the seed scatter as the error: sigma_E of every case is
+    the pooled seed std (:func:`pooled_seed_std`, said in the CSV's comment). Not each case's own std:
+    from three seeds that is itself uncertain by about 50 % and can come out near zero by chance (0.001
+    at s = 320 mm, h = 600 mm in the study grid, against a pooled 0.014), which then decides the fit
+    alone; the per-case stds are in ``trapdoor_grid_seeds.csv``.
     """
     from pembjax.arching.data import write_efficacy_csv
     files = {}
@@ -149,18 +151,17 @@ def write_grid_outputs(out: str, cases: list[dict]) -> dict:
         files["seeds"] = os.path.join(out, "trapdoor_grid_seeds.csv")
         atomic.write_text(files["seeds"], _csv_text(SEED_COLUMNS, rows))
         pooled = pooled_seed_std(rows)
-        one = [r for r in rows if r["n_seeds"] == 1]
+        several = sum(r["n_seeds"] > 1 for r in rows)
         # a zero spread (identical seeds) cannot be the error of a chi2: no seed-mean CSV then
-        if pooled is not None and pooled > 0 and all(r["E_std"] is None or r["E_std"] > 0 for r in rows):
+        if pooled is not None and pooled > 0:
             files["seed_mean_csv"] = os.path.join(out, "trapdoor_grid_seed_mean.csv")
             with atomic.atomic_path(files["seed_mean_csv"]) as tmp:
                 write_efficacy_csv(tmp, [r["s"] for r in rows], [r["b"] for r in rows], [r["h"] for r in rows],
-                                   [r["E_mean"] for r in rows],
-                                   sigma_E=[pooled if r["n_seeds"] == 1 else r["E_std"] for r in rows],
+                                   [r["E_mean"] for r in rows], sigma_E=[pooled] * len(rows),
                                    comment="pembjax trapdoor-grid: in-silico DEM efficacy, the mean over each case's "
-                                           "sample seeds; sigma_E = the seeds' sample std"
-                                           + (f" ({len(one)} case(s) with one seed take the pooled std "
-                                              f"{pooled:.4g} of the others)" if one else ""))
+                                           f"sample seeds; sigma_E = the pooled seed std {pooled:.4g} (rms of the "
+                                           f"sample std of the {several} case(s) with several seeds; per case: "
+                                           "trapdoor_grid_seeds.csv)")
     return files
 
 
