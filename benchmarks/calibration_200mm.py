@@ -153,8 +153,8 @@ def section_noise(args):
     pb = cal.production_problem(packs, SIZE, SIZE, CONF, axial_strain=0.02)
     vg = cal.make_value_and_grad(cal.make_residuals(pb, tgt, checkpoint=False), "fwd")
     t = time.perf_counter()
-    _, _, r, J, aux = vg(jnp.zeros(3))
-    t_jac = time.perf_counter() - t
+    _, _, r, J, aux = jax.block_until_ready(vg(jnp.zeros(3)))
+    t_jac = time.perf_counter() - t                   # compile + one loss, gradient and Jacobian
     r, J = np.asarray(r), np.asarray(J)
     eps = np.asarray(aux["curves"]["eps_a"])
     one = lambda p: (lambda k, e: (np.interp(e, p["eps"][k], p["q"][k]), np.interp(e, p["eps"][k], p["v"][k])))  # noqa: E731

@@ -167,7 +167,7 @@ def test_no_library_module_of_the_trapdoor_imports_the_cli():
     import pathlib
     root = pathlib.Path(__file__).resolve().parents[1]
     files = sorted((root / "pembjax" / "scenes" / "trapdoor").glob("*.py")) + [root / "benchmarks" / "trapdoor.py"]
-    assert len(files) == 11
+    assert len(files) == 12          # the modules of pembjax/scenes/trapdoor and the benchmark
     for path in files:
         if path.name == "cli.py":
             continue
