@@ -130,16 +130,11 @@ def section_bias(args):
 
 
 def _residuals_like_loss(tgt, eps_model, get):
-    """(q, eps_v) - target at the model's record strains, scaled and masked as make_residuals does."""
-    out = []
-    for k, s3 in enumerate(CONF):
-        te, tq, tv = tgt.curves[s3]
-        e = eps_model[k]
-        half = 0.5 * (e[-1] - e[0]) / (len(e) - 1)
-        m = ((e >= te[0] - half) & (e <= te[-1] + half)).astype(float)
-        q, v = get(k, e)
-        out += [m * (q - np.interp(e, te, tq)) / np.abs(tq).max(), m * (v - np.interp(e, te, tv)) / np.abs(tv).max()]
-    return np.concatenate(out)
+    """The loss's residuals (calibrate.residuals_of_curves) of curves get(k, e) -> (q, eps_v) at the
+    model's record strains ``eps_model`` (S, R + 1)."""
+    qv = [get(k, e) for k, e in enumerate(eps_model)]
+    curves = dict(eps_a=eps_model, q=np.array([q for q, _ in qv]), eps_v=np.array([v for _, v in qv]))
+    return np.asarray(cal.residuals_of_curves(tgt, CONF, curves))
 
 
 def section_noise(args):

@@ -177,3 +177,26 @@ def test_production_problem_takes_the_production_rate_frame_and_block_length():
     assert np.isclose(pb.platen_speed, ref.platen_speed)
     with pytest.raises(ValueError, match="record_steps"):
         cal.make_problem(packs, SIZE, SIZE, (20e3,), record_steps=0)
+
+
+def test_residuals_of_curves_scale_mask_and_order():
+    """The loss's residuals of given curves: zero on the target itself, an offset scaled by the target's
+    max |q| (q) and max |eps_v| (eps_v), points beyond the target's range (by more than half a record
+    spacing) weighted 0, per stress q then eps_v; a missing stress is refused."""
+    e = np.linspace(0.0, 0.01, 11)
+    tgt = cal.Target(curves={20e3: (e, 2e6 * e, -0.1 * e), 40e3: (e, 4e6 * e, -0.2 * e)}, label="synthetic")
+    em = np.linspace(0.0, 0.012, 13)       # 1.1 and 1.2 % lie beyond 1 % + half a spacing (0.05 %): masked
+    curves = dict(eps_a=np.stack([em, em]), q=np.stack([2e6 * em + 100.0, 4e6 * em]),
+                  eps_v=np.stack([-0.1 * em, -0.2 * em + 1e-4]))
+    r = np.asarray(cal.residuals_of_curves(tgt, (20e3, 40e3), curves))
+    n = len(em)
+    assert r.shape == (4 * n,)
+    np.testing.assert_allclose(r[:n - 2], 100.0 / 2e4)                     # q offset / max q (20 kPa)
+    np.testing.assert_allclose(r[n:2 * n], 0.0, atol=1e-12)                 # eps_v on the target
+    np.testing.assert_allclose(r[2 * n:3 * n], 0.0, atol=1e-9)              # q on the target, extrapolated
+    np.testing.assert_allclose(r[3 * n:4 * n - 2], 1e-4 / 2e-3)             # eps_v offset / max |eps_v|
+    assert not np.any(r[[n - 2, n - 1, 4 * n - 2, 4 * n - 1]])
+    q_only = np.asarray(cal.residuals_of_curves(tgt, (20e3, 40e3), curves, w_v=0.0))
+    np.testing.assert_allclose(q_only, np.concatenate([r[:n], r[2 * n:3 * n]]))
+    with pytest.raises(cal.TargetError, match="30000"):
+        cal.residuals_of_curves(tgt, (30e3,), curves)

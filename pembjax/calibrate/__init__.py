@@ -13,7 +13,7 @@ from pembjax.calibrate.fit import CalibrationResult, calibrate, fit_friction_ang
 from pembjax.calibrate.forward import (NAMES, TABLE1, THETA_REF, BiaxialProblem, check_aux, make_forward,
                                        make_problem, production_problem, simulate)
 from pembjax.calibrate.loss import (loss_from_residuals, make_residuals, make_value, make_value_and_grad,
-                                    peak_friction_angle)
+                                    peak_friction_angle, residuals_of_curves)
 from pembjax.calibrate.optim import LevenbergMarquardt, LMState, gauss_newton_se, levenberg_marquardt
 from pembjax.calibrate.target import (Target, TargetError, load_target_csv, make_packings, production_target,
                                       sample_cache_key, target_from_simulation)
@@ -22,4 +22,5 @@ __all__ = ["NAMES", "TABLE1", "THETA_REF", "BiaxialProblem", "CalibrationResult"
            "Target", "TargetError", "calibrate", "check_aux", "fit_friction_angle", "gauss_newton_se",
            "levenberg_marquardt", "load_target_csv", "loss_from_residuals", "make_forward", "make_packings",
            "make_problem", "make_residuals", "make_value", "make_value_and_grad", "peak_friction_angle",
-           "production_problem", "production_target", "sample_cache_key", "simulate", "target_from_simulation"]
+           "production_problem", "production_target", "residuals_of_curves", "sample_cache_key", "simulate",
+           "target_from_simulation"]

@@ -1,6 +1,6 @@
 """Residuals and losses of the calibration (curves mode) and the macro-mode objective.
 
-Loss (:func:`make_residuals`): residuals (q_sim - q_target(eps_sim)) / q_scale at every record point
+Loss (:func:`make_residuals`, :func:`residuals_of_curves`): residuals (q_sim - q_target(eps_sim)) / q_scale at every record point
 within the target's strain range (and the same for eps_v when the target has it), the target linearly
 interpolated (and extrapolated near the ends) at the *simulated* strains, differentiable in eps_sim;
 loss = mean of squares (:func:`loss_from_residuals`). The parameters are z = log(theta / theta_ref)
@@ -21,53 +21,64 @@ from pembjax.calibrate.forward import THETA_REF, BiaxialProblem, make_forward
 from pembjax.calibrate.target import Target, TargetError
 
 
-def make_residuals(problem: BiaxialProblem, target: Target, *, w_q: float = 1.0, w_v: Optional[float] = None,
-                   checkpoint: bool = True, theta_ref: Sequence[float] = THETA_REF,
-                   tangent_decay: Optional[float] = None) -> Callable:
-    """``residuals(z) -> (r, aux)`` with theta = theta_ref exp(z); r the weighted, scaled misfits.
-
-    q residuals are scaled by the target's max |q| per confining stress, eps_v residuals by the target's
-    max |eps_v| (w_v > 0 needs eps_v in the target; default w_v = 1 if the target has eps_v, else 0:
-    eps_v carries the ks/kn ratio that q alone barely separates from kn); record points more than half a
-    record spacing outside the target's strain range get weight 0.
-    """
-    tc = target.curves
-    keys = list(tc)
+def _target_rows(target: Target, confining: Sequence[float], w_v: Optional[float]):
+    """The target's (eps, q, eps_v or None) per confining stress, and w_v (default 1 with eps_v, else 0)."""
+    keys = list(target.curves)
     rows = []
-    for s3 in problem.confining:
+    for s3 in confining:
         match = [k for k in keys if abs(k - s3) <= 1e-6 * s3]
         if not match:
             raise TargetError(f"the target has no curve at sigma3 = {s3:g} Pa (it has {sorted(keys)})")
-        rows.append(tc[match[0]])
+        rows.append(target.curves[match[0]])
     if w_v is None:
         w_v = 1.0 if all(r[2] is not None for r in rows) else 0.0
     if w_v > 0 and any(r[2] is None for r in rows):
         raise TargetError("w_v > 0 needs a volumetric_strain column in the target")
-    te = [jnp.asarray(r[0]) for r in rows]
-    tq = [jnp.asarray(r[1]) for r in rows]
-    tv = [jnp.asarray(r[2]) if r[2] is not None else None for r in rows]
-    q_scale = [float(np.max(np.abs(r[1]))) or 1.0 for r in rows]
-    v_scale = [float(np.max(np.abs(r[2]))) or 1e-3 if r[2] is not None else 1.0 for r in rows]
+    return rows, w_v
+
+
+def residuals_of_curves(target: Target, confining: Sequence[float], curves: dict, *, w_q: float = 1.0,
+                        w_v: Optional[float] = None) -> jax.Array:
+    """The calibration's residuals of given curves (``eps_a``, ``q`` [Pa], ``eps_v``, each (S, R + 1) for
+    the S ``confining`` stresses; numpy or traced arrays) against ``target``.
+
+    q residuals are scaled by the target's max |q| per confining stress, eps_v residuals by the target's
+    max |eps_v| (w_v > 0 needs eps_v in the target; default w_v = 1 if the target has eps_v, else 0:
+    eps_v carries the ks/kn ratio that q alone barely separates from kn); record points more than half a
+    record spacing outside the target's strain range get weight 0; the points near the ends (whose strain
+    moves a little with kn via the consolidated height) are kept and the target is extrapolated linearly
+    there, so the loss stays continuous. Order: per stress, q then eps_v.
+    """
+    rows, w_v = _target_rows(target, confining, w_v)
+    res = []
+    for k, (te, tq, tv) in enumerate(rows):
+        te, tq = jnp.asarray(te), jnp.asarray(tq)
+        q_scale = float(np.max(np.abs(rows[k][1]))) or 1.0
+        e = jnp.asarray(curves["eps_a"][k])
+        es = jax.lax.stop_gradient(e)
+        half = 0.5 * (es[-1] - es[0]) / max(es.shape[0] - 1, 1)
+        mask = ((es >= te[0] - half) & (es <= te[-1] + half)).astype(e.dtype)
+        res.append(math.sqrt(w_q) * mask * (jnp.asarray(curves["q"][k]) - _interp_lin(e, te, tq)) / q_scale)
+        if w_v > 0:
+            v_scale = float(np.max(np.abs(tv))) or 1e-3
+            res.append(math.sqrt(w_v) * mask * (jnp.asarray(curves["eps_v"][k]) - _interp_lin(e, te, jnp.asarray(tv)))
+                       / v_scale)
+    return jnp.concatenate(res)
+
+
+def make_residuals(problem: BiaxialProblem, target: Target, *, w_q: float = 1.0, w_v: Optional[float] = None,
+                   checkpoint: bool = True, theta_ref: Sequence[float] = THETA_REF,
+                   tangent_decay: Optional[float] = None) -> Callable:
+    """``residuals(z) -> (r, aux)`` with theta = theta_ref exp(z); r the weighted, scaled misfits of the
+    forward model's curves (:func:`residuals_of_curves`)."""
+    _target_rows(target, problem.confining, w_v)          # refuse a target without these stresses now
     forward = make_forward(problem, checkpoint=checkpoint, tangent_decay=tangent_decay)
     ref = jnp.asarray(theta_ref)
 
     def residuals(z):
         theta = ref * jnp.exp(z)
         curves, aux = forward(theta)
-        res = []
-        for k in range(len(problem.confining)):
-            e = curves["eps_a"][k]
-            es = jax.lax.stop_gradient(e)
-            # record points more than half a record spacing outside the target's range get weight 0; the
-            # points near the ends (whose strain moves a little with kn via the consolidated height) are
-            # kept and the target is extrapolated linearly there, so the loss stays continuous
-            half = 0.5 * (es[-1] - es[0]) / max(len(es) - 1, 1)
-            mask = ((es >= te[k][0] - half) & (es <= te[k][-1] + half)).astype(e.dtype)
-            wq = math.sqrt(w_q) * mask
-            res.append(wq * (curves["q"][k] - _interp_lin(e, te[k], tq[k])) / q_scale[k])
-            if w_v > 0:
-                res.append(math.sqrt(w_v) * mask * (curves["eps_v"][k] - _interp_lin(e, te[k], tv[k])) / v_scale[k])
-        r = jnp.concatenate(res)
+        r = residuals_of_curves(target, problem.confining, curves, w_q=w_q, w_v=w_v)
         aux = dict(aux, curves=curves)
         return r, aux
     return residuals
