@@ -113,6 +113,20 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _install_sigint_handler() -> None:
+    """Ctrl-C raises KeyboardInterrupt as usual and is also recorded (:func:`pembjax.progress.note_interrupt`),
+    so that a run whose KeyboardInterrupt was swallowed inside JAX's compilation stops after its next chunk."""
+    import signal
+
+    from pembjax import progress
+
+    def on_sigint(signum, frame):
+        progress.note_interrupt()
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, on_sigint)
+
+
 def main(argv: list[str] | None = None) -> int:
     as_program = argv is None  # the console script / python -m pembjax (not a call from Python code)
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -121,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     x64_before = x64_enabled()
     enable_x64("--float32" not in argv)
     state = {}
+    if as_program:
+        _install_sigint_handler()
     try:
         return _main(argv, state)
     except KeyboardInterrupt:

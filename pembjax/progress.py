@@ -28,6 +28,23 @@ logger = logging.getLogger("pembjax.progress")
 
 _COMPILE_PREFIX = "/jax/core/compile/"
 
+#: set by the CLI's SIGINT handler (:func:`note_interrupt`); see :func:`check_interrupt`
+_interrupt_pending = False
+
+
+def note_interrupt() -> None:
+    """Record a Ctrl-C. The ``pembjax`` CLI's SIGINT handler calls it before it raises KeyboardInterrupt."""
+    global _interrupt_pending
+    _interrupt_pending = True
+
+
+def check_interrupt() -> None:
+    """Raise KeyboardInterrupt if a Ctrl-C was recorded and the run still goes on: a KeyboardInterrupt
+    raised while JAX compiles can be swallowed inside it (seen on a cold CI clone: the run went on to
+    its end). :meth:`ChunkProgress.update` checks after every chunk, so a long run stops at the next one."""
+    if _interrupt_pending:
+        raise KeyboardInterrupt
+
 
 def _tqdm():
     try:
@@ -176,6 +193,7 @@ class ChunkProgress:
     # ---------------------------------------------------------------- events
 
     def update(self, done: int) -> None:
+        check_interrupt()
         done = int(done)
         step = done - self.done
         self.done = done

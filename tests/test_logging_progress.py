@@ -169,3 +169,21 @@ def test_library_configures_no_logging_at_import():
                        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["0", "0", "0"]
+
+
+def test_a_recorded_ctrl_c_stops_a_run_at_its_next_chunk(monkeypatch):
+    """A Ctrl-C that the CLI recorded (progress.note_interrupt) but whose KeyboardInterrupt was swallowed
+    (inside JAX's compilation) stops the run at the next chunk; nothing happens without one."""
+    cfg, st, pr = _tiny()
+    dem.run(cfg, st, pr, 200, chunk=100, progress=True, label="tiny")       # no interrupt recorded
+    monkeypatch.setattr(progress, "_interrupt_pending", False)
+    calls = []
+    real = dem.run
+
+    def swallowed(*a, **k):             # what a swallowed KeyboardInterrupt leaves behind: only the record
+        calls.append(1)
+        progress.note_interrupt()
+        return real(*a, **k)
+    with pytest.raises(KeyboardInterrupt):
+        swallowed(cfg, st, pr, 300, chunk=100, progress=True, label="tiny")
+    assert calls == [1] and progress._interrupt_pending
