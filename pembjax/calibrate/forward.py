@@ -168,6 +168,13 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
     return pb
 
 
+def production_default(name: str):
+    """The production biaxial test's default value of its keyword ``name``
+    (:func:`pembjax.scenes.biaxial.biaxial_test`), read from its signature so that it is stated once."""
+    import inspect
+    return inspect.signature(bx.biaxial_test).parameters[name].default
+
+
 def production_problem(packings: Sequence, width: float, height: float,
                        confining: Sequence[float] = (20e3, 30e3, 40e3), *, axial_strain: float = 0.015,
                        record_steps: int = 108, consolidation_steps: int = 500,
@@ -182,10 +189,8 @@ def production_problem(packings: Sequence, width: float, height: float,
     blocks of ~108 steps keep the truncated derivative usable (431-step blocks gave gradient norms of
     ~1e3). Other keywords go to :func:`make_problem`.
     """
-    import inspect
-    defaults = inspect.signature(bx.biaxial_test).parameters
-    kw.setdefault("inertial_number", defaults["inertial_number"].default)
-    kw.setdefault("damping_frame", defaults["damping_frame"].default)
+    kw.setdefault("inertial_number", production_default("inertial_number"))
+    kw.setdefault("damping_frame", production_default("damping_frame"))
     return make_problem(packings, width, height, confining, axial_strain=axial_strain, record_steps=record_steps,
                         consolidation_steps=consolidation_steps, preconsolidation_steps=preconsolidation_steps,
                         **kw)

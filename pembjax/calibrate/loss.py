@@ -1,7 +1,7 @@
 """Residuals and losses of the calibration (curves mode) and the macro-mode objective.
 
-Loss (:func:`make_residuals`, :func:`residuals_of_curves`): residuals (q_sim - q_target(eps_sim)) / q_scale at every record point
-within the target's strain range (and the same for eps_v when the target has it), the target linearly
+Loss (:func:`make_residuals`, :func:`residuals_of_curves`): residuals (q_sim - q_target(eps_sim)) /
+q_scale at every record point within the target's strain range (and the same for eps_v when the target has it), the target linearly
 interpolated (and extrapolated near the ends) at the *simulated* strains, differentiable in eps_sim;
 loss = mean of squares (:func:`loss_from_residuals`). The parameters are z = log(theta / theta_ref)
 (positivity). :func:`make_value_and_grad` / :func:`make_value` jit the loss with its derivatives.
@@ -52,8 +52,8 @@ def residuals_of_curves(target: Target, confining: Sequence[float], curves: dict
     rows, w_v = _target_rows(target, confining, w_v)
     res = []
     for k, (te, tq, tv) in enumerate(rows):
+        q_scale = float(np.max(np.abs(tq))) or 1.0
         te, tq = jnp.asarray(te), jnp.asarray(tq)
-        q_scale = float(np.max(np.abs(rows[k][1]))) or 1.0
         e = jnp.asarray(curves["eps_a"][k])
         es = jax.lax.stop_gradient(e)
         half = 0.5 * (es[-1] - es[0]) / max(es.shape[0] - 1, 1)
@@ -61,8 +61,8 @@ def residuals_of_curves(target: Target, confining: Sequence[float], curves: dict
         res.append(math.sqrt(w_q) * mask * (jnp.asarray(curves["q"][k]) - _interp_lin(e, te, tq)) / q_scale)
         if w_v > 0:
             v_scale = float(np.max(np.abs(tv))) or 1e-3
-            res.append(math.sqrt(w_v) * mask * (jnp.asarray(curves["eps_v"][k]) - _interp_lin(e, te, jnp.asarray(tv)))
-                       / v_scale)
+            misfit = jnp.asarray(curves["eps_v"][k]) - _interp_lin(e, te, jnp.asarray(tv))
+            res.append(math.sqrt(w_v) * mask * misfit / v_scale)
     return jnp.concatenate(res)
 
 

@@ -19,7 +19,7 @@ from typing import Optional, Sequence, Union
 
 import numpy as np
 
-from pembjax.calibrate.forward import BiaxialProblem, simulate
+from pembjax.calibrate.forward import BiaxialProblem, production_default, simulate
 from pembjax.errors import read_text_file
 from pembjax.scenes import biaxial as bx
 from pembjax.study import POROSITY
@@ -141,8 +141,7 @@ def production_target(packings: Sequence, width: float, height: float, confining
     confining = np.asarray(sorted(float(s) for s in confining))
     if not packings:
         raise ValueError("give at least one packing")
-    import inspect
-    final = biaxial_kw.get("axial_strain", inspect.signature(bx.biaxial_test).parameters["axial_strain"].default)
+    final = biaxial_kw.get("axial_strain", production_default("axial_strain"))
     if not 0 < fit_strain < float(final):
         raise ValueError(f"fit_strain must be in (0, axial_strain); got {fit_strain}")
     grid = np.linspace(0.0, fit_strain, int(n_points))
