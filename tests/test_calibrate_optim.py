@@ -109,3 +109,28 @@ def test_gauss_newton_se_is_the_ols_standard_error():
     np.testing.assert_allclose(se, np.sqrt(np.diag(s2 * np.linalg.inv(X.T @ X))), rtol=1e-12)
     se_fixed, _, _ = gauss_newton_se(r, X * [1.0, 0.0])      # a fixed parameter: its column zeroed
     assert se_fixed[1] == 0.0
+
+
+def test_lm_broyden_trials_without_a_jacobian_reach_the_solution():
+    """Trials that carry no Jacobian (J = None): the secant correction alone updates the start's
+    (here 3x wrong) Jacobian, and LM still converges; without secant the value is refused."""
+    A = np.array([[2.0, 0.5], [0.3, 1.0], [1.0, 1.0], [0.2, -0.7]])
+    b = np.array([1.0, -1.0, 0.5, 0.3])
+    exact = np.linalg.lstsq(A, b, rcond=None)[0]
+    full = lambda p: (float(np.mean((A @ p - b) ** 2)), A @ p - b, 3.0 * A)    # noqa: E731
+    bare = lambda p: (float(np.mean((A @ p - b) ** 2)), A @ p - b, None)       # noqa: E731
+    p = np.zeros(2)
+    lm = levenberg_marquardt(1e-3, max_step=None, secant=True)
+    state = lm.init(p, full(p))
+    J0 = state.jacobian.copy()
+    for _ in range(60):
+        updates, state = lm.update(bare, state, p)
+        p = p + updates
+        if not state.accepted:
+            break
+    np.testing.assert_allclose(p, exact, atol=1e-6)
+    np.testing.assert_array_equal(state.jacobian, J0)          # never recomputed
+    no = levenberg_marquardt(1e-3, max_step=None, secant=False)
+    s0 = no.init(np.zeros(2), full(np.zeros(2)))
+    with pytest.raises(ValueError, match="secant"):
+        no.tell(s0, no.propose(s0), bare(no.propose(s0)))

@@ -22,7 +22,10 @@ With ``secant=True`` the Jacobian of every point gets a rank-one (Broyden) secan
 accumulated from the residual changes of all trial steps, J_LM = J + C: it repairs the bias of a
 truncated derivative (:func:`pembjax.calibrate.forward.make_forward`, ``tangent_decay``). The normal
 equations of J + C are formed once per accepted point (C as it was at the acceptance); later trials from
-the same point reuse them with more damping.
+the same point reuse them with more damping. A trial's value may carry ``J = None`` (no derivative
+computed there): the point then keeps the last computed Jacobian and the secant correction carries the
+change -- a Broyden method that needs one model evaluation per trial instead of a forward-mode Jacobian
+(6x a primal evaluation at 200 mm, benchmarks/calibration.md); secant=True is required for it.
 
 The algebra (p x p systems, p = 3 here) runs in numpy float64 on the host: the value function (a DEM
 run) dominates every iteration, and the forward model is chaotic, so rounding differences in the step
@@ -121,6 +124,10 @@ def levenberg_marquardt(damping0: float = 1e-3, *, max_step: Optional[float] = 0
             dr = rt - state.residuals
             C = C + np.outer(dr - (state.jacobian + C) @ dz, dz) / float(dz @ dz)
         if loss_t < state.loss:
+            if Jt is None:          # Broyden: no new derivative, the secant correction carries the change
+                if not secant:
+                    raise ValueError("a value without a Jacobian (J = None) needs secant=True")
+                Jt = state.jacobian
             Jt = np.asarray(Jt) * _mask(dz.shape[0])
             Jc = Jt + C
             return LMState(max(state.damping / damping_down, damping_min), float(loss_t), rt, Jt, C,
