@@ -107,6 +107,34 @@ def test_short_calibration_from_30_percent_off_improves_the_loss(tiny):
     assert [h["iter"] for h in out.history] == list(range(len(out.history)))
 
 
+def test_broyden_calibration_needs_one_jacobian_and_improves_the_loss(tiny):
+    """jacobian="first": one forward-mode Jacobian at the start, then primal trials with secant updates;
+    jacobian="secant": the start's Jacobian by forward differences, no forward-mode derivative at all."""
+    pb, tgt, res, _, vg = tiny
+    theta0 = cal.THETA_REF * np.array([0.7, 1.3, 0.7])
+    calls = []
+    counted = lambda z: calls.append(1) or vg(z)      # noqa: E731
+    out = cal.calibrate(pb, tgt, theta0, method="lm", iters=6, residuals=res, value_and_grad=counted,
+                        jacobian="first")
+    assert len(calls) == 1 and out.n_evals > 1
+    assert out.loss < 0.1 * out.loss0, out.history
+    assert np.all(np.isfinite([h["grad_norm"] for h in out.history])) and np.all(np.isfinite(out.se_rel))
+    calls.clear()
+    sec = cal.calibrate(pb, tgt, theta0, method="lm", iters=6, residuals=res, value_and_grad=counted,
+                        jacobian="secant", restarts=1)
+    assert not calls and sec.n_evals > 4           # 1 + 3 forward differences, then primal trials
+    assert sec.loss < 0.1 * sec.loss0, sec.history
+    with pytest.raises(ValueError, match="jacobian"):
+        cal.calibrate(pb, tgt, theta0, method="lm", jacobian="sometimes", residuals=res, value_and_grad=vg)
+    with pytest.raises(ValueError, match="restarts"):
+        cal.calibrate(pb, tgt, theta0, method="lm", jacobian="first", restarts=1, residuals=res, value_and_grad=vg)
+    with pytest.raises(ValueError, match="fd_step"):
+        cal.calibrate(pb, tgt, theta0, method="lm", jacobian="secant", fd_step=0.0, residuals=res, value_and_grad=vg)
+    with pytest.raises(ValueError, match="broyden"):
+        cal.calibrate(pb, tgt, theta0, method="lm", jacobian="first", broyden=False, residuals=res,
+                      value_and_grad=vg)
+
+
 def test_truncated_tangent_keeps_the_primal_and_cli_writes_outputs(tiny, tmp_path):
     """tangent_decay changes derivatives only; the CLI's pieces (CSV history, plot) work on the tiny case."""
     pb, tgt, res, val, _ = tiny
@@ -200,3 +228,76 @@ def test_residuals_of_curves_scale_mask_and_order():
     np.testing.assert_allclose(q_only, np.concatenate([r[:n], r[2 * n:3 * n]]))
     with pytest.raises(cal.TargetError, match="30000"):
         cal.residuals_of_curves(tgt, (30e3,), curves)
+
+
+def test_grid_residuals_and_packing_whitening_on_synthetic_curves():
+    """grid_residuals: the curves at the target's own strain points in (0, window], scaled as the loss
+    scales; packing_whitening: W^T W is the inverse of the shrunk replicate covariance, and whitened
+    replicate residuals have a sample covariance of about 1 without shrinkage."""
+    e = np.linspace(0.0, 0.01, 11)
+    tgt = cal.Target(curves={20e3: (e, 2e6 * e, -0.1 * e), 40e3: (e, 4e6 * e, -0.2 * e)}, label="synthetic")
+    em = np.linspace(0.0, 0.012, 25)
+    curves = dict(eps_a=np.stack([em, em]), q=np.stack([2e6 * em + 100.0, 4e6 * em]), eps_v=np.stack([-0.1 * em] * 2))
+    r = np.asarray(cal.grid_residuals(tgt, (20e3, 40e3), curves, 0.005))
+    assert r.shape == (10,)                                   # 5 points per stress in (0, 0.5 %], q only
+    np.testing.assert_allclose(r[:5], 100.0 / 2e4)
+    np.testing.assert_allclose(r[5:], 0.0, atol=1e-12)
+    assert np.asarray(cal.grid_residuals(tgt, (20e3, 40e3), curves, 0.005, w_v=1.0)).shape == (20,)
+    with pytest.raises(cal.TargetError, match="no strain point"):
+        cal.grid_residuals(tgt, (20e3,), curves, 1e-5)
+    rng = np.random.default_rng(1)
+    reps = []
+    for _ in range(40):          # replicates: a random offset and slope per stress (correlated) and point noise
+        a, b = rng.normal(0, 200.0, 2), rng.normal(0, 2e5, 2)
+        q = np.stack([2e6 * em + a[0] + b[0] * em, 4e6 * em + a[1] + b[1] * em]) + rng.normal(0, 20.0, (2, 25))
+        reps.append(dict(eps_a=np.stack([em, em]), q=q, eps_v=np.stack([-0.1 * em] * 2)))
+    R = np.array([np.asarray(cal.grid_residuals(tgt, (20e3, 40e3), c, 0.005)) for c in reps])
+    W = cal.packing_whitening(tgt, (20e3, 40e3), reps, 0.005, shrinkage=0.0)
+    np.testing.assert_allclose(np.cov((R @ W.T).T), np.eye(10), atol=1e-8)
+    Ws = cal.packing_whitening(tgt, (20e3, 40e3), reps, 0.005, shrinkage=0.5)
+    C = np.cov(R.T)
+    Cs = 0.5 * C + 0.5 * np.diag(np.diag(C))
+    np.testing.assert_allclose(Ws.T @ Ws, np.linalg.inv(Cs), rtol=1e-8)
+    with pytest.raises(ValueError, match="at least 3"):
+        cal.packing_whitening(tgt, (20e3, 40e3), reps[:2], 0.005)
+    with pytest.raises(ValueError, match="shrinkage"):
+        cal.packing_whitening(tgt, (20e3, 40e3), reps, 0.005, shrinkage=1.5)
+
+
+def test_whitened_residuals_are_w_times_the_grid_residuals(tiny):
+    pb, tgt, _, _, _ = tiny
+    m = int(np.asarray(cal.grid_residuals(tgt, pb.confining, cal.simulate(pb), pb.axial_strain)).shape[0])
+    W = np.diag(np.arange(1.0, m + 1))
+    res = cal.make_residuals(pb, tgt, checkpoint=False, whiten=W)
+    z = jnp.log(jnp.array([1.1, 0.9, 1.05]))
+    r, aux = jax.jit(res)(z)
+    g = np.asarray(cal.grid_residuals(tgt, pb.confining, {k: np.asarray(v) for k, v in aux["curves"].items()},
+                                      pb.axial_strain))
+    np.testing.assert_allclose(np.asarray(r), W @ g, rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="whiten must be"):
+        cal.make_residuals(pb, tgt, whiten=np.eye(m + 1))
+
+
+def test_cli_whitened_broyden_fit_end_to_end(tmp_path):
+    """pembjax calibrate with --replicates (three in-silico targets of other packing ensembles) and
+    --jacobian first: runs, records the whitening in result.json (valid JSON) and writes its files."""
+    import json
+    import subprocess
+    import sys
+    common = ["--size", "0.03", "--strain", "0.002", "--records", "4", "--consolidation", "50",
+              "--preconsolidation", "500", "--cache", str(tmp_path / "cache"), "--quiet"]
+    run = lambda *a: subprocess.run([sys.executable, "-m", "pembjax", "calibrate", *a, *common],  # noqa: E731
+                                    capture_output=True, text=True, timeout=600)
+    paths = []
+    for n in (1, 2, 3):
+        p = str(tmp_path / f"t{n}.csv")
+        r = run(p, "--write-in-silico", "--seeds", str(n), "--out", str(tmp_path / f"w{n}"))
+        assert r.returncode == 0, r.stderr
+        paths.append(p)
+    r = run(paths[0], "--replicates", ",".join(paths), "--jacobian", "secant", "--iters", "2", "--init",
+            "2.5e7,1.5e7,0.6", "--out", str(tmp_path / "fit"), "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["whitened"]["shrinkage"] == 0.5 and len(out["whitened"]["replicates"]) == 3
+    assert out["loss"] <= out["loss0"] and out["n_evals"] >= 2
+    assert json.loads((tmp_path / "fit" / "result.json").read_text())["fit"] == "curves"

@@ -74,6 +74,9 @@ CALIBRATE = [
     (["--init", "abc"], "--init"), (["--init", "1e7,1e7"], "--init"), (["--init", "1e7,1e7,-0.5"], "--init"),
     (["--iters", "0"], "--iters"), (["--records", "1"], "--records"), (["--inertial-number", "0"], "--inertial-number"),
     (["--macro-phi", "95"], "--macro-phi"), (["--consolidation", "-1"], "--consolidation"),
+    (["--shrinkage", "1.5"], "--shrinkage"), (["--shrinkage", "nan"], "--shrinkage"),
+    (["--jacobian", "first", "--method", "adam"], "--jacobian"), (["--replicates", "a.csv,b.csv"], "--replicates"),
+    (["--replicates", "a.csv,b.csv,c.csv"], "--replicates"),
 ]
 TRAPDOOR = [
     (["--delta", "10"], "--delta"), (["--delta", "nan"], "--delta"), (["--records", "0"], "--records"),

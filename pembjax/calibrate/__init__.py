@@ -12,15 +12,17 @@
 from pembjax.calibrate.fit import CalibrationResult, calibrate, fit_friction_angle
 from pembjax.calibrate.forward import (NAMES, TABLE1, THETA_REF, BiaxialProblem, check_aux, make_forward,
                                        make_problem, production_problem, simulate)
-from pembjax.calibrate.loss import (loss_from_residuals, make_residuals, make_value, make_value_and_grad,
-                                    peak_friction_angle, residuals_of_curves)
+from pembjax.calibrate.loss import (grid_residuals, loss_from_residuals, make_residuals, make_value,
+                                    make_value_and_grad, packing_whitening, peak_friction_angle,
+                                    residuals_of_curves)
 from pembjax.calibrate.optim import LevenbergMarquardt, LMState, gauss_newton_se, levenberg_marquardt
 from pembjax.calibrate.target import (Target, TargetError, load_target_csv, make_packings, production_target,
                                       sample_cache_key, target_from_simulation)
 
 __all__ = ["NAMES", "TABLE1", "THETA_REF", "BiaxialProblem", "CalibrationResult", "LMState", "LevenbergMarquardt",
-           "Target", "TargetError", "calibrate", "check_aux", "fit_friction_angle", "gauss_newton_se",
+           "Target", "TargetError", "calibrate", "check_aux", "fit_friction_angle", "gauss_newton_se", "grid_residuals",
            "levenberg_marquardt", "load_target_csv", "loss_from_residuals", "make_forward", "make_packings",
-           "make_problem", "make_residuals", "make_value", "make_value_and_grad", "peak_friction_angle",
+           "make_problem", "make_residuals", "make_value", "make_value_and_grad", "packing_whitening",
+           "peak_friction_angle",
            "production_problem", "production_target", "residuals_of_curves", "sample_cache_key", "simulate",
            "target_from_simulation"]

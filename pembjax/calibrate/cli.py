@@ -61,7 +61,7 @@ def plot_fit(path: str, target: Target, curves: dict, confining: Sequence[float]
 CHECKS = dict(size=float_in(0.02, lo_open=False, unit="m"), seeds=int_in(1, 64), iters=int_in(1),
               strain=float_in(0.0, 0.5), records=int_in(2), consolidation=int_in(0), preconsolidation=int_in(0),
               inertial_number=float_in(0.0, 1e-2, hi_open=False), macro_phi=float_in(0.0, 90.0, unit="deg"),
-              confining=float_list(positive_float("Pa")))
+              confining=float_list(positive_float("Pa")), shrinkage=float_in(0.0, 1.0, lo_open=False, hi_open=False))
 INIT = float_list(positive_float(), min_len=3, max_len=3)
 
 
@@ -70,6 +70,30 @@ def _check_target_path(path):
     if os.path.isdir(path):
         raise UsageError(f"TARGET {path!r} is a folder; give the CSV file to write")
     prepare_out(os.path.dirname(os.path.abspath(path)), option=f"TARGET {path!r} (its folder)")
+
+
+def _replicate_curves(args, tgt):
+    """--replicates: target-format CSVs of the same test on other packings -> curves dicts (per stress of
+    the target), for :func:`pembjax.calibrate.loss.packing_whitening`; one line for a bad file."""
+    from pembjax import calibrate as cal
+    paths = [p for p in args.replicates.split(",") if p.strip()]
+    if len(paths) < 3:
+        raise UsageError(f"--replicates needs at least 3 CSV files (comma-separated); got {len(paths)}")
+    out = []
+    for path in paths:
+        try:
+            rep = cal.load_target_csv(path.strip())
+        except cal.TargetError as e:
+            raise UsageError(f"--replicates: {e}") from None
+        rows = []
+        for s3 in tgt.confining:
+            match = [k for k in rep.curves if abs(k - s3) <= 1e-6 * s3]
+            if not match:
+                raise UsageError(f"--replicates: {path} has no curve at sigma3 = {s3:g} Pa")
+            rows.append(rep.curves[match[0]])
+        out.append(dict(eps_a=[r[0] for r in rows], q=[r[1] for r in rows],
+                        eps_v=[r[2] if r[2] is not None else np.zeros_like(r[0]) for r in rows]))
+    return out
 
 
 def _problem(args, confining, strain):
@@ -85,6 +109,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from pembjax.dem.memory import disks_in_area
     check_args(args, CHECKS)
     theta0 = np.array(check_value("--init", args.init, INIT)) if args.init else cal.THETA_REF.copy()
+    if args.jacobian != "every" and args.method != "lm":
+        raise UsageError(f"--jacobian {args.jacobian} needs --method lm (the Broyden updates are LM's); "
+                         f"got --method {args.method}")
+    reps = None
     if args.write_in_silico:
         _check_target_path(args.target)
         n_conf = len(args.confining)
@@ -94,6 +122,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         except cal.TargetError as e:
             raise UsageError(str(e)) from None
         n_conf = len(tgt.confining)
+        if args.replicates:
+            reps = _replicate_curves(args, tgt)
         prepare_out(args.out)
     prepare_out(args.cache, option="--cache")
     check_memory(round(disks_in_area(args.size ** 2)), f"--size {args.size:g} m", "--size",
@@ -127,8 +157,14 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         hist = [dict(iter=h["iter"], evals=h["iter"] + 1, loss=(h["phi_deg"] - args.macro_phi) ** 2, kn=theta0[0],
                      ks=theta0[1], mu=h["mu"], grad_norm=abs(h["dphi_dlogmu"]), wall_s=h["wall_s"]) for h in r["history"]]
     else:
+        residuals = None
+        if reps is not None:
+            W = cal.packing_whitening(tgt, conf, reps, strain, shrinkage=args.shrinkage)
+            residuals = cal.make_residuals(pb, tgt, checkpoint=args.method != "lm" and args.mode == "rev", whiten=W,
+                                           window=strain)
+            out.update(whitened=dict(replicates=args.replicates.split(","), shrinkage=args.shrinkage))
         r = cal.calibrate(pb, tgt, theta0, method=args.method, mode="fwd" if args.method == "lm" else args.mode,
-                          iters=args.iters,
+                          iters=args.iters, residuals=residuals, jacobian=args.jacobian,
                           callback=lambda e: log(f"it {e['iter']} (evals {e['evals']}): loss {e['loss']:.4g}, "
                                                  f"kn {e['kn']:.4g}, ks {e['ks']:.4g}, mu {e['mu']:.4g} "
                                                  f"[{e['wall_s']:.0f} s]"))
@@ -169,6 +205,15 @@ def register(subparsers: Any) -> None:
     p.add_argument("--method", choices=["lm", "adam", "lbfgs"], default="lm",
                    help="optimiser: Levenberg-Marquardt, Adam or L-BFGS")
     p.add_argument("--mode", choices=["fwd", "rev"], default="fwd", help="derivative mode for adam/lbfgs (forward or reverse)")
+    p.add_argument("--jacobian", choices=["every", "first", "secant"], default="every",
+                   help="lm: forward-mode Jacobian at every trial; only at the start ('first'); or forward "
+                        "differences at the start ('secant'); the last two then update it by Broyden (one primal "
+                        "run per trial, ~1/6 of a forward-mode evaluation at 200 mm)")
+    p.add_argument("--replicates", default="",
+                   help="comma-separated CSVs (the target's format) of the same test on >= 3 other packings: fit q "
+                        "with the whitened (generalised least-squares) loss of their scatter")
+    p.add_argument("--shrinkage", type=float, default=0.5,
+                   help="with --replicates: shrinkage of their covariance towards its diagonal [0-1] (default 0.5)")
     p.add_argument("--init", default="", help="start values 'kn,ks,mu' [N/m, N/m, -] (default: Table 1)")
     p.add_argument("--strain", type=float, default=None, help="axial strain range [-] (default: the target's)")
     p.add_argument("--records", type=int, default=10, help="record points on the simulated curve [-] (default 10)")

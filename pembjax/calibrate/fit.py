@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pembjax.calibrate.forward import NAMES, THETA_REF, BiaxialProblem, check_aux, make_forward
-from pembjax.calibrate.loss import make_residuals, make_value_and_grad, peak_friction_angle
+from pembjax.calibrate.loss import make_residuals, make_value, make_value_and_grad, peak_friction_angle
 from pembjax.calibrate.optim import gauss_newton_se, levenberg_marquardt
 from pembjax.calibrate.target import Target
 
@@ -54,7 +54,8 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
               free: Sequence[bool] = (True, True, True), tol: float = 1e-10, w_q: float = 1.0,
               w_v: Optional[float] = None, broyden: bool = True, rtol: float = 1e-3,
               callback: Optional[Callable] = None, residuals: Optional[Callable] = None,
-              value_and_grad: Optional[Callable] = None) -> CalibrationResult:
+              value_and_grad: Optional[Callable] = None, jacobian: str = "every",
+              fd_step: float = 0.1, restarts: int = 0) -> CalibrationResult:
     """Fit (kn, ks, mu) from ``theta0`` to ``target``.
 
     method: "lm" (Levenberg-Marquardt on the forward-mode Jacobian; needs mode "fwd"; with ``broyden``
@@ -69,6 +70,20 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
     :func:`pembjax.calibrate.loss.make_residuals` / :func:`pembjax.calibrate.loss.make_value_and_grad`
     (same mode). The final Gauss-Newton standard errors need one extra forward-mode evaluation when mode
     is "rev".
+
+    ``jacobian`` (LM only): ``"every"`` computes the forward-mode Jacobian at every trial point;
+    ``"first"`` only at the start, every later trial being one primal evaluation whose residual change
+    updates the Jacobian by the Broyden secant correction (needs ``broyden``; at 200 mm a primal costs
+    1/6 of a Jacobian evaluation, benchmarks/calibration.md); ``"secant"`` as "first", but the start's
+    Jacobian by forward differences of the primal with step ``fd_step`` in log space (one primal per free
+    parameter): the truncated derivative sees a contact stiffness at fixed geometry (d ln q / d ln kn
+    ~ 1 at 200 mm, where the servo-held sample's q barely depends on kn), a difference on the scale of
+    the fit sees the sample re-adjust. The history's grad_norm is then that of the secant model,
+    2 (J + C)^T r / m, and the standard errors use J + C at the fit. ``restarts`` (with "secant"): when
+    an iteration finds no lower loss (or a decrease below ``rtol``), the Jacobian is computed afresh by
+    forward differences at the current point and LM starts again from there (damping and secant
+    correction reset), at most this many times: a secant Jacobian carried over many steps can point
+    the trials into a direction the rough loss does not go.
     """
     import optax
     t_start = time.perf_counter()
@@ -76,6 +91,14 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
         residuals = make_residuals(problem, target, w_q=w_q, w_v=w_v, checkpoint=(mode == "rev"))
     if method == "lm" and mode != "fwd":
         raise ValueError("method 'lm' needs the Jacobian: use mode='fwd'")
+    if jacobian not in ("every", "first", "secant"):
+        raise ValueError(f"jacobian must be 'every', 'first' or 'secant'; got {jacobian!r}")
+    if jacobian != "every" and (method != "lm" or not broyden):
+        raise ValueError(f"jacobian={jacobian!r} needs method='lm' with broyden=True (the secant updates replace it)")
+    if not 0 < fd_step < 1:
+        raise ValueError(f"fd_step must be in (0, 1) (log space); got {fd_step!r}")
+    if int(restarts) < 0 or (restarts and jacobian != "secant"):
+        raise ValueError(f"restarts must be >= 0 and needs jacobian='secant'; got {restarts!r} with {jacobian!r}")
     vg = make_value_and_grad(residuals, mode) if value_and_grad is None else value_and_grad
     mask = jnp.asarray(np.asarray(free, float))
     theta0 = np.asarray(theta0, float)
@@ -83,11 +106,17 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
     hist = []
     n_evals = 0
 
-    def evaluate(z_):
+    primal = make_value(residuals) if jacobian != "every" else None
+
+    def evaluate(z_, with_jacobian=True):
         nonlocal n_evals
+        n_evals += 1
+        if not with_jacobian:          # Broyden trial: the loss and residuals only
+            L, r, aux = primal(z_)
+            check_aux(aux)
+            return float(L), None, r, None, aux
         L, g, r, J, aux = vg(z_)
         check_aux(aux)
-        n_evals += 1
         return float(L), g * mask, r, (None if J is None else J * mask), aux
 
     def record(it, L, g, z_):
@@ -98,7 +127,21 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
         if callback:
             callback(e)
 
-    L, g, r, J, aux = evaluate(z)
+    def fd_jacobian(z_, r_):          # forward differences of the primal on the scale of the fit
+        cols = []
+        for j in range(len(free)):
+            if free[j]:
+                cols.append((np.asarray(evaluate(z_.at[j].add(fd_step), False)[2]) - np.asarray(r_)) / fd_step)
+            else:
+                cols.append(np.zeros(np.shape(r_)))
+        J_ = jnp.asarray(np.stack(cols, axis=1))
+        return J_, 2.0 * J_.T @ r_ / r_.shape[0]
+
+    if jacobian == "secant":
+        L, _, r, _, aux = evaluate(z, False)
+        J, g = fd_jacobian(z, r)
+    else:
+        L, g, r, J, aux = evaluate(z)
     loss0 = L
     record(0, L, g, z)
     converged = False
@@ -108,7 +151,7 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
         last = []
 
         def value(zt):      # one trial; the accepted trial is the last one of each update
-            last[:] = [zt, *evaluate(zt)]
+            last[:] = [zt, *evaluate(zt, jacobian == "every")]
             return last[1], last[3], last[4]
 
         for it in range(1, iters + 1):
@@ -121,8 +164,17 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
                 zt, Lt, gt, rt, Jt, auxt = last
                 small = (L - Lt) < rtol * L
                 z, L, g, r, J, aux = zt, Lt, gt, rt, Jt, auxt
+                if g is None:                  # the secant model's gradient
+                    J = state.jacobian + state.correction
+                    g = jnp.asarray(2.0 * state.jtr / r.shape[0])
             record(it, L, g, z)
             if not state.accepted or small:
+                if restarts > 0 and it < iters:       # a fresh secant Jacobian here, LM from the start
+                    restarts -= 1
+                    J, g = fd_jacobian(z, r)
+                    state = lm.init(z, (L, r, J))
+                    hist[-1]["restart"] = True
+                    continue
                 converged = True   # no (significant) decrease possible at this noise level
                 break
     elif method in ("adam", "lbfgs"):

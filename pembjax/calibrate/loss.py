@@ -6,6 +6,12 @@ interpolated (and extrapolated near the ends) at the *simulated* strains, differ
 loss = mean of squares (:func:`loss_from_residuals`). The parameters are z = log(theta / theta_ref)
 (positivity). :func:`make_value_and_grad` / :func:`make_value` jit the loss with its derivatives.
 
+Whitened loss (generalised least squares, :func:`grid_residuals`, :func:`packing_whitening`): the model's
+curves interpolated at the target's own strain points, weighted by the inverse covariance of the
+packing-to-packing scatter (estimated from replicate curves, shrunk towards its diagonal) -- the
+estimator of least variance when, as at 200 mm, the packings rather than the model decide the fit
+(benchmarks/calibration.md). ``make_residuals(..., whiten=W)`` uses it.
+
 Macro mode: :func:`peak_friction_angle`, the smooth peak friction angle of eq. 4 from the curves.
 """
 from __future__ import annotations
@@ -66,22 +72,92 @@ def residuals_of_curves(target: Target, confining: Sequence[float], curves: dict
     return jnp.concatenate(res)
 
 
+def grid_residuals(target: Target, confining: Sequence[float], curves: dict, window: float, *, w_q: float = 1.0,
+                   w_v: float = 0.0) -> jax.Array:
+    """Residuals at the target's own strain points 0 < eps_t <= ``window``: (q(eps_t) - q_t) / q_scale (and
+    (eps_v(eps_t) - eps_v,t) / v_scale when w_v > 0), the curves (``eps_a``, ``q``, ``eps_v`` (S, R + 1),
+    numpy or traced) interpolated linearly at eps_t (differentiably, also in their strains); scales as in
+    :func:`residuals_of_curves`. The points are fixed, so that replicate curves give residual vectors of
+    one length and meaning (:func:`packing_whitening`). Order: per stress, q then eps_v."""
+    rows, w_v = _target_rows(target, confining, w_v)
+    res = []
+    for k, (te, tq, tv) in enumerate(rows):
+        te = np.asarray(te)
+        sel = (te > 0) & (te <= window * (1 + 1e-9))
+        if not np.any(sel):
+            raise TargetError(f"the target has no strain point in (0, {window:g}] at sigma3 = {confining[k]:g} Pa")
+        x = jnp.asarray(te[sel])
+        e = jnp.asarray(curves["eps_a"][k])
+        q_scale = float(np.max(np.abs(tq))) or 1.0
+        res.append(math.sqrt(w_q) * (_interp_lin(x, e, jnp.asarray(curves["q"][k])) - np.asarray(tq)[sel]) / q_scale)
+        if w_v > 0:
+            v_scale = float(np.max(np.abs(tv))) or 1e-3
+            res.append(math.sqrt(w_v) * (_interp_lin(x, e, jnp.asarray(curves["eps_v"][k])) - np.asarray(tv)[sel])
+                       / v_scale)
+    return jnp.concatenate(res)
+
+
+def packing_whitening(target: Target, confining: Sequence[float], replicates: Sequence[dict], window: float, *,
+                      w_q: float = 1.0, w_v: float = 0.0, shrinkage: float = 0.5) -> np.ndarray:
+    """The whitening matrix W (m, m) of :func:`grid_residuals` from ``replicates``: curves of the same test
+    on other packings (dicts with ``eps_a``, ``q``, ``eps_v`` (S, R + 1), e.g. the production biaxial test
+    on seeds neither the model nor the target uses). C = the covariance of their residual vectors, shrunk
+    towards its diagonal, C_s = (1 - shrinkage) C + shrinkage diag(C) (diagonal floored at 1 % of its
+    median, so points without scatter keep a finite weight); W = L^T with L L^T = C_s^-1, so that
+    mean((W r)^2) is the generalised least-squares loss (about 1 for a residual at the packings' scatter).
+    Needs at least 3 replicates (benchmarks/calibration.md: with 6-9 the fitted mu scatters ~2x less than
+    with the unweighted loss; with 3 the estimate of C is too poor to help)."""
+    if len(replicates) < 3:
+        raise ValueError(f"packing_whitening needs at least 3 replicate curves; got {len(replicates)}")
+    if not 0 <= shrinkage <= 1:
+        raise ValueError(f"shrinkage must be in [0, 1]; got {shrinkage}")
+    R = np.array([np.asarray(grid_residuals(target, confining, c, window, w_q=w_q, w_v=w_v)) for c in replicates])
+    C = np.atleast_2d(np.cov(R.T))
+    d = np.diag(C).copy()
+    pos = d[d > 0]
+    d = np.maximum(d, 1e-2 * (np.median(pos) if pos.size else 1.0))
+    Cs = (1 - shrinkage) * (C - np.diag(np.diag(C))) + np.diag(d)
+    return np.linalg.cholesky(np.linalg.inv(Cs)).T
+
+
 def make_residuals(problem: BiaxialProblem, target: Target, *, w_q: float = 1.0, w_v: Optional[float] = None,
                    checkpoint: bool = True, theta_ref: Sequence[float] = THETA_REF,
-                   tangent_decay: Optional[float] = None) -> Callable:
+                   tangent_decay: Optional[float] = None, whiten: Optional[np.ndarray] = None,
+                   window: Optional[float] = None) -> Callable:
     """``residuals(z) -> (r, aux)`` with theta = theta_ref exp(z); r the weighted, scaled misfits of the
-    forward model's curves (:func:`residuals_of_curves`)."""
+    forward model's curves (:func:`residuals_of_curves`), or with ``whiten`` (:func:`packing_whitening`,
+    built with the same ``window``, default the problem's axial strain, and w_q, w_v; w_v default 0 here)
+    the whitened misfits W @ :func:`grid_residuals`."""
+    if whiten is not None and w_v is None:
+        w_v = 0.0
     _target_rows(target, problem.confining, w_v)          # refuse a target without these stresses now
     forward = make_forward(problem, checkpoint=checkpoint, tangent_decay=tangent_decay)
     ref = jnp.asarray(theta_ref)
+    win = problem.axial_strain if window is None else float(window)
+    if whiten is not None:
+        W = np.asarray(whiten, float)
+        m = int(grid_residuals(target, problem.confining, _dummy_curves(problem), win, w_q=w_q, w_v=w_v).shape[0])
+        if W.shape != (m, m):
+            raise ValueError(f"whiten must be ({m}, {m}) for this target, window and w_v; got {W.shape}")
+        W = jnp.asarray(W)
 
     def residuals(z):
         theta = ref * jnp.exp(z)
         curves, aux = forward(theta)
-        r = residuals_of_curves(target, problem.confining, curves, w_q=w_q, w_v=w_v)
+        if whiten is None:
+            r = residuals_of_curves(target, problem.confining, curves, w_q=w_q, w_v=w_v)
+        else:
+            r = W @ grid_residuals(target, problem.confining, curves, win, w_q=w_q, w_v=w_v)
         aux = dict(aux, curves=curves)
         return r, aux
     return residuals
+
+
+def _dummy_curves(problem):
+    """Curves of the problem's shape (only to count the residuals)."""
+    S, n = len(problem.confining), problem.n_records + 1
+    e = np.tile(np.linspace(0.0, 1.0, n), (S, 1))
+    return dict(eps_a=e, q=e, eps_v=e)
 
 
 def _interp_lin(x, xp, fp):
