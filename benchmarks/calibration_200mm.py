@@ -6,6 +6,8 @@ test on packings the model never uses, and what limits the identification.
     python benchmarks/calibration_200mm.py noise    # linearised parameter shifts: model error, packing scatter
     python benchmarks/calibration_200mm.py fit --start 1.4,0.6,1.4   # one calibration from a start, timed
     python benchmarks/calibration_200mm.py check --theta KN,KS,MU    # fitted values through the production test
+    python benchmarks/calibration_200mm.py design   # linearised choice of the loss: packing scatter of the fit
+    python benchmarks/calibration_200mm.py gls --start 1.4,0.6,1.4   # whitened (GLS) q loss, Broyden LM, 3 packings
 
 Units SI. Each section prints its table and writes ``<out>/calibration200_<section><tag>.json``. Samples
 (radius expansion, porosity 0.18, 2,956 disks) and the target are cached in ``--cache``; the target file
@@ -207,6 +209,145 @@ def section_fit(args):
     return out
 
 
+REPLICATE_SEEDS = tuple(range(3, 12))
+
+
+def replicates(args, seeds=REPLICATE_SEEDS):
+    """The production test to 2 % (40 records, speed ramp over 0.5 %, Table 1) on ``seeds`` (default
+    REPLICATE_SEEDS, neither the model's nor the target's), cached under its key: the packing scatter for
+    the whitening."""
+    key = dict(seeds=list(seeds), size=SIZE, confining=list(CONF), axial_strain=0.02, n_records=40,
+               ramp_records=10, version=pembjax.__version__, x64=True)
+    path = os.path.join(args.cache, "replicates_" + hashlib.sha256(json.dumps(key, sort_keys=True).encode())
+                        .hexdigest()[:16] + ".pkl")
+    if os.path.exists(path):
+        with open(path, "rb") as f:
+            stored = pickle.load(f)
+        if stored.get("key") == key:
+            return stored["curves"]
+    curves = []
+    for pos, r in cal.make_packings(SIZE, seeds, cache_dir=args.cache):
+        res = bx.biaxial_test(pos, r, SIZE, SIZE, CONF, axial_strain=0.02, n_records=40, ramp_records=10)
+        curves.append(dict(eps_a=np.asarray(res.axial_strain), q=np.asarray(res.q),
+                           eps_v=np.asarray(res.volumetric_strain)))
+    with open(path + ".tmp", "wb") as f:
+        pickle.dump(dict(key=key, curves=curves), f)
+    os.replace(path + ".tmp", path)
+    return curves
+
+
+def section_gls(args):
+    """One calibration with the whitened q loss (generalised least squares with the packing covariance of
+    REPLICATE_SEEDS, shrinkage 0.5, window = the fit strain) on a model of the model seeds, Broyden LM
+    (one forward-mode Jacobian at the start), timed from the problem's build."""
+    tgt, _, _ = target(args)
+    W = None if args.unweighted else cal.packing_whitening(tgt, CONF, replicates(args), args.strain,
+                                                           shrinkage=args.shrinkage)
+    packs = cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache)
+    t0 = time.perf_counter()
+    pb = cal.production_problem(packs, SIZE, SIZE, CONF, axial_strain=args.strain)
+    res = cal.make_residuals(pb, tgt, checkpoint=False, whiten=W, window=args.strain,
+                             w_v=0.0 if args.q_only or W is not None else None)
+    start = np.array([float(x) for x in args.start.split(",")])
+    r = cal.calibrate(pb, tgt, start * cal.THETA_REF, iters=args.iters, residuals=res, jacobian=args.jacobian,
+                      restarts=args.restarts if args.jacobian == "secant" else 0,
+                      callback=lambda e: print(json.dumps(e), flush=True))
+    rel = r.theta / cal.THETA_REF - 1
+    total = time.perf_counter() - t0
+    print(f"\nstart {start.tolist()} x Table 1 -> kn {100 * rel[0]:+.1f} %, ks {100 * rel[1]:+.1f} %, "
+          f"mu {100 * rel[2]:+.1f} %; loss {r.loss0:.4g} -> {r.loss:.4g} in {r.n_evals} evaluations, {total:.0f} s")
+    return dict(r.to_json(), start=start.tolist(), rel_err=dict(zip(cal.NAMES, rel.tolist())), total_s=total,
+                model_seeds=list(args.model_seeds), replicate_seeds=list(REPLICATE_SEEDS), strain=args.strain,
+                shrinkage=args.shrinkage, shear_steps=pb.shear_steps, n_records=pb.n_records)
+
+
+FD_STEP = 0.1
+
+
+def model_sensitivity(args):
+    """The 3-packing model (model seeds, production_problem to 2 %) at Table 1 and at z = +-FD_STEP in each
+    log-parameter (7 primal runs, cached under their key): its curves there. Central differences on the
+    scale of a fit, not the truncated derivative (which holds the geometry fixed inside a record block and
+    so gives d ln q / d ln kn ~ 1)."""
+    key = dict(seeds=list(args.model_seeds), size=SIZE, confining=list(CONF), axial_strain=0.02, fd_step=FD_STEP,
+               version=pembjax.__version__, x64=True)
+    path = os.path.join(args.cache, "sensitivity_" + hashlib.sha256(json.dumps(key, sort_keys=True).encode())
+                        .hexdigest()[:16] + ".pkl")
+    if os.path.exists(path):
+        with open(path, "rb") as f:
+            stored = pickle.load(f)
+        if stored.get("key") == key:
+            return stored["curves"]
+    pb = cal.production_problem(cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache), SIZE, SIZE, CONF,
+                                axial_strain=0.02)
+    out = {}
+    for name, z in [("0", np.zeros(3))] + [(f"{s}{j}", s * FD_STEP * np.eye(3)[j]) for j in range(3) for s in (1, -1)]:
+        t = time.perf_counter()
+        out[name] = cal.simulate(pb, cal.THETA_REF * np.exp(z))
+        print(f"sensitivity run {name}: {time.perf_counter() - t:.0f} s", flush=True)
+    with open(path + ".tmp", "wb") as f:
+        pickle.dump(dict(key=key, curves=out), f)
+    os.replace(path + ".tmp", path)
+    return out
+
+
+DESIGN_LOSSES = {"q, eps_v to 1.5 %": (0.015, 1.0), "q, eps_v to 2 %": (0.02, 1.0), "q to 1.5 %": (0.015, 0.0),
+                 "q to 2 %": (0.02, 0.0)}
+DESIGN_WEIGHTS = ("unit", "diag", "gls 0.7", "gls 0.5", "gls 0.3")
+
+
+def section_design(args):
+    """Linearised design of the loss: for grid residuals (calibrate.grid_residuals) with weights W (unit,
+    1/std per point, or the packing whitening with a shrinkage), the Gauss-Newton shift dz = -pinv(W G) W r
+    of a residual r, G = dr/dz by central differences of the 3-packing model at Table 1 (model_sensitivity). Cross-validated: W from one
+    half of the replicate packings (plus the model's), the std of the shift over the other half (and the
+    reverse); the realised shift of the model's packings' production curves against the target with W
+    from all replicates. The packings: the production test to 2 % on the model seeds and REPLICATE_SEEDS."""
+    tgt, _, _ = target(args)
+    sens = model_sensitivity(args)
+    cm = sens["0"]
+    reps = replicates(args)
+    own = replicates(args, args.model_seeds)
+    rows = []
+    for name, (win, w_v) in DESIGN_LOSSES.items():
+        g = lambda c: np.asarray(cal.grid_residuals(tgt, CONF, c, win, w_v=w_v))  # noqa: E731
+        r0 = g(cm)
+        G = np.array([(g(sens[f"1{j}"]) - g(sens[f"-1{j}"])) / (2 * FD_STEP) for j in range(3)]).T
+        R_rep, R_own = np.array([g(c) for c in reps]), np.array([g(c) for c in own])
+        halves = (R_rep[0::2], R_rep[1::2])
+        for wname in DESIGN_WEIGHTS:
+            def W_of(Rs):
+                if wname == "unit":
+                    return np.eye(Rs.shape[1])
+                C = np.cov(Rs.T)
+                d = np.maximum(np.diag(C), 1e-2 * np.median(np.diag(C)[np.diag(C) > 0]))
+                if wname == "diag":
+                    return np.diag(1 / np.sqrt(d))
+                lam = float(wname.split()[1])
+                return np.linalg.cholesky(np.linalg.inv((1 - lam) * (C - np.diag(np.diag(C))) + np.diag(d))).T
+            sd = []
+            for a, b in ((0, 1), (1, 0)):
+                W = W_of(np.vstack([halves[a], R_own]))
+                P = np.linalg.pinv(W @ G) @ W
+                sd.append(np.std(halves[b] @ P.T, axis=0, ddof=1))
+            sd1 = np.sqrt((sd[0] ** 2 + sd[1] ** 2) / 2)               # one packing's std of dz
+            W = W_of(R_rep)
+            P = np.linalg.pinv(W @ G) @ W
+            real = np.exp(-P @ (R_own.mean(0) - g({"eps_a": np.array([tgt.curves[s][0] for s in CONF]),
+                                                   "q": np.array([tgt.curves[s][1] for s in CONF]),
+                                                   "eps_v": np.array([tgt.curves[s][2] for s in CONF])}))) - 1
+            merr = np.exp(-P @ (r0 - R_own.mean(0))) - 1
+            rows.append(dict(loss=name, weights=wname, std_two_means=(sd1 * np.sqrt(2 / 3)).tolist(),
+                             realised=real.tolist(), model_error=merr.tolist()))
+    pc = lambda v: ", ".join(f"{100 * x:+.1f}" for x in v)  # noqa: E731
+    print("| residuals | weights | packing-scatter std of the shift (two 3-packing means) | realised shift "
+          "(0-2 vs target) | shift from the model's error |\n|---|---|---|---|---|")
+    for x in rows:
+        print(f"| {x['loss']} | {x['weights']} | {', '.join(f'{100 * s:.1f}' for s in x['std_two_means'])} | "
+              f"{pc(x['realised'])} | {pc(x['model_error'])} |")
+    return dict(model_seeds=list(args.model_seeds), replicate_seeds=list(REPLICATE_SEEDS), rows=rows)
+
+
 def section_check(args):
     """The given (kn, ks, mu) through the production biaxial test (its defaults, to 10 %) on the target
     packings: peak q against the target's (same packings, Table 1)."""
@@ -229,7 +370,7 @@ def section_check(args):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("section", choices=["target", "bias", "noise", "fit", "check"])
+    ap.add_argument("section", choices=["target", "bias", "noise", "fit", "check", "gls", "design"])
     ap.add_argument("--out", default="/tmp")
     ap.add_argument("--cache", default=os.path.expanduser("~/.cache/pembjax-calibration"))
     ap.add_argument("--target-seeds", type=seeds_arg, default=TARGET_SEEDS)
@@ -238,6 +379,10 @@ def main():
     ap.add_argument("--q-only", action="store_true", help="fit: q only (no eps_v residuals)")
     ap.add_argument("--start", default="1.4,0.6,1.4", help="fit: start as multiples of Table 1 (kn,ks,mu)")
     ap.add_argument("--iters", type=int, default=15)
+    ap.add_argument("--shrinkage", type=float, default=0.5, help="gls: shrinkage of the packing covariance")
+    ap.add_argument("--jacobian", default="secant", choices=["first", "secant"], help="gls: the start's Jacobian")
+    ap.add_argument("--restarts", type=int, default=2, help="gls: fresh secant Jacobians when LM stalls")
+    ap.add_argument("--unweighted", action="store_true", help="gls: the loss's residuals without whitening")
     ap.add_argument("--theta", default=",".join(str(x) for x in cal.THETA_REF), help="check: kn,ks,mu")
     ap.add_argument("--tag", default="")
     args = ap.parse_args()
