@@ -212,28 +212,39 @@ def section_fit(args):
 REPLICATE_SEEDS = tuple(range(3, 12))
 
 
-def replicates(args, seeds=REPLICATE_SEEDS):
-    """The production test to 2 % (40 records, speed ramp over 0.5 %, Table 1) on ``seeds`` (default
-    REPLICATE_SEEDS, neither the model's nor the target's), cached under its key: the packing scatter for
-    the whitening."""
-    key = dict(seeds=list(seeds), size=SIZE, confining=list(CONF), axial_strain=0.02, n_records=40,
-               ramp_records=10, version=pembjax.__version__, x64=True)
-    path = os.path.join(args.cache, "replicates_" + hashlib.sha256(json.dumps(key, sort_keys=True).encode())
+def cached_curves(args, prefix, key, compute):
+    """``compute()`` stored in ``<cache>/<prefix>_<sha256(key)[:16]>.pkl`` with its key, reused only when the
+    stored key matches."""
+    path = os.path.join(args.cache, f"{prefix}_" + hashlib.sha256(json.dumps(key, sort_keys=True).encode())
                         .hexdigest()[:16] + ".pkl")
     if os.path.exists(path):
         with open(path, "rb") as f:
             stored = pickle.load(f)
         if stored.get("key") == key:
             return stored["curves"]
-    curves = []
-    for pos, r in cal.make_packings(SIZE, seeds, cache_dir=args.cache):
-        res = bx.biaxial_test(pos, r, SIZE, SIZE, CONF, axial_strain=0.02, n_records=40, ramp_records=10)
-        curves.append(dict(eps_a=np.asarray(res.axial_strain), q=np.asarray(res.q),
-                           eps_v=np.asarray(res.volumetric_strain)))
+    curves = compute()
+    os.makedirs(args.cache, exist_ok=True)
     with open(path + ".tmp", "wb") as f:
         pickle.dump(dict(key=key, curves=curves), f)
     os.replace(path + ".tmp", path)
     return curves
+
+
+def replicates(args, seeds=REPLICATE_SEEDS):
+    """The production test to 2 % (40 records, speed ramp over 0.5 %, Table 1) on ``seeds`` (default
+    REPLICATE_SEEDS, neither the model's nor the target's), cached under its key: the packing scatter for
+    the whitening."""
+    key = dict(seeds=list(seeds), size=SIZE, confining=list(CONF), axial_strain=0.02, n_records=40,
+               ramp_records=10, version=pembjax.__version__, x64=True)
+
+    def compute():
+        curves = []
+        for pos, r in cal.make_packings(SIZE, seeds, cache_dir=args.cache):
+            res = bx.biaxial_test(pos, r, SIZE, SIZE, CONF, axial_strain=0.02, n_records=40, ramp_records=10)
+            curves.append(dict(eps_a=np.asarray(res.axial_strain), q=np.asarray(res.q),
+                               eps_v=np.asarray(res.volumetric_strain)))
+        return curves
+    return cached_curves(args, "replicates", key, compute)
 
 
 def section_gls(args):
@@ -271,24 +282,18 @@ def model_sensitivity(args):
     so gives d ln q / d ln kn ~ 1)."""
     key = dict(seeds=list(args.model_seeds), size=SIZE, confining=list(CONF), axial_strain=0.02, fd_step=FD_STEP,
                version=pembjax.__version__, x64=True)
-    path = os.path.join(args.cache, "sensitivity_" + hashlib.sha256(json.dumps(key, sort_keys=True).encode())
-                        .hexdigest()[:16] + ".pkl")
-    if os.path.exists(path):
-        with open(path, "rb") as f:
-            stored = pickle.load(f)
-        if stored.get("key") == key:
-            return stored["curves"]
-    pb = cal.production_problem(cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache), SIZE, SIZE, CONF,
-                                axial_strain=0.02)
-    out = {}
-    for name, z in [("0", np.zeros(3))] + [(f"{s}{j}", s * FD_STEP * np.eye(3)[j]) for j in range(3) for s in (1, -1)]:
-        t = time.perf_counter()
-        out[name] = cal.simulate(pb, cal.THETA_REF * np.exp(z))
-        print(f"sensitivity run {name}: {time.perf_counter() - t:.0f} s", flush=True)
-    with open(path + ".tmp", "wb") as f:
-        pickle.dump(dict(key=key, curves=out), f)
-    os.replace(path + ".tmp", path)
-    return out
+
+    def compute():
+        pb = cal.production_problem(cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache), SIZE, SIZE,
+                                    CONF, axial_strain=0.02)
+        out = {}
+        for name, z in [("0", np.zeros(3))] + [(f"{s}{j}", s * FD_STEP * np.eye(3)[j]) for j in range(3)
+                                               for s in (1, -1)]:
+            t = time.perf_counter()
+            out[name] = cal.simulate(pb, cal.THETA_REF * np.exp(z))
+            print(f"sensitivity run {name}: {time.perf_counter() - t:.0f} s", flush=True)
+        return out
+    return cached_curves(args, "sensitivity", key, compute)
 
 
 DESIGN_LOSSES = {"q, eps_v to 1.5 %": (0.015, 1.0), "q, eps_v to 2 %": (0.02, 1.0), "q to 1.5 %": (0.015, 0.0),
@@ -319,12 +324,9 @@ def section_design(args):
             def W_of(Rs):
                 if wname == "unit":
                     return np.eye(Rs.shape[1])
-                C = np.cov(Rs.T)
-                d = np.maximum(np.diag(C), 1e-2 * np.median(np.diag(C)[np.diag(C) > 0]))
                 if wname == "diag":
-                    return np.diag(1 / np.sqrt(d))
-                lam = float(wname.split()[1])
-                return np.linalg.cholesky(np.linalg.inv((1 - lam) * (C - np.diag(np.diag(C))) + np.diag(d))).T
+                    return np.diag(np.diag(cal.whitening_of_residuals(Rs, shrinkage=1.0)))
+                return cal.whitening_of_residuals(Rs, shrinkage=float(wname.split()[1]))
             sd = []
             for a, b in ((0, 1), (1, 0)):
                 W = W_of(np.vstack([halves[a], R_own]))

@@ -14,7 +14,7 @@ from pembjax.calibrate.forward import (NAMES, TABLE1, THETA_REF, BiaxialProblem,
                                        make_problem, production_problem, simulate)
 from pembjax.calibrate.loss import (grid_residuals, loss_from_residuals, make_residuals, make_value,
                                     make_value_and_grad, packing_whitening, peak_friction_angle,
-                                    residuals_of_curves)
+                                    residuals_of_curves, whitening_of_residuals)
 from pembjax.calibrate.optim import LevenbergMarquardt, LMState, gauss_newton_se, levenberg_marquardt
 from pembjax.calibrate.target import (Target, TargetError, load_target_csv, make_packings, production_target,
                                       sample_cache_key, target_from_simulation)
@@ -25,4 +25,4 @@ __all__ = ["NAMES", "TABLE1", "THETA_REF", "BiaxialProblem", "CalibrationResult"
            "make_problem", "make_residuals", "make_value", "make_value_and_grad", "packing_whitening",
            "peak_friction_angle",
            "production_problem", "production_target", "residuals_of_curves", "sample_cache_key", "simulate",
-           "target_from_simulation"]
+           "target_from_simulation", "whitening_of_residuals"]

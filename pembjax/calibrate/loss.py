@@ -112,7 +112,14 @@ def packing_whitening(target: Target, confining: Sequence[float], replicates: Se
     if not 0 <= shrinkage <= 1:
         raise ValueError(f"shrinkage must be in [0, 1]; got {shrinkage}")
     R = np.array([np.asarray(grid_residuals(target, confining, c, window, w_q=w_q, w_v=w_v)) for c in replicates])
-    C = np.atleast_2d(np.cov(R.T))
+    return whitening_of_residuals(R, shrinkage)
+
+
+def whitening_of_residuals(R: np.ndarray, shrinkage: float = 0.5) -> np.ndarray:
+    """The whitening matrix of :func:`packing_whitening` from residual vectors ``R`` (n, m) of n replicates:
+    W = L^T, L L^T = C_s^-1, C_s = (1 - shrinkage) C + shrinkage diag(C) with C their covariance and its
+    diagonal floored at 1 % of its median (shrinkage 1: W = diag(1 / std))."""
+    C = np.atleast_2d(np.cov(np.asarray(R, float).T))
     d = np.diag(C).copy()
     pos = d[d > 0]
     d = np.maximum(d, 1e-2 * (np.median(pos) if pos.size else 1.0))
