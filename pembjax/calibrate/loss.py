@@ -8,9 +8,9 @@ loss = mean of squares (:func:`loss_from_residuals`). The parameters are z = log
 
 Whitened loss (generalised least squares, :func:`grid_residuals`, :func:`packing_whitening`): the model's
 curves interpolated at the target's own strain points, weighted by the inverse covariance of the
-packing-to-packing scatter (estimated from replicate curves, shrunk towards its diagonal) -- the
-estimator of least variance when, as at 200 mm, the packings rather than the model decide the fit
-(benchmarks/calibration.md). ``make_residuals(..., whiten=W)`` uses it.
+packing-to-packing scatter (estimated from replicate curves, shrunk towards its diagonal): at 200 mm,
+where the packings rather than the model decide the fit, it narrows the fitted kn and ks but not mu
+(benchmarks/calibration.md, "Second pass"). ``make_residuals(..., whiten=W)`` uses it.
 
 Macro mode: :func:`peak_friction_angle`, the smooth peak friction angle of eq. 4 from the curves.
 """
@@ -81,11 +81,8 @@ def grid_residuals(target: Target, confining: Sequence[float], curves: dict, win
     one length and meaning (:func:`packing_whitening`). Order: per stress, q then eps_v."""
     rows, w_v = _target_rows(target, confining, w_v)
     res = []
-    for k, (te, tq, tv) in enumerate(rows):
+    for k, ((te, tq, tv), sel) in enumerate(zip(rows, _grid_points(rows, confining, window))):
         te = np.asarray(te)
-        sel = (te > 0) & (te <= window * (1 + 1e-9))
-        if not np.any(sel):
-            raise TargetError(f"the target has no strain point in (0, {window:g}] at sigma3 = {confining[k]:g} Pa")
         x = jnp.asarray(te[sel])
         e = jnp.asarray(curves["eps_a"][k])
         q_scale = float(np.max(np.abs(tq))) or 1.0
@@ -105,8 +102,8 @@ def packing_whitening(target: Target, confining: Sequence[float], replicates: Se
     towards its diagonal, C_s = (1 - shrinkage) C + shrinkage diag(C) (diagonal floored at 1 % of its
     median, so points without scatter keep a finite weight); W = L^T with L L^T = C_s^-1, so that
     mean((W r)^2) is the generalised least-squares loss (about 1 for a residual at the packings' scatter).
-    Needs at least 3 replicates (benchmarks/calibration.md: with 6-9 the fitted mu scatters ~2x less than
-    with the unweighted loss; with 3 the estimate of C is too poor to help)."""
+    Needs at least 3 replicates (benchmarks/calibration.md, "Second pass": with nine at 200 mm the fitted
+    kn scatters 2-4x less than with the unweighted loss and ks up to a third less, mu about as much)."""
     if len(replicates) < 3:
         raise ValueError(f"packing_whitening needs at least 3 replicate curves; got {len(replicates)}")
     if not 0 <= shrinkage <= 1:
@@ -143,7 +140,8 @@ def make_residuals(problem: BiaxialProblem, target: Target, *, w_q: float = 1.0,
     win = problem.axial_strain if window is None else float(window)
     if whiten is not None:
         W = np.asarray(whiten, float)
-        m = int(grid_residuals(target, problem.confining, _dummy_curves(problem), win, w_q=w_q, w_v=w_v).shape[0])
+        rows, w_v = _target_rows(target, problem.confining, w_v)
+        m = sum(int(sel.sum()) for sel in _grid_points(rows, problem.confining, win)) * (2 if w_v > 0 else 1)
         if W.shape != (m, m):
             raise ValueError(f"whiten must be ({m}, {m}) for this target, window and w_v; got {W.shape}")
         W = jnp.asarray(W)
@@ -160,11 +158,16 @@ def make_residuals(problem: BiaxialProblem, target: Target, *, w_q: float = 1.0,
     return residuals
 
 
-def _dummy_curves(problem):
-    """Curves of the problem's shape (only to count the residuals)."""
-    S, n = len(problem.confining), problem.n_records + 1
-    e = np.tile(np.linspace(0.0, 1.0, n), (S, 1))
-    return dict(eps_a=e, q=e, eps_v=e)
+def _grid_points(rows, confining, window):
+    """Per stress, the mask of the target's strain points in (0, ``window``] (:func:`grid_residuals`)."""
+    masks = []
+    for k, (te, _, _) in enumerate(rows):
+        te = np.asarray(te)
+        sel = (te > 0) & (te <= window * (1 + 1e-9))
+        if not np.any(sel):
+            raise TargetError(f"the target has no strain point in (0, {window:g}] at sigma3 = {confining[k]:g} Pa")
+        masks.append(sel)
+    return masks
 
 
 def _interp_lin(x, xp, fp):
