@@ -264,6 +264,25 @@ def test_grid_residuals_and_packing_whitening_on_synthetic_curves():
         cal.packing_whitening(tgt, (20e3, 40e3), reps, 0.005, shrinkage=1.5)
 
 
+def test_grid_residuals_peak_term_compares_the_peaks_on_the_target_points():
+    """peak_window: one residual per stress, (max of the model's q at the target's points in (0, peak_window]
+    - max of the target's q there) / max |q_t|, after the grid residuals; a peak outside the window does
+    not count; make_residuals refuses a peak window beyond the model's strain."""
+    e = np.linspace(0.0, 0.02, 21)
+    tq = 3e4 * np.minimum(e / 0.01, 1.0) - 5e5 * np.maximum(e - 0.01, 0.0)          # peak 30 kPa at 1 %
+    tgt = cal.Target(curves={20e3: (e, tq, -0.1 * e)}, label="synthetic")
+    em = np.linspace(0.0, 0.02, 81)
+    qm = 3.3e4 * np.minimum(em / 0.015, 1.0) - 5e5 * np.maximum(em - 0.015, 0.0)   # peak 33 kPa at 1.5 %
+    curves = dict(eps_a=em[None], q=qm[None], eps_v=-0.1 * em[None])
+    r = np.asarray(cal.grid_residuals(tgt, (20e3,), curves, 0.005, peak_window=0.02, w_peak=4.0))
+    base = np.asarray(cal.grid_residuals(tgt, (20e3,), curves, 0.005))
+    assert r.shape == (base.shape[0] + 1,)
+    np.testing.assert_allclose(r[:-1], base)
+    np.testing.assert_allclose(r[-1], 2.0 * (3.3e4 - 3e4) / 3e4, rtol=1e-12)
+    r8 = np.asarray(cal.grid_residuals(tgt, (20e3,), curves, 0.005, peak_window=0.008))
+    np.testing.assert_allclose(r8[-1], (3.3e4 * 0.8 / 1.5 - 2.4e4) / 3e4, rtol=1e-12)   # maxima at 0.8 %
+
+
 def test_whitened_residuals_are_w_times_the_grid_residuals(tiny):
     pb, tgt, _, _, _ = tiny
     m = int(np.asarray(cal.grid_residuals(tgt, pb.confining, cal.simulate(pb), pb.axial_strain)).shape[0])
@@ -276,6 +295,13 @@ def test_whitened_residuals_are_w_times_the_grid_residuals(tiny):
     np.testing.assert_allclose(np.asarray(r), W @ g, rtol=1e-9, atol=1e-12)
     with pytest.raises(ValueError, match="whiten must be"):
         cal.make_residuals(pb, tgt, whiten=np.eye(m + 1))
+    with pytest.raises(ValueError, match="peak_window"):
+        cal.make_residuals(pb, tgt, whiten=np.eye(m + 1), peak_window=2 * pb.axial_strain)
+    Wp = np.eye(m + len(pb.confining))
+    rp, _ = jax.jit(cal.make_residuals(pb, tgt, checkpoint=False, whiten=Wp, peak_window=pb.axial_strain))(z)
+    gp = np.asarray(cal.grid_residuals(tgt, pb.confining, {k: np.asarray(v) for k, v in aux["curves"].items()},
+                                       pb.axial_strain, peak_window=pb.axial_strain))
+    np.testing.assert_allclose(np.asarray(rp), gp, rtol=1e-9, atol=1e-12)
 
 
 def test_cli_whitened_broyden_fit_end_to_end(tmp_path):
@@ -295,9 +321,46 @@ def test_cli_whitened_broyden_fit_end_to_end(tmp_path):
         assert r.returncode == 0, r.stderr
         paths.append(p)
     r = run(paths[0], "--replicates", ",".join(paths), "--jacobian", "secant", "--iters", "2", "--init",
-            "2.5e7,1.5e7,0.6", "--out", str(tmp_path / "fit"), "--json")
+            "2.5e7,1.5e7,0.6", "--peak-window", "0.002", "--devices", "2", "--out", str(tmp_path / "fit"), "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["whitened"]["shrinkage"] == 0.5 and len(out["whitened"]["replicates"]) == 3
+    assert out["whitened"]["peak_window"] == 0.002
     assert out["loss"] <= out["loss0"] and out["n_evals"] >= 2
     assert json.loads((tmp_path / "fit" / "result.json").read_text())["fit"] == "curves"
+
+
+SHARD_SCRIPT = """
+import json, numpy as np, pembjax
+pembjax.enable_x64()
+import jax, jax.numpy as jnp
+from pembjax import calibrate as cal
+from pembjax.scenes import biaxial as bx
+packs = [bx.biaxial_sample(0.03, seed=0, stages=8, steps_per_stage=500)[:2]]
+pb = cal.make_problem(packs, 0.03, 0.03, (20e3, 30e3, 40e3), axial_strain=0.002, n_records=2,
+                      consolidation_steps=50, tangent_decay=1.0, preconsolidation_steps=500)
+th = jnp.asarray(cal.THETA_REF * np.array([1.1, 0.9, 1.05]))
+one = cal.make_forward(pb, checkpoint=False)
+two = cal.make_forward(pb, checkpoint=False, devices=jax.devices())
+c1, c2 = jax.jit(one)(th)[0], jax.jit(two)(th)[0]
+J1 = jax.jacfwd(lambda t: one(t)[0]["q"])(th)
+J2 = jax.jacfwd(lambda t: two(t)[0]["q"])(th)
+print(json.dumps(dict(n_dev=len(jax.devices()), batch=pb.batch,
+                      rel_diff=max(float(np.max(np.abs(c1[k] - c2[k]) / (np.max(np.abs(c1[k])) + 1e-300))) for k in c1),
+                      jac_rel_diff=float(np.max(np.abs(J1 - J2)) / np.max(np.abs(J1))))))
+"""
+
+
+def test_forward_split_over_two_host_devices_equals_one_device():
+    """make_forward(devices=...) on 2 host devices (3 members: padded to 4) gives the one-device curves and
+    forward-mode Jacobian to roundoff (different compiled shapes, so not bit for bit)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    p = subprocess.run([sys.executable, "-c", SHARD_SCRIPT], env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    res = json.loads(p.stdout.strip().splitlines()[-1])
+    assert res["n_dev"] == 2 and res["batch"] == 3
+    assert res["rel_diff"] < 1e-10 and res["jac_rel_diff"] < 1e-10, res

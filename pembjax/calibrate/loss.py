@@ -73,12 +73,16 @@ def residuals_of_curves(target: Target, confining: Sequence[float], curves: dict
 
 
 def grid_residuals(target: Target, confining: Sequence[float], curves: dict, window: float, *, w_q: float = 1.0,
-                   w_v: float = 0.0) -> jax.Array:
+                   w_v: float = 0.0, peak_window: float = 0.0, w_peak: float = 1.0) -> jax.Array:
     """Residuals at the target's own strain points 0 < eps_t <= ``window``: (q(eps_t) - q_t) / q_scale (and
     (eps_v(eps_t) - eps_v,t) / v_scale when w_v > 0), the curves (``eps_a``, ``q``, ``eps_v`` (S, R + 1),
     numpy or traced) interpolated linearly at eps_t (differentiably, also in their strains); scales as in
     :func:`residuals_of_curves`. The points are fixed, so that replicate curves give residual vectors of
-    one length and meaning (:func:`packing_whitening`). Order: per stress, q then eps_v."""
+    one length and meaning (:func:`packing_whitening`). With ``peak_window`` > 0, one more residual per
+    stress: the peak, (max q(eps_t) - max q_t) / q_scale over the target's points in (0, ``peak_window``]
+    (the same statistic of model and target on the same points; the curves must reach ``peak_window``),
+    weight ``w_peak``: at 200 mm the peak scatters 1-2 % between packings where q at a fixed strain
+    scatters 4-6 %. Order: per stress, q then eps_v; then the peaks."""
     rows, w_v = _target_rows(target, confining, w_v)
     res = []
     for k, ((te, tq, tv), sel) in enumerate(zip(rows, _grid_points(rows, confining, window))):
@@ -91,11 +95,20 @@ def grid_residuals(target: Target, confining: Sequence[float], curves: dict, win
             v_scale = float(np.max(np.abs(tv))) or 1e-3
             res.append(math.sqrt(w_v) * (_interp_lin(x, e, jnp.asarray(curves["eps_v"][k])) - np.asarray(tv)[sel])
                        / v_scale)
+    if peak_window > 0:
+        pk = []
+        for k, ((te, tq, _), sel) in enumerate(zip(rows, _grid_points(rows, confining, peak_window))):
+            x = jnp.asarray(np.asarray(te)[sel])
+            q_scale = float(np.max(np.abs(tq))) or 1.0
+            qm = jnp.max(_interp_lin(x, jnp.asarray(curves["eps_a"][k]), jnp.asarray(curves["q"][k])))
+            pk.append((qm - float(np.max(np.asarray(tq)[sel]))) / q_scale)
+        res.append(math.sqrt(w_peak) * jnp.stack(pk))
     return jnp.concatenate(res)
 
 
 def packing_whitening(target: Target, confining: Sequence[float], replicates: Sequence[dict], window: float, *,
-                      w_q: float = 1.0, w_v: float = 0.0, shrinkage: float = 0.5) -> np.ndarray:
+                      w_q: float = 1.0, w_v: float = 0.0, shrinkage: float = 0.5,
+                      peak_window: float = 0.0) -> np.ndarray:
     """The whitening matrix W (m, m) of :func:`grid_residuals` from ``replicates``: curves of the same test
     on other packings (dicts with ``eps_a``, ``q``, ``eps_v`` (S, R + 1), e.g. the production biaxial test
     on seeds neither the model nor the target uses). C = the covariance of their residual vectors, shrunk
@@ -108,7 +121,8 @@ def packing_whitening(target: Target, confining: Sequence[float], replicates: Se
         raise ValueError(f"packing_whitening needs at least 3 replicate curves; got {len(replicates)}")
     if not 0 <= shrinkage <= 1:
         raise ValueError(f"shrinkage must be in [0, 1]; got {shrinkage}")
-    R = np.array([np.asarray(grid_residuals(target, confining, c, window, w_q=w_q, w_v=w_v)) for c in replicates])
+    R = np.array([np.asarray(grid_residuals(target, confining, c, window, w_q=w_q, w_v=w_v, peak_window=peak_window))
+                  for c in replicates])
     return whitening_of_residuals(R, shrinkage)
 
 
@@ -127,21 +141,28 @@ def whitening_of_residuals(R: np.ndarray, shrinkage: float = 0.5) -> np.ndarray:
 def make_residuals(problem: BiaxialProblem, target: Target, *, w_q: float = 1.0, w_v: Optional[float] = None,
                    checkpoint: bool = True, theta_ref: Sequence[float] = THETA_REF,
                    tangent_decay: Optional[float] = None, whiten: Optional[np.ndarray] = None,
-                   window: Optional[float] = None) -> Callable:
+                   window: Optional[float] = None, peak_window: float = 0.0,
+                   devices: Optional[Sequence] = None) -> Callable:
     """``residuals(z) -> (r, aux)`` with theta = theta_ref exp(z); r the weighted, scaled misfits of the
     forward model's curves (:func:`residuals_of_curves`), or with ``whiten`` (:func:`packing_whitening`,
-    built with the same ``window``, default the problem's axial strain, and w_q, w_v; w_v default 0 here)
-    the whitened misfits W @ :func:`grid_residuals`."""
+    built with the same ``window``, default the problem's axial strain, w_q, w_v and ``peak_window``; w_v
+    default 0 here) the whitened misfits W @ :func:`grid_residuals` (with the peak residuals when
+    ``peak_window`` > 0, which must not exceed the problem's axial strain). ``devices``: split the batch
+    over them (:func:`pembjax.calibrate.forward.make_forward`)."""
     if whiten is not None and w_v is None:
         w_v = 0.0
     _target_rows(target, problem.confining, w_v)          # refuse a target without these stresses now
-    forward = make_forward(problem, checkpoint=checkpoint, tangent_decay=tangent_decay)
+    forward = make_forward(problem, checkpoint=checkpoint, tangent_decay=tangent_decay, devices=devices)
     ref = jnp.asarray(theta_ref)
     win = problem.axial_strain if window is None else float(window)
     if whiten is not None:
         W = np.asarray(whiten, float)
         rows, w_v = _target_rows(target, problem.confining, w_v)
+        if peak_window < 0 or peak_window > problem.axial_strain * (1 + 1e-9):
+            raise ValueError(f"peak_window must be in [0, the problem's axial strain {problem.axial_strain:g}]; "
+                             f"got {peak_window}")
         m = sum(int(sel.sum()) for sel in _grid_points(rows, problem.confining, win)) * (2 if w_v > 0 else 1)
+        m += len(rows) if peak_window > 0 else 0
         if W.shape != (m, m):
             raise ValueError(f"whiten must be ({m}, {m}) for this target, window and w_v; got {W.shape}")
         W = jnp.asarray(W)
@@ -152,7 +173,7 @@ def make_residuals(problem: BiaxialProblem, target: Target, *, w_q: float = 1.0,
         if whiten is None:
             r = residuals_of_curves(target, problem.confining, curves, w_q=w_q, w_v=w_v)
         else:
-            r = W @ grid_residuals(target, problem.confining, curves, win, w_q=w_q, w_v=w_v)
+            r = W @ grid_residuals(target, problem.confining, curves, win, w_q=w_q, w_v=w_v, peak_window=peak_window)
         aux = dict(aux, curves=curves)
         return r, aux
     return residuals
