@@ -76,7 +76,8 @@ CALIBRATE = [
     (["--macro-phi", "95"], "--macro-phi"), (["--consolidation", "-1"], "--consolidation"),
     (["--shrinkage", "1.5"], "--shrinkage"), (["--shrinkage", "nan"], "--shrinkage"),
     (["--jacobian", "first", "--method", "adam"], "--jacobian"), (["--replicates", "a.csv,b.csv"], "--replicates"),
-    (["--replicates", "a.csv,b.csv,c.csv"], "--replicates"),
+    (["--replicates", "a.csv,b.csv,c.csv"], "--replicates"), (["--peak-window", "0.02"], "--peak-window"),
+    (["--peak-window", "nan"], "--peak-window"), (["--devices", "0"], "--devices"), (["--devices", "999"], "--devices"),
 ]
 TRAPDOOR = [
     (["--delta", "10"], "--delta"), (["--delta", "nan"], "--delta"), (["--records", "0"], "--records"),

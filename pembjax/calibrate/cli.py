@@ -61,7 +61,8 @@ def plot_fit(path: str, target: Target, curves: dict, confining: Sequence[float]
 CHECKS = dict(size=float_in(0.02, lo_open=False, unit="m"), seeds=int_in(1, 64), iters=int_in(1),
               strain=float_in(0.0, 0.5), records=int_in(2), consolidation=int_in(0), preconsolidation=int_in(0),
               inertial_number=float_in(0.0, 1e-2, hi_open=False), macro_phi=float_in(0.0, 90.0, unit="deg"),
-              confining=float_list(positive_float("Pa")), shrinkage=float_in(0.0, 1.0, lo_open=False, hi_open=False))
+              confining=float_list(positive_float("Pa")), shrinkage=float_in(0.0, 1.0, lo_open=False, hi_open=False),
+              peak_window=float_in(0.0, 0.5), devices=int_in(1, 256))
 INIT = float_list(positive_float(), min_len=3, max_len=3)
 
 
@@ -96,6 +97,22 @@ def _replicate_curves(args, tgt):
     return out
 
 
+def _devices(n):
+    """--devices N: the first N JAX devices (on a CPU, N host devices, one per core, made here before JAX
+    starts its backend); None for one."""
+    if n is None or n == 1:
+        return None
+    import jax
+    try:
+        jax.config.update("jax_num_cpu_devices", int(n))
+    except RuntimeError:
+        pass                       # the backend is already running: use what it has
+    devs = jax.devices()
+    if len(devs) < n:
+        raise UsageError(f"--devices must be in [1, {len(devs)}] (the devices JAX has); got {n}")
+    return devs[:n]
+
+
 def _problem(args, confining, strain):
     from pembjax import calibrate as cal
     packs = cal.make_packings(args.size, tuple(range(args.seeds)), cache_dir=args.cache)
@@ -112,6 +129,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if args.jacobian != "every" and args.method != "lm":
         raise UsageError(f"--jacobian {args.jacobian} needs --method lm (the Broyden updates are LM's); "
                          f"got --method {args.method}")
+    if args.peak_window is not None and not args.replicates:
+        raise UsageError("--peak-window needs --replicates (the peak is a term of the whitened loss)")
+    devices = _devices(args.devices)
     reps = None
     if args.write_in_silico:
         _check_target_path(args.target)
@@ -124,6 +144,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         n_conf = len(tgt.confining)
         if args.replicates:
             reps = _replicate_curves(args, tgt)
+        t_max = float(min(np.max(c[0]) for c in tgt.curves.values()))
+        if args.peak_window is not None and args.peak_window > t_max * (1 + 1e-9):
+            raise UsageError(f"--peak-window must be in (0, {t_max:g}] (the target's strain range); "
+                             f"got {args.peak_window:g}")
         prepare_out(args.out)
     prepare_out(args.cache, option="--cache")
     check_memory(round(disks_in_area(args.size ** 2)), f"--size {args.size:g} m", "--size",
@@ -142,7 +166,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     conf = tgt.confining
     strain = args.strain or float(min(np.max(c[0]) for c in tgt.curves.values()))
     log(f"target {args.target}: sigma3 = {conf.tolist()} Pa, eps_a up to {strain:.4g}")
-    pb = _problem(args, conf, strain)
+    pb = _problem(args, conf, max(strain, args.peak_window or 0.0))
     log(f"sample {args.size * 1e3:g} mm, {pb.n_particles} disks x {pb.n_packings} packing(s); "
         f"{pb.consolidation_steps} re-consolidation + {pb.shear_steps} shear steps per evaluation")
     out = dict(target=args.target, size_m=args.size, n_particles=pb.n_particles, packings=pb.n_packings,
@@ -158,11 +182,16 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                      ks=theta0[1], mu=h["mu"], grad_norm=abs(h["dphi_dlogmu"]), wall_s=h["wall_s"]) for h in r["history"]]
     else:
         residuals = None
+        ckpt = args.method != "lm" and args.mode == "rev"
         if reps is not None:
-            W = cal.packing_whitening(tgt, conf, reps, strain, shrinkage=args.shrinkage)
-            residuals = cal.make_residuals(pb, tgt, checkpoint=args.method != "lm" and args.mode == "rev", whiten=W,
-                                           window=strain)
-            out.update(whitened=dict(replicates=args.replicates.split(","), shrinkage=args.shrinkage))
+            pw = args.peak_window or 0.0
+            W = cal.packing_whitening(tgt, conf, reps, strain, shrinkage=args.shrinkage, peak_window=pw)
+            residuals = cal.make_residuals(pb, tgt, checkpoint=ckpt, whiten=W, window=strain, peak_window=pw,
+                                           devices=devices)
+            out.update(whitened=dict(replicates=args.replicates.split(","), shrinkage=args.shrinkage,
+                                     peak_window=pw))
+        elif devices is not None:
+            residuals = cal.make_residuals(pb, tgt, checkpoint=ckpt, devices=devices)
         r = cal.calibrate(pb, tgt, theta0, method=args.method, mode="fwd" if args.method == "lm" else args.mode,
                           iters=args.iters, residuals=residuals, jacobian=args.jacobian,
                           callback=lambda e: log(f"it {e['iter']} (evals {e['evals']}): loss {e['loss']:.4g}, "
@@ -171,7 +200,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         out.update(r.to_json(), fit="curves")
         theta = r.theta
         hist = r.history
-    sim = cal.simulate(pb, theta)
+    sim = cal.simulate(pb, theta, devices=devices)
 
     def write(folder):
         write_history(os.path.join(folder, "history.csv"), hist)
@@ -214,6 +243,12 @@ def register(subparsers: Any) -> None:
                         "with the whitened (generalised least-squares) loss of their scatter")
     p.add_argument("--shrinkage", type=float, default=0.5,
                    help="with --replicates: shrinkage of their covariance towards its diagonal [0-1] (default 0.5)")
+    p.add_argument("--peak-window", type=float, default=None,
+                   help="with --replicates: add the peak q over axial strains (0, this] [-] to the whitened loss "
+                        "(the model then runs to this strain; at most the target's range)")
+    p.add_argument("--devices", type=int, default=None,
+                   help="split the packings x stresses over this many devices [-] (on a CPU: host devices, one "
+                        "per core; default 1)")
     p.add_argument("--init", default="", help="start values 'kn,ks,mu' [N/m, N/m, -] (default: Table 1)")
     p.add_argument("--strain", type=float, default=None, help="axial strain range [-] (default: the target's)")
     p.add_argument("--records", type=int, default=10, help="record points on the simulated curve [-] (default 10)")

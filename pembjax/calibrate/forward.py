@@ -246,7 +246,7 @@ def _with_theta(p, theta):
 
 
 def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidation_block: int = 500,
-                 tangent_decay: Optional[float] = None) -> Callable:
+                 tangent_decay: Optional[float] = None, devices: Optional[Sequence] = None) -> Callable:
     """``forward(theta) -> (curves, aux)`` for theta = (kn [N/m], ks [N/m], mu [-]) (not jitted).
 
     curves: ``eps_a``, ``q`` [Pa], ``eps_v`` of shape (S, R + 1) (ensemble means over the packings; record 0
@@ -259,6 +259,11 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
     1 = the exact derivative, 0 = truncated to one block. Chaos makes the exact derivative of a long
     quasi-static run grow exponentially (see benchmarks/calibration.md); gamma < 1 keeps the
     short-horizon part, which carries the stiffness/friction signal.
+    ``devices`` (default: one): with several, the batch's members are split over them with
+    :func:`jax.shard_map` (padded to a multiple of their number with copies of the last member, which are
+    dropped); each member is an independent simulation, so the numbers equal the unsharded run. On a CPU,
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (set before JAX starts) gives N devices, one per
+    core (benchmarks/calibration.md measures the speed-up).
     """
     if tangent_decay is None:
         tangent_decay = problem.tangent_decay
@@ -280,11 +285,10 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
         return engine.scan_observe(step, st, pr, n_blocks, length, observe, checkpoint=checkpoint,
                                    between=decay)
 
-    def forward(theta):
-        theta = jnp.asarray(theta)
-        prc = _servo_counts(pb, _with_theta(pb.params_c, theta))
-        prs = _servo_counts(pb, _with_theta(pb.params_s, theta))
-        st = pb.state0
+    def members(theta, state0, params_c, params_s):
+        """The records (B_local, R + 1) and overflow flags (B_local,) of a slice of the batch."""
+        prc, prs = _with_theta(params_c, theta), _with_theta(params_s, theta)   # servo counts set in args0
+        st = state0
         if rem:
             st = engine.scan_steps(step_c, st, prc, rem)
         if nblk:
@@ -293,6 +297,28 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
         rec0 = obs(st)
         st_f, recs = blocks(step_s, st, prs, R, pb.every, obs)
         rec = {k: jnp.concatenate([rec0[k][:, None], recs[k].T], axis=1) for k in rec0}  # (B, R+1)
+        return rec, st_f.overflow | st.overflow
+
+    B = pb.batch
+    args0 = (pb.state0, _servo_counts(pb, pb.params_c), _servo_counts(pb, pb.params_s))
+    n_dev = 1 if devices is None else len(devices)
+    if n_dev > 1:
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+        Bp = -(-B // n_dev) * n_dev
+        pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], Bp - B, axis=0)]) if Bp > B else x  # noqa: E731
+        mesh = Mesh(np.array(devices), ("batch",))
+        sh = NamedSharding(mesh, PartitionSpec("batch"))
+        args0 = jax.device_put(jax.tree_util.tree_map(pad, args0), sh)
+        spec = PartitionSpec("batch")
+        run = jax.shard_map(members, mesh=mesh, in_specs=(PartitionSpec(), spec, spec, spec),
+                            out_specs=(spec, spec), check_vma=False)
+    else:
+        run = members
+
+    def forward(theta):
+        theta = jnp.asarray(theta)
+        rec, overflow = run(theta, *args0)
+        rec = {k: v[:B] for k, v in rec.items()}
         s1, s3, w, h = bx.wall_stresses(rec)
         eps_a = 1 - h / h[:, :1]
         eps_v = 1 - (w * h) / (w[:, :1] * h[:, :1])
@@ -300,15 +326,17 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
         m = lambda x: x.reshape(P, S, R + 1)  # noqa: E731
         curves = dict(eps_a=m(eps_a).mean(0), q=m(q).mean(0), eps_v=m(eps_v).mean(0),
                       eps_a_members=m(eps_a), q_members=m(q), eps_v_members=m(eps_v))
-        aux = dict(overflow=st_f.overflow.any() | st.overflow.any(), sigma3_c=s3[:, 0], sigma1_c=s1[:, 0])
+        aux = dict(overflow=overflow.any(), sigma3_c=s3[:, 0], sigma1_c=s1[:, 0])
         return curves, aux
     return forward
 
 
-def simulate(problem: BiaxialProblem, theta: Optional[Sequence[float]] = None) -> dict:
-    """Run the forward model once (jitted) and return host arrays; raises if a capacity overflowed."""
+def simulate(problem: BiaxialProblem, theta: Optional[Sequence[float]] = None, *,
+             devices: Optional[Sequence] = None) -> dict:
+    """Run the forward model once (jitted; ``devices`` as in :func:`make_forward`) and return host arrays;
+    raises if a capacity overflowed."""
     th = THETA_REF if theta is None else np.asarray(theta, float)
-    curves, aux = jax.jit(make_forward(problem, checkpoint=False))(jnp.asarray(th))
+    curves, aux = jax.jit(make_forward(problem, checkpoint=False, devices=devices))(jnp.asarray(th))
     check_aux(aux)
     out = {k: np.asarray(v) for k, v in curves.items()}
     out.update(sigma3_c=np.asarray(aux["sigma3_c"]), sigma1_c=np.asarray(aux["sigma1_c"]))
