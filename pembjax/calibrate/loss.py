@@ -81,8 +81,8 @@ def grid_residuals(target: Target, confining: Sequence[float], curves: dict, win
     one length and meaning (:func:`packing_whitening`). With ``peak_window`` > 0, one more residual per
     stress: the peak, (max q(eps_t) - max q_t) / q_scale over the target's points in (0, ``peak_window``]
     (the same statistic of model and target on the same points; the curves must reach ``peak_window``),
-    weight ``w_peak``: at 200 mm the peak scatters 1-2 % between packings where q at a fixed strain
-    scatters 4-6 %. Order: per stress, q then eps_v; then the peaks."""
+    weight ``w_peak`` (its packing scatter and effect on the fit at 200 mm: benchmarks/calibration.md,
+    "Third pass"). Order: per stress, q then eps_v; then the peaks."""
     rows, w_v = _target_rows(target, confining, w_v)
     res = []
     for k, ((te, tq, tv), sel) in enumerate(zip(rows, _grid_points(rows, confining, window))):
