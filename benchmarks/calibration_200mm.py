@@ -8,11 +8,14 @@ test on packings the model never uses, and what limits the identification.
     python benchmarks/calibration_200mm.py check --theta KN,KS,MU    # fitted values through the production test
     python benchmarks/calibration_200mm.py design   # linearised choice of the loss: packing scatter of the fit
     python benchmarks/calibration_200mm.py gls --start 1.4,0.6,1.4   # whitened (GLS) q loss, Broyden LM, 3 packings
+    python benchmarks/calibration_200mm.py gls --strain 0.02 --peak-window 0.03 --devices 2   # + the peak, 2 cores
 
 Units SI. Each section prints its table and writes ``<out>/calibration200_<section><tag>.json``. Samples
 (radius expansion, porosity 0.18, 2,956 disks) and the target are cached in ``--cache``; the target file
 holds its key (seeds, size, stresses, strain grid, pembjax version) and is reused only when it matches.
-Results: benchmarks/calibration.md, section "At 200 mm against the production test".
+Since the third pass the target's curves, the replicate and the sensitivity runs reach 3 % (past most peaks;
+new keys, so the second pass's caches are not reused). Results: benchmarks/calibration.md, section "At 200 mm
+against the production test" and its second and third passes.
 """
 from __future__ import annotations
 
@@ -38,6 +41,8 @@ from pembjax.scenes import biaxial as bx  # noqa: E402
 SIZE = 0.2
 CONF = (20e3, 30e3, 40e3)
 TARGET_SEEDS = (101, 102, 103)
+TARGET_STRAIN, TARGET_POINTS = 0.03, 61     # the target's curves on 0-3 % (0.05 % spacing): past the peaks
+REPLICATE_STRAIN = 0.03                     # replicate and sensitivity runs to 3 %, 0.05 % records
 
 
 def seeds_arg(text):
@@ -46,8 +51,8 @@ def seeds_arg(text):
 
 def target(args):
     """The production biaxial test with its defaults (to 10 %) on the target seeds: mean q, eps_v on 0-2 %."""
-    key = dict(seeds=list(args.target_seeds), size=SIZE, confining=list(CONF), fit_strain=0.02, n_points=41,
-               version=pembjax.__version__, x64=True)
+    key = dict(seeds=list(args.target_seeds), size=SIZE, confining=list(CONF), fit_strain=TARGET_STRAIN,
+               n_points=TARGET_POINTS, version=pembjax.__version__, x64=True)
     path = os.path.join(args.cache, "target_" + hashlib.sha256(json.dumps(key, sort_keys=True).encode())
                         .hexdigest()[:16] + ".pkl")
     if os.path.exists(path):
@@ -57,7 +62,7 @@ def target(args):
             return stored["target"], stored["wall_s"], path
     packs = cal.make_packings(SIZE, args.target_seeds, cache_dir=args.cache)
     t = time.perf_counter()
-    tgt = cal.production_target(packs, SIZE, SIZE, CONF, fit_strain=0.02, n_points=41,
+    tgt = cal.production_target(packs, SIZE, SIZE, CONF, fit_strain=TARGET_STRAIN, n_points=TARGET_POINTS,
                                 label=f"in-silico: production biaxial test, Table 1, seeds {args.target_seeds}")
     wall = time.perf_counter() - t
     os.makedirs(args.cache, exist_ok=True)
@@ -234,13 +239,15 @@ def replicates(args, seeds=REPLICATE_SEEDS):
     """The production test to 2 % (40 records, speed ramp over 0.5 %, Table 1) on ``seeds`` (default
     REPLICATE_SEEDS, neither the model's nor the target's), cached under its key: the packing scatter for
     the whitening."""
-    key = dict(seeds=list(seeds), size=SIZE, confining=list(CONF), axial_strain=0.02, n_records=40,
+    n_rec = int(round(REPLICATE_STRAIN / 0.0005))
+    key = dict(seeds=list(seeds), size=SIZE, confining=list(CONF), axial_strain=REPLICATE_STRAIN, n_records=n_rec,
                ramp_records=10, version=pembjax.__version__, x64=True)
 
     def compute():
         curves = []
         for pos, r in cal.make_packings(SIZE, seeds, cache_dir=args.cache):
-            res = bx.biaxial_test(pos, r, SIZE, SIZE, CONF, axial_strain=0.02, n_records=40, ramp_records=10)
+            res = bx.biaxial_test(pos, r, SIZE, SIZE, CONF, axial_strain=REPLICATE_STRAIN, n_records=n_rec,
+                                  ramp_records=10)
             curves.append(dict(eps_a=np.asarray(res.axial_strain), q=np.asarray(res.q),
                                eps_v=np.asarray(res.volumetric_strain)))
         return curves
@@ -249,16 +256,19 @@ def replicates(args, seeds=REPLICATE_SEEDS):
 
 def section_gls(args):
     """One calibration with the whitened q loss (generalised least squares with the packing covariance of
-    REPLICATE_SEEDS, shrinkage 0.5, window = the fit strain) on a model of the model seeds, Broyden LM
-    (one forward-mode Jacobian at the start), timed from the problem's build."""
+    REPLICATE_SEEDS, shrinkage 0.5, window = the fit strain; with --eps-v also eps_v, with --peak-window the
+    peak q over (0, that strain]) on a model of the model seeds (run to the larger of the two strains),
+    Broyden LM from a secant start, timed from the problem's build; --devices splits the model's batch."""
     tgt, _, _ = target(args)
-    W = None if args.unweighted else cal.packing_whitening(tgt, CONF, replicates(args), args.strain,
-                                                           shrinkage=args.shrinkage)
+    w_v = 1.0 if args.eps_v else 0.0                  # the whitened loss: q only unless --eps-v
+    W = None if args.unweighted else cal.packing_whitening(tgt, CONF, replicates(args), args.strain, w_v=w_v,
+                                                           shrinkage=args.shrinkage, peak_window=args.peak_window)
     packs = cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache)
     t0 = time.perf_counter()
-    pb = cal.production_problem(packs, SIZE, SIZE, CONF, axial_strain=args.strain)
-    res = cal.make_residuals(pb, tgt, checkpoint=False, whiten=W, window=args.strain,
-                             w_v=0.0 if args.q_only or W is not None else None)
+    pb = cal.production_problem(packs, SIZE, SIZE, CONF, axial_strain=max(args.strain, args.peak_window))
+    res = cal.make_residuals(pb, tgt, checkpoint=False, whiten=W, window=args.strain, peak_window=args.peak_window,
+                             w_v=w_v if W is not None else (0.0 if args.q_only else None),
+                             devices=jax.devices()[:args.devices] if args.devices > 1 else None)
     start = np.array([float(x) for x in args.start.split(",")])
     r = cal.calibrate(pb, tgt, start * cal.THETA_REF, iters=args.iters, residuals=res, jacobian=args.jacobian,
                       restarts=args.restarts if args.jacobian == "secant" else 0,
@@ -269,6 +279,8 @@ def section_gls(args):
           f"mu {100 * rel[2]:+.1f} %; loss {r.loss0:.4g} -> {r.loss:.4g} in {r.n_evals} evaluations, {total:.0f} s")
     return dict(r.to_json(), start=start.tolist(), rel_err=dict(zip(cal.NAMES, rel.tolist())), total_s=total,
                 model_seeds=list(args.model_seeds), replicate_seeds=list(REPLICATE_SEEDS), strain=args.strain,
+                peak_window=args.peak_window, eps_v=bool(args.eps_v), q_only=bool(args.q_only), devices=args.devices,
+                unweighted=bool(args.unweighted),
                 shrinkage=args.shrinkage, shear_steps=pb.shear_steps, n_records=pb.n_records)
 
 
@@ -280,12 +292,12 @@ def model_sensitivity(args):
     log-parameter (7 primal runs, cached under their key): its curves there. Central differences on the
     scale of a fit, not the truncated derivative (which holds the geometry fixed inside a record block and
     so gives d ln q / d ln kn ~ 1)."""
-    key = dict(seeds=list(args.model_seeds), size=SIZE, confining=list(CONF), axial_strain=0.02, fd_step=FD_STEP,
-               version=pembjax.__version__, x64=True)
+    key = dict(seeds=list(args.model_seeds), size=SIZE, confining=list(CONF), axial_strain=REPLICATE_STRAIN,
+               fd_step=FD_STEP, version=pembjax.__version__, x64=True)
 
     def compute():
         pb = cal.production_problem(cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache), SIZE, SIZE,
-                                    CONF, axial_strain=0.02)
+                                    CONF, axial_strain=REPLICATE_STRAIN)
         out = {}
         for name, z in [("0", np.zeros(3))] + [(f"{s}{j}", s * FD_STEP * np.eye(3)[j]) for j in range(3)
                                                for s in (1, -1)]:
@@ -296,9 +308,20 @@ def model_sensitivity(args):
     return cached_curves(args, "sensitivity", key, compute)
 
 
-DESIGN_LOSSES = {"q, eps_v to 1.5 %": (0.015, 1.0), "q, eps_v to 2 %": (0.02, 1.0), "q to 1.5 %": (0.015, 0.0),
-                 "q to 2 %": (0.02, 0.0)}
+DESIGN_LOSSES = {"q, eps_v to 1.5 %": (0.015, 1.0, 0.0), "q, eps_v to 2 %": (0.02, 1.0, 0.0),
+                 "q to 1.5 %": (0.015, 0.0, 0.0), "q to 2 %": (0.02, 0.0, 0.0), "q to 3 %": (0.03, 0.0, 0.0),
+                 "q to 1 % + peak to 3 %": (0.01, 0.0, 0.03), "q to 1.5 % + peak to 3 %": (0.015, 0.0, 0.03),
+                 "q to 2 % + peak to 3 %": (0.02, 0.0, 0.03), "q, eps_v to 1 % + peak to 3 %": (0.01, 1.0, 0.03),
+                 "q, eps_v to 2 % + peak to 3 %": (0.02, 1.0, 0.03)}
 DESIGN_WEIGHTS = ("unit", "diag", "gls 0.7", "gls 0.5", "gls 0.3")
+
+
+def mean_curve(curves, tgt):
+    """The mean curve of several packings' ``curves`` on the target's strain points (as the target and the
+    ensemble model average: the peak of the mean, not the mean of the peaks)."""
+    e = np.array([tgt.curves[s][0] for s in CONF])
+    at = lambda c, f: np.array([np.interp(e[k], c["eps_a"][k], c[f][k]) for k in range(len(CONF))])  # noqa: E731
+    return {"eps_a": e, **{f: np.mean([at(c, f) for c in curves], axis=0) for f in ("q", "eps_v")}}
 
 
 def section_design(args):
@@ -314,8 +337,8 @@ def section_design(args):
     reps = replicates(args)
     own = replicates(args, args.model_seeds)
     rows = []
-    for name, (win, w_v) in DESIGN_LOSSES.items():
-        g = lambda c: np.asarray(cal.grid_residuals(tgt, CONF, c, win, w_v=w_v))  # noqa: E731
+    for name, (win, w_v, pw) in DESIGN_LOSSES.items():
+        g = lambda c: np.asarray(cal.grid_residuals(tgt, CONF, c, win, w_v=w_v, peak_window=pw))  # noqa: E731
         r0 = g(cm)
         G = np.array([(g(sens[f"1{j}"]) - g(sens[f"-1{j}"])) / (2 * FD_STEP) for j in range(3)]).T
         R_rep, R_own = np.array([g(c) for c in reps]), np.array([g(c) for c in own])
@@ -335,18 +358,22 @@ def section_design(args):
             sd1 = np.sqrt((sd[0] ** 2 + sd[1] ** 2) / 2)               # one packing's std of dz
             W = W_of(R_rep)
             P = np.linalg.pinv(W @ G) @ W
-            real = np.exp(-P @ (R_own.mean(0) - g({"eps_a": np.array([tgt.curves[s][0] for s in CONF]),
-                                                   "q": np.array([tgt.curves[s][1] for s in CONF]),
-                                                   "eps_v": np.array([tgt.curves[s][2] for s in CONF])}))) - 1
+            r_t = g({"eps_a": np.array([tgt.curves[s][0] for s in CONF]),
+                     "q": np.array([tgt.curves[s][1] for s in CONF]),
+                     "eps_v": np.array([tgt.curves[s][2] for s in CONF])})
+            real = np.exp(-P @ (g(mean_curve(own, tgt)) - r_t)) - 1
+            real12 = np.exp(-P @ (g(mean_curve(list(reps) + list(own), tgt)) - r_t)) - 1   # 12 packings vs target
             merr = np.exp(-P @ (r0 - R_own.mean(0))) - 1
             rows.append(dict(loss=name, weights=wname, std_two_means=(sd1 * np.sqrt(2 / 3)).tolist(),
-                             realised=real.tolist(), model_error=merr.tolist()))
+                             std_target_only=(sd1 * np.sqrt(1 / 3)).tolist(),
+                             realised=real.tolist(), realised_12=real12.tolist(), model_error=merr.tolist()))
     pc = lambda v: ", ".join(f"{100 * x:+.1f}" for x in v)  # noqa: E731
     print("| residuals | weights | packing-scatter std of the shift (two 3-packing means) | realised shift "
-          "(0-2 vs target) | shift from the model's error |\n|---|---|---|---|---|")
+          "(0-2 vs target) | realised shift (12 packings vs target) | shift from the model's error |\n"
+          "|---|---|---|---|---|---|")
     for x in rows:
         print(f"| {x['loss']} | {x['weights']} | {', '.join(f'{100 * s:.1f}' for s in x['std_two_means'])} | "
-              f"{pc(x['realised'])} | {pc(x['model_error'])} |")
+              f"{pc(x['realised'])} | {pc(x['realised_12'])} | {pc(x['model_error'])} |")
     return dict(model_seeds=list(args.model_seeds), replicate_seeds=list(REPLICATE_SEEDS), rows=rows)
 
 
@@ -378,7 +405,10 @@ def main():
     ap.add_argument("--target-seeds", type=seeds_arg, default=TARGET_SEEDS)
     ap.add_argument("--model-seeds", type=seeds_arg, default=(0, 1, 2))
     ap.add_argument("--strain", type=float, default=0.015, help="fit: axial strain of the fit window")
-    ap.add_argument("--q-only", action="store_true", help="fit: q only (no eps_v residuals)")
+    ap.add_argument("--q-only", action="store_true", help="fit, gls: q only (no eps_v residuals)")
+    ap.add_argument("--eps-v", action="store_true", help="gls: whitened q and eps_v residuals (default q only)")
+    ap.add_argument("--peak-window", type=float, default=0.0,
+                    help="gls: add the peak q over (0, this strain] to the whitened residuals (0: none)")
     ap.add_argument("--start", default="1.4,0.6,1.4", help="fit: start as multiples of Table 1 (kn,ks,mu)")
     ap.add_argument("--iters", type=int, default=15)
     ap.add_argument("--shrinkage", type=float, default=0.5, help="gls: shrinkage of the packing covariance")
@@ -386,8 +416,12 @@ def main():
     ap.add_argument("--restarts", type=int, default=2, help="gls: fresh secant Jacobians when LM stalls")
     ap.add_argument("--unweighted", action="store_true", help="gls: the loss's residuals without whitening")
     ap.add_argument("--theta", default=",".join(str(x) for x in cal.THETA_REF), help="check: kn,ks,mu")
+    ap.add_argument("--devices", type=int, default=1,
+                    help="gls: split the model's batch over this many host devices (one per core)")
     ap.add_argument("--tag", default="")
     args = ap.parse_args()
+    if args.devices > 1:
+        jax.config.update("jax_num_cpu_devices", args.devices)      # before any JAX operation
     t = time.perf_counter()
     out = globals()["section_" + args.section](args)
     print(f"\n[{args.section}] {time.perf_counter() - t:.0f} s on {os.cpu_count()} CPU cores, jax {jax.__version__}")
