@@ -261,9 +261,11 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
     short-horizon part, which carries the stiffness/friction signal.
     ``devices`` (default: one): with several, the batch's members are split over them with
     :func:`jax.shard_map` (padded to a multiple of their number with copies of the last member, which are
-    dropped); each member is an independent simulation, so the numbers equal the unsharded run. On a CPU,
-    ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (set before JAX starts) gives N devices, one per
-    core (benchmarks/calibration.md measures the speed-up).
+    dropped); each member is an independent simulation, so the numbers equal the unsplit run's to roundoff
+    (other compiled shapes, not bit for bit; chaos grows that over a long run). On a CPU,
+    ``jax.config.update("jax_num_cpu_devices", N)`` before JAX's first operation (or ``XLA_FLAGS=
+    --xla_force_host_platform_device_count=N``) gives N devices, one per core (benchmarks/calibration.md,
+    "Third pass": 1.48x on two cores).
     """
     if tangent_decay is None:
         tangent_decay = problem.tangent_decay
