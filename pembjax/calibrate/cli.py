@@ -245,10 +245,10 @@ def register(subparsers: Any) -> None:
                    help="with --replicates: shrinkage of their covariance towards its diagonal [0-1] (default 0.5)")
     p.add_argument("--peak-window", type=float, default=None,
                    help="with --replicates: add the peak q over axial strains (0, this] [-] to the whitened loss "
-                        "(the model then runs to this strain; at most the target's range)")
+                        "(the model then runs to this strain; at most the target's range) (default: off)")
     p.add_argument("--devices", type=int, default=None,
                    help="split the packings x stresses over this many devices [-] (on a CPU: host devices, one "
-                        "per core; default 1)")
+                        "per core) (default: 1)")
     p.add_argument("--init", default="", help="start values 'kn,ks,mu' [N/m, N/m, -] (default: Table 1)")
     p.add_argument("--strain", type=float, default=None, help="axial strain range [-] (default: the target's)")
     p.add_argument("--records", type=int, default=10, help="record points on the simulated curve [-] (default 10)")
