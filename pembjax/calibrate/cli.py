@@ -164,7 +164,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         log(f"wrote {args.target} ({pb.n_particles} disks, {time.perf_counter() - t0:.1f} s)")
         return 0
     conf = tgt.confining
-    strain = args.strain or float(min(np.max(c[0]) for c in tgt.curves.values()))
+    strain = args.strain or t_max
     log(f"target {args.target}: sigma3 = {conf.tolist()} Pa, eps_a up to {strain:.4g}")
     pb = _problem(args, conf, max(strain, args.peak_window or 0.0))
     log(f"sample {args.size * 1e3:g} mm, {pb.n_particles} disks x {pb.n_packings} packing(s); "
