@@ -5,6 +5,13 @@ to the output folder and prints the summary. ``--dump-every N`` also writes fram
 (:mod:`pembjax.output`) as the run goes: the initial state, every N steps and the final state; the chunk becomes N
 when N < ``--chunk`` (so frames are exactly N steps apart then, and when N is a multiple of ``--chunk``;
 otherwise each frame is at the first chunk end at or after a multiple of N).
+
+Timing keys of the summary: ``wall_time_s`` is the whole ``dem.run`` (JAX's compilation included),
+``compile_s`` the part of it JAX spent tracing and compiling (its compile events, as the progress line's
+"compiled in"; :class:`pembjax.progress.CompileTimer`), ``stepping_time_s`` the rest, and
+``particle_steps_per_s`` is disks x steps / ``stepping_time_s``: the rate excludes the compile time
+(``rate_excludes_compile`` true; false, and the rate over the whole wall time, on a JAX without compile
+events, where ``compile_s`` is null). ``cores`` lists the CPU cores the process ran on (``--cpus``).
 """
 from __future__ import annotations
 
@@ -20,6 +27,7 @@ from pembjax import atomic
 from pembjax.cli_common import (add_output_options, check_args, check_memory, float_in, int_in, positive_float,
                                 prepare_out, save_outputs)
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
+from pembjax.progress import CompileTimer
 
 logger = logging.getLogger("pembjax.demo")
 
@@ -65,10 +73,14 @@ def main(args: argparse.Namespace) -> int:
                         "written at the first chunk end at or after a multiple of %d", dumper.every, chunk,
                         dumper.every)
         dumper.write(st)
+    compile_timer = CompileTimer()
     t0 = time.perf_counter()
     res = dem.run(cfg, st, pr, n_steps, chunk=chunk, progress=[not args.json, dumper] if dumper else not args.json,
                   label="demo")
     wall = time.perf_counter() - t0
+    compile_s = compile_timer.seconds
+    excludes_compile = compile_s is not None and compile_s < wall
+    stepping = wall - compile_s if excludes_compile else wall
     s = res.state
     if dumper is not None:
         dumper.write_final(s)
@@ -80,7 +92,10 @@ def main(args: argparse.Namespace) -> int:
     summary = {
         "scene": "pour", "n_particles": int(cfg.n), "steps": int(res.steps), "dt_s": dt,
         "physical_time_s": res.steps * dt, "wall_time_s": round(wall, 3),
-        "particle_steps_per_s": cfg.n * res.steps / wall, "precision": dtype,
+        "compile_s": None if compile_s is None else round(compile_s, 3), "stepping_time_s": round(stepping, 3),
+        "particle_steps_per_s": cfg.n * res.steps / stepping, "rate_excludes_compile": excludes_compile,
+        "cores": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "precision": dtype,
         "neighbour_capacity": int(res.config.nbr_capacity), "rebuilds": int(s.n_rebuilds),
         "kinetic_energy_J": float(observables.kinetic_energy(s, pr.dt)),
         "weight_N": weight, "floor_force_N": floor, "floor_force_over_weight": floor / weight,
