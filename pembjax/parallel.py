@@ -11,7 +11,8 @@ yields ``(task, result, error)`` as each one finishes. :func:`open_backend` pick
 * ``LocalPool(jobs)``: a :class:`concurrent.futures.ProcessPoolExecutor` with the "spawn" start method
   (a fresh interpreter per worker, so JAX starts in the worker after the pinning); its initializer pins
   each worker to its own ``len(cores) // jobs`` cores (:func:`pembjax.runtime.limit_cpus`), since XLA's
-  CPU thread pool is sized from the affinity when the backend starts.
+  CPU thread pool is sized from the affinity when the backend starts, and claims them in the registry of
+  :mod:`pembjax.runtime` (so that a ``--cpus auto`` process started meanwhile takes another core).
 * ``Dask(scheduler=ADDRESS)`` or ``Dask(local=N)``: one ``client.submit`` per task (``pure=False``,
   ``priority`` from the cost) on a running dask scheduler or on a ``LocalCluster`` of N single-thread
   worker processes started here. LocalCluster workers are pinned to their own cores by a worker plugin
@@ -58,10 +59,16 @@ def pin_process(cores: Iterable[int]) -> list[int]:
 
     :func:`pembjax.runtime.limit_cpus` pins the calling thread and refuses once JAX's backend exists; the
     other threads (a dask worker's event loop, executor) are pinned here too, so that whichever thread
-    starts JAX sizes XLA's pool from ``cores``.
+    starts JAX sizes XLA's pool from ``cores``. The cores are also claimed in the registry of
+    :func:`pembjax.runtime.claim_cores` for the life of the worker (best effort; the pinning is the same
+    either way), so that a pembjax process started meanwhile with ``--cpus auto`` takes another core.
     """
-    from pembjax.runtime import limit_cpus
+    from pembjax.runtime import claim_cores, limit_cpus
     got = limit_cpus(cores=list(cores))
+    try:
+        claim_cores(got)
+    except OSError:  # pragma: no cover - the registry is advisory
+        pass
     try:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:  # pragma: no cover - not Linux

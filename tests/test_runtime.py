@@ -41,11 +41,18 @@ def test_cli_cpus_option():
     assert out.returncode == 2 and "--cpus: cpus must be in" in out.stderr
 
 
-def test_scene_cpus_policy_in_fresh_interpreters():
+def _env(tmp_path):
+    """The environment of the children: no PEMBJAX_CPUS / JAX_PLATFORMS, a core registry of their own (so
+    that pembjax processes running meanwhile on this machine do not move "auto" off the first core)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PEMBJAX_CPUS", "JAX_PLATFORMS")}
+    return {**env, "PEMBJAX_CORE_REGISTRY": str(tmp_path / "cores")}
+
+
+def test_scene_cpus_policy_in_fresh_interpreters(tmp_path):
     allowed = sorted(os.sched_getaffinity(0))
     code = ("import os, pembjax.runtime as r\n"
             "print(r.scene_cpus({arg!r}), sorted(os.sched_getaffinity(0)))\n")
-    env = {k: v for k, v in os.environ.items() if k not in ("PEMBJAX_CPUS", "JAX_PLATFORMS")}
+    env = _env(tmp_path)
     run = lambda arg, **extra: subprocess.run([sys.executable, "-c", code.format(arg=arg)], capture_output=True,  # noqa: E731
                                               text=True, timeout=120, env={**env, **extra})
     out = run("auto")                       # one core on a CPU backend
@@ -66,7 +73,7 @@ def test_scene_cpus_policy_in_fresh_interpreters():
     assert out.stdout.strip() == f"None {allowed}", out.stderr
 
 
-def test_cli_auto_policy_pins_scene_commands_only():
+def test_cli_auto_policy_pins_scene_commands_only(tmp_path):
     """`pembjax demo` (one scene) runs on one core by default; `pembjax arching` (no DEM) is left alone."""
     allowed = sorted(os.sched_getaffinity(0))
     code = ("import os, sys, pembjax.cli as c\n"
@@ -75,7 +82,7 @@ def test_cli_auto_policy_pins_scene_commands_only():
             "import pembjax.arching.cli as ac\n"
             "ac.cmd_arching = lambda a: print('cores', sorted(os.sched_getaffinity(0))) or 0\n"
             "sys.exit(c.main(sys.argv[1:]))\n")
-    env = {k: v for k, v in os.environ.items() if k not in ("PEMBJAX_CPUS", "JAX_PLATFORMS")}
+    env = _env(tmp_path)
     out = subprocess.run([sys.executable, "-c", code, "demo"], capture_output=True, text=True, timeout=120, env=env)
     assert out.returncode == 0, out.stderr
     assert f"cores {allowed[:1]}" in out.stdout
