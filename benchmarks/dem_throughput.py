@@ -180,6 +180,59 @@ def bench_ad(cfg, st, pr, n_steps, repeats, checkpoint_every):
     return out
 
 
+def bench_scenes(p, quick, repeats):
+    """The scenes' hot loops in particle-steps/s beside ``dem.run`` on the same packing, same process.
+
+    The packing is the n2600 one (0.20 m wide) as a biaxial sample; rates exclude compile (each timed call
+    follows a warm-up call of the same program). ``dem.run`` reference: one biaxial scene (consolidation
+    phase, servo walls at the first confining stress) advanced by ``dem.run`` without records. Scenes: the biaxial test's consolidation
+    and its shearing with records (the production test's record interval), three confining stresses, in
+    the mode a user gets by default (``members="auto"``) and in the other mode.
+    """
+    from pembjax.dem.members import batch_mode, run_members
+    from pembjax.scenes import biaxial as bx
+    from pembjax.study import CONFINING_PA, DAMPING, DT, KN, KS, MU
+    pos, rad = p["pos"], p["rad"]
+    W = p["box"][1]
+    H = float((pos[:, 1] + rad).max())
+    m = 0.25 * max(W, H)
+    kw = dict(kn=KN, ks=KS, mu=MU, wall_mu=0.0, density=p["rho"], damping=DAMPING, dt=DT,
+              box=(-m, W + m, -m, H + m), servo_vmax=0.5, damping_frame="affine")
+    cfg_c, st, pr_c = bx.build_phase(pos, rad, W, H, "consolidate", **kw)
+    conf = np.asarray(CONFINING_PA, float)
+    nP = len(conf)
+    sts = bx.stack_members(st, nP)
+    prs = bx.stack_members(pr_c, nP).replace(servo_stress=jnp.asarray(np.outer(conf, [0.0, 1.0, 1.0, 1.0])))
+    n = cfg_c.n
+    steps = 1000 if quick else 4000
+    every = 108                                    # about the production test's record interval at 200 mm
+
+    def rate(fn, members):
+        fn()                                       # compile (and warm)
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        return n * members * steps / statistics.median(ts)
+
+    pr_0 = jax.tree_util.tree_map(lambda x: x[0], prs)      # the first stress as one scene
+    ref = rate(lambda: dem.run(cfg_c, st, pr_0, steps, chunk=steps), 1)
+    out = dict(n=n, steps=steps, dem_run_particle_steps_per_s=ref, default_mode=batch_mode("auto"), scenes={})
+    shear_every = steps // every * every
+    for mode in ("sequential", "batched"):
+        cons = rate(lambda: run_members(cfg_c, sts, prs, steps, chunk=steps, members=mode), nP)
+        shr = rate(lambda: run_members(cfg_c, sts, prs, shear_every, chunk=shear_every, observe=bx.observe_walls,
+                                       observe_every=every, members=mode), nP * shear_every / steps)
+        for name, r in (("biaxial_consolidation", cons), ("biaxial_shear_recorded", shr)):
+            out["scenes"][f"{name}:{mode}"] = dict(particle_steps_per_s=r, ratio_to_dem_run=r / ref)
+            log(f"scene {name} ({mode}, {nP} stresses): {r:.3e} particle-steps/s, {r / ref:.2f} of dem.run "
+                f"({ref:.3e})")
+    out["scene_ratios"] = {k.split(":")[0]: v["ratio_to_dem_run"] for k, v in out["scenes"].items()
+                           if k.endswith(":" + out["default_mode"])}
+    return out
+
+
 def bench_rebuild(cfg, st, repeats):
     f = jax.jit(lambda s: engine.rebuild(cfg, s))
     med, ts, _ = timed(f, st, repeats=max(repeats, 5))
@@ -205,6 +258,8 @@ def main(argv=None):
     ap.add_argument("--nbr-capacity", type=int, default=None,
                     help="neighbour slots per particle (default: largest initial row + 2)")
     ap.add_argument("--no-extras", action="store_true", help="skip batch/AD/rebuild measurements")
+    ap.add_argument("--no-scenes", action="store_true",
+                    help="skip the scenes section (each scene's hot loop beside dem.run, JSON scene_ratios)")
     ap.add_argument("--cpus", default="auto",
                     help="cores for pembjax, as the CLI's --cpus: 'auto' (default: the policy a user gets, "
                          "pembjax.runtime.scene_cpus, for the largest packing run: every core for n25k, one "
@@ -256,6 +311,9 @@ def main(argv=None):
                 case["ratio_float32"] = case["float32"]["particle_steps_per_s"] / lr["particle_steps_per_s"]
             log(f"{tag} LAMMPS: {lr['particle_steps_per_s']:.3e} particle-steps/s; ratio pembjax/LAMMPS "
                 f"{case['ratio_float64']:.2f} (f64)" + (f", {case['ratio_float32']:.2f} (f32)" if "float32" in case else ""))
+        if tag == "n2600" and not a.no_scenes:
+            case["scenes"] = bench_scenes(p, q, rep)
+            out["scene_ratios"] = case["scenes"]["scene_ratios"]
         if tag == "n2600" and not a.no_extras:
             cfg, st, pr = built64
             case["rebuild"] = bench_rebuild(cfg, st, rep)
@@ -282,7 +340,7 @@ def main(argv=None):
         rates = {ncores: big["float64"]["particle_steps_per_s"]}
         if not a.no_compare and (a.only in (None, "n25k")):
             other = "all" if ncores == 1 else "1"
-            cmd = [sys.executable, __file__, "--json", "--no-lammps", "--no-extras", "--no-compare", "--f64-only", "--only",
+            cmd = [sys.executable, __file__, "--json", "--no-lammps", "--no-extras", "--no-scenes", "--no-compare", "--f64-only", "--only",
                    "n25k", "--cpus", other, "--allowed-cores", ",".join(map(str, allowed0))] + \
                   (["--quick"] if q else []) + \
                   (["--nbr-capacity", str(a.nbr_capacity)] if a.nbr_capacity else [])

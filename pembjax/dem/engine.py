@@ -338,7 +338,19 @@ def init_state(config: Config, pos: ArrayLike, radius: ArrayLike, *, density: Op
         wall_shear=f(np.zeros((n, W))), wall_fn=f(np.zeros((n, W))), wall_force=f(np.zeros((W, 2))),
         step=jnp.asarray(0, jnp.int32), time=f(0.0), overflow=jnp.asarray(False),
         n_rebuilds=jnp.asarray(0, jnp.int32))
-    return jax.jit(functools.partial(rebuild, config))(state)
+    return _jitted_rebuild(config)(state)
+
+
+@functools.lru_cache(maxsize=64)
+def _jitted_rebuild(config: Config) -> Callable[[State], State]:
+    """The compiled :func:`rebuild` of one Config (kept: a scene built again on the same Config, e.g. each
+    run of a calibration, compiles it once)."""
+    return jax.jit(functools.partial(rebuild, config))
+
+
+@functools.lru_cache(maxsize=64)
+def _jitted_relist(config: Config) -> Callable:
+    return jax.jit(lambda st: _relist(config, st, st.pos))
 
 
 def _check_overlaps(pos, radius, max_overlap):
@@ -371,7 +383,6 @@ def _check_overlaps(pos, radius, max_overlap):
 
 def reallocate(config: Config, state: State, new_config: Config) -> State:
     """Move ``state`` to a Config with other capacities, keeping every shear history by partner id."""
-    relist = jax.jit(lambda st: _relist(new_config, st, st.pos))
-    nbr, pairs, pair_slot, shear, fn, cand, ovf = relist(state)
+    nbr, pairs, pair_slot, shear, fn, cand, ovf = _jitted_relist(new_config)(state)
     return state.replace(nbr=nbr, pairs=pairs, pair_slot=pair_slot, shear=shear, fn=fn, wall_cand=cand,
                          pos_ref=state.pos, wall_ref=state.wall_p0, overflow=ovf)

@@ -16,8 +16,9 @@ Hooks see the state only between chunks: a hook that wants a frame every N steps
 chunk boundary at or after each multiple of N (exactly every N steps when N is a multiple of the chunk
 length; see :func:`run`).
 
-Compiled programs are cached per (Config, chunk length, observer), so parameters can change between
-runs without recompiling.
+Compiled programs are cached per (Config, chunk length, observer) for a batch and per (Config, records
+per chunk, observer) for one scene (whose step count and record interval are traced), so parameters can
+change between runs without recompiling.
 """
 from __future__ import annotations
 
@@ -97,23 +98,38 @@ class RunResult:
     resumed: bool = False              # whether the run continued from (or returned) a checkpoint
 
 
-@functools.lru_cache(maxsize=64)
 def _advance(config: Config, n_steps: int, every: int, observe: Optional[Callable], batched: bool = False):
+    """``(state, params) -> (state, records or None)`` advancing ``n_steps`` steps, recording every ``every``."""
     if batched:
-        step_fn = engine.make_batched_step(config)
-        if observe is None:
-            return jax.jit(lambda s, p: (engine.scan_steps(step_fn, s, p, n_steps), None))
-        return jax.jit(lambda s, p: engine.scan_observe(step_fn, s, p, n_steps // every, every,
-                                                        jax.vmap(observe)))
-    # one scene: the while-loop advance (no per-step conditional), bit for bit the scanned cycle
+        return _advance_batched(config, n_steps, every, observe)
+    # one scene: the while-loop advance (no per-step conditional), bit for bit the scanned cycle; its step
+    # count and record interval are traced, so a scene whose record interval or chunk length changes
+    # (a ramp, another platen speed) reuses the compiled program: one per (Config, records per chunk)
+    if observe is None:
+        f = _advance_single(config, 0, None)
+        return lambda s, p: f(s, p, n_steps)
+    f = _advance_single(config, n_steps // every, observe)
+    return lambda s, p: f(s, p, every)
+
+
+@functools.lru_cache(maxsize=64)
+def _advance_batched(config: Config, n_steps: int, every: int, observe: Optional[Callable]):
+    step_fn = engine.make_batched_step(config)
+    if observe is None:
+        return jax.jit(lambda s, p: (engine.scan_steps(step_fn, s, p, n_steps), None))
+    return jax.jit(lambda s, p: engine.scan_observe(step_fn, s, p, n_steps // every, every, jax.vmap(observe)))
+
+
+@functools.lru_cache(maxsize=64)
+def _advance_single(config: Config, n_records: int, observe: Optional[Callable]):
     adv = engine.make_advance(config)
     if observe is None:
-        return jax.jit(lambda s, p: (adv(s, p, n_steps), None))
+        return jax.jit(lambda s, p, n: (adv(s, p, n), None))
 
-    def block(s, p):
+    def block(s, p, every):
         s = adv(s, p, every)
         return s, observe(s)
-    return jax.jit(lambda s, p: jax.lax.scan(lambda c, _: block(c, p), s, None, length=n_steps // every))
+    return jax.jit(lambda s, p, every: jax.lax.scan(lambda c, _: block(c, p, every), s, None, length=n_records))
 
 
 @functools.lru_cache(maxsize=64)

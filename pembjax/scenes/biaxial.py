@@ -2,7 +2,8 @@
 
 The sample (width x height [m]) sits between four plane walls (0 floor, 1 right, 2 top platen, 3 left),
 frictionless by default (``wall_mu=0``), without gravity. Two phases, each one compiled program for the
-whole batch of confining stresses (``dem.run(..., batched=True)``):
+whole batch of confining stresses on an accelerator, one program per stress on a CPU
+(:func:`pembjax.dem.members.run_members`):
 
 1. isotropic consolidation: the side walls and the top platen are servo walls holding sigma_3;
 2. shear: the top platen moves down at constant speed, the side walls keep sigma_3 (servo, the length
@@ -43,6 +44,7 @@ import numpy as np
 
 from pembjax import dem
 from pembjax.dem import observables
+from pembjax.dem.members import batch_mode, run_members
 from pembjax.study import CONFINING_PA, DAMPING, DENSITY, DT, KN, KS, MU, POROSITY
 
 if TYPE_CHECKING:
@@ -237,7 +239,7 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
                  damping: float = DAMPING, dt: float = DT, axial_strain: float = 0.1,
                  inertial_number: float = 1.25e-4, n_records: int = 100, consolidation_steps: int = 20000,
                  consolidation_tol: float = 0.01, chunk: int = 2000, servo_vmax: float = 0.5, ramp_records: int = 5,
-                 damping_frame: str = "affine", progress: bool = False) -> BiaxialResult:
+                 damping_frame: str = "affine", members: str = "auto", progress: bool = False) -> BiaxialResult:
     """Run the biaxial test on a sample (pos (N,2), radii (N,) [m], occupying [0,width] x [0,height]).
 
     confining: sigma_3 values [Pa], run as one batch. axial_strain: final eps_a. Consolidation runs in
@@ -251,6 +253,10 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     convention, damping on the absolute velocity, which drags the sample against the moving platen in
     proportion to the platen speed (benchmarks/biaxial.md: the floor then carries 56-89 % of the platen
     force at 200 mm and the friction angle rises with the rate).
+
+    members: how the confining stresses advance (:func:`pembjax.dem.members.run_members`): ``"auto"``
+    (default: one single-scene program per stress on a CPU, one batched program on an accelerator),
+    ``"sequential"`` or ``"batched"``. The two agree to roundoff per step and in distribution over a run.
     """
     confining = np.atleast_1d(np.asarray(confining, float))
     if np.any(confining <= 0):
@@ -259,6 +265,7 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
         raise ValueError(f"axial_strain must be in (0, 0.5); got {axial_strain}")
     if not 0 < inertial_number <= 1e-2:
         raise ValueError(f"inertial_number must be in (0, 1e-2]; got {inertial_number}")
+    batch_mode(members)                          # refuses an unknown value before any work
     nP = len(confining)
     margin = 0.25 * max(width, height)
     box = (-margin, width + margin, -margin, height + margin)
@@ -273,7 +280,7 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     done = 0
     conv = False
     while done < consolidation_steps:
-        res = dem.run(cfg_c, sts, prs, chunk, batched=True, label="biaxial:consolidate")
+        res = run_members(cfg_c, sts, prs, chunk, members=members, label="biaxial:consolidate")
         cfg_c, sts = res.config, res.state
         done += chunk
         rec = {k: np.asarray(v) for k, v in jax.vmap(observe_walls)(sts).items()}
@@ -314,12 +321,12 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     for k in range(ramp):
         frac = (k + 0.5) / ramp
         pr_k = prs_s.replace(wall_velocity=prs_s.wall_velocity * frac)
-        r_k = dem.run(cfg_s, sts, pr_k, every, chunk=every, observe=observe_walls, observe_every=every,
-                      batched=True, label="biaxial:ramp")
+        r_k = run_members(cfg_s, sts, pr_k, every, chunk=every, observe=observe_walls, observe_every=every,
+                          members=members, label="biaxial:ramp")
         cfg_s, sts = r_k.config, r_k.state
         parts.append(r_k.records)
-    res = dem.run(cfg_s, sts, prs_s, n_steps - ramp * every, chunk=chunk_s, observe=observe_walls,
-                  observe_every=every, batched=True, progress=progress, label="biaxial:shear")
+    res = run_members(cfg_s, sts, prs_s, n_steps - ramp * every, chunk=chunk_s, observe=observe_walls,
+                      observe_every=every, members=members, progress=progress, label="biaxial:shear")
     parts.append(res.records)
     t_shear = time.perf_counter() - t1
     rec = {k: np.concatenate([rec0[k][None]] + [p_[k] for p_ in parts], axis=0).T for k in rec0}  # (P, R+1)
