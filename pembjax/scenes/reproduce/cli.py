@@ -87,7 +87,8 @@ def print_summary(rep: dict, out: str) -> None:
           f"eq. 4 per sigma_3: {', '.join(f'{x:.2f}' for x in b['friction_angle_eq4_deg'])} deg")
     print(f"trapdoor: {t['n_particles']} disks, gamma = {t['unit_weight'] / 1e3:.2f} kN/m^3, I = {t['inertial_number']:.2g}, "
           f"E {t['efficacy_initial']:.4f} -> {t['efficacy']:.4f}, external surface {t['external_failure_surface']}, "
-          f"theta {fmt(t['theta_deg'], '.1f')} deg, k {fmt(t['k_external'], '.3f')}")
+          f"theta {fmt(t['theta_deg'], '.1f')} deg, k {fmt(t['k_external'], '.3f')}"
+          + (f" ({t['external_reason']})" if t.get("external_reason") else ""))
     print("models at DEM phi: " + ", ".join(f"{k} {fmt(v)}" for k, v in m["at_dem_phi"].items()))
     for k, r in fi["fits"].items():
         if "error" in r:

@@ -59,6 +59,35 @@ def build_report(out: str, scale: str, results: dict, timing: dict, argv: Sequen
     return rep
 
 
+def external_criteria_md(c: dict | None) -> list[str]:
+    """report.md's lines of the external failure surface's criteria (the numbers that decided
+    ``external_failure_surface``; criteria as stated in
+    :func:`pembjax.scenes.trapdoor.analysis.failure_surfaces`), each beside its threshold."""
+    if not c:
+        return ["External failure surface criteria: not recorded (trapdoor stage stored by an older version).", ""]
+
+    def mm(v):
+        return "n/a" if v is None else f"{v * 1e3:.0f} mm"
+    fe = f"{c['f_external']:g}"
+    one = c["moving_row_y"] is not None
+    two = one and c["rows_above_w_max_min"] is not None and c["rows_above_w_max_min"] < c["f_external"]
+    verdict = "external failure surface accepted" if c["accepted"] else "no external failure surface"
+    return [
+        "External failure surface, criteria of `pembjax.scenes.trapdoor.analysis.failure_surfaces` "
+        f"(zone measure {c['measure']}; reference {c['reference']}): **{verdict}** ({c['reason']}).", "",
+        "| criterion | number | threshold | holds |", "| --- | --- | --- | --- |",
+        f"| 1. a moving zone: largest w of the lowest moving row (y = {mm(c['moving_row_y'])}) | "
+        f"{fmt(c['moving_row_w_max'], '.3f')} | >= f_external = {fe} | {'yes' if one else 'no'} |",
+        f"| 2. a stable row above it: smallest row maximum of w over the {c['rows_above_moving']} rows above "
+        f"(at y = {mm(c['rows_above_w_max_min_y'])}) | {fmt(c['rows_above_w_max_min'], '.3f')} | < f_external = {fe} | "
+        f"{'yes' if two else 'no'} |", "",
+        f"Candidate points {c['n_candidate_points']} (one per moving row), accepted {c['n_accepted_points']} (below "
+        f"the first stable row, y = {mm(c['stable_row_y'])}); largest w of the top row "
+        f"{fmt(c['top_row_w_max'], '.3f')}; theta {fmt(c['theta_deg'], '.1f')} deg and the outward reach "
+        f"{mm(c['outward_reach'])} describe the surface and decide nothing (internal surface: w >= "
+        f"{c['f_internal']:g}).", ""]
+
+
 def markdown(rep: dict) -> str:
     """report.md's text from the report dict."""
     L = [f"# pembjax reproduce ({rep['scale']} scale)", "",
@@ -97,10 +126,12 @@ def markdown(rep: dict) -> str:
               f"{fmt(t['sigma_E'], '.2g')}) |",
               f"| pile / soil stress | {t['pile_stress_initial'] / 1e3:.1f} -> {t['pile_stress_final'] / 1e3:.1f} kPa / "
               f"{t['soil_stress_initial'] / 1e3:.1f} -> {t['soil_stress_final'] / 1e3:.1f} kPa |",
-              f"| external failure surface | {'yes' if t['external_failure_surface'] else 'no'} |",
+              f"| external failure surface | {'yes' if t['external_failure_surface'] else 'no'}"
+              f"{': ' + t['external_reason'] if t.get('external_reason') else ''} |",
               f"| theta (straight fit O-B, from the horizontal; 90 = vertical) | {fmt(t['theta_deg'], '.1f')} deg |",
               f"| k along the external surface | {fmt(t['k_external'], '.3f')} (Rankine ka at DEM phi: "
               f"{fmt(t.get('ka_rankine_dem_phi'), '.3f')}; study 0.48 vs 0.42) |", "",
+              *external_criteria_md(t.get("external_criteria")),
               "Held E(delta): " + ", ".join(f"{d * 1e3:.2f} mm: {e:.4f}" for d, e in
                                             zip(held["delta"], held["efficacy"])), "",
               "![E](trapdoor_efficacy.png) ![displacement](trapdoor_displacement.png)", "",

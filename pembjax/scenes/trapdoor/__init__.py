@@ -84,8 +84,11 @@ Analysis after lowering:
 6. zones and failure surfaces from the settlement normalised by delta, relative to the fill over the pile
    centre line (:func:`failure_surfaces`: stable < 0.1, active >= 0.9, transition between; external
    surface = stable/transition boundary, present when a stable zone spans the cell above the moving
-   zone; straight fit O-B and its inclination theta; the boundary's outward reach over the pile cap,
-   summary key ``external_outward_reach``);
+   zone -- the criteria are stated in :func:`failure_surfaces` only, and the numbers that decided them
+   are the summary keys ``external_criteria`` / ``external_reason``; straight fit O-B and its
+   inclination theta; the boundary's outward reach over the pile cap, summary key
+   ``external_outward_reach``; :func:`plot_displacement` labels only an accepted surface "external
+   failure surface" and draws rejected candidate points grey and hollow);
 7. stress fields from measurement circles (eq. 6, :func:`stress_field`, before and after lowering) and
    k = sigma_xx / sigma_zz around the external surface (:func:`k_along`).
 These criteria are this module's (the study shows its zones in figures only); the thresholds are
@@ -122,7 +125,7 @@ from pembjax.scenes.trapdoor.analysis import (circle_stresses, displacement_fiel
                                               surface_height, unit_weight_from_slope)
 from pembjax.scenes.trapdoor.case import (CASE_VERSION, TrapdoorCase, case_name, open_checkpoint_dir,
                                           sample_file_key, validate)
-from pembjax.scenes.trapdoor.plots import plot_displacement, plot_efficacy
+from pembjax.scenes.trapdoor.plots import legend_labels, plot_displacement, plot_efficacy
 from pembjax.scenes.trapdoor.quasistatic import (free_fall_lag, inertial_number, speed_for_inertial_number,
                                                  speed_for_lag)
 from pembjax.scenes.trapdoor.result import TrapdoorResult, result_to_npz
@@ -140,7 +143,7 @@ __all__ = [
     "observe", "inertial_number", "free_fall_lag", "speed_for_lag", "speed_for_inertial_number",
     "surface_height", "stress_depth", "unit_weight_from_slope", "displacement_field", "particle_stress_moments",
     "circle_stresses", "stress_field", "failure_surfaces", "outward_reach", "k_along", "TrapdoorResult",
-    "result_to_npz", "plot_displacement", "plot_efficacy",
+    "result_to_npz", "plot_displacement", "plot_efficacy", "legend_labels",
     "CAP_LEFT", "CAP_RIGHT", "TRAPDOOR", "SIDE_LEFT", "SIDE_RIGHT", "SYM_LEFT", "SYM_RIGHT", "PILE_WALLS",
     "DAMPING", "DELTA_MAX_1A", "DENSITY", "DT", "GRAVITY", "KN", "KS", "MU", "PILE_WIDTH",
 ]

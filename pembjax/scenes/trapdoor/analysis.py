@@ -159,7 +159,10 @@ def stress_field(config: Config, state: State, params: Params, s: float, top: fl
 
 def failure_surfaces(disp: dict, s: float, b: float, delta: float, *, f_external: float = 0.1,
                      f_internal: float = 0.9, reference: str = "pile_column") -> dict:
-    """Zones and failure surfaces from the binned displacement field (criterion documented here).
+    """Zones and failure surfaces from the binned displacement field; decides ``external_exists``.
+
+    This docstring is the one statement of the criteria; ``external_criteria`` of the returned dict
+    carries the numbers that decided them (and goes into the result JSON and the reproduce report).
 
     w = -u_y / delta, the settlement normalised by the trapdoor displacement, mirror-averaged about the
     trapdoor's centre line (the cell is symmetric). With ``reference="absolute"`` the zone measure is w
@@ -168,33 +171,51 @@ def failure_surfaces(disp: dict, s: float, b: float, delta: float, *, f_external
     cells, x ~ 0): a block that settles uniformly over the whole cell (above a plane of equal settlement)
     counts as stable. Why: measured on s = 160 mm, b = 50 mm, h = 200 mm after 8.6 mm, the upper
     ~80 mm settle uniformly by 0.42-0.46 delta, over the piles too (the fill over the caps spreads towards
-    the door), so absolute thresholds see no stable zone at all. *Active* zone: measure >= ``f_internal``
-    (moves with the door); *stable*: measure < ``f_external``; *transition*: in between. In every row of
-    cells, scanning the left half from the pile centre line (x = 0) towards the trapdoor centre
-    (x = s/2):
+    the door), so absolute thresholds see no stable zone at all. Below, "w" is that zone measure; empty
+    cells count as w = 0. *Active* zone: w >= ``f_internal`` (moves with the door); *stable*:
+    w < ``f_external``; *transition*: in between. In every row of cells, scanning the left half from the
+    pile centre line (x = 0) towards the trapdoor centre (x = s/2):
 
-    * external surface point = the first x where w >= f_external (boundary stable / transition, the
-      study's curve OB), internal surface point = the first x where w >= f_internal (curve OA);
-    * the external surface is taken to exist when the moving zone is closed from above inside the
-      embankment: a row lies above the lowest moving row in which w < f_external across the whole cell
-      (a stable zone spans the cell: the outer surface turns back towards the centre line, as over a
-      complete arch); when the settlement reaches the surface (h small against s - b) there is none;
-    * its straight fit shares the start point O = (b/2, 0) (pile edge) and the end point B = the point of
-      the external boundary farthest over the pile (smallest x; the top-most of equals); the inclination
-      theta is the angle of O-B with the horizontal, in degrees (90 = vertical; B outward over the pile
-      cap for theta < 90 on the pile side).
+    * candidate external surface point = the first x where w >= f_external (boundary stable /
+      transition, the study's curve OB); internal surface point = the first x where w >= f_internal
+      (curve OA; no acceptance test, it is drawn as found).
+
+    Criteria of the external surface (``external_exists`` true only when both hold):
+
+    1. a moving zone: some row has a cell of its left half with w >= f_external; the lowest such row is
+       the *moving row* (``moving_row_y``, its largest w ``moving_row_w_max`` >= ``f_external``);
+    2. the moving zone is closed from above inside the embankment: some row above the moving row is
+       stable across the whole cell, w < f_external in every cell (a stable zone spans the cell: the
+       outer surface turns back towards the centre line, as over a complete arch). The decisive number
+       is ``rows_above_w_max_min``, the smallest over the rows above the moving row of the row's largest
+       w: criterion 2 holds iff it is < ``f_external``. When the settlement reaches the surface (h small
+       against s - b) every row above has a moving cell and there is no external surface.
+
+    The accepted surface (``external_accepted``) is the candidate points below the first stable row
+    above the moving row (``stable_row_y``); the other candidates (``external_rejected``: all of them
+    when the criteria fail, those at and above that row otherwise) are not part of a surface. Its
+    straight fit shares the start point O = (b/2, 0) (pile edge) and the end point B = the accepted
+    point farthest over the pile (smallest x; the top-most of equals); the inclination theta is the
+    angle of O-B with the horizontal, in degrees (90 = vertical; B outward over the pile cap for
+    theta < 90 on the pile side). theta decides nothing (two points, no fit quality to judge).
 
     * a second, geometric measure follows the study's own description (the failure surface "no more
       extends vertically along the edge of the trapdoor but extends beyond the trapdoor"): the outward
-      reach, b/2 - min x over the external boundary points of all rows [m], how far the stable /
-      transition boundary (curve OB) gets over the pile cap beyond the trapdoor edge (<= 0: it stays over
-      the door). It is quantised by the cell width and does not decide ``external_exists``.
+      reach, b/2 - min x over the candidate points of all rows [m], how far the stable / transition
+      boundary (curve OB) gets over the pile cap beyond the trapdoor edge (<= 0: it stays over the
+      door). It is quantised by the cell width and does not decide ``external_exists``.
 
     Returns dict(zone (ny, nx) ints 0 stable / 1 transition / 2 active on the full grid, w (the zone
-    measure, mirror-averaged), external
-    (list of (x, y) points, left half), internal (same), external_exists (bool), theta_deg (float or
-    None), point_b ((x, y) or None), rows_stable (bool per row), outward_reach (m, or None when no cell
-    reaches f_external)).
+    measure, mirror-averaged), external (candidate points (x, y), left half, one per moving row),
+    external_accepted, external_rejected (the split above), internal (same), external_exists (bool),
+    theta_deg (float or None), point_b ((x, y) or None), rows_stable (bool per row), outward_reach (m,
+    or None when no cell reaches f_external), external_criteria (JSON-ready dict, None where a number
+    does not apply: ``accepted`` (= external_exists), ``reason`` (text), the thresholds ``f_external``,
+    ``f_internal``, ``reference`` and ``measure``; criterion 1: ``moving_row_y`` [m],
+    ``moving_row_w_max``; criterion 2: ``rows_above_moving`` (count), ``rows_above_w_max_min`` and its
+    row ``rows_above_w_max_min_y`` [m], ``stable_row_y`` [m] and its ``stable_row_w_max``; for the
+    record: ``n_rows``, ``top_row_w_max``, ``n_candidate_points``, ``n_accepted_points``, ``theta_deg``,
+    ``point_b``, ``outward_reach``)).
     """
     x, y = np.asarray(disp["x"]), np.asarray(disp["y"])
     w = -np.asarray(disp["uy"]) / delta
@@ -210,7 +231,8 @@ def failure_surfaces(disp: dict, s: float, b: float, delta: float, *, f_external
     ext, intl = [], []
     moving_rows = np.array([np.nanmax(wm[j, half]) >= f_external if np.any(np.isfinite(wm[j, half]))
                             else False for j in range(len(y))])
-    stable_rows = np.array([np.all(np.nan_to_num(wm[j], nan=0.0) < f_external) for j in range(len(y))])
+    row_max = np.array([float(np.max(np.nan_to_num(wm[j], nan=0.0))) for j in range(len(y))])
+    stable_rows = row_max < f_external               # w < f_external in every cell of the row
     for j in range(len(y)):
         row = np.nan_to_num(wm[j, half], nan=0.0)
         ie = np.flatnonzero(row >= f_external)
@@ -219,22 +241,66 @@ def failure_surfaces(disp: dict, s: float, b: float, delta: float, *, f_external
         ii = np.flatnonzero(row >= f_internal)
         if ii.size:
             intl.append((float(xh[ii[0]]), float(y[j])))
-    exists = False
+    exists, j0, j_stop = False, None, None
     if moving_rows.any():
         j0 = int(np.flatnonzero(moving_rows)[0])
         exists = bool(np.any(stable_rows[j0 + 1:]))
     theta, pb = None, None
+    accepted, rejected = [], list(ext)
     if exists:
         # the external boundary below the first fully stable row above the moving zone
         j_stop = j0 + 1 + int(np.flatnonzero(stable_rows[j0 + 1:])[0])
-        pts = [p for p in ext if p[1] < y[j_stop]]
-        if pts:
-            xmin = min(p[0] for p in pts)
-            pb = max((p for p in pts if p[0] == xmin), key=lambda p: p[1])
+        accepted = [p for p in ext if p[1] < y[j_stop]]
+        rejected = [p for p in ext if p[1] >= y[j_stop]]
+        if accepted:
+            xmin = min(p[0] for p in accepted)
+            pb = max((p for p in accepted if p[0] == xmin), key=lambda p: p[1])
             dx = 0.5 * b - pb[0]
             theta = float(np.degrees(np.arctan2(pb[1], dx)))
-    return dict(zone=zone, w=wm, external=ext, internal=intl, external_exists=exists, theta_deg=theta,
-                point_b=pb, rows_stable=stable_rows, outward_reach=outward_reach(ext, b))
+    reach = outward_reach(ext, b)
+    crit = _external_criteria(y, wm, half, row_max, j0, j_stop, exists, f_external, f_internal, reference)
+    crit.update(n_candidate_points=len(ext), n_accepted_points=len(accepted), theta_deg=theta,
+                point_b=None if pb is None else [float(pb[0]), float(pb[1])], outward_reach=reach)
+    return dict(zone=zone, w=wm, external=ext, external_accepted=accepted, external_rejected=rejected,
+                internal=intl, external_exists=exists, theta_deg=theta, point_b=pb, rows_stable=stable_rows,
+                outward_reach=reach, external_criteria=crit)
+
+
+def _finite(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def _external_criteria(y, wm, half, row_max, j0, j_stop, exists, f_external, f_internal, reference) -> dict:
+    """The numbers of :func:`failure_surfaces`' criteria 1 and 2 and the reason of its verdict (text)."""
+    c = dict(accepted=bool(exists), reason="", reference=reference,
+             measure=("w_rel = (w - w_0) / (1 - w_0): settlement / delta relative to the pile column"
+                      if reference == "pile_column" else "w = settlement / delta"),
+             f_external=float(f_external), f_internal=float(f_internal), n_rows=int(len(y)),
+             moving_row_y=None, moving_row_w_max=None, rows_above_moving=0, rows_above_w_max_min=None,
+             rows_above_w_max_min_y=None, stable_row_y=None, stable_row_w_max=None,
+             top_row_w_max=_finite(row_max[-1]) if len(y) else None)
+    fe = f"{f_external:g}"
+    if j0 is None:
+        c["reason"] = f"no moving zone: no cell reaches w >= f_external = {fe}"
+        return c
+    above = row_max[j0 + 1:]
+    c.update(moving_row_y=float(y[j0]), moving_row_w_max=_finite(np.nanmax(wm[j0, half])),
+             rows_above_moving=int(len(above)))
+    if len(above):
+        k = int(np.argmin(above))
+        c.update(rows_above_w_max_min=_finite(above[k]), rows_above_w_max_min_y=float(y[j0 + 1 + k]))
+    if exists:
+        c.update(stable_row_y=float(y[j_stop]), stable_row_w_max=_finite(row_max[j_stop]))
+        c["reason"] = (f"the row at y = {1e3 * y[j_stop]:.0f} mm above the moving zone (from y = "
+                       f"{1e3 * y[j0]:.0f} mm) is stable across the cell: max w = {row_max[j_stop]:.2f} < {fe}")
+    elif not len(above):
+        c["reason"] = f"the moving zone reaches the top row (y = {1e3 * y[j0]:.0f} mm): no row above it"
+    else:
+        c["reason"] = (f"the moving zone reaches the surface: every row above y = {1e3 * y[j0]:.0f} mm has a "
+                       f"cell with w >= {fe} (smallest row max {c['rows_above_w_max_min']:.2f} at y = "
+                       f"{1e3 * c['rows_above_w_max_min_y']:.0f} mm)")
+    return c
 
 
 def outward_reach(external: list, b: float) -> float | None:

@@ -11,7 +11,9 @@ run times, ``models`` (E of the analytic arching models at the measured unit wei
 ``files``, and the failure-surface analysis of :func:`pembjax.scenes.trapdoor.analysis.failure_surfaces`:
 ``external_failure_surface`` (true/false by the criterion documented there), ``theta_deg`` (inclination
 of the straight external surface, null when there is none) and ``k_external`` (sigma_xx / sigma_zz from
-measurement circles along it after lowering, null when there is none).
+measurement circles along it after lowering, null when there is none); ``external_criteria`` (the
+numbers that decided ``external_failure_surface``, each beside its threshold, and ``reason``) and
+``external_reason`` (that text).
 
 ``pembjax trapdoor-grid --s 0.32,0.45 --h 0.2,0.3,0.4 [--b 0.1] [--phi 24] ...`` runs one case per (s, h)
 in ``--out``/cases/<case>/ (``checkpoint/`` while it runs, then ``summary.json`` and ``result.npz``). The

@@ -75,6 +75,13 @@ class TrapdoorResult:
         return bool(self.external_failure_surface == self.h_exceeds_clear_span)
 
     @property
+    def external_criteria(self) -> dict | None:
+        """The numbers that decided ``external_failure_surface`` (``external_criteria`` of
+        :func:`~pembjax.scenes.trapdoor.analysis.failure_surfaces`; None for surfaces made without it)."""
+        c = self.surfaces.get("external_criteria") if self.surfaces else None
+        return dict(c) if c is not None else None
+
+    @property
     def final(self) -> tuple[float, float, float]:
         """(E, pile stress, soil stress) at delta_max: held equilibrium if there is one, else moving."""
         if len(self.held_delta) > 1:
@@ -95,6 +102,7 @@ class TrapdoorResult:
             k_external=self.k_external, h_gt_s_minus_b=self.h_exceeds_clear_span,
             external_matches_study=self.external_matches_study,
             external_outward_reach=self.surfaces.get("outward_reach"),
+            external_criteria=self.external_criteria, external_reason=(self.external_criteria or {}).get("reason"),
             k_initial_mean=_nanmean_or_none(self.field_initial["k"]),
             k_final_mean=_nanmean_or_none(self.field_final["k"]),
             support_moving_min=float(np.min(self.support)), support_moving_final=float(self.support[-1]),
@@ -132,6 +140,8 @@ def result_to_npz(result: TrapdoorResult, path: str) -> None:
             arrays[f"{name}_{k}"] = np.asarray(v)
     for k in ("zone", "w", "rows_stable"):
         arrays[f"surfaces_{k}"] = np.asarray(result.surfaces[k])
-    for k in ("external", "internal"):
+    for k in ("external", "internal", "external_accepted", "external_rejected"):
+        if k not in result.surfaces:
+            continue
         arrays[f"surfaces_{k}"] = np.asarray(result.surfaces[k], float).reshape(-1, 2)
     np.savez(path, **arrays)
