@@ -28,6 +28,8 @@ def _write(tmp_path, text, name="t.csv"):
     ("sigma3,axial_strain,q\n20000,0.0,0\n", "need at least 2"),
     ("sigma3,axial_strain,q\n20000,0.0,0\n20000,0.0,1\n", "repeated axial_strain"),
     ("sigma3,axial_strain,q\n20000,0.0\n", "2 fields, the header has 3"),
+    ("sigma3,axial_strain,q\n20000,0.0,0\n20000,0.02,2\n20000,0.01,1\n", r":4: column 'axial_strain' must increase"),
+    ("sigma3,axial_strain,q\n20000,0.02,2\n20000,0.01,1\n", r":3: column 'axial_strain' must increase"),
 ])
 def test_target_csv_errors(tmp_path, text, match):
     with pytest.raises(cal.TargetError, match=match):
@@ -39,9 +41,9 @@ def test_target_csv_missing_file(tmp_path):
         cal.load_target_csv(tmp_path / "nope.csv")
 
 
-def test_target_csv_round_trip_and_sorting(tmp_path):
+def test_target_csv_round_trip_any_column_order_interleaved_stresses(tmp_path):
     p = _write(tmp_path, "# comment\nq,sigma3,axial_strain,volumetric_strain\n"
-                         "200,40000,0.02,0.001\n100,40000,0.01,0.0005\n50,20000,0.01,0.0\n80,20000,0.02,-0.001\n")
+                         "100,40000,0.01,0.0005\n50,20000,0.01,0.0\n200,40000,0.02,0.001\n80,20000,0.02,-0.001\n")
     t = cal.load_target_csv(p)
     np.testing.assert_array_equal(t.confining, [20000.0, 40000.0])
     e, q, v = t.curves[40000.0]
@@ -310,7 +312,7 @@ def test_cli_whitened_broyden_fit_end_to_end(tmp_path):
     import json
     import subprocess
     import sys
-    common = ["--size", "0.03", "--strain", "0.002", "--records", "4", "--consolidation", "50",
+    common = ["--model", "differentiable", "--size", "0.03", "--strain", "0.002", "--records", "4", "--consolidation", "50",
               "--preconsolidation", "500", "--cache", str(tmp_path / "cache"), "--quiet"]
     run = lambda *a: subprocess.run([sys.executable, "-m", "pembjax", "calibrate", *a, *common],  # noqa: E731
                                     capture_output=True, text=True, timeout=600)

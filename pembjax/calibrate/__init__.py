@@ -1,4 +1,8 @@
-"""Calibration of the DEM contact parameters (kn, ks, mu) from biaxial curves by gradients.
+"""Calibration of the DEM contact parameters (kn, ks, mu) from biaxial curves.
+
+- :mod:`pembjax.calibrate.production` -- the default workflow: :func:`calibrate_production`, the
+  production biaxial test as the model, secant Levenberg-Marquardt, 95 % intervals from the packings'
+  scatter (:mod:`pembjax.calibrate.intervals`), every run stored (:mod:`pembjax.calibrate.evaluations`)
 
 - :mod:`pembjax.calibrate.forward` -- the differentiable forward model (batched biaxial scenes ->
   q(eps_a), eps_v(eps_a)): :func:`make_problem`, :func:`production_problem` (matched to the production
@@ -15,12 +19,13 @@ from pembjax.calibrate.forward import (NAMES, TABLE1, THETA_REF, BiaxialProblem,
 from pembjax.calibrate.loss import (grid_residuals, loss_from_residuals, make_residuals, make_value,
                                     make_value_and_grad, packing_whitening, peak_friction_angle,
                                     residuals_of_curves, whitening_of_residuals)
+from pembjax.calibrate.production import ProductionCalibration, calibrate_production
 from pembjax.calibrate.optim import LevenbergMarquardt, LMState, gauss_newton_se, levenberg_marquardt
 from pembjax.calibrate.target import (Target, TargetError, load_target_csv, make_packings, production_target,
                                       sample_cache_key, target_from_simulation)
 
 __all__ = ["NAMES", "TABLE1", "THETA_REF", "BiaxialProblem", "CalibrationResult", "LMState", "LevenbergMarquardt",
-           "Target", "TargetError", "calibrate", "check_aux", "fit_friction_angle", "gauss_newton_se", "grid_residuals",
+           "ProductionCalibration", "Target", "TargetError", "calibrate", "calibrate_production", "check_aux", "fit_friction_angle", "gauss_newton_se", "grid_residuals",
            "levenberg_marquardt", "load_target_csv", "loss_from_residuals", "make_forward", "make_packings",
            "make_problem", "make_residuals", "make_value", "make_value_and_grad", "packing_whitening",
            "peak_friction_angle",

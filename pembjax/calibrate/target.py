@@ -65,8 +65,9 @@ class Target:
 
 
 def load_target_csv(path: Union[str, os.PathLike]) -> Target:
-    """Read target curves: columns ``sigma3`` [Pa], ``axial_strain`` [-], ``q`` [Pa] and optionally
-    ``volumetric_strain`` [-] (compression positive); ``#`` lines are comments. Raises
+    """Read target curves: columns ``sigma3`` [Pa], ``axial_strain`` [-] (strictly increasing within each
+    sigma3, in the file's order: one loading curve), ``q`` [Pa] and optionally ``volumetric_strain`` [-]
+    (compression positive); ``#`` lines are comments; rows of different sigma3 may interleave. Raises
     :class:`TargetError` naming the file, line and column for anything unusable."""
     path = str(path)
     text = read_text_file(path, TargetError)
@@ -110,12 +111,18 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
                           f"got {float(a[k, 1])!r}")
     curves = {}
     for s3 in np.unique(a[:, 0]):
-        sub = a[a[:, 0] == s3]
-        sub = sub[np.argsort(sub[:, 1], kind="stable")]
+        rows_s3 = np.flatnonzero(a[:, 0] == s3)
+        sub = a[rows_s3]
         if len(sub) < 2:
             raise TargetError(f"{path}: sigma3={s3:g} Pa has {len(sub)} point(s); need at least 2")
-        if np.any(np.diff(sub[:, 1]) <= 0):
+        d = np.diff(sub[:, 1])
+        if np.any(d == 0):
             raise TargetError(f"{path}: sigma3={s3:g} Pa has repeated axial_strain values")
+        if np.any(d < 0):       # an unloading branch or rows out of order: the loading curve is not defined
+            k = rows_s3[int(np.argmax(d < 0)) + 1]
+            raise TargetError(f"{path}:{lines[k + 1][0]}: column 'axial_strain' must increase within "
+                              f"sigma3={s3:g} Pa (one loading curve, rows in order); got {float(a[k, 1])!r} "
+                              f"after {float(a[rows_s3[int(np.argmax(d < 0))], 1])!r}")
         curves[float(s3)] = (sub[:, 1], sub[:, 2], sub[:, 3] if a.shape[1] > 3 else None)
     return Target(curves=curves, source=path)
 
@@ -184,18 +191,13 @@ def make_packings(size: float, seeds: Sequence[int] = (0,), porosity: float = PO
     only for exactly these settings; a damaged file is regenerated with a StoreWarning and rewritten
     atomically; ``force=True`` regenerates without reading.
     """
-    import hashlib
-    import json
-
     from pembjax import store
     out = []
     for s in seeds:
         path = key = None
         if cache_dir:
             os.makedirs(cache_dir, exist_ok=True)
-            key = sample_cache_key(size, s, porosity, kw)
-            digest = hashlib.sha256(json.dumps(store.canonical(key), sort_keys=True).encode()).hexdigest()
-            path = os.path.join(cache_dir, f"biaxial_{size * 1000:.4g}mm_seed{s}_{digest[:16]}.npz")
+            path, key = _sample_path(size, s, porosity, kw, cache_dir)
             found = None if force else store.load(path, key, what="calibration sample cache",
                                                   on_mismatch="recompute")
             if found is not None:
@@ -206,3 +208,24 @@ def make_packings(size: float, seeds: Sequence[int] = (0,), porosity: float = PO
             store.save(path, key, dict(pos=np.asarray(pos), radii=np.asarray(r)))
         out.append((pos, r))
     return out
+
+
+def _sample_path(size, seed, porosity, kw, cache_dir):
+    import hashlib
+    import json
+
+    from pembjax import store
+    key = sample_cache_key(size, seed, porosity, kw)
+    digest = hashlib.sha256(json.dumps(store.canonical(key), sort_keys=True).encode()).hexdigest()
+    return os.path.join(cache_dir, f"biaxial_{size * 1000:.4g}mm_seed{seed}_{digest[:16]}.npz"), key
+
+
+def cached_packing(size: float, seed: int, cache_dir: str, porosity: float = POROSITY, **kw) -> Optional[tuple]:
+    """The packing :func:`make_packings` would take from ``cache_dir`` (pos, radii), or None when it is not
+    there (or damaged, or of other settings); makes nothing."""
+    from pembjax import store
+    path, key = _sample_path(size, seed, porosity, kw, cache_dir)
+    if not os.path.exists(path):
+        return None
+    found, _ = store.read(path, key)
+    return None if found is None else (found.arrays["pos"], found.arrays["radii"])
