@@ -102,7 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpus", default="auto", metavar="N|auto|all",
                    help="cores for the DEM: 'auto' runs a command that advances one scene at a time "
                         "on one core when the scene has fewer than 10,000 disks (XLA's split of its small "
-                        "kernels over all cores is slower) and on every core above (faster), and leaves "
+                        "kernels over all cores is slower; a core no other pembjax run holds, else the least "
+                        "claimed) and on every core above (faster), and leaves "
                         "accelerators and multi-process commands alone (environment variable PEMBJAX_CPUS "
                         "overrides it); N pins the process to N cores; 'all' leaves the affinity as it is")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")

@@ -75,7 +75,12 @@ CALIBRATE = [
     (["--iters", "0"], "--iters"), (["--records", "1"], "--records"), (["--inertial-number", "0"], "--inertial-number"),
     (["--macro-phi", "95"], "--macro-phi"), (["--consolidation", "-1"], "--consolidation"),
     (["--shrinkage", "1.5"], "--shrinkage"), (["--shrinkage", "nan"], "--shrinkage"),
-    (["--jacobian", "first", "--method", "adam"], "--jacobian"), (["--replicates", "a.csv,b.csv"], "--replicates"),
+    (["--jacobian", "first", "--method", "adam", "--model", "differentiable"], "--jacobian"),
+    (["--jacobian", "first"], "--jacobian needs --model differentiable"),
+    (["--replicate-packings", "-1"], "--replicate-packings"), (["--target-samples", "0"], "--target-samples"),
+    (["--target-samples", "nan"], "--target-samples"), (["--jobs", "0"], "--jobs"), (["--jobs", "9999"], "--jobs"),
+    (["--restarts", "-1"], "--restarts"), (["--seeds", "1", "--replicate-packings", "1"], "--seeds"),
+    (["--model", "other"], "--model"), (["--replicates", "a.csv,b.csv"], "--replicates"),
     (["--replicates", "a.csv,b.csv,c.csv"], "--replicates"), (["--peak-window", "0.02"], "--peak-window"),
     (["--peak-window", "nan"], "--peak-window"), (["--devices", "0"], "--devices"), (["--devices", "999"], "--devices"),
 ]

@@ -62,7 +62,12 @@ CHECKS = dict(size=float_in(0.02, lo_open=False, unit="m"), seeds=int_in(1, 64),
               strain=float_in(0.0, 0.5), records=int_in(2), consolidation=int_in(0), preconsolidation=int_in(0),
               inertial_number=float_in(0.0, 1e-2, hi_open=False), macro_phi=float_in(0.0, 90.0, unit="deg"),
               confining=float_list(positive_float("Pa")), shrinkage=float_in(0.0, 1.0, lo_open=False, hi_open=False),
-              peak_window=float_in(0.0, 0.5), devices=int_in(1, 256))
+              peak_window=float_in(0.0, 0.5), devices=int_in(1, 256), replicate_packings=int_in(0, 64),
+              target_samples=float_in(1.0, 1e6, lo_open=False, hi_open=False), restarts=int_in(0, 20),
+              jobs=int_in(1, 1024))
+#: the differentiable model's defaults of the options whose default depends on the model
+DIFFERENTIABLE_DEFAULTS = dict(size=0.06, seeds=1, records=10, consolidation=500, preconsolidation=3000,
+                               inertial_number=2e-3)
 INIT = float_list(positive_float(), min_len=3, max_len=3)
 
 
@@ -123,9 +128,24 @@ def _problem(args, confining, strain):
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from pembjax import calibrate as cal
+    from pembjax.calibrate import cli_production
     from pembjax.dem.memory import disks_in_area
     check_args(args, CHECKS)
     theta0 = np.array(check_value("--init", args.init, INIT)) if args.init else cal.THETA_REF.copy()
+    if args.model == "production":
+        cli_production.check(args)
+        if args.seeds + args.replicate_packings < 3:
+            raise UsageError(f"--seeds + --replicate-packings must be >= 3 (the intervals need 3 packings); "
+                             f"got {args.seeds} + {args.replicate_packings}")
+        if args.jobs is not None:
+            from pembjax.parallel import usable_cores
+            if args.jobs > len(usable_cores()):
+                raise UsageError(f"--jobs must be in [1, {len(usable_cores())}] (the cores this process may use); "
+                                 f"got {args.jobs}")
+    else:
+        for dest, v in DIFFERENTIABLE_DEFAULTS.items():
+            if getattr(args, dest) is None:
+                setattr(args, dest, v)
     if args.jacobian != "every" and args.method != "lm":
         raise UsageError(f"--jacobian {args.jacobian} needs --method lm (the Broyden updates are LM's); "
                          f"got --method {args.method}")
@@ -154,6 +174,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                  batch=args.seeds * n_conf)
     log = (lambda *a: None) if args.quiet else (lambda *a: logger.info("[calibrate] %s", " ".join(map(str, a))))
     t0 = time.perf_counter()
+    if args.model == "production":
+        if args.write_in_silico:
+            return cli_production.write_in_silico(args, log)
+        return cli_production.run(args, tgt, theta0, log)
     if args.write_in_silico:
         conf = args.confining
         pb = _problem(args, conf, args.strain or 0.01)
@@ -224,12 +248,30 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "calibrate", help="fit kn, ks, mu to biaxial q(eps_a) curves by gradients",
-        description="TARGET: CSV with columns sigma3 [Pa], axial_strain [-], q [Pa] (optional volumetric_strain "
-                    "[-]); '#' comments. Writes history.csv, fit.png and result.json to --out.")
+        "calibrate", help="fit kn, ks, mu to biaxial q(eps_a) curves, with 95 %% intervals",
+        description="TARGET: CSV with columns sigma3 [Pa], axial_strain [-] (increasing within each sigma3), "
+                    "q [Pa] (optional volumetric_strain [-]); '#' comments. By default the model is the "
+                    "production biaxial test (200 mm) on packings pembjax makes; the result has each parameter "
+                    "with its 95 % interval from the packings' scatter. Writes history.csv, fit.png and "
+                    "result.json to --out; rerun the same command to resume a killed calibration.")
     p.add_argument("target", help="target CSV (or the file to write with --write-in-silico)")
-    p.add_argument("--size", type=float, default=0.06, help="side of the square DEM sample [m] (default 0.06)")
-    p.add_argument("--seeds", type=int, default=1, help="packings in the ensemble [-] (default 1)")
+    p.add_argument("--model", choices=["production", "differentiable"], default="production",
+                   help="the model: 'production' (default: the production biaxial test on packings pembjax "
+                        "makes, secant Levenberg-Marquardt, 95 %% intervals from the packings' scatter) or "
+                        "'differentiable' (the batched differentiable biaxial program, gradients)")
+    p.add_argument("--size", type=float, default=None,
+                   help="side of the square DEM sample [m] (default 0.2 production, 0.06 differentiable)")
+    p.add_argument("--seeds", type=int, default=None,
+                   help="packings of the model [-] (default 3 production, 1 differentiable)")
+    p.add_argument("--replicate-packings", type=int, default=6,
+                   help="production: packings run once at the fit for the intervals and the check [-] (default 6)")
+    p.add_argument("--target-samples", type=float, default=1,
+                   help="production: samples the target's curves average (laboratory specimens per stress) [-] "
+                        "(default 1)")
+    p.add_argument("--restarts", type=int, default=2,
+                   help="production: fresh difference Jacobians when a step finds no lower loss [-] (default 2)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="production: worker processes for the runs, one core each [-] (default: every core)")
     p.add_argument("--iters", type=int, default=15, help="optimiser iterations [-] (default 15)")
     p.add_argument("--method", choices=["lm", "adam", "lbfgs"], default="lm",
                    help="optimiser: Levenberg-Marquardt, Adam or L-BFGS")
@@ -251,16 +293,21 @@ def register(subparsers: Any) -> None:
                         "per core) (default: 1)")
     p.add_argument("--init", default="", help="start values 'kn,ks,mu' [N/m, N/m, -] (default: Table 1)")
     p.add_argument("--strain", type=float, default=None, help="axial strain range [-] (default: the target's)")
-    p.add_argument("--records", type=int, default=10, help="record points on the simulated curve [-] (default 10)")
-    p.add_argument("--consolidation", type=int, default=500, help="in-graph re-consolidation [steps] (default 500)")
-    p.add_argument("--preconsolidation", type=int, default=3000, help="host consolidation [steps] (default 3000)")
-    p.add_argument("--inertial-number", type=float, default=2e-3, help="platen speed as inertial number I [-]")
+    p.add_argument("--records", type=int, default=None,
+                   help="differentiable: record points on the simulated curve [-] (default 10)")
+    p.add_argument("--consolidation", type=int, default=None,
+                   help="differentiable: in-graph re-consolidation [steps] (default 500)")
+    p.add_argument("--preconsolidation", type=int, default=None,
+                   help="differentiable: host consolidation [steps] (default 3000)")
+    p.add_argument("--inertial-number", type=float, default=None,
+                   help="platen speed as inertial number I [-] (default: the production test's 1.25e-4 with the "
+                        "production model, 2e-3 differentiable)")
     p.add_argument("--macro-phi", type=float, default=None,
                    help="macro mode: fit only mu so that the peak friction angle (eq. 4) is this, in DEGREES "
                         "(default: off, kn, ks and mu are fitted to the curves)")
     p.add_argument("--write-in-silico", action="store_true",
                    help="write an in-silico target (Table 1 values) to TARGET and exit")
-    p.add_argument("--confining", default="20000,40000", help="sigma3 values [Pa] for --write-in-silico")
+    p.add_argument("--confining", default="20000,30000,40000", help="sigma3 values [Pa] for --write-in-silico")
     p.add_argument("--cache", default=os.path.expanduser("~/.cache/pembjax-calibration"),
                    help="folder of cached samples")
     add_output_options(p, DEFAULT_OUT, json_help="print one JSON object")
