@@ -95,7 +95,7 @@ def _cli(*args, timeout=900, **kw):
                             stderr=subprocess.PIPE, text=True, **kw)
 
 
-def test_cli_production_default_writes_intervals_and_a_killed_run_resumes_bit_for_bit(tmp_path):
+def test_production_cli_default_writes_intervals_and_a_killed_run_resumes_bit_for_bit(tmp_path):
     """The default model end to end on a tiny problem (30 mm, one stress, 0.2 % strain): result.json holds
     parameters {value, ci95, identified}, evaluations, wall_time_s, loss and every seed; a run killed after
     some of its production runs were stored ends, when run again, exactly where an uninterrupted run ends."""

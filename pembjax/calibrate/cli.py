@@ -128,12 +128,12 @@ def _problem(args, confining, strain):
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from pembjax import calibrate as cal
-    from pembjax.calibrate import cli_production
+    from pembjax.calibrate import production_cli
     from pembjax.dem.memory import disks_in_area
     check_args(args, CHECKS)
     theta0 = np.array(check_value("--init", args.init, INIT)) if args.init else cal.THETA_REF.copy()
     if args.model == "production":
-        cli_production.check(args)
+        production_cli.check(args)
         if args.seeds + args.replicate_packings < 3:
             raise UsageError(f"--seeds + --replicate-packings must be >= 3 (the intervals need 3 packings); "
                              f"got {args.seeds} + {args.replicate_packings}")
@@ -176,8 +176,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if args.model == "production":
         if args.write_in_silico:
-            return cli_production.write_in_silico(args, log)
-        return cli_production.run(args, tgt, theta0, log)
+            return production_cli.write_in_silico(args, log)
+        return production_cli.run(args, tgt, theta0, log)
     if args.write_in_silico:
         conf = args.confining
         pb = _problem(args, conf, args.strain or 0.01)

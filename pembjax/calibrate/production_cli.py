@@ -63,7 +63,7 @@ def plot_fit(path: str, tgt: Target, res: ProductionCalibration) -> None:
     """The target (markers, with its packing band when it has one), the model's mean curves at the fit
     (lines), the check on the replicate packings (dashed, with their band) and the intervals (title)."""
     from pembjax.plotting import figure
-    fig, ax = figure(figsize=(7, 4.8))
+    fig, ax = figure(figsize=(7, 5.4))
     for k, s3 in enumerate(res.confining):
         col = f"C{k}"
         e, q, _ = tgt.curves[float(s3)]
@@ -87,7 +87,8 @@ def plot_fit(path: str, tgt: Target, res: ProductionCalibration) -> None:
         lo, hi = res.ci95[i]
         flag = "" if res.identified[i] else " (not identified)"
         lines.append(f"{n} = {res.theta[i]:.3g}{unit} [{lo:.3g}, {hi:.3g}]{flag}")
-    ax.set_title("95 % intervals: " + "; ".join(lines), fontsize=7.5)
+    ax.set_title("fitted values and 95 % intervals (packing scatter):\n" + "\n".join(lines), fontsize=8,
+                 loc="left")
     ax.legend(fontsize=7, loc="lower right")
     ax.grid(alpha=0.3)
     fig.savefig(path, dpi=120)
