@@ -1,0 +1,119 @@
+"""The production calibration (``pembjax calibrate``'s default) at 200 mm against in-silico targets.
+
+    python benchmarks/calibration_production.py target  [--target-seeds 101,102,103] [--truth 1,1,1]
+    python benchmarks/calibration_production.py fit     [--start 1.4,0.6,1.4] [--target-seeds ...] [--truth ...]
+
+``target``: the production biaxial test (``pembjax.scenes.biaxial.biaxial_test``, its defaults) at
+20/30/40 kPa on the target's packings (seeds the model never uses) to 2.5 % strain, the mean of q and
+eps_v at 21 strains in [0, 2 %] with the packings' std, stored under its key (benchmarks/results/cache).
+``fit``: :func:`pembjax.calibrate.production.calibrate_production` with its defaults (model packings
+0-2, replicate packings 3-8, target_samples = the target's packing count) from ``--start`` (x the truth),
+members over every core (a local pool, one worker per core); the result with the truth, whether each
+95 % interval holds it, and the wall time, appended to ``benchmarks/results/calibration_production.json``.
+The truth is ``--truth`` x Table 1.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+CACHE = RESULTS / "cache"
+OUT = RESULTS / "calibration_production.json"
+
+
+def _floats(s, n=3):
+    v = [float(x) for x in s.split(",")]
+    if len(v) != n:
+        raise SystemExit(f"expected {n} comma-separated numbers; got {s!r}")
+    return np.array(v)
+
+
+def make_target(seeds, truth, log):
+    import pembjax
+    pembjax.enable_x64()
+    from pembjax import calibrate as cal
+    from pembjax import store
+    theta = cal.THETA_REF * truth
+    key = dict(kind="benchmarks.calibration_production.target", version=1, seeds=list(seeds),
+               theta=theta.tolist(), size=0.2, confining=[20e3, 30e3, 40e3], fit_strain=0.02, n_points=21,
+               axial_strain=0.025)
+    name = "target_" + "_".join(map(str, seeds)) + "_" + "_".join(f"{t:g}" for t in truth) + ".npz"
+    path = CACHE / name
+    found = store.load(str(path), key, what="in-silico target", on_mismatch="recompute") if path.exists() else None
+    if found is not None:
+        a = found.arrays
+        curves = {float(s3): (a["eps"], a[f"q{k}"], a[f"v{k}"]) for k, s3 in enumerate(key["confining"])}
+        spread = {float(s3): (a[f"qs{k}"], a[f"vs{k}"]) for k, s3 in enumerate(key["confining"])}
+        return cal.Target(curves=curves, spread=spread, label=found.meta["label"]), key
+    t0 = time.perf_counter()
+    packs = cal.make_packings(0.2, seeds, cache_dir=str(CACHE / "packings"))
+    tgt = cal.production_target(packs, 0.2, 0.2, key["confining"], fit_strain=0.02, n_points=21,
+                                axial_strain=0.025, kn=theta[0], ks=theta[1], mu=theta[2],
+                                label=f"in-silico: production test, seeds {list(seeds)}, theta = {truth.tolist()} x Table 1")
+    arrays = dict(eps=tgt.curves[20e3][0])
+    for k, s3 in enumerate(key["confining"]):
+        arrays[f"q{k}"], arrays[f"v{k}"] = tgt.curves[s3][1], tgt.curves[s3][2]
+        arrays[f"qs{k}"], arrays[f"vs{k}"] = tgt.spread[s3]
+    os.makedirs(CACHE, exist_ok=True)
+    store.save(str(path), key, arrays, meta=dict(label=tgt.label, wall_s=time.perf_counter() - t0))
+    log(f"target made in {time.perf_counter() - t0:.0f} s")
+    return tgt, key
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("what", choices=["target", "fit"])
+    ap.add_argument("--target-seeds", default="101,102,103")
+    ap.add_argument("--truth", default="1,1,1", help="the target's (kn, ks, mu) x Table 1")
+    ap.add_argument("--start", default="1.4,0.6,1.4", help="the fit's start x the truth")
+    ap.add_argument("--jobs", type=int, default=None, help="workers (default: every core)")
+    ap.add_argument("--tag", default="", help="a label for the result entry")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", stream=sys.stderr)
+
+    def log(s):
+        print(time.strftime("%H:%M:%S"), s, file=sys.stderr, flush=True)
+    seeds = [int(s) for s in a.target_seeds.split(",")]
+    truth = _floats(a.truth)
+    tgt, tkey = make_target(seeds, truth, log)
+    if a.what == "target":
+        return 0
+    from pembjax import calibrate as cal
+    from pembjax import parallel
+    from pembjax.calibrate.production import calibrate_production
+    theta_true = cal.THETA_REF * truth
+    start = _floats(a.start) * theta_true
+    backend = parallel.open_backend(a.jobs)
+    t0 = time.perf_counter()
+    try:
+        res = calibrate_production(tgt, theta0=start, target_samples=len(seeds), backend=backend,
+                                   store_dir=str(CACHE / "members"), cache_dir=str(CACHE / "packings"), log=log)
+    finally:
+        backend.close()
+    wall = time.perf_counter() - t0
+    out = res.to_json()
+    holds = {n: bool(out["parameters"][n]["ci95"][0] <= theta_true[i] <= out["parameters"][n]["ci95"][1])
+             for i, n in enumerate(cal.NAMES)}
+    err = {n: float(res.theta[i] / theta_true[i] - 1) for i, n in enumerate(cal.NAMES)}
+    entry = dict(tag=a.tag, date=time.strftime("%Y-%m-%d %H:%M"), machine=f"{os.cpu_count()} cores",
+                 target=dict(seeds=seeds, truth=truth.tolist(), key=tkey), start=a.start, wall_s=wall,
+                 workers=backend.workers, relative_error=err, ci95_holds_truth=holds, result=out)
+    prev = json.loads(OUT.read_text()) if OUT.exists() else []
+    prev.append(entry)
+    from pembjax import atomic
+    atomic.write_json(str(OUT), prev, indent=1)
+    log(f"errors {err}; interval holds truth {holds}; wall {wall:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
