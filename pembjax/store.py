@@ -103,6 +103,11 @@ def _dumps(x) -> str:
     return json.dumps(x, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
+def key_digest(key: Any) -> str:
+    """sha256 (hex) of a key as :func:`canonical` writes it (sorted JSON): the name of a keyed file."""
+    return hashlib.sha256(json.dumps(canonical(key), sort_keys=True).encode()).hexdigest()
+
+
 def fingerprint(*arrays) -> str:
     """sha256 (hex) of arrays' dtypes, shapes and bytes (pytrees are flattened in order)."""
     h = hashlib.sha256()

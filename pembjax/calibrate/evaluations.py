@@ -15,8 +15,6 @@ ends where the uninterrupted run would have, bit for bit.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import math
 import os
@@ -61,10 +59,6 @@ def member_key(packing_fingerprint: str, sigma3: float, theta: Sequence[float], 
                 options=dict(options), x64=bool(x64_enabled()))
 
 
-def _digest(key: dict) -> str:
-    return hashlib.sha256(json.dumps(store.canonical(key), sort_keys=True).encode()).hexdigest()[:24]
-
-
 class Evaluator:
     """Curves of the production test at many parameter points, members in parallel and stored.
 
@@ -105,7 +99,7 @@ class Evaluator:
         return opts
 
     def _path(self, key):
-        return os.path.join(self.store_dir, f"member_{_digest(key)}.npz") if self.store_dir else None
+        return os.path.join(self.store_dir, f"member_{store.key_digest(key)[:24]}.npz") if self.store_dir else None
 
     def _load(self, key):
         path = self._path(key)

@@ -104,9 +104,8 @@ def _packings(size, seeds, cache_dir, backend, log) -> dict:
         if todo:
             log(f"making packings {todo} ({size * 1e3:g} mm, radius expansion) on {backend.workers} workers")
         tasks = [parallel.Task(name=f"packing-{s}", fn=make_packings, args=(size, (s,), POROSITY, cache_dir),
-                               cost=1.0,
-                               data=dict(seed=s)) for s in todo]
-        for task, _, err in parallel.run(backend, [t for t in tasks]):
+                               cost=1.0, data=dict(seed=s)) for s in todo]
+        for task, _, err in parallel.run(backend, tasks):
             if err is not None:
                 raise err
             log(f"packing {task.data['seed']} made")
@@ -243,8 +242,8 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
     J = np.stack([c.mean(axis=0) for c in cols], axis=1)
     col_noise = np.array([np.linalg.norm(c.std(axis=0, ddof=1)) / math.sqrt(len(c)) if len(c) > 1 else 0.0
                           for c in cols])
-    snr = np.linalg.norm(J, axis=0) / np.where(col_noise > 0, col_noise, np.inf)
-    snr = np.where(col_noise > 0, snr, np.inf)
+    snr = np.full(3, np.inf)                       # one model packing: no noise estimate, no test
+    np.divide(np.linalg.norm(J, axis=0), col_noise, out=snr, where=col_noise > 0)
     rep = ev.curves([THETA_REF * np.exp(z)], replicate_seeds, label="replicate packings at the fit")[0] \
         if replicate_seeds else []
     R_all = np.vstack([R] + ([residual_rows(rep)] if rep else []))
@@ -254,11 +253,10 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
     theta = THETA_REF * np.exp(z)
     check = {}
     if rep:
-        mc = [_mean_curves([c]) for c in rep]
-        n = min(c["q"].shape[1] for c in mc)
-        q = np.array([c["q"][:, :n] for c in mc])
-        check = dict(seeds=replicate_seeds, eps_a=np.mean([c["eps_a"][:, :n] for c in mc], axis=0),
-                     q_mean=q.mean(axis=0), q_std=q.std(axis=0, ddof=1) if len(mc) > 1 else np.zeros_like(q[0]),
+        n = min(c["q"].shape[1] for c in rep)
+        q = np.array([c["q"][:, :n] for c in rep])
+        check = dict(seeds=replicate_seeds, eps_a=_mean_curves(rep)["eps_a"], q_mean=q.mean(axis=0),
+                     q_std=q.std(axis=0, ddof=1) if len(rep) > 1 else np.zeros_like(q[0]),
                      peak_q=np.array([c["peak_q"] for c in rep]))
     stepping = ev.member_wall_s - ev.member_compile_s
     rate = ev.member_particle_steps / stepping if stepping > 0 else 0.0

@@ -211,13 +211,9 @@ def make_packings(size: float, seeds: Sequence[int] = (0,), porosity: float = PO
 
 
 def _sample_path(size, seed, porosity, kw, cache_dir):
-    import hashlib
-    import json
-
     from pembjax import store
     key = sample_cache_key(size, seed, porosity, kw)
-    digest = hashlib.sha256(json.dumps(store.canonical(key), sort_keys=True).encode()).hexdigest()
-    return os.path.join(cache_dir, f"biaxial_{size * 1000:.4g}mm_seed{seed}_{digest[:16]}.npz"), key
+    return os.path.join(cache_dir, f"biaxial_{size * 1000:.4g}mm_seed{seed}_{store.key_digest(key)[:16]}.npz"), key
 
 
 def cached_packing(size: float, seed: int, cache_dir: str, porosity: float = POROSITY, **kw) -> Optional[tuple]:

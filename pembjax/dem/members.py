@@ -6,14 +6,16 @@ one ``lax.scan`` of the vmapped cycle with one rebuild decision per batch) or as
 program per member (the while-loop advance, :func:`~pembjax.dem.engine.make_advance`, each member
 rebuilding its own lists when it needs to). On a CPU the second is the faster: the vmapped cycle's
 gathers and scatters do not vectorise over members and every member pays for the rebuilds of all
-(measured in ``benchmarks/dem_throughput.py``'s scenes section: the batched biaxial test at 200 mm ran at
-~0.4 of ``dem.run``'s particle-steps/s); on an accelerator the batch fills the device. :func:`batch_mode`
+(measured in ``benchmarks/dem_throughput.py``'s scenes section on one core: the biaxial test's
+consolidation and recorded shear at 0.56-0.57 of ``dem.run``'s particle-steps/s batched, 0.96-0.97 member
+by member); on an accelerator the batch fills the device. :func:`batch_mode`
 says which one ``"auto"`` picks; :func:`run_members` runs either way and returns the batched layout.
 
 The two are the same physics: a member's forces do not depend on when its neighbour list was rebuilt
-(every pair within the skin is listed either way), so they agree to roundoff per step; over the
-thousands of steps of a quasi-static test roundoff grows as in any granular simulation (chaos), so long
-runs agree in distribution, not bit for bit.
+(every pair within the skin is listed either way, and a listed pair out of contact adds an exact zero),
+so the two modes give the same numbers (the 60 mm biaxial test: identical curves, bit for bit); should
+a Config ever sum them in another order, they would agree to roundoff per step and, over a long
+quasi-static run, in distribution (chaos).
 """
 from __future__ import annotations
 

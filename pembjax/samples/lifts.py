@@ -24,8 +24,6 @@ may then compute one prefix twice, to the same bits).
 from __future__ import annotations
 
 import contextlib
-import hashlib
-import json
 import os
 from typing import Iterator, Optional
 
@@ -55,7 +53,7 @@ class LiftStore:
 
     def path(self, prefix_key: dict, j: int) -> str:
         """File of the prefix of ``j`` lifts."""
-        digest = hashlib.sha256(json.dumps(store.canonical(prefix_key), sort_keys=True).encode()).hexdigest()
+        digest = store.key_digest(prefix_key)
         return os.path.join(self.folder, f"lifts_{digest[:16]}_{int(j)}.npz")
 
     def key(self, prefix_key: dict, j: int) -> dict:
