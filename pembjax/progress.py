@@ -216,3 +216,89 @@ class ChunkProgress:
             comp = f" (compiled in {c:.1f} s)" if c is not None else ""
             logger.info("[%s] %d steps in %.1f s%s: %.3g steps/s, %.3g particle-steps/s", self.label,
                         self.done, self.elapsed, comp, rate, prate)
+
+
+class TaskProgress:
+    """Progress over ``total`` independent tasks (runs) that ``workers`` workers finish one by one.
+
+    The counterpart of :class:`ChunkProgress` for work spread over processes (the production
+    calibration's runs, a grid's cases): ``update(...)`` when a task finishes, ``close()`` at the end.
+    It shows tasks done, the elapsed time, the ETA (from the throughput so far: elapsed / done x left)
+    and, when the tasks report them, their particle-steps/s per worker from their own stepping time
+    (their compile time excluded, as everywhere in pembjax). With ``tqdm`` installed a bar on stderr;
+    otherwise one line per finished task through ``log`` (a function of one string; default: INFO on
+    ``pembjax.progress``). Nothing is shown when :func:`bar_enabled` is False (``pembjax -q``) or
+    ``enabled=False``.
+    """
+
+    def __init__(self, label: str, total: int, *, workers: int = 1, unit: str = "run", file=None,
+                 use_tqdm: Optional[bool] = None, log=None, enabled: bool = True):
+        self.label = label
+        self.total = int(total)
+        self.workers = max(int(workers), 1)
+        self.unit = unit
+        self.t0 = time.perf_counter()
+        self.done = 0
+        self.particle_steps = 0
+        self.stepping_s = 0.0
+        self.compile_s = 0.0
+        self.enabled = bool(enabled) and bar_enabled()
+        self._log = log if log is not None else (lambda s: logger.info("%s", s))
+        tq = _tqdm() if (use_tqdm is None or use_tqdm) else None
+        self._bar = None
+        if self.enabled and tq is not None and self.total > 0:
+            self._bar = tq(total=self.total, desc=f"[{label}]", unit=unit, file=file or sys.stderr,
+                           leave=True, dynamic_ncols=True, mininterval=0.0,
+                           bar_format="{desc} {n_fmt}/{total_fmt} " + unit + "s |{bar}| [{elapsed}{postfix}]")
+
+    @property
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    @property
+    def bar(self) -> bool:
+        """Whether a tqdm bar is shown (else log lines)."""
+        return self._bar is not None
+
+    def eta(self) -> float:
+        if self.done <= 0:
+            return float("nan")
+        return self.elapsed / self.done * (self.total - self.done)
+
+    def rate(self) -> float:
+        """Particle-steps/s of one worker while stepping (NaN before a task reported its steps)."""
+        return self.particle_steps / self.stepping_s if self.stepping_s > 0 and self.particle_steps else float("nan")
+
+    def describe(self) -> str:
+        text = f"eta {format_duration(self.eta())}"
+        r = self.rate()
+        if r == r:
+            text += f", {r:.3g} particle-steps/s per worker (compile excluded)"
+        return text
+
+    def update(self, note: str = "", *, particle_steps: int = 0, wall_s: float = 0.0,
+               compile_s: float = 0.0) -> None:
+        """One task finished: ``note`` says which; ``particle_steps``, ``wall_s`` [s] and ``compile_s``
+        [s], its own numbers where it reports them."""
+        check_interrupt()
+        self.done += 1
+        self.particle_steps += int(particle_steps)
+        self.compile_s += float(compile_s)
+        self.stepping_s += max(float(wall_s) - float(compile_s), 0.0)
+        if not self.enabled:
+            return
+        if self._bar is not None:
+            self._bar.set_postfix_str(self.describe(), refresh=False)
+            self._bar.update(1)
+        else:
+            self._log(f"[{self.label}] {self.unit} {self.done}/{self.total} done"
+                      + (f" ({note})" if note else "") + f"; {self.elapsed:.0f} s so far, {self.describe()}")
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        if self.enabled and self.done:
+            self._log(f"[{self.label}] {self.done} {self.unit}(s) in {self.elapsed:.0f} s on {self.workers} "
+                      f"worker(s)" + (f", {self.rate():.3g} particle-steps/s per worker (compile excluded)"
+                                       if self.rate() == self.rate() else ""))

@@ -3,6 +3,7 @@ truth), the stored members, and ``pembjax calibrate`` end to end with a killed r
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -70,13 +71,18 @@ def test_sandwich_fixed_parameters_and_bad_input():
 SIZE = 0.03
 
 
-def test_evaluator_stores_each_member_and_reuses_it_only_under_its_key(tmp_path):
+def test_evaluator_stores_each_member_and_reuses_it_only_under_its_key(tmp_path, caplog):
     from pembjax.calibrate import THETA_REF, make_packings
     from pembjax.calibrate.evaluations import Evaluator
+    caplog.set_level(logging.INFO, logger="pembjax")
     packs = dict(zip((0,), make_packings(SIZE, (0,), cache_dir=str(tmp_path / "cache"))))
-    ev = Evaluator(packs, SIZE, [20e3], 0.002, store_dir=str(tmp_path / "runs"))
-    a = ev.curves([THETA_REF], [0])[0][0]
+    lines = []
+    ev = Evaluator(packs, SIZE, [20e3], 0.002, store_dir=str(tmp_path / "runs"), log=lines.append)
+    a = ev.curves([THETA_REF], [0], label="evaluation 1")[0][0]
     assert ev.member_runs == 1 and ev.member_reused == 0 and len(os.listdir(tmp_path / "runs")) == 1
+    # its progress: what is to do, then (bar or lines) the closing line with the stepping rate
+    assert lines[0] == "evaluation 1: 1 of 1 production runs to do (0 stored), 1 worker(s)"
+    assert lines[-1].startswith("[evaluation 1] 1 run(s) in") and "particle-steps/s per worker" in lines[-1]
     ev2 = Evaluator(packs, SIZE, [20e3], 0.002, store_dir=str(tmp_path / "runs"))
     b = ev2.curves([THETA_REF], [0])[0][0]
     assert ev2.member_runs == 0 and ev2.member_reused == 1

@@ -187,3 +187,39 @@ def test_a_recorded_ctrl_c_stops_a_run_at_its_next_chunk(monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         swallowed(cfg, st, pr, 300, chunk=100, progress=True, label="tiny")
     assert calls == [1] and progress._interrupt_pending
+
+
+def test_task_progress_log_lines_count_tasks_and_exclude_compile_from_the_rate(monkeypatch, caplog):
+    """Without tqdm: one line per finished task with done/total, the ETA and the workers' stepping
+    rate (compile seconds taken out); a closing line with the totals."""
+    caplog.set_level(logging.INFO, logger="pembjax")
+    lines, now = [], [0.0]
+    monkeypatch.setattr(progress.time, "perf_counter", lambda: now[0])
+    p = progress.TaskProgress("eval 1", 4, workers=2, log=lines.append, use_tqdm=False)
+    assert not p.bar
+    now[0] = 10.0
+    p.update("packing 0", particle_steps=1000, wall_s=3.0, compile_s=1.0)
+    assert lines[-1].startswith("[eval 1] run 1/4 done (packing 0); 10 s so far")
+    assert "eta 00:30" in lines[-1] and "500 particle-steps/s per worker (compile excluded)" in lines[-1]
+    now[0] = 20.0
+    p.update("packing 1", particle_steps=3000, wall_s=2.0)                   # 4000 steps in 4 s stepping
+    assert "eta 00:20" in lines[-1] and "1e+03 particle-steps/s" in lines[-1]
+    p.close()
+    assert lines[-1].startswith("[eval 1] 2 run(s) in 20 s on 2 worker(s)") and len(lines) == 3
+
+
+def test_task_progress_bar_with_tqdm_and_silent_when_disabled(caplog):
+    pytest.importorskip("tqdm")
+    caplog.set_level(logging.INFO, logger="pembjax")
+    buf, lines = io.StringIO(), []
+    p = progress.TaskProgress("eval", 3, log=lines.append, file=buf)
+    assert p.bar
+    for k in range(3):
+        p.update(f"run {k}", particle_steps=10, wall_s=1.0)
+    p.close()
+    assert "3/3 runs" in buf.getvalue() and len(lines) == 1            # the bar, then the closing line
+    quiet = []
+    q = progress.TaskProgress("eval", 2, log=quiet.append, enabled=False)
+    q.update("x")
+    q.close()
+    assert not q.bar and quiet == []

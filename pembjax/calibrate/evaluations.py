@@ -24,6 +24,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from pembjax import parallel, store
+from pembjax.progress import TaskProgress
 
 logger = logging.getLogger("pembjax.calibrate")
 
@@ -65,12 +66,15 @@ class Evaluator:
     packings: {seed: (pos, radii)} [m]; size [m]; confining (S,) [Pa]; axial_strain: the runs' final
     strain; options: other keywords of :func:`pembjax.scenes.biaxial.biaxial_test`; store_dir: the
     folder of stored members (None: nothing stored); backend: a :mod:`pembjax.parallel` backend (None:
-    in this process); log: a function of one string for progress lines.
+    in this process); log: a function of one string for progress lines; progress: show each
+    evaluation's progress (:class:`pembjax.progress.TaskProgress`: a bar with the ETA when ``tqdm`` is
+    installed, else one ``log`` line per finished run).
     """
 
     def __init__(self, packings: dict, size: float, confining: Sequence[float], axial_strain: float,
                  options: dict | None = None, *, store_dir: str | None = None,
-                 backend: parallel.InProcess | None = None, log: Callable[[str], None] | None = None) -> None:
+                 backend: parallel.InProcess | None = None, log: Callable[[str], None] | None = None,
+                 progress: bool = True) -> None:
         self.packings = packings
         self.fingerprints = {s: store.fingerprint(np.asarray(p), np.asarray(r)) for s, (p, r) in packings.items()}
         self.size = float(size)
@@ -80,6 +84,7 @@ class Evaluator:
         self.store_dir = store_dir
         self.backend = backend or parallel.InProcess()
         self.log = log or (lambda s: None)
+        self.progress = bool(progress)
         self.member_runs = 0          # members run by this process (not taken from the store)
         self.member_reused = 0        # members read from the store
         self.member_wall_s = 0.0      # the members' own wall time (run here or in workers)
@@ -139,22 +144,30 @@ class Evaluator:
                                                args=(pos, r, self.size, s3, th, self.axial_strain, opts),
                                                cost=1.0, data=dict(index=(i, s, k), key=key)))
         n_all = len(thetas) * len(seeds) * len(self.confining)
+        bar = None
         if tasks:
-            t0 = time.perf_counter()
             self.log(f"{label}: {len(tasks)} of {n_all} production runs to do ({n_all - len(tasks)} stored), "
                      f"{self.backend.workers} worker(s)")
-        for done, (task, value, err) in enumerate(parallel.run(self.backend, tasks), start=1):
-            if err is not None:
-                raise err
-            self._save(task.data["key"], value)
-            results[task.data["index"]] = value
-            self.member_runs += 1
-            self.member_wall_s += float(value["wall_s"])
-            self.member_compile_s += float(value.get("compile_s", 0.0))
-            i, s, k = task.data["index"]
-            self.member_particle_steps += int(len(self.packings[s][1])) * int(value["steps"])
-            self.log(f"{label}: run {done}/{len(tasks)} done (packing {s}, sigma3 {self.confining[k] / 1e3:g} kPa, "
-                     f"{value['wall_s']:.0f} s; {time.perf_counter() - t0:.0f} s so far)")
+            bar = TaskProgress(label or "evaluation", len(tasks), workers=self.backend.workers, log=self.log,
+                               enabled=self.progress)
+        try:
+            for task, value, err in parallel.run(self.backend, tasks):
+                if err is not None:
+                    raise err
+                self._save(task.data["key"], value)
+                results[task.data["index"]] = value
+                i, s, k = task.data["index"]
+                ps = int(len(self.packings[s][1])) * int(value["steps"])
+                self.member_runs += 1
+                self.member_wall_s += float(value["wall_s"])
+                self.member_compile_s += float(value.get("compile_s", 0.0))
+                self.member_particle_steps += ps
+                bar.update(f"packing {s}, sigma3 {self.confining[k] / 1e3:g} kPa, {value['wall_s']:.0f} s",
+                           particle_steps=ps, wall_s=float(value["wall_s"]),
+                           compile_s=float(value.get("compile_s", 0.0)))
+        finally:
+            if bar is not None:
+                bar.close()
         out = []
         for i in range(len(thetas)):
             per = []
