@@ -2,6 +2,7 @@
 
     python benchmarks/calibration_production.py target  [--target-seeds 101,102,103] [--truth 1,1,1]
     python benchmarks/calibration_production.py fit     [--start 1.4,0.6,1.4] [--target-seeds ...] [--truth ...]
+    python benchmarks/calibration_production.py summary [--out table.md]
 
 ``target``: the production biaxial test (``pembjax.scenes.biaxial.biaxial_test``, its defaults) at
 20/30/40 kPa on the target's packings (seeds the model never uses) to 2.5 % strain, the mean of q and
@@ -11,6 +12,11 @@ eps_v at 21 strains in [0, 2 %] with the packings' std, stored under its key (be
 members over every core (a local pool, one worker per core); the result with the truth, whether each
 95 % interval holds it, and the wall time, appended to ``benchmarks/results/calibration_production.json``.
 The truth is ``--truth`` x Table 1.
+``summary``: the tables of benchmarks/calibration.md from that file (markdown on stdout or ``--out``): every
+fit (superseded first-version entries, those without ``jacobian_snr``, left out), the coverage count per
+parameter over the distinct targets (each target's first fit) and over all fits, the intervals' median
+half-widths beside the floor the fits themselves measure (the scatter of log(value / truth) over the distinct
+targets of Table 1, times Student's t), and the starts on one target against each other's intervals.
 """
 from __future__ import annotations
 
@@ -69,15 +75,93 @@ def make_target(seeds, truth, log):
     return tgt, key
 
 
+NAMES = ("kn", "ks", "mu")
+
+
+def _current(entries):
+    """The fits made with the current interval (first-version entries have no jacobian_snr)."""
+    return [e for e in entries if e["result"]["parameters"]["kn"].get("jacobian_snr") is not None]
+
+
+def _pct(x):
+    return f"{100 * x:+.1f} %"
+
+
+def summary(entries) -> str:
+    """The markdown tables described in the module docstring."""
+    from scipy import stats
+    fits = _current(entries)
+    out = ["| target seeds | truth (x Table 1) | start (x truth) | kn | ks | mu | holds truth (kn/ks/mu) | "
+           "evaluations | runs made / reused | wall [s] |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for e in fits:
+        t, r = e["target"], e["result"]
+        cells = []
+        for i, n in enumerate(NAMES):
+            p, tv = r["parameters"][n], e["target"]["key"]["theta"][i]
+            lo, hi = (x / tv - 1 for x in p["ci95"])
+            flag = "" if p["identified"] else " *not identified*"
+            cells.append(f"{_pct(p['value'] / tv - 1)} ({_pct(lo)}, {_pct(hi)}){flag}")
+        holds = "/".join("yes" if e["ci95_holds_truth"][n] else "**no**" for n in NAMES)
+        out.append(f"| {'-'.join(map(str, t['seeds'][::len(t['seeds']) - 1]))} | {', '.join(f'{x:g}' for x in t['truth'])} | "
+                   f"{e['start']} | " + " | ".join(cells) + f" | {holds} | {r['evaluations']} | "
+                   f"{r['member_runs']} / {r['member_reused']} | {e['wall_s']:.0f} |")
+    first = {}
+    for e in fits:
+        first.setdefault((tuple(e["target"]["seeds"]), tuple(e["target"]["truth"])), e)
+    out += ["", f"Coverage: {len(first)} distinct targets (each target's first fit), {len(fits)} fits in all.", "",
+            "| parameter | intervals holding the truth, distinct targets | all fits | identified (distinct targets) | "
+            "median half-width, log (identified) | floor: t x std of log(value / truth) over the Table 1 targets |",
+            "|---|---|---|---|---|---|"]
+    t1 = [e for e in first.values() if tuple(e["target"]["truth"]) == (1.0, 1.0, 1.0)]
+    for i, n in enumerate(NAMES):
+        hd = sum(e["ci95_holds_truth"][n] for e in first.values())
+        ha = sum(e["ci95_holds_truth"][n] for e in fits)
+        idf = [e for e in first.values() if e["result"]["parameters"][n]["identified"]]
+        hw = [0.5 * np.log(e["result"]["parameters"][n]["ci95"][1] / e["result"]["parameters"][n]["ci95"][0])
+              for e in idf]
+        errs = np.log([e["result"]["parameters"][n]["value"] / e["target"]["key"]["theta"][i] for e in t1])
+        floor = (f"{stats.t.ppf(0.975, len(errs) - 1) * np.std(errs, ddof=1):.3f} ({len(errs)} targets)"
+                 if len(errs) > 2 else "n/a")
+        out.append(f"| {n} | {hd} of {len(first)} | {ha} of {len(fits)} | {len(idf)} of {len(first)} | "
+                   f"{np.median(hw):.3f} |" if hw else f"| {n} | {hd} of {len(first)} | {ha} of {len(fits)} | 0 of {len(first)} | - |")
+        out[-1] += f" {floor} |"
+    groups: dict = {}
+    for e in fits:
+        groups.setdefault((tuple(e["target"]["seeds"]), tuple(e["target"]["truth"])), []).append(e)
+    for key, es in groups.items():
+        if len(es) < 2:
+            continue
+        out += ["", f"Starts on the target of seeds {list(key[0])} (truth {list(key[1])} x Table 1): each end point inside "
+                f"the other starts' intervals?", "", "| start | kn | ks | mu | inside all other intervals (kn/ks/mu) |",
+                "|---|---|---|---|---|"]
+        for e in es:
+            ins = []
+            for n in NAMES:
+                v = e["result"]["parameters"][n]["value"]
+                ins.append("yes" if all(o["result"]["parameters"][n]["ci95"][0] <= v <= o["result"]["parameters"][n]["ci95"][1]
+                                        for o in es if o is not e) else "**no**")
+            out.append(f"| {e['start']} | " + " | ".join(_pct(e["relative_error"][n]) for n in NAMES)
+                       + f" | {'/'.join(ins)} |")
+    return "\n".join(out) + "\n"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=["target", "fit"])
+    ap.add_argument("what", choices=["target", "fit", "summary"])
     ap.add_argument("--target-seeds", default="101,102,103")
     ap.add_argument("--truth", default="1,1,1", help="the target's (kn, ks, mu) x Table 1")
     ap.add_argument("--start", default="1.4,0.6,1.4", help="the fit's start x the truth")
     ap.add_argument("--jobs", type=int, default=None, help="workers (default: every core)")
     ap.add_argument("--tag", default="", help="a label for the result entry")
+    ap.add_argument("--out", default=None, help="summary: write the tables here (default: stdout)")
     a = ap.parse_args(argv)
+    if a.what == "summary":
+        text = summary(json.loads(OUT.read_text()))
+        if a.out:
+            Path(a.out).write_text(text)
+        else:
+            print(text, end="")
+        return 0
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", stream=sys.stderr)
 
     def log(s):
