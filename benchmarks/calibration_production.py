@@ -11,7 +11,8 @@ eps_v at 21 strains in [0, 2 %] with the packings' std, stored under its key (be
 0-2, replicate packings 3-8, target_samples = the target's packing count) from ``--start`` (x the truth),
 members over every core (a local pool, one worker per core); the result with the truth, whether each
 95 % interval holds it, and the wall time, appended to ``benchmarks/results/calibration_production.json``.
-The truth is ``--truth`` x Table 1.
+The truth is ``--truth`` x Table 1. ``--unload-reload``: the target's tests also run the unload-reload
+loop and the fit fits its E_ur and nu_ur beside the curves (benchmarks/calibration.md, "What sees ks").
 ``summary``: the tables of benchmarks/calibration.md from that file (markdown on stdout or ``--out``): every
 fit (superseded first-version entries, those without ``jacobian_snr``, left out), the coverage count per
 parameter over the distinct targets (each target's first fit) and over all fits, the intervals' median
@@ -43,7 +44,7 @@ def _floats(s, n=3):
     return np.array(v)
 
 
-def make_target(seeds, truth, log):
+def make_target(seeds, truth, log, unload_reload=False):
     import pembjax
     pembjax.enable_x64()
     from pembjax import calibrate as cal
@@ -53,22 +54,39 @@ def make_target(seeds, truth, log):
                theta=theta.tolist(), size=0.2, confining=[20e3, 30e3, 40e3], fit_strain=0.02, n_points=21,
                axial_strain=0.025)
     name = "target_" + "_".join(map(str, seeds)) + "_" + "_".join(f"{t:g}" for t in truth) + ".npz"
+    loop = {}
+    if unload_reload:
+        from pembjax.scenes.biaxial import UNLOAD_RELOAD
+        loop = dict(UNLOAD_RELOAD)
+        key["unload_reload"] = loop
+        name = name.replace(".npz", "_unload.npz")
     path = CACHE / name
     found = store.load(str(path), key, what="in-silico target", on_mismatch="recompute") if path.exists() else None
     if found is not None:
         a = found.arrays
         curves = {float(s3): (a["eps"], a[f"q{k}"], a[f"v{k}"]) for k, s3 in enumerate(key["confining"])}
         spread = {float(s3): (a[f"qs{k}"], a[f"vs{k}"]) for k, s3 in enumerate(key["confining"])}
-        return cal.Target(curves=curves, spread=spread, label=found.meta["label"]), key
+        unload = {float(s3): dict(at=loop["at"], strain=loop["strain"], poisson=float(a["nu"][k]),
+                                  modulus=float(a["E"][k])) for k, s3 in enumerate(key["confining"])} if loop else {}
+        unload_spread = {float(s3): dict(poisson=float(a["nus"][k]), modulus=float(a["Es"][k]))
+                         for k, s3 in enumerate(key["confining"])} if loop else {}
+        return cal.Target(curves=curves, spread=spread, label=found.meta["label"], unload=unload,
+                          unload_spread=unload_spread), key
     t0 = time.perf_counter()
     packs = cal.make_packings(0.2, seeds, cache_dir=str(CACHE / "packings"))
     tgt = cal.production_target(packs, 0.2, 0.2, key["confining"], fit_strain=0.02, n_points=21,
                                 axial_strain=0.025, kn=theta[0], ks=theta[1], mu=theta[2],
+                                **(dict(unload_reload=loop) if loop else {}),
                                 label=f"in-silico: production test, seeds {list(seeds)}, theta = {truth.tolist()} x Table 1")
     arrays = dict(eps=tgt.curves[20e3][0])
     for k, s3 in enumerate(key["confining"]):
         arrays[f"q{k}"], arrays[f"v{k}"] = tgt.curves[s3][1], tgt.curves[s3][2]
         arrays[f"qs{k}"], arrays[f"vs{k}"] = tgt.spread[s3]
+    if loop:
+        c = [float(s3) for s3 in key["confining"]]
+        arrays.update(nu=np.array([tgt.unload[s]["poisson"] for s in c]), E=np.array([tgt.unload[s]["modulus"] for s in c]),
+                      nus=np.array([tgt.unload_spread[s]["poisson"] for s in c]),
+                      Es=np.array([tgt.unload_spread[s]["modulus"] for s in c]))
     os.makedirs(CACHE, exist_ok=True)
     store.save(str(path), key, arrays, meta=dict(label=tgt.label, wall_s=time.perf_counter() - t0))
     log(f"target made in {time.perf_counter() - t0:.0f} s")
@@ -102,17 +120,21 @@ def summary(entries) -> str:
             flag = "" if p["identified"] else " *not identified*"
             cells.append(f"{_pct(p['value'] / tv - 1)} ({_pct(lo)}, {_pct(hi)}){flag}")
         holds = "/".join("yes" if e["ci95_holds_truth"][n] else "**no**" for n in NAMES)
-        out.append(f"| {'-'.join(map(str, t['seeds'][::len(t['seeds']) - 1]))} | {', '.join(f'{x:g}' for x in t['truth'])} | "
+        loop = " + loop" if "unload_reload" in t["key"] else ""
+        out.append(f"| {'-'.join(map(str, t['seeds'][::len(t['seeds']) - 1]))}{loop} | {', '.join(f'{x:g}' for x in t['truth'])} | "
                    f"{e['start']} | " + " | ".join(cells) + f" | {holds} | {r['evaluations']} | "
                    f"{r['member_runs']} / {r['member_reused']} | {e['wall_s']:.0f} |")
+    def tkey(e):
+        return tuple(e["target"]["seeds"]), tuple(e["target"]["truth"]), "unload_reload" in e["target"]["key"]
     first = {}
     for e in fits:
-        first.setdefault((tuple(e["target"]["seeds"]), tuple(e["target"]["truth"])), e)
+        first.setdefault(tkey(e), e)
     out += ["", f"Coverage: {len(first)} distinct targets (each target's first fit), {len(fits)} fits in all.", "",
             "| parameter | intervals holding the truth, distinct targets | all fits | identified (distinct targets) | "
             "median half-width, log (identified) | floor: t x std of log(value / truth) over the Table 1 targets |",
             "|---|---|---|---|---|---|"]
-    t1 = [e for e in first.values() if tuple(e["target"]["truth"]) == (1.0, 1.0, 1.0)]
+    t1 = [e for e in first.values() if tuple(e["target"]["truth"]) == (1.0, 1.0, 1.0)
+          and "unload_reload" not in e["target"]["key"]]
     for i, n in enumerate(NAMES):
         hd = sum(e["ci95_holds_truth"][n] for e in first.values())
         ha = sum(e["ci95_holds_truth"][n] for e in fits)
@@ -127,7 +149,7 @@ def summary(entries) -> str:
         out[-1] += f" {floor} |"
     groups: dict = {}
     for e in fits:
-        groups.setdefault((tuple(e["target"]["seeds"]), tuple(e["target"]["truth"])), []).append(e)
+        groups.setdefault(tkey(e), []).append(e)
     for key, es in groups.items():
         if len(es) < 2:
             continue
@@ -154,6 +176,9 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=None, help="workers (default: every core)")
     ap.add_argument("--tag", default="", help="a label for the result entry")
     ap.add_argument("--out", default=None, help="summary: write the tables here (default: stdout)")
+    ap.add_argument("--unload-reload", action="store_true",
+                    help="the target's tests run the unload-reload loop (pembjax.scenes.biaxial.UNLOAD_RELOAD); "
+                         "the fit then fits its nu_ur and E_ur too")
     a = ap.parse_args(argv)
     if a.what == "summary":
         text = summary(json.loads(OUT.read_text()))
@@ -168,7 +193,7 @@ def main(argv=None):
         print(time.strftime("%H:%M:%S"), s, file=sys.stderr, flush=True)
     seeds = [int(s) for s in a.target_seeds.split(",")]
     truth = _floats(a.truth)
-    tgt, tkey = make_target(seeds, truth, log)
+    tgt, tkey = make_target(seeds, truth, log, unload_reload=a.unload_reload)
     if a.what == "target":
         return 0
     from pembjax import calibrate as cal

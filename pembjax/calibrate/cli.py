@@ -153,6 +153,14 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         raise UsageError("--peak-window needs --replicates (the peak is a term of the whitened loss)")
     devices = _devices(args.devices)
     reps = None
+    if args.unload_reload and not (args.write_in_silico and args.model == "production"):
+        raise UsageError("--unload-reload needs --write-in-silico with --model production (a target file "
+                         "carries its own loop in its unload_* columns)")
+    if args.unload_reload:
+        from pembjax.scenes.biaxial import UNLOAD_RELOAD
+        if not UNLOAD_RELOAD["at"] < (args.strain or 0.02):
+            raise UsageError(f"--unload-reload starts its loop at {UNLOAD_RELOAD['at']:g} axial strain: --strain "
+                             f"must be larger; got {args.strain:g}")
     if args.write_in_silico:
         _check_target_path(args.target)
         n_conf = len(args.confining)
@@ -162,6 +170,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         except cal.TargetError as e:
             raise UsageError(str(e)) from None
         n_conf = len(tgt.confining)
+        if tgt.unload and args.model != "production":
+            raise UsageError(f"{args.target}: its unload_* columns (an unload-reload loop) need --model production")
         if args.replicates:
             reps = _replicate_curves(args, tgt)
         t_max = float(min(np.max(c[0]) for c in tgt.curves.values()))
@@ -308,6 +318,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--write-in-silico", action="store_true",
                    help="write an in-silico target (Table 1 values) to TARGET and exit")
     p.add_argument("--confining", default="20000,30000,40000", help="sigma3 values [Pa] for --write-in-silico")
+    p.add_argument("--unload-reload", action="store_true",
+                   help="with --write-in-silico (production model): the tests run an unload-reload loop "
+                        "(from 0.5 %% strain, 0.1 %% back and forth) and the file gets its unload_* columns, "
+                        "in which ks shows; a target with these columns is fitted with them")
     p.add_argument("--cache", default=os.path.expanduser("~/.cache/pembjax-calibration"),
                    help="folder of cached samples")
     add_output_options(p, DEFAULT_OUT, json_help="print one JSON object")

@@ -36,7 +36,9 @@ def run_member(pos: np.ndarray, radii: np.ndarray, size: float, sigma3: float, t
     """One production biaxial test (one packing, one sigma_3 [Pa], theta = (kn [N/m], ks [N/m], mu)) to
     ``axial_strain``: its curves ``eps_a``, ``q`` [Pa], ``eps_v`` (records), ``peak_q`` [Pa], the steps and
     the wall time [s] and the part of it JAX spent compiling (``compile_s``, 0 when JAX has no compile
-    events). A top-level function, so that worker processes can run it."""
+    events); with an ``unload_reload`` loop in ``options``, the curves without the loop's records and the
+    loop's ``unload_modulus`` [Pa] and ``unload_poisson`` [-]. A top-level function, so that worker
+    processes can run it."""
     from pembjax.progress import CompileTimer
     from pembjax.scenes import biaxial as bx
     t0 = time.perf_counter()
@@ -45,10 +47,14 @@ def run_member(pos: np.ndarray, radii: np.ndarray, size: float, sigma3: float, t
     res = bx.biaxial_test(pos, radii, size, size, [float(sigma3)], kn=kn, ks=ks, mu=mu,
                           axial_strain=float(axial_strain), **options)
     compile_s = timer.seconds
-    return dict(eps_a=np.asarray(res.axial_strain[0]), q=np.asarray(res.q[0]),
-                eps_v=np.asarray(res.volumetric_strain[0]), peak_q=float(res.peak_q[0]),
-                steps=int(res.steps["consolidation"] + res.steps["shear"]), wall_s=time.perf_counter() - t0,
-                compile_s=float(compile_s or 0.0))
+    out = dict(eps_a=bx.monotonic(res, "axial_strain")[0], q=bx.monotonic(res, "q")[0],
+               eps_v=bx.monotonic(res, "volumetric_strain")[0], peak_q=float(res.peak_q[0]),
+               steps=int(res.steps["consolidation"] + res.steps["shear"]), wall_s=time.perf_counter() - t0,
+               compile_s=float(compile_s or 0.0))
+    if res.unload_reload:                 # the loop's elastic moduli; the curves above leave it out
+        out.update(unload_modulus=float(res.unload_reload["modulus"][0]),
+                   unload_poisson=float(res.unload_reload["poisson"][0]))
+    return out
 
 
 def member_key(packing_fingerprint: str, sigma3: float, theta: Sequence[float], axial_strain: float,
@@ -120,11 +126,13 @@ class Evaluator:
         path = self._path(key)
         if path is not None:
             store.save(path, key, {k: out[k] for k in ("eps_a", "q", "eps_v")},
-                       meta={k: out.get(k, 0.0) for k in ("peak_q", "steps", "wall_s", "compile_s")})
+                       meta={k: out.get(k, 0.0) for k in ("peak_q", "steps", "wall_s", "compile_s")
+                             + tuple(k for k in ("unload_modulus", "unload_poisson") if k in out)})
 
     def curves(self, thetas: Sequence[Sequence[float]], seeds: Sequence[int], label: str = "") -> list:
         """For each theta (kn, ks, mu), for each packing seed: dict ``eps_a``, ``q``, ``eps_v`` (S, R + 1),
-        ``peak_q`` (S,). All members of all points are submitted together (costliest first), finished ones
+        ``peak_q`` (S,) and, with an unload-reload loop in the options, ``unload_modulus`` and
+        ``unload_poisson`` (S,). All members of all points are submitted together (costliest first), finished ones
         stored at once; a stored member of the same key is reused."""
         thetas = [tuple(float(x) for x in th) for th in thetas]
         results: dict = {}
@@ -174,8 +182,12 @@ class Evaluator:
             for s in seeds:
                 rows = [results[(i, s, k)] for k in range(len(self.confining))]
                 n = min(len(r["eps_a"]) for r in rows)
-                per.append(dict(eps_a=np.stack([r["eps_a"][:n] for r in rows]), q=np.stack([r["q"][:n] for r in rows]),
-                                eps_v=np.stack([r["eps_v"][:n] for r in rows]),
-                                peak_q=np.array([float(r["peak_q"]) for r in rows])))
+                d = dict(eps_a=np.stack([r["eps_a"][:n] for r in rows]), q=np.stack([r["q"][:n] for r in rows]),
+                         eps_v=np.stack([r["eps_v"][:n] for r in rows]),
+                         peak_q=np.array([float(r["peak_q"]) for r in rows]))
+                for k in ("unload_modulus", "unload_poisson"):
+                    if all(k in r for r in rows):
+                        d[k] = np.array([float(r[k]) for r in rows])
+                per.append(d)
             out.append(per)
         return out

@@ -74,6 +74,7 @@ class ProductionCalibration:
     check: dict = field(default_factory=dict)     # the replicate packings' curves at the fit: mean, std
     member_particle_steps_per_s: float = 0.0      # the runs' rate: particle-steps / their wall time less compile
     jacobian_snr: np.ndarray = None               # (3,) |column| / its noise at the fit
+    unload: dict = field(default_factory=dict)    # the loop's values: target, model (mean), check (mean, std)
 
     def to_json(self) -> dict:
         params = {n: dict(value=float(self.theta[i]), ci95=[float(x) for x in self.ci95[i]],
@@ -91,7 +92,9 @@ class ProductionCalibration:
                     target_samples=None if math.isinf(self.target_samples) else self.target_samples,
                     interval=dict(method="packing sandwich (pembjax.calibrate.intervals)", dof=self.dof),
                     member_particle_steps_per_s=self.member_particle_steps_per_s, history=self.history,
-                    check={k: np.asarray(v).tolist() for k, v in self.check.items()})
+                    check={k: np.asarray(v).tolist() for k, v in self.check.items()},
+                    unload={k: {c: np.asarray(x).tolist() for c, x in v.items()} if isinstance(v, dict) else v
+                            for k, v in self.unload.items()})
 
 
 def _packings(size, seeds, cache_dir, backend, log) -> dict:
@@ -112,9 +115,31 @@ def _packings(size, seeds, cache_dir, backend, log) -> dict:
     return dict(zip(seeds, make_packings(size, seeds, cache_dir=cache_dir)))
 
 
+def unload_columns(target: Target) -> list:
+    """Which of the unload-reload loop's values (``poisson``, ``modulus``) the target has at every stress."""
+    if not target.unload:
+        return []
+    return [k for k in ("poisson", "modulus") if all(k in target.unload.get(float(s3), {}) for s3 in target.confining)]
+
+
+def unload_residuals(target: Target, confining, curves: dict, cols: list, weight: float) -> np.ndarray:
+    """The loop's residuals of one packing's runs: per value in ``cols`` and stress, sqrt(weight) x
+    (model - target) / |target| (relative, as the curves are scaled by their range); empty without a loop."""
+    out = []
+    for c in cols:
+        for k, s3 in enumerate(confining):
+            t = target.unload[float(s3)][c]
+            out.append(math.sqrt(weight) * (float(curves[f"unload_{c}"][k]) - t) / (abs(t) or 1.0))
+    return np.array(out)
+
+
 def _mean_curves(per: list) -> dict:
     n = min(c["eps_a"].shape[1] for c in per)
-    return {k: np.mean([c[k][:, :n] for c in per], axis=0) for k in ("eps_a", "q", "eps_v")}
+    out = {k: np.mean([c[k][:, :n] for c in per], axis=0) for k in ("eps_a", "q", "eps_v")}
+    for k in ("unload_poisson", "unload_modulus"):
+        if all(k in c for c in per):
+            out[k] = np.mean([c[k] for c in per], axis=0)
+    return out
 
 
 def calibrate_production(target: Target, *, theta0: Sequence[float] | None = None, size: float = 0.2,
@@ -122,7 +147,8 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
                          target_samples: float = 1, w_v: float | None = None, iters: int = 15, restarts: int = 2,
                          fd_step: float = 0.1, fd_final: float = 0.3, max_step: float = 0.3, rtol: float = 1e-3,
                          noise_stop: float = 0.1, min_snr: float = 3.0,
-                         identified_within: float = 0.5, backend=None, store_dir: str | None = None,
+                         identified_within: float = 0.5, w_unload: float | None = None, backend=None,
+                         store_dir: str | None = None,
                          cache_dir: str | None = None, biaxial: dict | None = None,
                          log: Callable[[str], None] | None = None) -> ProductionCalibration:
     """Fit (kn, ks, mu) to ``target`` with the production biaxial test as the model (see the module).
@@ -136,7 +162,9 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
     rtol, noise_stop: a step lowering the loss by less than ``rtol`` x the loss or ``noise_stop`` x the
     loss the packings' scatter alone leaves (estimated from the model's packings at the new point) ends
     the fit, and so does a stall once the loss is below that scatter's (no restart there: the rest is
-    noise); identified_within: see the module; backend: a :mod:`pembjax.parallel` backend (None: in this process); store_dir: where every
+    noise); identified_within: see the module; w_unload: the weight of each unload-reload residual, when
+    the target has a loop (:func:`unload_residuals`; None: the number of target points per stress, so
+    that a relative misfit of nu_ur counts as much as the same misfit along a whole curve); backend: a :mod:`pembjax.parallel` backend (None: in this process); store_dir: where every
     run is stored (None: nowhere, no resume); cache_dir: the packings' cache; biaxial: other keywords of
     :func:`pembjax.scenes.biaxial.biaxial_test`; log: a function for progress lines.
     """
@@ -155,6 +183,16 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
     th0 = np.array(THETA_REF if theta0 is None else theta0, float)
     z = np.log(th0 / THETA_REF)
     seeds = model_seeds + replicate_seeds
+    biaxial = dict(biaxial or {})
+    ucols = unload_columns(target)
+    if ucols:                                   # the model runs the target's loop
+        u0 = target.unload[float(confining[0])]
+        if not u0["at"] < window:
+            raise ValueError(f"the target's unload-reload loop (at {u0['at']:g}) must start inside its curves' "
+                             f"strain range (to {window:g})")
+        biaxial["unload_reload"] = {**biaxial.get("unload_reload", {}), "at": u0["at"], "strain": u0["strain"]}
+    if w_unload is None:
+        w_unload = float(min(int(np.sum((c[0] > 0) & (c[0] <= window))) for c in target.curves.values()))
     t0 = time.perf_counter()
     packs = _packings(size, seeds, cache_dir, backend, log)
     log(f"packings {seeds} of {size * 1e3:g} mm ready ({time.perf_counter() - t0:.0f} s)")
@@ -166,7 +204,8 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
         w_v = 1.0 if all(v[2] is not None for v in target.curves.values()) else 0.0
 
     def residual_rows(per):
-        return np.array([np.asarray(grid_residuals(target, confining, c, window, w_v=w_v)) for c in per])
+        return np.array([np.concatenate([np.asarray(grid_residuals(target, confining, c, window, w_v=w_v)),
+                                         unload_residuals(target, confining, c, ucols, w_unload)]) for c in per])
 
     def values(zs, label, with_replicates_at=None):
         nonlocal n_eval
@@ -258,6 +297,16 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
         check = dict(seeds=replicate_seeds, eps_a=_mean_curves(rep)["eps_a"], q_mean=q.mean(axis=0),
                      q_std=q.std(axis=0, ddof=1) if len(rep) > 1 else np.zeros_like(q[0]),
                      peak_q=np.array([c["peak_q"] for c in rep]))
+    unload = {}
+    if ucols:
+        unload = dict(columns=list(ucols), at=float(biaxial["unload_reload"]["at"]),
+                      strain=float(biaxial["unload_reload"]["strain"]),
+                      target={c: [target.unload[float(s3)][c] for s3 in confining] for c in ucols},
+                      model={c: np.mean([p[f"unload_{c}"] for p in per], axis=0) for c in ucols})
+        if rep:
+            unload["check_mean"] = {c: np.mean([p[f"unload_{c}"] for p in rep], axis=0) for c in ucols}
+            unload["check_std"] = {c: np.std([p[f"unload_{c}"] for p in rep], axis=0, ddof=1) if len(rep) > 1
+                                   else np.zeros(len(confining)) for c in ucols}
     stepping = ev.member_wall_s - ev.member_compile_s
     rate = ev.member_particle_steps / stepping if stepping > 0 else 0.0
     return ProductionCalibration(
@@ -267,4 +316,4 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
         wall_time_s=time.perf_counter() - t_start, converged=converged,
         seeds=dict(model=model_seeds, replicate=replicate_seeds), confining=confining, axial_strain=window,
         n_particles=[len(packs[s][1]) for s in seeds], target_samples=float(target_samples), dof=sw["dof"],
-        curves=_mean_curves(per), check=check, member_particle_steps_per_s=rate, jacobian_snr=snr)
+        curves=_mean_curves(per), check=check, member_particle_steps_per_s=rate, jacobian_snr=snr, unload=unload)

@@ -96,13 +96,17 @@ def plot_fit(path: str, tgt: Target, res: ProductionCalibration) -> None:
 
 def write_in_silico(args: argparse.Namespace, log: Any) -> int:
     """--write-in-silico: the production test at Table 1 on packings of seeds 101, 102, ... (--seeds of
-    them), the mean of q and eps_v at 21 strains up to --strain (default 0.02) with their std, to TARGET."""
+    them), the mean of q and eps_v at 21 strains up to --strain (default 0.02) with their std, to TARGET;
+    with --unload-reload the tests run the loop and the file gets its unload_* columns."""
     from pembjax import calibrate as cal
     strain = args.strain or 0.02
     seeds = tuple(range(IN_SILICO_SEEDS_FROM, IN_SILICO_SEEDS_FROM + args.seeds))
     t0 = time.perf_counter()
     packs = cal.make_packings(args.size, seeds, cache_dir=args.cache)
     opts = {} if args.inertial_number is None else dict(inertial_number=args.inertial_number)
+    if args.unload_reload:
+        from pembjax.scenes.biaxial import UNLOAD_RELOAD
+        opts["unload_reload"] = dict(UNLOAD_RELOAD)
     tgt = cal.production_target(packs, args.size, args.size, args.confining, fit_strain=strain, n_points=21,
                                 axial_strain=1.25 * strain, **opts)
     tgt.to_csv(args.target, comment=f"in-silico target: the production biaxial test (pembjax), Table 1 "

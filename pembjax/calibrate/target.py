@@ -34,13 +34,20 @@ class Target:
 
     A target averaged over several samples (:func:`production_target`) also has ``spread[sigma3] =
     (std of q, std of eps_v)`` at the same strains (sample std over the samples, ddof 1) and
-    ``peak_q[sigma3]``: each sample's peak q over its whole run [Pa].
+    ``peak_q[sigma3]``: each sample's peak q over its whole run [Pa]. ``unload``: the unload-reload loop's
+    values per sigma3 (see the field), which the production calibration fits beside the curves: ks shows
+    in nu_ur (benchmarks/calibration.md, "What sees ks").
     """
     curves: dict
     source: str = ""
     label: str = ""
     spread: dict = field(default_factory=dict)
     peak_q: dict = field(default_factory=dict)
+    #: an unload-reload loop per sigma3 (optional): ``unload[sigma3] = dict(at=, strain=, poisson=, modulus=)``
+    #: -- where the loop starts and how far it unloads (axial strains [-]) and its unloading branch's
+    #: Poisson ratio nu_ur [-] and modulus E_ur [Pa] (either may be absent); ``unload_spread`` their std
+    unload: dict = field(default_factory=dict)
+    unload_spread: dict = field(default_factory=dict)
 
     @property
     def confining(self) -> np.ndarray:
@@ -55,20 +62,32 @@ class Target:
                 for line in comment.splitlines():
                     f.write(f"# {line}\n")
             has_v = all(c[2] is not None for c in self.curves.values())
+            ucols = [c for c in UNLOAD_COLUMNS
+                     if self.unload and all(c[7:] in self.unload.get(s3, {}) for s3 in self.confining)]
             w = csv.writer(f)
-            w.writerow(["sigma3", "axial_strain", "q"] + (["volumetric_strain"] if has_v else []))
+            w.writerow(["sigma3", "axial_strain", "q"] + (["volumetric_strain"] if has_v else []) + ucols)
             for s3 in self.confining:
                 e, q, v = self.curves[s3]
                 for k in range(len(e)):
                     w.writerow([repr(float(s3)), repr(float(e[k])), repr(float(q[k]))]
-                               + ([repr(float(v[k]))] if has_v else []))
+                               + ([repr(float(v[k]))] if has_v else [])
+                               + [repr(float(self.unload[s3][c[7:]])) for c in ucols])
+
+
+#: optional columns of a target CSV: an unload-reload loop per sigma3, the same value on each of its rows
+UNLOAD_COLUMNS = ("unload_at", "unload_strain", "unload_poisson", "unload_modulus")
 
 
 def load_target_csv(path: Union[str, os.PathLike]) -> Target:
     """Read target curves: columns ``sigma3`` [Pa], ``axial_strain`` [-] (strictly increasing within each
     sigma3, in the file's order: one loading curve), ``q`` [Pa] and optionally ``volumetric_strain`` [-]
-    (compression positive); ``#`` lines are comments; rows of different sigma3 may interleave. Raises
-    :class:`TargetError` naming the file, line and column for anything unusable."""
+    (compression positive); ``#`` lines are comments; rows of different sigma3 may interleave.
+
+    Optional, an unload-reload loop per sigma3 (:data:`UNLOAD_COLUMNS`, the same value on every row of a
+    sigma3): ``unload_at`` (the axial strain where the platen reversed), ``unload_strain`` (how far it
+    unloaded), and ``unload_poisson`` (nu_ur = -d eps_lat / d eps_a on the unloading branch) and/or
+    ``unload_modulus`` (E_ur = dq / d eps_a there [Pa]); the loading curve's rows leave the loop out.
+    Raises :class:`TargetError` naming the file, line and column for anything unusable."""
     path = str(path)
     text = read_text_file(path, TargetError)
     lines = [(i + 1, ln) for i, ln in enumerate(io.StringIO(text, newline=""))
@@ -82,6 +101,11 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
         raise TargetError(f"{path}: missing column(s) {missing}; header is {header} "
                           f"(expected sigma3,axial_strain,q[,volumetric_strain], SI units)")
     cols = need + (["volumetric_strain"] if "volumetric_strain" in header else [])
+    ucols = [c for c in UNLOAD_COLUMNS if c in header]
+    if ucols and not ({"unload_at", "unload_strain"} <= set(ucols) and set(ucols) & {"unload_poisson", "unload_modulus"}):
+        raise TargetError(f"{path}: an unload-reload loop needs the columns unload_at, unload_strain and "
+                          f"unload_poisson and/or unload_modulus; got {ucols}")
+    cols = cols + ucols
     idx = [header.index(c) for c in cols]
     rows = []
     for lineno, ln in lines[1:]:
@@ -109,7 +133,7 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
         k = int(np.argmax(bad))
         raise TargetError(f"{path}:{lines[k + 1][0]}: column 'axial_strain' must be in [0, 0.5); "
                           f"got {float(a[k, 1])!r}")
-    curves = {}
+    curves, unload = {}, {}
     for s3 in np.unique(a[:, 0]):
         rows_s3 = np.flatnonzero(a[:, 0] == s3)
         sub = a[rows_s3]
@@ -123,8 +147,27 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
             raise TargetError(f"{path}:{lines[k + 1][0]}: column 'axial_strain' must increase within "
                               f"sigma3={s3:g} Pa (one loading curve, rows in order); got {float(a[k, 1])!r} "
                               f"after {float(a[rows_s3[int(np.argmax(d < 0))], 1])!r}")
-        curves[float(s3)] = (sub[:, 1], sub[:, 2], sub[:, 3] if a.shape[1] > 3 else None)
-    return Target(curves=curves, source=path)
+        nv = 4 if "volumetric_strain" in cols else 3
+        curves[float(s3)] = (sub[:, 1], sub[:, 2], sub[:, 3] if nv > 3 else None)
+        if ucols:
+            loop = {}
+            for j, c in enumerate(ucols):
+                col = sub[:, nv + j]
+                if np.any(col != col[0]):
+                    k = rows_s3[int(np.argmax(col != col[0]))]
+                    raise TargetError(f"{path}:{lines[k + 1][0]}: column {c!r} must hold one value per sigma3 "
+                                      f"(sigma3={s3:g} Pa has {col[0]!r} and {float(a[k, nv + j])!r})")
+                loop[c[7:]] = float(col[0])
+            if not 0 < loop["strain"] < loop["at"] < 0.5:
+                raise TargetError(f"{path}: sigma3={s3:g} Pa: need 0 < unload_strain < unload_at < 0.5; got "
+                                  f"unload_at {loop['at']!r}, unload_strain {loop['strain']!r}")
+            if loop.get("modulus", 1.0) <= 0:
+                raise TargetError(f"{path}: sigma3={s3:g} Pa: unload_modulus must be > 0 Pa; got {loop['modulus']!r}")
+            unload[float(s3)] = loop
+    if unload and len({(u["at"], u["strain"]) for u in unload.values()}) > 1:
+        raise TargetError(f"{path}: unload_at and unload_strain must be the same at every sigma3 (one loop "
+                          f"of the test); got {sorted({(u['at'], u['strain']) for u in unload.values()})}")
+    return Target(curves=curves, source=path, unload=unload)
 
 
 def target_from_simulation(problem: BiaxialProblem, theta: Optional[Sequence[float]] = None,
@@ -143,7 +186,9 @@ def production_target(packings: Sequence, width: float, height: float, confining
     (a list of (pos, radii) [m] filling width x height): the mean over the packings of q and eps_v at
     ``n_points`` axial strains from 0 to ``fit_strain`` (each run interpolated there), with their sample
     std (``spread``) and every packing's peak q over its whole run (``peak_q``). The packings should be
-    ones the calibrated model never uses (other seeds), as a laboratory's samples are.
+    ones the calibrated model never uses (other seeds), as a laboratory's samples are. With an
+    ``unload_reload`` loop in ``biaxial_kw`` the curves leave the loop out and ``unload`` holds the mean of
+    its nu_ur and E_ur over the packings (``unload_spread`` their std).
     """
     confining = np.asarray(sorted(float(s) for s in confining))
     if not packings:
@@ -152,20 +197,32 @@ def production_target(packings: Sequence, width: float, height: float, confining
     if not 0 < fit_strain < float(final):
         raise ValueError(f"fit_strain must be in (0, axial_strain); got {fit_strain}")
     grid = np.linspace(0.0, fit_strain, int(n_points))
-    q_all, v_all, pk = [], [], []
+    q_all, v_all, pk, ur = [], [], [], []
     for pos, r in packings:
         res = bx.biaxial_test(pos, r, width, height, confining, **biaxial_kw)
-        q_all.append([np.interp(grid, res.axial_strain[k], res.q[k]) for k in range(len(confining))])
-        v_all.append([np.interp(grid, res.axial_strain[k], res.volumetric_strain[k]) for k in range(len(confining))])
+        ea, q, ev = (bx.monotonic(res, n) for n in ("axial_strain", "q", "volumetric_strain"))
+        q_all.append([np.interp(grid, ea[k], q[k]) for k in range(len(confining))])
+        v_all.append([np.interp(grid, ea[k], ev[k]) for k in range(len(confining))])
         pk.append(res.peak_q)
+        if res.unload_reload:
+            ur.append((res.unload_reload["poisson"], res.unload_reload["modulus"]))
     q_all, v_all, pk = np.asarray(q_all), np.asarray(v_all), np.asarray(pk)      # (P, S, n), (P, S)
     ddof = 1 if len(packings) > 1 else 0
     curves = {float(s3): (grid.copy(), q_all[:, k].mean(0), v_all[:, k].mean(0)) for k, s3 in enumerate(confining)}
     spread = {float(s3): (q_all[:, k].std(0, ddof=ddof), v_all[:, k].std(0, ddof=ddof))
               for k, s3 in enumerate(confining)}
     peak_q = {float(s3): pk[:, k].copy() for k, s3 in enumerate(confining)}
+    unload, unload_spread = {}, {}
+    if ur:
+        loop = biaxial_kw["unload_reload"]
+        nu, em = np.array([u[0] for u in ur]), np.array([u[1] for u in ur])      # (P, S)
+        for k, s3 in enumerate(confining):
+            unload[float(s3)] = dict(at=float(loop.get("at", bx.UNLOAD_RELOAD["at"])),
+                                     strain=float(loop.get("strain", bx.UNLOAD_RELOAD["strain"])),
+                                     poisson=float(nu[:, k].mean()), modulus=float(em[:, k].mean()))
+            unload_spread[float(s3)] = dict(poisson=float(nu[:, k].std(ddof=ddof)), modulus=float(em[:, k].std(ddof=ddof)))
     return Target(curves=curves, label=label or f"in-silico: production biaxial test on {len(packings)} packing(s)",
-                  spread=spread, peak_q=peak_q)
+                  spread=spread, peak_q=peak_q, unload=unload, unload_spread=unload_spread)
 
 
 # ---------------------------------------------------------------------------------------- samples

@@ -96,13 +96,43 @@ class BiaxialResult:
     # a quasi-static test)
     floor_over_top_to_peak: np.ndarray = None
     damping_frame: str = "affine"
+    # the unload-reload loop (``unload_reload`` of :func:`biaxial_test`), else None: dict of per-sigma_3
+    # arrays ``modulus`` E_ur [Pa] and ``poisson`` nu_ur [-] of the unloading branch, the loop's ``at``
+    # and ``strain`` [-], and the record indices ``start``, ``turn``, ``end`` (unloading from start to turn,
+    # reloading from turn to end); :func:`monotonic` gives the curves without the loop
+    unload_reload: dict | None = None
 
     def to_json(self) -> dict:
         out = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
+            if isinstance(v, dict):
+                v = {k: x.tolist() if isinstance(x, np.ndarray) else x for k, x in v.items()}
             out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
         return out
+
+
+def monotonic(res: BiaxialResult, name: str = "q") -> np.ndarray:
+    """The records of ``name`` (an attribute of shape (S, R + 1): ``q``, ``axial_strain``, ...) without
+    the unload-reload loop's records (those after its start up to its end), so that the axial strain
+    grows monotonically; the arrays themselves when the test had no loop."""
+    a = np.asarray(getattr(res, name))
+    if not res.unload_reload:
+        return a
+    i0, i1 = int(res.unload_reload["start"]), int(res.unload_reload["end"])
+    return np.concatenate([a[:, :i0 + 1], a[:, i1 + 1:]], axis=1)
+
+
+def unload_branch_moduli(eps_a: np.ndarray, q: np.ndarray, eps_lat: np.ndarray) -> tuple[float, float]:
+    """(E_ur [Pa], nu_ur [-]) of one unloading branch (records from the turn of loading on): the
+    least-squares slopes dq / d eps_a and -d eps_lat / d eps_a (eps_lat = 1 - w / w_0, compression
+    positive). At constant sigma_3 and before any contact slides again these are the sample's elastic
+    (plane) Young's modulus and Poisson's ratio."""
+    e = np.asarray(eps_a, float) - float(eps_a[0])
+    A = np.c_[e, np.ones_like(e)]
+    kq = np.linalg.lstsq(A, np.asarray(q, float), rcond=None)[0][0]
+    kl = np.linalg.lstsq(A, np.asarray(eps_lat, float), rcond=None)[0][0]
+    return float(kq), float(-kl)
 
 
 def _walls(scene, width, height, phase):
@@ -118,6 +148,12 @@ def _walls(scene, width, height, phase):
 
 
 DAMPING_FRAMES = {"affine": (LEFT, RIGHT, FLOOR, TOP), "absolute": None}
+
+#: the defaults of :func:`biaxial_test`'s ``unload_reload`` loop: from 0.5 % axial strain, unload by 0.1 %
+#: at the platen's speed, 10 records each way (at 200 mm the loop's nu_ur then moves with ks by about
+#: a packing std per 10 %; a smaller, slower loop near the peak sees the plastic flow instead:
+#: benchmarks/calibration.md, "What sees ks")
+UNLOAD_RELOAD = dict(at=0.005, strain=1e-3, speed=1.0, records=10)
 
 
 def build_phase(pos: ArrayLike, radii: ArrayLike, width: float, height: float, phase: str, *, kn: float, ks: float,
@@ -239,7 +275,8 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
                  damping: float = DAMPING, dt: float = DT, axial_strain: float = 0.1,
                  inertial_number: float = 1.25e-4, n_records: int = 100, consolidation_steps: int = 20000,
                  consolidation_tol: float = 0.01, chunk: int = 2000, servo_vmax: float = 0.5, ramp_records: int = 5,
-                 damping_frame: str = "affine", members: str = "auto", progress: bool = False) -> BiaxialResult:
+                 damping_frame: str = "affine", members: str = "auto", progress: bool = False,
+                 unload_reload: dict | None = None) -> BiaxialResult:
     """Run the biaxial test on a sample (pos (N,2), radii (N,) [m], occupying [0,width] x [0,height]).
 
     confining: sigma_3 values [Pa], run as one batch. axial_strain: final eps_a. Consolidation runs in
@@ -257,6 +294,14 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     members: how the confining stresses advance (:func:`pembjax.dem.members.run_members`): ``"auto"``
     (default: one single-scene program per stress on a CPU, one batched program on an accelerator),
     ``"sequential"`` or ``"batched"``. The two agree to roundoff per step and in distribution over a run.
+
+    unload_reload: None (default) or ``dict(at=eps, strain=d, speed=f, records=n)`` (defaults
+    :data:`UNLOAD_RELOAD`): at axial strain ``at`` the platen reverses for an axial strain ``d`` at ``f`` x
+    its speed, then reloads as far, recording ``n`` records each way, and the test goes on to
+    ``axial_strain``. The unloading branch gives the
+    elastic moduli E_ur and nu_ur (:func:`unload_branch_moduli`; ``unload_reload`` of the result), in
+    which ks shows (benchmarks/calibration.md); the loop's records stay in the curves (:func:`monotonic`
+    takes them out).
     """
     confining = np.atleast_1d(np.asarray(confining, float))
     if np.any(confining <= 0):
@@ -266,6 +311,17 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     if not 0 < inertial_number <= 1e-2:
         raise ValueError(f"inertial_number must be in (0, 1e-2]; got {inertial_number}")
     batch_mode(members)                          # refuses an unknown value before any work
+    loop = None
+    if unload_reload is not None:
+        extra = set(unload_reload) - {"at", "strain", "speed", "records"}
+        if extra:
+            raise ValueError(f"unload_reload takes at, strain, speed, records; got {sorted(extra)}")
+        loop = {k: float(unload_reload.get(k, d)) for k, d in UNLOAD_RELOAD.items()}
+        loop["records"] = int(loop["records"])
+        if not (0 < loop["at"] < axial_strain and 0 < loop["strain"] < loop["at"] and 0 < loop["speed"] <= 1
+                and loop["records"] >= 2 and all(np.isfinite(list(loop.values())))):
+            raise ValueError(f"unload_reload needs 0 < at < axial_strain, 0 < strain < at, 0 < speed <= 1 and "
+                             f"records >= 2; got {unload_reload}")
     nP = len(confining)
     margin = 0.25 * max(width, height)
     box = (-margin, width + margin, -margin, height + margin)
@@ -325,7 +381,28 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
                           members=members, label="biaxial:ramp")
         cfg_s, sts = r_k.config, r_k.state
         parts.append(r_k.records)
-    res = run_members(cfg_s, sts, prs_s, n_steps - ramp * every, chunk=chunk_s, observe=observe_walls,
+    left = n_steps - ramp * every
+    loop_idx = None
+    if loop is not None:
+        # loading to the loop's start (whole records; the ramp advanced at half speed), then the loop
+        to_at = int(round((loop["at"] * h0 / (v * dt) + 0.5 * ramp * every) / every)) * every - ramp * every
+        to_at = min(max(to_at, every), left - every)
+        res = run_members(cfg_s, sts, prs_s, to_at, chunk=chunk_s, observe=observe_walls, observe_every=every,
+                          members=members, progress=progress, label="biaxial:shear")
+        cfg_s, sts = res.config, res.state
+        parts.append(res.records)
+        i_start = 1 + sum(len(p_["top"]) for p_ in parts) - 1
+        n_loop = max(1, int(round(loop["strain"] * h0 / (loop["speed"] * v * dt) / loop["records"])))
+        for sgn, lab in ((-1.0, "biaxial:unload"), (1.0, "biaxial:reload")):
+            pr_l = prs_s.replace(wall_velocity=prs_s.wall_velocity * (sgn * loop["speed"]))
+            r_l = run_members(cfg_s, sts, pr_l, n_loop * loop["records"], chunk=n_loop * loop["records"],
+                              observe=observe_walls, observe_every=n_loop, members=members, label=lab)
+            cfg_s, sts = r_l.config, r_l.state
+            parts.append(r_l.records)
+        loop_idx = (i_start, i_start + loop["records"], i_start + 2 * loop["records"])
+        left -= to_at
+        n_steps += 2 * n_loop * loop["records"]
+    res = run_members(cfg_s, sts, prs_s, left, chunk=chunk_s, observe=observe_walls,
                       observe_every=every, members=members, progress=progress, label="biaxial:shear")
     parts.append(res.records)
     t_shear = time.perf_counter() - t1
@@ -335,6 +412,13 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     eps_a = 1 - h / h0v
     eps_v = 1 - (w * h) / (w0 * h0v)
     q = s1 - s3
+    ur = None
+    if loop_idx is not None:
+        i0, it, i1 = loop_idx
+        mods = np.array([unload_branch_moduli(eps_a[k, i0:it + 1], q[k, i0:it + 1], 1 - w[k, i0:it + 1] / w0[k, 0])
+                         for k in range(nP)])
+        ur = dict(modulus=mods[:, 0], poisson=mods[:, 1], at=loop["at"], strain=loop["strain"],
+                  speed=loop["speed"], start=i0, turn=it, end=i1)
     ip = np.argmax(q, axis=1)
     rows = np.arange(nP)
     peak_q = q[rows, ip]
@@ -371,7 +455,7 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
         porosity=por0, platen_speed=float(v), inertial_number=inertial, n_particles=int(len(radii)),
         steps={"consolidation": done, "shear": n_steps},
         wall_time_s={"consolidation": t_cons, "shear": t_shear}, residual_friction_angle_deg=phi_res,
-        sigma1_floor=s1f, floor_over_top_to_peak=to_peak, damping_frame=damping_frame)
+        sigma1_floor=s1f, floor_over_top_to_peak=to_peak, damping_frame=damping_frame, unload_reload=ur)
 
 
 def _member(tree, b):
