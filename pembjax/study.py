@@ -32,6 +32,31 @@ CONFINING_PA = (20e3, 30e3, 40e3)    # Pa, the biaxial tests' confining stresses
 PILE_WIDTH = 0.1                     # m, pile (cap) width b
 DELTA_MAX_1A = 0.01725               # m, trapdoor displacement of reference case 1A
 
+# The study's results (its text; the figures are not available): what pembjax's runs are compared with.
+FRICTION_ANGLE_DEG = 24.4            # deg, biaxial test at 200 mm, eq. 4 (c = 0)
+MACRO_FRICTION_ANGLE_DEG = 24.0      # deg, the macroscopic target the study calibrated towards
+UNIT_WEIGHT_SLOPE = 64.33e3          # N/m^3, unit weight from the stress-depth slope of the compacted fill
+K_EXTERNAL = 0.48                    # -, lateral earth pressure coefficient around the external surface
+KA_STUDY = 0.42                      # -, Rankine's tan^2(45 - phi / 2) the study compares it with
+TRAPDOOR_S = (0.32, 0.45, 0.65)      # m, the grid's pile spacings (b = 0.1 m)
+TRAPDOOR_H = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)   # m, the grid's embankment heights
+#: s - b [m] -> the heights [m] at which the study found an external failure surface (none elsewhere)
+EXTERNAL_SURFACE_H = {0.22: (0.3, 0.4, 0.5, 0.6), 0.35: (0.4, 0.5, 0.6), 0.55: (0.6,)}
+#: case 1A (s = 0.32, h = 0.4 m): pile and soil stress [Pa] before -> after the trapdoor's displacement (Fig. 10)
+CASE_1A_STRESS = dict(pile=(25e3, 60e3), soil=(25e3, 9.5e3))
+
+
+def study_external_surface(s: float, b: float, h: float) -> tuple[bool, str]:
+    """The study's verdict on an external failure surface at (s, b, h) [m], and where it comes from:
+    its grid's finding where the case is on its grid (b = 0.1 m, the s and h above), else its general
+    statement (an external surface appears only when h > s - b)."""
+    on_grid = (abs(b - PILE_WIDTH) < 1e-9 and any(abs(s - x) < 1e-9 for x in TRAPDOOR_S)
+               and any(abs(h - x) < 1e-9 for x in TRAPDOOR_H))
+    if on_grid:
+        hs = EXTERNAL_SURFACE_H.get(round(s - b, 6), ())
+        return any(abs(h - x) < 1e-9 for x in hs), "the study's grid"
+    return bool(h > s - b), "the study's rule h > s - b (case not on its grid)"
+
 
 def polydisperse_radii(n: int, diameters: ArrayLike = DIAMETERS, area_fractions: ArrayLike | None = None,
                        seed: int = 0) -> np.ndarray:

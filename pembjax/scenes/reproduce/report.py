@@ -34,6 +34,116 @@ def command_line(argv: Sequence[str]) -> str:
     return "pembjax " + shlex.join(argv)
 
 
+#: the seed scatter of the full-size cases that benchmarks/trapdoor.md measured over three seeds (section
+#: 0b, 14-15 Dec 2026; raw: benchmarks/results/trapdoor_grid_seeds.csv), by (s, h) [m]: how many seeds
+#: found an external surface, the seed std of E, theta [deg] and k (None: fewer than two surfaces)
+MEASURED_SEED_SCATTER = {
+    (0.32, 0.3): dict(n_seeds=3, n_external=0, E_std=0.0237, theta_deg_std=None, k_external_std=None),
+    (0.32, 0.4): dict(n_seeds=3, n_external=1, E_std=0.0100, theta_deg_std=None, k_external_std=None),
+    (0.32, 0.5): dict(n_seeds=3, n_external=3, E_std=0.0138, theta_deg_std=10.13, k_external_std=0.031),
+    (0.32, 0.6): dict(n_seeds=3, n_external=3, E_std=0.0013, theta_deg_std=12.40, k_external_std=0.096),
+    (0.45, 0.4): dict(n_seeds=3, n_external=0, E_std=0.0053, theta_deg_std=None, k_external_std=None),
+    (0.45, 0.5): dict(n_seeds=3, n_external=0, E_std=0.0203, theta_deg_std=None, k_external_std=None),
+    (0.45, 0.6): dict(n_seeds=3, n_external=3, E_std=0.0054, theta_deg_std=8.90, k_external_std=0.058),
+    (0.65, 0.6): dict(n_seeds=3, n_external=0, E_std=0.0106, theta_deg_std=None, k_external_std=None),
+}
+#: the friction angle's packing scatter at 200 mm (benchmarks/biaxial.md: three packings, 23.8 +- 0.3 deg)
+FRICTION_ANGLE_STD_200MM = 0.3
+
+
+def _scatter(case: dict) -> dict | None:
+    for (s, h), v in MEASURED_SEED_SCATTER.items():
+        if abs(case["s"] - s) < 1e-9 and abs(case["h"] - h) < 1e-9 and abs(case["b"] - 0.1) < 1e-9:
+            return v
+    return None
+
+
+def study_comparison(rep: dict) -> list[dict]:
+    """Every number of the study (:mod:`pembjax.study`, from shared/reference NOTES.md section 1) that
+    this run measures, beside pembjax's value: rows of ``quantity``, ``case`` (or None), ``study``,
+    ``pembjax``, ``scatter`` (the seed or packing std that benchmarks measured for this setting, None
+    where none was measured) and ``agrees`` (for verdicts and trends: True / False; None for a number,
+    whose difference the reader weighs against the scatter)."""
+    from pembjax import study as S
+    rows = []
+    b = rep.get("biaxial")
+    if b:
+        size = b.get("size")
+        full = size is not None and abs(float(size) - 0.2) < 1e-9
+        rows.append(dict(quantity="friction angle, eq. 4 with c = 0 [deg]", case=None, study=S.FRICTION_ANGLE_DEG,
+                         pembjax=b.get("friction_angle_deg"), scatter=FRICTION_ANGLE_STD_200MM if full else None,
+                         agrees=None, note="sample size not recorded" if size is None else
+                         f"{float(size) * 1e3:g} mm sample" + ("" if full else " (the study's is 200 mm)")))
+    cases = rep.get("trapdoor_cases") or ([rep["trapdoor"]] if rep.get("trapdoor") else [])
+    for t in cases:
+        name = f"s = {t['s'] * 1e3:.0f}, b = {t['b'] * 1e3:.0f}, h = {t['h'] * 1e3:.0f} mm"
+        sc = _scatter(t)
+        rows.append(dict(quantity="unit weight from the stress-depth slope [kN/m^3]", case=name,
+                         study=S.UNIT_WEIGHT_SLOPE / 1e3, pembjax=None if t.get("unit_weight") is None
+                         else t["unit_weight"] / 1e3, scatter=None, agrees=None, note=""))
+        verdict, source = S.study_external_surface(t["s"], t["b"], t["h"])
+        rows.append(dict(quantity="external failure surface", case=name, study=verdict,
+                         pembjax=bool(t["external_failure_surface"]),
+                         scatter=None if sc is None else f"{sc['n_external']} of {sc['n_seeds']} seeds",
+                         agrees=bool(t["external_failure_surface"]) == verdict, note=source))
+        if t.get("external_failure_surface"):
+            rows.append(dict(quantity="theta of the external surface [deg]", case=name, study=None,
+                             pembjax=t.get("theta_deg"), scatter=None if sc is None else sc["theta_deg_std"],
+                             agrees=None, note="the study gives no number (its Fig. 8); it falls as h grows"))
+            rows.append(dict(quantity="k along the external surface", case=name, study=S.K_EXTERNAL,
+                             pembjax=t.get("k_external"), scatter=None if sc is None else sc["k_external_std"],
+                             agrees=None, note=f"Rankine Ka = {S.KA_STUDY} in the study"))
+        if abs(t["s"] - 0.32) < 1e-9 and abs(t["h"] - 0.4) < 1e-9 and abs(t["b"] - 0.1) < 1e-9:
+            for part, key in (("pile", "pile_stress"), ("soil", "soil_stress")):
+                a, z = S.CASE_1A_STRESS[part]
+                got = (t.get(f"{key}_initial"), t.get(f"{key}_final"))
+                rows.append(dict(quantity=f"{part} stress before -> after lowering [kPa] (case 1A)", case=name,
+                                 study=f"{a / 1e3:g} -> {z / 1e3:g}",
+                                 pembjax=None if None in got else f"{got[0] / 1e3:.1f} -> {got[1] / 1e3:.1f}",
+                                 scatter=None, agrees=None, note="Fig. 10"))
+        rows.append(dict(quantity="efficacy E = Fp / W", case=name, study=None, pembjax=t.get("efficacy"),
+                         scatter=None if sc is None else sc["E_std"], agrees=None,
+                         note="the study's values are in its figures only"))
+    # the study's trends, where the run has two cases that differ in one of h and s - b
+    for i, t1 in enumerate(cases):
+        for t2 in cases[i + 1:]:
+            same_sb = abs((t1["s"] - t1["b"]) - (t2["s"] - t2["b"])) < 1e-9
+            if same_sb and abs(t1["h"] - t2["h"]) > 1e-9:
+                lo, hi = sorted((t1, t2), key=lambda t: t["h"])
+                rows.append(dict(quantity="E increases with h (same s - b)", case=f"h = {lo['h'] * 1e3:.0f} -> "
+                                 f"{hi['h'] * 1e3:.0f} mm at s - b = {(lo['s'] - lo['b']) * 1e3:.0f} mm", study=True,
+                                 pembjax=bool(hi["efficacy"] > lo["efficacy"]), scatter=None,
+                                 agrees=bool(hi["efficacy"] > lo["efficacy"]), note=""))
+            elif abs(t1["h"] - t2["h"]) < 1e-9 and not same_sb:
+                lo, hi = sorted((t1, t2), key=lambda t: t["s"] - t["b"])
+                rows.append(dict(quantity="E decreases with s - b (same h)", case=f"s - b = "
+                                 f"{(lo['s'] - lo['b']) * 1e3:.0f} -> {(hi['s'] - hi['b']) * 1e3:.0f} mm at h = "
+                                 f"{lo['h'] * 1e3:.0f} mm", study=True, pembjax=bool(hi["efficacy"] < lo["efficacy"]),
+                                 scatter=None, agrees=bool(hi["efficacy"] < lo["efficacy"]), note=""))
+    return rows
+
+
+def study_comparison_md(rows: list[dict]) -> list[str]:
+    """report.md's table of :func:`study_comparison`."""
+    if not rows:
+        return []
+
+    def cell(v):
+        if isinstance(v, bool):
+            return "yes" if v else "no"
+        return fmt(v, ".3g") if not isinstance(v, str) else v
+    L = ["## The study beside pembjax", "",
+         "Every number of the study that this run measures (shared/reference NOTES.md section 1), with the seed "
+         "or packing scatter that benchmarks/trapdoor.md and benchmarks/biaxial.md measured for the same setting "
+         "(n/a: not measured there).", "",
+         "| quantity | case | study | pembjax | scatter | agrees | note |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        ag = "" if r["agrees"] is None else ("yes" if r["agrees"] else "**no**")
+        L.append(f"| {r['quantity']} | {r['case'] or ''} | {cell(r['study'])} | {cell(r['pembjax'])} | "
+                 f"{cell(r['scatter'])} | {ag} | {r['note']} |")
+    return L + [""]
+
+
 def build_report(out: str, scale: str, results: dict, timing: dict, argv: Sequence[str]) -> dict:
     """Write report.json, report.md and arching_vs_dem.png into ``out`` from the stage ``results`` (by
     stage name) and ``timing``; returns the report dict."""
@@ -46,6 +156,7 @@ def build_report(out: str, scale: str, results: dict, timing: dict, argv: Sequen
         phi = mod["phi_deg"] if mod else None
         from pembjax.arching import default_ka
         rep["trapdoor"]["ka_rankine_dem_phi"] = float(default_ka(math.radians(phi))) if phi is not None else None
+    rep["study_comparison"] = study_comparison(rep)
     if mod:
         plot_arching(mod, fit, os.path.join(out, "arching_vs_dem.png"))
     for st in (biax, trap):
@@ -90,6 +201,7 @@ def external_criteria_md(c: dict | None) -> list[str]:
 
 def markdown(rep: dict) -> str:
     """report.md's text from the report dict."""
+    from pembjax import study as S
     L = [f"# pembjax reproduce ({rep['scale']} scale)", "",
          f"Command: `{rep['command'].strip()}`. Liu, Xu & Zhou (2022) pipeline on pembjax's DEM; all efficacies "
          f"below are **{DATA_LABEL}**. SI units, angles in degrees.", ""]
@@ -102,7 +214,7 @@ def markdown(rep: dict) -> str:
             L.append(f"| {c / 1e3:g} | {q / 1e3:.2f} | {p:.2f} |")
         L += ["", f"Friction angle (the study's definition: eq. 4 with c = 0, the envelope through the origin of "
               f"the three peak circles): {fmt(b.get('friction_angle_deg'), '.2f')} +- "
-              f"{fmt(b.get('friction_angle_se_deg'), '.2f')} deg (study: 24.4 deg by eq. 4); mean of eq. 4 over "
+              f"{fmt(b.get('friction_angle_se_deg'), '.2f')} deg (study: {S.FRICTION_ANGLE_DEG:g} deg by eq. 4); mean of eq. 4 over "
               f"the pressures: {b['friction_angle_eq4_mean_deg']:.2f} deg; Mohr-Coulomb fit with a free cohesion "
               f"(not the study's definition): {fmt(b['mohr_coulomb_friction_angle_deg'], '.2f')} +- "
               f"{fmt(b['mohr_coulomb_friction_angle_se_deg'], '.2f')} deg, c = {fmt(b['cohesion_pa'] / 1e3, '.2f')} kPa. "
@@ -119,7 +231,7 @@ def markdown(rep: dict) -> str:
               f"({t.get('sample_method')} sample), delta = {t['delta_max'] * 1e3:.2f} mm.", "",
               "| quantity | value |", "| --- | --- |",
               f"| unit weight (sigma_zz-depth slope) | {t['unit_weight'] / 1e3:.2f} kN/m^3 (W / s h: "
-              f"{t['unit_weight_mean'] / 1e3:.2f}; study 64.33) |",
+              f"{t['unit_weight_mean'] / 1e3:.2f}; study {S.UNIT_WEIGHT_SLOPE / 1e3:.2f}) |",
               f"| trapdoor speed, inertial number I | {t['speed'] * 1e3:.2f} mm/s, I = {t['inertial_number']:.2g} |",
               f"| E at delta = 0 (b / s = {t['area_ratio']:.3f}) | {t['efficacy_initial']:.4f} |",
               f"| E at delta_max (door held) | {t['efficacy']:.4f} (scatter of the held plateau "
@@ -130,7 +242,7 @@ def markdown(rep: dict) -> str:
               f"{': ' + t['external_reason'] if t.get('external_reason') else ''} |",
               f"| theta (straight fit O-B, from the horizontal; 90 = vertical) | {fmt(t['theta_deg'], '.1f')} deg |",
               f"| k along the external surface | {fmt(t['k_external'], '.3f')} (Rankine ka at DEM phi: "
-              f"{fmt(t.get('ka_rankine_dem_phi'), '.3f')}; study 0.48 vs 0.42) |", "",
+              f"{fmt(t.get('ka_rankine_dem_phi'), '.3f')}; study {S.K_EXTERNAL} vs {S.KA_STUDY}) |", "",
               *external_criteria_md(t.get("external_criteria")),
               "Held E(delta): " + ", ".join(f"{d * 1e3:.2f} mm: {e:.4f}" for d, e in
                                             zip(held["delta"], held["efficacy"])), "",
@@ -160,6 +272,7 @@ def markdown(rep: dict) -> str:
                          f"{r['efficacy_model']:.4f} | {r['residual']:.2g} | {r['success']} |")
         L += ["", "One data point and one parameter: the fit is exact by construction; the SE is the data's "
               "sigma (scatter of the held E plateau) propagated through dE/dparameter.", ""]
+    L += study_comparison_md(rep.get("study_comparison") or [])
     tm = rep["timing"]
     L += ["## Timing", "", "| stage | wall [s] | CPU [s] | this run |", "| --- | --- | --- | --- |"]
     for k, x in tm["stages"].items():   # in the pipeline's order

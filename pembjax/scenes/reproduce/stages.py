@@ -68,7 +68,7 @@ def stage_biaxial(cfg: dict, out: str, progress: bool = True, force: bool = Fals
                        chunk=cfg.get("chunk", 2000), damping_frame=cfg["damping_frame"], progress=progress)
     write_outputs(res, out)   # biaxial_curves.csv, biaxial_curves.png, biaxial_mohr.png
     return dict(
-        n_particles=res.n_particles, sample_porosity=por, porosity=res.porosity,
+        n_particles=res.n_particles, size=cfg["size"], sample_porosity=por, porosity=res.porosity,
         confining_pa=res.confining, peak_q_pa=res.peak_q,
         friction_angle_eq4_deg=res.peak_friction_angle_deg,
         friction_angle_eq4_mean_deg=float(np.mean(res.peak_friction_angle_deg)),
