@@ -11,9 +11,17 @@ exclude_docs: |
   hooks.py
 nav:
   - Home: index.md
+  - Guides:
+      - The main job: guides/reproduce.md
+      - Calibrate against your biaxial curves: guides/calibrate.md
+      - Run a PSE case and open it in ParaView: guides/pse-case.md
+      - Fit the arching model to your efficacy data: guides/arching-fit.md
+      - Sweep parameters: guides/sweeps.md
+      - Run a grid on a cluster: guides/cluster.md
   - Scripting quickstart (DEM): quickstart-dem.md
   - Arching models: arching.md
   - Commands: commands.md
+  - Architecture: architecture.md
   - API reference:
       - pembjax.dem: api/dem.md
       - pembjax.arching: api/arching.md

@@ -31,6 +31,17 @@ def test_every_included_readme_section_exists():
         hooks.on_page_markdown('{{ readme("No such heading") }}', _Page, None, None)
 
 
+def test_the_home_page_is_the_whole_readme():
+    intro, sections = hooks._sections((ROOT / "README.md").read_text())
+    index = (ROOT / "docs" / "index.md").read_text()
+    included = {m.group(2) for m in hooks.CALL.finditer(index) if not m.group(1)}
+    assert "{{ readme_intro() }}" in index and included == set(sections), sorted(set(sections) ^ included)
+    # the README's links to the site's pages are rewritten relative to the page that includes them
+    out = hooks.on_page_markdown(index, _Page, None, None)
+    assert "](docs/" not in out and "](img/case1A_displacement.png)" in out
+    assert hooks.relink("[a](docs/guides/calibrate.md)", "guides/sweeps.md") == "[a](calibrate.md)"
+
+
 def test_every_library_module_has_an_api_entry():
     api = "\n".join(p.read_text() for p in (ROOT / "docs" / "api").glob("*.md"))
     documented = set(re.findall(r"^::: (pembjax[\w.]*)", api, re.M))

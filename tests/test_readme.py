@@ -1,5 +1,6 @@
-"""The README's python code blocks run as written (in order, in one fresh interpreter), so they cannot
-drift from the package."""
+"""The python code blocks of the README and of the documentation pages that hold the quickstarts run as
+written (in this order, in one fresh interpreter), so they cannot drift from the package. The shell
+commands of the same pages: tests/test_doc_commands.py."""
 import os
 import pathlib
 import re
@@ -8,11 +9,17 @@ import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
-BLOCKS = re.findall(r"^```python\n(.*?)^```", README, re.S | re.M)
+# the pages whose python blocks run, in order (the Dumper block of pse-case.md uses the quickstart's scene)
+PAGES = ["README.md", "docs/quickstart-dem.md", "docs/arching.md", "docs/guides/pse-case.md"]
+BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
+BLOCKS = [b for p in PAGES for b in BLOCK.findall((ROOT / p).read_text())]
 
 
 def test_readme_has_its_quickstarts():
-    assert len(BLOCKS) >= 3
+    assert BLOCK.findall(README) and len(BLOCKS) >= 4
+    every = {p.relative_to(ROOT).as_posix() for p in [ROOT / "README.md", *(ROOT / "docs").rglob("*.md")]
+             if BLOCK.search(p.read_text())}
+    assert every <= set(PAGES), sorted(every - set(PAGES))     # no python block goes unrun
     head = README.splitlines()[:6]                  # the two commands stay the README's first lines
     assert 'python3 -m venv .venv && . .venv/bin/activate && pip install -e ".[test]" && pembjax reproduce' in head
     assert "python -m pytest -q" in head
