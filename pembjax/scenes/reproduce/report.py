@@ -59,7 +59,7 @@ def _scatter(case: dict) -> dict | None:
 
 
 def study_comparison(rep: dict) -> list[dict]:
-    """Every number of the study (:mod:`pembjax.study`, from shared/reference NOTES.md section 1) that
+    """Every number of the study (:mod:`pembjax.study`: the numbers its text states) that
     this run measures, beside pembjax's value: rows of ``quantity``, ``case`` (or None), ``study``,
     ``pembjax``, ``scatter`` (the seed or packing std that benchmarks measured for this setting, None
     where none was measured) and ``agrees`` (for verdicts and trends: True / False; None for a number,
@@ -133,7 +133,7 @@ def study_comparison_md(rows: list[dict]) -> list[str]:
             return "yes" if v else "no"
         return fmt(v, ".3g") if not isinstance(v, str) else v
     L = ["## The study beside pembjax", "",
-         "Every number of the study that this run measures (shared/reference NOTES.md section 1), with the seed "
+         "Every number of the study that this run measures (the values of `pembjax.study`), with the seed "
          "or packing scatter that benchmarks/trapdoor.md and benchmarks/biaxial.md measured for the same setting "
          "(n/a: not measured there).", "",
          "| quantity | case | study | pembjax | scatter | agrees | note |", "| --- | --- | --- | --- | --- | --- | --- |"]
