@@ -102,13 +102,30 @@ def _current(entries):
 
 
 def _pct(x):
-    return f"{100 * x:+.1f} %"
+    return "open" if x is None else f"{100 * x:+.1f} %"
+
+
+def _holds(ci, v):
+    """Whether [lo, hi] holds v (an open end, None, holds everything on its side)."""
+    return (ci[0] is None or ci[0] <= v) and (ci[1] is None or v <= ci[1])
 
 
 def summary(entries) -> str:
     """The markdown tables described in the module docstring."""
     from scipy import stats
     fits = _current(entries)
+    # a fit evaluated again from its store (same target and start) replaces the earlier entry
+    # (its wall time and runs stay the first entry's: the evaluation again made no run)
+    last: dict = {}
+    for e in fits:
+        k = (json.dumps(e["target"]["key"], sort_keys=True), e["start"])
+        if k in last:
+            first = last[k]
+            e = dict(e, wall_s=first["wall_s"], again=True,
+                     result=dict(e["result"], member_runs=first["result"]["member_runs"],
+                                 member_reused=first["result"]["member_reused"]))
+        last[k] = e
+    fits = list(last.values())
     out = ["| target seeds | truth (x Table 1) | start (x truth) | kn | ks | mu | holds truth (kn/ks/mu) | "
            "evaluations | runs made / reused | wall [s] |", "|---|---|---|---|---|---|---|---|---|---|"]
     for e in fits:
@@ -116,19 +133,22 @@ def summary(entries) -> str:
         cells = []
         for i, n in enumerate(NAMES):
             p, tv = r["parameters"][n], e["target"]["key"]["theta"][i]
-            lo, hi = (x / tv - 1 for x in p["ci95"])
+            lo, hi = (None if x is None else x / tv - 1 for x in p["ci95"])
             flag = "" if p["identified"] else " *not identified*"
             cells.append(f"{_pct(p['value'] / tv - 1)} ({_pct(lo)}, {_pct(hi)}){flag}")
         holds = "/".join("yes" if e["ci95_holds_truth"][n] else "**no**" for n in NAMES)
         loop = " + loop" if "unload_reload" in t["key"] else ""
         out.append(f"| {'-'.join(map(str, t['seeds'][::len(t['seeds']) - 1]))}{loop} | {', '.join(f'{x:g}' for x in t['truth'])} | "
-                   f"{e['start']} | " + " | ".join(cells) + f" | {holds} | {r['evaluations']} | "
+                   f"{e['start']}{' (a)' if e.get('again') else ''} | " + " | ".join(cells) + f" | {holds} | {r['evaluations']} | "
                    f"{r['member_runs']} / {r['member_reused']} | {e['wall_s']:.0f} |")
     def tkey(e):
         return tuple(e["target"]["seeds"]), tuple(e["target"]["truth"]), "unload_reload" in e["target"]["key"]
     first = {}
     for e in fits:
         first.setdefault(tkey(e), e)
+    if any(e.get("again") for e in fits):
+        out += ["", "(a) ranges evaluated again from the fit's stored runs with the current rule for a parameter "
+                "not identified (the same path, no new run); wall time and runs of the fit itself."]
     out += ["", f"Coverage: {len(first)} distinct targets (each target's first fit), {len(fits)} fits in all.", "",
             "| parameter | intervals holding the truth, distinct targets | all fits | identified (distinct targets) | "
             "median half-width, log (identified) | floor: t x std of log(value / truth) over the Table 1 targets |",
@@ -160,8 +180,8 @@ def summary(entries) -> str:
             ins = []
             for n in NAMES:
                 v = e["result"]["parameters"][n]["value"]
-                ins.append("yes" if all(o["result"]["parameters"][n]["ci95"][0] <= v <= o["result"]["parameters"][n]["ci95"][1]
-                                        for o in es if o is not e) else "**no**")
+                ins.append("yes" if all(_holds(o["result"]["parameters"][n]["ci95"], v) for o in es if o is not e)
+                           else "**no**")
             out.append(f"| {e['start']} | " + " | ".join(_pct(e["relative_error"][n]) for n in NAMES)
                        + f" | {'/'.join(ins)} |")
     return "\n".join(out) + "\n"
@@ -210,8 +230,7 @@ def main(argv=None):
         backend.close()
     wall = time.perf_counter() - t0
     out = res.to_json()
-    holds = {n: bool(out["parameters"][n]["ci95"][0] <= theta_true[i] <= out["parameters"][n]["ci95"][1])
-             for i, n in enumerate(cal.NAMES)}
+    holds = {n: bool(_holds(out["parameters"][n]["ci95"], theta_true[i])) for i, n in enumerate(cal.NAMES)}
     err = {n: float(res.theta[i] / theta_true[i] - 1) for i, n in enumerate(cal.NAMES)}
     entry = dict(tag=a.tag, date=time.strftime("%Y-%m-%d %H:%M"), machine=f"{os.cpu_count()} cores",
                  target=dict(seeds=seeds, truth=truth.tolist(), key=tkey), start=a.start, wall_s=wall,

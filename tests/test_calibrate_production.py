@@ -119,7 +119,13 @@ def test_production_cli_default_writes_intervals_and_a_killed_run_resumes_bit_fo
     assert set(res["parameters"]) == {"kn", "ks", "mu"}
     for p in res["parameters"].values():
         lo, hi = p["ci95"]
-        assert lo < p["value"] < hi and isinstance(p["identified"], bool)
+        assert isinstance(p["identified"], bool)
+        if p["identified"]:
+            assert lo < p["value"] < hi and p["range"].startswith("95 % interval")
+        else:         # the range the curves leave: the +-0.3 step in log where the loss rose, else open
+            assert p["range"].startswith("not identified")
+            for end, sgn in ((lo, -1), (hi, 1)):
+                assert end is None or end == pytest.approx(p["value"] * np.exp(sgn * 0.3), rel=1e-9)
     assert res["seeds"] == {"model": [0], "replicate": [1, 2]} and res["evaluations"] >= 5
     assert res["loss"] <= res["loss0"] and res["wall_time_s"] > 0 and res["member_reused"] == 0
     assert os.path.exists(tmp_path / "full" / "fit.png") and os.path.exists(tmp_path / "full" / "history.csv")

@@ -51,7 +51,7 @@ RESULT_VERSION = 1
 class ProductionCalibration:
     """The outcome of :func:`calibrate_production` (theta = (kn [N/m], ks [N/m], mu [-]))."""
     theta: np.ndarray
-    ci95: np.ndarray                 # (3, 2)
+    ci95: np.ndarray                 # (3, 2): [lo, hi]; for a parameter not identified, None on an open side
     identified: np.ndarray           # (3,) bool
     se_log: np.ndarray               # (3,) standard error of log theta (packing sandwich)
     theta0: np.ndarray
@@ -77,8 +77,12 @@ class ProductionCalibration:
     unload: dict = field(default_factory=dict)    # the loop's values: target, model (mean), check (mean, std)
 
     def to_json(self) -> dict:
-        params = {n: dict(value=float(self.theta[i]), ci95=[float(x) for x in self.ci95[i]],
-                          identified=bool(self.identified[i]), se_log=float(self.se_log[i]),
+        params = {n: dict(value=float(self.theta[i]), ci95=[None if x is None else float(x) for x in self.ci95[i]],
+                          identified=bool(self.identified[i]),
+                          range="95 % interval (packing sandwich)" if self.identified[i] else
+                          "not identified: the loss at the fit's +-0.3 steps in log rose by less than the "
+                          "packings' scatter on an open (null) side; a bound is that step",
+                          se_log=float(self.se_log[i]),
                           jacobian_snr=None if self.jacobian_snr is None or not np.isfinite(self.jacobian_snr[i])
                           else float(self.jacobian_snr[i]))
                   for i, n in enumerate(NAMES)}
@@ -289,6 +293,16 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
     sw = sandwich(J, R_all, n_model=len(model_seeds), n_target=target_samples)
     ci = log_interval(z, sw["half_width"], THETA_REF)
     identified = (sw["half_width"] <= math.log1p(identified_within)) & (snr >= min_snr)
+    # a parameter the data do not determine gets the range they leave, not the linearised interval: on
+    # each side the step of the central differences (+-fd_final) bounds it when the loss rose there by at
+    # least the loss the packings' scatter alone leaves; otherwise that side is open (None)
+    nl = noise_loss(R_all, n_model=len(model_seeds), n_target=target_samples)
+    fd_loss = np.array([[float(np.mean(residual_rows(per_fd[2 * j + k]).mean(axis=0) ** 2)) for k in (1, 0)]
+                        for j in range(3)])                    # (3, 2): the loss at z - step, z + step
+    ci = ci.astype(object)
+    for j in np.flatnonzero(~identified):
+        for side, sgn in ((0, -1.0), (1, 1.0)):
+            ci[j, side] = float(THETA_REF[j] * math.exp(z[j] + sgn * fd_final)) if fd_loss[j, side] - L >= nl else None
     theta = THETA_REF * np.exp(z)
     check = {}
     if rep:
@@ -311,7 +325,7 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
     rate = ev.member_particle_steps / stepping if stepping > 0 else 0.0
     return ProductionCalibration(
         theta=theta, ci95=ci, identified=identified, se_log=sw["se"], theta0=th0, loss=L, loss0=loss0,
-        noise_loss=noise_loss(R_all, n_model=len(model_seeds), n_target=target_samples), history=hist,
+        noise_loss=nl, history=hist,
         evaluations=n_eval, member_runs=ev.member_runs, member_reused=ev.member_reused,
         wall_time_s=time.perf_counter() - t_start, converged=converged,
         seeds=dict(model=model_seeds, replicate=replicate_seeds), confining=confining, axial_strain=window,

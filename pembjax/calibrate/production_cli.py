@@ -59,6 +59,11 @@ def truncated(tgt: Target, strain: float | None) -> Target:
     return Target(curves=curves, source=tgt.source, label=tgt.label)
 
 
+def bound(x, spec: str = ".4g") -> str:
+    """An end of a range: the number, or 'open' (None: the data do not bound that side)."""
+    return "open" if x is None else format(x, spec)
+
+
 def plot_fit(path: str, tgt: Target, res: ProductionCalibration) -> None:
     """The target (markers, with its packing band when it has one), the model's mean curves at the fit
     (lines), the check on the replicate packings (dashed, with their band) and the intervals (title)."""
@@ -85,8 +90,8 @@ def plot_fit(path: str, tgt: Target, res: ProductionCalibration) -> None:
     lines = []
     for i, (n, unit) in enumerate((("kn", " N/m"), ("ks", " N/m"), ("mu", ""))):
         lo, hi = res.ci95[i]
-        flag = "" if res.identified[i] else " (not identified)"
-        lines.append(f"{n} = {res.theta[i]:.3g}{unit} [{lo:.3g}, {hi:.3g}]{flag}")
+        flag = "" if res.identified[i] else " (not identified: the range the curves leave)"
+        lines.append(f"{n} = {res.theta[i]:.3g}{unit} [{bound(lo)}, {bound(hi)}]{flag}")
     ax.set_title("fitted values and 95 % intervals (packing scatter):\n" + "\n".join(lines), fontsize=8,
                  loc="left")
     ax.legend(fontsize=7, loc="lower right")
@@ -155,8 +160,11 @@ def run(args: argparse.Namespace, tgt: Target, theta0: np.ndarray, log: Any) -> 
     else:
         for n, p in out["parameters"].items():
             lo, hi = p["ci95"]
-            print(f"{n} = {p['value']:.5g}  95 % interval [{lo:.4g}, {hi:.4g}]"
-                  + ("" if p["identified"] else "  (not identified by these curves)"))
+            if p["identified"]:
+                print(f"{n} = {p['value']:.5g}  95 % interval [{lo:.4g}, {hi:.4g}]")
+            else:
+                print(f"{n} = {p['value']:.5g}  not identified by these curves; the range they leave "
+                      f"[{bound(lo)}, {bound(hi)}] (open: not bounded within a factor 1.35)")
         print(f"loss {out['loss']:.4g} (the packings' scatter alone: {out['noise_loss']:.4g}); "
               f"{out['evaluations']} evaluations, {out['member_runs']} runs ({out['member_reused']} reused)")
         print(f"wrote {', '.join(out['files'])} ({out['wall_time_s']:.0f} s)")
