@@ -16,8 +16,8 @@ loop and the fit fits its E_ur and nu_ur beside the curves (benchmarks/calibrati
 ``summary``: the tables of benchmarks/calibration.md from that file (markdown on stdout or ``--out``): every
 fit (superseded first-version entries, those without ``jacobian_snr``, left out), the coverage count per
 parameter over the distinct targets (each target's first fit) and over all fits, the intervals' median
-half-widths beside the floor the fits themselves measure (the scatter of log(value / truth) over the distinct
-targets of Table 1, times Student's t), and the starts on one target against each other's intervals.
+half-widths and standard errors beside what the fits measure (the mean and std of log(value / truth) over
+the distinct targets of Table 1), and the starts on one target against each other's intervals.
 """
 from __future__ import annotations
 
@@ -112,7 +112,6 @@ def _holds(ci, v):
 
 def summary(entries) -> str:
     """The markdown tables described in the module docstring."""
-    from scipy import stats
     fits = _current(entries)
     # a fit evaluated again from its store (same target and start) replaces the earlier entry
     # (its wall time and runs stay the first entry's: the evaluation again made no run)
@@ -143,16 +142,16 @@ def summary(entries) -> str:
                    f"{r['member_runs']} / {r['member_reused']} | {e['wall_s']:.0f} |")
     def tkey(e):
         return tuple(e["target"]["seeds"]), tuple(e["target"]["truth"]), "unload_reload" in e["target"]["key"]
-    first = {}
+    first = {}                     # distinct targets by their packings and truth (a loop adds no new packings)
     for e in fits:
-        first.setdefault(tkey(e), e)
+        first.setdefault(tkey(e)[:2], e)
     if any(e.get("again") for e in fits):
         out += ["", "(a) ranges evaluated again from the fit's stored runs with the current rule for a parameter "
                 "not identified (the same path, no new run); wall time and runs of the fit itself."]
     out += ["", f"Coverage: {len(first)} distinct targets (each target's first fit), {len(fits)} fits in all.", "",
             "| parameter | intervals holding the truth, distinct targets | all fits | identified (distinct targets) | "
-            "median half-width, log (identified) | floor: t x std of log(value / truth) over the Table 1 targets |",
-            "|---|---|---|---|---|---|"]
+            "median half-width, log (identified) | median se_log (identified) | measured: mean and std of "
+            "log(value / truth) over the Table 1 targets |", "|---|---|---|---|---|---|---|"]
     t1 = [e for e in first.values() if tuple(e["target"]["truth"]) == (1.0, 1.0, 1.0)
           and "unload_reload" not in e["target"]["key"]]
     for i, n in enumerate(NAMES):
@@ -161,12 +160,11 @@ def summary(entries) -> str:
         idf = [e for e in first.values() if e["result"]["parameters"][n]["identified"]]
         hw = [0.5 * np.log(e["result"]["parameters"][n]["ci95"][1] / e["result"]["parameters"][n]["ci95"][0])
               for e in idf]
+        se = [e["result"]["parameters"][n]["se_log"] for e in idf]
         errs = np.log([e["result"]["parameters"][n]["value"] / e["target"]["key"]["theta"][i] for e in t1])
-        floor = (f"{stats.t.ppf(0.975, len(errs) - 1) * np.std(errs, ddof=1):.3f} ({len(errs)} targets)"
-                 if len(errs) > 2 else "n/a")
+        floor = (f"{np.mean(errs):+.3f}, {np.std(errs, ddof=1):.3f} ({len(errs)} targets)" if len(errs) > 1 else "n/a")
         out.append(f"| {n} | {hd} of {len(first)} | {ha} of {len(fits)} | {len(idf)} of {len(first)} | "
-                   f"{np.median(hw):.3f} |" if hw else f"| {n} | {hd} of {len(first)} | {ha} of {len(fits)} | 0 of {len(first)} | - |")
-        out[-1] += f" {floor} |"
+                   + (f"{np.median(hw):.3f} | {np.median(se):.3f} |" if hw else "- | - |") + f" {floor} |")
     groups: dict = {}
     for e in fits:
         groups.setdefault(tkey(e), []).append(e)
