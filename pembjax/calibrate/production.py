@@ -121,9 +121,7 @@ def _packings(size, seeds, cache_dir, backend, log) -> dict:
 
 def unload_columns(target: Target) -> list:
     """Which of the unload-reload loop's values (``poisson``, ``modulus``) the target has at every stress."""
-    if not target.unload:
-        return []
-    return [k for k in ("poisson", "modulus") if all(k in target.unload.get(float(s3), {}) for s3 in target.confining)]
+    return target.unload_values
 
 
 def unload_residuals(target: Target, confining, curves: dict, cols: list, weight: float) -> np.ndarray:
@@ -211,7 +209,7 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
         return np.array([np.concatenate([np.asarray(grid_residuals(target, confining, c, window, w_v=w_v)),
                                          unload_residuals(target, confining, c, ucols, w_unload)]) for c in per])
 
-    def values(zs, label, with_replicates_at=None):
+    def values(zs, label):
         nonlocal n_eval
         thetas = [THETA_REF * np.exp(np.asarray(zz)) for zz in zs]
         per = ev.curves(thetas, model_seeds, label=label)
@@ -281,7 +279,8 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
     steps = [z + sgn * fd_final * np.eye(3)[j] for j in range(3) for sgn in (1.0, -1.0)]
     per_fd = ev.curves([THETA_REF * np.exp(zz) for zz in steps], model_seeds, label="central differences at the fit")
     n_eval += len(steps)
-    cols = [(residual_rows(per_fd[2 * j]) - residual_rows(per_fd[2 * j + 1])) / (2 * fd_final) for j in range(3)]
+    R_fd = [residual_rows(p) for p in per_fd]             # steps (+, -) per parameter
+    cols = [(R_fd[2 * j] - R_fd[2 * j + 1]) / (2 * fd_final) for j in range(3)]
     J = np.stack([c.mean(axis=0) for c in cols], axis=1)
     col_noise = np.array([np.linalg.norm(c.std(axis=0, ddof=1)) / math.sqrt(len(c)) if len(c) > 1 else 0.0
                           for c in cols])
@@ -297,7 +296,7 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
     # each side the step of the central differences (+-fd_final) bounds it when the loss rose there by at
     # least the loss the packings' scatter alone leaves; otherwise that side is open (None)
     nl = noise_loss(R_all, n_model=len(model_seeds), n_target=target_samples)
-    fd_loss = np.array([[float(np.mean(residual_rows(per_fd[2 * j + k]).mean(axis=0) ** 2)) for k in (1, 0)]
+    fd_loss = np.array([[float(np.mean(R_fd[2 * j + k].mean(axis=0) ** 2)) for k in (1, 0)]
                         for j in range(3)])                    # (3, 2): the loss at z - step, z + step
     ci = ci.astype(object)
     for j in np.flatnonzero(~identified):
@@ -311,12 +310,13 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
         check = dict(seeds=replicate_seeds, eps_a=_mean_curves(rep)["eps_a"], q_mean=q.mean(axis=0),
                      q_std=q.std(axis=0, ddof=1) if len(rep) > 1 else np.zeros_like(q[0]),
                      peak_q=np.array([c["peak_q"] for c in rep]))
+    curves = _mean_curves(per)
     unload = {}
     if ucols:
         unload = dict(columns=list(ucols), at=float(biaxial["unload_reload"]["at"]),
                       strain=float(biaxial["unload_reload"]["strain"]),
                       target={c: [target.unload[float(s3)][c] for s3 in confining] for c in ucols},
-                      model={c: np.mean([p[f"unload_{c}"] for p in per], axis=0) for c in ucols})
+                      model={c: curves[f"unload_{c}"] for c in ucols})
         if rep:
             unload["check_mean"] = {c: np.mean([p[f"unload_{c}"] for p in rep], axis=0) for c in ucols}
             unload["check_std"] = {c: np.std([p[f"unload_{c}"] for p in rep], axis=0, ddof=1) if len(rep) > 1
@@ -330,4 +330,4 @@ def calibrate_production(target: Target, *, theta0: Sequence[float] | None = Non
         wall_time_s=time.perf_counter() - t_start, converged=converged,
         seeds=dict(model=model_seeds, replicate=replicate_seeds), confining=confining, axial_strain=window,
         n_particles=[len(packs[s][1]) for s in seeds], target_samples=float(target_samples), dof=sw["dof"],
-        curves=_mean_curves(per), check=check, member_particle_steps_per_s=rate, jacobian_snr=snr, unload=unload)
+        curves=curves, check=check, member_particle_steps_per_s=rate, jacobian_snr=snr, unload=unload)

@@ -50,6 +50,13 @@ class Target:
     unload_spread: dict = field(default_factory=dict)
 
     @property
+    def unload_values(self) -> list:
+        """The loop's values (of :data:`UNLOAD_VALUES`) the target has at every stress; [] without a loop."""
+        if not self.unload:
+            return []
+        return [k for k in UNLOAD_VALUES if all(k in self.unload.get(float(s3), {}) for s3 in self.confining)]
+
+    @property
     def confining(self) -> np.ndarray:
         """The confining stresses [Pa], ascending."""
         return np.array(sorted(self.curves))
@@ -62,8 +69,8 @@ class Target:
                 for line in comment.splitlines():
                     f.write(f"# {line}\n")
             has_v = all(c[2] is not None for c in self.curves.values())
-            ucols = [c for c in UNLOAD_COLUMNS
-                     if self.unload and all(c[7:] in self.unload.get(s3, {}) for s3 in self.confining)]
+            values = self.unload_values
+            ucols = ["unload_at", "unload_strain"] + [f"unload_{k}" for k in values] if values else []
             w = csv.writer(f)
             w.writerow(["sigma3", "axial_strain", "q"] + (["volumetric_strain"] if has_v else []) + ucols)
             for s3 in self.confining:
@@ -71,11 +78,13 @@ class Target:
                 for k in range(len(e)):
                     w.writerow([repr(float(s3)), repr(float(e[k])), repr(float(q[k]))]
                                + ([repr(float(v[k]))] if has_v else [])
-                               + [repr(float(self.unload[s3][c[7:]])) for c in ucols])
+                               + [repr(float(self.unload[s3][c[len("unload_"):]])) for c in ucols])
 
 
 #: optional columns of a target CSV: an unload-reload loop per sigma3, the same value on each of its rows
 UNLOAD_COLUMNS = ("unload_at", "unload_strain", "unload_poisson", "unload_modulus")
+#: the loop's measured values (the columns after where the loop is)
+UNLOAD_VALUES = ("poisson", "modulus")
 
 
 def load_target_csv(path: Union[str, os.PathLike]) -> Target:
@@ -157,7 +166,7 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
                     k = rows_s3[int(np.argmax(col != col[0]))]
                     raise TargetError(f"{path}:{lines[k + 1][0]}: column {c!r} must hold one value per sigma3 "
                                       f"(sigma3={s3:g} Pa has {col[0]!r} and {float(a[k, nv + j])!r})")
-                loop[c[7:]] = float(col[0])
+                loop[c[len("unload_"):]] = float(col[0])
             if not 0 < loop["strain"] < loop["at"] < 0.5:
                 raise TargetError(f"{path}: sigma3={s3:g} Pa: need 0 < unload_strain < unload_at < 0.5; got "
                                   f"unload_at {loop['at']!r}, unload_strain {loop['strain']!r}")
