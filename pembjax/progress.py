@@ -46,7 +46,18 @@ def check_interrupt() -> None:
         raise KeyboardInterrupt
 
 
+_BARS = [True]
+
+
+def use_bars(flag: bool) -> None:
+    """Bars (``tqdm``) when installed (True, the default) or log lines only (False: e.g. in a worker
+    process whose stderr other workers share)."""
+    _BARS[0] = bool(flag)
+
+
 def _tqdm():
+    if not _BARS[0]:
+        return None
     try:
         from tqdm import tqdm
     except ImportError:

@@ -399,11 +399,11 @@ def test_stage_fit_stores_only_expected_fit_failures(monkeypatch):
         return f
 
     monkeypatch.setattr(R.stages, "one_fit", fail(ValueError("phi out of range")))
-    assert R.stage_fit(cfg, trap, biax)["fits"]["phi"] == {"error": "phi out of range"}
+    assert R.stage_fit(cfg, [trap], biax)["fits"]["phi"] == {"error": "phi out of range"}
     for exc in (MemoryError(), TypeError("bug"), KeyError("bug")):
         monkeypatch.setattr(R.stages, "one_fit", fail(exc))
         with pytest.raises(type(exc)):
-            R.stage_fit(cfg, trap, biax)
+            R.stage_fit(cfg, [trap], biax)
 
 
 # ------------------------------------------------------------------ as a user runs it (subprocesses)
@@ -484,12 +484,17 @@ def test_reproduce_keeps_a_finished_stage_when_its_file_cannot_be_written(tmp_pa
     monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
     import dataclasses
     from pembjax import store
-    fake = dict(biaxial=dict(mohr_coulomb_friction_angle_deg=22.0, friction_angle_eq4_mean_deg=23.0),
-                trapdoor=dict(s=0.06, b=0.03, h=0.045, efficacy=0.7, sigma_E=0.01, unit_weight=6e4),
-                models=dict(m=1.0), fit=dict(f=2.0))
-    for name, result in fake.items():      # the runner walks the registry: replace each stage's run function
-        monkeypatch.setitem(R.REGISTRY, name, dataclasses.replace(R.REGISTRY[name],
-                                                                  run=lambda cfg, ctx, r=result: dict(r)))
+    case = R.case_stage_name(R.make_config("tiny")["cases"][next(iter(R.make_config("tiny")["cases"]))])
+    fake = {"biaxial": dict(mohr_coulomb_friction_angle_deg=22.0, friction_angle_eq4_mean_deg=23.0),
+            case: dict(s=0.06, b=0.03, h=0.045, efficacy=0.7, sigma_E=0.01, unit_weight=6e4),
+            "models": dict(m=1.0), "fit": dict(f=2.0)}
+    real_registry = R.pipeline.registry
+
+    def registry(cfgs):      # the runner walks the registry: replace each stage's run function
+        return {name: dataclasses.replace(st, run=lambda cfg, ctx, r=fake[name]: dict(r))
+                for name, st in real_registry(cfgs).items()}
+
+    monkeypatch.setattr(R.pipeline, "registry", registry)
     monkeypatch.setattr(R.report, "build_report", lambda folder, *a: dict(folder=folder))
     real = store.save_json
 
@@ -499,11 +504,11 @@ def test_reproduce_keeps_a_finished_stage_when_its_file_cannot_be_written(tmp_pa
         real(path, key, obj)
 
     monkeypatch.setattr(store, "save_json", unwritable_out)
-    rep = R.run(out, "tiny", progress=False)
+    rep = R.run(out, "tiny", progress=False, jobs=1)
     err = capsys.readouterr().err
     saved = sorted(tmp_path.glob("pembjax-reproduce-*/stages/*.json"))
     # all four in the one temporary folder named on stderr, the report too
-    assert sorted(p.stem for p in saved) == sorted(R.STAGES) and "No space left" in err
+    assert sorted(p.stem for p in saved) == sorted(fake) and "No space left" in err
     assert len({p.parent for p in saved}) == 1 and str(saved[0].parent.parent) in err
     assert json.loads((saved[0].parent / "fit.json").read_text())["result"] == {"f": 2.0}
     assert rep == dict(folder=str(saved[0].parent.parent))

@@ -459,7 +459,8 @@ def test_reproduce_sample_caches_refuse_damage_and_force_remakes(tmp_path, monke
     out = str(tmp_path)
     os.makedirs(os.path.join(out, "stages"))
     cfgs = R.make_config("tiny")
-    stages = (("trapdoor", R.stage_trapdoor, "trapdoor_sample.npz"), ("biaxial", R.stage_biaxial, "biaxial_sample.npz"))
+    # (the trapdoor cases' samples are the trapdoor's own checkpoints: tests/test_trapdoor_resume.py)
+    stages = (("biaxial", R.stage_biaxial, "biaxial_sample.npz"),)
 
     def call(name, fn, cfg=None, force=False):
         with pytest.raises(_Stop):

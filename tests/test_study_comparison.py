@@ -28,7 +28,7 @@ def test_the_studys_verdict_on_and_off_its_grid():
 
 def test_rows_of_case_1a_and_a_case_without_a_surface():
     rep = dict(biaxial=dict(size=0.2, friction_angle_deg=23.5),
-               trapdoor_cases=[_case(0.32, 0.4), _case(0.45, 0.3, ext=False, E=0.45)])
+               cases=[_case(0.32, 0.4), _case(0.45, 0.3, ext=False, E=0.45)])
     fa, = _rows(rep, "friction angle")
     assert fa["study"] == 24.4 and fa["pembjax"] == 23.5 and fa["scatter"] == 0.3
     ext = _rows(rep, "external failure surface")
@@ -47,7 +47,7 @@ def test_rows_of_case_1a_and_a_case_without_a_surface():
 
 
 def test_trends_are_judged_when_two_cases_differ_in_one_of_h_and_s_minus_b():
-    rep = dict(trapdoor_cases=[_case(0.32, 0.4, E=0.68), _case(0.32, 0.6, E=0.66), _case(0.45, 0.4, ext=False, E=0.51)])
+    rep = dict(cases=[_case(0.32, 0.4, E=0.68), _case(0.32, 0.6, E=0.66), _case(0.45, 0.4, ext=False, E=0.51)])
     up, = _rows(rep, "E increases")
     assert up["study"] is True and up["pembjax"] is False and up["agrees"] is False
     down, = _rows(rep, "E decreases")
@@ -57,7 +57,7 @@ def test_trends_are_judged_when_two_cases_differ_in_one_of_h_and_s_minus_b():
 
 
 def test_a_single_trapdoor_report_and_json():
-    rep = dict(biaxial=dict(friction_angle_deg=23.2), trapdoor=_case(0.16, 0.2, b=0.05, ext=False, E=0.5))
+    rep = dict(biaxial=dict(friction_angle_deg=23.2), cases=[_case(0.16, 0.2, b=0.05, ext=False, E=0.5)])
     rows = report.study_comparison(rep)
     json.dumps(rows, allow_nan=False)
     fa = rows[0]

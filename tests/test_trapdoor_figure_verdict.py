@@ -163,9 +163,9 @@ def test_trapdoor_cli_json_and_reproduce_report_carry_the_criteria(tmp_path, mon
     # the reproduce report (report.json and report.md) from a trapdoor stage result
     sm = dict(res.summary(), sigma_E=None, sample_method="radius_expansion")
     timing = dict(stages={}, stages_wall_s=0.0, stages_cpu_s=0.0, this_run_wall_s=0.0)
-    R.build_report(str(tmp_path), "tiny", {"trapdoor": sm}, timing, ["reproduce"])
+    R.build_report(str(tmp_path), "tiny", {"trapdoor_x": sm}, timing, ["reproduce"])
     rep = json.loads((tmp_path / "report.json").read_text())
-    c = rep["trapdoor"]["external_criteria"]
+    c = rep["cases"][0]["external_criteria"]
     assert c["accepted"] is False and c["rows_above_w_max_min"] == pytest.approx(sm["external_criteria"]
                                                                                 ["rows_above_w_max_min"])
     md = (tmp_path / "report.md").read_text()

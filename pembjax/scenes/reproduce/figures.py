@@ -63,39 +63,45 @@ def _field(fig, ax, fld, z, lim, cmap, label):
 
 
 def plot_arching(models: dict, fit: dict | None, path: str | None = None) -> Figure:
-    """E(h) of the arching models at the DEM phi and gamma (and the fitted phi) beside the DEM point."""
+    """E(h) of the arching models at the DEM phi and gamma (and the fitted phi) beside the DEM points: one
+    panel per pile geometry (s, b) of the models stage's ``cases``."""
     from pembjax.arching import evaluate
     from pembjax.plotting import figure
-    s, b, h, gamma = models["s"], models["b"], models["h"], models["unit_weight"]
-    hs = np.linspace(0.02, max(3 * h, 2.5 * (s - b)), 60)
-    fig, ax = figure(figsize=(6.8, 4.6))
-    curves = [("inclined", models["phi_deg"], "-", f"inclined, DEM $\\varphi$ = {models['phi_deg']:.1f}$^\\circ$"),
-              ("terzaghi", models["phi_deg"], "--",
-               f"Terzaghi (printed), DEM $\\varphi$ = {models['phi_deg']:.1f}$^\\circ$"),
-              ("terzaghi-classical", models["phi_deg"], ":", "Terzaghi (classical), DEM $\\varphi$"),
-              ("inclined", STUDY_PHI_DEG, "-", f"inclined, study $\\varphi$ = {STUDY_PHI_DEG:g}$^\\circ$")]
+    groups: dict = {}
+    for c in models["cases"]:
+        groups.setdefault((round(c["s"], 9), round(c["b"], 9)), []).append(c)
+    fig, axs = figure(1, len(groups), figsize=(6.8 * len(groups), 4.6))
+    axs = np.atleast_1d(axs)
     fp = (fit or {}).get("fits", {}).get("phi", {})
-    if "value" in fp:
-        curves.append(("inclined", fp["value"], "-.", f"inclined, fitted $\\varphi$ = {fp['value']:.2f}$^\\circ$"))
-    for i, (m, phi, ls, lab) in enumerate(curves):
-        try:
-            E = np.asarray(evaluate(m, s, b, hs, math.radians(phi), gamma, n_profile=2,
-                                    closed_form=bool(models.get("closed_form"))).efficacy)
-        except (ValueError, RuntimeError):
-            continue
-        ax.plot(hs * 1e3, E, ls, color=f"C{i}", label=lab)
-    sig = models.get("dem_sigma_E") or 0.0
-    ax.errorbar([h * 1e3], [models["dem_efficacy"]], yerr=[sig], fmt="ko", capsize=3,
-                label="pembjax DEM (in-silico), door held" + (" $\\pm$ plateau std" if sig else ""))
-    ax.axhline(b / s, color="grey", lw=0.8, ls="--", label="b / s")
-    ax.axvline((s - b) * 1e3, color="grey", lw=0.6, ls=":")
-    ax.set_xlabel("embankment height h [mm] (dotted: h = s - b)")
-    ax.set_ylabel("efficacy E")
-    ax.set_ylim(0, 1.02)
-    ax.set_title(f"s = {s * 1e3:.0f} mm, b = {b * 1e3:.0f} mm, $\\gamma$ = {gamma / 1e3:.1f} kN/m$^3$", fontsize=10)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    phi = models["phi_deg"]
+    for ax, ((s, b), cases) in zip(axs, groups.items()):
+        gamma = float(np.mean([c["unit_weight"] for c in cases]))
+        hmax = max(c["h"] for c in cases)
+        hs = np.linspace(0.02, max(1.5 * hmax, 2.5 * (s - b)), 60)
+        curves = [("inclined", phi, "-", f"inclined, DEM $\\varphi$ = {phi:.1f}$^\\circ$"),
+                  ("terzaghi", phi, "--", f"Terzaghi (printed), DEM $\\varphi$ = {phi:.1f}$^\\circ$"),
+                  ("terzaghi-classical", phi, ":", "Terzaghi (classical), DEM $\\varphi$"),
+                  ("inclined", STUDY_PHI_DEG, "-", f"inclined, study $\\varphi$ = {STUDY_PHI_DEG:g}$^\\circ$")]
+        if "value" in fp:
+            curves.append(("inclined", fp["value"], "-.", f"inclined, fitted $\\varphi$ = {fp['value']:.2f}$^\\circ$"))
+        for i, (m, ph, ls, lab) in enumerate(curves):
+            try:
+                E = np.asarray(evaluate(m, s, b, hs, math.radians(ph), gamma, n_profile=2,
+                                        closed_form=bool(models.get("closed_form"))).efficacy)
+            except (ValueError, RuntimeError):
+                continue
+            ax.plot(hs * 1e3, E, ls, color=f"C{i}", label=lab)
+        sig = [c.get("dem_sigma_E") or 0.0 for c in cases]
+        ax.errorbar([c["h"] * 1e3 for c in cases], [c["dem_efficacy"] for c in cases], yerr=sig, fmt="ko",
+                    capsize=3, label="pembjax DEM (in-silico), door held" + (" $\\pm$ plateau std" if any(sig) else ""))
+        ax.axhline(b / s, color="grey", lw=0.8, ls="--", label="b / s")
+        ax.axvline((s - b) * 1e3, color="grey", lw=0.6, ls=":")
+        ax.set_xlabel("embankment height h [mm] (dotted: h = s - b)")
+        ax.set_ylabel("efficacy E")
+        ax.set_ylim(0, 1.02)
+        ax.set_title(f"s = {s * 1e3:.0f} mm, b = {b * 1e3:.0f} mm, $\\gamma$ = {gamma / 1e3:.1f} kN/m$^3$", fontsize=10)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
     if path:
         fig.savefig(path, dpi=130, bbox_inches="tight")
     return fig
-

@@ -1,18 +1,26 @@
-"""The stage pipeline of ``pembjax reproduce``: a registry of stages and the runner that walks it.
+"""The stage pipeline of ``pembjax reproduce``: the stages of a configuration and the runner that walks them.
 
-Each :class:`Stage` of :data:`REGISTRY` has a name, the part of :func:`make_config`'s configuration it
-reads (``config[name]``), the stages it depends on (``needs``), its run function and the fingerprint of
-its result that enters the key of the stages downstream. :func:`run` walks the registry in order: a
-stage whose stored file (``<out>/stages/<name>.json``, a :mod:`pembjax.store` file keyed by the
+Each :class:`Stage` of :func:`registry` has a name, its configuration (``config["biaxial"]``, one trapdoor
+case of ``config["cases"]``, ``config["models"]``, ``config["fit"]``), the stages it depends on (``needs``),
+its run function and the fingerprint of its result that enters the key of the stages downstream.
+:func:`run` walks the registry in waves: every stage whose upstream stages are done is run at once --
+the biaxial test and the trapdoor cases, which need nothing, side by side on the cores through
+:mod:`pembjax.parallel` (one pinned worker process per core, costliest first; ``jobs=1``: in this
+process, one after the other); the models and the fit, which need them all, after them in this process.
+A stage whose stored file (``<out>/stages/<name>.json``, a :mod:`pembjax.store` file keyed by the
 stage's configuration plus its upstream fingerprints, with a checksum) is sound and of the same key is
-read back instead of run; ``force`` redoes every stage (samples included). A stage that ran is saved
-the moment it finishes; if ``out`` cannot be written, it and everything after it go to one temporary
-folder (named on stderr). Then the report is written (:mod:`pembjax.scenes.reproduce.report`).
+read back instead of run; ``force`` redoes every stage (samples, lifts and checkpoints included). A
+stage that ran is saved the moment it finishes; if ``out`` cannot be written, it and everything after
+it go to one temporary folder (named on stderr). A trapdoor case killed midway resumes from its own
+checkpoint folder. Then the report is written (:mod:`pembjax.scenes.reproduce.report`).
 """
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
+import shutil
+import sys
 import time
 from typing import Any, Callable, Optional, Sequence
 
@@ -28,19 +36,24 @@ class Context:
     progress: bool            #: progress lines on the ``pembjax.reproduce`` logger
     force: bool               #: remake cached samples too
     results: dict             #: results of the stages that ran before, by name
+    name: str = ""            #: the stage's own name
+    inner_progress: Optional[bool] = None   #: the DEM runs' own progress (None: as ``progress``)
 
 
 @dataclasses.dataclass(frozen=True)
 class Stage:
-    """One stage: ``run(config, context) -> result dict`` (JSON-ready after :func:`clean`)."""
+    """One stage: ``run(config, context) -> result dict`` (JSON-ready after :func:`clean`); ``run`` is a
+    module-level function, so that a worker process can be sent it."""
     name: str
     run: Callable[[dict, Context], dict]
     needs: tuple = ()                                           #: upstream stages (their fingerprints key it)
     fingerprint: Optional[Callable[[dict], dict]] = None        #: what of the result keys the downstream
+    config_of: Optional[Callable[[dict], dict]] = None          #: its part of the configuration (default: [name])
+    cost: float = 0.0                                           #: estimated cost (costliest first)
 
     def config(self, configs: dict, upstream: dict) -> dict:
-        """This stage's configuration: ``configs[name]`` plus the fingerprints of the stages it needs."""
-        cfg = dict(configs[self.name])
+        """This stage's configuration plus the fingerprints of the stages it needs."""
+        cfg = dict(self.config_of(configs) if self.config_of else configs[self.name])
         if self.needs:
             cfg["upstream"] = {n: upstream[n] for n in self.needs}
         return cfg
@@ -54,6 +67,30 @@ def _trapdoor_fingerprint(r: dict) -> dict:
     return dict(s=r["s"], b=r["b"], h=r["h"], E=r["efficacy"], sigma_E=r["sigma_E"], gamma=r["unit_weight"])
 
 
+def run_biaxial(cfg: dict, ctx: Context) -> dict:
+    """The biaxial stage (:func:`stages.stage_biaxial`)."""
+    return stages.stage_biaxial(cfg, ctx.out, ctx.progress, ctx.force, inner_progress=ctx.inner_progress)
+
+
+def run_case(cfg: dict, ctx: Context) -> dict:
+    """A trapdoor case's stage (:func:`stages.stage_case`)."""
+    return stages.stage_case(cfg, ctx.out, ctx.name, ctx.progress, inner_progress=ctx.inner_progress)
+
+
+def _cases(ctx: Context, cfg: dict) -> list:
+    return [ctx.results[n] for n in cfg["upstream"] if n != "biaxial"]
+
+
+def run_models(cfg: dict, ctx: Context) -> dict:
+    """The models stage (:func:`stages.stage_models`) over every case."""
+    return stages.stage_models(cfg, _cases(ctx, cfg), ctx.results["biaxial"])
+
+
+def run_fit(cfg: dict, ctx: Context) -> dict:
+    """The fit stage (:func:`stages.stage_fit`) over every case."""
+    return stages.stage_fit(cfg, _cases(ctx, cfg), ctx.results["biaxial"])
+
+
 def build_registry(*entries: Stage) -> dict:
     """``{name: stage}`` in run order; ValueError on a duplicate name or a stage registered before one it
     needs."""
@@ -65,18 +102,30 @@ def build_registry(*entries: Stage) -> dict:
     return reg
 
 
-#: the stages in the order they run (a stage's ``needs`` come before it)
-REGISTRY = build_registry(
-    Stage("biaxial", lambda cfg, ctx: stages.stage_biaxial(cfg, ctx.out, ctx.progress, ctx.force),
-          fingerprint=_biaxial_fingerprint),
-    Stage("trapdoor", lambda cfg, ctx: stages.stage_trapdoor(cfg, ctx.out, ctx.progress, ctx.force),
-          fingerprint=_trapdoor_fingerprint),
-    Stage("models", lambda cfg, ctx: stages.stage_models(cfg, ctx.results["trapdoor"], ctx.results["biaxial"]),
-          needs=("biaxial", "trapdoor")),
-    Stage("fit", lambda cfg, ctx: stages.stage_fit(cfg, ctx.results["trapdoor"], ctx.results["biaxial"]),
-          needs=("biaxial", "trapdoor")),
-)
-STAGES = tuple(REGISTRY)
+def _case_cost(case: dict) -> float:
+    """Estimated seconds of a trapdoor case on one core: 600 s at s = 320, h = 500 mm, as s h^1.3 (the
+    grid's wall times of 15 Dec 2026 in benchmarks/README.md, 162-1,612 s, within about 30 %)."""
+    return 600.0 * (case["s"] / 0.32) * (case["h"] / 0.5) ** 1.3
+
+
+def _biaxial_cost(cfg: dict) -> float:
+    """Estimated seconds of the biaxial stage on one core: about 300 s at 200 mm to 10 % strain
+    (``pembjax biaxial``, benchmarks/README.md), as size^3 x strain (disks x steps)."""
+    return 300.0 * (cfg["size"] / 0.2) ** 3 * cfg["strain"] / 0.1
+
+
+def registry(configs: dict) -> dict:
+    """The stages of a configuration (:func:`make_config`) in run order: ``biaxial``, one
+    ``trapdoor_<case>`` per case, then ``models`` and ``fit`` (which need all of them)."""
+    names = tuple(configs["cases"])
+    biax = configs["biaxial"]
+    entries = [Stage("biaxial", run_biaxial, fingerprint=_biaxial_fingerprint, cost=_biaxial_cost(biax))]
+    entries += [Stage(n, run_case, fingerprint=_trapdoor_fingerprint,
+                      config_of=lambda c, n=n: c["cases"][n], cost=_case_cost(configs["cases"][n]))
+                for n in names]
+    entries += [Stage("models", run_models, needs=("biaxial",) + names),
+                Stage("fit", run_fit, needs=("biaxial",) + names)]
+    return build_registry(*entries)
 
 
 # ------------------------------------------------------------------ stage store
@@ -120,50 +169,137 @@ class Timer:
 
 # ------------------------------------------------------------------ runner
 
+class _Throttle(logging.Filter):
+    """Lets through every line of ``pembjax.reproduce`` and warnings, and of the other (DEM progress)
+    lines one per ``every`` seconds."""
+
+    def __init__(self, every: float):
+        super().__init__()
+        self.every, self.last = every, -float("inf")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.name.startswith("pembjax.reproduce") or record.levelno >= logging.WARNING:
+            return True
+        now = time.monotonic()
+        if now - self.last < self.every:
+            return False
+        self.last = now
+        return True
+
+
+def run_in_worker(stage_run: Callable, cfg: dict, ctx: Context, level: int) -> tuple[dict, float, float]:
+    """Run one stage in a worker process: its log lines on stderr prefixed with the stage's name (the DEM
+    runs' progress as one line every 30 s, no bars: several workers share the terminal), at the parent's
+    logging ``level``; returns ``(result, wall [s], CPU [s])``."""
+    from pembjax import progress as P
+    lg = logging.getLogger("pembjax")
+    if ctx.progress and not any(getattr(h, "_pembjax_worker", False) for h in lg.handlers):
+        h = logging.StreamHandler(sys.stderr)
+        h._pembjax_worker = True
+        h.setFormatter(logging.Formatter(f"[{ctx.name}] %(message)s"))
+        h.addFilter(_Throttle(30.0))
+        lg.addHandler(h)
+        lg.setLevel(level)
+        lg.propagate = False
+    P.use_bars(False)
+    with Timer() as tm:
+        r = stage_run(cfg, ctx)
+    return r, tm.wall, tm.cpu
+
+
 def run(out: str = DEFAULT_OUT, scale: str = "default", *, force: bool = False, progress: bool = True,
-        argv: Sequence[str] = (), **overrides: Any) -> dict:
+        argv: Sequence[str] = (), jobs: int | None = None, **overrides: Any) -> dict:
     """Run (or resume) the pipeline; returns the report dict (also written to ``out``).
 
-    overrides: :func:`make_config`'s keyword options (seed, delta, stages, inertial_number, model_phi).
+    jobs: worker processes for the stages that can run side by side (default: one per usable core, at most
+    one per such stage; 1: every stage in this process). overrides: :func:`make_config`'s keyword options
+    (seed, delta, stages, inertial_number, model_phi).
     """
+    from pembjax import parallel
     t_run = time.perf_counter()
     cfgs = make_config(scale, **overrides)
+    reg = registry(cfgs)
+    n = len(reg)
+    order = {name: i for i, name in enumerate(reg)}
     os.makedirs(os.path.join(out, "stages"), exist_ok=True)
+    if force:   # every sample, lift and checkpoint is made again
+        for entry in os.listdir(os.path.join(out, "stages")):
+            if entry.endswith(".checkpoint") or entry == "lifts":
+                shutil.rmtree(os.path.join(out, "stages", entry), ignore_errors=True)
     results, timing = {}, {"stages": {}}
-    where = out  # where the stage files and the report are written (a temporary folder if out fails)
+    state = dict(where=out)   # where the stage files and the report are written (a temporary folder if out fails)
     up = {}
-    for i, (name, stage) in enumerate(REGISTRY.items()):
-        cfg = stage.config(cfgs, up)
-        stored = None if force else load_stage(out, name, cfg)
-        if stored is not None:
-            if progress:
-                log(f"stage {i + 1}/{len(REGISTRY)} {name}: done before, read {stage_path(out, name)} "
-                    f"(--force to redo)")
-            results[name] = stored["result"]
-            timing["stages"][name] = dict(stored["timing"], skipped=True)
+
+    def finish(name, cfg, r, wall, cpu):
+        r = clean(r)
+        tmd = dict(wall_s=wall, cpu_s=cpu)
+        # a stage that ran is never lost: if its file cannot be written in out, it goes to a temporary folder
+        # (once moved, the later stages and the report follow into the same temporary folder)
+        record = dict(config=cfg, result=r, timing=tmd)
+        state["where"], _, _ = atomic.save_outputs(state["where"], lambda folder: save_stage(folder, name, cfg, record),
+                                                   "reproduce")
+        results[name] = r
+        timing["stages"][name] = dict(tmd, skipped=False)
+        for entry in os.listdir(os.path.join(out, "stages")):     # its checkpoint served its purpose
+            if entry.startswith(name + ".") and entry.endswith(".checkpoint"):
+                shutil.rmtree(os.path.join(out, "stages", entry), ignore_errors=True)
+        if progress:
+            log(f"stage {name}: done in {wall:.1f} s wall, {cpu:.1f} s CPU; saved {stage_path(out, name)}")
+
+    pending = list(reg)
+    level = logging.getLogger("pembjax").getEffectiveLevel()
+    while pending:
+        wave = [nm for nm in pending if all(d in results for d in reg[nm].needs)]
+        pending = [nm for nm in pending if nm not in wave]
+        todo = []
+        for name in wave:
+            stage = reg[name]
+            cfg = stage.config(cfgs, up)
+            stored = None if force else load_stage(out, name, cfg)
+            if stored is not None:
+                if progress:
+                    log(f"stage {order[name] + 1}/{n} {name}: done before, read {stage_path(out, name)} "
+                        f"(--force to redo)")
+                results[name] = stored["result"]
+                timing["stages"][name] = dict(stored["timing"], skipped=True)
+            else:
+                todo.append((name, cfg))
+        workers = (min(len(parallel.usable_cores()), len(todo)) if jobs is None else min(int(jobs), len(todo)))
+        if workers > 1 and not any(reg[nm].needs for nm, _ in todo):      # side by side, one worker per core
+            tasks = [parallel.Task(nm, run_in_worker, (reg[nm].run, cfg, Context(
+                         out=out, progress=progress, force=force, results={}, name=nm, inner_progress=progress),
+                         level), cost=reg[nm].cost, data=dict(cfg=cfg)) for nm, cfg in todo]
+            with parallel.open_backend(jobs=workers) as backend:
+                timing["side_by_side"] = dict(stages=[nm for nm, _ in todo], **backend.describe())
+                if progress:
+                    log(f"stages {', '.join(nm for nm, _ in todo)}: running side by side on {backend.describe()}")
+                failed = []
+                for task, value, err in parallel.run(backend, tasks):
+                    if err is not None:          # the others finish and are saved; then it is raised
+                        failed.append(err)
+                        if progress:
+                            log(f"stage {task.name}: failed ({type(err).__name__}: {err})")
+                        continue
+                    r, wall, cpu = value
+                    finish(task.name, task.data["cfg"], r, wall, cpu)
+            if failed:
+                raise failed[0]
         else:
-            if progress:
-                log(f"stage {i + 1}/{len(REGISTRY)} {name}: running")
-            with Timer() as tm:
-                r = stage.run(cfg, Context(out=out, progress=progress, force=force, results=results))
-            r = clean(r)
-            tmd = dict(wall_s=tm.wall, cpu_s=tm.cpu)
-            # a stage that ran is never lost: if its file cannot be written in out, it goes to a temporary folder
-            # (once moved, the later stages and the report follow into the same temporary folder)
-            record = dict(config=cfg, result=r, timing=tmd)
-            where, _, _ = atomic.save_outputs(where, lambda folder: save_stage(folder, name, cfg, record),
-                                              "reproduce")
-            results[name] = r
-            timing["stages"][name] = dict(tmd, skipped=False)
-            if progress:
-                log(f"stage {name}: done in {tm.wall:.1f} s wall, {tm.cpu:.1f} s CPU; saved "
-                    f"{stage_path(out, name)}")
-        up[name] = stage.fingerprint(results[name]) if stage.fingerprint else None
+            for name, cfg in todo:
+                if progress:
+                    log(f"stage {order[name] + 1}/{n} {name}: running")
+                with Timer() as tm:
+                    r = reg[name].run(cfg, Context(out=out, progress=progress, force=force, results=results, name=name))
+                finish(name, cfg, r, tm.wall, tm.cpu)
+        for name in wave:
+            up[name] = reg[name].fingerprint(results[name]) if reg[name].fingerprint else None
+    timing["stages"] = {k: timing["stages"][k] for k in reg}      # in the pipeline's order
     timing["stages_wall_s"] = sum(v["wall_s"] for v in timing["stages"].values())
     timing["stages_cpu_s"] = sum(v["cpu_s"] for v in timing["stages"].values())
     timing["this_run_wall_s"] = time.perf_counter() - t_run
+    ordered = {k: results[k] for k in reg}
     _, rep, _ = atomic.save_outputs(
-        where, lambda folder: report.build_report(folder, scale, results, timing, list(argv)), "reproduce")
+        state["where"], lambda folder: report.build_report(folder, scale, ordered, timing, list(argv)), "reproduce")
     if progress:
         log(f"report written: {os.path.join(out, 'report.md')}, {os.path.join(out, 'report.json')}")
     return rep

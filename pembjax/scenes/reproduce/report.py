@@ -74,7 +74,7 @@ def study_comparison(rep: dict) -> list[dict]:
                          pembjax=b.get("friction_angle_deg"), scatter=FRICTION_ANGLE_STD_200MM if full else None,
                          agrees=None, note="sample size not recorded" if size is None else
                          f"{float(size) * 1e3:g} mm sample" + ("" if full else " (the study's is 200 mm)")))
-    cases = rep.get("trapdoor_cases") or ([rep["trapdoor"]] if rep.get("trapdoor") else [])
+    cases = rep.get("cases") or []
     for t in cases:
         name = f"s = {t['s'] * 1e3:.0f}, b = {t['b'] * 1e3:.0f}, h = {t['h'] * 1e3:.0f} mm"
         sc = _scatter(t)
@@ -146,22 +146,25 @@ def study_comparison_md(rows: list[dict]) -> list[str]:
 
 def build_report(out: str, scale: str, results: dict, timing: dict, argv: Sequence[str]) -> dict:
     """Write report.json, report.md and arching_vs_dem.png into ``out`` from the stage ``results`` (by
-    stage name) and ``timing``; returns the report dict."""
-    biax, trap, mod, fit = (results.get(k) for k in ("biaxial", "trapdoor", "models", "fit"))
+    stage name: ``biaxial``, the trapdoor cases ``trapdoor_*`` in the pipeline's order, ``models``, ``fit``)
+    and ``timing``; returns the report dict (the cases as the list ``cases``)."""
+    biax, mod, fit = (results.get(k) for k in ("biaxial", "models", "fit"))
+    cases = [dict(v) for k, v in results.items() if k.startswith("trapdoor") and v]
     rep = dict(scale=scale, command=command_line(argv), data_label=DATA_LABEL,
-               timing=timing, biaxial=biax, trapdoor=None, models=mod, fit=fit, files={})
-    if trap:
-        rep["trapdoor"] = {k: v for k, v in trap.items() if k not in ("curve",)}
-        rep["trapdoor"]["curve"] = trap.get("curve")
-        phi = mod["phi_deg"] if mod else None
+               timing=timing, biaxial=biax, cases=cases, models=mod, fit=fit, files={})
+    phi = mod["phi_deg"] if mod else None
+    if phi is not None:
         from pembjax.arching import default_ka
-        rep["trapdoor"]["ka_rankine_dem_phi"] = float(default_ka(math.radians(phi))) if phi is not None else None
+        ka = float(default_ka(math.radians(phi)))
+        for c in cases:
+            c["ka_rankine_dem_phi"] = ka
     rep["study_comparison"] = study_comparison(rep)
     if mod:
         plot_arching(mod, fit, os.path.join(out, "arching_vs_dem.png"))
-    for st in (biax, trap):
-        if st:
-            rep["files"].update(st.get("files", {}))
+    if biax:
+        rep["files"].update(biax.get("files", {}))
+    for c in cases:
+        rep["files"][c.get("name") or "trapdoor"] = c.get("files", {})
     if mod:
         rep["files"]["arching_png"] = "arching_vs_dem.png"
     rep["files"].update(report_md="report.md", report_json="report.json")
@@ -222,13 +225,13 @@ def markdown(rep: dict) -> str:
               f"number of the shearing {fmt(b['inertial_number'][0] if b.get('inertial_number') else None, '.2g')} "
               f"(see benchmarks/biaxial.md: the local damping's drag on the platen grows with it).",
               "", "![biaxial](biaxial_curves.png) ![mohr](biaxial_mohr.png)", ""]
-    t = rep["trapdoor"]
-    if t:
+    for i, t in enumerate(rep.get("cases") or []):
         held = t["held"]
-        L += ["## 2. Trapdoor case", "",
-              f"s = {t['s'] * 1e3:.0f} mm, b = {t['b'] * 1e3:.0f} mm, h = {t['h'] * 1e3:.0f} mm "
-              f"(h > s - b = {(t['s'] - t['b']) * 1e3:.0f} mm), {t['n_particles']} disks "
-              f"({t.get('sample_method')} sample), delta = {t['delta_max'] * 1e3:.2f} mm.", "",
+        f = t.get("files") or {}
+        rel = ">" if t["h"] > t["s"] - t["b"] else "<="
+        L += [f"## 2.{i + 1} Trapdoor case s = {t['s'] * 1e3:.0f}, b = {t['b'] * 1e3:.0f}, h = {t['h'] * 1e3:.0f} mm", "",
+              f"h {rel} s - b = {(t['s'] - t['b']) * 1e3:.0f} mm; {t['n_particles']} disks "
+              f"({t.get('sample_method')} sample, seed {t.get('seed', 0)}), delta = {t['delta_max'] * 1e3:.2f} mm.", "",
               "| quantity | value |", "| --- | --- |",
               f"| unit weight (sigma_zz-depth slope) | {t['unit_weight'] / 1e3:.2f} kN/m^3 (W / s h: "
               f"{t['unit_weight_mean'] / 1e3:.2f}; study {S.UNIT_WEIGHT_SLOPE / 1e3:.2f}) |",
@@ -245,33 +248,44 @@ def markdown(rep: dict) -> str:
               f"{fmt(t.get('ka_rankine_dem_phi'), '.3f')}; study {S.K_EXTERNAL} vs {S.KA_STUDY}) |", "",
               *external_criteria_md(t.get("external_criteria")),
               "Held E(delta): " + ", ".join(f"{d * 1e3:.2f} mm: {e:.4f}" for d, e in
-                                            zip(held["delta"], held["efficacy"])), "",
-              "![E](trapdoor_efficacy.png) ![displacement](trapdoor_displacement.png)", "",
-              "![stress](trapdoor_stress.png)", ""]
+                                            zip(held["delta"], held["efficacy"])), ""]
+        if f:
+            L += [f"![E]({f['efficacy_png']}) ![displacement]({f['displacement_png']})", "",
+                  f"![stress]({f['stress_png']})", ""]
     m = rep["models"]
     if m:
-        L += ["## 3. Arching models at this geometry", "",
-              f"gamma = {m['unit_weight'] / 1e3:.2f} kN/m^3 (DEM), DEM efficacy {m['dem_efficacy']:.4f}.", "",
-              f"| model | E at DEM phi = {m['phi_deg']:.2f} deg ({m['phi_source']}) | E at phi = {m['study_phi_deg']:g} deg |",
-              "| --- | --- | --- |"]
-        for k in m["at_dem_phi"]:
-            L.append(f"| {k} | {fmt(m['at_dem_phi'][k])} | {fmt(m['at_study_phi'][k])} |")
+        L += ["## 3. Arching models at these geometries", "",
+              f"DEM friction angle {m['phi_deg']:.2f} deg ({m['phi_source']}); each case at its own DEM unit weight.", "",
+              f"| case | DEM E | model | E at DEM phi | E at phi = {m['study_phi_deg']:g} deg |",
+              "| --- | --- | --- | --- | --- |"]
+        for c in m["cases"]:
+            name = f"s = {c['s'] * 1e3:.0f}, h = {c['h'] * 1e3:.0f} mm"
+            for k in c["at_dem_phi"]:
+                L.append(f"| {name} | {c['dem_efficacy']:.4f} | {k} | {fmt(c['at_dem_phi'][k])} | "
+                         f"{fmt(c['at_study_phi'][k])} |")
         L += ["", "![arching](arching_vs_dem.png)", ""]
     fi = rep["fit"]
     if fi:
-        L += ["## 4. Differentiable fit of the inclined model to the DEM efficacy", "",
-              f"Data: one point, {DATA_LABEL}: E = {fi['data']['E']:.4f} +- {fmt(fi['data']['sigma_E'], '.2g')} "
-              f"at s = {fi['data']['s']}, b = {fi['data']['b']}, h = {fi['data']['h']} m. Method: {fi['method']}.", "",
-              "| free parameter | fixed (gamma [N/m^3], phi [deg]) | value | SE | E model | residual | converged |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        d = fi["data"]
+        pts = "; ".join(f"E = {e:.4f} +- {fmt(sg, '.2g')} at s = {s:g}, b = {b:g}, h = {h:g} m"
+                        for e, sg, s, b, h in zip(d["E"], d["sigma_E"], d["s"], d["b"], d["h"]))
+        L += ["## 4. Differentiable fit of the inclined model to the DEM efficacies", "",
+              f"Data: {len(d['E'])} point(s), {DATA_LABEL}: {pts}. Method: {fi['method']}.", "",
+              "| free parameter | fixed (gamma [N/m^3], phi [deg]) | value | SE | E model per case | residual per case | converged |",
+              "| --- | --- | --- | --- | --- | --- | --- |"]
         for k, r in fi["fits"].items():
             if "error" in r:
                 L.append(f"| {k} | | {r['error']} | | | | |")
             else:
                 fx = ", ".join(f"{a} = {fmt(v, '.4g')}" for a, v in r["fixed"].items())
                 L.append(f"| {r['parameter']} | {fx} | {r['value']:.4f} | {fmt(r['stderr'], '.2g')} | "
-                         f"{r['efficacy_model']:.4f} | {r['residual']:.2g} | {r['success']} |")
-        L += ["", "One data point and one parameter: the fit is exact by construction; the SE is the data's "
-              "sigma (scatter of the held E plateau) propagated through dE/dparameter.", ""]
+                         f"{', '.join(f'{e:.4f}' for e in r['efficacy_model'])} | "
+                         f"{', '.join(f'{e:.2g}' for e in r['residual'])} | {r['success']} |")
+        L += ["", ("One data point and one parameter: the fit is exact by construction; the SE is the data's "
+                   "sigma (scatter of the held E plateau) propagated through dE/dparameter." if len(d["E"]) == 1 else
+                   "The SE is the Gauss-Newton one with each case's held-plateau scatter as its absolute sigma "
+                   "(the residual variance where a case has none); the residuals show how far one parameter "
+                   "carries both geometries."), ""]
     L += study_comparison_md(rep.get("study_comparison") or [])
     tm = rep["timing"]
     L += ["## Timing", "", "| stage | wall [s] | CPU [s] | this run |", "| --- | --- | --- | --- |"]

@@ -1,13 +1,14 @@
-"""The four stages' computations of ``pembjax reproduce`` (each returns its JSON-ready result dict):
+"""The stages' computations of ``pembjax reproduce`` (each returns its JSON-ready result dict):
 
 1. :func:`stage_biaxial`  -- biaxial tests at sigma_3 = 20/30/40 kPa (one batch): peak friction angle per
    pressure by eq. 4 and the Mohr-Coulomb fit over the three peaks (:mod:`pembjax.scenes.biaxial`);
-2. :func:`stage_trapdoor` -- one trapdoor case (sample cached in ``stages/trapdoor_sample.npz``),
-   settling, lowering with equilibrium holds, E(delta), figures (:mod:`pembjax.scenes.trapdoor`);
-3. :func:`stage_models`   -- the arching models of :mod:`pembjax.arching` at the case's geometry with
+2. :func:`stage_case`     -- one trapdoor case (resumable from its checkpoint folder; multilayer lifts
+   shared among the cases), settling, lowering with equilibrium holds, E(delta), figures
+   (:mod:`pembjax.scenes.trapdoor`);
+3. :func:`stage_models`   -- the arching models of :mod:`pembjax.arching` at each case's geometry with
    the DEM friction angle and unit weight (also at the study's phi = 24 deg);
 4. :func:`stage_fit`      -- the differentiable fit of the inclined model's one free parameter to the
-   DEM efficacy (:func:`pembjax.arching.fit.fit`).
+   cases' DEM efficacies (:func:`pembjax.arching.fit.fit`).
 
 The order, dependencies and storing of the stages are :mod:`pembjax.scenes.reproduce.pipeline`'s.
 Units: SI (m, Pa, N/m^3), degrees for angles.
@@ -40,9 +41,11 @@ def load_sample(path: str, key: dict, force: bool) -> tuple[np.ndarray, np.ndarr
 
 # ------------------------------------------------------------------ stage 1: biaxial
 
-def stage_biaxial(cfg: dict, out: str, progress: bool = True, force: bool = False) -> dict:
+def stage_biaxial(cfg: dict, out: str, progress: bool = True, force: bool = False,
+                  inner_progress: bool | None = None) -> dict:
     """Biaxial tests of ``cfg`` (sample cached in ``<out>/stages/biaxial_sample.npz``; ``force`` remakes
-    it); writes biaxial_curves.csv/.png and biaxial_mohr.png into ``out``; returns the stage's result."""
+    it); writes biaxial_curves.csv/.png and biaxial_mohr.png into ``out``; returns the stage's result.
+    ``inner_progress``: the DEM runs' own progress (default: ``progress``)."""
     from pembjax.scenes.biaxial import biaxial_sample, biaxial_test
     from pembjax.scenes.biaxial_output import write_outputs
 
@@ -65,7 +68,8 @@ def stage_biaxial(cfg: dict, out: str, progress: bool = True, force: bool = Fals
             f"eps_a to {cfg['strain']:.0%}")
     res = biaxial_test(pos, r, cfg["size"], cfg["size"], cfg["confining"], axial_strain=cfg["strain"],
                        inertial_number=cfg["inertial_number"], n_records=cfg["records"],
-                       chunk=cfg.get("chunk", 2000), damping_frame=cfg["damping_frame"], progress=progress)
+                       chunk=cfg.get("chunk", 2000), damping_frame=cfg["damping_frame"],
+                       progress=progress if inner_progress is None else inner_progress)
     write_outputs(res, out)   # biaxial_curves.csv, biaxial_curves.png, biaxial_mohr.png
     return dict(
         n_particles=res.n_particles, size=cfg["size"], sample_porosity=por, porosity=res.porosity,
@@ -91,47 +95,53 @@ def held_sigma(held_efficacy: ArrayLike) -> float | None:
     return float(np.std(tail, ddof=1)) if tail.size > 1 else None
 
 
-def stage_trapdoor(cfg: dict, out: str, progress: bool = True, force: bool = False) -> dict:
-    """The trapdoor case of ``cfg`` (sample cached in ``<out>/stages/trapdoor_sample.npz``; ``force``
-    remakes it); writes the trapdoor figures and trapdoor_result.npz into ``out``; returns the summary."""
-    from pembjax.scenes import trapdoor as T
+def checkpoint_folder(out: str, name: str, case) -> str:
+    """``<out>/stages/<name>.<hash>.checkpoint``: the trapdoor's own checkpoint folder of this case (its
+    sample lifts, the settling, every lowering stage), named by a hash of the case's key so that other
+    settings never meet a folder of their own (:meth:`TrapdoorCase.key`)."""
+    import hashlib
+    import json
+    digest = hashlib.sha256(json.dumps(case.key(), sort_keys=True).encode()).hexdigest()[:10]
+    return os.path.join(out, "stages", f"{name}.{digest}.checkpoint")
 
-    s, b, h = cfg["s"], cfg["b"], cfg["h"]
-    cache = os.path.join(out, "stages", "trapdoor_sample.npz")
-    key = dict(kind="pembjax.reproduce.trapdoor_sample", version=STORE_VERSION, s=s, h=h, seed=cfg["seed"],
-               method=cfg["sample"], sample_kwargs=cfg["sample_kwargs"], x64=x64())
-    sample = None
-    found = load_sample(cache, key, force)
-    if found is not None:
-        sample = (found[0], found[1])
-        sample_s = float(found[2]["wall_time_s"])
-        if progress:
-            log(f"trapdoor: sample read from {cache} ({len(sample[1])} disks)")
-    if sample is None:
-        if progress:
-            log(f"trapdoor: {cfg['sample']} sample of {s * 1e3:.0f} x {h * 1e3:.0f} mm")
-        t0 = time.perf_counter()
-        kw = dict(cfg["sample_kwargs"])
-        if cfg["sample"] == "multilayer":
-            kw["progress"] = progress
-        pos, radii, _ = T.trapdoor_sample(s, h, method=cfg["sample"], seed=cfg["seed"], **kw)
-        sample_s = time.perf_counter() - t0
-        checkpoints.save_sample(cache, key, pos, radii, dict(wall_time_s=sample_s))
-        sample = (pos, radii)
-        if progress:
-            log(f"trapdoor: sample made, {len(radii)} disks ({sample_s:.0f} s); saved to {cache}")
+
+def lift_store(out: str) -> str:
+    """``<out>/stages/lifts``: multilayer lifts shared by the cases of one width (and their seeds)."""
+    return os.path.join(out, "stages", "lifts")
+
+
+def stage_case(cfg: dict, out: str, name: str, progress: bool = True, inner_progress: bool | None = None) -> dict:
+    """The trapdoor case ``cfg`` (:class:`~pembjax.scenes.trapdoor.case.TrapdoorCase` fields) as stage
+    ``name``: the sample (multilayer lifts from :func:`lift_store`, shared with the other cases of the same
+    width and seed), settling, lowering with equilibrium holds, E(delta), figures and ``trapdoor_result.npz``
+    in ``<out>/<name>/``; resumable at any point from :func:`checkpoint_folder` (bit for bit, the trapdoor's
+    own checkpoints). ``inner_progress``: the DEM runs' own progress (default: ``progress``). Returns the
+    case's summary (:meth:`TrapdoorResult.summary`, its held plateau's scatter ``sigma_E`` and its files)."""
+    from pembjax.scenes import trapdoor as T
+    from pembjax.scenes.trapdoor.case import TrapdoorCase
+
+    case = TrapdoorCase.from_options(**cfg)
+    s, b, h = case.s, case.b, case.h
+    folder = os.path.join(out, name)
+    os.makedirs(folder, exist_ok=True)
+    ck = checkpoint_folder(out, name, case)
     if progress:
-        log(f"trapdoor: settling, then lowering by {cfg['delta'] * 1e3:g} mm in {cfg['stages']} held stages "
-            f"(target inertial number {cfg['inertial_number']:g})")
-    res = T.trapdoor_test(s, h, b, delta_max=cfg["delta"], inertial_number_target=cfg["inertial_number"],
-                          sample=sample, seed=cfg["seed"], n_records=cfg["records"], stages=cfg["stages"],
-                          progress=progress)
+        how = "resuming from " + ck if os.path.isdir(ck) and os.listdir(ck) else "starting"
+        log(f"{name}: {how}; s = {s * 1e3:.0f}, b = {b * 1e3:.0f}, h = {h * 1e3:.0f} mm "
+            f"(h {'>' if h > s - b else '<='} s - b = {(s - b) * 1e3:.0f} mm), {case.sample_method} sample, "
+            f"lowering by {case.delta_max * 1e3:g} mm in {case.stages} held stages (target I = "
+            f"{case.inertial_number_target:g})")
+    res = T.trapdoor_test(case, progress=progress if inner_progress is None else inner_progress,
+                          checkpoint_dir=ck, lift_store=lift_store(out) if case.sample_method == "multilayer" else None)
     sm = res.summary()
     sm["sigma_E"] = held_sigma(res.held_efficacy)
-    sm["wall_time_s"] = dict(sm["wall_time_s"], sample=sample_s)
-    sm["sample_method"] = cfg["sample"]
-    files = dict(efficacy_png="trapdoor_efficacy.png", displacement_png="trapdoor_displacement.png",
-                 stress_png="trapdoor_stress.png", npz="trapdoor_result.npz")
+    sm["sample_method"] = case.sample_method
+    sm["seed"] = case.seed
+    sm["name"] = name
+    sm["resumed"] = list(res.checkpoint.get("resumed", []))
+    files = {k: f"{name}/{v}" for k, v in dict(efficacy_png="trapdoor_efficacy.png",
+                                                displacement_png="trapdoor_displacement.png",
+                                                stress_png="trapdoor_stress.png", npz="trapdoor_result.npz").items()}
     T.result_to_npz(res, os.path.join(out, files["npz"]))
     T.plot_efficacy(res, os.path.join(out, files["efficacy_png"]))
     T.plot_displacement(res, os.path.join(out, files["displacement_png"]))
@@ -139,7 +149,11 @@ def stage_trapdoor(cfg: dict, out: str, progress: bool = True, force: bool = Fal
                 title=f"s = {s * 1e3:.0f} mm, b = {b * 1e3:.0f} mm, h = {h * 1e3:.0f} mm")
     sm["files"] = files
     sm["point_b"] = res.surfaces["point_b"]
+    if progress:
+        log(f"{name}: {sm['n_particles']} disks, E {sm['efficacy_initial']:.4f} -> {sm['efficacy']:.4f}, "
+            f"external failure surface {'yes' if sm['external_failure_surface'] else 'no'}")
     return sm
+
 
 # ------------------------------------------------------------------ stage 3: models
 
@@ -165,37 +179,40 @@ def models_at(s: float, b: float, h: float, phi_deg: float, gamma: float, closed
     return out
 
 
-def stage_models(cfg: dict, trap: dict, biax: dict) -> dict:
-    """The arching models at the trapdoor's geometry and unit weight, at the DEM and the study's phi."""
-    s, b, h = trap["s"], trap["b"], trap["h"]
-    gamma = float(trap["unit_weight"])
+def stage_models(cfg: dict, cases: list[dict], biax: dict) -> dict:
+    """The arching models at each case's geometry and unit weight, at the DEM and the study's phi."""
     phi = model_phi_deg(biax, cfg["model_phi"])
     cf = bool(cfg.get("closed_form", False))
-    return dict(
-        s=s, b=b, h=h, unit_weight=gamma, phi_deg=phi, phi_source=cfg["model_phi"],
-        dem_efficacy=trap["efficacy"], dem_sigma_E=trap["sigma_E"],
-        at_dem_phi=models_at(s, b, h, phi, gamma, cf), closed_form=cf,
-        at_study_phi=models_at(s, b, h, STUDY_PHI_DEG, gamma, cf), study_phi_deg=STUDY_PHI_DEG)
+    rows = []
+    for trap in cases:
+        s, b, h = trap["s"], trap["b"], trap["h"]
+        gamma = float(trap["unit_weight"])
+        rows.append(dict(name=trap.get("name"), s=s, b=b, h=h, unit_weight=gamma, dem_efficacy=trap["efficacy"],
+                         dem_sigma_E=trap["sigma_E"], at_dem_phi=models_at(s, b, h, phi, gamma, cf),
+                         at_study_phi=models_at(s, b, h, STUDY_PHI_DEG, gamma, cf)))
+    return dict(phi_deg=phi, phi_source=cfg["model_phi"], closed_form=cf, study_phi_deg=STUDY_PHI_DEG, cases=rows)
 
 
 # ------------------------------------------------------------------ stage 4: fit
 
 def one_fit(data: dict, name: str, init: float, fixed: dict, closed_form: bool = False) -> dict:
-    """Fit the inclined model's parameter ``name`` (phi [rad] or ka_factor) to ``data`` with ``fixed``."""
+    """Fit the inclined model's parameter ``name`` (phi [rad] or ka_factor) to ``data`` (arrays s, b, h, E
+    and optionally sigma_E, one entry per case) with ``fixed``; the model's E and the residual per case."""
     from pembjax.arching.fit import fit
     from pembjax.arching import evaluate
     r = fit(data, "inclined", params=(name,), init={name: init}, fixed=fixed, closed_form=closed_form)
     v, se = r.values[name], r.stderr[name]
     p = dict(fixed)
     p[name] = v
-    E_fit = float(evaluate("inclined", data["s"][0], data["b"][0], data["h"][0], p["phi"], p["gamma"],
-                           ka_factor=p.get("ka_factor", 1.0)).efficacy)
+    E_fit = [float(evaluate("inclined", s, b, h, p["phi"], p["gamma"], ka_factor=p.get("ka_factor", 1.0),
+                            closed_form=closed_form).efficacy)
+             for s, b, h in zip(data["s"], data["b"], data["h"])]
     conv = (lambda x: math.degrees(x)) if name == "phi" else (lambda x: x)
     return dict(parameter=name if name != "phi" else "phi_deg", value=conv(v), stderr=conv(se),
                 init=conv(init), fixed={k: (math.degrees(x) if k == "phi" else x) for k, x in fixed.items()},
-                efficacy_model=E_fit, residual=E_fit - float(data["E"][0]), chi2=r.chi2,
-                success=r.success, n_steps=r.n_steps, n_data=r.n_data, absolute_sigma=r.absolute_sigma,
-                compile_s=r.compile_s, wall_s=r.wall_s)
+                efficacy_model=E_fit, residual=[e - float(d) for e, d in zip(E_fit, data["E"])], chi2=r.chi2,
+                chi2_reduced=r.chi2_reduced, success=r.success, n_steps=r.n_steps, n_data=r.n_data,
+                absolute_sigma=r.absolute_sigma, compile_s=r.compile_s, wall_s=r.wall_s)
 
 
 # the expected ways a fit fails on its data: an input outside the model's range (ValueError), a solve that
@@ -204,21 +221,25 @@ def one_fit(data: dict, name: str, init: float, fixed: dict, closed_form: bool =
 FIT_FAILURES = (ValueError, RuntimeError, FloatingPointError, np.linalg.LinAlgError)
 
 
-def stage_fit(cfg: dict, trap: dict, biax: dict) -> dict:
-    """The differentiable fits of phi and of ka_factor to the trapdoor's held efficacy."""
-    s, b, h, E = trap["s"], trap["b"], trap["h"], float(trap["efficacy"])
-    sig = trap["sigma_E"]
-    data = dict(s=np.array([s]), b=np.array([b]), h=np.array([h]), E=np.array([E]),
-                sigma_E=None if not sig else np.array([sig]),
-                comments=[DATA_LABEL])
-    gamma = float(trap["unit_weight"])
+def stage_fit(cfg: dict, cases: list[dict], biax: dict) -> dict:
+    """The differentiable fits of phi and of ka_factor to the cases' held efficacies (one point per case;
+    sigma: each case's held-plateau scatter, absolute, when every case has one). gamma is fixed at the
+    cases' mean DEM unit weight (the inclined model's E does not depend on it without a surcharge)."""
+    E = [float(t["efficacy"]) for t in cases]
+    sig = [t["sigma_E"] for t in cases]
+    have_sigma = all(x for x in sig)
+    data = dict(s=np.array([t["s"] for t in cases]), b=np.array([t["b"] for t in cases]),
+                h=np.array([t["h"] for t in cases]), E=np.array(E),
+                sigma_E=np.array(sig, float) if have_sigma else None, comments=[DATA_LABEL])
+    gamma = float(np.mean([t["unit_weight"] for t in cases]))
     phi_dem = model_phi_deg(biax, cfg["model_phi"])
     phi_ok = 0.0 < phi_dem < PHI_MAX_DEG - 0.5
     cf = bool(cfg.get("closed_form", False))
-    out = dict(data_label=DATA_LABEL, data=dict(s=s, b=b, h=h, E=E, sigma_E=sig), model="inclined",
+    out = dict(data_label=DATA_LABEL, data=dict(s=data["s"], b=data["b"], h=data["h"], E=E, sigma_E=sig,
+                                                case=[t.get("name") for t in cases]),
+               model="inclined",
                method="optimistix-lm (forward-mode Jacobian through " + ("the closed form)" if cf else "diffrax)"),
-               unit_weight=gamma,
-               phi_dem_deg=phi_dem, fits={})
+               unit_weight=gamma, phi_dem_deg=phi_dem, fits={})
     init_phi = math.radians(phi_dem if phi_ok else STUDY_PHI_DEG)
     try:
         out["fits"]["phi"] = one_fit(data, "phi", init_phi, dict(gamma=gamma), cf)
@@ -233,7 +254,8 @@ def stage_fit(cfg: dict, trap: dict, biax: dict) -> dict:
     else:
         out["fits"]["ka_factor"] = dict(error=f"DEM friction angle {phi_dem:.2f} deg is outside the inclined "
                                               f"model's range (0, {PHI_MAX_DEG:g}) deg")
-    if sig is None:
-        out["note"] = "no scatter of the held efficacy (fewer than 2 stages in the second half): SE undefined"
+    if not have_sigma:
+        out["note"] = ("a case without a scatter of its held efficacy (fewer than 2 stages in the second half): "
+                       "the fit's sigma is the residual variance" if len(cases) > 1 else
+                       "no scatter of the held efficacy (fewer than 2 stages in the second half): SE undefined")
     return out
-
