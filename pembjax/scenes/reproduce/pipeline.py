@@ -193,12 +193,14 @@ def run_in_worker(stage_run: Callable, cfg: dict, ctx: Context, level: int) -> t
     logging ``level``; returns ``(result, wall [s], CPU [s])``."""
     from pembjax import progress as P
     lg = logging.getLogger("pembjax")
-    if ctx.progress and not any(getattr(h, "_pembjax_worker", False) for h in lg.handlers):
-        h = logging.StreamHandler(sys.stderr)
-        h._pembjax_worker = True
+    if ctx.progress:
+        mine = [h for h in lg.handlers if getattr(h, "_pembjax_worker", False)]
+        h = mine[0] if mine else logging.StreamHandler(sys.stderr)
+        if not mine:                     # one handler per worker process, renamed for each stage it runs
+            h._pembjax_worker = True
+            h.addFilter(_Throttle(30.0))
+            lg.addHandler(h)
         h.setFormatter(logging.Formatter(f"[{ctx.name}] %(message)s"))
-        h.addFilter(_Throttle(30.0))
-        lg.addHandler(h)
         lg.setLevel(level)
         lg.propagate = False
     P.use_bars(False)
