@@ -250,3 +250,21 @@ def test_default_scale_is_the_studys_size():
     assert all(c["seed"] == 2 and c["delta_max"] == 0.01 and c["stages"] == 4 and c["inertial_number_target"] == 5e-5
                for c in over.values())
     assert all(n.endswith("_seed2") for n in over)
+
+
+def test_chi2_tail_and_a_fit_that_one_parameter_does_not_carry():
+    scipy_stats = pytest.importorskip("scipy.stats")
+    from pembjax.scenes.reproduce import stages as ST
+    for chi2, dof in ((46.77, 1), (1.0, 1), (3.2, 2), (7.1, 3), (12.0, 6), (0.0, 4), (30.0, 11)):
+        assert ST.chi2_sf(chi2, dof) == pytest.approx(scipy_stats.chi2.sf(chi2, dof), rel=1e-12, abs=1e-300)
+    assert ST.misfit(4.0, 1, 0.5, True)["stderr_with_misfit"] == pytest.approx(1.0)
+    assert ST.misfit(0.5, 1, 0.5, True)["stderr_with_misfit"] == 0.5     # never narrowed below the data's
+    assert ST.misfit(4.0, 0, 0.5, True) == {} and ST.misfit(4.0, 2, 0.5, False) == {}
+    # two cases whose E differ far more than the inclined model's with one phi: flagged, SE widened
+    cases = [dict(name="a", s=0.32, b=0.1, h=0.5, efficacy=0.70, sigma_E=0.02, unit_weight=6.2e4),
+             dict(name="b", s=0.32, b=0.1, h=0.2, efficacy=0.46, sigma_E=0.026, unit_weight=6.0e4)]
+    out = ST.stage_fit(dict(model_phi="origin", closed_form=True), cases, dict(friction_angle_deg=23.5))
+    f = out["fits"]["phi"]
+    assert f["n_data"] == 2 and len(f["residual"]) == 2 and f["model_carries_data"] is False
+    assert f["p_value"] < 1e-6 and f["stderr_with_misfit"] > 3 * f["stderr"]
+    assert out["data"]["case"] == ["a", "b"] and out["unit_weight"] == pytest.approx(6.1e4)

@@ -125,8 +125,11 @@ def print_summary(rep: dict, out: str) -> None:
         if "error" in r:
             print(f"fit {k}: {r['error']}")
         else:
-            print(f"fit {r['parameter']} ({DATA_LABEL}): {r['value']:.4f} +- {fmt(r['stderr'], '.2g')}, "
-                  f"residuals {', '.join(f'{e:.2g}' for e in r['residual'])}")
+            se = r.get("stderr_with_misfit", r["stderr"])
+            print(f"fit {r['parameter']} ({DATA_LABEL}): {r['value']:.4f} +- {fmt(se, '.2g')}"
+                  + ("" if "p_value" not in r else f" (with the misfit; chi2 {r['chi2']:.3g}, p = {r['p_value']:.2g}"
+                     + ("" if r["model_carries_data"] else ": one parameter does not carry these cases") + ")")
+                  + f", residuals {', '.join(f'{e:.2g}' for e in r['residual'])}")
     agree = [r for r in rep.get("study_comparison", []) if r.get("agrees") is not None]
     if agree:
         print(f"the study's statements: {sum(bool(r['agrees']) for r in agree)} of {len(agree)} agree "

@@ -271,21 +271,29 @@ def markdown(rep: dict) -> str:
                         for e, sg, s, b, h in zip(d["E"], d["sigma_E"], d["s"], d["b"], d["h"]))
         L += ["## 4. Differentiable fit of the inclined model to the DEM efficacies", "",
               f"Data: {len(d['E'])} point(s), {DATA_LABEL}: {pts}. Method: {fi['method']}.", "",
-              "| free parameter | fixed (gamma [N/m^3], phi [deg]) | value | SE | E model per case | residual per case | converged |",
-              "| --- | --- | --- | --- | --- | --- | --- |"]
+              "| free parameter | fixed (gamma [N/m^3], phi [deg]) | value | SE | SE with the misfit | chi2 (p) | "
+              "E model per case | residual per case | converged |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for k, r in fi["fits"].items():
             if "error" in r:
-                L.append(f"| {k} | | {r['error']} | | | | |")
+                L.append(f"| {k} | | {r['error']} | | | | | | |")
             else:
                 fx = ", ".join(f"{a} = {fmt(v, '.4g')}" for a, v in r["fixed"].items())
+                chi = "n/a" if "p_value" not in r else f"{r['chi2']:.3g} ({r['p_value']:.2g})"
                 L.append(f"| {r['parameter']} | {fx} | {r['value']:.4f} | {fmt(r['stderr'], '.2g')} | "
+                         f"{fmt(r.get('stderr_with_misfit'), '.2g')} | {chi} | "
                          f"{', '.join(f'{e:.4f}' for e in r['efficacy_model'])} | "
                          f"{', '.join(f'{e:.2g}' for e in r['residual'])} | {r['success']} |")
+        carried = [r.get("model_carries_data") for r in fi["fits"].values() if "p_value" in r]
         L += ["", ("One data point and one parameter: the fit is exact by construction; the SE is the data's "
                    "sigma (scatter of the held E plateau) propagated through dE/dparameter." if len(d["E"]) == 1 else
                    "The SE is the Gauss-Newton one with each case's held-plateau scatter as its absolute sigma "
-                   "(the residual variance where a case has none); the residuals show how far one parameter "
-                   "carries both geometries."), ""]
+                   "(the residual variance where a case has none); p is the probability of a chi2 this large "
+                   "if the model with this one parameter were right, and the SE with the misfit is scaled by "
+                   "sqrt(chi2 / (N - 1)) where that exceeds 1.")
+              + (" **One parameter of the inclined model does not carry these cases** (p < 0.05): the DEM's E "
+                 "changes with the geometry more than the model's does, so the fitted value describes neither "
+                 "case alone." if carried and not all(carried) else ""), ""]
     L += study_comparison_md(rep.get("study_comparison") or [])
     tm = rep["timing"]
     L += ["## Timing", "", "| stage | wall [s] | CPU [s] | this run |", "| --- | --- | --- | --- |"]

@@ -208,11 +208,38 @@ def one_fit(data: dict, name: str, init: float, fixed: dict, closed_form: bool =
                             closed_form=closed_form).efficacy)
              for s, b, h in zip(data["s"], data["b"], data["h"])]
     conv = (lambda x: math.degrees(x)) if name == "phi" else (lambda x: x)
-    return dict(parameter=name if name != "phi" else "phi_deg", value=conv(v), stderr=conv(se),
-                init=conv(init), fixed={k: (math.degrees(x) if k == "phi" else x) for k, x in fixed.items()},
-                efficacy_model=E_fit, residual=[e - float(d) for e, d in zip(E_fit, data["E"])], chi2=r.chi2,
-                chi2_reduced=r.chi2_reduced, success=r.success, n_steps=r.n_steps, n_data=r.n_data,
-                absolute_sigma=r.absolute_sigma, compile_s=r.compile_s, wall_s=r.wall_s)
+    out = dict(parameter=name if name != "phi" else "phi_deg", value=conv(v), stderr=conv(se),
+               init=conv(init), fixed={k: (math.degrees(x) if k == "phi" else x) for k, x in fixed.items()},
+               efficacy_model=E_fit, residual=[e - float(d) for e, d in zip(E_fit, data["E"])], chi2=r.chi2,
+               chi2_reduced=r.chi2_reduced, success=r.success, n_steps=r.n_steps, n_data=r.n_data,
+               absolute_sigma=r.absolute_sigma, compile_s=r.compile_s, wall_s=r.wall_s)
+    out.update(misfit(r.chi2, r.n_data - 1, out["stderr"], r.absolute_sigma))
+    return out
+
+
+def chi2_sf(chi2: float, dof: int) -> float:
+    """P(X >= chi2) for X ~ chi-squared with ``dof`` >= 1 degrees of freedom, in float64: the regularised
+    upper incomplete gamma Q(dof / 2, chi2 / 2), from Q(1/2, x) = erfc(sqrt x) or Q(1, x) = e^-x and the
+    recursion Q(a + 1, x) = Q(a, x) + x^a e^-x / Gamma(a + 1)."""
+    x = 0.5 * float(chi2)
+    a, q = (0.5, math.erfc(math.sqrt(x))) if dof % 2 else (1.0, math.exp(-x))
+    while a < 0.5 * dof - 1e-9:
+        q += math.exp(a * math.log(x) - x - math.lgamma(a + 1.0)) if x > 0 else 0.0
+        a += 1.0
+    return min(1.0, q)
+
+
+def misfit(chi2: float, dof: int, stderr: float | None, absolute_sigma: bool) -> dict:
+    """How well one parameter carries the data: with absolute sigmas and dof = N - 1 > 0, the probability
+    of a chi2 at least this large if the model were right (``p_value``), and the standard error scaled
+    by sqrt(chi2 / dof) where that exceeds 1 (``stderr_with_misfit``: the Birge ratio, so that a model
+    that misses its data does not report the data's tight sigma as its uncertainty); else nothing."""
+    if not absolute_sigma or dof < 1 or chi2 is None or not math.isfinite(chi2):
+        return {}
+    p = chi2_sf(chi2, dof)
+    scale = math.sqrt(max(1.0, chi2 / dof))
+    return dict(p_value=p, stderr_with_misfit=None if stderr is None else stderr * scale,
+                model_carries_data=bool(p >= 0.05))
 
 
 # the expected ways a fit fails on its data: an input outside the model's range (ValueError), a solve that
