@@ -38,7 +38,7 @@ def test_the_home_page_is_the_whole_readme():
     assert "{{ readme_intro() }}" in index and included == set(sections), sorted(set(sections) ^ included)
     # the README's links to the site's pages are rewritten relative to the page that includes them
     out = hooks.on_page_markdown(index, _Page, None, None)
-    assert "](docs/" not in out and "](img/case1A_displacement.png)" in out
+    assert "](docs/" not in out and "](img/reproduce_s320_h500_displacement.png)" in out
     assert hooks.relink("[a](docs/guides/calibrate.md)", "guides/sweeps.md") == "[a](calibrate.md)"
 
 

@@ -23,18 +23,20 @@ STAGES = tuple(R.registry(TINY))
 CASE = STAGES[1]
 
 
-def _all_cores():
-    # undo the test worker's pinning (conftest) in the child: the pipeline then sees every core
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+# the child undoes the test worker's pinning (conftest) before JAX starts, so the pipeline sees every core
+# (done in the child itself: a preexec_fn would fork this multithreaded JAX process)
+ALL_CORES = ("import os, runpy, sys\n"
+             "if hasattr(os, 'sched_setaffinity'): os.sched_setaffinity(0, range(os.cpu_count() or 1))\n"
+             "sys.argv = ['pembjax'] + sys.argv[1:]\n"
+             "runpy.run_module('pembjax', run_name='__main__')\n")
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    p = subprocess.run([sys.executable, "-m", "pembjax", "reproduce", "--scale", "tiny", "--out", str(out)],
-                       env=env, capture_output=True, text=True, timeout=900, cwd=ROOT, preexec_fn=_all_cores)
+    p = subprocess.run([sys.executable, "-c", ALL_CORES, "reproduce", "--scale", "tiny", "--out", str(out)],
+                       env=env, capture_output=True, text=True, timeout=900, cwd=ROOT)
     return p.returncode, out, p
 
 
