@@ -207,14 +207,8 @@ def bench_scenes(p, quick, repeats):
     steps = 1000 if quick else 4000
     every = 108                                    # about the production test's record interval at 200 mm
 
-    def rate(fn, members):
-        fn()                                       # compile (and warm)
-        ts = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            ts.append(time.perf_counter() - t0)
-        return n * members * steps / statistics.median(ts)
+    def rate(fn, members):                         # compile excluded: timed() warms up first
+        return n * members * steps / timed(fn, repeats=repeats)[0]
 
     pr_0 = jax.tree_util.tree_map(lambda x: x[0], prs)      # the first stress as one scene
     ref = rate(lambda: dem.run(cfg_c, st, pr_0, steps, chunk=steps), 1)
@@ -249,14 +243,8 @@ def bench_trapdoor_scene(p, quick, repeats):
     steps = 2000 if quick else 6000
     n = cfg.n
 
-    def rate(fn):
-        fn()                                       # compile (and warm)
-        ts = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            ts.append(time.perf_counter() - t0)
-        return n * steps / statistics.median(ts)
+    def rate(fn):                                  # compile excluded: timed() warms up first
+        return n * steps / timed(fn, repeats=repeats)[0]
 
     ref = rate(lambda: dem.run(cfg, st, pr, steps, chunk=steps))
     inf = float("inf")

@@ -99,9 +99,8 @@ def checkpoint_folder(out: str, name: str, case) -> str:
     """``<out>/stages/<name>.<hash>.checkpoint``: the trapdoor's own checkpoint folder of this case (its
     sample lifts, the settling, every lowering stage), named by a hash of the case's key so that other
     settings never meet a folder of their own (:meth:`TrapdoorCase.key`)."""
-    import hashlib
-    import json
-    digest = hashlib.sha256(json.dumps(case.key(), sort_keys=True).encode()).hexdigest()[:10]
+    from pembjax.store import key_digest
+    digest = key_digest(case.key())[:10]
     return os.path.join(out, "stages", f"{name}.{digest}.checkpoint")
 
 
@@ -218,15 +217,9 @@ def one_fit(data: dict, name: str, init: float, fixed: dict, closed_form: bool =
 
 
 def chi2_sf(chi2: float, dof: int) -> float:
-    """P(X >= chi2) for X ~ chi-squared with ``dof`` >= 1 degrees of freedom, in float64: the regularised
-    upper incomplete gamma Q(dof / 2, chi2 / 2), from Q(1/2, x) = erfc(sqrt x) or Q(1, x) = e^-x and the
-    recursion Q(a + 1, x) = Q(a, x) + x^a e^-x / Gamma(a + 1)."""
-    x = 0.5 * float(chi2)
-    a, q = (0.5, math.erfc(math.sqrt(x))) if dof % 2 else (1.0, math.exp(-x))
-    while a < 0.5 * dof - 1e-9:
-        q += math.exp(a * math.log(x) - x - math.lgamma(a + 1.0)) if x > 0 else 0.0
-        a += 1.0
-    return min(1.0, q)
+    """P(X >= chi2) for X ~ chi-squared with ``dof`` >= 1 degrees of freedom (scipy's survival function)."""
+    from scipy.stats import chi2 as chi2_dist
+    return float(chi2_dist.sf(float(chi2), int(dof)))
 
 
 def misfit(chi2: float, dof: int, stderr: float | None, absolute_sigma: bool) -> dict:
