@@ -138,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     state = {}
     if as_program:
         _install_sigint_handler()
+        # a rerun or a resume skips the compilation of the programs it compiled before (PEMBJAX_COMPILE_CACHE)
+        from pembjax.runtime import enable_compile_cache
+        enable_compile_cache()
     try:
         return _main(argv, state)
     except KeyboardInterrupt:

@@ -78,7 +78,27 @@ if _worker.startswith("gw") and hasattr(os, "sched_setaffinity"):
     if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) <= len(_allowed):
         limit_cpus(cores=[_allowed[int(_worker[2:]) % len(_allowed)]])
 
+# XLA's compiled programs: one cache folder per test session (made by the first process, the xdist
+# controller, and inherited by its workers and by every CLI subprocess), so the suite never writes into
+# the user's ~/.cache and each session starts cold, as CI does; the workers use it too, so a program one
+# process compiled is read by the others (PEMBJAX_TEST_COMPILE_CACHE=0: the workers compile everything)
+if not _worker and "PEMBJAX_COMPILE_CACHE" not in os.environ:
+    import tempfile
+    os.environ["PEMBJAX_COMPILE_CACHE"] = _SESSION_CACHE = tempfile.mkdtemp(prefix="pembjax-test-xla-")
+else:
+    _SESSION_CACHE = None
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+if os.environ.get("PEMBJAX_TEST_COMPILE_CACHE", "1") != "0":
+    from pembjax.runtime import enable_compile_cache
+    enable_compile_cache()
+
+
+def pytest_unconfigure(config):
+    """The session's compile cache goes with the session (the process that made it removes it)."""
+    if _SESSION_CACHE:
+        import shutil
+        shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
 os.environ.setdefault("PEMBJAX_CI_SMALL", "1")
