@@ -38,8 +38,8 @@ def register(sub: Any) -> None:
                                          "trapdoor cases, arching models, fit; figures + report.md/json")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--full", action="store_true",
-                   help="also the study's case 1A (s = 0.32, b = 0.1, h = 0.4 m), a third trapdoor case (not timed "
-                        "yet; from the default run's stages about 20 min on a 2-core machine)")
+                   help="also the study's case 1A (s = 0.32, b = 0.1, h = 0.4 m), a third trapdoor case (about 14 min "
+                        "on a 2-core machine, against 10 for the default)")
     g.add_argument("--reduced", action="store_true",
                    help="reduced sizes (100 mm biaxial; one cell s = 0.16, b = 0.05, h = 0.2 m, 10 mm in 5 stages): "
                         "a look in minutes (3 min 11 s on one core when it was the default, 15 Dec 2026)")
