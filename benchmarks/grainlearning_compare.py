@@ -60,25 +60,29 @@ def _problem():
     import pembjax
     pembjax.enable_x64()
     from calibration_production import CACHE, make_target
-    from pembjax.calibrate.loss import _grid_points, _target_rows
+    from pembjax.calibrate.loss import grid_residuals
     tgt, _ = make_target(TARGET_SEEDS, np.ones(3), log)
     confining = tgt.confining
     window = float(min(np.max(c[0]) for c in tgt.curves.values()))
-    rows, _ = _target_rows(tgt, confining, 1.0)
-    obs, names = [], []
-    for k, ((te, tq, tv), sel) in enumerate(zip(rows, _grid_points(rows, confining, window))):
-        for name, x in (("q", np.asarray(tq)), ("eps_v", np.asarray(tv))):
-            scale = float(np.max(np.abs(x))) or (1.0 if name == "q" else 1e-3)   # as grid_residuals
-            obs.append(1.0 + (x[sel] - np.max(x[sel])) / scale)
-            names.append(f"{name}@{confining[k] / 1e3:g}kPa")
-        ctrl = np.asarray(te)[sel]
-    return tgt, confining, window, np.array(obs), names, ctrl, CACHE
+    # grid_residuals of all-zero curves is -(target / its scale) at the target's own points, in its order
+    # (per stress: q, then eps_v): the scaled target without a second copy of the points and scales
+    eps = np.array([np.asarray(tgt.curves[float(s3)][0]) for s3 in confining])
+    zero = np.zeros_like(eps)
+    scaled = -np.asarray(grid_residuals(tgt, confining, dict(eps_a=eps, q=zero, eps_v=zero), window, w_v=1.0))
+    scaled = scaled.reshape(2 * len(confining), -1)
+    obs = 1.0 + scaled - scaled.max(axis=1, keepdims=True)
+    names = [f"{n}@{s3 / 1e3:g}kPa" for s3 in confining for n in ("q", "eps_v")]
+    ctrl = eps[0][(eps[0] > 0) & (eps[0] <= window * (1 + 1e-9))]
+    return tgt, confining, window, obs, names, ctrl, CACHE
 
 
 def target_obs(path):
-    """Write the observables GrainLearning fits (shifted target curves) and their strains to ``path``."""
+    """Write the observables GrainLearning fits (shifted target curves), their strains and Table 1 to
+    ``path``."""
+    from pembjax.calibrate.forward import THETA_REF
     _, _, _, obs, names, ctrl, _ = _problem()
-    Path(path).write_text(json.dumps(dict(obs=obs.tolist(), names=names, ctrl=ctrl.tolist())))
+    Path(path).write_text(json.dumps(dict(obs=obs.tolist(), names=names, ctrl=ctrl.tolist(),
+                                          theta_ref=np.asarray(THETA_REF).tolist())))
 
 
 def evaluate(params_path, out_path, jobs):
@@ -171,13 +175,10 @@ def grainlearning(obs_path, out_path, pembjax_python, samples, iterations, jobs)
 # ---------------------------------------------------------------- the driver and the table
 
 def run(a):
-    from pembjax.calibrate.forward import THETA_REF
     with tempfile.TemporaryDirectory() as d:
         obs_path, gl_out = os.path.join(d, "obs.json"), os.path.join(d, "gl.json")
         target_obs(obs_path)
         o = json.loads(Path(obs_path).read_text())
-        o["theta_ref"] = np.asarray(THETA_REF).tolist()
-        Path(obs_path).write_text(json.dumps(o))
         t0 = time.perf_counter()
         try:
             subprocess.run([a.gl_python, __file__, "gl", obs_path, gl_out, "--pembjax-python", sys.executable,
@@ -197,12 +198,10 @@ def run(a):
                 log(f"GrainLearning: {len(res['iterations'])} iterations, {res['wall_s']:.0f} s; saved to {OUT}")
 
 
-def _pct(x):
-    return "open" if x is None else f"{100 * x:+.1f} %"
-
-
 def summary(gl_entries, fits) -> str:
     """Markdown: GrainLearning's posterior per iteration and pembjax's fits on the same target."""
+    sys.path.insert(0, str(HERE))
+    from calibration_production import _pct
     e = gl_entries[-1]
     ref = np.array(e["theta_ref"])
     out = [f"GrainLearning {e['grainlearning']} ({e['samples']} samples per iteration, ess_target 0.3), "
@@ -230,11 +229,12 @@ def summary(gl_entries, fits) -> str:
 
 
 def _fits_on_target():
+    sys.path.insert(0, str(HERE))
+    from calibration_production import _current
     p = RESULTS / "calibration_production.json"
-    fits = json.loads(p.read_text()) if p.exists() else []
+    fits = _current(json.loads(p.read_text())) if p.exists() else []
     return [f for f in fits if f["target"]["seeds"] == list(TARGET_SEEDS) and f["target"]["truth"] == [1.0, 1.0, 1.0]
-            and "unload_reload" not in f["target"]["key"] and f["result"]["member_runs"] > 0
-            and f["result"]["parameters"]["kn"].get("jacobian_snr") is not None]
+            and "unload_reload" not in f["target"]["key"] and f["result"]["member_runs"] > 0]
 
 
 def main(argv=None):

@@ -310,14 +310,14 @@ def prune_compile_cache(folder: str, max_bytes: int = COMPILE_CACHE_MAX_BYTES) -
     returns the bytes removed. (JAX bounds its cache only with the optional ``filelock`` package; a
     process that reads an entry removed meanwhile warns and compiles the program again.)"""
     try:
-        entries = [e for e in os.scandir(folder) if e.is_file()]
+        entries = sorted(((e.stat(), e.path) for e in os.scandir(folder) if e.is_file()),
+                         key=lambda sp: sp[0].st_mtime)
     except OSError:
         return 0
-    sizes = {e.path: e.stat() for e in entries}
-    total = sum(s.st_size for s in sizes.values())
+    excess = sum(st.st_size for st, _ in entries) - max_bytes
     removed = 0
-    for path, st in sorted(sizes.items(), key=lambda kv: kv[1].st_mtime):
-        if total - removed <= max_bytes:
+    for st, path in entries:
+        if removed >= excess:
             break
         try:
             os.remove(path)

@@ -81,7 +81,7 @@ if _worker.startswith("gw") and hasattr(os, "sched_setaffinity"):
 # XLA's compiled programs: one cache folder per test session (made by the first process, the xdist
 # controller, and inherited by its workers and by every CLI subprocess), so the suite never writes into
 # the user's ~/.cache and each session starts cold, as CI does; the workers use it too, so a program one
-# process compiled is read by the others (PEMBJAX_TEST_COMPILE_CACHE=0: the workers compile everything)
+# process compiled is read by the others (PEMBJAX_COMPILE_CACHE=off: every process compiles everything)
 if not _worker and "PEMBJAX_COMPILE_CACHE" not in os.environ:
     import tempfile
     os.environ["PEMBJAX_COMPILE_CACHE"] = _SESSION_CACHE = tempfile.mkdtemp(prefix="pembjax-test-xla-")
@@ -90,10 +90,11 @@ else:
 
 import jax  # noqa: E402
 
+from pembjax.runtime import enable_compile_cache  # noqa: E402
+
 jax.config.update("jax_enable_x64", True)
-if os.environ.get("PEMBJAX_TEST_COMPILE_CACHE", "1") != "0":
-    from pembjax.runtime import enable_compile_cache
-    enable_compile_cache()
+enable_compile_cache()
+os.environ.setdefault("PEMBJAX_CI_SMALL", "1")
 
 
 def pytest_unconfigure(config):
@@ -101,4 +102,3 @@ def pytest_unconfigure(config):
     if _SESSION_CACHE:
         import shutil
         shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
-os.environ.setdefault("PEMBJAX_CI_SMALL", "1")
