@@ -101,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "need float64 and the arching ODE solve does not converge in float32")
     p.add_argument("--cpus", default="auto", metavar="N|auto|all",
                    help="cores for the DEM: 'auto' runs a command that advances one scene at a time "
-                        "on one core when the scene has fewer than 10,000 disks (XLA's split of its small "
+                        "on one core when the scene has fewer than 50,000 disks (XLA's split of its small "
                         "kernels over all cores is slower; a core no other pembjax run holds, else the least "
                         "claimed) and on every core above (faster), and leaves "
                         "accelerators and multi-process commands alone (environment variable PEMBJAX_CPUS "

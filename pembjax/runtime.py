@@ -208,10 +208,14 @@ def _accelerator_expected() -> bool:
     return any(n.startswith(("jax-cuda", "jax_cuda", "jax-rocm", "jax_rocm", "libtpu")) for n in names)
 
 
-#: from this many disks on, "auto" leaves a scene on every core (measured on the 2-core benchmark machine,
-#: float64, dem.run: 2,657 disks 1.54e7 particle-steps/s on one core against 1.10e7 on two; 25,047 disks
-#: 1.16e7 on one core against 1.36e7 on two; the crossover lies between, 10,000 is a round value there)
-ALL_CORES_FROM_DISKS = 10_000
+#: from this many disks on, "auto" leaves a scene on every core. Measured (float64, dem.run, 2-core VMs):
+#: on an Intel Xeon (15 Dec 2026) 2,657 disks 1.54e7 particle-steps/s on one core against 1.10e7 on two and
+#: 25,047 disks 1.17e7 against 1.37e7; on an AMD EPYC (24 Dec 2026) 25,047 disks 2.51-2.64e7 on one core
+#: against 1.66-2.67e7 on two (five pairs of runs: 0.64-1.02 of one core) and 100,188 disks 1.49e7 against
+#: 1.78-2.08e7. The crossover lies between 2,657 and 25,047 disks on the first machine, between 25,047 and
+#: 100,188 on the second; 50,000 costs the first machine at most its 15 % at 25,047 disks, where the former
+#: 10,000 cost the second up to 36 %
+ALL_CORES_FROM_DISKS = 50_000
 
 
 def scene_cpus(requested: str | int | None = "auto", n_particles: int | None = None) -> list[int] | None:

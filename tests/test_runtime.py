@@ -89,7 +89,7 @@ def test_cli_auto_policy_pins_scene_commands_only(tmp_path):
     out = subprocess.run([sys.executable, "-c", code, "--cpus", "all", "demo"], capture_output=True, text=True,
                          timeout=120, env=env)
     assert f"cores {allowed}" in out.stdout
-    out = subprocess.run([sys.executable, "-c", code, "demo", "--n", "20000"], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-c", code, "demo", "--n", "60000"], capture_output=True, text=True,
                          timeout=120, env=env)     # a large scene: every core
     assert f"cores {allowed}" in out.stdout, out.stderr
     out = subprocess.run([sys.executable, "-c", code, "arching", "--s", "2", "--b", "0.5", "--h", "3"],
