@@ -312,8 +312,8 @@ def main(argv=None):
                     help="skip the scenes section (each scene's hot loop beside dem.run, JSON scene_ratios)")
     ap.add_argument("--cpus", default="auto",
                     help="cores for pembjax, as the CLI's --cpus: 'auto' (default: the policy a user gets, "
-                         "pembjax.runtime.scene_cpus, for the largest packing run: every core for n25k, one "
-                         "for n2600 alone), N, or 'all' (XLA's own thread pool over every core); LAMMPS always "
+                         "pembjax.runtime.scene_cpus, for the largest packing run: one core for both packings "
+                         "since 24 Dec 2026, every core from 50,000 disks), N, or 'all' (XLA's own thread pool over every core); LAMMPS always "
                          "runs on one core")
     ap.add_argument("--f64-only", action="store_true", help="measure only float64 with dem.run's advance")
     ap.add_argument("--no-compare", action="store_true",
