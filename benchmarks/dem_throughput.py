@@ -40,6 +40,7 @@ import jax.numpy as jnp  # noqa: E402
 from pembjax import dem  # noqa: E402
 from pembjax.dem import engine, neighbors  # noqa: E402
 from pembjax.peers.lammps import benchmark_lammps, lammps_available  # noqa: E402
+from pembjax.runtime import ALL_CORES_FROM_DISKS  # noqa: E402
 
 DATA = Path(__file__).resolve().parent / "data"
 KN_C, KS_C, MU, DT, G, SKIN = 2.25e7, 1.5e7, 0.7, 2.1e-5, 9.81, 0.001
@@ -312,9 +313,9 @@ def main(argv=None):
                     help="skip the scenes section (each scene's hot loop beside dem.run, JSON scene_ratios)")
     ap.add_argument("--cpus", default="auto",
                     help="cores for pembjax, as the CLI's --cpus: 'auto' (default: the policy a user gets, "
-                         "pembjax.runtime.scene_cpus, for the largest packing run: one core for both packings "
-                         "since 24 Dec 2026, every core from 50,000 disks), N, or 'all' (XLA's own thread pool over every core); LAMMPS always "
-                         "runs on one core")
+                         "pembjax.runtime.scene_cpus, for the largest packing run: one core for both packings, "
+                         f"every core from {ALL_CORES_FROM_DISKS:,} disks), N, or 'all' (XLA's own thread pool "
+                         "over every core); LAMMPS always runs on one core")
     ap.add_argument("--f64-only", action="store_true", help="measure only float64 with dem.run's advance")
     ap.add_argument("--no-compare", action="store_true",
                     help="skip the second process that measures the n25k float64 rate under the other policy "

@@ -99,9 +99,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run in float32 (default: float64). Only 'arching --closed-form' supports it (E "
                         "within ~1e-6 relative of float64); every other command refuses it: DEM positions "
                         "need float64 and the arching ODE solve does not converge in float32")
+    from pembjax.runtime import ALL_CORES_FROM_DISKS
     p.add_argument("--cpus", default="auto", metavar="N|auto|all",
                    help="cores for the DEM: 'auto' runs a command that advances one scene at a time "
-                        "on one core when the scene has fewer than 50,000 disks (XLA's split of its small "
+                        f"on one core when the scene has fewer than {ALL_CORES_FROM_DISKS:,} disks (XLA's split of its small "
                         "kernels over all cores is slower; a core no other pembjax run holds, else the least "
                         "claimed) and on every core above (faster), and leaves "
                         "accelerators and multi-process commands alone (environment variable PEMBJAX_CPUS "
