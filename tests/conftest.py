@@ -88,6 +88,12 @@ if not _worker and "PEMBJAX_COMPILE_CACHE" not in os.environ:
 else:
     _SESSION_CACHE = None
 
+# a worker that dies of a fatal signal: its dump is printed at the end, its test run once more
+from crash_rerun import (pytest_configure, pytest_handlecrashitem,  # noqa: E402,F401
+                         pytest_report_teststatus, pytest_terminal_summary, remove_dumps, start_dumps)
+
+_CRASH_DIR = start_dumps()
+
 import jax  # noqa: E402
 
 from pembjax.runtime import enable_compile_cache  # noqa: E402
@@ -98,7 +104,9 @@ os.environ.setdefault("PEMBJAX_CI_SMALL", "1")
 
 
 def pytest_unconfigure(config):
-    """The session's compile cache goes with the session (the process that made it removes it)."""
+    """The session's compile cache and crash-dump folder go with the session (the process that made them
+    removes them)."""
     if _SESSION_CACHE:
         import shutil
         shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
+    remove_dumps(_CRASH_DIR)
