@@ -88,6 +88,10 @@ def pair_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
     when the list was rebuilt. Measured on the 25,047-disk packing (one core): 1.6 ms against 3.4 ms for
     evaluating every pair from both ends (benchmarks/README.md).
 
+    ``config.contact_dtype="float32"`` (mixed precision): the geometry (``dx``, ``dy``, overlap, unit
+    normal) is computed in the state's float64, the contact law, the per-pair outputs and the gather in
+    float32; force and torque come back in float64, ``shear`` and ``fn`` in the state's dtype.
+
     Returns ``(force (N,2), torque (N,), shear (P,), fn (P,))`` (per pair, like ``state.shear``).
     """
     n = config.n
@@ -111,9 +115,16 @@ def pair_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
         wsum = None
     knc, ksc, muc = pair_values(config, params, i, j)
     m_eff = series(state.mass[i], state.mass[j]) if config.dashpots else None
-    fx, fy, fs, fn, shear = linear_contact(delta, dx * inv, dy * inv, vx[i] - vx[j], vy[i] - vy[j], wsum,
-                                           state.shear, touch, knc, ksc, muc, params.dt, m_eff,
-                                           params.beta_n, params.beta_s, config.friction)
+    law_in = (delta, dx * inv, dy * inv, vx[i] - vx[j], vy[i] - vy[j], wsum, state.shear, touch, knc, ksc,
+              muc, params.dt, m_eff, params.beta_n, params.beta_s)
+    if config.contact_dtype is not None and config.contact_dtype != config.dtype:
+        # mixed precision: the geometry and the relative velocities above are float64; the contact law,
+        # its per-pair outputs and the gather below run in float32 (measured: gathering float32
+        # velocities instead gains nothing, 2.82e7 against 2.85e7 particle-steps/s at 25,047 disks)
+        low = jnp.dtype(config.contact_dtype)
+        law_in = tuple(a if a is None or a.dtype == jnp.bool_ else jnp.asarray(a).astype(low) for a in law_in)
+    fx, fy, fs, fn, shear = linear_contact(*law_in, friction=config.friction)
+    shear, fn = shear.astype(state.shear.dtype), fn.astype(state.pos.dtype)
     zero = jnp.zeros((1,), fx.dtype)
     fx, fy, fs = (jnp.concatenate([a, zero]) for a in (fx, fy, fs))
     iota = jnp.arange(n, dtype=state.nbr.dtype)
@@ -124,6 +135,6 @@ def pair_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
         q = state.pair_slot[k]
         sgn = jnp.where(state.nbr[k] > iota, 1.0, -1.0).astype(fx.dtype)
         ax, ay, at = ax + sgn * fx[q], ay + sgn * fy[q], at + fs[q]
-    force = jnp.stack([ax, ay], axis=1)
-    torque = at * r if config.rotation else jnp.zeros_like(r)
+    force = jnp.stack([ax, ay], axis=1).astype(pos.dtype)
+    torque = at.astype(r.dtype) * r if config.rotation else jnp.zeros_like(r)
     return force, torque, shear, fn

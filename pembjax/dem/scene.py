@@ -71,7 +71,8 @@ class Scene:
               nbr_capacity: Optional[int] = None, cell_capacity: Optional[int] = None,
               pair_capacity: Optional[int] = None, wall_capacity: Optional[int] = None,
               max_overlap: float = 0.05,
-              damping_frame: Optional[Tuple[int, int, int, int]] = None) -> Tuple[Config, State, Params]:
+              damping_frame: Optional[Tuple[int, int, int, int]] = None,
+              contact_dtype: Optional[str] = None) -> Tuple[Config, State, Params]:
         """Validate and build ``(Config, State, Params)``.
 
         gravity=None (or zeros) compiles no gravity; damping=0 compiles no local damping; dashpots are
@@ -80,6 +81,7 @@ class Scene:
         damping_frame: None (PFC's local damping on the absolute velocity) or the indices (left, right,
         floor, top) of four plane walls: damping on the velocity relative to their affine field
         (:class:`pembjax.dem.types.Config`).
+        contact_dtype: None, or "float32" for the mixed-precision mode of float64 (Config.contact_dtype).
         box defaults to the bounding box of particles and walls with a margin of one cell.
         """
         pos, rad = self.positions, self.radii
@@ -129,7 +131,7 @@ class Scene:
                         box=box, cell_size=cell, skin=skin, walls=walls, gravity=has_gravity,
                         rotation=rotation, dashpots=dashpots, local_damping=local_damping, friction=friction,
                         uniform_stiffness=uniform, rebuild_every=rebuild_every, dtype=dtype,
-                        damping_frame=damping_frame)
+                        damping_frame=damping_frame, contact_dtype=contact_dtype)
 
         def wall_vals(key, default):
             return [default if w[key] is None else w[key] for w in self.walls]

@@ -79,6 +79,12 @@ class Config:
         :mod:`pembjax.dem.stiffness` decides).
     rebuild_every: 0 = rebuild by the skin criterion; k > 0 = rebuild unconditionally every k steps.
     dtype: "float64" (default) or "float32".
+    contact_dtype: None (default: the contact law in ``dtype``) or ``"float32"`` with ``dtype="float64"``:
+        the **mixed-precision mode** -- positions, velocities, the pair geometry (separation, overlap,
+        unit normal) and the integration stay float64; the contact law on the pair list (forces, shear
+        spring increment and Coulomb cap), its per-pair outputs and the gather of the pair forces onto
+        the particles run in float32, and the summed force is cast back to float64. Wall contacts stay in
+        ``dtype``. Its error against float64 is measured in benchmarks/README.md ("Mixed precision").
 
     Named choices of the step (static, like the flags above; the defaults are the engine's PFC cycle,
     bit for bit; see :mod:`pembjax.dem.damping` and :func:`pembjax.dem.walls.servo_stiffness`):
@@ -116,6 +122,7 @@ class Config:
     damping_v_eps: float = 0.0
     damping_w_eps: float = 0.0
     servo_stiffness: str = "contacts"
+    contact_dtype: Optional[str] = None
 
     @property
     def n_walls(self) -> int:
@@ -156,7 +163,8 @@ SERVO_STIFFNESS_RULES = ("contacts", "fixed")
 # the step's named choices at their defaults (checkpoint keys leave these out, so that checkpoints written
 # before the choices existed still resume)
 STEP_OPTION_DEFAULTS = dict(damping_law="sign", damping_v_eps=0.0, damping_w_eps=0.0,
-                            servo_stiffness="contacts", friction=True)
+                            servo_stiffness="contacts", friction=True, contact_dtype=None)
+CONTACT_DTYPES = (None, "float32")
 
 
 def _check_step_options(c: "Config") -> None:
@@ -181,6 +189,11 @@ def _check_step_options(c: "Config") -> None:
         raise ValueError(f"servo_stiffness must be one of {SERVO_STIFFNESS_RULES}; got {c.servo_stiffness!r}")
     if c.servo_stiffness == "fixed" and not c.has_servo:
         raise ValueError("servo_stiffness='fixed' needs a servo wall (the Config has none)")
+    if c.contact_dtype not in CONTACT_DTYPES:
+        raise ValueError(f"contact_dtype must be None or 'float32'; got {c.contact_dtype!r}")
+    if c.contact_dtype == "float32" and c.dtype != "float64":
+        raise ValueError(f"contact_dtype='float32' is the mixed mode of dtype='float64'; the Config has dtype="
+                         f"{c.dtype!r} (its contact law is already in that dtype: leave contact_dtype None)")
 
 
 def _register(cls, data, meta=()):
