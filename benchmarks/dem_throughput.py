@@ -10,7 +10,8 @@ skin 1 mm in both (LAMMPS ``neighbor 0.001 bin``, pembjax Verlet skin 1 mm). Par
 order (``neighbors.spatial_order``), identically for both engines.
 
 Reported: particle-steps/s (N x steps / wall time of the compiled scan, after warm-up, median of
-repeats; ``block_until_ready``) for float64 and float32, compile time, peak RSS, XLA's compiled
+repeats; ``block_until_ready``) for float64, float32 and the mixed mode (float64 with
+``contact_dtype="float32"``: JSON key ``mixed``, ``ratio_mixed``), compile time, peak RSS, XLA's compiled
 memory analysis, LAMMPS (``benchmark_lammps``: one core, N x steps / "Loop time") and the ratio; for
 the 2,600-disk packing also: a batch of 8 scenes (``make_batched_step`` vs ``jax.vmap(make_step)``),
 jvp with 3 tangents (kn, ks, mu) and reverse-mode gradient of a wall force after N steps relative to the
@@ -66,6 +67,10 @@ def tight_capacity(p):
 
 
 def build(p, dtype="float64", nbr_capacity=None):
+    """dtype: "float64", "float32" or "mixed" (float64 with contact_dtype="float32", Config.contact_dtype)."""
+    contact_dtype = None
+    if dtype == "mixed":
+        dtype, contact_dtype = "float64", "float32"
     W = p["box"][1]
     sc = dem.Scene(p["pos"], p["rad"], density=p["rho"], velocities=p["vel"], omegas=p["om"])
     sc.add_wall((0, 0), (1, 0), kind="plane", name="floor")
@@ -75,7 +80,7 @@ def build(p, dtype="float64", nbr_capacity=None):
     c = 2 * p["rad"].max() + SKIN
     return sc.build(kn=2 * KN_C, ks=2 * KS_C, mu=MU, damping=0.0, gravity=(0.0, -G), dt=DT, skin=SKIN,
                     dtype=dtype, box=(-c, W + c, -c, H + 0.05), max_overlap=1.0,
-                    nbr_capacity=nbr_capacity)
+                    nbr_capacity=nbr_capacity, contact_dtype=contact_dtype)
 
 
 def timed(fn, *args, repeats=3):
@@ -343,7 +348,7 @@ def main(argv=None):
         K = a.nbr_capacity or tight_capacity(p)
         case = {}
         variants = (("float64", "advance"),) if a.f64_only else \
-            (("float64", "advance"), ("float32", "advance"), ("float64", "scan"))
+            (("float64", "advance"), ("float32", "advance"), ("mixed", "advance"), ("float64", "scan"))
         for dtype, path in variants:
             r, built = bench_pembjax(p, dtype, steps[tag], rep, K, path)
             if r["overflow"]:
@@ -358,10 +363,12 @@ def main(argv=None):
             lr = bench_lammps(p, lsteps[tag], 1 if q else 3)
             case["lammps"] = lr
             case["ratio_float64"] = case["float64"]["particle_steps_per_s"] / lr["particle_steps_per_s"]
-            if "float32" in case:
-                case["ratio_float32"] = case["float32"]["particle_steps_per_s"] / lr["particle_steps_per_s"]
+            for v in ("float32", "mixed"):
+                if v in case:
+                    case[f"ratio_{v}"] = case[v]["particle_steps_per_s"] / lr["particle_steps_per_s"]
             log(f"{tag} LAMMPS: {lr['particle_steps_per_s']:.3e} particle-steps/s; ratio pembjax/LAMMPS "
-                f"{case['ratio_float64']:.2f} (f64)" + (f", {case['ratio_float32']:.2f} (f32)" if "float32" in case else ""))
+                f"{case['ratio_float64']:.2f} (f64)" + (f", {case['ratio_float32']:.2f} (f32)" if "float32" in case else "")
+                + (f", {case['ratio_mixed']:.2f} (mixed)" if "mixed" in case else ""))
         if tag == "n2600" and not a.no_scenes:
             case["scenes"] = bench_scenes(p, q, rep)
             out["scene_ratios"] = case["scenes"]["scene_ratios"]
@@ -386,8 +393,9 @@ def main(argv=None):
     ncores = len(out["cpus"])
     if big:
         out["pembjax_particle_steps_per_s"] = big["float64"]["particle_steps_per_s"]
-        if "float32" in big:
-            out["pembjax_float32_particle_steps_per_s"] = big["float32"]["particle_steps_per_s"]
+        for v in ("float32", "mixed"):
+            if v in big:
+                out[f"pembjax_{v}_particle_steps_per_s"] = big[v]["particle_steps_per_s"]
         rates = {ncores: big["float64"]["particle_steps_per_s"]}
         if not a.no_compare and (a.only in (None, "n25k")):
             other = "all" if ncores == 1 else "1"
@@ -408,8 +416,9 @@ def main(argv=None):
             lmp = big["lammps"]["particle_steps_per_s"]
             out["lammps_particle_steps_per_s"] = lmp
             out["ratio"] = big["ratio_float64"]          # the settings this invocation ran with
-            if "ratio_float32" in big:
-                out["ratio_float32"] = big["ratio_float32"]
+            for v in ("float32", "mixed"):
+                if f"ratio_{v}" in big:
+                    out[f"ratio_{v}"] = big[f"ratio_{v}"]
             if 1 in rates:
                 out["ratio_one_core"] = rates[1] / lmp
             if max(rates) > 1:

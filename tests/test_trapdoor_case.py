@@ -21,6 +21,8 @@ def _changed(f, v):
         return "absolute"
     if f.name == "sample_kwargs":
         return {"stages": 3}
+    if f.name == "contact_dtype":
+        return "float32"
     if v is None:                                   # speed, grid_cell
         return 0.01
     if isinstance(v, bool):
@@ -53,6 +55,8 @@ def test_key_content_is_that_of_case_version_1():
         damping=0.7, dt=2.1e-5, x64=x64, sample=dict(method="multilayer", seed=3, kwargs={}))
     keys = list(T.TrapdoorCase().key())
     assert keys[-2:] == ["x64", "sample"] and keys[:3] == ["s", "b", "h"]
+    # the mixed-precision mode enters the key only when set, so float64 keys stay those of version 1
+    assert T.TrapdoorCase(contact_dtype="float32").key() == dict(T.TrapdoorCase().key(), contact_dtype="float32")
 
 
 def test_a_given_sample_enters_the_key_by_its_checksum():

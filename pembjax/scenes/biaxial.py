@@ -150,7 +150,7 @@ def build_phase(pos: ArrayLike, radii: ArrayLike, width: float, height: float, p
                 mu: float, wall_mu: float, density: float, damping: float, dt: float, box: tuple, servo_vmax: float,
                 nbr_capacity: int | None = None, cell_capacity: int | None = None,
                 pair_capacity: int | None = None, wall_capacity: int | None = None,
-                damping_frame: str = "absolute") -> tuple[Config, State, Params]:
+                damping_frame: str = "absolute", contact_dtype: str | None = None) -> tuple[Config, State, Params]:
     """The engine's ``(config, state, params)`` of one sample in one phase of the biaxial test.
 
     ``pos`` (N, 2), ``radii`` (N,) [m] fill 0 <= x <= width, 0 <= y <= height; ``phase`` is
@@ -160,7 +160,8 @@ def build_phase(pos: ArrayLike, radii: ArrayLike, width: float, height: float, p
     capacities default to the engine's estimate (give them to share one config between samples/phases).
     damping_frame: ``"absolute"`` (PFC's local damping on the absolute velocity; the default here, which
     the calibration's forward model uses) or ``"affine"`` (on the velocity relative to the four walls'
-    affine field, :data:`DAMPING_FRAMES`; :func:`biaxial_test`'s default).
+    affine field, :data:`DAMPING_FRAMES`; :func:`biaxial_test`'s default). contact_dtype: None (float64
+    throughout) or ``"float32"``, the mixed-precision mode (:class:`pembjax.dem.types.Config`).
     """
     if phase not in ("consolidate", "shear"):
         raise ValueError(f"phase must be 'consolidate' or 'shear'; got {phase!r}")
@@ -171,7 +172,7 @@ def build_phase(pos: ArrayLike, radii: ArrayLike, width: float, height: float, p
     return sc.build(kn=kn, ks=ks, mu=mu, damping=damping, gravity=None, dt=dt, box=box,
                     servo_vmax=servo_vmax, nbr_capacity=nbr_capacity, cell_capacity=cell_capacity,
                     pair_capacity=pair_capacity, wall_capacity=wall_capacity,
-                    max_overlap=0.5, damping_frame=DAMPING_FRAMES[damping_frame])
+                    max_overlap=0.5, damping_frame=DAMPING_FRAMES[damping_frame], contact_dtype=contact_dtype)
 
 
 def stack_members(tree: Any, n: int) -> Any:
@@ -214,7 +215,7 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
                  inertial_number: float = 1.25e-4, n_records: int = 100, consolidation_steps: int = 20000,
                  consolidation_tol: float = 0.01, chunk: int = 2000, servo_vmax: float = 0.5, ramp_records: int = 5,
                  damping_frame: str = "affine", members: str = "auto", progress: bool = False,
-                 unload_reload: dict | None = None) -> BiaxialResult:
+                 unload_reload: dict | None = None, contact_dtype: str | None = None) -> BiaxialResult:
     """Run the biaxial test on a sample (pos (N,2), radii (N,) [m], occupying [0,width] x [0,height]).
 
     confining: sigma_3 values [Pa], run as one batch. axial_strain: final eps_a. Consolidation runs in
@@ -240,6 +241,9 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     elastic moduli E_ur and nu_ur (:func:`unload_branch_moduli`; ``unload_reload`` of the result), in
     which ks shows (benchmarks/calibration.md); the loop's records stay in the curves (:func:`monotonic`
     takes them out).
+
+    contact_dtype: None (default: float64 throughout) or ``"float32"``: the mixed-precision mode
+    (:class:`pembjax.dem.types.Config`; its error: benchmarks/README.md, "Mixed precision").
     """
     confining = np.atleast_1d(np.asarray(confining, float))
     if np.any(confining <= 0):
@@ -264,7 +268,7 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     margin = 0.25 * max(width, height)
     box = (-margin, width + margin, -margin, height + margin)
     kw = dict(kn=kn, ks=ks, mu=mu, wall_mu=wall_mu, density=density, damping=damping, dt=dt, box=box,
-              servo_vmax=servo_vmax, damping_frame=damping_frame)
+              servo_vmax=servo_vmax, damping_frame=damping_frame, contact_dtype=contact_dtype)
     cfg_c, st, pr_c = build_phase(pos, radii, width, height, "consolidate", **kw)
     pr_c = pr_c.replace(wall_mu=jnp.full_like(pr_c.wall_mu, wall_mu))
     t0 = time.perf_counter()

@@ -51,7 +51,9 @@ class TrapdoorCase:
     ``n_records`` E(delta) records; initial settling to ``eq_tol`` / ``v_tol`` within
     ``max_settle_steps``; Table 1 material ``kn``, ``ks`` [N/m], ``mu``, ``density`` [kg/m^3],
     ``damping``, ``dt`` [s]; the sample (``sample_method``, ``seed``, ``sample_kwargs``: keywords of the
-    generator); the analysis (``grid_cell`` [m], ``f_external``, ``f_internal``, ``reference``).
+    generator); the analysis (``grid_cell`` [m], ``f_external``, ``f_internal``, ``reference``);
+    ``contact_dtype`` None (float64) or ``"float32"``: the mixed-precision mode of the trapdoor phases
+    (:class:`pembjax.dem.types.Config`; the sample is made in float64 either way).
     Invalid values raise ValueError naming the parameter (:meth:`validate`, on construction).
     """
     s: float = _opt(0.32, "float")
@@ -83,6 +85,7 @@ class TrapdoorCase:
     f_external: float = _opt(0.1, "analysis")
     f_internal: float = _opt(0.9, "analysis")
     reference: str = _opt("pile_column", "analysis")
+    contact_dtype: Optional[str] = _opt(None, "precision")
 
     def __post_init__(self):
         if self.sample_kwargs is not None:     # a private copy: the caller's dict may change later
@@ -112,6 +115,9 @@ class TrapdoorCase:
             raise ValueError(f"stages must be >= 1; got {self.stages!r}")
         if self.reference not in REFERENCES:
             raise ValueError(f"reference must be 'pile_column' or 'absolute'; got {self.reference!r}")
+        if self.contact_dtype not in (None, "float32"):
+            raise ValueError(f"contact_dtype must be None (float64) or 'float32' (mixed precision); got "
+                             f"{self.contact_dtype!r}")
 
     def key(self, sample: tuple | None = None) -> dict:
         """JSON-ready key of the trajectory: every field but the analysis ones, float64 on/off (``x64``)
@@ -123,6 +129,8 @@ class TrapdoorCase:
         case = {f.name: conv[f.metadata["kind"]](getattr(self, f.name)) for f in dataclasses.fields(self)
                 if f.metadata["kind"] in conv}
         case["x64"] = bool(jnp.zeros(()).dtype == jnp.float64)
+        if self.contact_dtype is not None:   # only when set: keys of float64 runs stay as they were
+            case["contact_dtype"] = self.contact_dtype
         case["sample"] = (dict(method=self.sample_method, seed=int(self.seed), kwargs=self.sample_kwargs or {})
                           if sample is None else dict(given=checkpoints.fingerprint_arrays(*sample)))
         return json.loads(json.dumps(case, default=float))

@@ -109,7 +109,7 @@ CASE_FROM_ARGS = dict(
 )
 #: the case fields the command line leaves at their defaults (library options only)
 FIXED_BY_CLI = ("lag_fraction", "hold_tol", "hold_v_tol", "eq_tol", "v_tol", "max_settle_steps", "kn", "ks", "mu",
-                "density", "damping", "dt", "grid_cell", "f_external", "f_internal", "reference")
+                "density", "damping", "dt", "grid_cell", "f_external", "f_internal", "reference", "contact_dtype")
 
 
 def case_from_args(args: argparse.Namespace, s: float | None = None, h: float | None = None) -> TrapdoorCase:

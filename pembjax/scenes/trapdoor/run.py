@@ -123,7 +123,8 @@ def trapdoor_test(*args: Any, sample: tuple | None = None, progress: bool = Fals
         info = json.loads(json.dumps(dict(info, case_wall_time_s=times["sample"]), default=float))  # as read back
         checkpoints.save_sample(sample_path, sample_file_key(key), pos, radii, dict(info=info))
     config, state, params = build_trapdoor(pos, radii, s, b, delta_max=delta_max, kn=c.kn, ks=c.ks, mu=c.mu,
-                                           density=c.density, damping=c.damping, dt=c.dt)
+                                           density=c.density, damping=c.damping, dt=c.dt,
+                                           contact_dtype=c.contact_dtype)
     settle_steps = 0
     if c.settle_frictionless:
         p0 = params.replace(mu=jnp.zeros_like(params.mu), wall_mu=jnp.zeros_like(params.wall_mu))

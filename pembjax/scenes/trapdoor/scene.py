@@ -63,8 +63,10 @@ def trapdoor_sample(s: float, h: float, *, method: str = "multilayer", lift: flo
 def build_trapdoor(pos: ArrayLike, radii: ArrayLike, s: float, b: float, *, delta_max: float = DELTA_MAX_1A,
                    kn: float = KN, ks: float = KS, mu: float = MU, density: float = DENSITY,
                    damping: float = DAMPING, dt: float = DT, gravity: float = GRAVITY,
-                   dtype: str = "float64") -> tuple[Config, State, Params]:
+                   dtype: str = "float64", contact_dtype: str | None = None) -> tuple[Config, State, Params]:
     """Build ``(config, state, params)`` of the unit cell (walls as in the module docstring).
+
+    contact_dtype: None, or ``"float32"`` for the mixed-precision mode (:class:`pembjax.dem.types.Config`).
 
     The trapdoor is a VELOCITY wall at rest (``params.wall_velocity`` zero); set its velocity to lower it.
     """
@@ -84,7 +86,7 @@ def build_trapdoor(pos: ArrayLike, radii: ArrayLike, s: float, b: float, *, delt
     cell = 2 * float(radii.max()) + 0.5 * float(np.mean(radii))
     box = (-cell, s + cell, -depth - cell, top + cell)
     return sc.build(kn=kn, ks=ks, mu=mu, damping=damping, gravity=(0.0, -gravity), dt=dt, box=box,
-                    dtype=dtype, max_overlap=0.5)
+                    dtype=dtype, max_overlap=0.5, contact_dtype=contact_dtype)
 
 
 def observe(state: State) -> dict:

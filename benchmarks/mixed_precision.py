@@ -1,0 +1,251 @@
+"""The mixed-precision mode's error against float64 (Config.contact_dtype="float32"), on whole scenes.
+
+    python benchmarks/mixed_precision.py run JOB [JOB ...]     # one process; jobs below
+    python benchmarks/mixed_precision.py report                # markdown tables from the stored jobs
+
+The mode keeps positions, velocities, the pair geometry and the integration in float64 and runs the contact
+law, its per-pair outputs and the force gather in float32. Its rounding (1e-7 of a contact force) is far
+below every physical tolerance, but DEM packings are chaotic: a perturbation of 1e-15 m grows to the size of
+the motion within a few thousand steps, so after a scene the two modes are two different, equally valid
+trajectories. The test is therefore statistical: the mode passes where its results differ from float64's by
+no more than float64's own scatter (packings, sample seeds), case by case.
+
+Jobs (each writes ``benchmarks/results/mixed_precision/<job>.json``; a stored job is not rerun unless
+``--force``):
+
+- ``forces``: one contact-force evaluation on the settled packings of benchmarks/data (25,047 and 2,657
+  disks, as benchmarks/dem_throughput.py builds them): the mixed force on each particle against float64's,
+  relative to the largest contact force.
+- ``trajectory``: 2,000 undamped steps of the 25,047-disk packing under gravity from the same state: the
+  mixed run's parting from float64 beside float64's own parting from a 1e-15 m nudge of one particle.
+- ``biaxial:<seed>:<mode>``: the production biaxial test (200 mm radius-expansion sample of ``seed``,
+  Table 1, sigma_3 = 20/30/40 kPa, I = 1.25e-4, to 10 %): the study's friction angle (eq. 4, c = 0).
+  ``mode`` is ``f64`` or ``mixed``.
+- ``trapdoor:<seed>:<mode>``: the study's external-surface case of ``pembjax reproduce`` (s = 320 mm,
+  b = 100 mm, h = 500 mm, every other option at its default), multilayer sample of ``seed`` (made in
+  float64 and shared by the two modes through one lift store): E at delta_max (door held), the verdict,
+  theta.
+
+Each process pins itself to one core (the CLI's policy for scenes of this size); run two processes side by
+side, one per core, with disjoint jobs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+OUT = os.path.join(HERE, "results", "mixed_precision")
+MODES = {"f64": None, "mixed": "float32"}
+
+
+def log(*a):
+    print(*a, file=sys.stderr, flush=True)
+
+
+def machine():
+    model = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "")
+    except OSError:
+        pass
+    import jax
+    return dict(cpu=model, cores=os.cpu_count(), python=platform.python_version(), jax=jax.__version__,
+                date=time.strftime("%Y-%m-%d"))
+
+
+def job_forces():
+    import jax.numpy as jnp
+    import numpy as np
+    from dem_throughput import build, load
+    from pembjax.dem import contact
+    out = {}
+    for tag in ("n25k", "n2600"):
+        p = load(tag)
+        cfg, st, pr = build(p, "float64")
+        f64 = contact.pair_forces(cfg, pr, st)
+        f32 = contact.pair_forces(cfg.replace(contact_dtype="float32"), pr, st)
+        scale = float(jnp.max(f64[3]))
+        dF = np.asarray(jnp.linalg.norm(f32[0] - f64[0], axis=1))
+        Fm = np.asarray(jnp.linalg.norm(f64[0], axis=1))
+        big = Fm > 1e-3 * scale
+        out[tag] = dict(n=cfg.n, contacts=int(jnp.sum(f64[3] > 0)), max_contact_force_n=scale,
+                        max_force_error_over_max_contact_force=float(dF.max() / scale),
+                        median_relative_force_error=float(np.median(dF[big] / Fm[big])),
+                        max_fn_error_over_max_contact_force=float(jnp.max(jnp.abs(f32[3] - f64[3])) / scale),
+                        float32_eps=float(np.finfo(np.float32).eps))
+        log(f"forces {tag}: max |dF| / max fn = {out[tag]['max_force_error_over_max_contact_force']:.2e}, "
+            f"median |dF|/|F| = {out[tag]['median_relative_force_error']:.2e}")
+    return out
+
+
+def job_trajectory(n_steps=2000):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from dem_throughput import build, load
+    from pembjax.dem import engine
+    p = load("n25k")
+    cfg, st, pr = build(p, "float64")
+    run = lambda c, s: jax.jit(engine.make_advance(c), static_argnums=2)(s, pr, n_steps)  # noqa: E731
+    a = run(cfg, st)
+    b = run(cfg.replace(contact_dtype="float32"), st)
+    nudged = st.replace(pos=st.pos.at[0, 0].add(1e-15))
+    c = run(cfg, nudged)
+    moved = float(jnp.max(jnp.abs(a.pos - st.pos)))
+    floor = lambda s: float(s.wall_fn[0])   # noqa: E731  (wall 0: the floor)
+    out = dict(n=cfg.n, steps=n_steps, max_displacement_m=moved,
+               mixed_vs_f64_max_m=float(jnp.max(jnp.abs(b.pos - a.pos))),
+               mixed_vs_f64_median_m=float(jnp.median(jnp.abs(b.pos - a.pos))),
+               nudged_vs_f64_max_m=float(jnp.max(jnp.abs(c.pos - a.pos))),
+               nudged_vs_f64_median_m=float(jnp.median(jnp.abs(c.pos - a.pos))),
+               floor_force_mixed_rel=abs(floor(b) / floor(a) - 1), floor_force_nudged_rel=abs(floor(c) / floor(a) - 1))
+    log(f"trajectory: mixed - f64 {out['mixed_vs_f64_max_m']:.2e} m, nudged - f64 {out['nudged_vs_f64_max_m']:.2e} m "
+        f"(max displacement {moved:.2e} m)")
+    return out
+
+
+def job_biaxial(seed, mode, cache):
+    from biaxial_rates import CONF, sample
+    from pembjax.scenes.biaxial import biaxial_test
+    pos, r = sample(0.2, seed, cache)
+    w0, c0 = time.perf_counter(), time.process_time()
+    res = biaxial_test(pos, r, 0.2, 0.2, CONF, contact_dtype=MODES[mode])
+    return dict(seed=seed, mode=mode, n=int(len(r)), friction_angle_deg=float(res.friction_angle_deg),
+                peak_friction_angle_deg=res.peak_friction_angle_deg.tolist(), peak_q_pa=res.peak_q.tolist(),
+                steps=res.steps, wall_time_s=time.perf_counter() - w0, cpu_time_s=time.process_time() - c0)
+
+
+def job_trapdoor(seed, mode, lifts):
+    from pembjax.scenes.trapdoor import trapdoor_test
+    w0 = time.perf_counter()
+    res = trapdoor_test(s=0.32, b=0.1, h=0.5, seed=seed, contact_dtype=MODES[mode], lift_store=lifts)
+    sm = res.summary()
+    return dict(seed=seed, mode=mode, n=sm["n_particles"], efficacy=sm["efficacy"],
+                efficacy_moving=sm["efficacy_moving"], external_failure_surface=sm["external_failure_surface"],
+                theta_deg=sm["theta_deg"], k_external=sm["k_external"], unit_weight=sm["unit_weight"],
+                steps=sm["steps"], phase_wall_time_s=sm["wall_time_s"], wall_time_s=time.perf_counter() - w0)
+
+
+def run(args):
+    import pembjax
+    from pembjax.runtime import scene_cpus
+    scene_cpus("auto", 5000)          # one core, as the CLI's default for scenes of these sizes
+    pembjax.enable_x64()
+    from pembjax.atomic import write_json
+    os.makedirs(args.out, exist_ok=True)
+    for job in args.jobs:
+        path = os.path.join(args.out, job.replace(":", "_") + ".json")
+        if os.path.exists(path) and not args.force:
+            log(f"[stored] {job}")
+            continue
+        kind, *rest = job.split(":")
+        t0 = time.perf_counter()
+        if kind == "forces":
+            res = job_forces()
+        elif kind == "trajectory":
+            res = job_trajectory()
+        elif kind == "biaxial":
+            res = job_biaxial(int(rest[0]), rest[1], args.cache)
+        elif kind == "trapdoor":
+            res = job_trapdoor(int(rest[0]), rest[1], args.lifts)
+        else:
+            raise SystemExit(f"unknown job {job!r}")
+        res = dict(job=job, machine=machine(), job_wall_time_s=time.perf_counter() - t0, result=res)
+        write_json(path, res, indent=1)
+        log(f"[done] {job} in {res['job_wall_time_s']:.0f} s: "
+            + json.dumps({k: v for k, v in res["result"].items() if not isinstance(v, (dict, list))}))
+
+
+def _stored(out):
+    db = {}
+    for name in sorted(os.listdir(out)) if os.path.isdir(out) else []:
+        if name.endswith(".json"):
+            with open(os.path.join(out, name)) as f:
+                d = json.load(f)
+            db[d["job"]] = d
+    return db
+
+
+def report(args):
+    import numpy as np
+    db = _stored(args.out)
+    lines = []
+    if "forces" in db:
+        lines += ["| packing | N | contacts | max abs(dF) / max fn | median abs(dF) / abs(F) | max abs(d fn) / max fn |",
+                  "|---|---|---|---|---|---|"]
+        for tag, r in db["forces"]["result"].items():
+            lines.append(f"| {tag} | {r['n']:,} | {r['contacts']:,} | {r['max_force_error_over_max_contact_force']:.1e} | "
+                         f"{r['median_relative_force_error']:.1e} | {r['max_fn_error_over_max_contact_force']:.1e} |")
+        lines.append("")
+    if "trajectory" in db:
+        r = db["trajectory"]["result"]
+        lines += [f"Trajectory ({r['n']:,} disks, {r['steps']:,} undamped steps, largest displacement "
+                  f"{r['max_displacement_m']:.1e} m): mixed - float64 max {r['mixed_vs_f64_max_m']:.1e} m (median "
+                  f"{r['mixed_vs_f64_median_m']:.1e}), floor force {r['floor_force_mixed_rel']:.2%} apart; float64 "
+                  f"nudged by 1e-15 m - float64 max {r['nudged_vs_f64_max_m']:.1e} m (median "
+                  f"{r['nudged_vs_f64_median_m']:.1e}), floor force {r['floor_force_nudged_rel']:.2%}.", ""]
+    for kind, val, unit, fmt in (("biaxial", "friction_angle_deg", "deg", "{:.2f}"), ("trapdoor", "efficacy", "", "{:.3f}")):
+        seeds = sorted({int(k.split(":")[1]) for k in db if k.startswith(kind + ":")})
+        if not seeds:
+            continue
+        head = "friction angle (eq. 4, c = 0) [deg]" if kind == "biaxial" else "E at delta_max (held)"
+        extra = "" if kind == "biaxial" else " | external surface f64 / mixed | theta f64 / mixed [deg]"
+        lines += [f"| {kind} seed | {head}: float64 | mixed | mixed - float64 | wall [s] f64 / mixed{extra} |",
+                  "|---|---|---|---|---|" + ("---|---|" if extra else "")]
+        diffs, f64s, mixeds = [], [], []
+        for sd in seeds:
+            a, b = db.get(f"{kind}:{sd}:f64"), db.get(f"{kind}:{sd}:mixed")
+            if not (a and b):
+                continue
+            a, b = a["result"], b["result"]
+            diffs.append(b[val] - a[val])
+            f64s.append(a[val])
+            mixeds.append(b[val])
+            row = (f"| {sd} | {fmt.format(a[val])} | {fmt.format(b[val])} | {fmt.format(b[val] - a[val])} | "
+                   f"{a['wall_time_s']:.0f} / {b['wall_time_s']:.0f}")
+            if kind == "trapdoor":
+                th = lambda x: "-" if x is None else f"{x:.1f}"  # noqa: E731
+                row += (f" | {a['external_failure_surface']} / {b['external_failure_surface']} | "
+                        f"{th(a['theta_deg'])} / {th(b['theta_deg'])}")
+            lines.append(row + " |")
+        if len(diffs) > 1:
+            d, s64 = np.array(diffs), float(np.std(f64s, ddof=1))
+            lines += ["", f"{kind}: mean difference {fmt.format(d.mean())} +- {fmt.format(d.std(ddof=1) / np.sqrt(len(d)))} "
+                      f"(standard error, {len(d)} seeds); float64's seed std {fmt.format(s64)}, mixed's "
+                      f"{fmt.format(float(np.std(mixeds, ddof=1)))}; largest abs(difference) {fmt.format(np.max(np.abs(d)))} "
+                      f"= {np.max(np.abs(d)) / s64:.2f} seed std."]
+        lines.append("")
+    machines = {json.dumps(d["machine"], sort_keys=True) for d in db.values()}
+    lines.append("Machine(s): " + "; ".join(f"{m['cpu']} ({m['cores']} cores), jax {m['jax']}, {m['date']}"
+                                            for m in map(json.loads, sorted(machines))))
+    print("\n".join(lines))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=["run", "report"])
+    ap.add_argument("jobs", nargs="*")
+    ap.add_argument("--out", default=OUT)
+    ap.add_argument("--force", action="store_true", help="rerun stored jobs")
+    ap.add_argument("--cache", default=os.path.expanduser("~/.cache/pembjax-biaxial-rates"),
+                    help="folder of the biaxial samples (benchmarks/biaxial_rates.py's)")
+    ap.add_argument("--lifts", default=os.path.expanduser("~/.cache/pembjax-mixed-precision-lifts"),
+                    help="lift store of the trapdoor samples (shared by the two modes)")
+    a = ap.parse_args(argv)
+    sys.path.insert(0, HERE)
+    if a.what == "run":
+        if not a.jobs:
+            ap.error("run needs jobs")
+        run(a)
+    else:
+        report(a)
+
+
+if __name__ == "__main__":
+    main()
