@@ -20,7 +20,8 @@ Jobs (each writes ``benchmarks/results/mixed_precision/<job>.json``; a stored jo
   mixed run's parting from float64 beside float64's own parting from a 1e-15 m nudge of one particle.
 - ``biaxial:<seed>:<mode>``: the production biaxial test (200 mm radius-expansion sample of ``seed``,
   Table 1, sigma_3 = 20/30/40 kPa, I = 1.25e-4, to 10 %): the study's friction angle (eq. 4, c = 0).
-  ``mode`` is ``f64`` or ``mixed``.
+  ``mode`` is ``f64``, ``mixed`` or ``nudged`` (float64, particle 0 of the sample moved by 1e-15 m: the
+  difference float64 makes to itself, the yardstick of the chaotic part of a difference).
 - ``trapdoor:<seed>:<mode>``: the study's external-surface case of ``pembjax reproduce`` (s = 320 mm,
   b = 100 mm, h = 500 mm, every other option at its default), multilayer sample of ``seed`` (made in
   float64 and shared by the two modes through one lift store): E at delta_max (door held), the verdict,
@@ -40,7 +41,10 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT = os.path.join(HERE, "results", "mixed_precision")
-MODES = {"f64": None, "mixed": "float32"}
+#: mode -> contact_dtype; "nudged" is float64 with particle 0 of the sample moved by NUDGE_M in x: float64's
+#: own sensitivity, the yardstick of the chaotic part of any difference
+MODES = {"f64": None, "mixed": "float32", "nudged": None}
+NUDGE_M = 1e-15
 
 
 def log(*a):
@@ -98,7 +102,7 @@ def job_trajectory(n_steps=2000):
     nudged = st.replace(pos=st.pos.at[0, 0].add(1e-15))
     c = run(cfg, nudged)
     moved = float(jnp.max(jnp.abs(a.pos - st.pos)))
-    floor = lambda s: float(s.wall_fn[0])   # noqa: E731  (wall 0: the floor)
+    floor = lambda s: float(jnp.sum(s.wall_fn[:, 0]))   # noqa: E731  (wall 0: the floor; per listed particle)
     out = dict(n=cfg.n, steps=n_steps, max_displacement_m=moved,
                mixed_vs_f64_max_m=float(jnp.max(jnp.abs(b.pos - a.pos))),
                mixed_vs_f64_median_m=float(jnp.median(jnp.abs(b.pos - a.pos))),
@@ -114,6 +118,9 @@ def job_biaxial(seed, mode, cache):
     from biaxial_rates import CONF, sample
     from pembjax.scenes.biaxial import biaxial_test
     pos, r = sample(0.2, seed, cache)
+    if mode == "nudged":
+        pos = pos.copy()
+        pos[0, 0] += NUDGE_M
     w0, c0 = time.perf_counter(), time.process_time()
     res = biaxial_test(pos, r, 0.2, 0.2, CONF, contact_dtype=MODES[mode])
     return dict(seed=seed, mode=mode, n=int(len(r)), friction_angle_deg=float(res.friction_angle_deg),
@@ -122,9 +129,15 @@ def job_biaxial(seed, mode, cache):
 
 
 def job_trapdoor(seed, mode, lifts):
-    from pembjax.scenes.trapdoor import trapdoor_test
+    from pembjax.scenes.trapdoor import trapdoor_sample, trapdoor_test
     w0 = time.perf_counter()
-    res = trapdoor_test(s=0.32, b=0.1, h=0.5, seed=seed, contact_dtype=MODES[mode], lift_store=lifts)
+    if mode == "nudged":
+        pos, radii, _ = trapdoor_sample(0.32, 0.5, method="multilayer", seed=seed, lift_store=lifts)
+        pos = pos.copy()
+        pos[0, 0] += NUDGE_M
+        res = trapdoor_test(s=0.32, b=0.1, h=0.5, sample=(pos, radii))
+    else:
+        res = trapdoor_test(s=0.32, b=0.1, h=0.5, seed=seed, contact_dtype=MODES[mode], lift_store=lifts)
     sm = res.summary()
     return dict(seed=seed, mode=mode, n=sm["n_particles"], efficacy=sm["efficacy"],
                 efficacy_moving=sm["efficacy_moving"], external_failure_surface=sm["external_failure_surface"],
@@ -190,36 +203,43 @@ def report(args):
                   f"{r['mixed_vs_f64_median_m']:.1e}), floor force {r['floor_force_mixed_rel']:.2%} apart; float64 "
                   f"nudged by 1e-15 m - float64 max {r['nudged_vs_f64_max_m']:.1e} m (median "
                   f"{r['nudged_vs_f64_median_m']:.1e}), floor force {r['floor_force_nudged_rel']:.2%}.", ""]
-    for kind, val, unit, fmt in (("biaxial", "friction_angle_deg", "deg", "{:.2f}"), ("trapdoor", "efficacy", "", "{:.3f}")):
+    for kind, val, fmt in (("biaxial", "friction_angle_deg", "{:.2f}"), ("trapdoor", "efficacy", "{:.3f}")):
         seeds = sorted({int(k.split(":")[1]) for k in db if k.startswith(kind + ":")})
         if not seeds:
             continue
         head = "friction angle (eq. 4, c = 0) [deg]" if kind == "biaxial" else "E at delta_max (held)"
-        extra = "" if kind == "biaxial" else " | external surface f64 / mixed | theta f64 / mixed [deg]"
-        lines += [f"| {kind} seed | {head}: float64 | mixed | mixed - float64 | wall [s] f64 / mixed{extra} |",
-                  "|---|---|---|---|---|" + ("---|---|" if extra else "")]
-        diffs, f64s, mixeds = [], [], []
+        extra = "" if kind == "biaxial" else " | external surface f64 / mixed / nudged | theta f64 / mixed / nudged [deg]"
+        lines += [f"| {kind} seed | {head}: float64 | mixed | mixed - float64 | float64 nudged 1e-15 m - float64 | "
+                  f"wall [s] f64 / mixed{extra} |",
+                  "|---|---|---|---|---|---|" + ("---|---|" if extra else "")]
+        diffs, nud, f64s, mixeds = [], [], [], []
         for sd in seeds:
-            a, b = db.get(f"{kind}:{sd}:f64"), db.get(f"{kind}:{sd}:mixed")
+            a, b, c = (db.get(f"{kind}:{sd}:{m}") for m in ("f64", "mixed", "nudged"))
             if not (a and b):
                 continue
-            a, b = a["result"], b["result"]
+            a, b, c = a["result"], b["result"], (c or {}).get("result")
             diffs.append(b[val] - a[val])
             f64s.append(a[val])
             mixeds.append(b[val])
+            if c:
+                nud.append(c[val] - a[val])
             row = (f"| {sd} | {fmt.format(a[val])} | {fmt.format(b[val])} | {fmt.format(b[val] - a[val])} | "
-                   f"{a['wall_time_s']:.0f} / {b['wall_time_s']:.0f}")
+                   f"{fmt.format(c[val] - a[val]) if c else '-'} | {a['wall_time_s']:.0f} / {b['wall_time_s']:.0f}")
             if kind == "trapdoor":
                 th = lambda x: "-" if x is None else f"{x:.1f}"  # noqa: E731
-                row += (f" | {a['external_failure_surface']} / {b['external_failure_surface']} | "
-                        f"{th(a['theta_deg'])} / {th(b['theta_deg'])}")
+                ext = lambda x: "-" if x is None else ("yes" if x["external_failure_surface"] else "no")  # noqa: E731
+                row += (f" | {ext(a)} / {ext(b)} / {ext(c)} | {th(a['theta_deg'])} / {th(b['theta_deg'])} / "
+                        f"{th(c['theta_deg']) if c else '-'}")
             lines.append(row + " |")
         if len(diffs) > 1:
             d, s64 = np.array(diffs), float(np.std(f64s, ddof=1))
-            lines += ["", f"{kind}: mean difference {fmt.format(d.mean())} +- {fmt.format(d.std(ddof=1) / np.sqrt(len(d)))} "
-                      f"(standard error, {len(d)} seeds); float64's seed std {fmt.format(s64)}, mixed's "
-                      f"{fmt.format(float(np.std(mixeds, ddof=1)))}; largest abs(difference) {fmt.format(np.max(np.abs(d)))} "
-                      f"= {np.max(np.abs(d)) / s64:.2f} seed std."]
+            rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
+            lines += ["", f"{kind}: mixed - float64 {fmt.format(d.mean())} +- {fmt.format(d.std(ddof=1) / np.sqrt(len(d)))} "
+                      f"(mean +- standard error, {len(d)} seeds), rms {fmt.format(rms(d))}, largest {fmt.format(np.max(np.abs(d)))} "
+                      f"= {np.max(np.abs(d)) / s64:.2f} x float64's seed std ({fmt.format(s64)}; mixed's "
+                      f"{fmt.format(float(np.std(mixeds, ddof=1)))})"
+                      + (f"; float64 nudged - float64: rms {fmt.format(rms(nud))}, largest "
+                         f"{fmt.format(np.max(np.abs(nud)))} ({len(nud)} seeds)" if nud else "") + "."]
         lines.append("")
     machines = {json.dumps(d["machine"], sort_keys=True) for d in db.values()}
     lines.append("Machine(s): " + "; ".join(f"{m['cpu']} ({m['cores']} cores), jax {m['jax']}, {m['date']}"
