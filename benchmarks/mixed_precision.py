@@ -209,9 +209,11 @@ def report(args):
             continue
         head = "friction angle (eq. 4, c = 0) [deg]" if kind == "biaxial" else "E at delta_max (held)"
         extra = "" if kind == "biaxial" else " | external surface f64 / mixed / nudged | theta f64 / mixed / nudged [deg]"
+        wall = ("wall [s] f64 / mixed / nudged" if kind == "biaxial" else
+                "DEM steps [1e3] (settle + lower + holds) f64 / mixed / nudged | DEM wall [s] f64 / mixed / nudged")
         lines += [f"| {kind} seed | {head}: float64 | mixed | mixed - float64 | float64 nudged 1e-15 m - float64 | "
-                  f"wall [s] f64 / mixed{extra} |",
-                  "|---|---|---|---|---|---|" + ("---|---|" if extra else "")]
+                  f"{wall}{extra} |",
+                  "|---|---|---|---|---|---|" + ("---|---|---|" if extra else "")]
         diffs, nud, f64s, mixeds = [], [], [], []
         for sd in seeds:
             a, b, c = (db.get(f"{kind}:{sd}:{m}") for m in ("f64", "mixed", "nudged"))
@@ -224,7 +226,15 @@ def report(args):
             if c:
                 nud.append(c[val] - a[val])
             row = (f"| {sd} | {fmt.format(a[val])} | {fmt.format(b[val])} | {fmt.format(b[val] - a[val])} | "
-                   f"{fmt.format(c[val] - a[val]) if c else '-'} | {a['wall_time_s']:.0f} / {b['wall_time_s']:.0f}")
+                   f"{fmt.format(c[val] - a[val]) if c else '-'} | ")
+            runs = (a, b, c) if c else (a, b)
+            if kind == "biaxial":
+                row += " / ".join(f"{x['wall_time_s']:.0f}" for x in runs)
+            else:      # the DEM phases only (the float64 run made the sample, the others read its lifts)
+                row += " / ".join(f"{(x['steps']['settle'] + x['steps']['lower'] + x['steps']['hold']) / 1e3:.0f}"
+                                  for x in runs)
+                row += " | " + " / ".join(f"{x['phase_wall_time_s']['settle'] + x['phase_wall_time_s']['lower']:.0f}"
+                                          for x in runs)
             if kind == "trapdoor":
                 th = lambda x: "-" if x is None else f"{x:.1f}"  # noqa: E731
                 ext = lambda x: "-" if x is None else ("yes" if x["external_failure_surface"] else "no")  # noqa: E731
