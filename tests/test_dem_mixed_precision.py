@@ -88,3 +88,24 @@ def test_bad_values_are_refused():
         cfg.replace(contact_dtype="float16")
     with pytest.raises(ValueError, match="mixed mode of dtype='float64'"):
         cfg.replace(dtype="float32", contact_dtype="float32")
+
+
+def test_the_shear_spring_keeps_increments_float32_would_drop():
+    """A spring of 1e-7 m (1 N, below the Coulomb cap of 5 N) creeping by 2e-15 m per step, under half of
+    float32's spacing at 1e-7 m (7.1e-15 m): the mixed law accumulates it in float64 like the float64 law;
+    a float32 spring would not move."""
+    f32, f64 = jnp.float32, jnp.float64
+    one = lambda v, d: jnp.asarray([v], d)   # noqa: E731
+    law = lambda d, shear: contact.linear_contact(   # noqa: E731
+        one(1e-6, d), one(1.0, d), one(0.0, d), one(0.0, d), one(2e-15 / 1e-5, d), None, shear,
+        jnp.asarray([True]), one(1e7, d), one(1e7, d), one(0.5, d), jnp.asarray(1e-5, d))
+    s64 = s32 = jnp.asarray([1e-7], f64)
+    s_low = jnp.asarray([1e-7], f32)
+    for _ in range(10):
+        s64 = law(f64, s64)[4]
+        s32 = law(f32, s32)[4]                              # the mixed mode: float32 law, float64 spring
+        s_low = law(f32, s_low)[4]                          # a float32 spring
+    assert s32.dtype == f64 and s_low.dtype == f32
+    assert abs(float(s64[0]) - 1e-7 - 2e-14) < 1e-22
+    assert abs(float(s32[0]) - float(s64[0])) < 1e-6 * 2e-14          # the increments' own float32 rounding
+    assert float(s_low[0]) == float(jnp.asarray(1e-7, f32))             # float32 drops every one of them

@@ -39,7 +39,8 @@ def linear_contact(delta: jax.Array, nx: jax.Array, ny: jax.Array, dvx: jax.Arra
 
     delta: overlap [m]; (nx, ny): unit normal towards the partner; (dvx, dvy): velocity of the
     particle minus that of the partner [m/s]; wsum: rotational contribution to the tangential speed
-    (omega_i r_i + omega_j r_j) [m/s] or None; shear_old: stored tangential displacement [m];
+    (omega_i r_i + omega_j r_j) [m/s] or None; shear_old: stored tangential displacement [m] (its dtype
+    is that of the spring's accumulation and of ``shear_new``; the law itself runs in ``delta``'s dtype);
     touch: bool contact mask. Returns ``(Fx, Fy, fs, fn, shear_new)``: the force on the particle [N],
     the signed tangential force along t = (-ny, nx) [N] and the normal force fn >= 0 [N].
     friction=False (static): no tangential force (fs = 0, shear_new = 0), as with mu_c = 0.
@@ -58,7 +59,11 @@ def linear_contact(delta: jax.Array, nx: jax.Array, ny: jax.Array, dvx: jax.Arra
     if not friction:
         zeros = jnp.zeros_like(fn)
         return -fn * nx, -fn * ny, zeros, fn, zeros
-    s = jnp.where(touch, shear_old + vt * dt, zero)
+    # the spring accumulates in shear_old's dtype: float64 in the mixed mode, where the law runs in float32
+    # (a float32 spring of 1e-6 m would drop increments below 6e-14 m, the creep of a packing at rest)
+    hi = shear_old.dtype
+    s_acc = jnp.where(touch, shear_old + (vt * dt).astype(hi), jnp.zeros((), hi))
+    s = s_acc.astype(delta.dtype)
     fs = -ks_c * s
     if damped:
         cs = 2.0 * beta_s * jnp.sqrt(m_eff * ks_c)
@@ -69,9 +74,9 @@ def linear_contact(delta: jax.Array, nx: jax.Array, ny: jax.Array, dvx: jax.Arra
     ratio = cap / jnp.where(slip, afs, 1.0)
     if damped:
         off = cs * vt / ks_c
-        s = jnp.where(slip, ratio * (s + off) - off, s)
+        s = jnp.where(slip, (ratio * (s + off) - off).astype(hi), s_acc)
     else:
-        s = jnp.where(slip, ratio * s, s)
+        s = jnp.where(slip, (ratio * s).astype(hi), s_acc)
     fs = jnp.where(touch, jnp.where(slip, ratio * fs, fs), zero)
     Fx = fs * tx - fn * nx
     Fy = fs * ty - fn * ny
@@ -90,7 +95,8 @@ def pair_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
 
     ``config.contact_dtype="float32"`` (mixed precision): the geometry (``dx``, ``dy``, overlap, unit
     normal) is computed in the state's float64, the contact law, the per-pair outputs and the gather in
-    float32; force and torque come back in float64, ``shear`` and ``fn`` in the state's dtype.
+    float32, the shear spring accumulates in float64; force and torque come back in float64, ``shear``
+    and ``fn`` in the state's dtype.
 
     Returns ``(force (N,2), torque (N,), shear (P,), fn (P,))`` (per pair, like ``state.shear``).
     """
@@ -115,15 +121,17 @@ def pair_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
         wsum = None
     knc, ksc, muc = pair_values(config, params, i, j)
     m_eff = series(state.mass[i], state.mass[j]) if config.dashpots else None
-    law_in = (delta, dx * inv, dy * inv, vx[i] - vx[j], vy[i] - vy[j], wsum, state.shear, touch, knc, ksc,
-              muc, params.dt, m_eff, params.beta_n, params.beta_s)
+    geometry = (delta, dx * inv, dy * inv, vx[i] - vx[j], vy[i] - vy[j], wsum)
+    material = (knc, ksc, muc, params.dt, m_eff, params.beta_n, params.beta_s)
     if config.contact_dtype is not None and config.contact_dtype != config.dtype:
         # mixed precision: the geometry and the relative velocities above are float64; the contact law,
-        # its per-pair outputs and the gather below run in float32 (measured: gathering float32
-        # velocities instead gains nothing, 2.82e7 against 2.85e7 particle-steps/s at 25,047 disks)
+        # its per-pair outputs and the gather below run in float32, the shear spring (state.shear)
+        # accumulates in float64 (measured: gathering float32 velocities instead gains nothing, 2.82e7
+        # against 2.85e7 particle-steps/s at 25,047 disks)
         low = jnp.dtype(config.contact_dtype)
-        law_in = tuple(a if a is None or a.dtype == jnp.bool_ else jnp.asarray(a).astype(low) for a in law_in)
-    fx, fy, fs, fn, shear = linear_contact(*law_in, friction=config.friction)
+        geometry, material = (tuple(None if a is None else jnp.asarray(a).astype(low) for a in group)
+                              for group in (geometry, material))
+    fx, fy, fs, fn, shear = linear_contact(*geometry, state.shear, touch, *material, friction=config.friction)
     shear, fn = shear.astype(state.shear.dtype), fn.astype(state.pos.dtype)
     zero = jnp.zeros((1,), fx.dtype)
     fx, fy, fs = (jnp.concatenate([a, zero]) for a in (fx, fy, fs))
