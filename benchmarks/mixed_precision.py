@@ -47,6 +47,24 @@ MODES = {"f64": None, "mixed": "float32", "nudged": None}
 NUDGE_M = 1e-15
 
 
+def parse_mode(mode):
+    """``(contact_dtype, nudged particle or None)`` of a mode: ``f64``, ``mixed``, ``nudged`` (= ``f64+n0``)
+    or ``<f64|mixed>+n<k>`` (particle k of the sample moved by NUDGE_M in x: a member of the mode's
+    ensemble of equally valid trajectories)."""
+    if mode in MODES:
+        return MODES[mode], (0 if mode == "nudged" else None)
+    base, _, k = mode.partition("+n")
+    if base not in ("f64", "mixed") or not k.isdigit():
+        raise SystemExit(f"unknown mode {mode!r}")
+    return MODES[base], int(k)
+
+
+def _nudge(pos, k):
+    pos = pos.copy()
+    pos[k, 0] += NUDGE_M
+    return pos
+
+
 def log(*a):
     print(*a, file=sys.stderr, flush=True)
 
@@ -118,11 +136,11 @@ def job_biaxial(seed, mode, cache):
     from biaxial_rates import CONF, sample
     from pembjax.scenes.biaxial import biaxial_test
     pos, r = sample(0.2, seed, cache)
-    if mode == "nudged":
-        pos = pos.copy()
-        pos[0, 0] += NUDGE_M
+    contact_dtype, k = parse_mode(mode)
+    if k is not None:
+        pos = _nudge(pos, k)
     w0, c0 = time.perf_counter(), time.process_time()
-    res = biaxial_test(pos, r, 0.2, 0.2, CONF, contact_dtype=MODES[mode])
+    res = biaxial_test(pos, r, 0.2, 0.2, CONF, contact_dtype=contact_dtype)
     return dict(seed=seed, mode=mode, n=int(len(r)), friction_angle_deg=float(res.friction_angle_deg),
                 peak_friction_angle_deg=res.peak_friction_angle_deg.tolist(), peak_q_pa=res.peak_q.tolist(),
                 steps=res.steps, wall_time_s=time.perf_counter() - w0, cpu_time_s=time.process_time() - c0)
@@ -131,13 +149,12 @@ def job_biaxial(seed, mode, cache):
 def job_trapdoor(seed, mode, lifts):
     from pembjax.scenes.trapdoor import trapdoor_sample, trapdoor_test
     w0 = time.perf_counter()
-    if mode == "nudged":
+    contact_dtype, k = parse_mode(mode)
+    if k is not None:
         pos, radii, _ = trapdoor_sample(0.32, 0.5, method="multilayer", seed=seed, lift_store=lifts)
-        pos = pos.copy()
-        pos[0, 0] += NUDGE_M
-        res = trapdoor_test(s=0.32, b=0.1, h=0.5, sample=(pos, radii))
+        res = trapdoor_test(s=0.32, b=0.1, h=0.5, sample=(_nudge(pos, k), radii), contact_dtype=contact_dtype)
     else:
-        res = trapdoor_test(s=0.32, b=0.1, h=0.5, seed=seed, contact_dtype=MODES[mode], lift_store=lifts)
+        res = trapdoor_test(s=0.32, b=0.1, h=0.5, seed=seed, contact_dtype=contact_dtype, lift_store=lifts)
     sm = res.summary()
     return dict(seed=seed, mode=mode, n=sm["n_particles"], efficacy=sm["efficacy"],
                 efficacy_moving=sm["efficacy_moving"], external_failure_surface=sm["external_failure_surface"],
@@ -251,6 +268,38 @@ def report(args):
                       + (f"; float64 nudged - float64: rms {fmt.format(rms(nud))}, largest "
                          f"{fmt.format(np.max(np.abs(nud)))} ({len(nud)} seeds)" if nud else "") + "."]
         lines.append("")
+    for kind, val, fmt in (("biaxial", "friction_angle_deg", "{:.2f}"), ("trapdoor", "efficacy", "{:.3f}")):
+        for sd in sorted({int(k.split(":")[1]) for k in db if k.startswith(kind + ":") and "+n" in k}):
+            ens = {"f64": [], "mixed": []}
+            for k, d in db.items():
+                kk = k.split(":")
+                if kk[0] == kind and int(kk[1]) == sd:
+                    base = "f64" if kk[2] in ("f64", "nudged") or kk[2].startswith("f64+") else "mixed"
+                    ens[base].append(d["result"])
+            if min(len(v) for v in ens.values()) < 2:
+                continue
+            lines.append(f"Ensemble of {kind} seed {sd} (each member one more particle of the same sample moved "
+                         f"by 1e-15 m, or none):")
+            lines.append("")
+            lines.append(f"| mode | members | {val} per member | mean +- std | "
+                         + ("DEM steps [1e3] per member | mean |" if kind == "trapdoor" else "wall [s] mean |"))
+            lines.append("|---|---|---|---|---|" + ("---|" if kind == "trapdoor" else ""))
+            stats = {}
+            for m, rs in ens.items():
+                v = np.array([r[val] for r in rs])
+                stats[m] = (v.mean(), v.std(ddof=1), len(v))
+                row = (f"| {m} | {len(v)} | {', '.join(fmt.format(x) for x in v)} | "
+                       f"{fmt.format(v.mean())} +- {fmt.format(v.std(ddof=1))} |")
+                if kind == "trapdoor":
+                    st = [(r["steps"]["settle"] + r["steps"]["lower"] + r["steps"]["hold"]) / 1e3 for r in rs]
+                    row += f" {', '.join(f'{x:.0f}' for x in st)} | {np.mean(st):.0f} |"
+                else:
+                    row += f" {np.mean([r['wall_time_s'] for r in rs]):.0f} |"
+                lines.append(row)
+            (m1, s1, n1), (m2, s2, n2) = stats["f64"], stats["mixed"]
+            se = float(np.sqrt(s1 ** 2 / n1 + s2 ** 2 / n2))
+            lines += ["", f"mixed - float64 (ensemble means): {fmt.format(m2 - m1)} +- {fmt.format(se)} "
+                      f"({(m2 - m1) / se:+.1f} standard errors).", ""]
     machines = {json.dumps(d["machine"], sort_keys=True) for d in db.values()}
     lines.append("Machine(s): " + "; ".join(f"{m['cpu']} ({m['cores']} cores), jax {m['jax']}, {m['date']}"
                                             for m in map(json.loads, sorted(machines))))

@@ -81,10 +81,11 @@ class Config:
     dtype: "float64" (default) or "float32".
     contact_dtype: None (default: the contact law in ``dtype``) or ``"float32"`` with ``dtype="float64"``:
         the **mixed-precision mode** -- positions, velocities, the pair geometry (separation, overlap,
-        unit normal) and the integration stay float64; the contact law on the pair list (forces, shear
-        spring increment and Coulomb cap), its per-pair outputs and the gather of the pair forces onto
+        unit normal), the shear springs' accumulation and the integration stay float64; the contact law on
+        the pair list (forces, Coulomb cap), its per-pair outputs and the gather of the pair forces onto
         the particles run in float32, and the summed force is cast back to float64. Wall contacts stay in
-        ``dtype``. Its error against float64 is measured in benchmarks/README.md ("Mixed precision").
+        ``dtype``. Its error against float64 is measured in benchmarks/README.md ("Mixed precision": as
+        accurate as float64 over whole scenes, 1.07-1.09x per step, no faster in the trapdoor scene).
 
     Named choices of the step (static, like the flags above; the defaults are the engine's PFC cycle,
     bit for bit; see :mod:`pembjax.dem.damping` and :func:`pembjax.dem.walls.servo_stiffness`):
