@@ -31,7 +31,8 @@ MAX_CRASH_RERUNS = 3
 #: the session folder of the workers' dumps (made by the controller, inherited by the workers)
 DUMP_DIR_ENV = "PEMBJAX_TEST_CRASH_DIR"
 
-_crashed: dict[str, int] = {}
+_crashed: dict[str, int] = {}     # crashes per test
+_rerun: set[str] = set()          # the tests whose (first) crash was turned into a rerun
 _dump_file = None
 
 
@@ -72,14 +73,13 @@ def pytest_handlecrashitem(crashitem, report, sched):
     _crashed[crashitem] = n
     if n > 1 or sum(_crashed.values()) > MAX_CRASH_RERUNS:
         return
-    if isinstance(sched, LoadScopeScheduling):   # remove_node already re-queued the unfinished unit
-        report.outcome = "rerun"
-        return
-    try:
-        sched.mark_test_pending(crashitem)
-    except (AttributeError, NotImplementedError):
-        return
+    if not isinstance(sched, LoadScopeScheduling):   # LoadScope's remove_node already re-queued the unit
+        try:
+            sched.mark_test_pending(crashitem)
+        except (AttributeError, NotImplementedError):
+            return
     report.outcome = "rerun"
+    _rerun.add(crashitem)
 
 
 def pytest_report_teststatus(report, config):
@@ -107,8 +107,7 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
     tr = terminalreporter
     tr.write_sep("=", "crashed pytest-xdist workers")
     for nodeid, n in _crashed.items():
-        tr.write_line(f"{nodeid}: crashed its worker {n} time(s)"
-                      + ("; run again" if n == 1 and sum(_crashed.values()) <= MAX_CRASH_RERUNS else ""))
+        tr.write_line(f"{nodeid}: crashed its worker {n} time(s)" + ("; run again" if nodeid in _rerun else ""))
     for name, text in dumps:
         tr.write_line(f"--- faulthandler dump of worker {name.rsplit('.', 1)[0]} (current thread first):")
         for line in _current_thread_first(text):
@@ -130,6 +129,7 @@ def _current_thread_first(text: str, current_lines: int = 30, other_lines: int =
     current = [cut(b, current_lines) for b in current]
     others = [cut(b, other_lines) for b in others]
     return [line for b in head + current + others for line in b]
+
 
 def remove_dumps(folder: str | None) -> None:
     """Controller, at the session's end: the dump folder goes (its dumps were printed)."""

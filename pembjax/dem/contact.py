@@ -123,7 +123,7 @@ def pair_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
     m_eff = series(state.mass[i], state.mass[j]) if config.dashpots else None
     geometry = (delta, dx * inv, dy * inv, vx[i] - vx[j], vy[i] - vy[j], wsum)
     material = (knc, ksc, muc, params.dt, m_eff, params.beta_n, params.beta_s)
-    if config.contact_dtype is not None and config.contact_dtype != config.dtype:
+    if config.contact_dtype is not None:   # Config allows it only beside dtype="float64"
         # mixed precision: the geometry and the relative velocities above are float64; the contact law,
         # its per-pair outputs and the gather below run in float32, the shear spring (state.shear)
         # accumulates in float64 (measured: gathering float32 velocities instead gains nothing, 2.82e7

@@ -24,6 +24,7 @@ from typing import Optional
 import numpy as np
 
 from pembjax import checkpoints
+from pembjax.dem.types import CONTACT_DTYPES
 from pembjax.study import DAMPING, DELTA_MAX_1A, DENSITY, DT, KN, KS, MU, PILE_WIDTH
 
 #: format version of the key (case.json and sample.npz of a checkpoint folder); bump when its content changes
@@ -115,7 +116,7 @@ class TrapdoorCase:
             raise ValueError(f"stages must be >= 1; got {self.stages!r}")
         if self.reference not in REFERENCES:
             raise ValueError(f"reference must be 'pile_column' or 'absolute'; got {self.reference!r}")
-        if self.contact_dtype not in (None, "float32"):
+        if self.contact_dtype not in CONTACT_DTYPES:
             raise ValueError(f"contact_dtype must be None (float64) or 'float32' (mixed precision); got "
                              f"{self.contact_dtype!r}")
 
