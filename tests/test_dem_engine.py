@@ -315,6 +315,32 @@ def test_float32_loses_a_trapdoor_step_at_half_a_metre():
     assert moved["float32", -1.0] / exact == pytest.approx(2.0 ** -25 / 2.1e-8, rel=1e-6)
 
 
+def test_moved_beyond_takes_the_max_displacement_decision():
+    """The engine's rebuild test (``moved_beyond``) decides as ``max_displacement > limit`` does, ties included:
+    displacements of exactly the limit (along an axis and along a diagonal whose rounded length is the
+    limit), one ulp either side, none at all, and random fields with the largest near the limit."""
+    rng = np.random.default_rng(7)
+    lim = 5e-4
+    ref = rng.uniform(0.0, 0.5, size=(40, 2))
+    cases = []
+    for d in (lim, np.nextafter(lim, 0.0), np.nextafter(lim, 1.0), 0.0):
+        for direction in ((1.0, 0.0), (0.0, -1.0), (np.sqrt(0.5), np.sqrt(0.5))):
+            moved = ref.copy()
+            moved[17] += d * np.asarray(direction)
+            cases.append(moved)
+    for scale in (0.5, 0.999999, 1.0, 1.000001, 2.0):
+        disp = rng.normal(size=ref.shape)
+        disp *= scale * lim / np.max(np.linalg.norm(disp, axis=1))
+        cases.append(ref + disp)
+    decisions = []
+    for pos in cases:
+        a, b = jnp.asarray(pos), jnp.asarray(ref)
+        want = bool(neighbors.max_displacement(a, b) > lim)
+        assert bool(neighbors.moved_beyond(a, b, lim)) == want
+        decisions.append(want)
+    assert any(decisions) and not all(decisions)       # both answers occur among the cases
+
+
 # ------------------------------------------------------------------ pair list (Newton's third law)
 
 def test_pair_list_holds_every_listed_pair_once_and_maps_every_slot(box_scene):

@@ -56,9 +56,9 @@ def needs_rebuild(config: Config, state: State) -> jax.Array:
     candidate lists only; a wall translates, so its p0 tells), or every ``rebuild_every`` steps."""
     if config.rebuild_every > 0:
         return (state.step % config.rebuild_every) == 0
-    moved = neighbors.max_displacement(state.pos, state.pos_ref) > 0.5 * config.skin
+    moved = neighbors.moved_beyond(state.pos, state.pos_ref, 0.5 * config.skin)
     if config.n_walls and config.wall_capacity < config.n:
-        moved = moved | (neighbors.max_displacement(state.wall_p0, state.wall_ref) > 0.5 * config.skin)
+        moved = moved | neighbors.moved_beyond(state.wall_p0, state.wall_ref, 0.5 * config.skin)
     return moved
 
 

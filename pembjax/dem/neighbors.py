@@ -174,8 +174,20 @@ def remap_pairs(old_nbr: jax.Array, old_pair_slot: jax.Array, old_vals: jax.Arra
 
 
 def max_displacement(pos: jax.Array, pos_ref: jax.Array) -> jax.Array:
+    """The largest distance of a row of ``pos`` (M,2) from the same row of ``pos_ref`` [m]."""
     d = pos - pos_ref
     return jnp.sqrt(jnp.max(jnp.sum(d * d, axis=-1)))
+
+
+def moved_beyond(pos: jax.Array, pos_ref: jax.Array, limit) -> jax.Array:
+    """True when a row of ``pos`` (M,2) lies more than ``limit`` [m] from the same row of ``pos_ref``:
+    ``max_displacement(pos, pos_ref) > limit``, the same decision (sqrt is monotone, a sum of two terms
+    is one rounding either way), in the form that XLA's CPU backend vectorises. Per step of the engine's
+    rebuild test at 25,047 disks (one core): 15 us, against 215 us for the max of the row sums -- XLA
+    reduces a trailing axis of 2 and a float max element by element (benchmarks/README.md)."""
+    dx = pos[:, 0] - pos_ref[:, 0]
+    dy = pos[:, 1] - pos_ref[:, 1]
+    return jnp.any(jnp.sqrt(dx * dx + dy * dy) > limit)
 
 
 def suggest_grid(pos: ArrayLike, radius: ArrayLike, skin: float,
