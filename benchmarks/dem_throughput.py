@@ -12,7 +12,10 @@ order (``neighbors.spatial_order``), identically for both engines.
 Reported: particle-steps/s (N x steps / wall time of the compiled scan, after warm-up, median of
 repeats; ``block_until_ready``) for float64, float32 and the mixed mode (float64 with
 ``contact_dtype="float32"``: JSON key ``mixed``, ``ratio_mixed``), compile time, peak RSS, XLA's compiled
-memory analysis, LAMMPS (``benchmark_lammps``: one core, N x steps / "Loop time") and the ratio; for
+memory analysis, LAMMPS (``benchmark_lammps``: one core, N x steps / "Loop time") and the ratio (for
+n25k, JSON ``ratio``: the median over ``--paired-rounds`` rounds of one pembjax call followed by one LAMMPS
+run, so that a machine whose speed drifts biases neither engine; ``ratio_unpaired``: the ratio of the two
+medians, measured minutes apart, which is what ``ratio`` was before 24 Dec 2026); for
 the 2,600-disk packing also: a batch of 8 scenes (``make_batched_step`` vs ``jax.vmap(make_step)``),
 jvp with 3 tangents (kn, ks, mu) and reverse-mode gradient of a wall force after N steps relative to the
 primal, reverse-mode memory with/without checkpointed scan chunks, the cost of one neighbour rebuild.
@@ -125,7 +128,23 @@ def bench_pembjax(p, dtype, n_steps, repeats, nbr_capacity=None, path="advance")
                 pair_capacity=cfg.pair_capacity,
                 particle_steps_per_s=n * n_steps / med, times_s=ts, compile_s=t_compile,
                 rebuilds=int(out.n_rebuilds - st.n_rebuilds), overflow=bool(out.overflow),
-                memory=mem_analysis(compiled), maxrss_mb=maxrss_mb()), (cfg, st, pr)
+                memory=mem_analysis(compiled), maxrss_mb=maxrss_mb()), (cfg, st, pr), compiled
+
+
+def bench_paired(p, compiled, st, pr, n, n_steps, lammps_steps, rounds):
+    """Rounds of one timed pembjax call (the compiled float64 program of ``bench_pembjax``) followed by one
+    LAMMPS run: on a machine whose speed drifts (a shared VM: 25 % in an hour on 24 Dec) a ratio of two
+    medians taken minutes apart carries the drift, the per-round ratio does not. Returns the rates, the
+    per-round ratios and their median."""
+    pj, lm = [], []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(st, pr))
+        pj.append(n * n_steps / (time.perf_counter() - t0))
+        lm.append(bench_lammps(p, lammps_steps, 1)["particle_steps_per_s"])
+    ratios = [a / b for a, b in zip(pj, lm)]
+    return dict(rounds=rounds, pembjax_particle_steps_per_s=pj, lammps_particle_steps_per_s=lm, ratios=ratios,
+                ratio_median=statistics.median(ratios), ratio_min=min(ratios), ratio_max=max(ratios))
 
 
 def bench_lammps(p, n_steps, repeats):
@@ -325,6 +344,9 @@ def main(argv=None):
     ap.add_argument("--no-compare", action="store_true",
                     help="skip the second process that measures the n25k float64 rate under the other policy "
                          "(one core if this process runs on several, all cores otherwise)")
+    ap.add_argument("--paired-rounds", type=int, default=None,
+                    help="n25k: rounds of one pembjax float64 call followed by one LAMMPS run, JSON `ratio` = the "
+                         "median of the per-round ratios (default 5, 3 with --quick; 0: the ratio of the two medians)")
     ap.add_argument("--allowed-cores", default=None, help=argparse.SUPPRESS)  # set by the parent process
     a = ap.parse_args(argv)
     if a.allowed_cores:   # the second process: back to the cores the first one started with, then the policy
@@ -336,6 +358,10 @@ def main(argv=None):
              if not a.only or t == a.only]
     scene_cpus(a.cpus, n_particles=max(sizes))
     q = a.quick
+    if a.paired_rounds is None:
+        a.paired_rounds = 3 if q else 5
+    if a.paired_rounds < 0:
+        ap.error(f"--paired-rounds must be >= 0; got {a.paired_rounds}")
     rep = 2 if q else 5
     steps = {"n2600": 400 if q else 2000, "n25k": 200 if q else 1000}
     lsteps = {"n2600": 4000 if q else 20000, "n25k": 1000 if q else 4000}
@@ -350,15 +376,15 @@ def main(argv=None):
         variants = (("float64", "advance"),) if a.f64_only else \
             (("float64", "advance"), ("float32", "advance"), ("mixed", "advance"), ("float64", "scan"))
         for dtype, path in variants:
-            r, built = bench_pembjax(p, dtype, steps[tag], rep, K, path)
+            r, built, compiled = bench_pembjax(p, dtype, steps[tag], rep, K, path)
             if r["overflow"]:
                 raise RuntimeError(f"neighbour capacity {K} overflowed; rerun with --nbr-capacity")
             log(f"{tag} pembjax {dtype} ({path}): {r['particle_steps_per_s']:.3e} particle-steps/s "
                 f"(N={r['n']}, K={r['nbr_capacity']}, compile {r['compile_s']:.1f} s, "
                 f"rebuilds {r['rebuilds']}, temp {r['memory'].get('temp_bytes', 0) / 2**20:.1f} MiB)")
             case[dtype if path == "advance" else f"{dtype}_{path}"] = r
-            if dtype == "float64":
-                built64 = built
+            if dtype == "float64" and path == "advance":
+                built64, compiled64 = built, compiled
         if do_lmp:
             lr = bench_lammps(p, lsteps[tag], 1 if q else 3)
             case["lammps"] = lr
@@ -369,6 +395,13 @@ def main(argv=None):
             log(f"{tag} LAMMPS: {lr['particle_steps_per_s']:.3e} particle-steps/s; ratio pembjax/LAMMPS "
                 f"{case['ratio_float64']:.2f} (f64)" + (f", {case['ratio_float32']:.2f} (f32)" if "float32" in case else "")
                 + (f", {case['ratio_mixed']:.2f} (mixed)" if "mixed" in case else ""))
+            if tag == "n25k" and a.paired_rounds > 0:
+                cfg64, st64, pr64 = built64
+                case["paired"] = bench_paired(p, compiled64, st64, pr64, cfg64.n, steps[tag], lsteps[tag],
+                                              a.paired_rounds)
+                pr_ = case["paired"]
+                log(f"{tag} paired rounds (pembjax f64 call, then LAMMPS run) x {pr_['rounds']}: ratio median "
+                    f"{pr_['ratio_median']:.2f} (range {pr_['ratio_min']:.2f}-{pr_['ratio_max']:.2f})")
         if tag == "n2600" and not a.no_scenes:
             case["scenes"] = bench_scenes(p, q, rep)
             out["scene_ratios"] = case["scenes"]["scene_ratios"]
@@ -415,11 +448,16 @@ def main(argv=None):
         if "lammps" in big:
             lmp = big["lammps"]["particle_steps_per_s"]
             out["lammps_particle_steps_per_s"] = lmp
-            out["ratio"] = big["ratio_float64"]          # the settings this invocation ran with
+            # the settings this invocation ran with: the median of the paired rounds where they ran (robust
+            # to a drifting machine), else the ratio of the two medians (also kept as ratio_unpaired)
+            out["ratio_unpaired"] = big["ratio_float64"]
+            out["ratio"] = big["paired"]["ratio_median"] if "paired" in big else big["ratio_float64"]
             for v in ("float32", "mixed"):
                 if f"ratio_{v}" in big:
                     out[f"ratio_{v}"] = big[f"ratio_{v}"]
-            if 1 in rates:
+            if ncores == 1 and "paired" in big:
+                out["ratio_one_core"] = out["ratio"]     # this process ran on one core
+            elif 1 in rates:
                 out["ratio_one_core"] = rates[1] / lmp
             if max(rates) > 1:
                 out["ratio_all_cores"] = rates[max(rates)] / lmp
