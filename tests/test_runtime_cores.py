@@ -1,7 +1,7 @@
 """pembjax.runtime's core registry: processes pinned by ``--cpus auto`` take different cores.
 
-Every child runs in a fresh interpreter, restricted to the first two cores this test may use (so the
-expected cores are known) and with a registry folder of its own (``PEMBJAX_CORE_REGISTRY``), so that
+Every child runs in a fresh interpreter, restricted to the first two cores of the test session (those
+before conftest pinned the xdist worker to one; so the expected cores are known) and with a registry folder of its own (``PEMBJAX_CORE_REGISTRY``), so that
 pembjax processes running meanwhile on the machine do not change the outcome. A child prints its
 affinity once pinned and then waits for a line on stdin, so that the processes of a test are alive at
 once. Nothing here measures time or speed.
@@ -18,8 +18,12 @@ import pytest
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
 
 ALLOWED = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-CORES = ALLOWED[:2]
-two_cores = pytest.mark.skipif(len(ALLOWED) < 2, reason=f"needs >= 2 allowed cores; this process has {ALLOWED}")
+# the session's cores: an xdist worker is pinned to one core (tests/conftest.py), but its children may
+# widen their affinity again to the cores the session started with, which is what these tests need
+SESSION = sorted(int(c) for c in os.environ.get("PEMBJAX_TEST_SESSION_CORES", "").split(",") if c.strip()) \
+    or ALLOWED
+CORES = SESSION[:2]
+two_cores = pytest.mark.skipif(len(SESSION) < 2, reason=f"needs >= 2 cores in the session; it has {SESSION}")
 
 HOLD = ("import os, sys\n"
         "os.sched_setaffinity(0, {cores!r})\n"
@@ -143,9 +147,17 @@ def test_two_demo_runs_started_together_run_on_different_cores(tmp_path):
             f"os.sched_setaffinity(0, {CORES!r})\n"
             "sys.argv = ['pembjax'] + sys.argv[1:]\n"
             "runpy.run_module('pembjax', run_name='__main__')\n")
-    procs = [subprocess.Popen([sys.executable, "-c", code, "demo", "--n", "30", "--time", "10000", "--chunk", "200",
-                               "--json", "--out", str(tmp_path / f"out{k}")], env=_env(tmp_path / "cores"),
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for k in range(2)]
+    # spawned while this process's own affinity is widened to the two cores, so that no child starts with
+    # the one core of this xdist worker: read from outside before its first line ran, that inherited
+    # single core would look like a pin
+    own = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, CORES)
+    try:
+        procs = [subprocess.Popen([sys.executable, "-c", code, "demo", "--n", "30", "--time", "10000", "--chunk",
+                                   "200", "--json", "--out", str(tmp_path / f"out{k}")], env=_env(tmp_path / "cores"),
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for k in range(2)]
+    finally:
+        os.sched_setaffinity(0, own)
     try:
         pinned = {}
         deadline = time.monotonic() + 240     # a bound on waiting for the pins, not a measurement
