@@ -12,7 +12,8 @@ yields ``(task, result, error)`` as each one finishes. :func:`open_backend` pick
   (a fresh interpreter per worker, so JAX starts in the worker after the pinning); its initializer pins
   each worker to its own ``len(cores) // jobs`` cores (:func:`pembjax.runtime.limit_cpus`), since XLA's
   CPU thread pool is sized from the affinity when the backend starts, and claims them in the registry of
-  :mod:`pembjax.runtime` (so that a ``--cpus auto`` process started meanwhile takes another core).
+  :mod:`pembjax.runtime` (so that a ``--cpus auto`` process started meanwhile takes another core). On
+  Linux each worker ends with its parent (SIGTERM when the parent dies, however it dies).
 * ``Dask(scheduler=ADDRESS)`` or ``Dask(local=N)``: one ``client.submit`` per task (``pure=False``,
   ``priority`` from the cost) on a running dask scheduler or on a ``LocalCluster`` of N single-thread
   worker processes started here. LocalCluster workers are pinned to their own cores by a worker plugin
@@ -148,8 +149,31 @@ class InProcess:
         self.close()
 
 
+def _end_with_parent() -> None:
+    """Linux: ask the kernel to send this process SIGTERM when its parent dies (``prctl(PR_SET_PDEATHSIG)``).
+
+    A pool worker is busy for minutes inside one case; without this, a parent killed by a signal that only it
+    receives (``kill PID``, SIGKILL, an OOM kill) leaves its workers running their cases to the end, on the
+    cores a new run would take. The case's checkpoints are written atomically, so a worker ended mid-case
+    loses at most the chunk since the last one and the next run resumes from it. Elsewhere: nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)          # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):                         # pragma: no cover - no prctl in this libc
+        return
+    parent = multiprocessing.parent_process()
+    if parent is not None and os.getppid() != parent.pid:    # the parent died before the call above
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def _init_pool_worker(queue, x64):
-    """ProcessPoolExecutor initializer: take this worker's core set, pin, set the precision (before JAX)."""
+    """ProcessPoolExecutor initializer: end with the parent (:func:`_end_with_parent`), take this worker's
+    core set, pin, set the precision (before JAX)."""
+    _end_with_parent()
     cores = queue.get(timeout=120)
     pin_process(cores)
     from pembjax.precision import enable_x64

@@ -177,6 +177,57 @@ def test_pool_workers_are_pinned_to_their_own_cores(tmp_path):
     assert all(g["x64"] for g in r["got"])                                # the parent's precision
 
 
+_ORPHAN_CHECK = """
+import os, sys, time
+from pembjax import parallel
+if __name__ == "__main__":
+    pool = parallel.LocalPool(1)
+    pid = pool.submit(os.getpid).result(timeout=120)
+    pool.submit(time.sleep, 600)                   # the worker is busy, as in a long case
+    print(pid, flush=True)
+    time.sleep(600)
+"""
+
+
+def _alive(pid):
+    """True while ``pid`` exists and is not a zombie (a reaper may be slow to collect it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_pool_workers_end_when_their_parent_is_killed(tmp_path):
+    """SIGKILL to the parent alone (no cleanup runs in it): its busy pool worker ends too, instead of
+    running its case to the end on a core that a new run would take."""
+    script = tmp_path / "orphan_check.py"
+    script.write_text(_ORPHAN_CHECK)
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    worker = None
+    try:
+        line = parent.stdout.readline()
+        assert line.strip(), parent.stderr.read()[-3000:]
+        worker = int(line)
+        assert _alive(worker)
+        parent.kill()
+        parent.wait(timeout=60)
+        deadline = time.monotonic() + 60        # a bound on the wait, not a measurement
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _alive(worker), f"worker {worker} outlived its parent"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+        if worker is not None and _alive(worker):
+            os.kill(worker, 9)
+        parent.stdout.close()
+        parent.stderr.close()
+
+
 @needs_dask
 @needs_2_cores
 def test_dask_local_cluster_workers_are_pinned(tmp_path):
