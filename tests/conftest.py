@@ -72,10 +72,6 @@ def pytest_xdist_auto_num_workers(config):
 # own core before JAX starts, so XLA gives it a one-thread pool (pembjax.runtime; measured 1.6x faster
 # per DEM scene on the 2-core machine than two threads fighting over both cores)
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "")
-if hasattr(os, "sched_getaffinity"):
-    # the cores the session may use, before a worker is pinned to one of them (inherited by the workers):
-    # tests of the core policy (tests/test_runtime_cores.py) start their children on these
-    os.environ.setdefault("PEMBJAX_TEST_SESSION_CORES", ",".join(map(str, sorted(os.sched_getaffinity(0)))))
 if _worker.startswith("gw") and hasattr(os, "sched_setaffinity"):
     from pembjax.runtime import limit_cpus
     _allowed = sorted(os.sched_getaffinity(0))

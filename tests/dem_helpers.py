@@ -1,9 +1,25 @@
-"""Small scenes shared by the DEM tests (float64; tests/conftest.py enables x64)."""
+"""Small scenes shared by the DEM tests (float64; tests/conftest.py enables x64), and the machine's cores."""
+import json
 import os
+import subprocess
+import sys
 
 import numpy as np
 
 from pembjax import dem
+
+# a child's first lines: let it use all of the machine's cores again (pytest-xdist pins its workers to one
+# core each); done in the child's own code, since a preexec_fn would fork a JAX process
+WIDEN = "import os\nif hasattr(os, 'sched_setaffinity'):\n    os.sched_setaffinity(0, range(os.cpu_count()))\n"
+
+
+def machine_cores():
+    """The cores (sorted ids) a child process has once it ran ``WIDEN``: the machine's, whatever this
+    process's own affinity."""
+    p = subprocess.run([sys.executable, "-c", WIDEN + "import json\nprint(json.dumps(sorted(os.sched_getaffinity(0))))"],
+                       capture_output=True, text=True)
+    return json.loads(p.stdout)
+
 
 RHO = 7600.0
 KN = 2.25e7

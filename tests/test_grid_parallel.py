@@ -19,7 +19,7 @@ import time
 import numpy as np
 import pytest
 
-from dem_helpers import subprocess_env
+from dem_helpers import WIDEN, machine_cores, subprocess_env
 
 from pembjax import parallel
 from pembjax.scenes import trapdoor as T
@@ -30,20 +30,11 @@ CASES = ["--s", "0.06", "--h", "0.04,0.03", "--b", "0.02", "--delta", "0.001", "
 NAMES = [T.case_name(0.06, 0.02, h) for h in (0.04, 0.03)]
 
 
-# the subprocesses first let themselves use all of the machine's cores (pytest-xdist pins its workers to one
-# core each); done in the child's own code, since a preexec_fn would fork this JAX process
-WIDEN = "import os\nif hasattr(os, 'sched_setaffinity'):\n    os.sched_setaffinity(0, range(os.cpu_count()))\n"
 PEMBJAX = [sys.executable, "-c", WIDEN + "import runpy\nrunpy.run_module('pembjax.cli', run_name='__main__', "
                                          "alter_sys=True)\n"]
 
 
-def _machine_cores():
-    p = subprocess.run([sys.executable, "-c", WIDEN + "print(len(os.sched_getaffinity(0)))"],
-                       capture_output=True, text=True)
-    return int(p.stdout)
-
-
-needs_2_cores = pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or _machine_cores() < 2,
+needs_2_cores = pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(machine_cores()) < 2,
                                    reason="needs 2 cores (Linux affinity)")
 needs_dask = pytest.mark.skipif(not parallel.dask_available(), reason="needs dask.distributed (pembjax[cluster])")
 
@@ -170,7 +161,7 @@ def test_pool_workers_are_pinned_to_their_own_cores(tmp_path):
                        env=dict(os.environ, JAX_PLATFORMS="cpu"))
     assert p.returncode == 0, p.stderr[-3000:]
     r = json.loads(p.stdout)
-    k = _machine_cores() // 2
+    k = len(machine_cores()) // 2
     assert r["kind"] == "local-pool" and all(len(s) == k for s in r["sets"])
     assert len({g["pid"] for g in r["got"]}) == 2
     assert sorted(g["cores"] for g in r["got"]) == sorted(r["sets"])     # each worker on its own set

@@ -1,8 +1,9 @@
 """pembjax.runtime's core registry: processes pinned by ``--cpus auto`` take different cores.
 
-Every child runs in a fresh interpreter, restricted to the first two cores of the test session (those
-before conftest pinned the xdist worker to one; so the expected cores are known) and with a registry folder of its own (``PEMBJAX_CORE_REGISTRY``), so that
-pembjax processes running meanwhile on the machine do not change the outcome. A child prints its
+Every child runs in a fresh interpreter, restricted to the first two cores of the machine (widened
+again from the one core of the xdist worker; so the expected cores are known) and with a registry folder
+of its own (``PEMBJAX_CORE_REGISTRY``), so that pembjax processes running meanwhile on the machine do not
+change the outcome. A child prints its
 affinity once pinned and then waits for a line on stdin, so that the processes of a test are alive at
 once. Nothing here measures time or speed.
 """
@@ -15,15 +16,16 @@ import time
 
 import pytest
 
+from dem_helpers import machine_cores
+
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
 
 ALLOWED = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-# the session's cores: an xdist worker is pinned to one core (tests/conftest.py), but its children may
-# widen their affinity again to the cores the session started with, which is what these tests need
-SESSION = sorted(int(c) for c in os.environ.get("PEMBJAX_TEST_SESSION_CORES", "").split(",") if c.strip()) \
-    or ALLOWED
-CORES = SESSION[:2]
-two_cores = pytest.mark.skipif(len(SESSION) < 2, reason=f"needs >= 2 cores in the session; it has {SESSION}")
+# the machine's cores: an xdist worker is pinned to one core (tests/conftest.py), but its children may
+# widen their affinity again (dem_helpers.WIDEN), which is what these tests need
+MACHINE = machine_cores() if hasattr(os, "sched_setaffinity") else []
+CORES = MACHINE[:2]
+two_cores = pytest.mark.skipif(len(MACHINE) < 2, reason=f"needs >= 2 cores on the machine; it has {MACHINE}")
 
 HOLD = ("import os, sys\n"
         "os.sched_setaffinity(0, {cores!r})\n"
@@ -143,13 +145,11 @@ def test_explicit_pins_and_a_registry_switched_off_keep_the_first_core(tmp_path)
 def test_two_demo_runs_started_together_run_on_different_cores(tmp_path):
     """Two real `pembjax demo` runs (default --cpus auto), long enough to be alive at once: the affinity of
     each, read from outside once the CLI has pinned it, is a different single core."""
-    code = ("import os, runpy, sys\n"
-            f"os.sched_setaffinity(0, {CORES!r})\n"
+    code = ("import runpy, sys\n"
             "sys.argv = ['pembjax'] + sys.argv[1:]\n"
             "runpy.run_module('pembjax', run_name='__main__')\n")
-    # spawned while this process's own affinity is widened to the two cores, so that no child starts with
-    # the one core of this xdist worker: read from outside before its first line ran, that inherited
-    # single core would look like a pin
+    # spawned while this process's own affinity is widened to the two cores, so that each child starts on
+    # them (inheriting the xdist worker's one core instead, it would look pinned before its first line ran)
     own = sorted(os.sched_getaffinity(0))
     os.sched_setaffinity(0, CORES)
     try:
