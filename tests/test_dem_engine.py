@@ -341,6 +341,30 @@ def test_moved_beyond_takes_the_max_displacement_decision():
     assert any(decisions) and not all(decisions)       # both answers occur among the cases
 
 
+def test_pair_gather_barrier_changes_no_value(box_scene, monkeypatch):
+    """The optimization barrier on the pair kernel's gathers (``contact._flat_gathers``, a CPU speed-up) is in
+    the traced step, and the identity: 300 steps of ``make_advance`` and a forward-mode derivative along kn
+    through ``scan_steps`` give the same bits with it as without it."""
+    from pembjax.dem import contact
+    cfg, st, pr = box_scene
+    step = engine.make_step(cfg)
+    assert "optimization_barrier" in str(jax.make_jaxpr(lambda s, q: contact.pair_forces(cfg, q, s))(st, pr))
+
+    def results():
+        adv = engine.make_advance(cfg)
+        final = jax.jit(lambda s, q: adv(s, q, 300))(st, pr)
+        wall = lambda kn: engine.scan_steps(step, st, pr.replace(kn=kn), 40).wall_force  # noqa: E731
+        primal, tangent = jax.jit(lambda kn: jax.jvp(wall, (kn,), (jnp.ones_like(kn),)))(pr.kn)
+        return [np.asarray(a) for a in (final.pos, final.vel, final.omega, final.shear, final.fn, primal, tangent)]
+
+    fenced = results()
+    monkeypatch.setattr(contact, "_flat_gathers", lambda gathered: gathered)
+    plain = results()
+    assert float(np.max(np.abs(fenced[-1]))) > 0            # the derivative is not trivially zero
+    for a, b in zip(fenced, plain):
+        assert np.array_equal(a, b)
+
+
 # ------------------------------------------------------------------ pair list (Newton's third law)
 
 def test_pair_list_holds_every_listed_pair_once_and_maps_every_slot(box_scene):

@@ -83,6 +83,23 @@ def linear_contact(delta: jax.Array, nx: jax.Array, ny: jax.Array, dvx: jax.Arra
     return Fx, Fy, fs, fn, s
 
 
+def _flat_gathers(gathered: Tuple[jax.Array, ...]) -> Tuple[jax.Array, ...]:
+    """The pair kernel's gathered positions and radii, fenced by ``lax.optimization_barrier`` on a CPU.
+
+    XLA emits a gather of a (P,) index as a (P,1) array and, left alone, moves the reshape back to (P,)
+    past the arithmetic that uses it, so the separation, the overlap and the unit normal are computed on
+    (P,1) arrays, which its CPU loop emitter runs about twice as slowly as flat ones (the sum of two
+    squared differences over 75,141 elements: 90 us against 48 us, one core). The barrier keeps the
+    reshape next to the gather. Values are untouched (a barrier is the identity; trajectories bit for bit,
+    tests/test_dem_engine.py); the step at 25,047 disks runs 1.22x faster on one core
+    (benchmarks/README.md, "pair gathers"). On other backends the gathers are left to XLA's fusion,
+    which that measurement does not cover.
+    """
+    if jax.default_backend() != "cpu":
+        return gathered
+    return jax.lax.optimization_barrier(gathered)
+
+
 def pair_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array, ...]:
     """Contact forces between particles, each listed pair evaluated once (Newton's third law).
 
@@ -107,12 +124,13 @@ def pair_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
     i = jnp.where(valid, pi, 0)
     j = jnp.where(valid, pj, 0)
     x, y, vx, vy = pos[:, 0], pos[:, 1], vel[:, 0], vel[:, 1]
-    dx = x[j] - x[i]
-    dy = y[j] - y[i]
+    xi, xj, yi, yj, ri, rj = _flat_gathers((x[i], x[j], y[i], y[j], r[i], r[j]))
+    dx = xj - xi
+    dy = yj - yi
     d2 = dx * dx + dy * dy
     ok = valid & (d2 > 0)
     inv = jax.lax.rsqrt(jnp.where(ok, d2, 1.0))
-    delta = r[i] + r[j] - d2 * inv
+    delta = ri + rj - d2 * inv
     touch = ok & (delta > 0)
     if config.rotation:
         wr = state.omega * r
