@@ -1,7 +1,8 @@
 """A/B of one change to the engine's step: the program before and after it, compiled in one process.
 
     python benchmarks/engine_ab.py --change pair-gathers|rebuild-test [--rounds 9] [--steps 1000]
-                                   [--only n25k] [--json]
+                                   [--only n2600|n25k|trapdoor] [--json]
+    python benchmarks/engine_ab.py --change pair-gathers --case [--rounds 2] [--json]
 
 Changes (A = before, B = the engine as it is):
 
@@ -67,9 +68,57 @@ def compiled_advance(cfg, st, pr, n_steps, patch=None):
             setattr(mod, name, keep)
 
 
-def run(tag, change, rounds, n_steps):
+def scene(tag):
+    """(config, state, params) of a packing of ``dem_throughput.py`` or of its trapdoor scene."""
+    if tag == "trapdoor":
+        from pembjax.scenes.trapdoor import scene as TS
+        p = dt.load("n2600")
+        W = p["box"][1]
+        return TS.build_trapdoor(p["pos"], p["rad"], W, 0.3125 * W, delta_max=0.005)
     p = dt.load(tag)
-    cfg, st, pr = dt.build(p, "float64", dt.tight_capacity(p))
+    return dt.build(p, "float64", dt.tight_capacity(p))
+
+
+CASE = ["trapdoor", "--s", "0.32", "--h", "0.1", "--no-plots", "--json"]
+
+
+def _case_main(change, variant, argv):
+    """The CLI in a subprocess of ``--case``, with the change undone for variant "old"."""
+    if variant == "old":
+        mod, name, value = CHANGES[change]
+        setattr(mod, name, value)
+    from pembjax.cli import main
+    return main(argv)
+
+
+def run_case(change, rounds):
+    """The production case of ``--case``, A and B alternately in subprocesses (see the module's doc)."""
+    import subprocess
+    import tempfile
+    here = str(Path(__file__).resolve().parent)
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(rounds):
+            for variant in ("old", "new"):
+                argv = CASE + ["--out", os.path.join(tmp, f"{variant}{k}")]
+                code = (f"import sys; sys.path.insert(0, {here!r}); import engine_ab; "
+                        f"sys.exit(engine_ab._case_main({change!r}, {variant!r}, {argv!r}))")
+                env = dict(os.environ, PEMBJAX_COMPILE_CACHE=os.path.join(tmp, f"cache_{variant}"))
+                res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+                if res.returncode != 0:
+                    raise SystemExit(f"case run failed ({variant}, round {k + 1}): {res.stderr[-800:]}")
+                d = json.loads(res.stdout)
+                runs.append(dict(variant=variant, round=k + 1, wall_time_s=d["wall_time_s"],
+                                 held_efficacy=d["held"]["efficacy"][-1]))
+                dt.log(f"{change} case s320_h100, {variant} round {k + 1}: "
+                       + " / ".join(f"{x:.1f}" for x in d["wall_time_s"].values())
+                       + f" s (sample / settle / lower+hold / total), E = {runs[-1]['held_efficacy']!r}")
+    return dict(change=change, command="pembjax " + " ".join(CASE), rounds=rounds, runs=runs,
+                same_efficacy=len({r["held_efficacy"] for r in runs}) == 1)
+
+
+def run(tag, change, rounds, n_steps):
+    cfg, st, pr = scene(tag)
     progs = {"old": compiled_advance(cfg, st, pr, n_steps, CHANGES[change]),
              "new": compiled_advance(cfg, st, pr, n_steps)}
     outs = {k: jax.block_until_ready(f(st, pr)) for k, f in progs.items()}   # warm-up
@@ -93,17 +142,25 @@ def run(tag, change, rounds, n_steps):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--change", choices=sorted(CHANGES), required=True)
-    ap.add_argument("--rounds", type=int, default=9)
+    ap.add_argument("--rounds", type=int, default=None, help="rounds of each variant (default 9; 2 with --case)")
+    ap.add_argument("--case", action="store_true", help="a whole production trapdoor case (see above)")
     ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--only", choices=["n2600", "n25k"], default=None)
+    ap.add_argument("--only", choices=["n2600", "n25k", "trapdoor"], default=None)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
+    if a.rounds is None:
+        a.rounds = 2 if a.case else 9
     if a.rounds < 1 or a.steps < 1:
         ap.error("--rounds and --steps must be >= 1")
     from pembjax.runtime import scene_cpus
     scene_cpus("auto", n_particles=25_047)   # the default policy for these packings (JAX has not started)
     out = dict(machine=dt.machine(), change=a.change, cpus=sorted(os.sched_getaffinity(0)), cases={})
-    for tag in ("n2600", "n25k"):
+    if a.case:
+        out["case"] = run_case(a.change, a.rounds)
+        if a.json:
+            print(json.dumps(out))
+        return
+    for tag in ("n2600", "n25k", "trapdoor"):
         if a.only and tag != a.only:
             continue
         r = run(tag, a.change, a.rounds, a.steps)
