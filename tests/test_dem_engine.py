@@ -343,12 +343,13 @@ def test_moved_beyond_takes_the_max_displacement_decision():
 
 def test_pair_gather_barrier_changes_no_value(box_scene, monkeypatch):
     """The optimization barrier on the pair kernel's gathers (``contact._flat_gathers``, a CPU speed-up) is in
-    the traced step, and the identity: 300 steps of ``make_advance`` and a forward-mode derivative along kn
+    the traced step on a CPU (only there), and the identity: 300 steps of ``make_advance`` and a forward-mode derivative along kn
     through ``scan_steps`` give the same bits with it as without it."""
     from pembjax.dem import contact
     cfg, st, pr = box_scene
     step = engine.make_step(cfg)
-    assert "optimization_barrier" in str(jax.make_jaxpr(lambda s, q: contact.pair_forces(cfg, q, s))(st, pr))
+    traced = str(jax.make_jaxpr(lambda s, q: contact.pair_forces(cfg, q, s))(st, pr))
+    assert ("optimization_barrier" in traced) == (jax.default_backend() == "cpu")   # a CPU-only fence
 
     def results():
         adv = engine.make_advance(cfg)
