@@ -13,15 +13,24 @@ Changes (A = before, B = the engine as it is):
   ``contact._flat_gathers`` (an optimization barrier on a CPU), so that XLA computes the separation, the
   overlap and the unit normal on flat (P,) arrays instead of (P,1) ones; A is the kernel without it.
 
-Both programs run (on the core that the default policy gives, ``runtime.scene_cpus("auto")``) ``dem.run``'s ``make_advance`` on the settled packings of ``dem_throughput.py`` (same
-scene, same tight neighbour capacity) and are timed in interleaved rounds (ABAB...), so that a machine
-whose speed drifts -- a shared VM -- biases neither; the final states are compared bit for bit.
-Reported: median and spread of the per-round ratio A / B and each variant's median rate
-(particle-steps/s, compile excluded).
+Both programs run (on the core that the default policy gives, ``runtime.scene_cpus("auto")``) ``dem.run``'s
+``make_advance`` on the settled packings of ``dem_throughput.py`` (same scene, same tight neighbour
+capacity; ``trapdoor``: the n2600 packing as the fill of a unit cell of its width, b / s = 0.3125, gravity
+and the trapdoor walls, as in ``dem_throughput.py``'s scenes section) and are timed in interleaved rounds
+(ABAB...), so that a machine whose speed drifts -- a shared VM -- biases neither; the final states are
+compared bit for bit. Reported: median and spread of the per-round ratio A / B and each variant's median
+rate (particle-steps/s, compile excluded).
+
+``--case``: a whole production case instead, ``pembjax trapdoor --s 0.32 --h 0.1 --no-plots --json`` (2,360
+disks, the CLI defaults otherwise), run in subprocesses A, B, A, B, ... (``--rounds`` of each, default 2),
+each variant with a compile cache of its own in a temporary folder, so that from the second round on both
+find their programs compiled; reported: each run's phase wall times (sample / settle / lower+hold / total)
+and its held E, which must be the same bits in every run.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -53,19 +62,26 @@ CHANGES = {"rebuild-test": (engine, "needs_rebuild", old_needs_rebuild),
            "pair-gathers": (contact, "_flat_gathers", lambda gathered: gathered)}
 
 
-def compiled_advance(cfg, st, pr, n_steps, patch=None):
-    """``make_advance``'s program for ``n_steps``, traced with ``patch`` = (module, name, value) in place."""
-    keep = None
-    if patch is not None:
-        mod, name, value = patch
-        keep = getattr(mod, name)
-        setattr(mod, name, value)
+@contextlib.contextmanager
+def undone(patch):
+    """Within the block, ``patch`` = (module, name, "before" value) is in place (nothing for None)."""
+    if patch is None:
+        yield
+        return
+    mod, name, value = patch
+    keep = getattr(mod, name)
+    setattr(mod, name, value)
     try:
+        yield
+    finally:
+        setattr(mod, name, keep)
+
+
+def compiled_advance(cfg, st, pr, n_steps, patch=None):
+    """``make_advance``'s program for ``n_steps``, traced with ``patch`` in place (:func:`undone`)."""
+    with undone(patch):
         adv = engine.make_advance(cfg)
         return jax.jit(lambda s, q: adv(s, q, n_steps)).lower(st, pr).compile()
-    finally:
-        if patch is not None:
-            setattr(mod, name, keep)
 
 
 def scene(tag):
@@ -84,11 +100,9 @@ CASE = ["trapdoor", "--s", "0.32", "--h", "0.1", "--no-plots", "--json"]
 
 def _case_main(change, variant, argv):
     """The CLI in a subprocess of ``--case``, with the change undone for variant "old"."""
-    if variant == "old":
-        mod, name, value = CHANGES[change]
-        setattr(mod, name, value)
     from pembjax.cli import main
-    return main(argv)
+    with undone(CHANGES[change] if variant == "old" else None):
+        return main(argv)
 
 
 def run_case(change, rounds):

@@ -343,8 +343,8 @@ def test_moved_beyond_takes_the_max_displacement_decision():
 
 def test_pair_gather_barrier_changes_no_value(box_scene, monkeypatch):
     """The optimization barrier on the pair kernel's gathers (``contact._flat_gathers``, a CPU speed-up) is in
-    the traced step on a CPU (only there), and the identity: 300 steps of ``make_advance`` and a forward-mode derivative along kn
-    through ``scan_steps`` give the same bits with it as without it."""
+    the traced step on a CPU (only there), and the identity: 300 steps of ``make_advance`` and a forward-mode
+    derivative along kn through ``scan_steps`` give the same bits with it as without it."""
     from pembjax.dem import contact
     cfg, st, pr = box_scene
     step = engine.make_step(cfg)

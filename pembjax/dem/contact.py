@@ -92,8 +92,8 @@ def _flat_gathers(gathered: Tuple[jax.Array, ...]) -> Tuple[jax.Array, ...]:
     squared differences over 75,141 elements: 90 us against 48 us, one core). The barrier keeps the
     reshape next to the gather. Values are untouched (a barrier is the identity; trajectories bit for bit,
     tests/test_dem_engine.py); the step at 25,047 disks runs 1.22x faster on one core
-    (benchmarks/README.md, "DEM throughput", fifth run of 24 Dec 2026). On other backends the gathers are left to XLA's fusion,
-    which that measurement does not cover.
+    (benchmarks/README.md, "DEM throughput", fifth run of 24 Dec 2026). On other backends the gathers are
+    left to XLA's fusion, which that measurement does not cover.
     """
     if jax.default_backend() != "cpu":
         return gathered
