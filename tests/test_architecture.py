@@ -21,8 +21,10 @@ Layers, lowest first (a module may import its own layer and the layers below it,
 
 Checked: (a) imports only go to the same or a lower layer; (b) no library module imports a CLI module;
 (c) no module uses another module's private names (``from x import _y``, or ``x._y`` on an imported
-pembjax module) -- no exception, not even within a package; (d) every module is under 450 lines.
-Lazy imports inside functions count like the ones at the top.
+pembjax module) -- no exception, not even within a package; (d) every module is under 450 lines;
+(e) no import cycle between the modules of one package (``a -> b -> a``, directly or through a longer
+loop; edges into or out of the package's own ``__init__``, which re-exports its submodules, do not count).
+Lazy imports inside functions (and ``TYPE_CHECKING`` imports) count like the ones at the top.
 
 ``python -m pytest tests/test_architecture.py -q -s`` (or ``python tests/test_architecture.py``)
 prints the import graph between packages.
@@ -135,6 +137,42 @@ def edges() -> dict:
     return out
 
 
+def parent(mod: str) -> str:
+    """The package that holds ``mod``: ``pembjax.arching`` for ``pembjax.arching.grid``; for a package's
+    ``__init__`` (dotted name = the package) the package above it (``pembjax`` for ``pembjax.arching``)."""
+    return mod.rpartition(".")[0]
+
+
+def package_edges() -> dict:
+    """``edges()`` restricted to imports between two modules of the same package, neither of them the
+    package's own ``__init__`` (which :func:`parent` puts in the package above). What an import reaches,
+    as :func:`imports` resolves it:
+    ``from pembjax.arching import model`` (a submodule) is the edge to ``pembjax.arching.model``;
+    ``from pembjax.arching import evaluate`` (a name) is the edge to the ``__init__`` ``pembjax.arching``,
+    whose parent is ``pembjax``, so it is not an edge inside ``pembjax.arching`` (the ``__init__``'s
+    re-exports are no cycle). A subpackage's ``__init__`` is a module of the package above it, like a
+    sibling module (``pembjax.scenes.trapdoor`` in ``pembjax.scenes``)."""
+    return {m: [t for t in ts if parent(t) == parent(m)] for m, ts in edges().items()}
+
+
+def import_cycles() -> list:
+    """Every elementary cycle of :func:`package_edges`, each as ``[a, b, ..., a]`` starting at its smallest
+    module (so each cycle is listed once), sorted."""
+    graph = package_edges()
+    found = []
+    for start in sorted(graph):
+        # cycles through ``start`` whose other modules all sort after it: each cycle once
+        stack = [(start, [start])]
+        while stack:
+            node, path = stack.pop()
+            for t in graph.get(node, ()):
+                if t == start:
+                    found.append(path + [start])
+                elif t > start and t not in path:
+                    stack.append((t, path + [t]))
+    return sorted(found)
+
+
 def _private(name: str) -> bool:
     return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
 
@@ -195,6 +233,11 @@ def test_every_module_is_under_450_lines():
     assert long == {}, long
 
 
+def test_no_import_cycle_inside_a_package():
+    cycles = [" -> ".join(c) for c in import_cycles()]
+    assert cycles == [], "import cycles inside a package:\n" + "\n".join(cycles)
+
+
 # ------------------------------------------------------------------ the checker itself
 
 def test_the_checker_sees_what_it_must(tmp_path, monkeypatch):
@@ -211,6 +254,27 @@ def test_the_checker_sees_what_it_must(tmp_path, monkeypatch):
     assert any("from pembjax.store import _hidden" in u for u in uses)
     assert any("T._build" in u and "pembjax.scenes.trapdoor._build" in u for u in uses)
     assert is_cli("pembjax.scenes.demo") and is_cli("pembjax.__main__") and not is_cli("pembjax.scenes.biaxial")
+
+
+def test_the_cycle_check_sees_what_it_must(tmp_path, monkeypatch):
+    # a fake package: a -> b -> c -> a through a submodule import, a relative one, a name import and a lazy
+    # one (a cycle), d <-> e (a cycle), and the __init__ re-exporting a and d that a and d import names from
+    # (no cycle); pembjax.arching.model is in another package (no edge)
+    src = {"pembjax.fake": ("from pembjax.fake.a import f\nfrom pembjax.fake import d\n", True),
+           "pembjax.fake.a": ("from pembjax.fake import b, g\nfrom pembjax.arching import model\n", False),
+           "pembjax.fake.b": ("from .c import h\n", False),
+           "pembjax.fake.c": ("def h():\n    import pembjax.fake.a\n", False),
+           "pembjax.fake.d": ("from pembjax.fake import f\nfrom pembjax.fake.e import x\n", False),
+           "pembjax.fake.e": ("from pembjax.fake import d as D\n", False)}
+    for m, (text, is_pkg) in src.items():
+        monkeypatch.setitem(MODULES, m, (tmp_path / f"{m}.py", is_pkg))
+        monkeypatch.setitem(TREES, m, ast.parse(text))
+    e = edges()
+    assert "pembjax.fake" in e["pembjax.fake.a"] and "pembjax.fake.b" in e["pembjax.fake.a"]
+    assert "pembjax.fake.a" in e["pembjax.fake"] and "pembjax.fake" in e["pembjax.fake.d"]
+    fake = [c for c in import_cycles() if c[0].startswith("pembjax.fake")]
+    assert fake == [["pembjax.fake.a", "pembjax.fake.b", "pembjax.fake.c", "pembjax.fake.a"],
+                    ["pembjax.fake.d", "pembjax.fake.e", "pembjax.fake.d"]], fake
 
 
 # ------------------------------------------------------------------ the graph between packages
@@ -251,7 +315,8 @@ if __name__ == "__main__":
     print(package_graph())
     for name, fn in (("layers", test_layers_only_import_downwards), ("cli", test_library_code_imports_no_cli_module),
                      ("private", test_no_module_uses_another_modules_private_names),
-                     ("lines", test_every_module_is_under_450_lines)):
+                     ("lines", test_every_module_is_under_450_lines),
+                     ("cycles", test_no_import_cycle_inside_a_package)):
         try:
             fn()
             print(f"{name}: ok")

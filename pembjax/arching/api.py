@@ -3,7 +3,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from pembjax.arching.model import ArchingResult, inclined, inclined_closed_form
+from pembjax.arching.grid import ArchingResult
+from pembjax.arching.model import inclined, inclined_closed_form
 from pembjax.arching.terzaghi import terzaghi
 
 if TYPE_CHECKING:

@@ -1,13 +1,13 @@
 """Shared plumbing of the arching models (:mod:`pembjax.arching.model`, :mod:`pembjax.arching.terzaghi`):
 casting to the default float type, broadcasting and validating the inputs (eagerly or as a mask),
-mapping a scalar model over the broadcast batch, the height grid of the profile, and building the
-NaN-masked :class:`~pembjax.arching.model.ArchingResult` from the dimensionless soil stress.
+mapping a scalar model over the broadcast batch, the height grid of the profile, the result type of every
+model (:class:`ArchingResult`) and building it, NaN-masked, from the dimensionless soil stress.
 
 Units SI (m, Pa, N/m^3, radians). Everything here traces (jit / vmap / grad).
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +18,31 @@ from pembjax.precision import default_float
 if TYPE_CHECKING:
     from jax.typing import ArrayLike
 
-    from pembjax.arching.model import ArchingResult
+
+class ArchingResult(NamedTuple):
+    """Result of an arching model (a pytree: it ``vmap``s and differentiates).
+
+    Fields (SI units; leading dimensions = broadcast shape of the inputs):
+
+    - ``efficacy``: E = p_pile m / (gamma h + q) (eq. 16), dimensionless
+    - ``p_soil``: vertical stress on the soft soil at the pile-top plane, Ps(0), Pa
+    - ``p_pile``: vertical stress on the pile cap (eq. 15), Pa
+    - ``area_ratio``: m = b / s
+    - ``z``: heights of the profile points, m, shape (..., n_profile), from 0 to h
+    - ``ps``: vertical stress profile Ps(z) over the clear span, Pa, shape (..., n_profile)
+    - ``valid``: validity mask (inputs in range and, for ODE solves, the solver succeeded); where it is
+      False every other float field is NaN
+    - ``num_steps``: accepted + rejected solver steps (0 for closed forms)
+    """
+
+    efficacy: jax.Array
+    p_soil: jax.Array
+    p_pile: jax.Array
+    area_ratio: jax.Array
+    z: jax.Array
+    ps: jax.Array
+    valid: jax.Array
+    num_steps: jax.Array
 
 
 def as_float(x: ArrayLike) -> jax.Array:
@@ -67,10 +91,9 @@ def zgrid(h: jax.Array, n_profile: int) -> jax.Array:
 def finish(y0: ArrayLike, y_prof: ArrayLike, z: ArrayLike, s: ArrayLike, b: ArrayLike, h: ArrayLike,
            gamma: ArrayLike, q: ArrayLike, valid: ArrayLike, num_steps: ArrayLike,
            ok: ArrayLike) -> ArchingResult:
-    """Build an :class:`~pembjax.arching.model.ArchingResult` from the dimensionless soil stress
+    """Build an :class:`ArchingResult` from the dimensionless soil stress
     ``y = Ps / (gamma h + q)`` at the pile tops (``y0``) and along the profile (``y_prof`` at heights
     ``z``); entries where ``valid & ok`` is False are NaN."""
-    from pembjax.arching.model import ArchingResult
     valid = valid & ok
     P = gamma * h + q
     m = b / s

@@ -74,7 +74,9 @@ import jax
 import jax.numpy as jnp
 
 from pembjax.arching import validate as _v
-from pembjax.arching.grid import as_float, finish, map_batch, prepare, zgrid
+# ArchingResult (the result type of every model) lives in grid, beside finish that builds it; imported here for
+# the annotations (and so that pembjax.arching.model.ArchingResult still names it)
+from pembjax.arching.grid import ArchingResult, as_float, finish, map_batch, prepare, zgrid
 
 if TYPE_CHECKING:
     from jax.typing import ArrayLike
@@ -91,32 +93,6 @@ DEFAULT_DTMAX = 0.125  # largest step, as a fraction of the integration interval
 def default_solver() -> diffrax.AbstractSolver:
     """The default diffrax solver of :func:`inclined` (see benchmarks/arching.md for the choice)."""
     return diffrax.Dopri8()
-
-
-class ArchingResult(NamedTuple):
-    """Result of an arching model (a pytree: it ``vmap``s and differentiates).
-
-    Fields (SI units; leading dimensions = broadcast shape of the inputs):
-
-    - ``efficacy``: E = p_pile m / (gamma h + q) (eq. 16), dimensionless
-    - ``p_soil``: vertical stress on the soft soil at the pile-top plane, Ps(0), Pa
-    - ``p_pile``: vertical stress on the pile cap (eq. 15), Pa
-    - ``area_ratio``: m = b / s
-    - ``z``: heights of the profile points, m, shape (..., n_profile), from 0 to h
-    - ``ps``: vertical stress profile Ps(z) over the clear span, Pa, shape (..., n_profile)
-    - ``valid``: validity mask (inputs in range and, for ODE solves, the solver succeeded); where it is
-      False every other float field is NaN
-    - ``num_steps``: accepted + rejected solver steps (0 for closed forms)
-    """
-
-    efficacy: jax.Array
-    p_soil: jax.Array
-    p_pile: jax.Array
-    area_ratio: jax.Array
-    z: jax.Array
-    ps: jax.Array
-    valid: jax.Array
-    num_steps: jax.Array
 
 
 class InclinedCoefficients(NamedTuple):

@@ -32,8 +32,7 @@ from typing import TYPE_CHECKING
 import jax.numpy as jnp
 
 from pembjax.arching import validate as _v
-from pembjax.arching.grid import finish, map_batch, prepare, zgrid
-from pembjax.arching.model import ArchingResult
+from pembjax.arching.grid import ArchingResult, finish, map_batch, prepare, zgrid
 
 if TYPE_CHECKING:
     from jax.typing import ArrayLike
