@@ -7,6 +7,7 @@
 - :mod:`~pembjax.samples.multilayer`  the study's improved multilayer compaction (over-compaction and
   release, g = 0, mu = 0), lift by lift
 - :mod:`~pembjax.samples.lifts`       lifts shared between samples of one width and seed (a grid's heights)
+- :mod:`~pembjax.samples.packings`    square samples by radius expansion, cached (the biaxial tests' packings)
 
 Only the placement is vmap-able (:func:`lattice_packing`, fixed shapes per geometry). The compactions
 are host loops over :func:`pembjax.dem.run` (the scene is rebuilt when lifts are added or platens
@@ -18,6 +19,7 @@ from pembjax.samples.generate import (count_for_porosity, lattice_packing, latti
 from pembjax.samples.compaction import porosity_profile, radius_expansion, single_platen_compaction
 from pembjax.samples.lifts import LiftStore
 from pembjax.samples.multilayer import multilayer_compaction
+from pembjax.samples.packings import cached_packing, make_packings, make_packings_on
 
-__all__ = ["count_for_porosity", "lattice_packing", "lattice_shape", "min_gap", "random_packing",
+__all__ = ["cached_packing", "make_packings", "make_packings_on", "count_for_porosity", "lattice_packing", "lattice_shape", "min_gap", "random_packing",
            "multilayer_compaction", "LiftStore", "porosity_profile", "radius_expansion", "single_platen_compaction"]
