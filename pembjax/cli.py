@@ -30,6 +30,7 @@ COMMAND_MODULES = [
     "pembjax.arching.cli",
     "pembjax.scenes.biaxial_cli",
     "pembjax.calibrate.cli",
+    "pembjax.calibrate.gradient_cli",
     "pembjax.scenes.trapdoor.cli",
     "pembjax.scenes.reproduce.cli",
 ]

@@ -223,6 +223,44 @@ def add_output_options(p: argparse.ArgumentParser, default_out: str, *, out_help
     add_json_option(p, json_help)
 
 
+def add_cluster_options(g: Any, what: str, jobs_help: str) -> None:
+    """``--jobs N`` / ``--scheduler ADDRESS`` / ``--dask-local N``: where the independent runs of a
+    command go (:func:`pembjax.parallel.open_backend`); ``what`` names one task (e.g. "case")."""
+    g.add_argument("--jobs", type=int, default=None, help=jobs_help)
+    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help=f"run each {what} as a task on a running dask.distributed scheduler at ADDRESS "
+                        "[tcp://host:port], e.g. tcp://host:8786 (--out must be a folder the workers share; "
+                        "needs pembjax[cluster]) (default: none, the tasks run on this machine)")
+    g.add_argument("--dask-local", type=int, default=None, dest="dask_local", metavar="N",
+                   help="start a dask LocalCluster of N single-thread worker processes [processes] here, each "
+                        f"pinned to (usable cores) // N cores, and run each {what} as a task on it (needs "
+                        "pembjax[cluster]) (default: none)")
+
+
+def check_cluster_options(args: argparse.Namespace, needs_dask: bool = True) -> None:
+    """Check --jobs / --scheduler / --dask-local (UsageError naming the option), before any work;
+    ``needs_dask``: refuse the dask options when dask.distributed is not installed."""
+    from pembjax import parallel
+    given = [o for o, v in (("--jobs", args.jobs), ("--scheduler", args.scheduler),
+                            ("--dask-local", args.dask_local)) if v is not None]
+    if len(given) > 1:
+        raise UsageError(f"{' and '.join(given)} exclude each other: give one")
+    n = len(parallel.usable_cores())
+    for opt, v in (("--jobs", args.jobs), ("--dask-local", args.dask_local)):
+        if v is not None and not 1 <= v <= n:
+            raise UsageError(f"{opt} must be in [1, {n}] (the cores this process may use); got {v}")
+    if args.scheduler is not None and not args.scheduler.strip():
+        raise UsageError("--scheduler must be a dask scheduler address, e.g. tcp://host:8786")
+    if (args.scheduler is not None or args.dask_local is not None) and needs_dask and not parallel.dask_available():
+        raise UsageError(f"{given[0]} needs dask.distributed: pip install \"pembjax[cluster]\"")
+
+
+def cluster_option(args: argparse.Namespace) -> str:
+    """The option that chose the backend (for messages)."""
+    return ("--scheduler" if args.scheduler is not None else "--dask-local" if args.dask_local is not None
+            else "--jobs")
+
+
 # ------------------------------------------------------------------ output folders
 
 def prepare_out(path: str | os.PathLike, option: str = "--out") -> str:

@@ -25,9 +25,14 @@ def _write(tmp_path, text, name="t.csv"):
     ("sigma3,axial_strain,q\n20000,0.0,0\n20000,abc,1\n", r":3: column 'axial_strain' is not a number"),
     ("sigma3,axial_strain,q\n20000,0.0,0\n20000,0.01,nan\n", "not finite"),
     ("sigma3,axial_strain,q\n-5,0.0,0\n-5,0.01,1\n", "sigma3 must be > 0"),
+    ("sigma3,axial_strain,q\n4e300,0.0,0\n4e300,0.01,1\n", r":2: column 'sigma3' must be in \[0, 1e\+08\] Pa"),
+    ("sigma3,axial_strain,q,volumetric_strain\n2e4,0.0,0,0\n2e4,0.01,1,5\n", r":3: column 'volumetric_strain'"),
+    ("sigma3,axial_strain,q\n2e4,0.0,0\n2e4,0.01,1e12\n", r":3: column 'q' must be in"),
     ("sigma3,axial_strain,q\n20000,0.0,0\n", "need at least 2"),
     ("sigma3,axial_strain,q\n20000,0.0,0\n20000,0.0,1\n", "repeated axial_strain"),
     ("sigma3,axial_strain,q\n20000,0.0\n", "2 fields, the header has 3"),
+    ("sigma3,axial_strain,q\n20000,0.0,0,7\n20000,0.01,1\n", r":2: 4 fields, the header has 3"),
+    ("sigma3,axial_strain,q,q\n20000,0.0,0,0\n20000,0.01,1,2\n", r":1: the header repeats the column\(s\) \['q'\]"),
     ("sigma3,axial_strain,q\n20000,0.0,0\n20000,0.02,2\n20000,0.01,1\n", r":4: column 'axial_strain' must increase"),
     ("sigma3,axial_strain,q\n20000,0.02,2\n20000,0.01,1\n", r":3: column 'axial_strain' must increase"),
 ])
@@ -144,23 +149,23 @@ def test_truncated_tangent_keeps_the_primal_and_cli_writes_outputs(tiny, tmp_pat
     z = jnp.log(jnp.array([0.9, 1.1, 0.9]))
     np.testing.assert_allclose(np.asarray(jax.jit(lambda z_: res0(z_)[0])(z)), np.asarray(val(z)[1]), rtol=1e-9,
                                atol=1e-12)
-    from pembjax.calibrate import cli
+    from pembjax.calibrate import report
     hist = [dict(iter=0, evals=1, loss=1.0, kn=1.0, ks=2.0, mu=0.5, grad_norm=1.0, wall_s=0.1)]
-    cli.write_history(tmp_path / "h.csv", hist)
+    report.write_history(tmp_path / "h.csv", hist)
     assert (tmp_path / "h.csv").read_text().splitlines()[0].startswith("iter,evals,loss")
     out = cal.simulate(pb)
-    cli.plot_fit(tmp_path / "fit.png", tgt, out, pb.confining)
+    report.plot_gradient_fit(tmp_path / "fit.png", tgt, out, pb.confining)
     assert (tmp_path / "fit.png").stat().st_size > 1000
 
 
 # ------------------------------------------------------------------- targets from the production test
 
-def test_production_target_averages_other_packings_with_their_spread():
+def test_curves_target_averages_other_packings_with_their_spread():
     """Two tiny packings through the production biaxial test: the mean curves on the common strain grid,
     their std and every packing's peak q, checked against the two runs themselves."""
     packs = [bx.biaxial_sample(SIZE, seed=s, stages=8, steps_per_stage=500)[:2] for s in (11, 12)]
     kw = dict(axial_strain=0.01, n_records=10, inertial_number=1e-3)
-    tgt = cal.production_target(packs, SIZE, SIZE, (40e3, 20e3), fit_strain=0.006, n_points=7, **kw)
+    tgt = cal.curves_target(packs, SIZE, SIZE, (40e3, 20e3), fit_strain=0.006, n_points=7, **kw)
     assert list(tgt.confining) == [20e3, 40e3] and "production biaxial" in tgt.label
     runs = [bx.biaxial_test(p, r, SIZE, SIZE, (20e3, 40e3), **kw) for p, r in packs]   # deterministic
     grid = np.linspace(0, 0.006, 7)
@@ -175,7 +180,7 @@ def test_production_target_averages_other_packings_with_their_spread():
         np.testing.assert_allclose(tgt.peak_q[s3], [b.peak_q[k] for b in runs])
         assert q[-1] > 0.1 * s3 and tgt.spread[s3][0][-1] > 0          # loaded; two packings differ
     with pytest.raises(ValueError, match="fit_strain"):
-        cal.production_target(packs, SIZE, SIZE, (20e3,), fit_strain=0.02, **kw)
+        cal.curves_target(packs, SIZE, SIZE, (20e3,), fit_strain=0.02, **kw)
 
 
 def test_forward_model_takes_the_production_damping_frame():
@@ -190,13 +195,13 @@ def test_forward_model_takes_the_production_damping_frame():
         cal.make_problem(packs, SIZE, SIZE, (20e3,), damping_frame="lab", **kw)
 
 
-def test_production_problem_takes_the_production_rate_frame_and_block_length():
-    """production_problem: biaxial_test's default inertial number and damping frame, and as many records
+def test_matched_problem_takes_the_production_rate_frame_and_block_length():
+    """matched_problem: biaxial_test's default inertial number and damping frame, and as many records
     as make the record blocks at most record_steps long; record_steps is checked."""
     import inspect
     packs = [bx.biaxial_sample(SIZE, seed=0, stages=8, steps_per_stage=500)[:2]]
     d = inspect.signature(bx.biaxial_test).parameters
-    pb = cal.production_problem(packs, SIZE, SIZE, (20e3, 40e3), axial_strain=0.002, record_steps=50,
+    pb = cal.matched_problem(packs, SIZE, SIZE, (20e3, 40e3), axial_strain=0.002, record_steps=50,
                                 consolidation_steps=20, preconsolidation_steps=0)
     assert pb.info["inertial_number"] == d["inertial_number"].default
     assert pb.info["damping_frame"] == d["damping_frame"].default
@@ -312,9 +317,9 @@ def test_cli_whitened_broyden_fit_end_to_end(tmp_path):
     import json
     import subprocess
     import sys
-    common = ["--model", "differentiable", "--size", "0.03", "--strain", "0.002", "--records", "4", "--consolidation", "50",
-              "--preconsolidation", "500", "--cache", str(tmp_path / "cache"), "--quiet"]
-    run = lambda *a: subprocess.run([sys.executable, "-m", "pembjax", "calibrate", *a, *common],  # noqa: E731
+    common = ["--size", "0.03", "--strain", "0.002", "--records", "4", "--consolidation", "50",
+              "--preconsolidation", "500", "--cache", str(tmp_path / "cache")]
+    run = lambda *a: subprocess.run([sys.executable, "-m", "pembjax", "-q", "calibrate-gradient", *a, *common],  # noqa: E731
                                     capture_output=True, text=True, timeout=600)
     paths = []
     for n in (1, 2, 3):
@@ -329,7 +334,9 @@ def test_cli_whitened_broyden_fit_end_to_end(tmp_path):
     assert out["whitened"]["shrinkage"] == 0.5 and len(out["whitened"]["replicates"]) == 3
     assert out["whitened"]["peak_window"] == 0.002
     assert out["loss"] <= out["loss0"] and out["n_evals"] >= 2
-    assert json.loads((tmp_path / "fit" / "result.json").read_text())["fit"] == "curves"
+    saved = json.loads((tmp_path / "fit" / "result.json").read_text())
+    assert saved["fit"] == "curves" and saved["interval"] is None and "se_rel" not in saved
+    assert saved["research_model"].startswith("research model")
 
 
 SHARD_SCRIPT = """

@@ -127,6 +127,18 @@ def test_production_cli_default_writes_intervals_and_a_killed_run_resumes_bit_fo
             for end, sgn in ((lo, -1), (hi, 1)):
                 assert end is None or end == pytest.approx(p["value"] * np.exp(sgn * 0.3), rel=1e-9)
     assert res["seeds"] == {"model": [0], "replicate": [1, 2]} and res["evaluations"] >= 5
+    assert res["format_version"] == 2 and res["target_kind"] == "curves"
+    assert not any(p["held"] for p in res["parameters"].values())
+    # the default estimate: all three packings run at the fit (one model + two replicates); the fit of the
+    # model packing alone beside it, the same value and range where a parameter is not identified
+    assert res["estimate"]["name"] == "all_packings"
+    allp, fit = res["estimates"]["all_packings"], res["estimates"]["model_packings"]
+    assert allp["packings"] == 3 and fit["packings"] == 1 and set(allp["parameters"]) == {"kn", "ks", "mu"}
+    for n, p in res["parameters"].items():
+        assert dict(value=p["value"], ci95=p["ci95"]) == allp["parameters"][n]
+        if not p["identified"]:
+            assert allp["parameters"][n] == fit["parameters"][n]
+    assert res["history"][-1]["kn"] == fit["parameters"]["kn"]["value"]
     assert res["loss"] <= res["loss0"] and res["wall_time_s"] > 0 and res["member_reused"] == 0
     assert os.path.exists(tmp_path / "full" / "fit.png") and os.path.exists(tmp_path / "full" / "history.csv")
     # killed once its store holds a few runs, then run again

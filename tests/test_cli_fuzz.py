@@ -105,7 +105,9 @@ SCENE_OPTIONS = {
     "trapdoor-grid": [("--s", "list"), ("--h", "list"), ("--delta", "pos"), ("--records", "int1"),
                       ("--stages", "int1"), ("--checkpoint-every", "int1")],
     "calibrate": [("--size", "pos"), ("--seeds", "int1"), ("--iters", "int1"), ("--strain", "unit"),
-                  ("--records", "int1"), ("--inertial-number", "pos"), ("--init", "list")],
+                  ("--inertial-number", "pos"), ("--init", "list"), ("--confining", "list")],
+    "calibrate-gradient": [("--size", "pos"), ("--seeds", "int1"), ("--iters", "int1"), ("--strain", "unit"),
+                           ("--records", "int1"), ("--inertial-number", "pos"), ("--init", "list")],
     "arching": [("--s", "pos"), ("--b", "pos"), ("--h", "pos"), ("--gamma", "pos"), ("--phi", "pos")],
     "arching-sweep": [("--b", "pos"), ("--clear-spans", "list"), ("--h", "list"), ("--gamma", "pos")],
 }
@@ -122,7 +124,7 @@ def test_scene_and_calibrate_options_never_run_with_a_bad_value(tmp_path, capsys
         n_bad = rng.randint(1, 2)
         picks = rng.sample(SCENE_OPTIONS[command], n_bad)
         argv = [command]
-        if command == "calibrate":
+        if command in ("calibrate", "calibrate-gradient"):
             argv += [str(target), "--cache", str(out / "cache")]
         if command == "arching":
             argv += ["--s", "0.45", "--b", "0.1", "--h", "0.6"]

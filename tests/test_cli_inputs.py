@@ -70,17 +70,33 @@ BIAXIAL = [
     (["--inertial", "0"], "--inertial"), (["--records", "0"], "--records"), (["--seed", "-1"], "--seed"),
 ]
 CALIBRATE = [
-    (["--strain", "-1"], "--strain"), (["--size", "-1"], "--size"), (["--seeds", "0"], "--seeds"),
-    (["--init", "abc"], "--init"), (["--init", "1e7,1e7"], "--init"), (["--init", "1e7,1e7,-0.5"], "--init"),
-    (["--iters", "0"], "--iters"), (["--records", "1"], "--records"), (["--inertial-number", "0"], "--inertial-number"),
-    (["--macro-phi", "95"], "--macro-phi"), (["--consolidation", "-1"], "--consolidation"),
-    (["--shrinkage", "1.5"], "--shrinkage"), (["--shrinkage", "nan"], "--shrinkage"),
-    (["--jacobian", "first", "--method", "adam", "--model", "differentiable"], "--jacobian"),
-    (["--jacobian", "first"], "--jacobian needs --model differentiable"),
+    (["--strain", "-1"], "--strain"), (["--size", "-1"], "--size"), (["--size", "1e200"], "--size"),
+    (["--seeds", "0"], "--seeds"), (["--init", "abc"], "--init"), (["--init", "1e7,1e7"], "--init"),
+    (["--init", "1e7,1e7,-0.5"], "--init"), (["--init", "1e14,1e7,0.5"], "--init kn must be in"),
+    (["--iters", "0"], "--iters"), (["--inertial-number", "0"], "--inertial-number"),
     (["--replicate-packings", "-1"], "--replicate-packings"), (["--target-samples", "0"], "--target-samples"),
     (["--target-samples", "nan"], "--target-samples"), (["--jobs", "0"], "--jobs"), (["--jobs", "9999"], "--jobs"),
+    (["--dask-local", "0"], "--dask-local"), (["--jobs", "1", "--dask-local", "1"], "exclude each other"),
+    (["--scheduler", " "], "--scheduler"),
     (["--restarts", "-1"], "--restarts"), (["--seeds", "1", "--replicate-packings", "1"], "--seeds"),
-    (["--model", "other"], "--model"), (["--replicates", "a.csv,b.csv"], "--replicates"),
+    (["--fix", "kn=abc"], "--fix"), (["--fix", "kn=1e7,kn=2e7"], "--fix kn is given twice"),
+    (["--fix", "xx=1"], "--fix"), (["--fix", "kn=1e7,ks=1e7,mu=0.5"], "--fix every parameter"),
+    (["--fix", "kn=1e15"], "--fix kn must be in"), (["--fix", "mu=nan"], "--fix"),
+    (["--phi", "95"], "--phi"), (["--phi", "24"], "give one target"), (["--phi-sd", "1"], "--phi-sd needs --phi"),
+    (["--truth", "1e7,1e7,0.5"], "--truth needs --write-in-silico"),
+    (["--quantities", "phi"], "--quantities needs"), (["--unload-reload"], "--unload-reload needs"),
+    (["--confining", "20000,abc"], "--confining"), (["--confining", "1e300"], "--confining"),
+    (["--confining", "20000,20000"], "--confining must not repeat"),
+    (["--strain", "0.002"], "--strain 0.002 leaves fewer than 2"),
+]
+CALIBRATE_GRADIENT = [
+    (["--strain", "-1"], "--strain"), (["--size", "-1"], "--size"), (["--size", "1e200"], "--size"),
+    (["--seeds", "0"], "--seeds"), (["--init", "abc"], "--init"), (["--iters", "0"], "--iters"),
+    (["--records", "1"], "--records"), (["--inertial-number", "0"], "--inertial-number"),
+    (["--phi", "95"], "--phi"), (["--consolidation", "-1"], "--consolidation"),
+    (["--shrinkage", "1.5"], "--shrinkage"), (["--shrinkage", "nan"], "--shrinkage"),
+    (["--jacobian", "first", "--method", "adam"], "--jacobian"),
+    (["--replicates", "a.csv,b.csv"], "--replicates"), (["--replicates", "a.csv,,b.csv"], "--replicates"),
     (["--replicates", "a.csv,b.csv,c.csv"], "--replicates"), (["--peak-window", "0.02"], "--peak-window"),
     (["--peak-window", "nan"], "--peak-window"), (["--devices", "0"], "--devices"), (["--devices", "999"], "--devices"),
 ]
@@ -134,6 +150,13 @@ def test_calibrate_options_are_refused_before_any_work(argv, option, tmp_path, c
     rc, out, err = _main(["calibrate", _target(tmp_path), "--out", str(tmp_path / "out"),
                           "--cache", str(tmp_path / "out" / "cache")] + argv, capsys)
     _assert_refused(rc, out, err, "calibrate", option, tmp_path)
+
+
+@pytest.mark.parametrize("argv, option", CALIBRATE_GRADIENT)
+def test_calibrate_gradient_options_are_refused_before_any_work(argv, option, tmp_path, capsys):
+    rc, out, err = _main(["calibrate-gradient", _target(tmp_path), "--out", str(tmp_path / "out"),
+                          "--cache", str(tmp_path / "out" / "cache")] + argv, capsys)
+    _assert_refused(rc, out, err, "calibrate-gradient", option, tmp_path)
 
 
 @pytest.mark.parametrize("name, content, expect", [
@@ -236,7 +259,8 @@ def _out_cases(tmp_path):
 
 @pytest.mark.parametrize("command, extra", [
     ("demo", []), ("biaxial", []), ("trapdoor", []), ("trapdoor-grid", []), ("arching-sweep", []),
-    ("reproduce", ["--scale", "tiny"]), ("calibrate", ["TARGET"]),
+    ("reproduce", ["--scale", "tiny"]), ("calibrate", ["TARGET"]), ("calibrate", ["--phi", "24"]),
+    ("calibrate-gradient", ["TARGET"]),
 ])
 def test_unusable_out_folders_are_refused_before_any_work(command, extra, tmp_path, capsys):
     extra = [_target(tmp_path) if a == "TARGET" else a for a in extra]
@@ -320,7 +344,8 @@ def test_json_writer_is_strict_and_atomic(tmp_path):
 
 def test_cli_modules_write_json_only_through_the_strict_writer():
     # json.dump(s) writes NaN/Infinity (invalid JSON); every CLI module goes through pembjax.atomic instead
-    for mod in ("scenes/demo.py", "scenes/biaxial_cli.py", "calibrate/cli.py", "scenes/trapdoor/cli.py",
+    for mod in ("scenes/demo.py", "scenes/biaxial_cli.py", "calibrate/cli.py", "calibrate/gradient_cli.py",
+                "scenes/trapdoor/cli.py",
                 "scenes/trapdoor/grid.py", "scenes/trapdoor/grid_tables.py",
                 "scenes/reproduce/cli.py", "scenes/reproduce/report.py", "arching/cli.py"):
         with open(os.path.join(ROOT, "pembjax", mod)) as f:

@@ -401,16 +401,16 @@ def test_multilayer_lift_checkpoint_faults(tmp_path, monkeypatch):
 # ------------------------------------------------------------------ the calibration's sample cache
 
 def test_calibration_sample_cache_is_keyed_exactly_and_recovers(tmp_path, monkeypatch):
-    from pembjax.calibrate import target as T
-    from pembjax.scenes import biaxial as bx
+    from pembjax.samples import compaction
+    from pembjax.samples import packings as T
     calls = []
 
-    def fake_sample(size, porosity, seed=0, **kw):
-        calls.append((size, seed, kw))
+    def fake_sample(width, height, n_target=0.18, seed=0, **kw):
+        calls.append((width, seed, kw))
         rng = np.random.default_rng(seed)
-        return rng.random((5, 2)) * size, np.full(5, size / 20), {}
+        return rng.random((5, 2)) * width, np.full(5, width / 20), {}
 
-    monkeypatch.setattr(bx, "biaxial_sample", fake_sample)
+    monkeypatch.setattr(compaction, "radius_expansion", fake_sample)
     cache = str(tmp_path / "cache")
     (a,) = T.make_packings(0.03, (0,), cache_dir=cache)
     (b,) = T.make_packings(0.03, (0,), cache_dir=cache)

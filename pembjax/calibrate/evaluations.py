@@ -103,9 +103,9 @@ class Evaluator:
         """The test's keywords for the member at ``sigma3``: the production test runs its stresses with
         one platen speed, set by the inertial number at the smallest sigma_3; a member alone at sigma_3
         gets the inertial number that gives that same speed, I * sqrt(min sigma_3 / sigma_3)."""
-        from pembjax.calibrate.forward import production_default
+        from pembjax.calibrate.options import biaxial_default
         opts = dict(self.options)
-        base = float(opts.get("inertial_number", production_default("inertial_number")))
+        base = float(opts.get("inertial_number", biaxial_default("inertial_number")))
         opts["inertial_number"] = base * math.sqrt(min(self.confining) / float(sigma3))
         return opts
 

@@ -34,13 +34,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pembjax.calibrate.options import THETA_REF, biaxial_default
+from pembjax.calibrate.target import Target
 from pembjax.dem import engine
 from pembjax.scenes import biaxial as bx
-from pembjax.study import DAMPING, DENSITY, DT, KN, KS, MU
-
-NAMES = ("kn", "ks", "mu")
-TABLE1 = {"kn": KN, "ks": KS, "mu": MU}     # study Table 1 [N/m, N/m, -]
-THETA_REF = np.array([TABLE1["kn"], TABLE1["ks"], TABLE1["mu"]])
+from pembjax.study import DAMPING, DENSITY, DT
 
 @dataclass
 class BiaxialProblem:
@@ -168,14 +166,7 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
     return pb
 
 
-def production_default(name: str):
-    """The production biaxial test's default value of its keyword ``name``
-    (:func:`pembjax.scenes.biaxial.biaxial_test`), read from its signature so that it is stated once."""
-    import inspect
-    return inspect.signature(bx.biaxial_test).parameters[name].default
-
-
-def production_problem(packings: Sequence, width: float, height: float,
+def matched_problem(packings: Sequence, width: float, height: float,
                        confining: Sequence[float] = (20e3, 30e3, 40e3), *, axial_strain: float = 0.015,
                        record_steps: int = 108, consolidation_steps: int = 500,
                        preconsolidation_steps: int = 3000, **kw) -> BiaxialProblem:
@@ -189,8 +180,8 @@ def production_problem(packings: Sequence, width: float, height: float,
     blocks of ~108 steps keep the truncated derivative usable (431-step blocks gave gradient norms of
     ~1e3). Other keywords go to :func:`make_problem`.
     """
-    kw.setdefault("inertial_number", production_default("inertial_number"))
-    kw.setdefault("damping_frame", production_default("damping_frame"))
+    kw.setdefault("inertial_number", biaxial_default("inertial_number"))
+    kw.setdefault("damping_frame", biaxial_default("damping_frame"))
     return make_problem(packings, width, height, confining, axial_strain=axial_strain, record_steps=record_steps,
                         consolidation_steps=consolidation_steps, preconsolidation_steps=preconsolidation_steps,
                         **kw)
@@ -353,3 +344,10 @@ def check_aux(aux: dict) -> None:
                            "the curves are invalid (rebuild the problem with larger capacities)")
 
 
+def target_from_simulation(problem: BiaxialProblem, theta: Optional[Sequence[float]] = None,
+                           label: str = "in-silico") -> Target:
+    """Curves of the forward model at ``theta`` (default Table 1) as a :class:`Target` (ensemble means)."""
+    out = simulate(problem, theta)
+    curves = {float(s3): (out["eps_a"][k], out["q"][k], out["eps_v"][k])
+              for k, s3 in enumerate(problem.confining)}
+    return Target(curves=curves, label=label)

@@ -36,8 +36,18 @@ def t975(dof: int) -> float:
     return float(t.ppf(0.975, int(dof)))
 
 
+def _target_part(C: np.ndarray, n_target: float, target_cov, target_rows) -> np.ndarray:
+    """The target's share of the residuals' covariance (m, m): the packing scatter C / n_target on the
+    rows whose target has no uncertainty of its own, and ``target_cov`` (the laboratory's, in residual
+    units) on the rows ``target_rows`` that have one."""
+    w = np.ones(C.shape[0]) if target_rows is None else 1.0 - np.asarray(target_rows, float)
+    part = np.zeros_like(C) if math.isinf(n_target) else np.outer(w, w) * C / n_target
+    return part if target_cov is None else part + np.asarray(target_cov, float)
+
+
 def sandwich(J: np.ndarray, R: np.ndarray, *, n_model: int, n_target: float,
-             free: Sequence[bool] | None = None) -> dict:
+             free: Sequence[bool] | None = None, target_cov: np.ndarray | None = None,
+             target_rows: Sequence[bool] | None = None) -> dict:
     """The packing-scatter covariance of a least-squares fit (see the module).
 
     J (m, p): the Jacobian of the mean residuals at the fit (columns of fixed parameters are ignored);
@@ -45,7 +55,9 @@ def sandwich(J: np.ndarray, R: np.ndarray, *, n_model: int, n_target: float,
     n_model: packings averaged in the model; n_target: samples averaged in the target (> 0; ``inf`` for a
     noise-free target). Returns ``cov`` (p, p), ``se`` (p,), ``dof`` (n - 1), ``t`` (the 0.975 quantile)
     and ``half_width`` (p,) = t * se, all in the parameters' units of J (log theta here); fixed
-    parameters get 0.
+    parameters get 0. ``target_cov`` (m, m) with ``target_rows`` (m,) bool: a target whose values on
+    those rows carry their own uncertainty (a laboratory's sd, in residual units): there it replaces the
+    packing scatter / n_target (Cov = A (C / n_model + T) A^T, T as :func:`_target_part`).
     """
     J = np.asarray(J, float)
     R = np.asarray(R, float)
@@ -62,20 +74,28 @@ def sandwich(J: np.ndarray, R: np.ndarray, *, n_model: int, n_target: float,
     A = np.linalg.pinv(Jf.T @ Jf) @ Jf.T                  # (q, m)
     D = (R - R.mean(axis=0)) @ A.T                        # (n, q): projected single-packing deviations
     C1 = D.T @ D / (n - 1)
-    scale = 1.0 / n_model + (0.0 if math.isinf(n_target) else 1.0 / n_target)
     cov = np.zeros((p, p))
-    cov[np.ix_(idx, idx)] = scale * C1
+    if target_cov is None:
+        scale = 1.0 / n_model + (0.0 if math.isinf(n_target) else 1.0 / n_target)
+        cov[np.ix_(idx, idx)] = scale * C1
+    else:
+        C = (R - R.mean(axis=0)).T @ (R - R.mean(axis=0)) / (n - 1)
+        cov[np.ix_(idx, idx)] = A @ (C / n_model + _target_part(C, n_target, target_cov, target_rows)) @ A.T
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     t = t975(n - 1)
     return dict(cov=cov, se=se, dof=n - 1, t=t, half_width=t * se)
 
 
-def noise_loss(R: np.ndarray, *, n_model: int, n_target: float) -> float:
+def noise_loss(R: np.ndarray, *, n_model: int, n_target: float, target_cov: np.ndarray | None = None,
+               target_rows: Sequence[bool] | None = None) -> float:
     """The mean-square residual that the packings' scatter alone leaves at a perfect model: the expected
     loss mean(r^2) of (mean of n_model packings) - (mean of n_target samples) from the single-packing
     residuals R (n, m). A fitted loss far above it says the model does not reach the target (lack of fit)."""
     R = np.asarray(R, float)
     var = R.var(axis=0, ddof=1)
+    if target_cov is not None:
+        C = np.diag(var)
+        return float(np.mean(var / n_model + np.diag(_target_part(C, n_target, target_cov, target_rows))))
     scale = 1.0 / n_model + (0.0 if math.isinf(n_target) else 1.0 / n_target)
     return float(scale * var.mean())
 

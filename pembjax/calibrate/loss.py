@@ -23,7 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pembjax.calibrate.forward import THETA_REF, BiaxialProblem, make_forward
+from pembjax.calibrate.forward import BiaxialProblem, make_forward
+from pembjax.calibrate.options import THETA_REF
 from pembjax.calibrate.target import Target, TargetError
 
 

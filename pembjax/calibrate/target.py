@@ -1,10 +1,12 @@
-"""Target curves of the calibration: the CSV format, in-silico targets and the cached sample packings.
+"""Target curves of the calibration: the CSV format.
 
 - :class:`Target` / :func:`load_target_csv` / :meth:`Target.to_csv`: curves q(eps_a) (and optionally
-  eps_v(eps_a)) per confining stress, read with one-line errors (:class:`TargetError`);
-- :func:`target_from_simulation`: the forward model's curves at given parameters as a target;
-- :func:`make_packings`: square samples by radius expansion, cached in :mod:`pembjax.store` files keyed
-  by every generation option.
+  eps_v(eps_a)) per confining stress, with an optional unload-reload loop, read with one-line errors
+  (:class:`TargetError`);
+- :func:`truncate`: the target within a strain range, its loop kept (or refused when outside).
+
+In-silico targets come from :mod:`pembjax.calibrate.insilico`, macroscopic ones (a friction angle, E50,
+...) from :mod:`pembjax.calibrate.macro`.
 
 Units SI (Pa, m); strains compression positive.
 """
@@ -15,14 +17,12 @@ import io
 import math
 import os
 from dataclasses import dataclass, field
-from typing import Optional, Sequence, Union
+from typing import Optional, Union
 
 import numpy as np
 
-from pembjax.calibrate.forward import BiaxialProblem, production_default, simulate
+from pembjax.calibrate.options import NAMES
 from pembjax.errors import read_text_file
-from pembjax.scenes import biaxial as bx
-from pembjax.study import POROSITY
 
 class TargetError(ValueError):
     """A target CSV that cannot be used (missing columns, bad numbers, too few points)."""
@@ -32,7 +32,7 @@ class TargetError(ValueError):
 class Target:
     """Target curves per confining stress: ``curves[sigma3] = (eps_a, q, eps_v or None)`` (SI, sorted).
 
-    A target averaged over several samples (:func:`production_target`) also has ``spread[sigma3] =
+    A target averaged over several samples (:func:`curves_target`) also has ``spread[sigma3] =
     (std of q, std of eps_v)`` at the same strains (sample std over the samples, ddof 1) and
     ``peak_q[sigma3]``: each sample's peak q over its whole run [Pa]. ``unload``: the unload-reload loop's
     values per sigma3 (see the field), which the production calibration fits beside the curves: ks shows
@@ -55,6 +55,11 @@ class Target:
         if not self.unload:
             return []
         return [k for k in UNLOAD_VALUES if all(k in self.unload.get(float(s3), {}) for s3 in self.confining)]
+
+    @property
+    def sees(self) -> set:
+        """The parameters curves fix (all three; ks only with a loop, which the fit's verdict tells)."""
+        return set(NAMES)
 
     @property
     def confining(self) -> np.ndarray:
@@ -85,6 +90,29 @@ class Target:
 UNLOAD_COLUMNS = ("unload_at", "unload_strain", "unload_poisson", "unload_modulus")
 #: the loop's measured values (the columns after where the loop is)
 UNLOAD_VALUES = ("poisson", "modulus")
+#: the plausible range of each column (the engine's tests run at sigma3 up to 100 MPa; strains are
+#: fractions) and its unit; axial_strain and the loop's place have their own checks below
+PLAUSIBLE = dict(sigma3=(0.0, 1e8), q=(-1e9, 1e9), volumetric_strain=(-1.0, 1.0),
+                 unload_at=(0.0, 0.5), unload_strain=(0.0, 0.5), unload_poisson=(-1.0, 1.0),
+                 unload_modulus=(0.0, 1e12))
+UNITS = dict(sigma3="Pa", axial_strain="-", q="Pa", volumetric_strain="-", unload_at="-", unload_strain="-",
+             unload_poisson="-", unload_modulus="Pa")
+
+
+def read_csv_table(path: str, expected: str) -> tuple:
+    """The data lines ``[(line number, text)]`` of a CSV file without blank and ``#`` lines, and its header
+    (lower case, stripped); TargetError for a file that cannot be read, an empty one (``expected``: the
+    header it should have) or a header that repeats a column."""
+    text = read_text_file(path, TargetError)
+    lines = [(i + 1, ln) for i, ln in enumerate(io.StringIO(text, newline=""))
+             if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise TargetError(f"{path}: empty (expected a header {expected})")
+    header = [h.strip().lower() for h in next(csv.reader([lines[0][1]]))]
+    repeated = sorted({h for h in header if header.count(h) > 1})
+    if repeated:
+        raise TargetError(f"{path}:{lines[0][0]}: the header repeats the column(s) {repeated}")
+    return lines, header
 
 
 def load_target_csv(path: Union[str, os.PathLike]) -> Target:
@@ -98,12 +126,7 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
     ``unload_modulus`` (E_ur = dq / d eps_a there [Pa]); the loading curve's rows leave the loop out.
     Raises :class:`TargetError` naming the file, line and column for anything unusable."""
     path = str(path)
-    text = read_text_file(path, TargetError)
-    lines = [(i + 1, ln) for i, ln in enumerate(io.StringIO(text, newline=""))
-             if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
-        raise TargetError(f"{path}: empty (expected a header sigma3,axial_strain,q[,volumetric_strain])")
-    header = [h.strip().lower() for h in next(csv.reader([lines[0][1]]))]
+    lines, header = read_csv_table(path, "sigma3,axial_strain,q[,volumetric_strain]")
     need = ["sigma3", "axial_strain", "q"]
     missing = [c for c in need if c not in header]
     if missing:
@@ -119,7 +142,7 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
     rows = []
     for lineno, ln in lines[1:]:
         vals = next(csv.reader([ln]))
-        if len(vals) < len(header):
+        if len(vals) != len(header):
             raise TargetError(f"{path}:{lineno}: {len(vals)} fields, the header has {len(header)}")
         row = []
         for c, j in zip(cols, idx):
@@ -137,6 +160,15 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
     if np.any(a[:, 0] <= 0):
         k = int(np.argmax(a[:, 0] <= 0))
         raise TargetError(f"{path}: sigma3 must be > 0 Pa (compression positive); data row {k + 1} has {a[k, 0]}")
+    for j, c in enumerate(cols):                # values no biaxial test could run with or produce
+        if c not in PLAUSIBLE:
+            continue
+        lo, hi = PLAUSIBLE[c]
+        bad = (a[:, j] < lo) | (a[:, j] > hi)
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise TargetError(f"{path}:{lines[k + 1][0]}: column {c!r} must be in [{lo:g}, {hi:g}] "
+                              f"{UNITS[c]}; got {float(a[k, j])!r}")
     bad = (a[:, 1] < -1e-9) | (a[:, 1] >= 0.5)  # (-1e-9 tolerates the round-off of a recorded zero)
     if np.any(bad):
         k = int(np.argmax(bad))
@@ -179,115 +211,27 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
     return Target(curves=curves, source=path, unload=unload)
 
 
-def target_from_simulation(problem: BiaxialProblem, theta: Optional[Sequence[float]] = None,
-                           label: str = "in-silico") -> Target:
-    """Curves of the forward model at ``theta`` (default Table 1) as a :class:`Target` (ensemble means)."""
-    out = simulate(problem, theta)
-    curves = {float(s3): (out["eps_a"][k], out["q"][k], out["eps_v"][k])
-              for k, s3 in enumerate(problem.confining)}
-    return Target(curves=curves, label=label)
-
-
-def production_target(packings: Sequence, width: float, height: float, confining: Sequence[float], *,
-                      fit_strain: float = 0.01, n_points: int = 21, label: str = "", **biaxial_kw) -> Target:
-    """In-silico target curves from the production biaxial test (:func:`pembjax.scenes.biaxial.biaxial_test`,
-    its defaults unless ``biaxial_kw`` says otherwise, e.g. ``axial_strain``) run on each of ``packings``
-    (a list of (pos, radii) [m] filling width x height): the mean over the packings of q and eps_v at
-    ``n_points`` axial strains from 0 to ``fit_strain`` (each run interpolated there), with their sample
-    std (``spread``) and every packing's peak q over its whole run (``peak_q``). The packings should be
-    ones the calibrated model never uses (other seeds), as a laboratory's samples are. With an
-    ``unload_reload`` loop in ``biaxial_kw`` the curves leave the loop out and ``unload`` holds the mean of
-    its nu_ur and E_ur over the packings (``unload_spread`` their std).
-    """
-    confining = np.asarray(sorted(float(s) for s in confining))
-    if not packings:
-        raise ValueError("give at least one packing")
-    final = biaxial_kw.get("axial_strain", production_default("axial_strain"))
-    if not 0 < fit_strain < float(final):
-        raise ValueError(f"fit_strain must be in (0, axial_strain); got {fit_strain}")
-    grid = np.linspace(0.0, fit_strain, int(n_points))
-    q_all, v_all, pk, ur = [], [], [], []
-    for pos, r in packings:
-        res = bx.biaxial_test(pos, r, width, height, confining, **biaxial_kw)
-        ea, q, ev = (bx.monotonic(res, n) for n in ("axial_strain", "q", "volumetric_strain"))
-        q_all.append([np.interp(grid, ea[k], q[k]) for k in range(len(confining))])
-        v_all.append([np.interp(grid, ea[k], ev[k]) for k in range(len(confining))])
-        pk.append(res.peak_q)
-        if res.unload_reload:
-            ur.append((res.unload_reload["poisson"], res.unload_reload["modulus"]))
-    q_all, v_all, pk = np.asarray(q_all), np.asarray(v_all), np.asarray(pk)      # (P, S, n), (P, S)
-    ddof = 1 if len(packings) > 1 else 0
-    curves = {float(s3): (grid.copy(), q_all[:, k].mean(0), v_all[:, k].mean(0)) for k, s3 in enumerate(confining)}
-    spread = {float(s3): (q_all[:, k].std(0, ddof=ddof), v_all[:, k].std(0, ddof=ddof))
-              for k, s3 in enumerate(confining)}
-    peak_q = {float(s3): pk[:, k].copy() for k, s3 in enumerate(confining)}
-    unload, unload_spread = {}, {}
-    if ur:
-        loop = biaxial_kw["unload_reload"]
-        nu, em = np.array([u[0] for u in ur]), np.array([u[1] for u in ur])      # (P, S)
-        for k, s3 in enumerate(confining):
-            unload[float(s3)] = dict(at=float(loop.get("at", bx.UNLOAD_RELOAD["at"])),
-                                     strain=float(loop.get("strain", bx.UNLOAD_RELOAD["strain"])),
-                                     poisson=float(nu[:, k].mean()), modulus=float(em[:, k].mean()))
-            unload_spread[float(s3)] = dict(poisson=float(nu[:, k].std(ddof=ddof)), modulus=float(em[:, k].std(ddof=ddof)))
-    return Target(curves=curves, label=label or f"in-silico: production biaxial test on {len(packings)} packing(s)",
-                  spread=spread, peak_q=peak_q, unload=unload, unload_spread=unload_spread)
-
-
-# ---------------------------------------------------------------------------------------- samples
-
-SAMPLE_CACHE_VERSION = 1
-
-
-def sample_cache_key(size: float, seed: int, porosity: float, kw: dict) -> dict:
-    """Key of a cached calibration sample: every argument of the sample's generation, exactly."""
-    import jax.numpy as jnp
-    return dict(kind="pembjax.calibrate.sample", version=SAMPLE_CACHE_VERSION, size=float(size),
-                seed=int(seed), porosity=float(porosity), options=kw,
-                x64=bool(jnp.zeros(()).dtype == jnp.float64))
-
-
-def make_packings(size: float, seeds: Sequence[int] = (0,), porosity: float = POROSITY,
-                  cache_dir: Optional[str] = None, force: bool = False, **kw) -> list:
-    """Square samples [m] by radius expansion for each seed (cached in ``cache_dir`` if given): a list
-    of (pos (N, 2), radii (N,)) [m], the ``packings`` of :func:`pembjax.calibrate.forward.make_problem`.
-
-    A cached sample is a :mod:`pembjax.store` file named by its size and the sha256 of its full key
-    (size and porosity as exact floats, seed, the generation options ``kw``, the precision): it is reused
-    only for exactly these settings; a damaged file is regenerated with a StoreWarning and rewritten
-    atomically; ``force=True`` regenerates without reading.
-    """
-    from pembjax import store
-    out = []
-    for s in seeds:
-        path = key = None
-        if cache_dir:
-            os.makedirs(cache_dir, exist_ok=True)
-            path, key = _sample_path(size, s, porosity, kw, cache_dir)
-            found = None if force else store.load(path, key, what="calibration sample cache",
-                                                  on_mismatch="recompute")
-            if found is not None:
-                out.append((found.arrays["pos"], found.arrays["radii"]))
-                continue
-        pos, r, _ = bx.biaxial_sample(size, porosity, seed=s, **kw)
-        if path:
-            store.save(path, key, dict(pos=np.asarray(pos), radii=np.asarray(r)))
-        out.append((pos, r))
-    return out
-
-
-def _sample_path(size, seed, porosity, kw, cache_dir):
-    from pembjax import store
-    key = sample_cache_key(size, seed, porosity, kw)
-    return os.path.join(cache_dir, f"biaxial_{size * 1000:.4g}mm_seed{seed}_{store.key_digest(key)[:16]}.npz"), key
-
-
-def cached_packing(size: float, seed: int, cache_dir: str, porosity: float = POROSITY, **kw) -> Optional[tuple]:
-    """The packing :func:`make_packings` would take from ``cache_dir`` (pos, radii), or None when it is not
-    there (or damaged, or of other settings); makes nothing."""
-    from pembjax import store
-    path, key = _sample_path(size, seed, porosity, kw, cache_dir)
-    if not os.path.exists(path):
-        return None
-    found, _ = store.read(path, key)
-    return None if found is None else (found.arrays["pos"], found.arrays["radii"])
+def truncate(target: Target, strain: Optional[float]) -> Target:
+    """The target's points at axial strains <= ``strain`` (None: the target as it is), with everything
+    else it carries: its spread and peaks, and its unload-reload loop, which must lie inside the kept
+    range (a loop at or beyond ``strain`` is refused: it is what fixes ks, and dropping it would change
+    what the fit can identify). TargetError naming the stress or the loop otherwise."""
+    if strain is None:
+        return target
+    strain = float(strain)
+    if target.unload:
+        at = min(u["at"] for u in target.unload.values())
+        if not at < strain:
+            raise TargetError(f"--strain {strain:g} ends before the target's unload-reload loop (at axial strain "
+                              f"{at:g}); give --strain above {at:g} to keep the loop (it is what fixes ks)")
+    curves, spread = {}, {}
+    for s3, (e, q, v) in target.curves.items():
+        keep = np.asarray(e) <= strain * (1 + 1e-12)
+        if keep.sum() < 2:
+            raise TargetError(f"--strain {strain:g} leaves fewer than 2 target points at sigma3 = {s3:g} Pa")
+        curves[s3] = (e[keep], q[keep], None if v is None else v[keep])
+        if s3 in target.spread:
+            sq, sv = target.spread[s3]
+            spread[s3] = (np.asarray(sq)[keep], None if sv is None else np.asarray(sv)[keep])
+    return Target(curves=curves, source=target.source, label=target.label, spread=spread,
+                  peak_q=dict(target.peak_q), unload=dict(target.unload), unload_spread=dict(target.unload_spread))

@@ -71,8 +71,9 @@ import sys
 from typing import Any
 
 from pembjax import atomic
-from pembjax.cli_common import (add_json_option, add_out_option, add_output_options, add_plots_option, check_args,
-                                check_memory, float_in, float_list, int_in, positive_float, prepare_out, save_outputs)
+from pembjax.cli_common import (add_cluster_options, add_json_option, add_out_option, add_output_options,
+                                add_plots_option, check_args, check_cluster_options, check_memory, cluster_option,
+                                float_in, float_list, int_in, positive_float, prepare_out, save_outputs)
 from pembjax.errors import UsageError
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
 from pembjax.scenes.trapdoor import grid as G
@@ -232,18 +233,9 @@ def register(sub: Any) -> None:
                    help="run nothing: write the table, CSV and figure from the cases already finished in "
                         "--out (unfinished ones are listed under 'missing')")
     add_json_option(g)
-    g.add_argument("--jobs", type=int, default=None,
-                   help="cases run at once in worker processes [processes] on this machine, each pinned to "
-                        "(usable cores) // JOBS cores (default: one per usable core; 1 runs them here, one "
+    add_cluster_options(g, "case", "cases run at once in worker processes [processes] on this machine, each pinned "
+                        "to (usable cores) // JOBS cores (default: one per usable core; 1 runs them here, one "
                         "after the other)")
-    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run each case as a task on a running dask.distributed scheduler at ADDRESS "
-                        "[tcp://host:port], e.g. tcp://host:8786 (--out must be a folder the workers share; needs pembjax[cluster]) "
-                        "(default: none, the cases run on this machine)")
-    g.add_argument("--dask-local", type=int, default=None, dest="dask_local", metavar="N",
-                   help="start a dask LocalCluster of N single-thread worker processes [processes] here, each "
-                        "pinned to (usable cores) // N cores, and run each case as a task on it (needs "
-                        "pembjax[cluster]) (default: none)")
     # one core for this process only when it runs the cases itself (--jobs 1); worker processes pin themselves
     g.set_defaults(func=cmd_grid, cpu_policy=_grid_disks)
 
@@ -334,39 +326,13 @@ def _sample_options(args):
 
 
 
-def _grid_backend_options(args, parallel):
-    """Check --jobs / --scheduler / --dask-local (ValueError naming the option), before any work."""
-    given = [o for o, v in (("--jobs", args.jobs), ("--scheduler", args.scheduler),
-                            ("--dask-local", args.dask_local)) if v is not None]
-    if len(given) > 1:
-        raise ValueError(f"{' and '.join(given)} exclude each other: give one")
-    n = len(parallel.usable_cores())
-    for opt, v in (("--jobs", args.jobs), ("--dask-local", args.dask_local)):
-        if v is not None and not 1 <= v <= n:
-            raise ValueError(f"{opt} must be in [1, {n}] (the cores this process may use); got {v}")
-    if args.scheduler is not None and not args.scheduler.strip():
-        raise ValueError("--scheduler must be a dask scheduler address, e.g. tcp://host:8786")
-    if (args.scheduler is not None or args.dask_local is not None) and not args.report \
-            and not parallel.dask_available():
-        raise ValueError(f"{given[0]} needs dask.distributed: pip install \"pembjax[cluster]\"")
-
-
-def _backend_option(args):
-    return ("--scheduler" if args.scheduler is not None else "--dask-local" if args.dask_local is not None
-            else "--jobs")
-
-
 
 
 def cmd_grid(args: argparse.Namespace) -> int:
     import time
-    from pembjax import parallel
 
     _check(args, GRID)
-    try:
-        _grid_backend_options(args, parallel)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    check_cluster_options(args, needs_dask=not args.report)
     if args.report:
         if not os.path.isdir(args.out):
             raise UsageError(f"--out {args.out!r} is not a folder of a grid (--report runs nothing)")
@@ -378,7 +344,7 @@ def cmd_grid(args: argparse.Namespace) -> int:
     try:
         run = G.run_grid(args.out, cases, phi=args.phi, checkpoint_every=args.checkpoint_every,
                          report=args.report, quiet=args.json, jobs=args.jobs, scheduler=args.scheduler,
-                         dask_local=args.dask_local, backend_option=_backend_option(args))
+                         dask_local=args.dask_local, backend_option=cluster_option(args))
     except G.GridError as e:
         print(f"pembjax trapdoor-grid: error: {e}", file=sys.stderr)
         return e.status
