@@ -62,7 +62,7 @@ def target(args):
             return stored["target"], stored["wall_s"], path
     packs = cal.make_packings(SIZE, args.target_seeds, cache_dir=args.cache)
     t = time.perf_counter()
-    tgt = cal.production_target(packs, SIZE, SIZE, CONF, fit_strain=TARGET_STRAIN, n_points=TARGET_POINTS,
+    tgt = cal.curves_target(packs, SIZE, SIZE, CONF, fit_strain=TARGET_STRAIN, n_points=TARGET_POINTS,
                                 label=f"in-silico: production biaxial test, Table 1, seeds {args.target_seeds}")
     wall = time.perf_counter() - t
     os.makedirs(args.cache, exist_ok=True)
@@ -111,7 +111,7 @@ BIAS_OPTIONS = {"I = 2.5e-4 (2x the production rate)": {},
                 "I = 2.5e-4, sign(v) damping (v_eps = 0)": dict(v_eps=0.0),
                 "I = 2.5e-4, 3,000 in-graph consolidation steps": dict(consolidation_steps=3000),
                 "I = 2.5e-4, 10,000 host consolidation steps": dict(preconsolidation_steps=10000),
-                "I = 1.25e-4 (the production rate): production_problem": dict(inertial_number=1.25e-4)}
+                "I = 1.25e-4 (the production rate): matched_problem": dict(inertial_number=1.25e-4)}
 
 
 def section_bias(args):
@@ -121,7 +121,7 @@ def section_bias(args):
     rows = []
     for name, kw in BIAS_OPTIONS.items():
         t = time.perf_counter()
-        pb = cal.production_problem(packs, SIZE, SIZE, CONF, axial_strain=0.012, **{"inertial_number": 2.5e-4, **kw})
+        pb = cal.matched_problem(packs, SIZE, SIZE, CONF, axial_strain=0.012, **{"inertial_number": 2.5e-4, **kw})
         sim = cal.simulate(pb)
         rows.append(dict(option=name, wall_s=time.perf_counter() - t, shear_steps=pb.shear_steps,
                          misfit=misfit(sim, run, tgt)))
@@ -145,14 +145,14 @@ def _residuals_like_loss(tgt, eps_model, get):
 
 
 def section_noise(args):
-    """J of the residuals at Table 1 (production_problem to 2 %, model packings), the residual vectors of
+    """J of the residuals at Table 1 (matched_problem to 2 %, model packings), the residual vectors of
     the model and of the production test on the same packings against the target, and per fit window the
     Gauss-Newton shift dz = -pinv(J) r each of them implies; the packings' scatter from each packing's
     production curve about their mean (the std of the shift between two independent 3-packing means)."""
     tgt, _, _ = target(args)
     packs = cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache)
     runs = production_curves(packs)
-    pb = cal.production_problem(packs, SIZE, SIZE, CONF, axial_strain=0.02)
+    pb = cal.matched_problem(packs, SIZE, SIZE, CONF, axial_strain=0.02)
     vg = cal.make_value_and_grad(cal.make_residuals(pb, tgt, checkpoint=False), "fwd")
     t = time.perf_counter()
     _, _, r, J, aux = jax.block_until_ready(vg(jnp.zeros(3)))
@@ -197,7 +197,7 @@ def section_fit(args):
     tgt, _, _ = target(args)
     packs = cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache)
     t0 = time.perf_counter()
-    pb = cal.production_problem(packs, SIZE, SIZE, CONF, axial_strain=args.strain)
+    pb = cal.matched_problem(packs, SIZE, SIZE, CONF, axial_strain=args.strain)
     t_build = time.perf_counter() - t0
     start = np.array([float(x) for x in args.start.split(",")])
     w_v = 0.0 if args.q_only else None
@@ -265,7 +265,7 @@ def section_gls(args):
                                                            shrinkage=args.shrinkage, peak_window=args.peak_window)
     packs = cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache)
     t0 = time.perf_counter()
-    pb = cal.production_problem(packs, SIZE, SIZE, CONF, axial_strain=max(args.strain, args.peak_window))
+    pb = cal.matched_problem(packs, SIZE, SIZE, CONF, axial_strain=max(args.strain, args.peak_window))
     res = cal.make_residuals(pb, tgt, checkpoint=False, whiten=W, window=args.strain, peak_window=args.peak_window,
                              w_v=w_v if W is not None else (0.0 if args.q_only else None),
                              devices=jax.devices()[:args.devices] if args.devices > 1 else None)
@@ -288,7 +288,7 @@ FD_STEP = 0.1
 
 
 def model_sensitivity(args):
-    """The 3-packing model (model seeds, production_problem to 2 %) at Table 1 and at z = +-FD_STEP in each
+    """The 3-packing model (model seeds, matched_problem to 2 %) at Table 1 and at z = +-FD_STEP in each
     log-parameter (7 primal runs, cached under their key): its curves there. Central differences on the
     scale of a fit, not the truncated derivative (which holds the geometry fixed inside a record block and
     so gives d ln q / d ln kn ~ 1)."""
@@ -296,7 +296,7 @@ def model_sensitivity(args):
                fd_step=FD_STEP, version=pembjax.__version__, x64=True)
 
     def compute():
-        pb = cal.production_problem(cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache), SIZE, SIZE,
+        pb = cal.matched_problem(cal.make_packings(SIZE, args.model_seeds, cache_dir=args.cache), SIZE, SIZE,
                                     CONF, axial_strain=REPLICATE_STRAIN)
         out = {}
         for name, z in [("0", np.zeros(3))] + [(f"{s}{j}", s * FD_STEP * np.eye(3)[j]) for j in range(3)

@@ -74,7 +74,7 @@ def make_target(seeds, truth, log, unload_reload=False):
                           unload_spread=unload_spread), key
     t0 = time.perf_counter()
     packs = cal.make_packings(0.2, seeds, cache_dir=str(CACHE / "packings"))
-    tgt = cal.production_target(packs, 0.2, 0.2, key["confining"], fit_strain=0.02, n_points=21,
+    tgt = cal.curves_target(packs, 0.2, 0.2, key["confining"], fit_strain=0.02, n_points=21,
                                 axial_strain=0.025, kn=theta[0], ks=theta[1], mu=theta[2],
                                 **(dict(unload_reload=loop) if loop else {}),
                                 label=f"in-silico: production test, seeds {list(seeds)}, theta = {truth.tolist()} x Table 1")
@@ -222,8 +222,9 @@ def main(argv=None):
     backend = parallel.open_backend(a.jobs)
     t0 = time.perf_counter()
     try:
-        res = calibrate_production(tgt, theta0=start, target_samples=len(seeds), backend=backend,
-                                   store_dir=str(CACHE / "members"), cache_dir=str(CACHE / "packings"), log=log)
+        res = calibrate_production(tgt, theta0=start, model=cal.BiaxialModel(cache_dir=str(CACHE / "packings")),
+                                   intervals=cal.IntervalOptions(target_samples=len(seeds)), backend=backend,
+                                   store_dir=str(CACHE / "members"), log=log)
     finally:
         backend.close()
     wall = time.perf_counter() - t0

@@ -79,7 +79,7 @@ def _problem():
 def target_obs(path):
     """Write the observables GrainLearning fits (shifted target curves), their strains and Table 1 to
     ``path``."""
-    from pembjax.calibrate.forward import THETA_REF
+    from pembjax.calibrate.options import THETA_REF
     _, _, _, obs, names, ctrl, _ = _problem()
     Path(path).write_text(json.dumps(dict(obs=obs.tolist(), names=names, ctrl=ctrl.tolist(),
                                           theta_ref=np.asarray(THETA_REF).tolist())))
