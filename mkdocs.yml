@@ -13,7 +13,7 @@ nav:
   - Home: index.md
   - Guides:
       - The main job: guides/reproduce.md
-      - Calibrate against your biaxial curves: guides/calibrate.md
+      - Calibrate against your biaxial tests: guides/calibrate.md
       - Run a PSE case and open it in ParaView: guides/pse-case.md
       - Fit the arching model to your efficacy data: guides/arching-fit.md
       - Sweep parameters: guides/sweeps.md
