@@ -19,13 +19,15 @@ import argparse
 import csv
 import json
 import math
-import os
 import pathlib
 import platform
 import sys
 import time
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # run from a checkout
+try:
+    from benchmarks import common
+except ImportError:  # run as a file: python benchmarks/arching_work_precision.py (its folder is on sys.path)
+    import common
 
 import jax
 
@@ -298,9 +300,8 @@ def main(argv=None):
     rows = diffrax_runs(solvers, tols, cases, ref) + scipy_runs(methods, tols, cases, ref) + closed_rows(cases, ref)
     rec = recommend(rows, cases)
     thr = throughput(n_sweep, n_grad)
-    machine = dict(platform=platform.platform(), processor=platform.processor() or platform.machine(),
-                   cpus=os.cpu_count(), jax=jax.__version__, diffrax=diffrax.__version__,
-                   device=str(jax.devices()[0]))
+    machine = common.machine_info(platform=platform.platform(), jax=jax.__version__, diffrax=diffrax.__version__,
+                                  device=str(jax.devices()[0]))
     result = dict(machine=machine, reference_E=ref, rows=rows, recommendation=rec, throughput=thr,
                   target_rel_err=TARGET)
     with open(out / "work_precision.csv", "w", newline="") as fh:

@@ -22,9 +22,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import tempfile
 import time
+
+try:
+    from benchmarks import common
+except ImportError:  # run as a file: python benchmarks/biaxial_study.py (its folder is on sys.path)
+    import common
 
 import numpy as np
 
@@ -200,8 +204,7 @@ def section_timing(args, db):
         print(f"200 mm 3-pressure run: N = {o['n']}, steps {o['steps']}, times {o['wall_time_s']}, "
               f"sample {o['t_sample_s']:.1f} s", flush=True)
     # 2) calibration: gradient + whole calibration at the calibration's sample size (60 mm, 262 disks)
-    sys.path.insert(0, HERE)
-    import calibration as cal  # benchmarks/calibration.py
+    cal = common.sibling("calibration")  # benchmarks/calibration.py
     ns = argparse.Namespace(size=0.03 if args.quick else 0.06, strain=0.01, ensemble=1, start="1.4,0.6,0.65",
                             iters=2 if args.quick else 20, cache=args.cache, quick=args.quick)
     t0 = time.perf_counter()

@@ -25,11 +25,15 @@ import argparse
 import json
 import math
 import os
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+try:
+    from benchmarks import common
+except ImportError:  # run as a file: python benchmarks/calibration_targets.py (its folder is on sys.path)
+    import common
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -51,15 +55,8 @@ CASES = {
 
 
 def machine() -> dict:
-    model = ""
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "")
-    except OSError:
-        pass
-    import jax
-    return dict(cpu=model or platform.processor(), cores=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                else os.cpu_count(), python=platform.python_version(), jax=jax.__version__)
+    v = common.versions()
+    return common.machine_info(python=v["python"], jax=v["jax"])
 
 
 def write_target(name: str, case: dict, log) -> str:
@@ -118,7 +115,10 @@ def run_case(name: str, case: dict, jobs, log) -> dict:
         first = first.get("first_run", first)
     t0 = time.perf_counter()
     argv = [os.path.relpath(a, ROOT) if a.startswith(str(ROOT)) else a for a in argv]   # the command as run
-    log(f"{name}: {' '.join(argv)}")
+    # the cache is gitignored: the record names it $CACHE (benchmarks/results/cache) so that no document
+    # cites a file the repository does not hold
+    shown = [a.replace(os.path.relpath(CACHE, ROOT), "$CACHE", 1) for a in argv]
+    log(f"{name}: {' '.join(shown)}")
     p = subprocess.run([sys.executable, "-m", "pembjax", *argv[1:]], capture_output=True, text=True, cwd=ROOT)
     wall = time.perf_counter() - t0
     if p.returncode != 0:
@@ -145,7 +145,7 @@ def run_case(name: str, case: dict, jobs, log) -> dict:
                                 held=res["parameters"][n].get("held", False),
                                 identified=res["parameters"][n]["identified"])
     return dict(case=name, **{k: list(v) if isinstance(v, tuple) else v for k, v in case.items()},
-                command=" ".join(argv), wall_s=first["wall_time_s"], evaluations=first["evaluations"],
+                command=" ".join(shown), wall_s=first["wall_time_s"], evaluations=first["evaluations"],
                 member_runs=first["member_runs"], this_run_wall_s=wall,
                 loss=res["loss"], noise_loss=res["noise_loss"], estimates=rows, estimate=res["estimate"]["name"],
                 macro=res.get("macro"),
@@ -185,6 +185,35 @@ def summary(entries: list) -> str:
     return "\n".join(lines)
 
 
+def read_entries(path) -> list:
+    """The cases stored in ``path``: the ``raw`` list of a result file (benchmarks/common.py), or a bare list."""
+    if not Path(path).exists():
+        return []
+    d = json.loads(Path(path).read_text())
+    return d["raw"] if isinstance(d, dict) else d
+
+
+def headline_figures(entries) -> list:
+    """The results page's figures: the largest kn and mu errors over the curves targets A-D, how many 95 %
+    intervals (or ranges) of the fitted parameters hold the truth, the longest curves fit."""
+    curves = [e for e in entries if e["kind"] == "curves" and e["case"] in "ABCD"]
+    fitted = [v for e in entries for v in e["estimates"][e["estimate"]].values() if not v["held"]]
+    out = []
+    if curves:
+        def err(e, p):
+            return 100 * abs(math.exp(e["estimates"][e["estimate"]][p]["log_error"]) - 1)
+        for p in ("kn", "mu"):
+            out.append(common.headline(f"largest {p} error over {len(curves)} in-silico curves targets",
+                                       round(max(err(e, p) for e in curves), 1), "%"))
+    if fitted:
+        out.append(common.headline(f"95 % intervals or ranges holding the truth ({len(entries)} targets)",
+                                   sum(v["holds"] for v in fitted), f"of {len(fitted)}"))
+    if curves:
+        out.append(common.headline(f"wall time of one curves fit, two cores (longest of {len(curves)})",
+                                   round(max(e["wall_s"] for e in curves) / 60, 1), "min"))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", default=",".join(CASES), help="comma list of cases (default: all)")
@@ -194,7 +223,7 @@ def main(argv=None) -> int:
     ap.add_argument("--summary", action="store_true", help="print the markdown table of --out and exit")
     a = ap.parse_args(argv)
     if a.summary:
-        print(summary(json.loads(Path(a.out).read_text())))
+        print(summary(read_entries(a.out)))
         return 0
     names = [n.strip() for n in a.only.split(",") if n.strip()]
     bad = [n for n in names if n not in CASES]
@@ -205,11 +234,12 @@ def main(argv=None) -> int:
             print(n, CASES[n])
         return 0
     log = lambda s: print(f"[calibration_targets] {s}", file=sys.stderr, flush=True)  # noqa: E731
-    entries = json.loads(Path(a.out).read_text()) if Path(a.out).exists() else []
+    entries = read_entries(a.out)
     for n in names:
         e = run_case(n, CASES[n], a.jobs, log)
         entries.append(e)
-        Path(a.out).write_text(json.dumps(entries, indent=1) + "\n")
+        common.write_result("calibration_targets", "python -m benchmarks calibration_targets",
+                            headline_figures(entries), raw=entries, path=a.out)
         log(f"{n}: {e['wall_s']:.0f} s; " + "; ".join(
             f"{est}: " + ", ".join(f"{k} {100 * (math.exp(v['log_error']) - 1):+.1f} %{'' if v['holds'] else ' MISS'}"
                                    for k, v in rows.items() if not v["held"])

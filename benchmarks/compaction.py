@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
+
+try:
+    from benchmarks import common
+except ImportError:  # run as a file: python benchmarks/compaction.py (its folder is on sys.path)
+    import common
 
 import numpy as np
 
@@ -29,7 +32,10 @@ def main(argv=None) -> int:
     ap.add_argument("--options", default="{}", help="JSON keywords of multilayer_compaction")
     ap.add_argument("--band-tol", type=float, default=0.012, help="tolerance of a 20 mm band around 0.18 [-]")
     ap.add_argument("--json", default=None, help="also write the result to this file")
+    ap.add_argument("--quick", action="store_true", help="a 100 x 100 mm sample (a smoke run of a minute or two)")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.width, args.height = 0.1, 0.1
     import pembjax
     pembjax.enable_x64()
     from pembjax.samples import multilayer_compaction
@@ -46,8 +52,7 @@ def main(argv=None) -> int:
                bands_outside=int(np.sum(np.abs(bands - POROSITY) > args.band_tol)), n_bands=len(bands),
                bands=[round(float(b), 4) for b in bands],
                lift_steps=[int(rec["equilibrium_steps"]) for rec in info["lifts"]],
-               cores=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
-               machine=platform.processor() or platform.machine())
+               cores=common.cores(), machine=common.machine_info(), date=common.today())
     text = json.dumps(out)
     print(text)
     if args.json:

@@ -26,12 +26,10 @@ import argparse
 import json
 import os
 import platform
-import resource
 import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -42,71 +40,18 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from pembjax import dem  # noqa: E402
-from pembjax.dem import engine, neighbors  # noqa: E402
+from pembjax.dem import engine  # noqa: E402
 from pembjax.peers.lammps import benchmark_lammps, lammps_available  # noqa: E402
 from pembjax.runtime import ALL_CORES_FROM_DISKS  # noqa: E402
 
-DATA = Path(__file__).resolve().parent / "data"
-KN_C, KS_C, MU, DT, G, SKIN = 2.25e7, 1.5e7, 0.7, 2.1e-5, 9.81, 0.001
-
-
-def log(*a):
-    print(*a, file=sys.stderr, flush=True)
-
-
-def load(tag):
-    d = np.load(DATA / f"packing_{tag}.npz")
-    pos, rad = d["positions"], d["radii"]
-    cell = 2 * rad.max() + SKIN
-    o = neighbors.spatial_order(pos, cell)
-    return dict(pos=pos[o], rad=rad[o], vel=d["velocities"][o], om=d["omegas"][o],
-                rho=float(d["density"]), box=tuple(float(b) for b in d["box"]))
-
-
-def tight_capacity(p):
-    """Neighbour capacity = largest row of the initial list + 2 (overflow is detected and checked)."""
-    cfg, st, _ = build(p, nbr_capacity=None)
-    return int(np.max(np.sum(np.asarray(st.nbr) < cfg.n, axis=0))) + 2
-
-
-def build(p, dtype="float64", nbr_capacity=None):
-    """dtype: "float64", "float32" or "mixed" (float64 with contact_dtype="float32", Config.contact_dtype)."""
-    contact_dtype = None
-    if dtype == "mixed":
-        dtype, contact_dtype = "float64", "float32"
-    W = p["box"][1]
-    sc = dem.Scene(p["pos"], p["rad"], density=p["rho"], velocities=p["vel"], omegas=p["om"])
-    sc.add_wall((0, 0), (1, 0), kind="plane", name="floor")
-    sc.add_wall((W, 0), (W, 1), kind="plane", name="right")
-    sc.add_wall((0, 1), (0, 0), kind="plane", name="left")
-    H = float((p["pos"][:, 1] + p["rad"]).max())
-    c = 2 * p["rad"].max() + SKIN
-    return sc.build(kn=2 * KN_C, ks=2 * KS_C, mu=MU, damping=0.0, gravity=(0.0, -G), dt=DT, skin=SKIN,
-                    dtype=dtype, box=(-c, W + c, -c, H + 0.05), max_overlap=1.0,
-                    nbr_capacity=nbr_capacity, contact_dtype=contact_dtype)
-
-
-def timed(fn, *args, repeats=3):
-    out = jax.block_until_ready(fn(*args))  # warm-up
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(fn(*args))
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts), ts, out
-
-
-def mem_analysis(compiled):
-    try:
-        m = compiled.memory_analysis()
-        return dict(temp_bytes=int(m.temp_size_in_bytes), argument_bytes=int(m.argument_size_in_bytes),
-                    output_bytes=int(m.output_size_in_bytes))
-    except Exception as e:  # pragma: no cover
-        return dict(error=str(e))
-
-
-def maxrss_mb():
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+try:
+    from benchmarks.common import machine_info
+    from benchmarks.dem_throughput_lib import (DATA, DT, G, KN_C, KS_C, MU, SKIN, build, load, log,  # noqa: F401
+                                               maxrss_mb, mem_analysis, tight_capacity, timed)
+except ImportError:  # run as a file: python benchmarks/dem_throughput.py (its folder is on sys.path)
+    from common import machine_info
+    from dem_throughput_lib import (DATA, DT, G, KN_C, KS_C, MU, SKIN, build, load, log,  # noqa: F401
+                                    maxrss_mb, mem_analysis, tight_capacity, timed)
 
 
 def bench_pembjax(p, dtype, n_steps, repeats, nbr_capacity=None, path="advance"):
@@ -315,13 +260,8 @@ def bench_rebuild(cfg, st, repeats):
 
 
 def machine():
-    try:
-        model = [ln.split(":", 1)[1].strip() for ln in subprocess.run(
-            ["lscpu"], capture_output=True, text=True).stdout.splitlines() if ln.startswith("Model name")][0]
-    except Exception:
-        model = platform.processor()
-    return dict(cpu=model, cores=os.cpu_count(), jax=jax.__version__, platform=platform.platform(),
-                xla_flags=os.environ.get("XLA_FLAGS", ""), date=time.strftime("%Y-%m-%d"))
+    return machine_info(jax=jax.__version__, platform=platform.platform(), xla_flags=os.environ.get("XLA_FLAGS", ""),
+                        date=time.strftime("%Y-%m-%d"))
 
 
 def main(argv=None):

@@ -34,7 +34,10 @@ def main(argv=None):
     ap.add_argument("--at", type=float, default=0.005)
     ap.add_argument("--strain", type=float, default=1e-3)
     ap.add_argument("--speed", type=float, default=1.0)
+    ap.add_argument("--quick", action="store_true", help="one packing (seed 0) instead of three")
     a = ap.parse_args(argv)
+    if a.quick:
+        a.seeds = "0"
     import pembjax
     pembjax.enable_x64()
     from pembjax import calibrate as cal
@@ -77,7 +80,7 @@ def main(argv=None):
             sens[y][name] = dict(dy_dlntheta=float(d.mean()), dy_dlntheta_std=float(d.std(ddof=1)) if len(d) > 1 else None,
                                  per_10pct_in_packing_std=float(abs(d.mean()) * np.log(1.1) / sd) if sd > 0 else None,
                                  by_scale={f"{f:g}": float(np.mean([val(s, name, f, y) for s in seeds])) for f in fs})
-    OUT = HERE / "results" / f"ks_unload_reload_at{a.at:g}_d{a.strain:g}_v{a.speed:g}.json"
+    OUT = HERE / "results" / f"ks_unload_reload_at{a.at:g}_d{a.strain:g}_v{a.speed:g}{'_quick' if a.quick else ''}.json"
     out = dict(date=time.strftime("%Y-%m-%d %H:%M"), seeds=seeds, sigma3=a.sigma3, at=a.at, strain=a.strain, speed=a.speed,
                rows=rows, sensitivity=sens, wall_s=time.perf_counter() - t_all)
     OUT.write_text(json.dumps(out, indent=1))

@@ -25,7 +25,6 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -222,6 +221,11 @@ def make(tag, keep_dir=None):
 
 
 if __name__ == "__main__":
-    tags = sys.argv[1:] or list(CASES)
+    import argparse
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("tags", nargs="*", help=f"packings to make (default: all of {', '.join(CASES)})")
+    tags = ap.parse_args().tags or list(CASES)
+    if set(tags) - set(CASES):
+        ap.error(f"unknown packing(s) {sorted(set(tags) - set(CASES))}; the packings: {', '.join(CASES)}")
     for t in tags:
         make(t)

@@ -35,9 +35,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
+
+try:
+    from benchmarks import common
+except ImportError:  # run as a file: python benchmarks/mixed_precision.py (its folder is on sys.path)
+    import common
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT = os.path.join(HERE, "results", "mixed_precision")
@@ -70,21 +74,14 @@ def log(*a):
 
 
 def machine():
-    model = ""
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "")
-    except OSError:
-        pass
     import jax
-    return dict(cpu=model, cores=os.cpu_count(), python=platform.python_version(), jax=jax.__version__,
-                date=time.strftime("%Y-%m-%d"))
+    return common.machine_info(python=common.versions()["python"], jax=jax.__version__, date=time.strftime("%Y-%m-%d"))
 
 
 def job_forces():
     import jax.numpy as jnp
     import numpy as np
-    from dem_throughput import build, load
+    build, load = common.sibling("dem_throughput_lib").build, common.sibling("dem_throughput_lib").load
     from pembjax.dem import contact
     out = {}
     for tag in ("n25k", "n2600"):
@@ -110,7 +107,7 @@ def job_trajectory(n_steps=2000):
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from dem_throughput import build, load
+    build, load = common.sibling("dem_throughput_lib").build, common.sibling("dem_throughput_lib").load
     from pembjax.dem import engine
     p = load("n25k")
     cfg, st, pr = build(p, "float64")
@@ -133,7 +130,7 @@ def job_trajectory(n_steps=2000):
 
 
 def job_biaxial(seed, mode, cache):
-    from biaxial_rates import CONF, sample
+    CONF, sample = common.sibling("biaxial_rates").CONF, common.sibling("biaxial_rates").sample
     from pembjax.scenes.biaxial import biaxial_test
     pos, r = sample(0.2, seed, cache)
     contact_dtype, k = parse_mode(mode)
@@ -317,7 +314,6 @@ def main(argv=None):
     ap.add_argument("--lifts", default=os.path.expanduser("~/.cache/pembjax-mixed-precision-lifts"),
                     help="lift store of the trapdoor samples (shared by the two modes)")
     a = ap.parse_args(argv)
-    sys.path.insert(0, HERE)
     if a.what == "run":
         if not a.jobs:
             ap.error("run needs jobs")

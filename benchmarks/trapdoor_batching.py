@@ -34,7 +34,10 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=5000, help="timed steps per run")
     ap.add_argument("--batches", default="2,4", help="batch sizes to time")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="500 timed steps, batch size 2 only")
     a = ap.parse_args(argv)
+    if a.quick:
+        a.steps, a.batches = 500, "2"
     if a.cpus:
         from pembjax.runtime import limit_cpus
         limit_cpus(a.cpus)

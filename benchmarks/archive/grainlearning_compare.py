@@ -1,7 +1,7 @@
 """GrainLearning's iterative Bayesian calibration beside ``pembjax calibrate`` (issue 24 item 8).
 
-    python benchmarks/grainlearning_compare.py run --gl-python GLENV/bin/python [--samples 20] [--iterations 4]
-    python benchmarks/grainlearning_compare.py summary [--out table.md]
+    python benchmarks/archive/grainlearning_compare.py run --gl-python GLENV/bin/python [--samples 20] [--iterations 4]
+    python benchmarks/archive/grainlearning_compare.py summary [--out table.md]
 
 GrainLearning (Cheng et al. 2019; ``pip install grainlearning``, 2.0.5 pins numpy 1.26) is a benchmark-only
 tool, never a dependency of pembjax: it runs in its own environment (``--gl-python``), and its callback
@@ -23,7 +23,7 @@ the next ones are drawn from a Gaussian mixture fitted to the posterior (its def
 
 ``run`` writes every iteration's samples, posterior weights and sigma, the posterior mean, std and
 weighted 2.5/97.5 % quantiles of the last iteration, and the number of production runs (members: one
-packing at one stress) GrainLearning asked for, to ``benchmarks/results/grainlearning.json``;
+packing at one stress) GrainLearning asked for, to ``benchmarks/results/archive/grainlearning.json``;
 ``summary`` puts them beside pembjax's fits on the same target (benchmarks/results/calibration_production.json).
 """
 from __future__ import annotations

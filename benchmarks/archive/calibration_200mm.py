@@ -1,14 +1,14 @@
 """Calibration at the study's size (issue 13, item 2): 200 mm samples, a target from the production biaxial
 test on packings the model never uses, and what limits the identification.
 
-    python benchmarks/calibration_200mm.py target   # in-silico target: production test on seeds 101-103 (cached)
-    python benchmarks/calibration_200mm.py bias     # forward-model options vs the production test, same packing
-    python benchmarks/calibration_200mm.py noise    # linearised parameter shifts: model error, packing scatter
-    python benchmarks/calibration_200mm.py fit --start 1.4,0.6,1.4   # one calibration from a start, timed
-    python benchmarks/calibration_200mm.py check --theta KN,KS,MU    # fitted values through the production test
-    python benchmarks/calibration_200mm.py design   # linearised choice of the loss: packing scatter of the fit
-    python benchmarks/calibration_200mm.py gls --start 1.4,0.6,1.4   # whitened (GLS) q loss, Broyden LM, 3 packings
-    python benchmarks/calibration_200mm.py gls --strain 0.02 --peak-window 0.03 --devices 2   # + the peak, 2 cores
+    python benchmarks/archive/calibration_200mm.py target   # in-silico target: production test on seeds 101-103 (cached)
+    python benchmarks/archive/calibration_200mm.py bias     # forward-model options vs the production test, same packing
+    python benchmarks/archive/calibration_200mm.py noise    # linearised parameter shifts: model error, packing scatter
+    python benchmarks/archive/calibration_200mm.py fit --start 1.4,0.6,1.4   # one calibration from a start, timed
+    python benchmarks/archive/calibration_200mm.py check --theta KN,KS,MU    # fitted values through the production test
+    python benchmarks/archive/calibration_200mm.py design   # linearised choice of the loss: packing scatter of the fit
+    python benchmarks/archive/calibration_200mm.py gls --start 1.4,0.6,1.4   # whitened (GLS) q loss, Broyden LM, 3 packings
+    python benchmarks/archive/calibration_200mm.py gls --strain 0.02 --peak-window 0.03 --devices 2   # + the peak, 2 cores
 
 Units SI. Each section prints its table and writes ``<out>/calibration200_<section><tag>.json``. Samples
 (radius expansion, porosity 0.18, 2,956 disks) and the target are cached in ``--cache``; the target file

@@ -1,7 +1,7 @@
 """Compare two ``pembjax reproduce`` report.json files: every value must be identical except the
 measured times and the command line (which names the output folder).
 
-    python benchmarks/compare_reports.py OLD/report.json NEW/report.json
+    python benchmarks/archive/compare_reports.py OLD/report.json NEW/report.json
 
 Ignored: the ``timing`` section, every key ending in ``wall_s`` / ``cpu_s`` / ``compile_s``, the
 ``wall_time_s`` dicts, and ``command``. Everything else (numbers bit for bit, strings, key sets, key

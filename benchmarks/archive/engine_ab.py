@@ -1,8 +1,8 @@
 """A/B of one change to the engine's step: the program before and after it, compiled in one process.
 
-    python benchmarks/engine_ab.py --change pair-gathers|rebuild-test [--rounds 9] [--steps 1000]
+    python benchmarks/archive/engine_ab.py --change pair-gathers|rebuild-test [--rounds 9] [--steps 1000]
                                    [--only n2600|n25k|trapdoor] [--json]
-    python benchmarks/engine_ab.py --change pair-gathers --case [--rounds 2] [--json]
+    python benchmarks/archive/engine_ab.py --change pair-gathers --case [--rounds 2] [--json]
 
 Changes (A = before, B = the engine as it is):
 
