@@ -6,9 +6,9 @@ site_dir: site
 theme:
   name: readthedocs
 hooks:
-  - docs/hooks.py
+  - docs/hooks/results.py
 exclude_docs: |
-  hooks.py
+  hooks/
 nav:
   - Home: index.md
   - Guides:
@@ -21,6 +21,7 @@ nav:
   - Scripting quickstart (DEM): quickstart-dem.md
   - Arching models: arching.md
   - Commands: commands.md
+  - Results: results.md
   - Architecture: architecture.md
   - API reference:
       - pembjax.dem: api/dem.md

@@ -1,4 +1,4 @@
-"""The documentation site (mkdocs.yml, docs/): its pages include README sections that exist, and every
+"""The documentation site (mkdocs.yml, docs/): its home page maps the pages, and every
 module of pembjax that is not a CLI module has an API reference entry. The build itself
 (``mkdocs build --strict``) runs in .ci/run after the tests, and here when mkdocs is installed."""
 import importlib.util
@@ -10,36 +10,16 @@ import subprocess
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("pembjax_docs_hooks", ROOT / "docs" / "hooks.py")
-hooks = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(hooks)
 
 
-class _Page:
-    class file:
-        src_path = "test.md"
-
-
-def test_every_included_readme_section_exists():
-    pages = sorted((ROOT / "docs").glob("*.md"))
-    calls = [m for p in pages for m in hooks.CALL.finditer(p.read_text())]
-    assert len(calls) >= 5
-    for p in pages:
-        out = hooks.on_page_markdown(p.read_text(), _Page, None, None)
-        assert "{{ readme" not in out
-    with pytest.raises(KeyError, match="no section"):
-        hooks.on_page_markdown('{{ readme("No such heading") }}', _Page, None, None)
-
-
-def test_the_home_page_is_the_whole_readme():
-    intro, sections = hooks._sections((ROOT / "README.md").read_text())
+def test_the_home_page_maps_the_docs():
+    """docs/index.md is the site's own home page (not a copy of the README): it links every page of the nav."""
     index = (ROOT / "docs" / "index.md").read_text()
-    included = {m.group(2) for m in hooks.CALL.finditer(index) if not m.group(1)}
-    assert "{{ readme_intro() }}" in index and included == set(sections), sorted(set(sections) ^ included)
-    # the README's links to the site's pages are rewritten relative to the page that includes them
-    out = hooks.on_page_markdown(index, _Page, None, None)
-    assert "](docs/" not in out and "](img/reproduce_s320_h500_displacement.png)" in out
-    assert hooks.relink("[a](docs/guides/calibrate.md)", "guides/sweeps.md") == "[a](calibrate.md)"
+    nav = re.findall(r":\s*([\w/.-]+\.md)\s*$", (ROOT / "mkdocs.yml").read_text(), re.M)
+    assert len(nav) >= 10
+    missing = [p for p in nav if p != "index.md" and f"]({p})" not in index]
+    assert not missing, missing
+    assert "{{ readme" not in index
 
 
 def test_every_library_module_has_an_api_entry():
