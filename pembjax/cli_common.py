@@ -5,7 +5,10 @@ callables ``value -> converted value`` that raise :class:`InvalidValue` (a :clas
 ``argparse.ArgumentTypeError``) with a message giving the allowed range, its units and the value given.
 They work as argparse ``type=`` callables and through :func:`check_args`, which applies a table
 ``{dest: validator}`` to parsed arguments before any work and names the option in the error.
-:func:`prepare_out` creates ``--out`` and proves it writable before the run; :func:`save_outputs`
+:func:`length` bounds every length option (:data:`pembjax.errors.LENGTH_MAX`) before anything is
+computed from it. :func:`prepare_out` creates ``--out`` and proves it writable before the run;
+:func:`check_output_tree` walks the whole tree a command plans under it (a file where a folder must go,
+a folder where a file must go, a folder that cannot be written) before the first expensive step; :func:`save_outputs`
 (:func:`pembjax.atomic.save_outputs`, re-exported here) writes the results at the end and, when that
 fails anyway, writes them to a fresh temporary folder and says where, so a finished computation is
 never lost.
@@ -23,7 +26,7 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 from pembjax.atomic import save_outputs  # noqa: F401 - re-exported for the CLI modules
-from pembjax.errors import UsageError
+from pembjax.errors import LENGTH_MAX, UsageError
 
 
 class InvalidValue(UsageError, argparse.ArgumentTypeError):
@@ -70,6 +73,12 @@ def positive_float(unit: str = "", hi: float = math.inf, hi_open: bool = True) -
 def nonnegative_float(unit: str = "", hi: float = math.inf, hi_open: bool = True) -> Callable[[Any], Any]:
     """Validator: a finite float >= 0 (and below ``hi``)."""
     return float_in(0.0, hi, lo_open=False, hi_open=hi_open, unit=unit)
+
+
+def length(hi: float = LENGTH_MAX, lo: float = 0.0, *, lo_open: bool = True) -> Callable[[Any], Any]:
+    """Validator: a length [m] in (lo, hi] (default (0, :data:`pembjax.errors.LENGTH_MAX`]): every length
+    option has a finite upper bound, checked before anything is computed from it."""
+    return float_in(lo, hi, lo_open=lo_open, hi_open=False, unit="m")
 
 
 def probability() -> Callable[[Any], Any]:
@@ -189,13 +198,6 @@ def check_value(name: str, value: Any, check: Callable[[Any], Any]) -> Any:
         raise UsageError(f"{name} {e}") from None
 
 
-def refuse_float32(command: str, reason: str = "DEM positions need float64 (pembjax/precision.py)") -> None:
-    """Raise UsageError when JAX runs in float32 (the global ``--float32``) for a command without it."""
-    import jax
-    if not jax.config.jax_enable_x64:
-        raise UsageError(f"--float32 is not supported by '{command}': {reason}; run it without --float32")
-
-
 # ------------------------------------------------------------------ shared options
 
 def add_out_option(p: argparse.ArgumentParser, default: str, help: str | None = None) -> None:
@@ -263,6 +265,40 @@ def cluster_option(args: argparse.Namespace) -> str:
 
 # ------------------------------------------------------------------ output folders
 
+def _write_error(folder: str) -> str | None:
+    """Why no file can be created in the existing folder ``folder`` (probed with one), None when it can."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".pembjax-write-probe-", dir=folder)
+        os.close(fd)
+        os.remove(probe)
+    except OSError as e:
+        return str(e.strerror or e)
+    return None
+
+
+def check_folder(path: str | os.PathLike, option: str = "--out") -> str:
+    """Check, without creating anything, that the folder ``path`` exists and is writable or can be made:
+    :class:`UsageError` naming ``option`` when it is a file, when the nearest existing folder above it is
+    a file or cannot be written, or when it is not writable (probed with a file)."""
+    path = os.fspath(path)
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise UsageError(f"{option} must be a folder; {path!r} is a file")
+    if os.path.isdir(path):
+        why = _write_error(path)
+        if why:
+            raise UsageError(f"{option}: the folder {path!r} is not writable ({why})")
+        return path
+    above = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(above):
+        above = os.path.dirname(above)
+    if not os.path.isdir(above):
+        raise UsageError(f"{option}: cannot create the folder {path!r} ({above} is a file)")
+    why = _write_error(above)
+    if why:
+        raise UsageError(f"{option}: cannot create the folder {path!r} ({above}: {why})")
+    return path
+
+
 def prepare_out(path: str | os.PathLike, option: str = "--out") -> str:
     """Create the output folder ``path`` and prove it writable with a probe file, before any work.
 
@@ -275,13 +311,69 @@ def prepare_out(path: str | os.PathLike, option: str = "--out") -> str:
         os.makedirs(path, exist_ok=True)
     except OSError as e:
         raise UsageError(f"{option}: cannot create the folder {path!r} ({e.strerror or e})") from None
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".pembjax-write-probe-", dir=path)
-        os.close(fd)
-        os.remove(probe)
-    except OSError as e:
-        raise UsageError(f"{option}: the folder {path!r} is not writable ({e.strerror or e})") from None
+    why = _write_error(path)
+    if why:
+        raise UsageError(f"{option}: the folder {path!r} is not writable ({why})")
     return path
+
+
+def check_output_tree(option: str, root: str | os.PathLike, folders: Iterable[str] = (),
+                      files: Iterable[str] = (), *, create: bool = True, must_exist: bool = False) -> str:
+    """Walk the whole output tree a command plans under ``root`` before its first expensive step.
+
+    ``folders`` / ``files``: paths relative to ``root`` of the folders the command will create (or use)
+    and of the files it will write. Each planned path is walked component by component: an existing file
+    where a folder must go, an existing folder where a file must go, or a folder that cannot be written
+    (the deepest existing folder on the way, probed once with a file) is refused with one
+    :class:`UsageError` naming ``option`` and the path ("is a file, a folder must go there", "is a
+    folder, a file must go there", "cannot be written"). ``create``: make ``root`` first
+    (:func:`prepare_out`); otherwise ``root`` is checked (:func:`check_folder`) and nothing is created
+    (``must_exist``: it must be an existing folder, e.g. a folder to report on). Nothing below ``root``
+    is created. Returns ``root``.
+    """
+    root = os.fspath(root)
+    if must_exist and not os.path.isdir(root):
+        raise UsageError(f"{option}: {root} is not a folder")
+    if create:
+        prepare_out(root, option)
+    probed = {root} if create else set()
+
+    def writable(folder):
+        if folder not in probed:
+            why = _write_error(folder)
+            if why:
+                raise UsageError(f"{option}: {folder} cannot be written ({why})")
+            probed.add(folder)
+
+    def walk(start, rel, is_file):
+        parts = [p for p in os.path.normpath(rel).split(os.sep) if p not in ("", ".")]
+        here = start
+        for k, part in enumerate(parts):
+            parent, here = here, os.path.join(here, part)
+            want_file = is_file and k == len(parts) - 1
+            if not os.path.exists(here):
+                if os.path.lexists(here):
+                    raise UsageError(f"{option}: {here} is a broken link, a {'file' if want_file else 'folder'} "
+                                     "must go there")
+                writable(parent or os.curdir)    # everything from here down is created in parent
+                return
+            if want_file:
+                if os.path.isdir(here):
+                    raise UsageError(f"{option}: {here} is a folder, a file must go there")
+                writable(parent or os.curdir)
+            elif not os.path.isdir(here):
+                raise UsageError(f"{option}: {here} is a file, a folder must go there")
+        if not is_file:
+            writable(here or os.curdir)
+
+    if not create:
+        check_folder(root, option)
+        probed.add(root)
+        if not os.path.isdir(root):
+            return root                          # it will be made: nothing below it exists yet
+    for rel, is_file in [(os.fspath(f), False) for f in folders] + [(os.fspath(f), True) for f in files]:
+        walk(root, rel, is_file)
+    return root
 
 
 # ------------------------------------------------------------------ memory

@@ -8,6 +8,12 @@ names the option or parameter, its allowed range (with units) and the value give
 """
 from __future__ import annotations
 
+#: the largest length [m] a user may give (a spacing, width, height or sample side, on the command line or
+#: in a data file): lengths beyond a kilometre are typos, not embankments or samples, and areas, disk counts
+#: and stresses computed from larger ones overflow (``1e200 ** 2``). Commands with a smaller plausible
+#: range (a DEM sample side) check their own, tighter bound.
+LENGTH_MAX = 1e3
+
 
 class UsageError(ValueError):
     """An input (option, parameter, data file) outside its allowed range; the message says which."""

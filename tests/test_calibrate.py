@@ -41,6 +41,34 @@ def test_target_csv_errors(tmp_path, text, match):
         cal.load_target_csv(_write(tmp_path, text))
 
 
+REPLICATE_HEAD = "sigma3,axial_strain,q,volumetric_strain\n"
+
+
+def _curves(stresses, strains=(0.0, 0.005, 0.01), vol=True):
+    rows = "".join(f"{s:g},{e!r},{s * e * 50!r}" + (f",{e / 10!r}" if vol else "") + "\n"
+                   for s in stresses for e in strains)
+    return (REPLICATE_HEAD if vol else "sigma3,axial_strain,q\n") + rows
+
+
+@pytest.mark.parametrize("rep, match", [
+    (_curves([20e3]), r"no curve at sigma3 = 40000 Pa"),
+    (_curves([20e3, 40e3, 30e3]), r"a curve at sigma3 = 30000 Pa, which the target has not"),
+    (_curves([20e3, 40e3], vol=False), r"no volumetric_strain column"),
+    (_curves([20e3, 40e3], strains=(0.0, 0.004, 0.008)), r"ends at axial strain 0.008, before the target's 0.01"),
+    ("sigma3,axial_strain,q\n20000,0,0\n", r"need at least 2"),
+])
+def test_replicates_must_be_the_targets_test(tmp_path, rep, match):
+    """A replicate (the same test on another packing) is read with the target's checks and must be at the
+    target's stresses, with its columns, covering its strains; one TargetError naming the replicate's file."""
+    tgt = cal.load_target_csv(_write(tmp_path, _curves([20e3, 40e3])))
+    path = _write(tmp_path, rep, "rep.csv")
+    with pytest.raises(cal.TargetError, match=match) as e:
+        cal.load_replicates([str(path)], tgt)
+    assert "rep.csv" in str(e.value)
+    ok = _write(tmp_path, _curves([40e3, 20e3], strains=(0.0, 0.003, 0.006, 0.012)), "ok.csv")
+    assert len(cal.load_replicates([str(ok)], tgt)) == 1
+
+
 def test_target_csv_missing_file(tmp_path):
     with pytest.raises(cal.TargetError, match="no such file"):
         cal.load_target_csv(tmp_path / "nope.csv")

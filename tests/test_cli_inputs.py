@@ -92,6 +92,7 @@ CALIBRATE = [
 CALIBRATE_GRADIENT = [
     (["--strain", "-1"], "--strain"), (["--size", "-1"], "--size"), (["--size", "1e200"], "--size"),
     (["--seeds", "0"], "--seeds"), (["--init", "abc"], "--init"), (["--iters", "0"], "--iters"),
+    (["--init", "1e14,1e7,0.5"], "--init kn must be in"), (["--init", "2e7,1e7,50"], "--init mu must be in"),
     (["--records", "1"], "--records"), (["--inertial-number", "0"], "--inertial-number"),
     (["--phi", "95"], "--phi"), (["--consolidation", "-1"], "--consolidation"),
     (["--shrinkage", "1.5"], "--shrinkage"), (["--shrinkage", "nan"], "--shrinkage"),
@@ -111,7 +112,8 @@ TRAPDOOR = [
 ]
 GRID = [
     (["--s", "0.32,abc"], "--s"), (["--h", ","], "--h"), (["--h", "0.2,-1"], "--h"), (["--s", "0.32,0.32"], "--s"),
-    (["--records", "0"], "--records"), (["--checkpoint-every", "0"], "--checkpoint-every"), (["--delta", "10"], "--delta"),
+    (["--records", "0"], "--records"), (["--checkpoint-every", "0"], "--checkpoint-every"),
+    (["--delta", "10"], "--delta"),
     (["--phi", "0"], "--phi"), (["--sample-options", '{"foo": 1}'], "--sample-options"),
     (["--seed", "0,-1"], "--seed"), (["--seed", "1,1"], "--seed"), (["--seed", "0,1.5"], "--seed"),
 ]
@@ -369,6 +371,12 @@ def test_ctrl_c_is_one_line_and_status_130(tmp_path, monkeypatch, capsys):
     rc, out, err = _main(["trapdoor-grid", "--s", "0.08", "--h", "0.06", "--b", "0.02", "--out",
                           str(tmp_path / "g")], capsys)
     assert rc == 130 and err.strip().endswith("pembjax trapdoor-grid: interrupted; resume with the same command")
+    # a single case resumes only from its --checkpoint-dir (the fact sits on the trapdoor subparser)
+    for extra, how in (([], "nothing of this run was kept"), (["--checkpoint-dir", str(tmp_path / "ck")],
+                                                                "resume with the same command")):
+        rc, out, err = _main(["trapdoor", "--s", "0.08", "--h", "0.06", "--b", "0.02", "--out",
+                              str(tmp_path / "t")] + extra, capsys)
+        assert rc == 130 and err.strip().splitlines()[-1].startswith("pembjax trapdoor: interrupted; " + how), err
 
 
 def test_corrupt_stored_files_are_named_not_tracebacks(tmp_path, capsys):

@@ -130,7 +130,7 @@ def test_every_case_field_is_reachable_from_the_cli_or_deliberately_fixed():
     # the grid's stored options (grid_parameters) are exactly the fields the CLI sets
     assert tuple(trapdoor_cli.CASE_FROM_ARGS) == grid.GRID_KEY_FIELDS
     g = _args("--s", "0.1,0.2", "--h", "0.05", "--stages", "3", command="trapdoor-grid")
-    g.s, g.h, g.seed = [0.1, 0.2], [0.05], 0      # one grid case's values (cmd_grid sets the seed per case)
+    g.s, g.h, g.seed = [0.1, 0.2], [0.05], 0      # one grid case's values (cmd_trapdoor_grid sets the seed per case)
     case = trapdoor_cli.case_from_args(g, 0.2, 0.05)
     assert (case.s, case.h, case.stages) == (0.2, 0.05, 3)
     assert grid.grid_key(case) == dict(s=0.2, b=0.1, h=0.05, delta_max=0.01725, speed=None,

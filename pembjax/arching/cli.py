@@ -11,19 +11,22 @@ import pathlib
 import sys
 
 from pembjax import atomic
-from pembjax.cli_common import (InvalidValue, add_json_option, add_out_option, check_args, check_value, choice_list,
-                                float_in, float_list, int_in, nonnegative_float, positive_float, prepare_out,
-                                save_outputs)
+from pembjax.cli_common import (InvalidValue, add_json_option, add_out_option, check_args, check_output_tree,
+                                check_value, choice_list, float_in, float_list, int_in, length, nonnegative_float,
+                                positive_float, save_outputs)
 from pembjax.errors import UsageError
+from pembjax.study import MACRO_FRICTION_ANGLE_DEG, UNIT_WEIGHT
 
 DEFAULT_OUT = "pembjax-out/arching"
-# lengths beyond a kilometre, unit weights beyond 1 MN/m^3 and surcharges beyond 1 GPa are typos, not
-# embankments (and gamma h of 1e305 overflows the stresses to inf)
-LENGTH = positive_float("m", hi=1e3, hi_open=False)
+# lengths beyond a kilometre (pembjax.errors.LENGTH_MAX, the bound of the efficacy CSV's lengths too), unit
+# weights beyond 1 MN/m^3 and surcharges beyond 1 GPa are typos, not embankments (and gamma h of 1e305
+# overflows the stresses to inf)
+LENGTH = length()
 #: option checks shared by the three commands (angles in degrees; the models check their own ranges)
 CHECKS = dict(s=LENGTH, b=LENGTH, h=LENGTH, phi=float_in(0.0, 90.0, unit="deg"),
               gamma=positive_float("N/m^3", hi=1e6, hi_open=False), q=nonnegative_float("Pa", hi=1e9, hi_open=False),
-              k=positive_float(), ka=positive_float(), ka_factor=positive_float(), alpha=float_in(0.0, 90.0, unit="deg"))
+              k=positive_float(), ka=positive_float(), ka_factor=positive_float(),
+              alpha=float_in(0.0, 90.0, unit="deg"))
 
 
 def _models():
@@ -106,14 +109,14 @@ def cmd_arching(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_sweep(args: argparse.Namespace) -> int:
+def cmd_arching_sweep(args: argparse.Namespace) -> int:
     from pembjax.arching.sweep import fig13_sweep, plot_sweep, write_sweep_csv
 
     check_args(args, dict({k: v for k, v in CHECKS.items() if k != "h"}, models=choice_list(_models())))
     models = args.models
     h = check_value("--h", args.h, _heights)
     spans = check_value("--clear-spans", args.clear_spans, float_list(LENGTH))
-    out = pathlib.Path(prepare_out(args.out))
+    out = pathlib.Path(check_output_tree("--out", args.out, files=("arching_sweep.csv", "arching_sweep.png")))
     try:
         data = fig13_sweep(h=h, clear_spans=spans, b=args.b, phi=math.radians(args.phi), gamma=args.gamma,
                            models=tuple(models))
@@ -143,7 +146,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0 if written else 1
 
 
-def cmd_fit(args: argparse.Namespace) -> int:
+def cmd_arching_fit(args: argparse.Namespace) -> int:
     from pembjax.arching.api import evaluate
     from pembjax.arching.data import load_efficacy_csv
     import warnings
@@ -207,8 +210,10 @@ def _add_common(p, with_geometry=True):
         p.add_argument("--s", type=float, required=True, help="pile spacing s [m]")
         p.add_argument("--b", type=float, required=True, help="pile cap width b [m]")
         p.add_argument("--h", type=float, required=True, help="embankment height h [m]")
-    p.add_argument("--phi", type=float, default=24.0, help="friction angle phi in DEGREES (default 24)")
-    p.add_argument("--gamma", type=float, default=62e3, help="unit weight gamma [N/m^3] (default 62000)")
+    p.add_argument("--phi", type=float, default=MACRO_FRICTION_ANGLE_DEG,
+                   help="friction angle phi in DEGREES (default: the study's, %(default)g)")
+    p.add_argument("--gamma", type=float, default=UNIT_WEIGHT,
+                   help="unit weight gamma [N/m^3] (default: the study's, %(default)g)")
     p.add_argument("--q", type=float, default=0.0, help="surcharge q [Pa] (default 0)")
     add_json_option(p, "print one JSON object")
 
@@ -225,7 +230,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ka", type=float, default=None,
                    help="lateral earth-pressure coefficient ka [-] (default: Rankine's tan^2(45 - phi/2))")
     p.add_argument("--closed-form", action="store_true", help="inclined models: exact solution, no ODE")
-    p.set_defaults(func=cmd_arching)
+    p.set_defaults(func=cmd_arching, float32=True)   # with --closed-form only (cmd_arching refuses the ODE)
 
     p = subparsers.add_parser("arching-sweep", help="E(h) curves for several clear spans (Fig. 13-style)",
                               description="Writes arching_sweep.csv and arching_sweep.png to --out.")
@@ -235,7 +240,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--h", default="0.05:1.2:116", help="heights [m]: 'start:stop:n' or a comma list")
     p.add_argument("--models", default="inclined,terzaghi", help=f"arching models, comma list from {models}")
     add_out_option(p, DEFAULT_OUT)
-    p.set_defaults(func=cmd_sweep)
+    p.set_defaults(func=cmd_arching_sweep)
 
     p = subparsers.add_parser("arching-fit", help="least-squares fit of an arching model to efficacy data",
                               description="DATA: CSV with columns s,b,h,E[,sigma_E] (SI; '#' comments). Exit "
@@ -256,4 +261,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--method", default="optimistix-lm",
                    choices=["optimistix-lm", "optimistix-gn", "optax-lbfgs"],
                    help="optimiser: Levenberg-Marquardt, Gauss-Newton (optimistix) or L-BFGS (optax)")
-    p.set_defaults(func=cmd_fit)
+    p.set_defaults(func=cmd_arching_fit)

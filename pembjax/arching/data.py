@@ -14,7 +14,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pembjax.errors import UsageError, read_text_file
+from pembjax.errors import LENGTH_MAX, UsageError, read_text_file
+from pembjax.study import UNIT_WEIGHT
 
 if TYPE_CHECKING:
     from jax.typing import ArrayLike
@@ -32,25 +33,31 @@ def _read_text(path) -> str:
     return read_text_file(path, EfficacyDataError)
 
 
+#: the smallest sigma_E [-]: the residuals are divided by it (and squared), so a smaller one overflows the fit
+SIGMA_E_MIN = 1e-9
+
+
 def _value_error(c, x):
-    """Why value ``x`` of column ``c`` is unusable (None when it is fine)."""
+    """Why value ``x`` of column ``c`` is unusable (None when it is fine). Lengths have the bounds of the
+    command line's (:data:`pembjax.errors.LENGTH_MAX`)."""
     if not np.isfinite(x):
         return "must be a finite number"
-    if c in ("s", "b", "h") and not x > 0:
-        return "must be a length > 0 m"
+    if c in ("s", "b", "h") and not 0 < x <= LENGTH_MAX:
+        return f"must be a length > 0 m and at most {LENGTH_MAX:g} m"
     if c == "E" and not 0.0 <= x <= 1.0:
         return "must be an efficacy in [0, 1]"
-    if c == "sigma_E" and not x > 0:
-        return "must be > 0"
+    if c == "sigma_E" and not SIGMA_E_MIN <= x <= 1.0:
+        return f"must be > 0: a standard deviation of E in [{SIGMA_E_MIN:g}, 1]"
     return None
 
 
 def load_efficacy_csv(path: str | os.PathLike) -> dict:
     """Read an efficacy CSV. Returns ``{"s", "b", "h", "E", "sigma_E" (or None), "comments"}``.
 
-    Columns ``s, b, h`` [m] (> 0, s > b), ``E`` [-] in [0, 1], optional ``sigma_E`` (> 0); every value
-    finite. Raises :class:`EfficacyDataError` (a ValueError) naming the file, line and column of every
-    bad value (up to :data:`MAX_REPORTED` of them, then their count).
+    Columns ``s, b, h`` [m] (in (0, :data:`pembjax.errors.LENGTH_MAX`], s > b), ``E`` [-] in [0, 1],
+    optional ``sigma_E`` in [:data:`SIGMA_E_MIN`, 1]; every value finite; each column once in the header,
+    each row with the header's number of fields. Raises :class:`EfficacyDataError` (a ValueError) naming the file,
+    line and column of every bad value (up to :data:`MAX_REPORTED` of them, then their count).
     """
     text = _read_text(path)
     comments, header, rows = [], None, []
@@ -60,7 +67,10 @@ def load_efficacy_csv(path: str | os.PathLike) -> dict:
         if ln.lstrip().startswith("#"):
             comments.append(ln.lstrip()[1:].strip())
             continue
-        fields = next(csv.reader([ln]))
+        try:
+            fields = next(csv.reader([ln]))
+        except csv.Error as e:   # e.g. a field beyond the csv module's limit (131,072 characters)
+            raise EfficacyDataError(f"{path}: line {lineno}: not a CSV line ({e})") from None
         if header is None:
             header, header_line = [f.strip() for f in fields], lineno
         else:
@@ -131,7 +141,7 @@ def write_efficacy_csv(path: str | os.PathLike, s: ArrayLike, b: ArrayLike, h: A
 
 
 def synthetic_efficacy(model: str = "inclined", *, s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike,
-                       gamma: ArrayLike = 62e3, q: ArrayLike = 0.0, noise: float = 0.0, seed: int = 0,
+                       gamma: ArrayLike = UNIT_WEIGHT, q: ArrayLike = 0.0, noise: float = 0.0, seed: int = 0,
                        **params) -> dict:
     """In-silico efficacy data computed by ``model`` (plus optional Gaussian noise of std ``noise``).
 

@@ -37,14 +37,14 @@ from pembjax.calibrate.optim import LevenbergMarquardt, LMState, gauss_newton_se
 from pembjax.calibrate.options import (NAMES, TABLE1, THETA_REF, BiaxialModel, FitOptions, IntervalOptions,
                                        biaxial_default, parse_fix)
 from pembjax.calibrate.production import ProductionCalibration, calibrate_production
-from pembjax.calibrate.target import Target, TargetError, load_target_csv, truncate
+from pembjax.calibrate.target import Target, TargetError, load_replicates, load_target_csv, truncate
 from pembjax.samples.packings import make_packings
 
 __all__ = ["NAMES", "TABLE1", "THETA_REF", "BiaxialModel", "BiaxialProblem", "CalibrationResult", "FitOptions",
            "IntervalOptions", "LMState", "LevenbergMarquardt", "MacroTarget", "MacroValue", "ProductionCalibration",
            "Target", "TargetError", "biaxial_default", "calibrate", "calibrate_production", "check_aux",
            "curves_target", "fit_friction_angle", "gauss_newton_se", "grid_residuals", "levenberg_marquardt",
-           "load_macro_csv", "load_target_csv", "loss_from_residuals", "macro_target", "make_forward",
-           "make_packings", "make_problem", "make_residuals", "make_value", "make_value_and_grad",
+           "load_macro_csv", "load_replicates", "load_target_csv", "loss_from_residuals", "macro_target",
+           "make_forward", "make_packings", "make_problem", "make_residuals", "make_value", "make_value_and_grad",
            "matched_problem", "packing_whitening", "parse_fix", "peak_friction_angle", "phi_target",
            "residuals_of_curves", "simulate", "target_from_simulation", "truncate", "whitening_of_residuals"]

@@ -19,11 +19,11 @@ from pembjax import atomic
 from pembjax.calibrate.options import (ESTIMATES, NAMES, TABLE1, THETA_REF, BiaxialModel, FitOptions,
                                        IntervalOptions, defaults, free_mask, parse_fix)
 from pembjax.cli_common import (add_cluster_options, add_output_options, check_args, check_cluster_options,
-                                check_memory, check_value, choice_list, float_in, float_list, int_in,
+                                check_memory, check_output_tree, check_value, choice_list, float_in, float_list, int_in,
                                 positive_float, prepare_out, save_outputs)
 from pembjax.errors import UsageError
 from pembjax.scenes.biaxial_cli import KN_MAX, KS_MAX
-from pembjax.study import FRICTION_ANGLE_DEG
+from pembjax.study import CONFINING_PA, FRICTION_ANGLE_DEG
 
 logger = logging.getLogger("pembjax.calibrate")
 
@@ -46,7 +46,7 @@ THETA_BOUNDS = dict(kn=(1e6, KN_MAX), ks=(1e5, KS_MAX), mu=(1e-3, 10.0))
 QUANTITIES = ("phi", "e50", "psi", "nu_ur", "e_ur")
 
 
-def _theta(option: str, text: str) -> np.ndarray:
+def theta_option(option: str, text: str) -> np.ndarray:
     """'kn,ks,mu' -> array, each within :data:`THETA_BOUNDS` (one line naming the option)."""
     v = np.array(check_value(option, text, float_list(positive_float(), min_len=3, max_len=3)), float)
     _check_bounds(option, dict(zip(NAMES, v)))
@@ -119,7 +119,7 @@ def _log(*a: Any) -> None:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from pembjax.dem.memory import disks_in_area
     _check(args)
-    theta0 = _theta("--init", args.init) if args.init else THETA_REF.copy()
+    theta0 = theta_option("--init", args.init) if args.init else THETA_REF.copy()
     fix = {}
     if args.fix:
         try:
@@ -128,7 +128,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             raise UsageError(f"--fix {e}") from None
         _check_bounds("--fix", fix)
     if args.write_in_silico:
-        truth = _theta("--truth", args.truth) if args.truth else THETA_REF.copy()
+        truth = theta_option("--truth", args.truth) if args.truth else THETA_REF.copy()
         path = args.macro if args.macro is not None else args.target
         if os.path.isdir(path):
             raise UsageError(f"{path!r} is a folder; give the CSV file to write")
@@ -142,8 +142,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             free_mask(tgt.sees, fix)
         except ValueError as e:
             raise UsageError(str(e)) from None
-        prepare_out(args.out)
-        prepare_out(os.path.join(args.out, "runs"), option="--out (its runs/ folder)")
+        check_output_tree("--out", args.out, folders=["runs"],
+                          files=["history.csv", "result.json"] + ([] if args.no_plots else ["fit.png"]))
     if args.cache:
         prepare_out(args.cache, option="--cache")
     check_memory(round(disks_in_area(args.size ** 2)), f"--size {args.size:g} m", "--size", batch=1)
@@ -279,7 +279,7 @@ def register(subparsers: Any) -> None:
     g.add_argument("--phi-sd", type=float, default=None, dest="phi_sd", metavar="DEG",
                    help="the standard uncertainty of --phi [deg] (default: none; the target is taken to scatter "
                         "as --target-samples packings do)")
-    g.add_argument("--confining", default="20000,30000,40000",
+    g.add_argument("--confining", default=",".join(f"{c:.0f}" for c in CONFINING_PA),
                    help="sigma3 values [Pa] of --phi, of a macro file without its own and of --write-in-silico")
     g.add_argument("--strain", type=float, default=None,
                    help="axial strain range [-]: curves: keep the target's points up to it (its loop must lie "

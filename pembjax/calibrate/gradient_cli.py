@@ -20,9 +20,10 @@ import numpy as np
 
 from pembjax import atomic
 from pembjax.calibrate.options import TABLE1, THETA_REF
-from pembjax.cli_common import (add_output_options, check_args, check_memory, check_value, float_in, float_list,
+from pembjax.cli_common import (add_output_options, check_args, check_memory, float_in, float_list,
                                 int_in, positive_float, prepare_out, save_outputs)
 from pembjax.errors import UsageError
+from pembjax.study import CONFINING_PA
 
 logger = logging.getLogger("pembjax.calibrate")
 
@@ -44,7 +45,7 @@ CHECKS = dict(size=float_in(0.02, 0.5, lo_open=False, hi_open=False, unit="m"), 
 def _replicate_curves(args, tgt):
     """--replicates: target-format CSVs of the same test on other packings -> curves dicts (per stress of
     the target), for :func:`pembjax.calibrate.loss.packing_whitening`; one line for a bad file."""
-    from pembjax.calibrate.target import TargetError, load_target_csv
+    from pembjax.calibrate.target import TargetError, load_replicates
     paths = [p.strip() for p in args.replicates.split(",")]
     if any(not p for p in paths):
         raise UsageError("--replicates has an empty entry (comma-separated CSV files)")
@@ -52,18 +53,13 @@ def _replicate_curves(args, tgt):
         raise UsageError("--replicates names a file twice")
     if len(paths) < 3:
         raise UsageError(f"--replicates needs at least 3 CSV files (comma-separated); got {len(paths)}")
+    try:
+        reps = load_replicates(paths, tgt)
+    except TargetError as e:
+        raise UsageError(f"--replicates: {e}") from None
     out = []
-    for path in paths:
-        try:
-            rep = load_target_csv(path)
-        except TargetError as e:
-            raise UsageError(f"--replicates: {e}") from None
-        rows = []
-        for s3 in tgt.confining:
-            match = [k for k in rep.curves if abs(k - s3) <= 1e-6 * s3]
-            if not match:
-                raise UsageError(f"--replicates: {path} has no curve at sigma3 = {s3:g} Pa")
-            rows.append(rep.curves[match[0]])
+    for rep in reps:
+        rows = [rep.curves[next(k for k in rep.curves if abs(k - s3) <= 1e-6 * s3)] for s3 in tgt.confining]
         out.append(dict(eps_a=[r[0] for r in rows], q=[r[1] for r in rows],
                         eps_v=[r[2] if r[2] is not None else np.zeros_like(r[0]) for r in rows]))
     return out
@@ -101,11 +97,11 @@ def _log(*a: Any) -> None:
 def cmd_calibrate_gradient(args: argparse.Namespace) -> int:
     from pembjax import calibrate as cal
     from pembjax.calibrate.report import plot_gradient_fit, write_history, write_result
+    from pembjax.calibrate.cli import theta_option
     from pembjax.calibrate.target import TargetError, load_target_csv
     from pembjax.dem.memory import disks_in_area
     check_args(args, CHECKS)
-    theta0 = np.array(check_value("--init", args.init, float_list(positive_float(), min_len=3, max_len=3))) \
-        if args.init else THETA_REF.copy()
+    theta0 = theta_option("--init", args.init) if args.init else THETA_REF.copy()
     if args.jacobian != "every" and args.method != "lm":
         raise UsageError(f"--jacobian {args.jacobian} needs --method lm (the Broyden updates are LM's); "
                          f"got --method {args.method}")
@@ -145,7 +141,8 @@ def cmd_calibrate_gradient(args: argparse.Namespace) -> int:
         tgt = cal.target_from_simulation(pb)
         tgt.to_csv(args.target, comment=f"in-silico target: pembjax's differentiable biaxial program, Table 1 "
                                         f"(kn={TABLE1['kn']:g} N/m, ks={TABLE1['ks']:g} N/m, mu={TABLE1['mu']:g}), "
-                                        f"{pb.n_particles} disks, {args.size * 1e3:g} mm, seeds {list(range(args.seeds))}")
+                                        f"{pb.n_particles} disks, {args.size * 1e3:g} mm, "
+                                        f"seeds {list(range(args.seeds))}")
         _log(f"wrote {args.target} ({pb.n_particles} disks, {time.perf_counter() - t0:.1f} s)")
         return 0
     conf = tgt.confining
@@ -165,7 +162,8 @@ def cmd_calibrate_gradient(args: argparse.Namespace) -> int:
         theta = theta0.copy()
         theta[2] = r["mu"]
         hist = [dict(iter=h["iter"], evals=h["iter"] + 1, loss=(h["phi_deg"] - args.phi) ** 2, kn=theta0[0],
-                     ks=theta0[1], mu=h["mu"], grad_norm=abs(h["dphi_dlogmu"]), wall_s=h["wall_s"]) for h in r["history"]]
+                     ks=theta0[1], mu=h["mu"], grad_norm=abs(h["dphi_dlogmu"]), wall_s=h["wall_s"])
+                for h in r["history"]]
     else:
         residuals = None
         ckpt = args.method != "lm" and args.mode == "rev"
@@ -228,7 +226,8 @@ def register(subparsers: Any) -> None:
                         "kn, ks and mu are fitted to the curves)")
     g.add_argument("--write-in-silico", action="store_true",
                    help="write an in-silico target (Table 1, the differentiable program) to TARGET and exit")
-    g.add_argument("--confining", default="20000,30000,40000", help="sigma3 values [Pa] for --write-in-silico")
+    g.add_argument("--confining", default=",".join(f"{c:g}" for c in CONFINING_PA),
+                   help="sigma3 values [Pa] for --write-in-silico")
     g.add_argument("--replicates", default="",
                    help="comma-separated CSVs (the target's format) of the same test on >= 3 other packings: fit q "
                         "with the whitened (generalised least-squares) loss of their scatter")

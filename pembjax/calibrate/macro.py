@@ -32,7 +32,7 @@ from typing import Optional, Sequence, Union
 
 import numpy as np
 
-from pembjax.calibrate.target import TargetError, read_csv_table
+from pembjax.calibrate.target import TargetError, csv_fields, read_csv_table
 
 #: quantity -> (unit, per sigma_3, plausible range (lo, hi), residual scale floor)
 QUANTITIES = {
@@ -195,7 +195,7 @@ def load_macro_csv(path: Union[str, os.PathLike], confining: Optional[Sequence[f
         return x
 
     for lineno, ln in lines[1:]:
-        row = next(csv.reader([ln]))
+        row = csv_fields(path, lineno, ln)
         if len(row) != len(header):
             raise TargetError(f"{path}:{lineno}: {len(row)} fields, the header has {len(header)}")
         row += [""] * (4 - len(row))

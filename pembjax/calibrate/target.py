@@ -3,7 +3,9 @@
 - :class:`Target` / :func:`load_target_csv` / :meth:`Target.to_csv`: curves q(eps_a) (and optionally
   eps_v(eps_a)) per confining stress, with an optional unload-reload loop, read with one-line errors
   (:class:`TargetError`);
-- :func:`truncate`: the target within a strain range, its loop kept (or refused when outside).
+- :func:`truncate`: the target within a strain range, its loop kept (or refused when outside);
+- :func:`load_replicates` / :func:`check_replicate`: replicate files of the target's test (other
+  packings), read with the target's checks and refused unless at the target's confining stresses.
 
 In-silico targets come from :mod:`pembjax.calibrate.insilico`, macroscopic ones (a friction angle, E50,
 ...) from :mod:`pembjax.calibrate.macro`.
@@ -17,7 +19,7 @@ import io
 import math
 import os
 from dataclasses import dataclass, field
-from typing import Optional, Union
+from typing import Optional, Sequence, Union
 
 import numpy as np
 
@@ -99,6 +101,15 @@ UNITS = dict(sigma3="Pa", axial_strain="-", q="Pa", volumetric_strain="-", unloa
              unload_poisson="-", unload_modulus="Pa")
 
 
+def csv_fields(path: str, lineno: int, line: str) -> list:
+    """The fields of one CSV line; TargetError naming the file and line for one the csv module refuses
+    (a field longer than its limit, 131072 characters)."""
+    try:
+        return next(csv.reader([line]))
+    except csv.Error as e:
+        raise TargetError(f"{path}:{lineno}: not a CSV line ({e})") from None
+
+
 def read_csv_table(path: str, expected: str) -> tuple:
     """The data lines ``[(line number, text)]`` of a CSV file without blank and ``#`` lines, and its header
     (lower case, stripped); TargetError for a file that cannot be read, an empty one (``expected``: the
@@ -108,7 +119,7 @@ def read_csv_table(path: str, expected: str) -> tuple:
              if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise TargetError(f"{path}: empty (expected a header {expected})")
-    header = [h.strip().lower() for h in next(csv.reader([lines[0][1]]))]
+    header = [h.strip().lower() for h in csv_fields(path, *lines[0])]
     repeated = sorted({h for h in header if header.count(h) > 1})
     if repeated:
         raise TargetError(f"{path}:{lines[0][0]}: the header repeats the column(s) {repeated}")
@@ -134,14 +145,15 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
                           f"(expected sigma3,axial_strain,q[,volumetric_strain], SI units)")
     cols = need + (["volumetric_strain"] if "volumetric_strain" in header else [])
     ucols = [c for c in UNLOAD_COLUMNS if c in header]
-    if ucols and not ({"unload_at", "unload_strain"} <= set(ucols) and set(ucols) & {"unload_poisson", "unload_modulus"}):
+    if ucols and not ({"unload_at", "unload_strain"} <= set(ucols)
+                      and set(ucols) & {"unload_poisson", "unload_modulus"}):
         raise TargetError(f"{path}: an unload-reload loop needs the columns unload_at, unload_strain and "
                           f"unload_poisson and/or unload_modulus; got {ucols}")
     cols = cols + ucols
     idx = [header.index(c) for c in cols]
     rows = []
     for lineno, ln in lines[1:]:
-        vals = next(csv.reader([ln]))
+        vals = csv_fields(path, lineno, ln)
         if len(vals) != len(header):
             raise TargetError(f"{path}:{lineno}: {len(vals)} fields, the header has {len(header)}")
         row = []
@@ -209,6 +221,46 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
         raise TargetError(f"{path}: unload_at and unload_strain must be the same at every sigma3 (one loop "
                           f"of the test); got {sorted({(u['at'], u['strain']) for u in unload.values()})}")
     return Target(curves=curves, source=path, unload=unload)
+
+
+def _same_stress(a: float, b: float) -> bool:
+    return abs(a - b) <= 1e-6 * max(abs(a), abs(b))
+
+
+def check_replicate(rep: Target, target: Target) -> None:
+    """A replicate of ``target`` (the same test on another packing, for the packings' scatter) must be at
+    the target's confining stresses -- each of them, and no other -- with the target's columns
+    (volumetric_strain when the target has it) and reach the target's largest axial strain at each stress
+    (its residuals are taken at the target's points). TargetError naming ``rep``'s file otherwise."""
+    tc, rc = [float(x) for x in target.confining], [float(x) for x in rep.confining]
+    where = f"at the target's confining stresses {[f'{x:g}' for x in tc]} Pa"
+    for s3 in tc:
+        if not any(_same_stress(s3, r) for r in rc):
+            raise TargetError(f"{rep.source}: no curve at sigma3 = {s3:g} Pa (a replicate is the target's test, "
+                              f"{where})")
+    for r in rc:
+        if not any(_same_stress(r, s3) for s3 in tc):
+            raise TargetError(f"{rep.source}: a curve at sigma3 = {r:g} Pa, which the target has not (a replicate "
+                              f"is the target's test, {where})")
+    for s3 in tc:
+        te, _, tv = target.curves[s3]
+        re_, _, rv = rep.curves[next(r for r in rc if _same_stress(s3, r))]
+        if tv is not None and rv is None:
+            raise TargetError(f"{rep.source}: no volumetric_strain column (the target has one)")
+        if float(np.max(re_)) < float(np.max(te)) * (1 - 1e-9):
+            raise TargetError(f"{rep.source}: sigma3 = {s3:g} Pa ends at axial strain {float(np.max(re_)):g}, before "
+                              f"the target's {float(np.max(te)):g} (a replicate must cover the target's points)")
+
+
+def load_replicates(paths: Sequence[str], target: Target) -> list:
+    """Read replicate target files (the same checks as a target, :func:`load_target_csv`) and check each
+    against ``target`` (:func:`check_replicate`); TargetError naming the file for the first bad one."""
+    out = []
+    for path in paths:
+        rep = load_target_csv(path)
+        check_replicate(rep, target)
+        out.append(rep)
+    return out
 
 
 def truncate(target: Target, strain: Optional[float]) -> Target:

@@ -13,11 +13,11 @@ import time
 from typing import Any
 
 from pembjax import atomic
-from pembjax.cli_common import (add_output_options, check_args, check_memory, float_in, float_list, int_in,
-                                nonnegative_float, positive_float, prepare_out, save_outputs)
+from pembjax.cli_common import (add_output_options, check_args, check_memory, check_output_tree, float_in, float_list,
+                                int_in, length, nonnegative_float, positive_float, save_outputs)
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
 from pembjax.scenes.biaxial_output import write_outputs
-from pembjax.study import DENSITY, DIAMETERS, DT, KN, KS, POROSITY
+from pembjax.study import CONFINING_PA, DENSITY, DIAMETERS, DT, KN, KS, POROSITY
 
 # the biaxial test's time step and particles (pembjax.scenes.biaxial.biaxial_test defaults): stiffnesses
 # above these limits put dt above the critical time step of the smallest (3 mm) disk, which the DEM
@@ -28,12 +28,26 @@ _M_MIN = _DENSITY * math.pi * (_D_MIN / 2) ** 2
 KN_MAX = 2 * _M_MIN / _DT ** 2
 KS_MAX = _M_MIN / _DT ** 2
 
+#: the sample side [m]: 20 mm holds a few dozen of the study's disks; above 2 m (400,000 disks, the bound of
+#: ``pembjax calibrate --size``) it is a typo, and the disk count of a side of 1e200 m overflows
+SIZE_MIN, SIZE_MAX = 0.02, 2.0
+#: sigma_3 [Pa] (the calibration's bound: the engine's tests run up to 100 MPa), friction coefficients [-]
+#: (the calibration's mu bound) and curve points [-]
+CONFINING_MAX, MU_MAX, RECORDS_MAX = 1e8, 10.0, 100_000
+#: the platen speed is I h sqrt(sigma_3 / rho) / d and the shear takes strain h / (v dt) steps: below these
+#: (1 Pa, I = 1e-6) the step count of a test is beyond any run (and near 0 it overflows)
+CONFINING_MIN, INERTIAL_MIN = 1.0, 1e-6
+
 #: option checks, applied before any work (one line naming the option, exit status 2)
-CHECKS = dict(size=float_in(0.02, lo_open=False, unit="m"), confining=float_list(positive_float("Pa")),
+CHECKS = dict(size=length(SIZE_MAX, SIZE_MIN, lo_open=False),
+              confining=float_list(float_in(CONFINING_MIN, CONFINING_MAX, lo_open=False, hi_open=False, unit="Pa")),
               kn=positive_float("N/m", hi=KN_MAX, hi_open=False), ks=positive_float("N/m", hi=KS_MAX, hi_open=False),
-              mu=nonnegative_float(), wall_mu=nonnegative_float(), porosity=float_in(0.1, 0.59),
-              strain=float_in(0.0, 0.5), inertial=float_in(0.0, 1e-2, hi_open=False), records=int_in(2),
-              seed=int_in(0, 2**32 - 1))
+              mu=nonnegative_float(hi=MU_MAX, hi_open=False), wall_mu=nonnegative_float(hi=MU_MAX, hi_open=False),
+              porosity=float_in(0.1, 0.59), strain=float_in(0.0, 0.5),
+              inertial=float_in(INERTIAL_MIN, 1e-2, lo_open=False, hi_open=False),
+              records=int_in(2, RECORDS_MAX), seed=int_in(0, 2**32 - 1))
+#: the files written in --out (checked before the sample is made)
+FILES = ("biaxial_curves.csv", "biaxial_curves.png", "biaxial_mohr.png", "biaxial_summary.json")
 
 
 def _disks(args):
@@ -44,7 +58,8 @@ def _disks(args):
 def register(sub: Any) -> None:
     p = sub.add_parser("biaxial", help="biaxial test: q and eps_v vs eps_a, friction angle (eq. 4), Mohr-Coulomb")
     p.add_argument("--size", type=float, default=0.2, help="sample width = height [m] (default 0.2)")
-    p.add_argument("--confining", default="20e3,30e3,40e3", help="sigma_3 values [Pa], comma-separated")
+    p.add_argument("--confining", default=",".join(f"{c:g}" for c in CONFINING_PA),
+                   help="sigma_3 values [Pa], comma-separated (default: the study's, %(default)s)")
     p.add_argument("--kn", type=float, default=KN, help="particle normal stiffness [N/m]")
     p.add_argument("--ks", type=float, default=KS, help="particle shear stiffness [N/m]")
     p.add_argument("--mu", type=float, default=0.7, help="particle friction coefficient [-]")
@@ -62,10 +77,10 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed of the sample (integer >= 0)")
     add_output_options(p, "pembjax-out/biaxial", json_help="print one JSON object only")
     add_dump_options(p)
-    p.set_defaults(func=main, cpu_policy=_disks)   # disks of the scene (--cpus auto)
+    p.set_defaults(func=cmd_biaxial, cpu_policy=_disks)   # disks of the scene (--cpus auto)
 
 
-def main(args: argparse.Namespace) -> int:
+def cmd_biaxial(args: argparse.Namespace) -> int:
     from pembjax.scenes.biaxial import biaxial_sample, biaxial_test
 
     check_args(args, CHECKS)
@@ -74,7 +89,7 @@ def main(args: argparse.Namespace) -> int:
     from pembjax.dem.memory import disks_in_area
     check_memory(round(disks_in_area(args.size ** 2, args.porosity)), f"--size {args.size:g} m", "--size",
                  batch=len(conf))
-    prepare_out(args.out)
+    check_output_tree("--out", args.out, files=FILES)
     t0 = time.perf_counter()
     if not args.json:
         print(f"pembjax biaxial: {args.size * 1e3:.0f} mm sample at porosity {args.porosity}, "

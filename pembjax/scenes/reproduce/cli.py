@@ -1,6 +1,6 @@
 """``pembjax reproduce``'s command line: its options (:func:`register`), their checks
 (:func:`validate_args`: one line naming the option and its allowed range, exit status 2, before any
-work), the run (:func:`main`, through :func:`pembjax.scenes.reproduce.pipeline.run`) and the summary
+work), the run (:func:`cmd_reproduce`, through :func:`pembjax.scenes.reproduce.pipeline.run`) and the summary
 it prints.
 """
 from __future__ import annotations
@@ -11,11 +11,14 @@ import os
 from typing import Any
 
 from pembjax import atomic
-from pembjax.cli_common import add_json_option, add_out_option, prepare_out
+from pembjax.cli_common import add_json_option, add_out_option, check_output_tree
 from pembjax.errors import UsageError
 from pembjax.scenes.reproduce.config import DATA_LABEL, DEFAULT_OUT, SCALES, clean, log
-from pembjax.scenes.reproduce.pipeline import run
+from pembjax.scenes.reproduce.pipeline import planned_tree, run
 from pembjax.scenes.reproduce.report import fmt
+from pembjax.scenes.trapdoor.cli import INERTIAL_MIN
+
+SEED_MAX = 2**32 - 1   # the sample seed, as the other scene commands take it
 
 
 def _disks(args: argparse.Namespace):
@@ -66,20 +69,20 @@ def register(sub: Any) -> None:
                         "[1, usable cores] (default: one per core, at most one per stage; 1: one after the "
                         "other in this process)")
     add_json_option(p, "print report.json's content instead of progress lines")
-    p.set_defaults(func=main, cpu_policy=_disks)
+    p.set_defaults(func=cmd_reproduce, cpu_policy=_disks, resumes=True)
 
 
 def validate_args(args: argparse.Namespace) -> None:
     """Raise :class:`UsageError` (a ValueError) naming the bad option and its allowed range."""
-    if args.seed < 0:
-        raise UsageError(f"--seed must be an integer >= 0; got {args.seed}")
+    if not 0 <= args.seed <= SEED_MAX:
+        raise UsageError(f"--seed must be an integer in [0, {SEED_MAX}]; got {args.seed}")
     if args.delta is not None and not (math.isfinite(args.delta) and 0 < args.delta <= 0.05):
         raise UsageError(f"--delta must be in (0, 0.05] m; got {args.delta!r}")
     if args.stages is not None and not 1 <= args.stages <= 50:
         raise UsageError(f"--stages must be an integer in [1, 50]; got {args.stages}")
     if args.inertial_number is not None and not (math.isfinite(args.inertial_number)
-                                                 and 0 < args.inertial_number <= 1e-3):
-        raise UsageError(f"--inertial-number must be in (0, 1e-3]; got {args.inertial_number!r}")
+                                                 and INERTIAL_MIN <= args.inertial_number <= 1e-3):
+        raise UsageError(f"--inertial-number must be in [{INERTIAL_MIN:g}, 1e-3]; got {args.inertial_number!r}")
     if args.jobs is not None:
         from pembjax.parallel import usable_cores
         n = len(usable_cores())
@@ -87,17 +90,19 @@ def validate_args(args: argparse.Namespace) -> None:
             raise UsageError(f"--jobs must be an integer in [1, {n}] (the cores this process may use); got {args.jobs}")
 
 
-def main(args: argparse.Namespace) -> int:
+def cmd_reproduce(args: argparse.Namespace) -> int:
     """Run ``pembjax reproduce``; a bad option raises :class:`UsageError` (``pembjax.cli`` prints it as
     ``pembjax reproduce: error: ...`` and exits with status 2)."""
     validate_args(args)
     scale = _scale(args)
-    out = prepare_out(args.out or (DEFAULT_OUT if scale == "default" else f"{DEFAULT_OUT}-{scale}"))
+    out = args.out or (DEFAULT_OUT if scale == "default" else f"{DEFAULT_OUT}-{scale}")
+    overrides = dict(seed=args.seed, delta=args.delta, stages=args.stages, inertial_number=args.inertial_number,
+                     model_phi=args.model_phi)
+    check_output_tree("--out", out, *planned_tree(out, scale, **overrides))
     argv = getattr(args, "argv", None) or ["reproduce"]
     if not args.json:
         log(f"{scale} scale -> {out} (stages stored in {os.path.join(out, 'stages')}; rerun to resume)")
-    rep = run(out, scale, force=args.force, progress=not args.json, argv=argv, seed=args.seed, delta=args.delta,
-              stages=args.stages, inertial_number=args.inertial_number, model_phi=args.model_phi, jobs=args.jobs)
+    rep = run(out, scale, force=args.force, progress=not args.json, argv=argv, jobs=args.jobs, **overrides)
     if args.json:
         print(atomic.dumps_json(clean(rep)))
     else:
@@ -120,7 +125,8 @@ def print_summary(rep: dict, out: str) -> None:
               f"{'yes' if t['external_failure_surface'] else 'no'}, theta {fmt(t['theta_deg'], '.1f')} deg, "
               f"k {fmt(t['k_external'], '.3f')}" + (f" ({t['external_reason']})" if t.get("external_reason") else ""))
     for c in m["cases"]:
-        print(f"models at DEM phi, h = {c['h'] * 1e3:.0f} mm: " + ", ".join(f"{k} {fmt(v)}" for k, v in c["at_dem_phi"].items()))
+        print(f"models at DEM phi, h = {c['h'] * 1e3:.0f} mm: "
+              + ", ".join(f"{k} {fmt(v)}" for k, v in c["at_dem_phi"].items()))
     for k, r in fi["fits"].items():
         if "error" in r:
             print(f"fit {k}: {r['error']}")

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from pembjax import atomic
+from pembjax.study import CONFINING_PA, POROSITY
 
 logger = logging.getLogger("pembjax.reproduce")
 
@@ -20,7 +21,7 @@ DEFAULT_OUT = "pembjax-out/reproduce"
 DATA_LABEL = "in-silico DEM data (pembjax trapdoor run), not experimental"
 
 #: the production biaxial test (``pembjax biaxial``'s defaults: 200 mm, I = 1.25e-4, affine damping frame)
-BIAXIAL_200MM = dict(size=0.2, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.1, records=100,
+BIAXIAL_200MM = dict(size=0.2, porosity=POROSITY, confining=list(CONFINING_PA), strain=0.1, records=100,
                      inertial_number=1.25e-4, damping_frame="affine")
 #: the study's trapdoor cases at full size (b = 100 mm; :class:`~pembjax.scenes.trapdoor.case.TrapdoorCase`
 #: defaults: multilayer sample, 17.25 mm in 10 held stages at I = 1e-4, as ``pembjax trapdoor`` and the grid):
@@ -35,19 +36,20 @@ CASE_1A = dict(s=0.32, b=0.1, h=0.4)
 SCALES = {
     # the test-suite's size (hidden option --scale tiny): the whole pipeline in well under a minute of CPU
     "tiny": dict(
-        biaxial=dict(size=0.04, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.02, records=10,
-                     inertial_number=1e-3, damping_frame="affine", chunk=300, sample_kwargs=dict(stages=6, steps_per_stage=400)),
+        biaxial=dict(size=0.04, porosity=POROSITY, confining=list(CONFINING_PA), strain=0.02, records=10,
+                     inertial_number=1e-3, damping_frame="affine", chunk=300,
+                     sample_kwargs=dict(stages=6, steps_per_stage=400)),
         cases=[dict(s=0.06, b=0.03, h=0.045, delta_max=0.0015, stages=3, inertial_number_target=1e-3, n_records=12,
                     sample_method="radius_expansion", sample_kwargs=dict(stages=6, steps_per_stage=400))],
         fit=dict(closed_form=True), models=dict(closed_form=True)),
     "quick": dict(
-        biaxial=dict(size=0.05, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.03, records=20,
+        biaxial=dict(size=0.05, porosity=POROSITY, confining=list(CONFINING_PA), strain=0.03, records=20,
                      inertial_number=1e-3, damping_frame="affine", sample_kwargs=dict(stages=10, steps_per_stage=500)),
         cases=[dict(s=0.08, b=0.04, h=0.06, delta_max=0.002, stages=4, inertial_number_target=1e-3, n_records=20,
                     sample_method="radius_expansion", sample_kwargs=dict(stages=10, steps_per_stage=500))]),
     # the former default: 100 mm biaxial sample, one reduced trapdoor cell (a look in about 4 minutes)
     "reduced": dict(
-        biaxial=dict(size=0.1, porosity=0.18, confining=[20e3, 30e3, 40e3], strain=0.06, records=60,
+        biaxial=dict(size=0.1, porosity=POROSITY, confining=list(CONFINING_PA), strain=0.06, records=60,
                      inertial_number=2.5e-4, damping_frame="affine"),
         cases=[dict(s=0.16, b=0.05, h=0.2, delta_max=0.01, stages=5, inertial_number_target=1e-4, n_records=50)]),
     # the study's size: the production biaxial test and two full-size cases (one each side of h = s - b)

@@ -104,13 +104,13 @@ def build_registry(*entries: Stage) -> dict:
 
 def _case_cost(case: dict) -> float:
     """Estimated seconds of a trapdoor case on one core: 600 s at s = 320, h = 500 mm, as s h^1.3 (the
-    grid's wall times of 15 Dec 2026 in benchmarks/README.md, 162-1,612 s, within about 30 %)."""
+    grid's wall times in benchmarks/trapdoor.md, 162-1,612 s, within about 30 %)."""
     return 600.0 * (case["s"] / 0.32) * (case["h"] / 0.5) ** 1.3
 
 
 def _biaxial_cost(cfg: dict) -> float:
     """Estimated seconds of the biaxial stage on one core: about 300 s at 200 mm to 10 % strain
-    (``pembjax biaxial``, benchmarks/README.md), as size^3 x strain (disks x steps)."""
+    (``pembjax biaxial``, benchmarks/biaxial.md), as size^3 x strain (disks x steps)."""
     return 300.0 * (cfg["size"] / 0.2) ** 3 * cfg["strain"] / 0.1
 
 
@@ -154,6 +154,26 @@ def save_stage(out: str, name: str, config: dict, data: dict) -> None:
     """Write the stage record ``data`` (config, result, timing) keyed by ``config``, atomically."""
     os.makedirs(os.path.join(out, "stages"), exist_ok=True)
     store.save_json(stage_path(out, name), stage_key(name, config), clean(data))
+
+
+def planned_tree(out: str, scale: str = "default", **overrides: Any) -> tuple[list, list]:
+    """``(folders, files)`` relative to ``out`` that :func:`run` makes and writes for this configuration
+    (``overrides``: :func:`make_config`'s): ``stages/`` with the stage files, the biaxial sample cache,
+    ``lifts/`` and each case's checkpoint folder (and its ``case.json``); a folder per trapdoor case with
+    its files; the biaxial files, ``arching_vs_dem.png`` and the report -- what ``pembjax reproduce``
+    checks before the first stage runs (:func:`pembjax.cli_common.check_output_tree`)."""
+    from pembjax.scenes.trapdoor.case import TrapdoorCase
+    cfgs = make_config(scale, **overrides)
+    reg = registry(cfgs)
+    folders = ["stages", os.path.join("stages", "lifts")]
+    files = [os.path.relpath(stage_path(out, name), out) for name in reg]
+    files += [os.path.join("stages", stages.BIAXIAL_SAMPLE), *stages.BIAXIAL_FILES]
+    for name, cfg in cfgs["cases"].items():
+        ck = os.path.relpath(stages.checkpoint_folder(out, name, TrapdoorCase.from_options(**cfg)), out)
+        folders += [name, ck]
+        files += [os.path.join(ck, "case.json")] + [os.path.join(name, f) for f in stages.CASE_FILES.values()]
+    files += ["arching_vs_dem.png", "report.json", "report.md"]
+    return folders, files
 
 
 class Timer:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -49,7 +48,7 @@ def stage_biaxial(cfg: dict, out: str, progress: bool = True, force: bool = Fals
     from pembjax.scenes.biaxial import biaxial_sample, biaxial_test
     from pembjax.scenes.biaxial_output import write_outputs
 
-    cache = os.path.join(out, "stages", "biaxial_sample.npz")
+    cache = os.path.join(out, "stages", BIAXIAL_SAMPLE)
     key = dict(kind="pembjax.reproduce.biaxial_sample", version=STORE_VERSION, size=cfg["size"],
                porosity=cfg["porosity"], seed=cfg["seed"], sample_kwargs=cfg.get("sample_kwargs", {}),
                x64=x64())
@@ -109,6 +108,14 @@ def lift_store(out: str) -> str:
     return os.path.join(out, "stages", "lifts")
 
 
+#: the files of a trapdoor case's stage in ``<out>/<name>/``
+CASE_FILES = dict(efficacy_png="trapdoor_efficacy.png", displacement_png="trapdoor_displacement.png",
+                  stress_png="trapdoor_stress.png", npz="trapdoor_result.npz")
+#: the biaxial stage's sample cache (in ``<out>/stages/``) and files (in ``<out>``)
+BIAXIAL_SAMPLE = "biaxial_sample.npz"
+BIAXIAL_FILES = ("biaxial_curves.csv", "biaxial_curves.png", "biaxial_mohr.png")
+
+
 def stage_case(cfg: dict, out: str, name: str, progress: bool = True, inner_progress: bool | None = None) -> dict:
     """The trapdoor case ``cfg`` (:class:`~pembjax.scenes.trapdoor.case.TrapdoorCase` fields) as stage
     ``name``: the sample (multilayer lifts from :func:`lift_store`, shared with the other cases of the same
@@ -138,9 +145,7 @@ def stage_case(cfg: dict, out: str, name: str, progress: bool = True, inner_prog
     sm["seed"] = case.seed
     sm["name"] = name
     sm["resumed"] = list(res.checkpoint.get("resumed", []))
-    files = {k: f"{name}/{v}" for k, v in dict(efficacy_png="trapdoor_efficacy.png",
-                                                displacement_png="trapdoor_displacement.png",
-                                                stress_png="trapdoor_stress.png", npz="trapdoor_result.npz").items()}
+    files = {k: f"{name}/{v}" for k, v in CASE_FILES.items()}
     T.result_to_npz(res, os.path.join(out, files["npz"]))
     T.plot_efficacy(res, os.path.join(out, files["efficacy_png"]))
     T.plot_displacement(res, os.path.join(out, files["displacement_png"]))
@@ -156,7 +161,8 @@ def stage_case(cfg: dict, out: str, name: str, progress: bool = True, inner_prog
 
 # ------------------------------------------------------------------ stage 3: models
 
-MODEL_PHI = {"origin": "friction_angle_deg", "mc": "mohr_coulomb_friction_angle_deg", "eq4": "friction_angle_eq4_mean_deg"}
+MODEL_PHI = {"origin": "friction_angle_deg", "mc": "mohr_coulomb_friction_angle_deg",
+             "eq4": "friction_angle_eq4_mean_deg"}
 
 
 def model_phi_deg(biax: dict, which: str) -> float:

@@ -5,7 +5,8 @@ builds the unit cell, settles it under gravity, lowers the trapdoor and prints o
 Lengths in m, speeds in m/s, stresses in Pa, unit weights in N/m^3, angles in degrees.
 
 Keys of the JSON object: ``efficacy`` (E = F_p / W at delta_max, at equilibrium with the door
-held; ``efficacy_moving`` while it moves), ``efficacy_initial`` (before lowering), ``area_ratio`` (b / s), ``unit_weight`` (sigma_zz-depth slope), ``unit_weight_mean``
+held; ``efficacy_moving`` while it moves), ``efficacy_initial`` (before lowering), ``area_ratio`` (b / s),
+``unit_weight`` (sigma_zz-depth slope), ``unit_weight_mean``
 (W / (s h)), ``inertial_number``, ``speed``, ``pile_stress_*`` / ``soil_stress_*``, the E(delta) curve,
 run times, ``models`` (E of the analytic arching models at the measured unit weight and ``--phi``) and
 ``files``, and the failure-surface analysis of :func:`pembjax.scenes.trapdoor.analysis.failure_surfaces`:
@@ -33,8 +34,8 @@ order, whatever order they finished in, so the files are the same as from a sequ
 * ``trapdoor_grid_table.csv``: s, b, h, s - b, particles, E, sigma_E, E before lowering, external surface
   (true/false), theta_deg, k_external, ``h_gt_s_minus_b`` (the study: external surfaces appear only when
   h > s - b), ``agrees_with_study`` (DEM external surface == h > s - b), unit weight, inertial number,
-  speed, steps (all; lowering only), wall time, and E of the inclined and Terzaghi models (pembjax.arching, the case's DEM
-  unit weight, ``--phi``);
+  speed, steps (all; lowering only), wall time, and E of the inclined and Terzaghi models (pembjax.arching, the
+  case's DEM unit weight, ``--phi``);
 * ``trapdoor_grid.json`` (every finished case's summary).
 
 ``--seed 0,1,2`` runs each (s, h) once per sample seed (folders ``<case>_seed<n>`` for n > 0; seed 0
@@ -72,9 +73,9 @@ from typing import Any
 
 from pembjax import atomic
 from pembjax.cli_common import (add_cluster_options, add_json_option, add_out_option, add_output_options,
-                                add_plots_option, check_args, check_cluster_options, check_memory, cluster_option,
-                                float_in, float_list, int_in, positive_float, prepare_out, save_outputs)
-from pembjax.errors import UsageError
+                                add_plots_option, check_args, check_cluster_options, check_memory, check_output_tree,
+                                cluster_option, float_in, float_list, int_in, length, save_outputs)
+from pembjax.errors import LENGTH_MAX, UsageError
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
 from pembjax.scenes.trapdoor import grid as G
 from pembjax.scenes.trapdoor import grid_tables as GT
@@ -82,14 +83,23 @@ from pembjax.scenes.trapdoor.case import TrapdoorCase, validate
 
 DEFAULT_OUT = "pembjax-out/trapdoor"
 DELTA_MAX = 0.1  # [m]: the study lowers by 17.25 mm; a larger --delta is a typo, not a trapdoor test
+#: --speed [m/s] and --inertial-number [-]: the lowering takes delta / (speed dt) steps, so a slower door
+#: (1e-5 m/s: 2e8 steps for 4 cm) is no run that ends, and the steps of a speed near 0 overflow; above
+#: 10 m/s the door falls away from the fill (a free-fall lag of metres)
+SPEED_MIN, SPEED_MAX = 1e-5, 10.0
+INERTIAL_MIN, INERTIAL_MAX = 1e-6, 1e-2
+RECORDS_MAX = 100_000    # E(delta) records [-] (arrays of this length are kept for every record)
+CASES_MAX = 10_000       # cases of one grid (s x h x seeds) [-]
 
-#: option checks shared by trapdoor and trapdoor-grid, applied before any work (exit status 2)
-CHECKS = dict(b=positive_float("m"), delta=float_in(0.0, DELTA_MAX, hi_open=False, unit="m"),
-              speed=positive_float("m/s"), inertial_number=float_in(0.0, 1e-2, hi_open=False),
-              seed=int_in(0, 2**32 - 1), records=int_in(1), stages=int_in(1, 1000), checkpoint_every=int_in(1),
-              phi=float_in(0.0, 90.0, unit="deg"))
-ONE_CASE = dict(s=positive_float("m"), h=positive_float("m"))
-GRID = dict(s=float_list(positive_float("m"), distinct=True), h=float_list(positive_float("m"), distinct=True),
+#: option checks shared by trapdoor and trapdoor-grid, applied before any work (exit status 2); every
+#: length has the finite upper bound of :func:`pembjax.cli_common.length`, checked before any arithmetic
+CHECKS = dict(b=length(), delta=float_in(0.0, DELTA_MAX, hi_open=False, unit="m"),
+              speed=float_in(SPEED_MIN, SPEED_MAX, lo_open=False, hi_open=False, unit="m/s"),
+              inertial_number=float_in(INERTIAL_MIN, INERTIAL_MAX, lo_open=False, hi_open=False),
+              seed=int_in(0, 2**32 - 1), records=int_in(1, RECORDS_MAX), stages=int_in(1, 1000),
+              checkpoint_every=int_in(1, 10**6), phi=float_in(0.0, 90.0, unit="deg"))
+ONE_CASE = dict(s=length(), h=length())
+GRID = dict(s=float_list(length(), distinct=True), h=float_list(length(), distinct=True),
             seed=float_list(int_in(0, 2**32 - 1), distinct=True))
 
 #: how the command line sets each case field it reaches: ``field: f(args, s, h)`` (s, h: one case's values)
@@ -127,6 +137,9 @@ def _check(args, table):
     check_args(args, dict(CHECKS, **table))
     S = args.s if isinstance(args.s, list) else [args.s]
     H = args.h if isinstance(args.h, list) else [args.h]
+    n_cases = len(S) * len(H) * (len(args.seed) if isinstance(args.seed, list) else 1)
+    if n_cases > CASES_MAX:
+        raise UsageError(f"--s/--h/--seed make {n_cases} cases; a grid has at most {CASES_MAX}")
     for s in S:
         for h in H:
             try:
@@ -142,9 +155,12 @@ def cmd_trapdoor(args: argparse.Namespace) -> int:
 
     _check(args, ONE_CASE)
     check_dump_options(args, "trapdoor")
-    prepare_out(args.out)
-    if args.checkpoint_dir:
-        prepare_out(args.checkpoint_dir, option="--checkpoint-dir")
+    trees = [("--out", args.out, _files(args))] + ([("--checkpoint-dir", args.checkpoint_dir, ["case.json"])]
+                                                   if args.checkpoint_dir else [])
+    for option, root, files in trees:        # both checked before either is made
+        check_output_tree(option, root, files=files, create=False)
+    for option, root, files in trees:
+        check_output_tree(option, root, files=files)
     from pembjax.dem.runner import chunk_hook
     dumper = make_dumper(args)
     with chunk_hook(dumper, labels="trapdoor:") if dumper else contextlib.nullcontext():
@@ -189,6 +205,12 @@ def cmd_trapdoor(args: argparse.Namespace) -> int:
     return 0 if written else 1
 
 
+def _files(args):
+    """The files ``trapdoor`` writes in --out (checked before the run)."""
+    return ([] if args.no_plots else ["trapdoor_displacement.png", "trapdoor_efficacy.png"]) + \
+        ["trapdoor_result.npz", "trapdoor_summary.json"]
+
+
 def _case_disks(s, h):
     """Estimated disks of a case of s x h [m] (for the --cpus auto policy, before JAX starts)."""
     from pembjax.dem.memory import disks_in_area
@@ -217,7 +239,8 @@ def register(sub: Any) -> None:
                    help="folder for checkpoints: a run killed at any point resumes from it bit-for-bit "
                         "when started again with the same folder and options (default: none, no checkpoints)")
     add_dump_options(p)
-    p.set_defaults(func=cmd_trapdoor, cpu_policy=lambda a: _case_disks(float(a.s), float(a.h)))
+    p.set_defaults(func=cmd_trapdoor, cpu_policy=lambda a: _case_disks(float(a.s), float(a.h)),
+                   resumes=lambda a: bool(a.checkpoint_dir))   # resumes from --checkpoint-dir
     g = sub.add_parser("trapdoor-grid", help="trapdoor tests over a grid of (s, h); efficacy CSV for fitting")
     g.add_argument("--s", default="0.32", help="pile spacings [m], comma-separated (default 0.32)")
     g.add_argument("--h", default="0.4", help="embankment heights [m], comma-separated (default 0.4)")
@@ -237,7 +260,7 @@ def register(sub: Any) -> None:
                         "to (usable cores) // JOBS cores (default: one per usable core; 1 runs them here, one "
                         "after the other)")
     # one core for this process only when it runs the cases itself (--jobs 1); worker processes pin themselves
-    g.set_defaults(func=cmd_grid, cpu_policy=_grid_disks)
+    g.set_defaults(func=cmd_trapdoor_grid, cpu_policy=_grid_disks, resumes=True)
 
 
 def _common(p, grid=False):
@@ -272,6 +295,10 @@ def _common(p, grid=False):
     p.add_argument("--checkpoint-every", type=int, default=10, dest="checkpoint_every",
                    help="save a checkpoint every this many runner chunks of 1,000-2,000 steps [-] (default 10)")
 
+
+#: the largest integer and number a --sample-options value may be (step counts, speeds, stiffnesses): finite
+#: bounds, so that no product of them overflows before the generator checks its own ranges
+SAMPLE_INT_MAX, SAMPLE_FLOAT_MAX = 10**9, 1e12
 
 # keywords of the sample generators that trapdoor_test sets itself (or that are the geometry)
 _SAMPLE_RESERVED = ("width", "height", "seed", "checkpoint", "progress")
@@ -309,18 +336,19 @@ def _sample_options(args):
         if isinstance(default, bool):
             ok = isinstance(v, bool)
         elif isinstance(default, int):
-            ok = isinstance(v, int) and not isinstance(v, bool) and v >= 0
+            ok = isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= SAMPLE_INT_MAX
         elif isinstance(default, float) or default is None:
-            ok = (number and math.isfinite(v) and v >= 0) or (default is None and v is None)
+            ok = (number and math.isfinite(v) and 0 <= v <= SAMPLE_FLOAT_MAX) or (default is None and v is None)
         elif isinstance(default, str):
             ok = isinstance(v, str)
         else:  # sequences (diameters, area_fractions)
             ok = isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                             and math.isfinite(x) and x > 0 for x in v)
+                                             and math.isfinite(x) and 0 < x <= LENGTH_MAX for x in v)
         if not ok:
-            kind = ("true/false" if isinstance(default, bool) else "an integer >= 0" if isinstance(default, int)
-                    else "a finite number >= 0" if isinstance(default, float) or default is None
-                    else "a string" if isinstance(default, str) else "a list of numbers > 0")
+            kind = ("true/false" if isinstance(default, bool) else f"an integer in [0, {SAMPLE_INT_MAX:g}]"
+                    if isinstance(default, int) else f"a finite number in [0, {SAMPLE_FLOAT_MAX:g}]"
+                    if isinstance(default, float) or default is None
+                    else "a string" if isinstance(default, str) else f"a list of numbers in (0, {LENGTH_MAX:g}]")
             raise UsageError(f"--sample-options: {k!r} must be {kind}; got {v!r}")
     return d
 
@@ -328,19 +356,18 @@ def _sample_options(args):
 
 
 
-def cmd_grid(args: argparse.Namespace) -> int:
+def cmd_trapdoor_grid(args: argparse.Namespace) -> int:
     import time
 
     _check(args, GRID)
     check_cluster_options(args, needs_dask=not args.report)
-    if args.report:
-        if not os.path.isdir(args.out):
-            raise UsageError(f"--out {args.out!r} is not a folder of a grid (--report runs nothing)")
-    else:
-        prepare_out(args.out)
+    if args.report and not os.path.isdir(args.out):
+        raise UsageError(f"--out {args.out!r} is not a folder of a grid (--report runs nothing)")
     t_grid = time.perf_counter()
     cases = [case_from_args(argparse.Namespace(**dict(vars(args), seed=seed)), s, h)
              for s in args.s for h in args.h for seed in args.seed]
+    folders, files = G.planned_tree(cases, report=args.report, plots=not args.no_plots)
+    check_output_tree("--out", args.out, folders, files, create=not args.report, must_exist=args.report)
     try:
         run = G.run_grid(args.out, cases, phi=args.phi, checkpoint_every=args.checkpoint_every,
                          report=args.report, quiet=args.json, jobs=args.jobs, scheduler=args.scheduler,

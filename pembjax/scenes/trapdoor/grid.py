@@ -84,7 +84,7 @@ def estimated_cost(case: TrapdoorCase, own_lifts: int | None = None) -> float:
     lowering steps delta / (v dt) at the speed the case will use (its ``speed``, or the target inertial
     number with gamma ~ 60 kN/m^3 and d_mean ~ 3.4 mm of the default sample, capped by the free-fall lag,
     as :func:`pembjax.scenes.trapdoor.trapdoor_test` picks it), and ~60,000 step-equivalents per 0.1 m
-    lift of the multilayer compaction. On the 18 full-size cases of benchmarks/README.md this correlates
+    lift of the multilayer compaction. On the 18 full-size cases of benchmarks/trapdoor.md this correlates
     with the measured wall times at r = 0.97. ``own_lifts``: the lifts this case computes itself when
     its first lifts come from a taller case of the grid (:func:`shares_lifts`; default all).
     """
@@ -119,6 +119,33 @@ def shares_lifts(cases: list[TrapdoorCase]) -> list[bool]:
         if chain is not None:
             tallest[chain] = max(tallest.get(chain, 0.0), c.h)
     return [sample_chain(c) is not None and c.h < tallest[sample_chain(c)] for c in cases]
+
+
+#: the files a grid writes beside ``cases/`` (the seed files only with several seeds of one case)
+GRID_FILES = ("trapdoor_grid.csv", "trapdoor_grid_table.csv", "trapdoor_grid.json")
+SEED_FILES = ("trapdoor_grid_seeds.csv", "trapdoor_grid_seed_mean.csv")
+FIGURE = "trapdoor_grid_efficacy.png"
+
+
+def planned_tree(cases: list[TrapdoorCase], *, report: bool = False, plots: bool = True) -> tuple[list, list]:
+    """``(folders, files)`` of a grid folder, relative to it, for the cases of :func:`run_grid` (``report``:
+    only the files written beside ``cases/``; ``plots``: the figure too): ``cases/<case>/`` with
+    ``checkpoint/`` (and its ``case.json``), ``summary.json`` and ``result.npz``, ``lifts/``, and the grid
+    files -- what the command checks before the first case runs (:func:`pembjax.cli_common.check_output_tree`)."""
+    folders, files = [], []
+    if not report:
+        folders.append("lifts")
+        for c in cases:
+            case = os.path.join("cases", case_name(c.s, c.b, c.h, c.seed))
+            folders += [case, os.path.join(case, "checkpoint")]
+            files += [os.path.join(case, "checkpoint", "case.json"), os.path.join(case, "summary.json"),
+                      os.path.join(case, "result.npz")]
+    files += list(GRID_FILES)
+    if len({(c.s, c.b, c.h, c.seed) for c in cases}) > len({(c.s, c.b, c.h) for c in cases}):
+        files += list(SEED_FILES)
+    if plots:
+        files.append(FIGURE)
+    return folders, files
 
 
 def run_grid_case(spec: dict) -> tuple[dict, float]:
