@@ -1,17 +1,25 @@
 """Command-line entry point: ``pembjax <command> ...``.
 
 Each command lives beside the code it drives and registers itself through a ``register(subparsers)``
-function; this module only collects them. The CLI enables float64 explicitly (see
+function; this module only collects them. A command's facts live on its own subparser
+(``set_defaults``): ``func`` its handler (``cmd_<name>``), ``cpu_policy`` its scene size for ``--cpus auto``,
+``float32`` ``True`` when it accepts the global ``--float32`` (every other command refuses it in one
+line) and ``resumes`` ``True``, or a callable of the parsed arguments, when a rerun with the same options
+resumes from what it stored. The CLI enables float64 explicitly (see
 :mod:`pembjax.precision`) unless ``--float32`` is given; ``--cpus N`` pins the process to N cores
-before JAX starts (:mod:`pembjax.runtime`).
-
-Errors: a :class:`pembjax.errors.UsageError` (bad option or input file, raised before any work) becomes
-one line ``pembjax <command>: error: <message>`` on stderr and exit status 2; Ctrl-C (SIGINT) becomes
-one line ``pembjax <command>: interrupted; ...`` and exit status 130. Anything else is a bug and keeps
-its traceback.
 before JAX starts (:mod:`pembjax.runtime`). ``-q`` / ``-v`` set the level of the ``pembjax`` logger
 (WARNING / DEBUG; default INFO): progress bars and progress lines go to stderr, and ``-q`` silences
 them (:func:`configure_logging`; library modules only log, they never configure logging).
+
+Errors, told apart by their exit status:
+
+* a :class:`pembjax.errors.UsageError` (bad option or input file, raised before any work) is the user's:
+  one line ``pembjax <command>: error: <message>`` on stderr, no traceback, status 2 (argparse's own
+  refusals also give status 2);
+* Ctrl-C (SIGINT): one line ``pembjax <command>: interrupted; ...``, status 130;
+* any other exception is a bug in pembjax: its traceback, then one line ``pembjax <command>: internal
+  error (a bug in pembjax, not in your input): <type>: <message>; please report it ...``, status 1
+  (also when :func:`main` is called from Python code with ``argv``: it returns 1, it does not raise).
 """
 from __future__ import annotations
 
@@ -35,14 +43,6 @@ COMMAND_MODULES = [
     "pembjax.scenes.reproduce.cli",
 ]
 
-
-#: commands that accept the global --float32 (and how); every other command refuses it in one line
-FLOAT32_COMMANDS = {
-    "arching": "with --closed-form only (the diffrax solve does not converge in float32); E agrees with "
-               "float64 to about 1e-6 relative",
-}
-#: commands that resume from what they stored when run again with the same options
-RESUMABLE = ("trapdoor-grid", "reproduce")
 
 
 class _StderrHandler(logging.Handler):
@@ -96,15 +96,15 @@ def build_parser() -> argparse.ArgumentParser:
                       help="only warnings and errors on stderr: no progress bars or progress lines")
     verb.add_argument("-v", "--verbose", action="store_const", const=1, dest="verbosity",
                       help="debug messages too (e.g. neighbour-list re-allocations), with the logger names")
-    p.add_argument("--float32", action="store_true",
+    p.add_argument("--float32", action="store_true", dest="use_float32",
                    help="run in float32 (default: float64). Only 'arching --closed-form' supports it (E "
                         "within ~1e-6 relative of float64); every other command refuses it: DEM positions "
                         "need float64 and the arching ODE solve does not converge in float32")
     from pembjax.runtime import ALL_CORES_FROM_DISKS
     p.add_argument("--cpus", default="auto", metavar="N|auto|all",
                    help="cores for the DEM: 'auto' runs a command that advances one scene at a time "
-                        f"on one core when the scene has fewer than {ALL_CORES_FROM_DISKS:,} disks (XLA's split of its small "
-                        "kernels over all cores is slower; a core no other pembjax run holds, else the least "
+                        f"on one core when the scene has fewer than {ALL_CORES_FROM_DISKS:,} disks (XLA's split of "
+                        "its small kernels over all cores is slower; a core no other pembjax run holds, else the least "
                         "claimed) and on every core above (faster), and leaves "
                         "accelerators and multi-process commands alone (environment variable PEMBJAX_CPUS "
                         "overrides it); N pins the process to N cores; 'all' leaves the affinity as it is")
@@ -147,8 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         return _main(argv, state)
     except KeyboardInterrupt:
         args = state.get("args")
-        command = getattr(args, "command", None) or "(starting)"
-        resumable = command in RESUMABLE or (command == "trapdoor" and getattr(args, "checkpoint_dir", None))
+        command = _command(state)
+        resumes = getattr(args, "resumes", False)
+        resumable = bool(resumes(args) if callable(resumes) else resumes)
         how = ("resume with the same command" if resumable
                else "nothing of this run was kept; run the command again to start over")
         print(f"\npembjax {command}: interrupted; {how}", file=sys.stderr, flush=True)
@@ -158,9 +159,34 @@ def main(argv: list[str] | None = None) -> int:
             sys.stdout.flush()
             os._exit(130)
         return 130
+    except UsageError as e:   # raised outside the command's handler (the handler's own are caught in _main)
+        print(f"pembjax {_command(state)}: error: {_one_line(e)}", file=sys.stderr, flush=True)
+        return 2
+    except Exception as e:  # noqa: BLE001 - an internal error: a bug, told apart from the user's errors
+        _report_bug(_command(state), e)
+        return 1
     finally:
         if x64_before != x64_enabled():  # called in-process (tests, notebooks): leave JAX as it was
             enable_x64(x64_before)
+
+
+def _command(state) -> str:
+    return getattr(state.get("args"), "command", None) or "(starting)"
+
+
+def _one_line(e: BaseException) -> str:
+    """An exception's message on one line (a path or a value with a line break in it stays one line)."""
+    return " ".join(str(e).splitlines()).strip()
+
+
+def _report_bug(command: str, e: BaseException) -> None:
+    """The traceback of an exception no command expected, then one line saying it is pembjax's bug."""
+    import traceback
+    sys.stdout.flush()
+    traceback.print_exception(type(e), e, e.__traceback__, file=sys.stderr)
+    msg = _one_line(e)
+    print(f"pembjax {command}: internal error (a bug in pembjax, not in your input): {type(e).__name__}"
+          f"{': ' + msg if msg else ''}; please report it with the traceback above", file=sys.stderr, flush=True)
 
 
 def _main(argv, state) -> int:
@@ -191,12 +217,12 @@ def _main(argv, state) -> int:
         return 2
     command = args.command
     try:
-        if args.float32 and command not in FLOAT32_COMMANDS:
+        if args.use_float32 and not getattr(args, "float32", False):
             raise UsageError(f"--float32 is not supported by '{command}' (DEM positions and the arching ODE "
                              "solve need float64; see pembjax --help); run it without --float32")
         return int(args.func(args) or 0)
     except UsageError as e:
-        print(f"pembjax {command}: error: {e}", file=sys.stderr, flush=True)
+        print(f"pembjax {command}: error: {_one_line(e)}", file=sys.stderr, flush=True)
         return 2
 
 

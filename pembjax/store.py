@@ -16,14 +16,18 @@ the new one. Reading gives one of four outcomes (:func:`read` returns the reason
 
 * ``missing``  -- no file: the caller computes;
 * ``damaged``  -- not a store file (truncated, bit-flipped, random bytes, written by an older pembjax or
-  in another store format, bad checksum): :func:`load` warns (:class:`StoreWarning`) and returns None, the caller recomputes and
-  overwrites it;
+  in another store format, bad checksum): :func:`load` warns (:class:`StoreWarning`) and returns None, the caller
+  recomputes and overwrites it;
 * ``mismatch`` -- a sound file written with another key: ``on_mismatch="refuse"`` raises
-  :class:`StoreMismatch` (a ``ValueError``) naming the file and the differing key entries (checkpoints:
+  :class:`StoreMismatch` (a :class:`pembjax.errors.UsageError`, so one line and exit status 2 at the
+  command line) naming the file and the differing key entries (checkpoints:
   the user pointed a run at another run's file, overwriting it would destroy that run's progress);
   ``on_mismatch="recompute"`` returns None (caches and pipeline stages, where recomputing on a changed
   setting is the documented behaviour);
 * ``ok``       -- the stored data.
+
+A folder where the file should be is neither read nor recomputed: :func:`load` / :func:`load_json` refuse
+it (:class:`StoreMismatch`) before any work, since the result computed could not be written there.
 
 Stored results are never reused on anything but an exact key and checksum match.
 """
@@ -41,6 +45,7 @@ from typing import Any, Optional
 import numpy as np
 
 from pembjax import atomic
+from pembjax.errors import UsageError
 
 FORMAT = 1                 # version of the file layout below (bump on any change of it)
 _HEADER = "__store__"      # name of the header entry of an .npz store, and of the JSON store's entry
@@ -52,8 +57,9 @@ class StoreWarning(UserWarning):
     """A stored file was damaged (or not a store file) and is recomputed."""
 
 
-class StoreMismatch(ValueError):
-    """A stored file was written with another key and the caller refuses to overwrite it."""
+class StoreMismatch(UsageError):
+    """A stored file was written with another key (or a folder stands at its path) and the caller refuses
+    to overwrite it; a UsageError (a ValueError): the user pointed a run at another run's file."""
 
 
 @dataclass
@@ -218,6 +224,9 @@ def _verify(header, arrays, key, check_key=True):
 
 
 def _decide(path, found, reason, what, on_mismatch):
+    if os.path.isdir(path):
+        raise StoreMismatch(f"{what} {path} is a folder, not a stored file (a result computed now could not be "
+                            "written there); give another path or remove the folder")
     if found is not None or reason == "missing":
         return found
     if reason.startswith("mismatch") and on_mismatch == "refuse":

@@ -78,7 +78,7 @@ def test_cli_auto_policy_pins_scene_commands_only(tmp_path):
     allowed = sorted(os.sched_getaffinity(0))
     code = ("import os, sys, pembjax.cli as c\n"
             "import pembjax.scenes.demo as d\n"
-            "d.main = lambda a: print('cores', sorted(os.sched_getaffinity(0))) or 0\n"
+            "d.cmd_demo = lambda a: print('cores', sorted(os.sched_getaffinity(0))) or 0\n"
             "import pembjax.arching.cli as ac\n"
             "ac.cmd_arching = lambda a: print('cores', sorted(os.sched_getaffinity(0))) or 0\n"
             "sys.exit(c.main(sys.argv[1:]))\n")

@@ -45,10 +45,10 @@ def register(sub: Any) -> None:
     p.add_argument("--chunk", type=int, default=5000, help="time steps per compiled chunk [steps]")
     add_output_options(p, "pembjax-out/demo", json_help="print only the JSON summary")
     add_dump_options(p)
-    p.set_defaults(func=main, cpu_policy=lambda a: int(a.n))   # disks of the scene (--cpus auto)
+    p.set_defaults(func=cmd_demo, cpu_policy=lambda a: int(a.n))   # disks of the scene (--cpus auto)
 
 
-def main(args: argparse.Namespace) -> int:
+def cmd_demo(args: argparse.Namespace) -> int:
     from pembjax import dem, plotting
     from pembjax.dem import observables
     from pembjax.scenes.pour import pour_scene
