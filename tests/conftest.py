@@ -102,6 +102,20 @@ jax.config.update("jax_enable_x64", True)
 enable_compile_cache()
 os.environ.setdefault("PEMBJAX_CI_SMALL", "1")
 
+# Hypothesis property tests (tests/test_properties.py, tests/test_store_properties.py): "ci", the
+# default, is derandomized (the same examples on every run, 100 per test); PEMBJAX_HYPOTHESIS=deep
+# draws many random examples (minutes). Neither writes an example database into the checkout.
+try:
+    from hypothesis import HealthCheck, settings as _hyp_settings
+except ImportError:  # the test extra brings it; without it the property tests fail at import, not here
+    pass
+else:
+    _hyp_settings.register_profile("ci", derandomize=True, max_examples=100, deadline=None, database=None,
+                                   suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    _hyp_settings.register_profile("deep", max_examples=2000, deadline=None, database=None,
+                                   suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    _hyp_settings.load_profile("deep" if os.environ.get("PEMBJAX_HYPOTHESIS", "").lower() == "deep" else "ci")
+
 
 def pytest_unconfigure(config):
     """The session's compile cache and crash-dump folder go with the session (the process that made them
