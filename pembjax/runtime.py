@@ -4,8 +4,8 @@
 intra-op thread pool from the process's CPU affinity when the backend is created, and JAX offers
 no other switch for it (the maintainers' advice in jax-ml/jax#1539 is the affinity mask). On the
 2-core benchmark machine one DEM scene runs 1.6x faster on one core than spread over two (the
-per-slot kernels are too small to split; see ``benchmarks/README.md``), so the CLI exposes it as
-``pembjax --cpus 1 ...``. Nothing here runs at import: it is an explicit, opt-in choice.
+per-slot kernels are too small to split; see ``benchmarks/dem_throughput.md``, "The thread policy"), so
+the CLI exposes it as ``pembjax --cpus 1 ...``. Nothing here runs at import: it is an explicit, opt-in choice.
 
 Which core a process pinned by ``--cpus auto`` (:func:`scene_cpus`) takes is decided by a registry of
 claims shared by this user's pembjax processes, so that two runs started side by side do not share one
@@ -336,7 +336,7 @@ def enable_compile_cache(folder: str | None = None) -> str | None:
     for this process and the worker processes it starts, so that a command run again -- a rerun, a
     resume after an interruption, the next evaluation of a calibration in a fresh process -- skips the
     compilation of every program it has compiled before (5-15 s each for a DEM scene's step on the
-    2-core benchmark machine; benchmarks/README.md). Only programs that took at least
+    2-core benchmark machine; benchmarks/dem_throughput.md). Only programs that took at least
     :data:`COMPILE_CACHE_MIN_SECONDS` to compile are kept; the folder is pruned to
     :data:`COMPILE_CACHE_MAX_BYTES`. The numbers do not change: a cached program is the same compiled
     program (JAX keys it by the program, the jax/jaxlib versions, the XLA flags and the device).

@@ -35,6 +35,7 @@ DELTA_MAX_1A = 0.01725               # m, trapdoor displacement of reference cas
 # The study's results (its text; the figures are not available): what pembjax's runs are compared with.
 FRICTION_ANGLE_DEG = 24.4            # deg, biaxial test at 200 mm, eq. 4 (c = 0)
 MACRO_FRICTION_ANGLE_DEG = 24.0      # deg, the macroscopic target the study calibrated towards
+UNIT_WEIGHT = 62e3                   # N/m^3, the macroscopic unit weight target (the arching models' gamma)
 UNIT_WEIGHT_SLOPE = 64.33e3          # N/m^3, unit weight from the stress-depth slope of the compacted fill
 K_EXTERNAL = 0.48                    # -, lateral earth pressure coefficient around the external surface
 KA_STUDY = 0.42                      # -, Rankine's tan^2(45 - phi / 2) the study compares it with

@@ -3,7 +3,7 @@ integration, float32 contact law and gather. Checked against the float64 step on
 packing: the state stays float64, the forces agree to float32's resolution of the contact forces, the
 default Config is untouched, derivatives flow through the casts, and bad values are refused. Its error over
 whole scenes (trajectories, the biaxial friction angle, a trapdoor E) is statistical:
-benchmarks/mixed_precision.py, benchmarks/README.md."""
+benchmarks/mixed_precision.py, benchmarks/mixed_precision.md."""
 import jax
 import jax.numpy as jnp
 import numpy as np

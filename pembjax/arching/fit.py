@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pembjax.arching.api import MODELS, evaluate
+from pembjax.study import MACRO_FRICTION_ANGLE_DEG, UNIT_WEIGHT
 
 if TYPE_CHECKING:
     from jax.typing import ArrayLike
@@ -88,7 +89,7 @@ class FitResult:
 
 
 def _defaults(model, fixed):
-    p = dict(phi=math.radians(24.0), gamma=62e3, q=0.0)
+    p = dict(phi=math.radians(MACRO_FRICTION_ANGLE_DEG), gamma=UNIT_WEIGHT, q=0.0)
     if model.startswith("inclined"):
         p.update(ka_factor=1.0, alpha=None)
     else:

@@ -27,7 +27,7 @@ Vertical balance of a slice (eq. 8, with the weight term's missing ``dz`` restor
 ``P(z) D`` on the left is ``Ps(z) D``) and the horizontal balance (eq. 9) give ``Fn = c Ps`` with
 
     published (eq. 10, default):        c = ka / a1
-    projection-consistent (NOTES 2):    c = ka cos(alpha) / a1
+    projection-consistent (below):      c = ka cos(alpha) / a1
     a1 = cos(alpha) - tan(phi) sin(alpha)
 
 (eq. 9 equates the horizontal component of the surface traction per unit *inclined length*
@@ -51,8 +51,8 @@ Both are the single expression ``Ps = Ps_st r^n - gamma D ln(r) exprel((n - 1) l
 ``n = 1`` occurs inside the valid domain (at phi ~= 17.91 degrees for the published model with
 default ``ka`` and ``alpha``, 25.12 degrees for the projected one; see :func:`degenerate_phi`).
 
-Outputs (eqs. 15-16, NOTES item 7)
-----------------------------------
+Outputs (eqs. 15-16)
+--------------------
 With ``m = b / s`` and the total vertical load ``P = gamma h + q`` per unit area,
 ``p_soil (1 - m) + p_pile m = P`` (eq. 15) and ``E = p_pile m / P = 1 - (1 - m) p_soil / P`` (eq. 16).
 

@@ -26,6 +26,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from pembjax.arching.api import MODELS, evaluate
 from pembjax.precision import default_float
+from pembjax.study import MACRO_FRICTION_ANGLE_DEG, PILE_WIDTH, TRAPDOOR_S, UNIT_WEIGHT
 
 if TYPE_CHECKING:
     from jax.typing import ArrayLike
@@ -92,7 +93,8 @@ def sweep(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: Array
     return {m: {f: np.asarray(v)[:n].reshape(shape) for f, v in d.items()} for m, d in out.items()}
 
 
-STUDY = dict(b=0.10, phi_deg=24.0, gamma=62e3, clear_spans=(0.22, 0.35, 0.55))
+STUDY = dict(b=PILE_WIDTH, phi_deg=MACRO_FRICTION_ANGLE_DEG, gamma=UNIT_WEIGHT,
+             clear_spans=tuple(round(s - PILE_WIDTH, 6) for s in TRAPDOOR_S))
 
 
 def fig13_sweep(h: ArrayLike | None = None, clear_spans: ArrayLike = STUDY["clear_spans"],

@@ -38,7 +38,7 @@ from pembjax.calibrate.options import THETA_REF, biaxial_default
 from pembjax.calibrate.target import Target
 from pembjax.dem import engine
 from pembjax.scenes import biaxial as bx
-from pembjax.study import DAMPING, DENSITY, DT
+from pembjax.study import CONFINING_PA, DAMPING, DENSITY, DT
 
 @dataclass
 class BiaxialProblem:
@@ -73,7 +73,7 @@ class BiaxialProblem:
 
 
 
-def make_problem(packings: Sequence, width: float, height: float, confining: Sequence[float] = (20e3, 40e3), *,
+def make_problem(packings: Sequence, width: float, height: float, confining: Sequence[float] = CONFINING_PA[::2], *,
                  axial_strain: float = 0.02, n_records: int = 20, consolidation_steps: int = 3000,
                  inertial_number: float = 2e-3, dt: float = DT, damping: float = DAMPING,
                  density: float = DENSITY, wall_mu: float = 0.0, servo_vmax: float = 0.5,
@@ -167,7 +167,7 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
 
 
 def matched_problem(packings: Sequence, width: float, height: float,
-                       confining: Sequence[float] = (20e3, 30e3, 40e3), *, axial_strain: float = 0.015,
+                       confining: Sequence[float] = CONFINING_PA, *, axial_strain: float = 0.015,
                        record_steps: int = 108, consolidation_steps: int = 500,
                        preconsolidation_steps: int = 3000, **kw) -> BiaxialProblem:
     """The forward model matched to the production biaxial test (:func:`pembjax.scenes.biaxial.biaxial_test`),

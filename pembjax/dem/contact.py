@@ -92,7 +92,7 @@ def _flat_gathers(gathered: Tuple[jax.Array, ...]) -> Tuple[jax.Array, ...]:
     squared differences over 75,141 elements: 90 us against 48 us, one core). The barrier keeps the
     reshape next to the gather. Values are untouched (a barrier is the identity; trajectories bit for bit,
     tests/test_dem_engine.py); the step at 25,047 disks runs 1.22x faster on one core
-    (benchmarks/README.md, "DEM throughput", fifth run of 24 Dec 2026). On other backends the gathers are
+    (benchmarks/dem_throughput.md, "DEM throughput"). On other backends the gathers are
     left to XLA's fusion, which that measurement does not cover.
     """
     if jax.default_backend() != "cpu":
@@ -108,7 +108,7 @@ def pair_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
     slot by slot in the row's order (+F for the pair's first particle, -F for its second; the shear
     force's torque has the same sign for both), so no scatter is needed and the sum does not depend on
     when the list was rebuilt. Measured on the 25,047-disk packing (one core): 1.6 ms against 3.4 ms for
-    evaluating every pair from both ends (benchmarks/README.md).
+    evaluating every pair from both ends (benchmarks/dem_throughput.md).
 
     ``config.contact_dtype="float32"`` (mixed precision): the geometry (``dx``, ``dy``, overlap, unit
     normal) is computed in the state's float64, the contact law, the per-pair outputs and the gather in

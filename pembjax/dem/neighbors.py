@@ -3,8 +3,8 @@
 Layout: a *full* (both directions) dense list of partner ids stored slot-major, ``nbr[k, i]`` (K, N):
 the k-th partner of particle i, each column sorted ascending and padded with the sentinel ``N``.
 Slot-major storage lets the pair kernel walk the slots as contiguous (N,) rows with no transposes
-(measured: 13 % of the pair kernel at 25k disks). A full list costs two evaluations per pair but needs no scatter-add (the
-forces on particle i are a sum over its own row), which is what vectorises well on CPU and GPU.
+(measured: 13 % of the pair kernel at 25k disks). A full list costs two evaluations per pair but needs no
+scatter-add (the forces on particle i are a sum over its own row), which is what vectorises well on CPU and GPU.
 
 Sorting each row by partner id makes the force sum independent of when the list was rebuilt: the
 same contacts always sit in the same order, and non-touching neighbours contribute exact zeros.
@@ -184,7 +184,7 @@ def moved_beyond(pos: jax.Array, pos_ref: jax.Array, limit) -> jax.Array:
     ``max_displacement(pos, pos_ref) > limit``, the same decision (sqrt is monotone, a sum of two terms
     is one rounding either way), in the form that XLA's CPU backend vectorises. Per step of the engine's
     rebuild test at 25,047 disks (one core): 15 us, against 215 us for the max of the row sums -- XLA
-    reduces a trailing axis of 2 and a float max element by element (benchmarks/README.md)."""
+    reduces a trailing axis of 2 and a float max element by element (benchmarks/dem_throughput.md)."""
     dx = pos[:, 0] - pos_ref[:, 0]
     dy = pos[:, 1] - pos_ref[:, 1]
     return jnp.any(jnp.sqrt(dx * dx + dy * dy) > limit)

@@ -9,9 +9,10 @@ This is PFC's single-contact estimate. For two equal disks in contact the leapfr
 to 2 / omega with omega^2 = kn_c / m_eff (normal mode: sqrt(2) x the estimate) and
 omega^2 = ks_c (2/m + 2 r^2 / I) = 6 ks_c / m (tangential mode coupled with rotation: 1.15 x the
 estimate for ks = kn/1.5), so the estimate is 13-30 % below the single-pair limit, and a packing run at
-twice the estimate is violently unstable (``tests/test_dem_engine.py::test_twice_the_estimate_blows_up_and_the_estimate_is_stable``). Many-contact modes of a dense
-packing can lower the true limit further; use a safety factor (the study's 2.1e-5 s is 0.35 x the
-estimate of its smallest disk).
+twice the estimate is violently unstable
+(``tests/test_dem_engine.py::test_twice_the_estimate_blows_up_and_the_estimate_is_stable``). Many-contact
+modes of a dense packing can lower the true limit further; use a safety factor (the study's 2.1e-5 s is
+0.35 x the estimate of its smallest disk).
 """
 from __future__ import annotations
 

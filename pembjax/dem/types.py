@@ -84,7 +84,7 @@ class Config:
         unit normal), the shear springs' accumulation and the integration stay float64; the contact law on
         the pair list (forces, Coulomb cap), its per-pair outputs and the gather of the pair forces onto
         the particles run in float32, and the summed force is cast back to float64. Wall contacts stay in
-        ``dtype``. Its error against float64 is measured in benchmarks/README.md ("Mixed precision": as
+        ``dtype``. Its error against float64 is measured in benchmarks/mixed_precision.md (as
         accurate as float64 over whole scenes, 1.07-1.09x per step, no faster in the trapdoor scene).
 
     Named choices of the step (static, like the flags above; the defaults are the engine's PFC cycle,
@@ -260,7 +260,8 @@ class State:
     N; pair_slot (K,N) int32 the pair of each slot of ``nbr`` (P for an empty slot); shear (P,)
     tangential spring displacement [m] per pair (along t = (-n_y, n_x), n from i to j; the same for
     both particles); fn (P,) normal contact force magnitude [N] per pair of the last step (for
-    outputs; :func:`pembjax.dem.neighbors.full_view` shows both per slot of ``nbr``); pos_ref (N,2) positions at the last rebuild; wall_p0, wall_p1 (W,2) [m] current wall
+    outputs; :func:`pembjax.dem.neighbors.full_view` shows both per slot of ``nbr``); pos_ref (N,2) positions
+    at the last rebuild; wall_p0, wall_p1 (W,2) [m] current wall
     geometry; wall_ref (W,2) [m] ``wall_p0`` at the last rebuild; wall_cand (W,Cw) int32 the contact
     candidates of each wall (the particles within radius + skin of it at the last rebuild, ascending,
     padded with N); wall_vel (W,2) [m/s] wall velocity of the last step; wall_shear (N,W) [m] particle-wall

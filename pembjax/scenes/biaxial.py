@@ -243,7 +243,7 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     takes them out).
 
     contact_dtype: None (default: float64 throughout) or ``"float32"``: the mixed-precision mode
-    (:class:`pembjax.dem.types.Config`; its error: benchmarks/README.md, "Mixed precision").
+    (:class:`pembjax.dem.types.Config`; its error: benchmarks/mixed_precision.md).
     """
     confining = np.atleast_1d(np.asarray(confining, float))
     if np.any(confining <= 0):
