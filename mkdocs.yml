@@ -21,6 +21,7 @@ nav:
   - Scripting quickstart (DEM): quickstart-dem.md
   - Arching models: arching.md
   - Commands: commands.md
+  - What pembjax checks: checks.md
   - Results: results.md
   - Architecture: architecture.md
   - API reference:
