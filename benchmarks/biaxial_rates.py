@@ -58,7 +58,7 @@ def sample(size, seed, cache):
 
 def run(args):
     import pembjax
-    from pembjax.runtime import scene_cpus
+    from pembjax.runtime.cores import scene_cpus
     scene_cpus("auto", 3000)          # one core, as the CLI's default for a scene of this size
     pembjax.enable_x64()
     import numpy as np

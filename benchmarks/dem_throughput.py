@@ -42,7 +42,7 @@ import jax.numpy as jnp  # noqa: E402
 from pembjax import dem  # noqa: E402
 from pembjax.dem import engine  # noqa: E402
 from pembjax.peers.lammps import benchmark_lammps, lammps_available  # noqa: E402
-from pembjax.runtime import ALL_CORES_FROM_DISKS  # noqa: E402
+from pembjax.runtime.cores import ALL_CORES_FROM_DISKS  # noqa: E402
 
 try:
     from benchmarks.common import machine_info
@@ -155,9 +155,9 @@ def bench_scenes(p, quick, repeats):
 
     The packing is the n2600 one (0.20 m wide) as a biaxial sample; rates exclude compile (each timed call
     follows a warm-up call of the same program). ``dem.run`` reference: one biaxial scene (consolidation
-    phase, servo walls at the first confining stress) advanced by ``dem.run`` without records. Scenes: the biaxial test's consolidation
-    and its shearing with records (the production test's record interval), three confining stresses, in
-    the mode a user gets by default (``members="auto"``) and in the other mode.
+    phase, servo walls at the first confining stress) advanced by ``dem.run`` without records. Scenes: the biaxial
+    test's consolidation and its shearing with records (the production test's record interval), three confining
+    stresses, in the mode a user gets by default (``members="auto"``) and in the other mode.
     """
     from pembjax.dem.members import batch_mode, run_members
     from pembjax.scenes import biaxial as bx
@@ -277,7 +277,7 @@ def main(argv=None):
                     help="skip the scenes section (each scene's hot loop beside dem.run, JSON scene_ratios)")
     ap.add_argument("--cpus", default="auto",
                     help="cores for pembjax, as the CLI's --cpus: 'auto' (default: the policy a user gets, "
-                         "pembjax.runtime.scene_cpus, for the largest packing run: one core for both packings, "
+                         "pembjax.runtime.cores.scene_cpus, for the largest packing run: one core for both packings, "
                          f"every core from {ALL_CORES_FROM_DISKS:,} disks), N, or 'all' (XLA's own thread pool "
                          "over every core); LAMMPS always runs on one core")
     ap.add_argument("--f64-only", action="store_true", help="measure only float64 with dem.run's advance")
@@ -292,7 +292,7 @@ def main(argv=None):
     if a.allowed_cores:   # the second process: back to the cores the first one started with, then the policy
         os.sched_setaffinity(0, [int(c) for c in a.allowed_cores.split(",")])
     allowed0 = sorted(os.sched_getaffinity(0))
-    from pembjax.runtime import scene_cpus
+    from pembjax.runtime.cores import scene_cpus
     # the CLI's policy for the largest packing this invocation runs (numpy only: JAX has not started)
     sizes = [int(np.load(DATA / f"packing_{t}.npz")["radii"].size) for t in ("n2600", "n25k")
              if not a.only or t == a.only]
@@ -333,7 +333,8 @@ def main(argv=None):
                 if v in case:
                     case[f"ratio_{v}"] = case[v]["particle_steps_per_s"] / lr["particle_steps_per_s"]
             log(f"{tag} LAMMPS: {lr['particle_steps_per_s']:.3e} particle-steps/s; ratio pembjax/LAMMPS "
-                f"{case['ratio_float64']:.2f} (f64)" + (f", {case['ratio_float32']:.2f} (f32)" if "float32" in case else "")
+                f"{case['ratio_float64']:.2f} (f64)"
+                + (f", {case['ratio_float32']:.2f} (f32)" if "float32" in case else "")
                 + (f", {case['ratio_mixed']:.2f} (mixed)" if "mixed" in case else ""))
             if tag == "n25k" and a.paired_rounds > 0:
                 cfg64, st64, pr64 = built64
@@ -372,8 +373,8 @@ def main(argv=None):
         rates = {ncores: big["float64"]["particle_steps_per_s"]}
         if not a.no_compare and (a.only in (None, "n25k")):
             other = "all" if ncores == 1 else "1"
-            cmd = [sys.executable, __file__, "--json", "--no-lammps", "--no-extras", "--no-scenes", "--no-compare", "--f64-only", "--only",
-                   "n25k", "--cpus", other, "--allowed-cores", ",".join(map(str, allowed0))] + \
+            cmd = [sys.executable, __file__, "--json", "--no-lammps", "--no-extras", "--no-scenes", "--no-compare",
+                   "--f64-only", "--only", "n25k", "--cpus", other, "--allowed-cores", ",".join(map(str, allowed0))] + \
                   (["--quick"] if q else []) + \
                   (["--nbr-capacity", str(a.nbr_capacity)] if a.nbr_capacity else [])
             log(f"n25k float64 under --cpus {other} (second process) ...")

@@ -106,7 +106,6 @@ def job_forces():
 def job_trajectory(n_steps=2000):
     import jax
     import jax.numpy as jnp
-    import numpy as np
     build, load = common.sibling("dem_throughput_lib").build, common.sibling("dem_throughput_lib").load
     from pembjax.dem import engine
     p = load("n25k")
@@ -161,7 +160,7 @@ def job_trapdoor(seed, mode, lifts):
 
 def run(args):
     import pembjax
-    from pembjax.runtime import scene_cpus
+    from pembjax.runtime.cores import scene_cpus
     scene_cpus("auto", 5000)          # one core, as the CLI's default for scenes of these sizes
     pembjax.enable_x64()
     from pembjax.atomic import write_json
@@ -204,10 +203,12 @@ def report(args):
     db = _stored(args.out)
     lines = []
     if "forces" in db:
-        lines += ["| packing | N | contacts | max abs(dF) / max fn | median abs(dF) / abs(F) | max abs(d fn) / max fn |",
+        lines += ["| packing | N | contacts | max abs(dF) / max fn | median abs(dF) / abs(F) | "
+                  "max abs(d fn) / max fn |",
                   "|---|---|---|---|---|---|"]
         for tag, r in db["forces"]["result"].items():
-            lines.append(f"| {tag} | {r['n']:,} | {r['contacts']:,} | {r['max_force_error_over_max_contact_force']:.1e} | "
+            lines.append(f"| {tag} | {r['n']:,} | {r['contacts']:,} | "
+                         f"{r['max_force_error_over_max_contact_force']:.1e} | "
                          f"{r['median_relative_force_error']:.1e} | {r['max_fn_error_over_max_contact_force']:.1e} |")
         lines.append("")
     if "trajectory" in db:
@@ -222,7 +223,8 @@ def report(args):
         if not seeds:
             continue
         head = "friction angle (eq. 4, c = 0) [deg]" if kind == "biaxial" else "E at delta_max (held)"
-        extra = "" if kind == "biaxial" else " | external surface f64 / mixed / nudged | theta f64 / mixed / nudged [deg]"
+        extra = ("" if kind == "biaxial" else
+                 " | external surface f64 / mixed / nudged | theta f64 / mixed / nudged [deg]")
         wall = ("wall [s] f64 / mixed / nudged" if kind == "biaxial" else
                 "DEM steps [1e3] (settle + lower + holds) f64 / mixed / nudged | DEM wall [s] f64 / mixed / nudged")
         lines += [f"| {kind} seed | {head}: float64 | mixed | mixed - float64 | float64 nudged 1e-15 m - float64 | "
@@ -258,8 +260,10 @@ def report(args):
         if len(diffs) > 1:
             d, s64 = np.array(diffs), float(np.std(f64s, ddof=1))
             rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
-            lines += ["", f"{kind}: mixed - float64 {fmt.format(d.mean())} +- {fmt.format(d.std(ddof=1) / np.sqrt(len(d)))} "
-                      f"(mean +- standard error, {len(d)} seeds), rms {fmt.format(rms(d))}, largest {fmt.format(np.max(np.abs(d)))} "
+            lines += ["", f"{kind}: mixed - float64 {fmt.format(d.mean())} "
+                      f"+- {fmt.format(d.std(ddof=1) / np.sqrt(len(d)))} "
+                      f"(mean +- standard error, {len(d)} seeds), rms {fmt.format(rms(d))}, "
+                      f"largest {fmt.format(np.max(np.abs(d)))} "
                       f"= {np.max(np.abs(d)) / s64:.2f} x float64's seed std ({fmt.format(s64)}; mixed's "
                       f"{fmt.format(float(np.std(mixeds, ddof=1)))})"
                       + (f"; float64 nudged - float64: rms {fmt.format(rms(nud))}, largest "

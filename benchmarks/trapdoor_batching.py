@@ -39,7 +39,7 @@ def main(argv=None):
     if a.quick:
         a.steps, a.batches = 500, "2"
     if a.cpus:
-        from pembjax.runtime import limit_cpus
+        from pembjax.runtime.cores import limit_cpus
         limit_cpus(a.cpus)
     import pembjax
     pembjax.enable_x64()

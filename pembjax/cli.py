@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run in float32 (default: float64). Only 'arching --closed-form' supports it (E "
                         "within ~1e-6 relative of float64); every other command refuses it: DEM positions "
                         "need float64 and the arching ODE solve does not converge in float32")
-    from pembjax.runtime import ALL_CORES_FROM_DISKS
+    from pembjax.runtime.cores import ALL_CORES_FROM_DISKS
     p.add_argument("--cpus", default="auto", metavar="N|auto|all",
                    help="cores for the DEM: 'auto' runs a command that advances one scene at a time "
                         f"on one core when the scene has fewer than {ALL_CORES_FROM_DISKS:,} disks (XLA's split of "
@@ -117,14 +117,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _install_sigint_handler() -> None:
-    """Ctrl-C raises KeyboardInterrupt as usual and is also recorded (:func:`pembjax.progress.note_interrupt`),
+    """Ctrl-C raises KeyboardInterrupt as usual and is also recorded (:func:`pembjax.runtime.interrupt.note_interrupt`),
     so that a run whose KeyboardInterrupt was swallowed inside JAX's compilation stops after its next chunk."""
     import signal
 
-    from pembjax import progress
+    from pembjax.runtime.interrupt import note_interrupt
 
     def on_sigint(signum, frame):
-        progress.note_interrupt()
+        note_interrupt()
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGINT, on_sigint)
@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     if as_program:
         _install_sigint_handler()
         # a rerun or a resume skips the compilation of the programs it compiled before (PEMBJAX_COMPILE_CACHE)
-        from pembjax.runtime import enable_compile_cache
+        from pembjax.runtime.compile_cache import enable_compile_cache
         enable_compile_cache()
     try:
         return _main(argv, state)
@@ -195,7 +195,7 @@ def _main(argv, state) -> int:
     state["args"] = args
     args.argv = list(argv)  # the full command line (global options included), e.g. for reports
     configure_logging(args.verbosity)
-    from pembjax.runtime import scene_cpus
+    from pembjax.runtime.cores import scene_cpus
     cpus = args.cpus
     # cpu_policy: None for commands without a DEM scene in this process (arching models, the grid's parent
     # when workers run the cases), else a callable giving the scene's estimated disk count (or None)

@@ -383,7 +383,7 @@ def check_memory(n_disks: int, what: str, option: str = "", *, n_walls: int = 4,
 
     what: the option(s) and value(s) that set the size, e.g. ``"--n 1000000000"``."""
     from pembjax.dem.memory import estimate_bytes
-    from pembjax.runtime import available_memory
+    from pembjax.runtime.memory import available_memory
 
     need = estimate_bytes(n_disks, n_walls=n_walls, batch=batch)
     have = available_memory()

@@ -10,7 +10,7 @@ yields ``(task, result, error)`` as each one finishes. :func:`open_backend` pick
   ``as_completed`` reaches it -- the sequential loop, with this process's own CPU affinity.
 * ``LocalPool(jobs)``: a :class:`concurrent.futures.ProcessPoolExecutor` with the "spawn" start method
   (a fresh interpreter per worker, so JAX starts in the worker after the pinning); its initializer pins
-  each worker to its own ``len(cores) // jobs`` cores (:func:`pembjax.runtime.limit_cpus`), since XLA's
+  each worker to its own ``len(cores) // jobs`` cores (:func:`pembjax.runtime.cores.limit_cpus`), since XLA's
   CPU thread pool is sized from the affinity when the backend starts, and claims them in the registry of
   :mod:`pembjax.runtime` (so that a ``--cpus auto`` process started meanwhile takes another core). On
   Linux each worker ends with its parent (SIGTERM when the parent dies, however it dies).
@@ -58,13 +58,13 @@ def core_sets(jobs: int, cores: Iterable[int] | None = None) -> list[list[int]]:
 def pin_process(cores: Iterable[int]) -> list[int]:
     """Pin this process (every thread it has) to ``cores`` before JAX starts; returns the cores now allowed.
 
-    :func:`pembjax.runtime.limit_cpus` pins the calling thread and refuses once JAX's backend exists; the
+    :func:`pembjax.runtime.cores.limit_cpus` pins the calling thread and refuses once JAX's backend exists; the
     other threads (a dask worker's event loop, executor) are pinned here too, so that whichever thread
     starts JAX sizes XLA's pool from ``cores``. The cores are also claimed in the registry of
-    :func:`pembjax.runtime.claim_cores` for the life of the worker (best effort; the pinning is the same
+    :func:`pembjax.runtime.cores.claim_cores` for the life of the worker (best effort; the pinning is the same
     either way), so that a pembjax process started meanwhile with ``--cpus auto`` takes another core.
     """
-    from pembjax.runtime import claim_cores, limit_cpus
+    from pembjax.runtime.cores import claim_cores, limit_cpus
     got = limit_cpus(cores=list(cores))
     try:
         claim_cores(got)

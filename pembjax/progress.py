@@ -2,7 +2,8 @@
 
 :class:`ChunkProgress` is what ``dem.run(..., progress=True)`` uses: after each chunk it shows the
 steps done, the rate (steps/s and particle-steps/s) and the ETA; at the end it logs one INFO line
-with the totals. The first chunk of a run includes JAX's tracing and compilation; :class:`CompileTimer`
+with the totals. The first chunk of a run includes JAX's tracing and compilation;
+:class:`~pembjax.runtime.compile_timer.CompileTimer`
 measures that time from JAX's own compile events (``jax.monitoring`` time spans, overlapping spans
 counted once) so that the rate and the ETA are computed from the time spent *stepping*, and the
 compile time is reported on its own ("compiled in X s").
@@ -24,27 +25,10 @@ import sys
 import time
 from typing import Optional
 
+from pembjax.runtime.compile_timer import CompileTimer
+from pembjax.runtime.interrupt import check_interrupt
+
 logger = logging.getLogger("pembjax.progress")
-
-_COMPILE_PREFIX = "/jax/core/compile/"
-
-#: set by the CLI's SIGINT handler (:func:`note_interrupt`); see :func:`check_interrupt`
-_interrupt_pending = False
-
-
-def note_interrupt() -> None:
-    """Record a Ctrl-C. The ``pembjax`` CLI's SIGINT handler calls it before it raises KeyboardInterrupt."""
-    global _interrupt_pending
-    _interrupt_pending = True
-
-
-def check_interrupt() -> None:
-    """Raise KeyboardInterrupt if a Ctrl-C was recorded and the run still goes on: a KeyboardInterrupt
-    raised while JAX compiles can be swallowed inside it (seen on a cold CI clone: the run went on to
-    its end). :meth:`ChunkProgress.update` checks after every chunk, so a long run stops at the next one."""
-    if _interrupt_pending:
-        raise KeyboardInterrupt
-
 
 _BARS = [True]
 
@@ -89,64 +73,6 @@ def format_duration(seconds: Optional[float]) -> str:
     h, rem = divmod(s, 3600)
     m, s = divmod(rem, 60)
     return f"{h:d}:{m:02d}:{s:02d}" if h else f"{m:02d}:{s:02d}"
-
-
-_SPANS: list = []          # (start, end) [s, time.time()] of JAX compile events since the first timer
-_LISTENING = False
-
-
-def _listen() -> bool:
-    """Register one process-wide ``jax.monitoring`` listener (once; never at import)."""
-    global _LISTENING
-    if _LISTENING:
-        return True
-    try:
-        from jax import monitoring
-        register = monitoring.register_event_time_span_listener
-    except (ImportError, AttributeError):
-        return False
-
-    def listener(event, start, end, **kwargs):
-        if event.startswith(_COMPILE_PREFIX):
-            _SPANS.append((float(start), float(end)))
-
-    register(listener)
-    _LISTENING = True
-    return True
-
-
-class CompileTimer:
-    """Seconds JAX spent tracing, lowering and compiling since the timer was made.
-
-    Reads ``jax.monitoring`` time spans whose event names start with ``/jax/core/compile/`` (jaxpr
-    tracing, MLIR lowering, backend compile); nested or overlapping spans are merged, so a second
-    counts once. ``available`` is False on a JAX without these hooks (then ``seconds`` is None).
-    One listener serves the whole process; it is registered by the first timer, not at import.
-    """
-
-    def __init__(self):
-        self.available = _listen()
-        self.t_open = time.time()
-        self._first = len(_SPANS)
-
-    @property
-    def seconds(self) -> Optional[float]:
-        if not self.available:
-            return None
-        total, cur_s, cur_e = 0.0, None, None
-        for s, e in sorted(_SPANS[self._first:]):
-            s = max(s, self.t_open)
-            if e <= s:
-                continue
-            if cur_e is None or s > cur_e:
-                if cur_e is not None:
-                    total += cur_e - cur_s
-                cur_s, cur_e = s, e
-            else:
-                cur_e = max(cur_e, e)
-        if cur_e is not None:
-            total += cur_e - cur_s
-        return total
 
 
 class ChunkProgress:

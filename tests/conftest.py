@@ -73,7 +73,7 @@ def pytest_xdist_auto_num_workers(config):
 # per DEM scene on the 2-core machine than two threads fighting over both cores)
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "")
 if _worker.startswith("gw") and hasattr(os, "sched_setaffinity"):
-    from pembjax.runtime import limit_cpus
+    from pembjax.runtime.cores import limit_cpus
     _allowed = sorted(os.sched_getaffinity(0))
     if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) <= len(_allowed):
         limit_cpus(cores=[_allowed[int(_worker[2:]) % len(_allowed)]])
@@ -96,7 +96,7 @@ _CRASH_DIR = start_dumps()
 
 import jax  # noqa: E402
 
-from pembjax.runtime import enable_compile_cache  # noqa: E402
+from pembjax.runtime.compile_cache import enable_compile_cache  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 enable_compile_cache()

@@ -415,7 +415,7 @@ def test_reproduce_stage_without_result_is_recomputed_and_report_keeps_full_argv
     from pembjax.scenes.reproduce import cli as reproduce_cli
     monkeypatch.setattr(reproduce_cli, "run", lambda out, scale, **k: seen.update(k) or {})
     monkeypatch.setattr(reproduce_cli, "print_summary", lambda rep, out: None)
-    monkeypatch.setattr("pembjax.runtime.limit_cpus", lambda n: [0])
+    monkeypatch.setattr("pembjax.runtime.cores.limit_cpus", lambda n: [0])
     assert cli.main(["--cpus", "1", "reproduce", "--scale", "tiny", "--out", str(tmp_path / "r")]) == 0
     assert R.command_line(seen["argv"]) == f"pembjax --cpus 1 reproduce --scale tiny --out {tmp_path / 'r'}"
 

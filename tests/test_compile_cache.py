@@ -5,24 +5,24 @@ import os
 import subprocess
 import sys
 
-from pembjax import runtime
+from pembjax.runtime import compile_cache
 
 
 def test_compile_cache_dir_from_the_environment(monkeypatch, tmp_path):
     for k in ("PEMBJAX_COMPILE_CACHE", "JAX_COMPILATION_CACHE_DIR", "XDG_CACHE_HOME"):
         monkeypatch.delenv(k, raising=False)
     monkeypatch.setenv("HOME", str(tmp_path))
-    assert runtime.compile_cache_dir() == str(tmp_path / ".cache" / "pembjax" / "xla")
+    assert compile_cache.compile_cache_dir() == str(tmp_path / ".cache" / "pembjax" / "xla")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
-    assert runtime.compile_cache_dir() == str(tmp_path / "xdg" / "pembjax" / "xla")
+    assert compile_cache.compile_cache_dir() == str(tmp_path / "xdg" / "pembjax" / "xla")
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "jaxown"))
-    assert runtime.compile_cache_dir() == str(tmp_path / "jaxown")       # the user's own JAX setting
+    assert compile_cache.compile_cache_dir() == str(tmp_path / "jaxown")       # the user's own JAX setting
     monkeypatch.setenv("PEMBJAX_COMPILE_CACHE", str(tmp_path / "mine"))
-    assert runtime.compile_cache_dir() == str(tmp_path / "mine")         # pembjax's wins
+    assert compile_cache.compile_cache_dir() == str(tmp_path / "mine")         # pembjax's wins
     for off in ("off", "0", "no", "FALSE"):
         monkeypatch.setenv("PEMBJAX_COMPILE_CACHE", off)
-        assert runtime.compile_cache_dir() is None
-        assert runtime.enable_compile_cache() is None
+        assert compile_cache.compile_cache_dir() is None
+        assert compile_cache.enable_compile_cache() is None
 
 
 def test_prune_removes_the_oldest_entries_first(tmp_path):
@@ -30,10 +30,10 @@ def test_prune_removes_the_oldest_entries_first(tmp_path):
         p = tmp_path / f"e{i}-cache"
         p.write_bytes(b"x" * 1000)
         os.utime(p, (1000 + i, 1000 + i))            # e0 the oldest
-    assert runtime.prune_compile_cache(str(tmp_path), max_bytes=2500) == 3000
+    assert compile_cache.prune_compile_cache(str(tmp_path), max_bytes=2500) == 3000
     assert sorted(p.name for p in tmp_path.iterdir()) == ["e3-cache", "e4-cache"]
-    assert runtime.prune_compile_cache(str(tmp_path), max_bytes=2500) == 0
-    assert runtime.prune_compile_cache(str(tmp_path / "missing")) == 0
+    assert compile_cache.prune_compile_cache(str(tmp_path), max_bytes=2500) == 0
+    assert compile_cache.prune_compile_cache(str(tmp_path / "missing")) == 0
 
 
 def _demo(env, out):

@@ -137,7 +137,7 @@ import json, os, sys
 import pembjax
 pembjax.enable_x64(True)
 from pembjax import parallel
-from pembjax.runtime import backend_started
+from pembjax.runtime.cores import backend_started
 
 def probe(barrier):
     barrier.wait(timeout=900)          # both tasks run at the same time, so on two workers (hang guard)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from pembjax import cli, dem, progress
+from pembjax.runtime import compile_timer, interrupt
 from pembjax.peers.lammps import read_dump
 
 TINY = ["--n", "50", "--width", "0.05", "--time", "0.0063", "--chunk", "100"]   # 300 steps of 2.1e-5 s
@@ -149,13 +150,13 @@ def test_logging_above_info_hides_the_bar(monkeypatch, caplog):
 
 
 def test_compile_timer_counts_compilation_only():
-    t = progress.CompileTimer()
+    t = compile_timer.CompileTimer()
     if not t.available:
         pytest.skip("this JAX has no compile time-span events")
     f = jax.jit(lambda x: jnp.sin(x) * 3.0 + jnp.cos(x) ** 2)
     f(jnp.arange(7.0)).block_until_ready()
     assert t.seconds > 0.0
-    t2 = progress.CompileTimer()
+    t2 = compile_timer.CompileTimer()
     f(jnp.arange(7.0)).block_until_ready()          # cached: nothing compiled
     assert t2.seconds == 0.0
 
@@ -172,21 +173,21 @@ def test_library_configures_no_logging_at_import():
 
 
 def test_a_recorded_ctrl_c_stops_a_run_at_its_next_chunk(monkeypatch):
-    """A Ctrl-C that the CLI recorded (progress.note_interrupt) but whose KeyboardInterrupt was swallowed
-    (inside JAX's compilation) stops the run at the next chunk; nothing happens without one."""
+    """A Ctrl-C that the CLI recorded (pembjax.runtime.interrupt.note_interrupt) but whose KeyboardInterrupt
+    was swallowed (inside JAX's compilation) stops the run at the next chunk; nothing happens without one."""
     cfg, st, pr = _tiny()
     dem.run(cfg, st, pr, 200, chunk=100, progress=True, label="tiny")       # no interrupt recorded
-    monkeypatch.setattr(progress, "_interrupt_pending", False)
+    monkeypatch.setattr(interrupt, "_pending", False)
     calls = []
     real = dem.run
 
     def swallowed(*a, **k):             # what a swallowed KeyboardInterrupt leaves behind: only the record
         calls.append(1)
-        progress.note_interrupt()
+        interrupt.note_interrupt()
         return real(*a, **k)
     with pytest.raises(KeyboardInterrupt):
         swallowed(cfg, st, pr, 300, chunk=100, progress=True, label="tiny")
-    assert calls == [1] and progress._interrupt_pending
+    assert calls == [1] and interrupt.interrupt_pending()
 
 
 def test_task_progress_log_lines_count_tasks_and_exclude_compile_from_the_rate(monkeypatch, caplog):

@@ -1,4 +1,4 @@
-"""pembjax.runtime.limit_cpus: opt-in CPU pinning, checked in fresh interpreters."""
+"""pembjax.runtime.cores.limit_cpus: opt-in CPU pinning, checked in fresh interpreters."""
 import os
 import subprocess
 import sys
@@ -14,7 +14,7 @@ def _run(code):
 
 def test_limit_cpus_pins_before_jax_starts_and_refuses_after():
     code = (
-        "import os, pembjax.runtime as r\n"
+        "import os, pembjax.runtime.cores as r\n"
         "allowed = sorted(os.sched_getaffinity(0))\n"
         "assert r.limit_cpus(1) == allowed[:1]\n"
         "assert sorted(os.sched_getaffinity(0)) == allowed[:1]\n"
@@ -29,9 +29,9 @@ def test_limit_cpus_pins_before_jax_starts_and_refuses_after():
 
 def test_limit_cpus_rejects_out_of_range():
     n = len(os.sched_getaffinity(0))
-    out = _run(f"import pembjax.runtime as r\nr.limit_cpus({n + 1})")
+    out = _run(f"import pembjax.runtime.cores as r\nr.limit_cpus({n + 1})")
     assert out.returncode != 0 and f"cpus must be in [1, {n}]" in out.stderr
-    out = _run("import pembjax.runtime as r\nr.limit_cpus(0)")
+    out = _run("import pembjax.runtime.cores as r\nr.limit_cpus(0)")
     assert out.returncode != 0 and "cpus must be in" in out.stderr
 
 
@@ -50,7 +50,7 @@ def _env(tmp_path):
 
 def test_scene_cpus_policy_in_fresh_interpreters(tmp_path):
     allowed = sorted(os.sched_getaffinity(0))
-    code = ("import os, pembjax.runtime as r\n"
+    code = ("import os, pembjax.runtime.cores as r\n"
             "print(r.scene_cpus({arg!r}), sorted(os.sched_getaffinity(0)))\n")
     env = _env(tmp_path)
     run = lambda arg, **extra: subprocess.run([sys.executable, "-c", code.format(arg=arg)], capture_output=True,  # noqa: E731
@@ -67,7 +67,7 @@ def test_scene_cpus_policy_in_fresh_interpreters(tmp_path):
     out = run("abc")
     assert out.returncode != 0 and "cpus must be 'auto', 'all' or a number" in out.stderr
     # a large scene keeps every core under "auto", a small one (or an unknown size) gets one
-    big = ("import os, pembjax.runtime as r\n"
+    big = ("import os, pembjax.runtime.cores as r\n"
            "print(r.scene_cpus('auto', n_particles=r.ALL_CORES_FROM_DISKS), sorted(os.sched_getaffinity(0)))\n")
     out = subprocess.run([sys.executable, "-c", big], capture_output=True, text=True, timeout=120, env=env)
     assert out.stdout.strip() == f"None {allowed}", out.stderr

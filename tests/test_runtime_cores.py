@@ -29,7 +29,7 @@ two_cores = pytest.mark.skipif(len(MACHINE) < 2, reason=f"needs >= 2 cores on th
 
 HOLD = ("import os, sys\n"
         "os.sched_setaffinity(0, {cores!r})\n"
-        "import pembjax.runtime as r\n"
+        "import pembjax.runtime.cores as r\n"
         "{call}\n"
         "print(sorted(os.sched_getaffinity(0)), flush=True)\n"
         "sys.stdin.readline()\n")

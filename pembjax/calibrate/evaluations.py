@@ -39,7 +39,7 @@ def run_member(pos: np.ndarray, radii: np.ndarray, size: float, sigma3: float, t
     events); with an ``unload_reload`` loop in ``options``, the curves without the loop's records and the
     loop's ``unload_modulus`` [Pa] and ``unload_poisson`` [-]. A top-level function, so that worker
     processes can run it."""
-    from pembjax.progress import CompileTimer
+    from pembjax.runtime.compile_timer import CompileTimer
     from pembjax.scenes import biaxial as bx
     t0 = time.perf_counter()
     timer = CompileTimer()

@@ -8,7 +8,7 @@ otherwise each frame is at the first chunk end at or after a multiple of N).
 
 Timing keys of the summary: ``wall_time_s`` is the whole ``dem.run`` (JAX's compilation included),
 ``compile_s`` the part of it JAX spent tracing and compiling (its compile events, as the progress line's
-"compiled in"; :class:`pembjax.progress.CompileTimer`), ``stepping_time_s`` the rest, and
+"compiled in"; :class:`pembjax.runtime.compile_timer.CompileTimer`), ``stepping_time_s`` the rest, and
 ``particle_steps_per_s`` is disks x steps / ``stepping_time_s``: the rate excludes the compile time
 (``rate_excludes_compile`` true; false, and the rate over the whole wall time, on a JAX without compile
 events, where ``compile_s`` is null). ``cores`` lists the CPU cores the process ran on (``--cpus``).
@@ -27,7 +27,7 @@ from pembjax import atomic
 from pembjax.cli_common import (add_output_options, check_args, check_memory, float_in, int_in, positive_float,
                                 prepare_out, save_outputs)
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
-from pembjax.progress import CompileTimer
+from pembjax.runtime.compile_timer import CompileTimer
 
 logger = logging.getLogger("pembjax.demo")
 
