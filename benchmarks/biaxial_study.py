@@ -7,7 +7,8 @@
     python benchmarks/biaxial_study.py report       # print the tables from the stored runs (no simulation)
 
 Baseline: Table 1 (kn = 2.25e7, ks = 1.5e7 N/m as particle stiffnesses combined in series, mu = 0.7), local
-damping 0.7 in PFC's absolute-velocity frame (``damping_frame="absolute"``, not the scene's affine default), frictionless walls, inertial number 1e-3, radius-expansion sample at porosity 0.18 (seed 0),
+damping 0.7 in PFC's absolute-velocity frame (``damping_frame="absolute"``, not the scene's affine default),
+frictionless walls, inertial number 1e-3, radius-expansion sample at porosity 0.18 (seed 0),
 sigma_3 = 20/30/40 kPa, eps_a up to 10 %. Every run reports: N, porosity after consolidation, the peak
 friction angle by eq. 4 per sigma_3, the Mohr-Coulomb fit over the three peaks (phi, c, standard errors),
 the fit through the origin (c = 0), eq. 4 at the residual state (last 10 % of the records), E50 and the
@@ -128,7 +129,8 @@ def run_case(case, args, db):
         ipf = qf.argmax(axis=1)
         rows_ = np.arange(len(CONF))
         ip = res.q.argmax(axis=1)
-        out.update(peak_phi_floor_deg=np.degrees(np.arcsin(qf[rows_, ipf] / (s1f[rows_, ipf] + res.sigma3[rows_, ipf]))).tolist(),
+        out.update(peak_phi_floor_deg=np.degrees(np.arcsin(qf[rows_, ipf]
+                                                           / (s1f[rows_, ipf] + res.sigma3[rows_, ipf]))).tolist(),
                    floor_over_top_at_peak=(s1f[rows_, ip] / res.sigma1[rows_, ip]).tolist(),
                    floor_over_top_mean=(s1f[:, 1:].mean(axis=1) / res.sigma1[:, 1:].mean(axis=1)).tolist())
         out["curves"]["sigma1_floor"] = s1f.tolist()
@@ -236,15 +238,17 @@ def section_report(args, db):
         sd = lambda xs: np.std(np.asarray(xs, float), axis=0, ddof=1)  # noqa: E731
         g = lambda name: [o[name] for o in seeds]  # noqa: E731
         print(f"\nseed noise ({len(seeds)} packings, sample standard deviation): peak phi "
-              f"{'/'.join(f'{x:.2f}' for x in sd(g('peak_phi_deg')))} deg, MC phi {float(sd(g('mc_phi_deg'))):.2f} deg, "
-              f"MC c {float(sd(g('mc_c_pa'))) / 1e3:.2f} kPa, c = 0 phi {float(sd(g('origin_phi_deg'))):.2f} deg, residual phi "
-              f"{'/'.join(f'{x:.2f}' for x in sd(g('residual_phi_deg')))} deg, E50 "
+              f"{'/'.join(f'{x:.2f}' for x in sd(g('peak_phi_deg')))} deg, "
+              f"MC phi {float(sd(g('mc_phi_deg'))):.2f} deg, "
+              f"MC c {float(sd(g('mc_c_pa'))) / 1e3:.2f} kPa, c = 0 phi {float(sd(g('origin_phi_deg'))):.2f} deg, "
+              f"residual phi {'/'.join(f'{x:.2f}' for x in sd(g('residual_phi_deg')))} deg, E50 "
               f"{'/'.join(f'{x / 1e6:.2f}' for x in sd(g('e50_pa')))} MPa, porosity {float(sd(g('porosity'))):.4f}")
     kb = key_of({}, args.strain, args.records)
     if kb in by_case and len(seeds) > 1:
         b = by_case[kb]
         noise_0 = float(np.std([o["origin_phi_deg"] for o in seeds], ddof=1))
-        print("\n## changes from the baseline (100 mm)\n| factor | change of peak phi 20/30/40 [deg] | change of c = 0 phi [deg] | "
+        print("\n## changes from the baseline (100 mm)\n"
+              "| factor | change of peak phi 20/30/40 [deg] | change of c = 0 phi [deg] | "
               "c = 0 change / its seed noise |\n|---|---|---|---|")
         for factor, label, ch in FACTORS:
             k = key_of({**ch}, args.strain, args.records)
@@ -284,7 +288,8 @@ def section_report(args, db):
     # rate series (baseline otherwise): linear fit in I, phi = phi_0 + b I, and its intercept (an
     # extrapolation to the quasi-static limit, labelled as such)
     print("\n## rate series: linear fit phi = phi_0 + b I over the runs at each size (extrapolation to I -> 0)\n"
-          "| size | I values | c = 0 phi at each I [deg] | phi_0 (c = 0) [deg] | b [deg per 1e-3] | max residual [deg] | "
+          "| size | I values | c = 0 phi at each I [deg] | phi_0 (c = 0) [deg] | b [deg per 1e-3] | "
+          "max residual [deg] | "
           "peak phi eq. 4 at 20/30/40, phi_0 [deg] |\n|---|---|---|---|---|---|---|")
     series = {}
     for k, o in by_case.items():
@@ -303,7 +308,8 @@ def section_report(args, db):
         P = np.array([o["peak_phi_deg"] for o in runs])
         a_p = np.linalg.lstsq(A, P, rcond=None)[0][0]
         print(f"| {size * 1e3:.0f} mm | {', '.join(f'{x:g}' for x in I)} | {', '.join(f'{x:.1f}' for x in y)} | "
-              f"{a:.1f} | {b * 1e-3:.2f} | {np.max(np.abs(A @ [a, b] - y)):.2f} | {'/'.join(f'{x:.1f}' for x in a_p)} |")
+              f"{a:.1f} | {b * 1e-3:.2f} | {np.max(np.abs(A @ [a, b] - y)):.2f} | "
+              f"{'/'.join(f'{x:.1f}' for x in a_p)} |")
     if "timing:calibration" in db:
         t = db["timing:calibration"]
         print(f"\ncalibration: {json.dumps({k: v for k, v in t.items() if k != 'profile'})}")

@@ -76,8 +76,8 @@ def accuracy(args):
             row[mode + "_relerr_fd7"] = float(np.linalg.norm(g - fds[1e-7]) / np.linalg.norm(fds[1e-7]))
         rows.append(row)
         print(json.dumps(row), flush=True)
-    print("\n| steps (cons+shear) | rel. err fwd vs FD(1e-7) | rel. err rev vs FD(1e-7) | |FD(1e-5)-FD(1e-7)|/|FD(1e-7)| "
-          "| primal [s] | fwd [s] | rev [s] |")
+    print("\n| steps (cons+shear) | rel. err fwd vs FD(1e-7) | rel. err rev vs FD(1e-7) | "
+          "|FD(1e-5)-FD(1e-7)|/|FD(1e-7)| | primal [s] | fwd [s] | rev [s] |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         d46 = np.linalg.norm(np.subtract(r["fd_1e5"], r["fd_1e7"])) / np.linalg.norm(r["fd_1e7"])
@@ -178,8 +178,9 @@ def acceptance(args):
     for k, name in enumerate(bf.NAMES):
         profile[name] = {f: float(val(zf.at[k].add(np.log(f)))[0]) for f in (0.7, 0.85, 0.95, 1.0, 1.05, 1.15, 1.3)}
     print("profile", json.dumps(profile), flush=True)
-    out = dict(profile=profile, size_mm=size * 1e3, n=pb.n_particles, ensemble=len(seeds), confining=list(CONF), strain=args.strain,
-               steps=dict(consolidation=pb.consolidation_steps, shear=pb.shear_steps), theta0=theta0.tolist(),
+    out = dict(profile=profile, size_mm=size * 1e3, n=pb.n_particles, ensemble=len(seeds), confining=list(CONF),
+               strain=args.strain, steps=dict(consolidation=pb.consolidation_steps, shear=pb.shear_steps),
+               theta0=theta0.tolist(),
                theta=r.theta.tolist(), rel_err=rel.tolist(), se_rel=r.se_rel.tolist(), loss0=r.loss0, loss=r.loss,
                evals=r.n_evals, t_build_s=t_build, t_compile_s=t_compile, t_grad_s=t_grad, t_primal_s=t_primal,
                t_calibration_s=r.wall_time_s, history=r.history)

@@ -77,14 +77,16 @@ def make_target(seeds, truth, log, unload_reload=False):
     tgt = cal.curves_target(packs, 0.2, 0.2, key["confining"], fit_strain=0.02, n_points=21,
                                 axial_strain=0.025, kn=theta[0], ks=theta[1], mu=theta[2],
                                 **(dict(unload_reload=loop) if loop else {}),
-                                label=f"in-silico: production test, seeds {list(seeds)}, theta = {truth.tolist()} x Table 1")
+                                label=f"in-silico: production test, seeds {list(seeds)}, "
+                                      f"theta = {truth.tolist()} x Table 1")
     arrays = dict(eps=tgt.curves[20e3][0])
     for k, s3 in enumerate(key["confining"]):
         arrays[f"q{k}"], arrays[f"v{k}"] = tgt.curves[s3][1], tgt.curves[s3][2]
         arrays[f"qs{k}"], arrays[f"vs{k}"] = tgt.spread[s3]
     if loop:
         c = [float(s3) for s3 in key["confining"]]
-        arrays.update(nu=np.array([tgt.unload[s]["poisson"] for s in c]), E=np.array([tgt.unload[s]["modulus"] for s in c]),
+        arrays.update(nu=np.array([tgt.unload[s]["poisson"] for s in c]),
+                      E=np.array([tgt.unload[s]["modulus"] for s in c]),
                       nus=np.array([tgt.unload_spread[s]["poisson"] for s in c]),
                       Es=np.array([tgt.unload_spread[s]["modulus"] for s in c]))
     os.makedirs(CACHE, exist_ok=True)
@@ -137,8 +139,10 @@ def summary(entries) -> str:
             cells.append(f"{_pct(p['value'] / tv - 1)} ({_pct(lo)}, {_pct(hi)}){flag}")
         holds = "/".join("yes" if e["ci95_holds_truth"][n] else "**no**" for n in NAMES)
         loop = " + loop" if "unload_reload" in t["key"] else ""
-        out.append(f"| {'-'.join(map(str, t['seeds'][::len(t['seeds']) - 1]))}{loop} | {', '.join(f'{x:g}' for x in t['truth'])} | "
-                   f"{e['start']}{' (a)' if e.get('again') else ''} | " + " | ".join(cells) + f" | {holds} | {r['evaluations']} | "
+        out.append(f"| {'-'.join(map(str, t['seeds'][::len(t['seeds']) - 1]))}{loop} | "
+                   f"{', '.join(f'{x:g}' for x in t['truth'])} | "
+                   f"{e['start']}{' (a)' if e.get('again') else ''} | " + " | ".join(cells)
+                   + f" | {holds} | {r['evaluations']} | "
                    f"{r['member_runs']} / {r['member_reused']} | {e['wall_s']:.0f} |")
     def tkey(e):
         return tuple(e["target"]["seeds"]), tuple(e["target"]["truth"]), "unload_reload" in e["target"]["key"]
@@ -171,9 +175,9 @@ def summary(entries) -> str:
     for key, es in groups.items():
         if len(es) < 2:
             continue
-        out += ["", f"Starts on the target of seeds {list(key[0])} (truth {list(key[1])} x Table 1): each end point inside "
-                f"the other starts' intervals?", "", "| start | kn | ks | mu | inside all other intervals (kn/ks/mu) |",
-                "|---|---|---|---|---|"]
+        out += ["", f"Starts on the target of seeds {list(key[0])} (truth {list(key[1])} x Table 1): "
+                f"each end point inside the other starts' intervals?", "",
+                "| start | kn | ks | mu | inside all other intervals (kn/ks/mu) |", "|---|---|---|---|---|"]
         for e in es:
             ins = []
             for n in NAMES:

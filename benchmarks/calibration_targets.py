@@ -16,8 +16,9 @@ Cases (``--only``): curves targets A (Table 1, seeds 101-103), B (Table 1, 104-1
 Table 1, 107-109), D ((1.3, 0.7, 1.2) x Table 1, 110-112); macro targets E (``--phi 24.4``, the study's
 friction angle; no truth: the study's answer is Table 1's mu = 0.7) and F (phi and E50 of seeds 113-115
 at (1.3, 0.7, 1.2) x Table 1, ``--macro``); what the laboratory's data buy: G (one specimen per stress,
-seed 119, curves to 2 %) and H (three specimens, seeds 120-122, curves to 5 %). Packings are cached in ``benchmarks/results/cache``; the
-results are appended to the JSON file (command, machine, date, versions with each entry).
+seed 119, curves to 2 %) and H (three specimens, seeds 120-122, curves to 5 %). Packings are cached in
+``benchmarks/results/cache``; the results are appended to the JSON file (command, machine, date, versions
+with each entry).
 """
 from __future__ import annotations
 
@@ -169,7 +170,8 @@ def summary(entries: list) -> str:
         return f"{100 * (math.exp(v['log_error']) - 1):+.1f} % ({hw}{flag}){'' if v['holds'] else ' **misses**'}"
     sums: dict = {}
     for name, e in sorted(last.items()):
-        what = {"curves": f"curves 0-{100 * e.get('strain', 0.02):g} %, {len(e.get('seeds', ()))} specimen(s)", "phi": f"--phi {e.get('phi')}", "macro": "--macro " +
+        what = {"curves": f"curves 0-{100 * e.get('strain', 0.02):g} %, {len(e.get('seeds', ()))} specimen(s)",
+                "phi": f"--phi {e.get('phi')}", "macro": "--macro " +
                 ",".join(e.get("quantities", []))}[e["kind"]]
         truth = ", ".join(f"{t:g}" for t in e.get("truth", (1, 1, 1))) if e["kind"] != "phi" else "(the study: Table 1)"
         for est, rows in e["estimates"].items():

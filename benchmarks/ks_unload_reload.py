@@ -61,7 +61,8 @@ def main(argv=None):
                              q_at=float(res.q[0, i0]), eps_v_at=float(res.volumetric_strain[0, i0]),
                              eps_a_at=float(res.axial_strain[0, i0]),
                              q_end_of_loop=float(res.q[0, u["end"]]), q_turn=float(res.q[0, u["turn"]]),
-                             wall_s=time.perf_counter() - t0, steps=int(res.steps["shear"] + res.steps["consolidation"])))
+                             wall_s=time.perf_counter() - t0,
+                             steps=int(res.steps["shear"] + res.steps["consolidation"])))
             print(f"seed {s} {name} x{f:g}: E_ur {rows[-1]['E_ur'] / 1e6:.2f} MPa, nu_ur {rows[-1]['nu_ur']:.4f}, "
                   f"q {rows[-1]['q_at'] / 1e3:.2f} kPa, eps_v {rows[-1]['eps_v_at']:+.5f} ({rows[-1]['wall_s']:.0f} s)",
                   file=sys.stderr, flush=True)
@@ -77,12 +78,13 @@ def main(argv=None):
         for name, fs in SCALES.items():
             lo, hi = min(fs), max(fs)
             d = np.array([(val(s, name, hi, y) - val(s, name, lo, y)) / np.log(hi / lo) for s in seeds])
-            sens[y][name] = dict(dy_dlntheta=float(d.mean()), dy_dlntheta_std=float(d.std(ddof=1)) if len(d) > 1 else None,
+            sens[y][name] = dict(dy_dlntheta=float(d.mean()),
+                                 dy_dlntheta_std=float(d.std(ddof=1)) if len(d) > 1 else None,
                                  per_10pct_in_packing_std=float(abs(d.mean()) * np.log(1.1) / sd) if sd > 0 else None,
                                  by_scale={f"{f:g}": float(np.mean([val(s, name, f, y) for s in seeds])) for f in fs})
     OUT = HERE / "results" / f"ks_unload_reload_at{a.at:g}_d{a.strain:g}_v{a.speed:g}{'_quick' if a.quick else ''}.json"
-    out = dict(date=time.strftime("%Y-%m-%d %H:%M"), seeds=seeds, sigma3=a.sigma3, at=a.at, strain=a.strain, speed=a.speed,
-               rows=rows, sensitivity=sens, wall_s=time.perf_counter() - t_all)
+    out = dict(date=time.strftime("%Y-%m-%d %H:%M"), seeds=seeds, sigma3=a.sigma3, at=a.at, strain=a.strain,
+               speed=a.speed, rows=rows, sensitivity=sens, wall_s=time.perf_counter() - t_all)
     OUT.write_text(json.dumps(out, indent=1))
     for y, d in sens.items():
         print(y, f"mean {d['mean']:.4g}, packing std {d['packing_std']:.3g};",

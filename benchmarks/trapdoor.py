@@ -29,8 +29,8 @@
 
 Each section prints a markdown table and writes ``<out>/trapdoor_<section>.json`` (default out:
 ``pembjax-bench-trapdoor`` in the system's temporary folder; paths in the JSON are written relative to the
-working directory, the interpreter as ``python``). Results are in benchmarks/trapdoor.md. Run pinned and niced on a shared
-machine (``nice -n 5 taskset -c 1 python benchmarks/trapdoor.py ...``); the wall times then include the
+working directory, the interpreter as ``python``). Results are in benchmarks/trapdoor.md. Run pinned and niced on a
+shared machine (``nice -n 5 taskset -c 1 python benchmarks/trapdoor.py ...``); the wall times then include the
 other users' load, which the tables mark.
 """
 from __future__ import annotations
@@ -212,7 +212,8 @@ def study(args):
         sa, sb = summary(a), summary(b)
         pairs.append(dict(default=a, half=b, case=[sa["s"], sa["h"]], delta=sa["held"]["delta"],
                           E_default=sa["held"]["efficacy"], E_half=sb["held"]["efficacy"],
-                          speed=[sa["speed"], sb["speed"]], inertial_number=[sa["inertial_number"], sb["inertial_number"]],
+                          speed=[sa["speed"], sb["speed"]],
+                          inertial_number=[sa["inertial_number"], sb["inertial_number"]],
                           steps=[sa["steps"], sb["steps"]], wall_time_s=[sa["wall_time_s"], sb["wall_time_s"]],
                           sigma_E=[sa.get("sigma_E"), sb.get("sigma_E")]))
     if pairs:

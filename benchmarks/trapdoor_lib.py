@@ -62,7 +62,8 @@ def grid_table(out):
               f"-> {out['machine_end']['loadavg']})", "",
               f"ESTIMATE for the study's full grid from {e['seconds_per_particle_step']:.3g} s per particle-step "
               f"(range {e['rate_range'][0]:.3g}-{e['rate_range'][1]:.3g}), {e['particles_per_m2']:.0f} disks/m^2, "
-              f"{e['settle_hold_steps']:.0f} settle+hold steps per case: total {e['total_wall_time_s'] / 3600:.1f} h", "",
+              f"{e['settle_hold_steps']:.0f} settle+hold steps per case: "
+              f"total {e['total_wall_time_s'] / 3600:.1f} h", "",
               "| s [mm] | h [mm] | disks (est.) | steps (est.) | wall [h] (est.) |", "|---|---|---|---|---|"]
     for r in e["cases"]:
         lines.append(f"| {r['s'] * 1e3:g} | {r['h'] * 1e3:g} | {r['n_particles']} | {r['steps']} | "
@@ -284,7 +285,8 @@ def study_table(out, full):
         lines += ["", f"speed pair s = {sp['case'][0] * 1e3:.0f} mm, h = {sp['case'][1] * 1e3:.0f} mm: default "
                       f"{sp['speed'][0] * 1e3:.3g} mm/s (I = {sp['inertial_number'][0]:.2g}), "
                       f"half {sp['speed'][1] * 1e3:.3g} mm/s (I = {sp['inertial_number'][1]:.2g}); wall "
-                      f"{sp['wall_time_s'][0]['total']:.0f} s and {sp['wall_time_s'][1]['total']:.0f} s; plateau scatter "
+                      f"{sp['wall_time_s'][0]['total']:.0f} s and {sp['wall_time_s'][1]['total']:.0f} s; "
+                      f"plateau scatter "
                       f"sigma_E {sp['sigma_E'][0]:.4f} / {sp['sigma_E'][1]:.4f}, so sigma_diff = {sig:.4f}", "",
                   "| delta [mm] | E default | E half speed | half - default | (half - default) / sigma_diff |",
                   "|---|---|---|---|---|"]

@@ -16,7 +16,8 @@ WIDEN = "import os\nif hasattr(os, 'sched_setaffinity'):\n    os.sched_setaffini
 def machine_cores():
     """The cores (sorted ids) a child process has once it ran ``WIDEN``: the machine's, whatever this
     process's own affinity."""
-    p = subprocess.run([sys.executable, "-c", WIDEN + "import json\nprint(json.dumps(sorted(os.sched_getaffinity(0))))"],
+    p = subprocess.run([sys.executable, "-c",
+                        WIDEN + "import json\nprint(json.dumps(sorted(os.sched_getaffinity(0))))"],
                        capture_output=True, text=True)
     return json.loads(p.stdout)
 

@@ -62,7 +62,8 @@ def test_friction_angle_through_origin_closed_form():
     assert se == pytest.approx(np.degrees(np.sqrt(0.032 / 5) / np.sqrt(1 - 0.46 ** 2)), rel=1e-9)
     # with a cohesive envelope the c = 0 fit is steeper than the Mohr-Coulomb phi
     c = 10e3
-    s1 = (s3_ := np.array([20e3, 30e3, 40e3])) * (1 + np.sin(phi)) / (1 - np.sin(phi)) + 2 * c * np.cos(phi) / (1 - np.sin(phi))
+    s1 = ((s3_ := np.array([20e3, 30e3, 40e3])) * (1 + np.sin(phi)) / (1 - np.sin(phi))
+          + 2 * c * np.cos(phi) / (1 - np.sin(phi)))
     assert friction_angle_through_origin(s1, s3_)[0] > mohr_coulomb_fit(s1, s3_)[0] + 5
 
 

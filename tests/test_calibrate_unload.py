@@ -46,7 +46,8 @@ def test_loop_columns_round_trip(tmp_path):
     ("sigma3,axial_strain,q,unload_poisson\n20000,0,0,0.3\n20000,0.01,1,0.3\n", "needs the columns unload_at"),
     ("sigma3,axial_strain,q,unload_at,unload_strain\n20000,0,0,0.005,0.001\n20000,0.01,1,0.005,0.001\n",
      "unload_poisson and/or unload_modulus"),
-    (HEAD + "20000,0,0,0,0.005,0.001,0.4\n20000,0.01,1,0,0.005,0.001,0.3\n", r":3: column 'unload_poisson' must hold one value"),
+    (HEAD + "20000,0,0,0,0.005,0.001,0.4\n20000,0.01,1,0,0.005,0.001,0.3\n",
+     r":3: column 'unload_poisson' must hold one value"),
     (HEAD + "20000,0,0,0,0.001,0.005,0.4\n20000,0.01,1,0,0.001,0.005,0.4\n", "unload_strain < unload_at"),
     (HEAD + "20000,0,0,0,0.005,0.001,0.4\n20000,0.01,1,0,0.005,0.001,0.4\n"
             "40000,0,0,0,0.006,0.001,0.4\n40000,0.01,1,0,0.006,0.001,0.4\n", "the same at every sigma3"),
@@ -75,7 +76,8 @@ def test_production_calibration_runs_the_targets_loop_and_reports_it(tmp_path):
     packs = cal.make_packings(SIZE, (0, 1, 2, 101), cache_dir=str(tmp_path / "packs"))
     tgt = cal.curves_target(packs[3:], SIZE, SIZE, [20e3], fit_strain=0.002, n_points=5, axial_strain=0.0025,
                                 unload_reload=loop)
-    assert set(tgt.unload[20e3]) == {"at", "strain", "poisson", "modulus"} and math.isfinite(tgt.unload[20e3]["poisson"])
+    assert (set(tgt.unload[20e3]) == {"at", "strain", "poisson", "modulus"}
+            and math.isfinite(tgt.unload[20e3]["poisson"]))
     tgt.to_csv(tmp_path / "t.csv")
     lab = cal.load_target_csv(tmp_path / "t.csv")
     res = prod.calibrate_production(lab, model=MODEL(tmp_path), fit=cal.FitOptions(iters=1, restarts=0))

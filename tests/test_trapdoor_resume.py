@@ -276,7 +276,7 @@ def test_multilayer_sample_keeps_its_lift_checkpoint_in_the_run_folder(tmp_path,
 def test_a_grid_of_several_seeds_reports_each_cases_scatter_over_its_seeds(template, tmp_path, monkeypatch,
                                                                            capsys):
     from pembjax.arching.data import load_efficacy_csv
-    from pembjax.scenes.trapdoor import grid, grid_tables
+    from pembjax.scenes.trapdoor import grid_tables
 
     E_by_seed = {0: 0.50, 3: 0.56, 7: 0.59}
 
@@ -310,7 +310,8 @@ def test_a_grid_of_several_seeds_reports_each_cases_scatter_over_its_seeds(templ
     Es = np.array(list(E_by_seed.values())) * 1.15
     assert high["E_mean"] == pytest.approx(Es.mean()) and high["E_std"] == pytest.approx(Es.std(ddof=1))
     assert (high["E_min"], high["E_max"]) == (pytest.approx(Es.min()), pytest.approx(Es.max()))
-    assert high["theta_deg_mean"] == pytest.approx(71.5) and high["theta_deg_std"] == pytest.approx(np.std([70, 73], ddof=1))
+    assert (high["theta_deg_mean"] == pytest.approx(71.5)
+            and high["theta_deg_std"] == pytest.approx(np.std([70, 73], ddof=1)))
     assert high["k_external_mean"] == pytest.approx(0.6) and high["k_external_std"] == pytest.approx(0.0)
     assert low["theta_deg_mean"] is None and low["theta_deg_std"] is None      # no seed found a surface
     with open(out["files"]["seeds"]) as f:

@@ -63,7 +63,8 @@ def curves_target(packings: Sequence, width: float, height: float, confining: Se
             unload[float(s3)] = dict(at=float(loop.get("at", bx.UNLOAD_RELOAD["at"])),
                                      strain=float(loop.get("strain", bx.UNLOAD_RELOAD["strain"])),
                                      poisson=float(nu[:, k].mean()), modulus=float(em[:, k].mean()))
-            unload_spread[float(s3)] = dict(poisson=float(nu[:, k].std(ddof=ddof)), modulus=float(em[:, k].std(ddof=ddof)))
+            unload_spread[float(s3)] = dict(poisson=float(nu[:, k].std(ddof=ddof)),
+                                            modulus=float(em[:, k].std(ddof=ddof)))
     return Target(curves=curves, label=label or f"in-silico: production biaxial test on {len(packings)} packing(s)",
                   spread=spread, peak_q=peak_q, unload=unload, unload_spread=unload_spread)
 

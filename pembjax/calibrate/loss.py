@@ -1,8 +1,8 @@
 """Residuals and losses of the calibration (curves mode) and the macro-mode objective.
 
 Loss (:func:`make_residuals`, :func:`residuals_of_curves`): residuals (q_sim - q_target(eps_sim)) /
-q_scale at every record point within the target's strain range (and the same for eps_v when the target has it), the target linearly
-interpolated (and extrapolated near the ends) at the *simulated* strains, differentiable in eps_sim;
+q_scale at every record point within the target's strain range (and the same for eps_v when the target has it), the
+target linearly interpolated (and extrapolated near the ends) at the *simulated* strains, differentiable in eps_sim;
 loss = mean of squares (:func:`loss_from_residuals`). The parameters are z = log(theta / theta_ref)
 (positivity). :func:`make_value_and_grad` / :func:`make_value` jit the loss with its derivatives.
 

@@ -307,8 +307,8 @@ def calibrate_production(target: Union[Target, MacroTarget], *, model: BiaxialMo
     model, fit, intervals: the options (:mod:`pembjax.calibrate.options`); theta0: the start (default
     Table 1); fix: {name: value} of parameters held (their start is that value); a macro target also
     holds the parameters its quantities do not see (at theta0); axial_strain: the runs' final strain
-    (None: past the curves' last point, or :data:`pembjax.calibrate.residuals.MACRO_STRAIN` for a macro target); backend: a
-    :mod:`pembjax.parallel` backend (None: in this process); store_dir: where every run is stored (None:
+    (None: past the curves' last point, or :data:`pembjax.calibrate.residuals.MACRO_STRAIN` for a macro target);
+    backend: a :mod:`pembjax.parallel` backend (None: in this process); store_dir: where every run is stored (None:
     nowhere, no resume); log: a function for progress lines.
     """
     t_start = time.perf_counter()

@@ -24,8 +24,8 @@ def add_dump_options(p: argparse.ArgumentParser) -> None:
                         "run's chunks: at the first chunk end at or after each multiple of N) (default: none, no "
                         "frames)")
     g.add_argument("--dump-format", default=None, metavar="FMT", dest="dump_format",
-                   help="file format of the frames: vtk (ParaView: particles/walls/contacts .vtp with .pvd time indexes), lammps "
-                        "(OVITO / LAMMPS: text dump frames particles_<step>.lammpstrj) or vtk,lammps "
+                   help="file format of the frames: vtk (ParaView: particles/walls/contacts .vtp with .pvd time "
+                        "indexes), lammps (OVITO / LAMMPS: text dump frames particles_<step>.lammpstrj) or vtk,lammps "
                         "(default: vtk)")
     g.add_argument("--dump-dir", default=None, metavar="DIR", dest="dump_dir",
                    help=f"folder of the frames (default: <--out>/{DEFAULT_SUBDIR}; files of an earlier "

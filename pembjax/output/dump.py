@@ -14,8 +14,8 @@ or, for a scene made of many runs, ``with dem.runner.chunk_hook(dumper, labels="
 
 A dumper is a runner hook ``dumper(done, total, state)``: it is called between chunks and writes a
 frame when the state's step reached the next multiple of ``every`` (the first call always writes:
-it is the reference of ``displacement`` unless ``reference=`` is given). So frames are exactly ``every`` steps apart when ``every`` is
-a multiple of the run's chunk length, and otherwise at the first chunk boundary at or after each
+it is the reference of ``displacement`` unless ``reference=`` is given). So frames are exactly ``every`` steps
+apart when ``every`` is a multiple of the run's chunk length, and otherwise at the first chunk boundary at or after each
 multiple of ``every`` (each file records its true step and time). A state already written (same step)
 is skipped.
 

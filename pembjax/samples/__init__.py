@@ -21,5 +21,6 @@ from pembjax.samples.lifts import LiftStore
 from pembjax.samples.multilayer import multilayer_compaction
 from pembjax.samples.packings import cached_packing, make_packings, make_packings_on
 
-__all__ = ["cached_packing", "make_packings", "make_packings_on", "count_for_porosity", "lattice_packing", "lattice_shape", "min_gap", "random_packing",
-           "multilayer_compaction", "LiftStore", "porosity_profile", "radius_expansion", "single_platen_compaction"]
+__all__ = ["cached_packing", "make_packings", "make_packings_on", "count_for_porosity", "lattice_packing",
+           "lattice_shape", "min_gap", "random_packing", "multilayer_compaction", "LiftStore", "porosity_profile",
+           "radius_expansion", "single_platen_compaction"]

@@ -66,7 +66,8 @@ def plot_mohr(res: BiaxialResult) -> Figure:
     phi = np.radians(res.mohr_coulomb_friction_angle_deg)
     ax.plot(sig, res.cohesion_pa / 1e3 + sig * np.tan(phi), "k--",
             label=f"Mohr-Coulomb fit: $\\varphi$ = {res.mohr_coulomb_friction_angle_deg:.1f} $\\pm$ "
-                  f"{res.mohr_coulomb_friction_angle_se_deg:.1f}$^\\circ$ (std. error), c = {res.cohesion_pa / 1e3:.1f} kPa")
+                  f"{res.mohr_coulomb_friction_angle_se_deg:.1f}$^\\circ$ (std. error), "
+                  f"c = {res.cohesion_pa / 1e3:.1f} kPa")
     ax.set_xlabel("normal stress $\\sigma$ [kPa]")
     ax.set_ylabel("shear stress $\\tau$ [kPa]")
     ax.set_title("peak Mohr circles (one per $\\sigma_3$) and envelopes", fontsize=10)

@@ -136,7 +136,8 @@ def study_comparison_md(rows: list[dict]) -> list[str]:
          "Every number of the study that this run measures (the values of `pembjax.study`), with the seed "
          "or packing scatter that benchmarks/trapdoor.md and benchmarks/biaxial.md measured for the same setting "
          "(n/a: not measured there).", "",
-         "| quantity | case | study | pembjax | scatter | agrees | note |", "| --- | --- | --- | --- | --- | --- | --- |"]
+         "| quantity | case | study | pembjax | scatter | agrees | note |",
+         "| --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         ag = "" if r["agrees"] is None else ("yes" if r["agrees"] else "**no**")
         L.append(f"| {r['quantity']} | {r['case'] or ''} | {cell(r['study'])} | {cell(r['pembjax'])} | "
@@ -217,10 +218,12 @@ def markdown(rep: dict) -> str:
             L.append(f"| {c / 1e3:g} | {q / 1e3:.2f} | {p:.2f} |")
         L += ["", f"Friction angle (the study's definition: eq. 4 with c = 0, the envelope through the origin of "
               f"the three peak circles): {fmt(b.get('friction_angle_deg'), '.2f')} +- "
-              f"{fmt(b.get('friction_angle_se_deg'), '.2f')} deg (study: {S.FRICTION_ANGLE_DEG:g} deg by eq. 4); mean of eq. 4 over "
-              f"the pressures: {b['friction_angle_eq4_mean_deg']:.2f} deg; Mohr-Coulomb fit with a free cohesion "
+              f"{fmt(b.get('friction_angle_se_deg'), '.2f')} deg (study: {S.FRICTION_ANGLE_DEG:g} deg by eq. 4); "
+              f"mean of eq. 4 over the pressures: {b['friction_angle_eq4_mean_deg']:.2f} deg; "
+              f"Mohr-Coulomb fit with a free cohesion "
               f"(not the study's definition): {fmt(b['mohr_coulomb_friction_angle_deg'], '.2f')} +- "
-              f"{fmt(b['mohr_coulomb_friction_angle_se_deg'], '.2f')} deg, c = {fmt(b['cohesion_pa'] / 1e3, '.2f')} kPa. "
+              f"{fmt(b['mohr_coulomb_friction_angle_se_deg'], '.2f')} deg, "
+              f"c = {fmt(b['cohesion_pa'] / 1e3, '.2f')} kPa. "
               f"Local damping frame: {b.get('damping_frame', 'absolute')}. Inertial "
               f"number of the shearing {fmt(b['inertial_number'][0] if b.get('inertial_number') else None, '.2g')} "
               f"(see benchmarks/biaxial.md: the local damping's drag on the platen grows with it).",
@@ -229,8 +232,8 @@ def markdown(rep: dict) -> str:
         held = t["held"]
         f = t.get("files") or {}
         rel = ">" if t["h"] > t["s"] - t["b"] else "<="
-        L += [f"## 2.{i + 1} Trapdoor case s = {t['s'] * 1e3:.0f}, b = {t['b'] * 1e3:.0f}, h = {t['h'] * 1e3:.0f} mm", "",
-              f"h {rel} s - b = {(t['s'] - t['b']) * 1e3:.0f} mm; {t['n_particles']} disks "
+        L += [f"## 2.{i + 1} Trapdoor case s = {t['s'] * 1e3:.0f}, b = {t['b'] * 1e3:.0f}, h = {t['h'] * 1e3:.0f} mm",
+              "", f"h {rel} s - b = {(t['s'] - t['b']) * 1e3:.0f} mm; {t['n_particles']} disks "
               f"({t.get('sample_method')} sample, seed {t.get('seed', 0)}), delta = {t['delta_max'] * 1e3:.2f} mm.", "",
               "| quantity | value |", "| --- | --- |",
               f"| unit weight (sigma_zz-depth slope) | {t['unit_weight'] / 1e3:.2f} kN/m^3 (W / s h: "
@@ -239,8 +242,8 @@ def markdown(rep: dict) -> str:
               f"| E at delta = 0 (b / s = {t['area_ratio']:.3f}) | {t['efficacy_initial']:.4f} |",
               f"| E at delta_max (door held) | {t['efficacy']:.4f} (scatter of the held plateau "
               f"{fmt(t['sigma_E'], '.2g')}) |",
-              f"| pile / soil stress | {t['pile_stress_initial'] / 1e3:.1f} -> {t['pile_stress_final'] / 1e3:.1f} kPa / "
-              f"{t['soil_stress_initial'] / 1e3:.1f} -> {t['soil_stress_final'] / 1e3:.1f} kPa |",
+              f"| pile / soil stress | {t['pile_stress_initial'] / 1e3:.1f} -> {t['pile_stress_final'] / 1e3:.1f} "
+              f"kPa / {t['soil_stress_initial'] / 1e3:.1f} -> {t['soil_stress_final'] / 1e3:.1f} kPa |",
               f"| external failure surface | {'yes' if t['external_failure_surface'] else 'no'}"
               f"{': ' + t['external_reason'] if t.get('external_reason') else ''} |",
               f"| theta (straight fit O-B, from the horizontal; 90 = vertical) | {fmt(t['theta_deg'], '.1f')} deg |",
@@ -255,8 +258,8 @@ def markdown(rep: dict) -> str:
     m = rep["models"]
     if m:
         L += ["## 3. Arching models at these geometries", "",
-              f"DEM friction angle {m['phi_deg']:.2f} deg ({m['phi_source']}); each case at its own DEM unit weight.", "",
-              f"| case | DEM E | model | E at DEM phi | E at phi = {m['study_phi_deg']:g} deg |",
+              f"DEM friction angle {m['phi_deg']:.2f} deg ({m['phi_source']}); each case at its own DEM unit weight.",
+              "", f"| case | DEM E | model | E at DEM phi | E at phi = {m['study_phi_deg']:g} deg |",
               "| --- | --- | --- | --- | --- |"]
         for c in m["cases"]:
             name = f"s = {c['s'] * 1e3:.0f}, h = {c['h'] * 1e3:.0f} mm"

@@ -122,8 +122,8 @@ def settle(config: Config, state: State, params: Params, *, eq_tol: float = 1e-4
     t0 = time.perf_counter()
     key = None
     if checkpoint:
-        key = checkpoints.loop_key(config, state, params, kind="pembjax.scenes.trapdoor.settle", eq_tol=eq_tol, v_tol=v_tol, max_steps=max_steps, chunk=chunk,
-                        min_steps=min_steps)
+        key = checkpoints.loop_key(config, state, params, kind="pembjax.scenes.trapdoor.settle", eq_tol=eq_tol,
+                                   v_tol=v_tol, max_steps=max_steps, chunk=chunk, min_steps=min_steps)
         found = checkpoints.load_loop(checkpoint, key)
     if checkpoint and found is not None:
         config, state, loop = found
