@@ -54,7 +54,7 @@ def _curves(stresses, strains=(0.0, 0.005, 0.01), vol=True):
     (_curves([20e3]), r"no curve at sigma3 = 40000 Pa"),
     (_curves([20e3, 40e3, 30e3]), r"a curve at sigma3 = 30000 Pa, which the target has not"),
     (_curves([20e3, 40e3], vol=False), r"no volumetric_strain column"),
-    (_curves([20e3, 40e3], strains=(0.0, 0.004, 0.008)), r"ends at axial strain 0.008, before the target's 0.01"),
+    (_curves([20e3, 40e3], strains=(0.0, 0.004, 0.008)), r"ends at axial strain 0.008, before the fitted range's 0.01"),
     ("sigma3,axial_strain,q\n20000,0,0\n", r"need at least 2"),
 ])
 def test_replicates_must_be_the_targets_test(tmp_path, rep, match):
@@ -67,6 +67,8 @@ def test_replicates_must_be_the_targets_test(tmp_path, rep, match):
     assert "rep.csv" in str(e.value)
     ok = _write(tmp_path, _curves([40e3, 20e3], strains=(0.0, 0.003, 0.006, 0.012)), "ok.csv")
     assert len(cal.load_replicates([str(ok)], tgt)) == 1
+    short = _write(tmp_path, _curves([20e3, 40e3], strains=(0.0, 0.004, 0.008)), "short.csv")
+    assert len(cal.load_replicates([str(short)], tgt, strain=0.008)) == 1    # covers the fitted range
 
 
 def test_target_csv_missing_file(tmp_path):

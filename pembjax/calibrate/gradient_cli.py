@@ -54,7 +54,7 @@ def _replicate_curves(args, tgt):
     if len(paths) < 3:
         raise UsageError(f"--replicates needs at least 3 CSV files (comma-separated); got {len(paths)}")
     try:
-        reps = load_replicates(paths, tgt)
+        reps = load_replicates(paths, tgt, args.strain)
     except TargetError as e:
         raise UsageError(f"--replicates: {e}") from None
     out = []

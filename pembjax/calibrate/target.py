@@ -227,10 +227,11 @@ def _same_stress(a: float, b: float) -> bool:
     return abs(a - b) <= 1e-6 * max(abs(a), abs(b))
 
 
-def check_replicate(rep: Target, target: Target) -> None:
+def check_replicate(rep: Target, target: Target, strain: Optional[float] = None) -> None:
     """A replicate of ``target`` (the same test on another packing, for the packings' scatter) must be at
     the target's confining stresses -- each of them, and no other -- with the target's columns
-    (volumetric_strain when the target has it) and reach the target's largest axial strain at each stress
+    (volumetric_strain when the target has it) and reach the target's largest axial strain at each stress,
+    or ``strain`` (the fitted range) when that is smaller
     (its residuals are taken at the target's points). TargetError naming ``rep``'s file otherwise."""
     tc, rc = [float(x) for x in target.confining], [float(x) for x in rep.confining]
     where = f"at the target's confining stresses {[f'{x:g}' for x in tc]} Pa"
@@ -247,18 +248,19 @@ def check_replicate(rep: Target, target: Target) -> None:
         re_, _, rv = rep.curves[next(r for r in rc if _same_stress(s3, r))]
         if tv is not None and rv is None:
             raise TargetError(f"{rep.source}: no volumetric_strain column (the target has one)")
-        if float(np.max(re_)) < float(np.max(te)) * (1 - 1e-9):
+        need = float(np.max(te)) if strain is None else min(float(strain), float(np.max(te)))
+        if float(np.max(re_)) < need * (1 - 1e-9):
             raise TargetError(f"{rep.source}: sigma3 = {s3:g} Pa ends at axial strain {float(np.max(re_)):g}, before "
-                              f"the target's {float(np.max(te)):g} (a replicate must cover the target's points)")
+                              f"the fitted range's {need:g} (a replicate must cover the target's points)")
 
 
-def load_replicates(paths: Sequence[str], target: Target) -> list:
+def load_replicates(paths: Sequence[str], target: Target, strain: Optional[float] = None) -> list:
     """Read replicate target files (the same checks as a target, :func:`load_target_csv`) and check each
     against ``target`` (:func:`check_replicate`); TargetError naming the file for the first bad one."""
     out = []
     for path in paths:
         rep = load_target_csv(path)
-        check_replicate(rep, target)
+        check_replicate(rep, target, strain)
         out.append(rep)
     return out
 
