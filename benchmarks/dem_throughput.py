@@ -37,21 +37,23 @@ import pembjax
 
 pembjax.enable_x64()
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 
-from pembjax import dem  # noqa: E402
 from pembjax.dem import engine  # noqa: E402
 from pembjax.peers.lammps import benchmark_lammps, lammps_available  # noqa: E402
 from pembjax.runtime.cores import ALL_CORES_FROM_DISKS  # noqa: E402
 
 try:
     from benchmarks.common import machine_info
-    from benchmarks.dem_throughput_lib import (DATA, DT, G, KN_C, KS_C, MU, SKIN, build, load, log,  # noqa: F401
-                                               maxrss_mb, mem_analysis, tight_capacity, timed)
+    from benchmarks.dem_throughput_lib import (DATA, DT, G, KN_C, KS_C, MU, SKIN, bench_ad, bench_batch,  # noqa: F401
+                                               bench_rebuild, build, load, log, maxrss_mb, mem_analysis,
+                                               tight_capacity, timed)
+    from benchmarks.dem_throughput_scenes_lib import bench_scenes
 except ImportError:  # run as a file: python benchmarks/dem_throughput.py (its folder is on sys.path)
     from common import machine_info
-    from dem_throughput_lib import (DATA, DT, G, KN_C, KS_C, MU, SKIN, build, load, log,  # noqa: F401
-                                    maxrss_mb, mem_analysis, tight_capacity, timed)
+    from dem_throughput_lib import (DATA, DT, G, KN_C, KS_C, MU, SKIN, bench_ad, bench_batch,  # noqa: F401
+                                    bench_rebuild, build, load, log, maxrss_mb, mem_analysis, tight_capacity,
+                                    timed)
+    from dem_throughput_scenes_lib import bench_scenes
 
 
 def bench_pembjax(p, dtype, n_steps, repeats, nbr_capacity=None, path="advance"):
@@ -102,161 +104,6 @@ def bench_lammps(p, n_steps, repeats):
                            repeats=repeats, return_details=True, skin=SKIN)
     return dict(particle_steps_per_s=det["particle_steps_per_s"], rates=det["rates"],
                 cpu_use_percent=det["cpu_use_percent"], steps=n_steps)
-
-
-def bench_batch(cfg, st, pr, B, n_steps, repeats):
-    bst = jax.tree_util.tree_map(lambda a: jnp.stack([a] * B), st)
-    # perturb the members slightly (different scenes of the same shape)
-    bst = bst.replace(vel=bst.vel + 1e-4 * jnp.arange(B, dtype=bst.vel.dtype)[:, None, None])
-    bpr = jax.tree_util.tree_map(lambda a: jnp.stack([a] * B), pr)
-    res = {}
-    bstep = engine.make_batched_step(cfg)
-    vstep = jax.vmap(engine.make_step(cfg))
-    for name, fn in (("make_batched_step", bstep), ("vmap(make_step)", vstep)):
-        f = jax.jit(lambda s, q, fn=fn: jax.lax.scan(lambda c, _: (fn(c, q), None), s, None,
-                                                      length=n_steps)[0])
-        med, ts, out = timed(f, bst, bpr, repeats=repeats)
-        res[name] = dict(aggregate_particle_steps_per_s=B * cfg.n * n_steps / med, times_s=ts)
-    return res
-
-
-def bench_ad(cfg, st, pr, n_steps, repeats, checkpoint_every):
-    """Primal, jvp (3 tangents: kn, ks, mu) and grad of the floor's normal force after n_steps."""
-    step = engine.make_step(cfg)
-
-    def obs(kn, ks, mu, ck=0):
-        q = pr.replace(kn=kn, ks=ks, mu=mu)
-        s = engine.scan_steps(step, st, q, n_steps, checkpoint_every=ck)
-        return s.wall_force[0, 1]
-
-    args = (pr.kn, pr.ks, pr.mu)
-    primal = jax.jit(obs)
-    t_p, _, _ = timed(primal, *args, repeats=repeats)
-
-    def jvp3(kn, ks, mu):
-        basis = jnp.eye(3, dtype=kn.dtype)
-        return jax.vmap(lambda v: jax.jvp(obs, (kn, ks, mu), (v[0], v[1], v[2]))[1])(basis)
-    t_j, _, _ = timed(jax.jit(jvp3), *args, repeats=repeats)
-    out = dict(steps=n_steps, primal_s=t_p, jvp3_s=t_j, jvp3_over_primal=t_j / t_p)
-    for ck in (0, checkpoint_every):
-        g = jax.jit(jax.grad(lambda a, b, c, ck=ck: obs(a, b, c, ck), argnums=(0, 1, 2)))
-        comp = g.lower(*args).compile()
-        t_g, _, _ = timed(comp, *args, repeats=repeats)
-        key = "grad" if ck == 0 else f"grad_checkpoint{ck}"
-        out[key + "_s"] = t_g
-        out[key + "_over_primal"] = t_g / t_p
-        out[key + "_memory"] = mem_analysis(comp)
-    out["primal_memory"] = mem_analysis(jax.jit(obs).lower(*args).compile())
-    return out
-
-
-def bench_scenes(p, quick, repeats):
-    """The scenes' hot loops in particle-steps/s beside ``dem.run`` on the same packing, same process.
-
-    The packing is the n2600 one (0.20 m wide) as a biaxial sample; rates exclude compile (each timed call
-    follows a warm-up call of the same program). ``dem.run`` reference: one biaxial scene (consolidation
-    phase, servo walls at the first confining stress) advanced by ``dem.run`` without records. Scenes: the biaxial
-    test's consolidation and its shearing with records (the production test's record interval), three confining
-    stresses, in the mode a user gets by default (``members="auto"``) and in the other mode.
-    """
-    from pembjax.dem.members import batch_mode, run_members
-    from pembjax.scenes import biaxial as bx
-    from pembjax.study import CONFINING_PA, DAMPING, DT, KN, KS, MU
-    pos, rad = p["pos"], p["rad"]
-    W = p["box"][1]
-    H = float((pos[:, 1] + rad).max())
-    m = 0.25 * max(W, H)
-    kw = dict(kn=KN, ks=KS, mu=MU, wall_mu=0.0, density=p["rho"], damping=DAMPING, dt=DT,
-              box=(-m, W + m, -m, H + m), servo_vmax=0.5, damping_frame="affine")
-    cfg_c, st, pr_c = bx.build_phase(pos, rad, W, H, "consolidate", **kw)
-    conf = np.asarray(CONFINING_PA, float)
-    nP = len(conf)
-    sts = bx.stack_members(st, nP)
-    prs = bx.stack_members(pr_c, nP).replace(servo_stress=jnp.asarray(np.outer(conf, [0.0, 1.0, 1.0, 1.0])))
-    n = cfg_c.n
-    steps = 1000 if quick else 4000
-    every = 108                                    # about the production test's record interval at 200 mm
-
-    def rate(fn, members):                         # compile excluded: timed() warms up first
-        return n * members * steps / timed(fn, repeats=repeats)[0]
-
-    pr_0 = jax.tree_util.tree_map(lambda x: x[0], prs)      # the first stress as one scene
-    ref = rate(lambda: dem.run(cfg_c, st, pr_0, steps, chunk=steps), 1)
-    out = dict(n=n, steps=steps, dem_run_particle_steps_per_s=ref, default_mode=batch_mode("auto"), scenes={})
-    shear_every = steps // every * every
-    for mode in ("sequential", "batched"):
-        cons = rate(lambda: run_members(cfg_c, sts, prs, steps, chunk=steps, members=mode), nP)
-        shr = rate(lambda: run_members(cfg_c, sts, prs, shear_every, chunk=shear_every, observe=bx.observe_walls,
-                                       observe_every=every, members=mode), nP * shear_every / steps)
-        for name, r in (("biaxial_consolidation", cons), ("biaxial_shear_recorded", shr)):
-            out["scenes"][f"{name}:{mode}"] = dict(particle_steps_per_s=r, ratio_to_dem_run=r / ref)
-            log(f"scene {name} ({mode}, {nP} stresses): {r:.3e} particle-steps/s, {r / ref:.2f} of dem.run "
-                f"({ref:.3e})")
-    out["trapdoor"] = bench_trapdoor_scene(p, quick, repeats)
-    for k, v in out["trapdoor"]["scenes"].items():
-        out["scenes"][f"{k}:{out['default_mode']}"] = v      # one scene: the same in both modes
-    out["scene_ratios"] = {k.split(":")[0]: v["ratio_to_dem_run"] for k, v in out["scenes"].items()
-                           if k.endswith(":" + out["default_mode"])}
-    return out
-
-
-def bench_trapdoor_scene(p, quick, repeats):
-    """The trapdoor scene's settling and lowering loops (:func:`pembjax.scenes.trapdoor.settle`, chunks of
-    1,000 steps with the observables and the equilibrium check between chunks; :func:`lower_trapdoor`,
-    one stage recording 5 times, as a stage of the study's 10 does) beside ``dem.run`` advancing the
-    same scene without records in one call, same process, compile excluded. The packing is the n2600
-    one as the fill of a unit cell of its width, b / s = 0.3125 (case 1A's), under gravity."""
-    from pembjax.scenes.trapdoor import scene as TS
-    pos, rad = p["pos"], p["rad"]
-    W = p["box"][1]
-    cfg, st, pr = TS.build_trapdoor(pos, rad, W, 0.3125 * W, delta_max=0.005)
-    steps = 2000 if quick else 6000
-    n = cfg.n
-
-    def rate(fn):                                  # compile excluded: timed() warms up first
-        return n * steps / timed(fn, repeats=repeats)[0]
-
-    ref = rate(lambda: dem.run(cfg, st, pr, steps, chunk=steps))
-    inf = float("inf")
-    settle = rate(lambda: TS.settle(cfg, st, pr, eq_tol=inf, v_tol=inf, min_steps=steps, max_steps=steps + 1000,
-                                    chunk=1000))
-    speed = 5e-3                                   # m/s: the door moves speed * dt * steps, a stage's worth
-    dt = float(pr.dt)
-    lower = rate(lambda: TS.lower_trapdoor(cfg, st, pr, speed * dt * steps, speed, n_records=5, stages=1,
-                                           hold=False))
-    out = dict(n=n, steps=steps, dem_run_particle_steps_per_s=ref, scenes={})
-    for name, r in (("trapdoor_settle", settle), ("trapdoor_lower", lower)):
-        out["scenes"][name] = dict(particle_steps_per_s=r, ratio_to_dem_run=r / ref, dem_run_particle_steps_per_s=ref)
-        log(f"scene {name} ({n} disks): {r:.3e} particle-steps/s, {r / ref:.2f} of dem.run on the same scene "
-            f"({ref:.3e})")
-    # the multilayer compaction's scene (g = 0, mu = 0, rotation and friction compiled out): its equilibrium
-    # cycling in chunks of 1,000 steps with the rms-speed check between them, beside dem.run on that scene
-    from pembjax.samples.compaction import box_walls
-    from pembjax.samples.driver import CompactionScene
-    from pembjax.study import DAMPING, DENSITY, DT, KN
-    H = float((pos[:, 1] + rad).max())
-    m = 0.25 * max(W, H)
-    sim = CompactionScene(pos, rad, box_walls(W, H + 0.01), box=(-m, W + m, -m, H + m), kn=KN, dt=DT,
-                          damping=DAMPING, density=DENSITY, chunk=1000)
-    c0, s0, p0 = sim.config, sim.state, sim.params
-    ref_c = rate(lambda: dem.run(c0, s0, p0, steps, chunk=steps))
-
-    def cycle():
-        sim.config, sim.state, sim.params = c0, s0, p0
-        sim.equilibrate(steps, 0.0, min_steps=steps)
-
-    comp = rate(cycle)
-    out["scenes"]["compaction_equilibrate"] = dict(particle_steps_per_s=comp, ratio_to_dem_run=comp / ref_c,
-                                                   dem_run_particle_steps_per_s=ref_c)
-    log(f"scene compaction_equilibrate ({n} disks): {comp:.3e} particle-steps/s, {comp / ref_c:.2f} of dem.run on "
-        f"the same scene ({ref_c:.3e}; the gravity trapdoor scene with friction: {ref:.3e})")
-    return out
-
-
-def bench_rebuild(cfg, st, repeats):
-    f = jax.jit(lambda s: engine.rebuild(cfg, s))
-    med, ts, _ = timed(f, st, repeats=max(repeats, 5))
-    return dict(rebuild_s=med, times_s=ts)
 
 
 def machine():

@@ -54,16 +54,14 @@ from pembjax.scenes.trapdoor import case_name  # noqa: E402
 
 try:
     from benchmarks.common import machine_info
-    from benchmarks.trapdoor_lib import (arching_fits, estimate_missing, grid_table, outward_reach, portable,
-                                         seeds_table, speed_table, stage_surfaces, study_table, summary)
+    from benchmarks.trapdoor_lib import (STUDY_B, STUDY_H, STUDY_S, arching_fits, estimate, estimate_missing,
+                                         outward_reach, portable, stage_surfaces, summary)
+    from benchmarks.trapdoor_tables_lib import grid_table, seeds_table, speed_table, study_table
 except ImportError:  # run as a file: python benchmarks/trapdoor.py (its folder is on sys.path)
     from common import machine_info
-    from trapdoor_lib import (arching_fits, estimate_missing, grid_table, outward_reach, portable, seeds_table,
-                              speed_table, stage_surfaces, study_table, summary)
-
-STUDY_S = (0.32, 0.45, 0.65)
-STUDY_B = 0.1
-STUDY_H = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+    from trapdoor_lib import (STUDY_B, STUDY_H, STUDY_S, arching_fits, estimate, estimate_missing, outward_reach,
+                              portable, stage_surfaces, summary)
+    from trapdoor_tables_lib import grid_table, seeds_table, speed_table, study_table
 
 
 def machine():
@@ -154,32 +152,6 @@ def grid(args):
     out["estimate"] = estimate(out["cases"], args)
     _dump(args, "grid", out)
     print(grid_table(out))
-
-
-def estimate(cases, args):
-    """Cost per particle-step from the measured cases, applied to the full grid (an ESTIMATE).
-
-    Particle count ~ s h (the measured disks per m^2); lowering steps = 17.25 mm / (v dt) with the
-    default speed v = min(c h^1.5, lag limit) (I = 1e-4 gives v ~ h^1.5; c fitted to the measured
-    cases); settle + hold steps per case = the measured mean (they depend weakly on size here). The cost
-    per particle-step of small cells is inflated by per-chunk overheads, so this errs high.
-    """
-    rate = [c["wall_time_s"] / (c["n_particles"] * c["steps"]) for c in cases if c["wall_time_s"]]
-    per_area = float(np.mean([c["n_particles"] / (c["s"] * c["h"]) for c in cases]))
-    other = float(np.mean([c["steps"] - c["lower_steps"] for c in cases]))
-    coef = float(np.median([c["speed"] / c["h"] ** 1.5 for c in cases]))
-    v_lag = T.speed_for_lag(0.01 * 0.01725)
-    rows = []
-    for s in STUDY_S:
-        for h in STUDY_H:
-            n = per_area * s * h
-            v = min(coef * h ** 1.5, v_lag)
-            steps = 0.01725 / (v * T.DT) + other
-            rows.append(dict(s=s, h=h, n_particles=int(n), speed=v, steps=int(steps),
-                             wall_time_s=float(np.median(rate) * n * steps)))
-    return dict(seconds_per_particle_step=float(np.median(rate)), rate_range=[float(min(rate)), float(max(rate))],
-                particles_per_m2=per_area, settle_hold_steps=other, speed_coefficient=coef, cases=rows,
-                total_wall_time_s=float(sum(r["wall_time_s"] for r in rows)))
 
 
 def study(args):

@@ -58,20 +58,20 @@ def fingerprint_arrays(*arrays) -> str:
 
 def loop_key(config: Config, state: State, params: Params, *, kind: str, **settings: Any) -> dict:
     """Key of a loop's checkpoint: the runner's key (Config, Params, initial state) and the settings."""
-    from pembjax.dem.runner import checkpoint_key
+    from pembjax.dem.run_checkpoints import checkpoint_key
     return checkpoint_key(config, state, params, kind=kind, **settings)
 
 
 def save_loop(path: str, key: dict, config: Config, state: State, **counters: Any) -> None:
     """Atomic keyed checkpoint of a loop's state; ``counters`` (JSON scalars, with ``spent``, the wall
     time so far [s]) go into its metadata."""
-    from pembjax.dem.runner import save_checkpoint
+    from pembjax.dem.run_checkpoints import save_checkpoint
     save_checkpoint(path, key, config, state, [], wall_time_s=counters["spent"], extra=counters)
 
 
 def load_loop(path: str, key: dict) -> tuple[Config, State, dict] | None:
     """``(config, state, counters)`` of a loop's checkpoint of ``key``, or None (see the runner)."""
-    from pembjax.dem.runner import load_checkpoint
+    from pembjax.dem.run_checkpoints import load_checkpoint
     found = load_checkpoint(path, key)
     if found is None:
         return None

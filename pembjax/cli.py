@@ -40,6 +40,7 @@ COMMAND_MODULES = [
     "pembjax.calibrate.cli",
     "pembjax.calibrate.gradient_cli",
     "pembjax.scenes.trapdoor.cli",
+    "pembjax.scenes.trapdoor.grid_cli",
     "pembjax.scenes.reproduce.cli",
 ]
 

@@ -6,8 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from pembjax.scenes.biaxial import (biaxial_sample, biaxial_test, build_phase, friction_angle_through_origin,
-                                    mohr_coulomb_fit, observe_walls, stack_members, wall_stresses)
+from pembjax.scenes.biaxial import biaxial_sample, biaxial_test, friction_angle_through_origin, mohr_coulomb_fit
+from pembjax.scenes.biaxial_walls import build_phase, observe_walls, stack_members, wall_stresses
 
 SIZE = 0.06
 

@@ -8,6 +8,7 @@ import pembjax
 pembjax.enable_x64()
 
 from pembjax.scenes import biaxial as bx  # noqa: E402
+from pembjax.scenes.biaxial_result import monotonic  # noqa: E402
 
 R = 2e-3
 KN = 2.25e7
@@ -53,7 +54,7 @@ def test_unloading_branch_gives_the_lattice_moduli(ks_over_kn):
     ea = res.axial_strain[0]
     assert ea[i0] - ea[it] == pytest.approx(5e-5, rel=0.1) and ea[i1] == pytest.approx(ea[i0], abs=2e-6)
     assert np.all(np.diff(ea[i0:it + 1]) < 0) and np.all(np.diff(ea[it:i1 + 1]) > 0)
-    mono = bx.monotonic(res, "axial_strain")[0]
+    mono = monotonic(res, "axial_strain")[0]
     assert len(mono) == len(ea) - (i1 - i0) and np.all(np.diff(mono) >= 0)
     assert res.to_json()["unload_reload"]["poisson"] == [float(u["poisson"][0])]
 

@@ -191,7 +191,7 @@ def test_checkpoint_resume_is_bit_for_bit(box_scene, tmp_path):
         dem.run(cfg, st, pr, 800, chunk=200, observe=obs, observe_every=100, checkpoint=path,
                 checkpoint_every=1, progress=interrupt)
     assert os.path.exists(path)
-    from pembjax.dem.runner import checkpoint_wall_time
+    from pembjax.dem.run_checkpoints import checkpoint_wall_time
     before = checkpoint_wall_time(path)          # wall time of the part the killed run saved
     assert before > 0
     resumed = dem.run(cfg, st, pr, 800, chunk=200, observe=obs, observe_every=100, checkpoint=path)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pembjax import dem
-from pembjax.dem import contact, engine, runner
+from pembjax.dem import contact, engine, run_checkpoints
 from pembjax.dem.types import STEP_OPTION_DEFAULTS
 
 from dem_helpers import compressed_box
@@ -63,8 +63,9 @@ def test_default_config_is_float64_throughout_and_keys_unchanged(box):
     cfg, st, pr = box
     assert cfg.contact_dtype is None and STEP_OPTION_DEFAULTS["contact_dtype"] is None
     # checkpoint keys of the default cycle are those written before the mode existed; the mode is in its own
-    assert "contact_dtype" not in runner.checkpoint_key(cfg, st, pr)["config"]
-    assert runner.checkpoint_key(cfg.replace(contact_dtype="float32"), st, pr)["config"]["contact_dtype"] == "float32"
+    assert "contact_dtype" not in run_checkpoints.checkpoint_key(cfg, st, pr)["config"]
+    key = run_checkpoints.checkpoint_key(cfg.replace(contact_dtype="float32"), st, pr)
+    assert key["config"]["contact_dtype"] == "float32"
 
 
 def test_derivative_through_the_mixed_step_matches_float64(box):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pembjax import calibrate, dem, store
-from pembjax.dem import engine, runner, stiffness, walls
+from pembjax.dem import engine, run_checkpoints, stiffness, walls
 
 from calibration_reference_cycle import make_batched_smooth_step   # the calibration's former copy
 
@@ -186,8 +186,8 @@ def test_friction_compiled_out_gives_the_mu_0_run(bare):
         assert float(jnp.max(jnp.abs(b.shear))) == 0.0 and float(jnp.max(jnp.abs(b.wall_shear))) == 0.0
         assert float(jnp.max(a.fn)) > 0 if steps == 20 else int(a.n_rebuilds) > int(st.n_rebuilds)
     # the default stays out of the checkpoint key (old checkpoints resume); the choice is named
-    assert "friction" not in runner.checkpoint_key(cfg, st, zero)["config"]
-    assert runner.checkpoint_key(cfg.replace(friction=False), st, zero)["config"]["friction"] is False
+    assert "friction" not in run_checkpoints.checkpoint_key(cfg, st, zero)["config"]
+    assert run_checkpoints.checkpoint_key(cfg.replace(friction=False), st, zero)["config"]["friction"] is False
 
 
 def test_make_params_defaults_follow_the_config(bare):
@@ -228,7 +228,7 @@ def test_gradient_with_respect_to_compiled_out_leaves_is_exactly_zero(bare):
 
 def test_checkpoint_keys_leave_default_choices_out_and_name_others(bare, tmp_path):
     cfg, st, pr = bare
-    key = runner.checkpoint_key(cfg, st, pr)
+    key = run_checkpoints.checkpoint_key(cfg, st, pr)
     for name in ("damping_law", "damping_v_eps", "damping_w_eps", "servo_stiffness"):
         assert name not in key["config"]
     assert "servo_contacts" not in key["params"]
@@ -238,7 +238,7 @@ def test_checkpoint_keys_leave_default_choices_out_and_name_others(bare, tmp_pat
     # a Config with a choice is another run: its checkpoint is refused for the default cycle
     on = cfg.replace(local_damping=True)
     smooth = on.replace(damping_law="tanh", damping_v_eps=1e-3, damping_w_eps=1.0)
-    assert runner.checkpoint_key(smooth, st, pr)["config"]["damping_law"] == "tanh"
+    assert run_checkpoints.checkpoint_key(smooth, st, pr)["config"]["damping_law"] == "tanh"
     p = str(tmp_path / "ck.npz")
     dem.run(smooth, st, pr, 20, chunk=10, checkpoint=p)
     with pytest.raises(store.StoreMismatch, match="damping_law"):

@@ -20,7 +20,8 @@ import pytest
 
 from pembjax import dem, store
 from pembjax.dem import engine
-from pembjax.dem.runner import checkpoint_key
+from pembjax.dem.initial_state import init_state
+from pembjax.dem.run_checkpoints import checkpoint_key
 
 from dem_helpers import RHO, lattice_packing
 
@@ -259,7 +260,7 @@ def test_init_state_refuses_nan(small, kw, match):
             kw[k] = a
     args.update(kw)
     with pytest.raises(ValueError, match=match):
-        engine.init_state(cfg, pos, r, **args)
+        init_state(cfg, pos, r, **args)
 
 
 def test_scene_and_timestep_refuse_nan(small):

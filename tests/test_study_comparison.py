@@ -5,7 +5,7 @@ import json
 import pytest
 
 from pembjax import study
-from pembjax.scenes.reproduce import report
+from pembjax.scenes.reproduce import report, report_md
 
 
 def _case(s, h, b=0.1, ext=True, E=0.68, **kw):
@@ -52,7 +52,7 @@ def test_trends_are_judged_when_two_cases_differ_in_one_of_h_and_s_minus_b():
     assert up["study"] is True and up["pembjax"] is False and up["agrees"] is False
     down, = _rows(rep, "E decreases")
     assert down["agrees"] is True
-    md = "\n".join(report.study_comparison_md(report.study_comparison(rep)))
+    md = "\n".join(report_md.study_comparison_md(report.study_comparison(rep)))
     assert "## The study beside pembjax" in md and "| E increases with h (same s - b) |" in md and "**no**" in md
 
 
@@ -64,4 +64,4 @@ def test_a_single_trapdoor_report_and_json():
     assert fa["scatter"] is None and fa["note"] == "sample size not recorded"
     ext, = [r for r in rows if r["quantity"] == "external failure surface"]
     assert ext["study"] is True and ext["agrees"] is False and "rule" in ext["note"]
-    assert report.study_comparison({}) == [] and report.study_comparison_md([]) == []
+    assert report.study_comparison({}) == [] and report_md.study_comparison_md([]) == []

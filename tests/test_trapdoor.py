@@ -13,7 +13,7 @@ import pytest
 from pembjax import cli
 from pembjax.scenes import trapdoor as T
 from pembjax.scenes.trapdoor import cli as trapdoor_cli
-from pembjax.scenes.trapdoor import grid
+from pembjax.scenes.trapdoor import grid, grid_cli
 
 S, B, H, DELTA = 0.08, 0.04, 0.06, 0.002
 
@@ -148,7 +148,9 @@ def test_plots_and_npz(result, tmp_path):
 
 def _parser():
     p = argparse.ArgumentParser()
-    trapdoor_cli.register(p.add_subparsers(dest="command"))
+    sub = p.add_subparsers(dest="command")
+    trapdoor_cli.register(sub)
+    grid_cli.register(sub)
     return p
 
 

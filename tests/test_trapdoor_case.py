@@ -9,8 +9,8 @@ import pytest
 
 from pembjax.errors import UsageError
 from pembjax.scenes import trapdoor as T
+from pembjax.scenes.trapdoor import case_cli, grid, grid_cli
 from pembjax.scenes.trapdoor import cli as trapdoor_cli
-from pembjax.scenes.trapdoor import grid
 
 
 def _changed(f, v):
@@ -103,7 +103,9 @@ def test_the_case_keeps_its_own_copy_of_the_sample_keywords():
 
 def _args(*argv, command="trapdoor"):
     p = argparse.ArgumentParser()
-    trapdoor_cli.register(p.add_subparsers(dest="command"))
+    sub = p.add_subparsers(dest="command")
+    trapdoor_cli.register(sub)
+    grid_cli.register(sub)
     return p.parse_args([command, *argv])
 
 
@@ -118,20 +120,20 @@ CLI_CHANGES = dict(s=["--s", "0.3"], b=["--b", "0.05"], h=["--h", "0.3"], delta_
 
 def test_every_case_field_is_reachable_from_the_cli_or_deliberately_fixed():
     names = set(T.case.option_names())
-    reach, fixed = set(trapdoor_cli.CASE_FROM_ARGS), set(trapdoor_cli.FIXED_BY_CLI)
+    reach, fixed = set(case_cli.CASE_FROM_ARGS), set(case_cli.FIXED_BY_CLI)
     assert reach | fixed == names and not reach & fixed
     assert set(CLI_CHANGES) == reach
-    base = trapdoor_cli.case_from_args(_args())
+    base = case_cli.case_from_args(_args())
     assert base == T.TrapdoorCase(s=0.32, b=0.1, h=0.4, delta_max=0.01725)      # the CLI's defaults
     for name, argv in CLI_CHANGES.items():
-        case = trapdoor_cli.case_from_args(_args(*argv))
+        case = case_cli.case_from_args(_args(*argv))
         changed = [f.name for f in dataclasses.fields(case) if getattr(case, f.name) != getattr(base, f.name)]
         assert changed == [name], (argv, changed)
     # the grid's stored options (grid_parameters) are exactly the fields the CLI sets
-    assert tuple(trapdoor_cli.CASE_FROM_ARGS) == grid.GRID_KEY_FIELDS
+    assert tuple(case_cli.CASE_FROM_ARGS) == grid.GRID_KEY_FIELDS
     g = _args("--s", "0.1,0.2", "--h", "0.05", "--stages", "3", command="trapdoor-grid")
     g.s, g.h, g.seed = [0.1, 0.2], [0.05], 0      # one grid case's values (cmd_trapdoor_grid sets the seed per case)
-    case = trapdoor_cli.case_from_args(g, 0.2, 0.05)
+    case = case_cli.case_from_args(g, 0.2, 0.05)
     assert (case.s, case.h, case.stages) == (0.2, 0.05, 3)
     assert grid.grid_key(case) == dict(s=0.2, b=0.1, h=0.05, delta_max=0.01725, speed=None,
                                        inertial_number_target=1e-4, sample_method="multilayer", seed=0,
@@ -171,9 +173,9 @@ def test_no_library_module_of_the_trapdoor_imports_the_cli():
     import pathlib
     root = pathlib.Path(__file__).resolve().parents[1]
     files = sorted((root / "pembjax" / "scenes" / "trapdoor").glob("*.py")) + [root / "benchmarks" / "trapdoor.py"]
-    assert len(files) == 12          # the modules of pembjax/scenes/trapdoor and the benchmark
+    assert len(files) == 14          # the modules of pembjax/scenes/trapdoor and the benchmark
     for path in files:
-        if path.name == "cli.py":
+        if "cli" in path.stem:       # the CLI modules: cli, grid_cli, case_cli
             continue
         names = set()
         for node in ast.walk(ast.parse(path.read_text())):
@@ -181,4 +183,4 @@ def test_no_library_module_of_the_trapdoor_imports_the_cli():
                 names |= {node.module or ""} | {f"{node.module}.{a.name}" for a in node.names}
             elif isinstance(node, ast.Import):
                 names |= {a.name for a in node.names}
-        assert not {n for n in names if n.endswith((".cli", "cli_common"))}, (path.name, names)
+        assert not {n for n in names if n.endswith((".cli", "_cli", "cli_common"))}, (path.name, names)

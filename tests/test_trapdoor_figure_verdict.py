@@ -13,6 +13,7 @@ import pytest
 
 from pembjax.scenes import trapdoor as T
 from pembjax.scenes.reproduce import report as R
+from pembjax.scenes.reproduce import report_md
 from pembjax.scenes.trapdoor import cli as trapdoor_cli
 
 S, B, TOP, DELTA = 0.32, 0.1, 0.2, 0.01
@@ -172,5 +173,5 @@ def test_trapdoor_cli_json_and_reproduce_report_carry_the_criteria(tmp_path, mon
     assert "**no external failure surface**" in md and "< f_external = 0.1 | no |" in md
     assert f"| {c['moving_row_w_max']:.3f} | >= f_external = 0.1 | yes |" in md
     assert "| external failure surface | no: the moving zone reaches the surface" in md
-    acc = R.external_criteria_md(_result(_synthetic(0.06)).summary()["external_criteria"])
+    acc = report_md.external_criteria_md(_result(_synthetic(0.06)).summary()["external_criteria"])
     assert "**external failure surface accepted**" in acc[0] and "< f_external = 0.1 | yes |" in "\n".join(acc)

@@ -25,7 +25,7 @@ import pytest
 from dem_helpers import subprocess_env
 
 from pembjax.scenes import trapdoor as T
-from pembjax.scenes.trapdoor import cli as trapdoor_cli
+from pembjax.scenes.trapdoor import grid_cli
 
 CASE = ["--s", "0.06", "--h", "0.04", "--b", "0.02", "--delta", "0.001", "--inertial-number", "1e-3",
         "--records", "4", "--stages", "2", "--sample", "radius_expansion",
@@ -69,7 +69,7 @@ def test_killed_grid_run_resumes_bit_for_bit(tmp_path, env):
     ckdir = out / "cases" / NAME / "checkpoint"
     from pembjax import store
     t_sample = store.peek_meta(str(ckdir / "sample.npz"))["info"]["case_wall_time_s"]
-    from pembjax.dem.runner import checkpoint_wall_time
+    from pembjax.dem.run_checkpoints import checkpoint_wall_time
     t_lower0 = checkpoint_wall_time(str(ckdir / "lower_0.npz"))
     got = _run(out, env)                                             # resume
     with open(out / "cases" / NAME / "summary.json") as f:
@@ -137,7 +137,7 @@ def template():
 
 def _parser():
     p = argparse.ArgumentParser()
-    trapdoor_cli.register(p.add_subparsers(dest="command"))
+    grid_cli.register(p.add_subparsers(dest="command"))
     return p
 
 

@@ -4,7 +4,8 @@ The calibration (``pembjax calibrate``):
 
 - :mod:`pembjax.calibrate.production` -- :func:`calibrate_production`: the production biaxial test as the
   model, secant Levenberg-Marquardt, 95 % intervals from the packings' scatter
-  (:mod:`pembjax.calibrate.intervals`), every run stored (:mod:`pembjax.calibrate.evaluations`)
+  (:mod:`pembjax.calibrate.intervals`), every run stored (:mod:`pembjax.calibrate.evaluations`); its result,
+  :class:`ProductionCalibration`, in :mod:`pembjax.calibrate.production_result`
 - :mod:`pembjax.calibrate.options` -- the parameters (Table 1) and the options objects: :class:`BiaxialModel`,
   :class:`FitOptions`, :class:`IntervalOptions`
 - :mod:`pembjax.calibrate.target` -- target curves (the CSV format, with an optional unload-reload loop)
@@ -18,7 +19,8 @@ The gradient-based research path (``pembjax calibrate-gradient``):
 
 - :mod:`pembjax.calibrate.forward` -- the differentiable forward model (batched biaxial scenes ->
   q(eps_a), eps_v(eps_a)): :func:`make_problem`, :func:`matched_problem` (matched to the production
-  biaxial test), :func:`make_forward`, :func:`simulate`, :func:`target_from_simulation`
+  biaxial test), :func:`make_forward`; :mod:`pembjax.calibrate.simulation` -- :func:`simulate`,
+  :func:`check_aux`, :func:`target_from_simulation` (one run of it)
 - :mod:`pembjax.calibrate.loss` -- residuals, losses and their jitted derivatives; the smooth peak angle
 - :mod:`pembjax.calibrate.optim` -- Levenberg-Marquardt as an optax-style transform (both paths use it)
 - :mod:`pembjax.calibrate.fit` -- :func:`calibrate` (kn, ks, mu) and :func:`fit_friction_angle` (mu)
@@ -26,8 +28,7 @@ The gradient-based research path (``pembjax calibrate-gradient``):
 The packings both paths run on are made and cached by :mod:`pembjax.samples.packings`.
 """
 from pembjax.calibrate.fit import CalibrationResult, calibrate, fit_friction_angle
-from pembjax.calibrate.forward import (BiaxialProblem, check_aux, make_forward, make_problem, matched_problem,
-                                       simulate, target_from_simulation)
+from pembjax.calibrate.forward import BiaxialProblem, make_forward, make_problem, matched_problem
 from pembjax.calibrate.insilico import curves_target, macro_target
 from pembjax.calibrate.loss import (grid_residuals, loss_from_residuals, make_residuals, make_value,
                                     make_value_and_grad, packing_whitening, peak_friction_angle,
@@ -36,7 +37,9 @@ from pembjax.calibrate.macro import MacroTarget, MacroValue, load_macro_csv, phi
 from pembjax.calibrate.optim import LevenbergMarquardt, LMState, gauss_newton_se, levenberg_marquardt
 from pembjax.calibrate.options import (NAMES, TABLE1, THETA_REF, BiaxialModel, FitOptions, IntervalOptions,
                                        biaxial_default, parse_fix)
-from pembjax.calibrate.production import ProductionCalibration, calibrate_production
+from pembjax.calibrate.production import calibrate_production
+from pembjax.calibrate.production_result import ProductionCalibration
+from pembjax.calibrate.simulation import check_aux, simulate, target_from_simulation
 from pembjax.calibrate.target import Target, TargetError, load_replicates, load_target_csv, truncate
 from pembjax.samples.packings import make_packings
 

@@ -41,14 +41,15 @@ def run_member(pos: np.ndarray, radii: np.ndarray, size: float, sigma3: float, t
     processes can run it."""
     from pembjax.runtime.compile_timer import CompileTimer
     from pembjax.scenes import biaxial as bx
+    from pembjax.scenes.biaxial_result import monotonic
     t0 = time.perf_counter()
     timer = CompileTimer()
     kn, ks, mu = (float(x) for x in theta)
     res = bx.biaxial_test(pos, radii, size, size, [float(sigma3)], kn=kn, ks=ks, mu=mu,
                           axial_strain=float(axial_strain), **options)
     compile_s = timer.seconds
-    out = dict(eps_a=bx.monotonic(res, "axial_strain")[0], q=bx.monotonic(res, "q")[0],
-               eps_v=bx.monotonic(res, "volumetric_strain")[0], peak_q=float(res.peak_q[0]),
+    out = dict(eps_a=monotonic(res, "axial_strain")[0], q=monotonic(res, "q")[0],
+               eps_v=monotonic(res, "volumetric_strain")[0], peak_q=float(res.peak_q[0]),
                steps=int(res.steps["consolidation"] + res.steps["shear"]), wall_s=time.perf_counter() - t0,
                compile_s=float(compile_s or 0.0))
     if res.unload_reload:                 # the loop's elastic moduli; the curves above leave it out

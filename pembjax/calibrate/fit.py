@@ -19,10 +19,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pembjax.calibrate.forward import BiaxialProblem, check_aux, make_forward
+from pembjax.calibrate.forward import BiaxialProblem, make_forward
 from pembjax.calibrate.loss import make_residuals, make_value, make_value_and_grad, peak_friction_angle
 from pembjax.calibrate.optim import gauss_newton_se, levenberg_marquardt
 from pembjax.calibrate.options import NAMES, THETA_REF
+from pembjax.calibrate.simulation import check_aux
 from pembjax.calibrate.target import Target
 
 

@@ -13,8 +13,8 @@ leading batch axis, packing-major); :func:`make_forward` returns ``forward(theta
    packing ensemble.
 
 kn, ks, mu are traced (the walls follow the particle stiffness, as in :mod:`pembjax.scenes.biaxial`,
-whose :func:`~pembjax.scenes.biaxial.build_phase`, :func:`~pembjax.scenes.biaxial.observe_walls` and
-:func:`~pembjax.scenes.biaxial.wall_stresses` set up and read the scenes; walls are frictionless).
+whose :func:`~pembjax.scenes.biaxial_walls.build_phase`, :func:`~pembjax.scenes.biaxial_walls.observe_walls`
+and :func:`~pembjax.scenes.biaxial_walls.wall_stresses` set up and read the scenes; walls are frictionless).
 Everything is differentiable in forward and reverse mode.
 
 Derivatives: the engine's cycle is used with two changes that make the model piecewise smooth
@@ -35,9 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from pembjax.calibrate.options import THETA_REF, biaxial_default
-from pembjax.calibrate.target import Target
 from pembjax.dem import engine
-from pembjax.scenes import biaxial as bx
+from pembjax.scenes import biaxial_walls as bw
 from pembjax.study import CONFINING_PA, DAMPING, DENSITY, DT
 
 @dataclass
@@ -95,7 +94,7 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
     ``consolidation_steps`` then only re-adjust the sample to the traced (kn, ks, mu) instead of
     compacting it from the radius-expansion state (shorter graph, no violent start-up transient).
 
-    ``damping_frame``: the local damping's frame, as in :func:`pembjax.scenes.biaxial.build_phase`
+    ``damping_frame``: the local damping's frame, as in :func:`pembjax.scenes.biaxial_walls.build_phase`
     (``"absolute"``, PFC's, or ``"affine"``, the production biaxial test's default, which puts no drag
     on the imposed deformation).
     """
@@ -115,7 +114,7 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
     # capacities large enough for every packing (checked after every forward run via overflow)
     caps = []
     for pos, r in packings:
-        c, _, _ = bx.build_phase(pos, r, width, height, "consolidate", **kw)
+        c, _, _ = bw.build_phase(pos, r, width, height, "consolidate", **kw)
         caps.append((c.nbr_capacity, c.cell_capacity, c.pair_capacity, c.wall_capacity))
     K = max(c[0] for c in caps) + 2
     C = max(c[1] for c in caps) + 1
@@ -123,17 +122,17 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
     Wc = max(c[3] for c in caps) + 16
     states = []
     for pos, r in packings:
-        cfg_c, st, pr_c = bx.build_phase(pos, r, width, height, "consolidate", nbr_capacity=K,
+        cfg_c, st, pr_c = bw.build_phase(pos, r, width, height, "consolidate", nbr_capacity=K,
                                          cell_capacity=C, pair_capacity=Pc, wall_capacity=Wc, **kw)
         states.append(st)
-    cfg_s, _, pr_s = bx.build_phase(packings[0][0], packings[0][1], width, height, "shear", nbr_capacity=K,
+    cfg_s, _, pr_s = bw.build_phase(packings[0][0], packings[0][1], width, height, "shear", nbr_capacity=K,
                                     cell_capacity=C, pair_capacity=Pc, wall_capacity=Wc, **kw)
     S, P = len(confining), len(packings)
     B = S * P
     stack = lambda trees: jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)  # noqa: E731
     state0 = stack([st for st in states for _ in range(S)])
     sig = np.tile(confining, P)
-    prc = bx.stack_members(pr_c.replace(wall_mu=jnp.full_like(pr_c.wall_mu, wall_mu)), B)
+    prc = bw.stack_members(pr_c.replace(wall_mu=jnp.full_like(pr_c.wall_mu, wall_mu)), B)
     prc = prc.replace(servo_stress=jnp.asarray(np.outer(sig, [0.0, 1.0, 1.0, 1.0])))
     r_all = np.asarray(packings[0][1])
     d_mean = float(np.mean(2 * r_all))
@@ -144,7 +143,7 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
             raise ValueError(f"record_steps must be >= 1; got {record_steps}")
         n_records = max(1, -(-n_steps // int(record_steps)))
     every = max(1, -(-n_steps // n_records))
-    prs = bx.stack_members(pr_s.replace(wall_mu=jnp.full_like(pr_s.wall_mu, wall_mu)), B)
+    prs = bw.stack_members(pr_s.replace(wall_mu=jnp.full_like(pr_s.wall_mu, wall_mu)), B)
     prs = prs.replace(servo_stress=jnp.asarray(np.outer(sig, [0.0, 1.0, 0.0, 1.0])),
                       wall_velocity=jnp.asarray(np.tile(np.array([[0, 0], [0, 0], [0, -v], [0, 0]], float),
                                                         (B, 1, 1))))
@@ -263,7 +262,7 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
     tangent_decay = float(tangent_decay)
     pb = problem
     step_c, step_s = _steps(pb)
-    obs = jax.vmap(bx.observe_walls)
+    obs = jax.vmap(bw.observe_walls)
     nblk, rem = divmod(pb.consolidation_steps, consolidation_block)
     S, P, R = len(pb.confining), pb.n_packings, pb.n_records
 
@@ -312,7 +311,7 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
         theta = jnp.asarray(theta)
         rec, overflow = run(theta, *args0)
         rec = {k: v[:B] for k, v in rec.items()}
-        s1, s3, w, h = bx.wall_stresses(rec)
+        s1, s3, w, h = bw.wall_stresses(rec)
         eps_a = 1 - h / h[:, :1]
         eps_v = 1 - (w * h) / (w[:, :1] * h[:, :1])
         q = s1 - s3
@@ -322,32 +321,3 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
         aux = dict(overflow=overflow.any(), sigma3_c=s3[:, 0], sigma1_c=s1[:, 0])
         return curves, aux
     return forward
-
-
-def simulate(problem: BiaxialProblem, theta: Optional[Sequence[float]] = None, *,
-             devices: Optional[Sequence] = None) -> dict:
-    """Run the forward model once (jitted; ``devices`` as in :func:`make_forward`) and return host arrays;
-    raises if a capacity overflowed."""
-    th = THETA_REF if theta is None else np.asarray(theta, float)
-    curves, aux = jax.jit(make_forward(problem, checkpoint=False, devices=devices))(jnp.asarray(th))
-    check_aux(aux)
-    out = {k: np.asarray(v) for k, v in curves.items()}
-    out.update(sigma3_c=np.asarray(aux["sigma3_c"]), sigma1_c=np.asarray(aux["sigma1_c"]))
-    return out
-
-
-def check_aux(aux: dict) -> None:
-    """Raise RuntimeError if the forward model's ``aux["overflow"]`` says a capacity was exceeded (the
-    curves of that evaluation are then invalid)."""
-    if bool(aux["overflow"]):
-        raise RuntimeError("a neighbour/cell capacity overflowed inside the calibration graph; "
-                           "the curves are invalid (rebuild the problem with larger capacities)")
-
-
-def target_from_simulation(problem: BiaxialProblem, theta: Optional[Sequence[float]] = None,
-                           label: str = "in-silico") -> Target:
-    """Curves of the forward model at ``theta`` (default Table 1) as a :class:`Target` (ensemble means)."""
-    out = simulate(problem, theta)
-    curves = {float(s3): (out["eps_a"][k], out["q"][k], out["eps_v"][k])
-              for k, s3 in enumerate(problem.confining)}
-    return Target(curves=curves, label=label)

@@ -97,7 +97,7 @@ def _log(*a: Any) -> None:
 def cmd_calibrate_gradient(args: argparse.Namespace) -> int:
     from pembjax import calibrate as cal
     from pembjax.calibrate.report import plot_gradient_fit, write_history, write_result
-    from pembjax.calibrate.cli import theta_option
+    from pembjax.calibrate.checks_cli import theta_option
     from pembjax.calibrate.target import TargetError, load_target_csv
     from pembjax.dem.memory import disks_in_area
     check_args(args, CHECKS)

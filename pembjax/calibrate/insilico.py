@@ -17,6 +17,7 @@ from pembjax.calibrate.macro import QUANTITIES, MacroTarget, MacroValue, macro_v
 from pembjax.calibrate.options import THETA_REF, biaxial_default
 from pembjax.calibrate.target import Target
 from pembjax.scenes import biaxial as bx
+from pembjax.scenes.biaxial_result import monotonic
 
 #: the packings of in-silico targets start at this seed (never a model or replicate seed of a fit)
 IN_SILICO_SEEDS_FROM = 101
@@ -43,7 +44,7 @@ def curves_target(packings: Sequence, width: float, height: float, confining: Se
     q_all, v_all, pk, ur = [], [], [], []
     for pos, r in packings:
         res = bx.biaxial_test(pos, r, width, height, confining, **biaxial_kw)
-        ea, q, ev = (bx.monotonic(res, n) for n in ("axial_strain", "q", "volumetric_strain"))
+        ea, q, ev = (monotonic(res, n) for n in ("axial_strain", "q", "volumetric_strain"))
         q_all.append([np.interp(grid, ea[k], q[k]) for k in range(len(confining))])
         v_all.append([np.interp(grid, ea[k], ev[k]) for k in range(len(confining))])
         pk.append(res.peak_q)

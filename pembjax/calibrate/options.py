@@ -28,7 +28,7 @@ NAMES = ("kn", "ks", "mu")
 TABLE1 = {"kn": KN, "ks": KS, "mu": MU}     # study Table 1 [N/m, N/m, -]
 THETA_REF = np.array([TABLE1["kn"], TABLE1["ks"], TABLE1["mu"]])
 UNITS = {"kn": "N/m", "ks": "N/m", "mu": "-"}
-#: the estimates of a production calibration (pembjax.calibrate.production.ESTIMATE_METHODS: how each is made)
+#: the estimates of a production calibration (how each is made: pembjax.calibrate.production_result.ESTIMATE_METHODS)
 ESTIMATES = ("all_packings", "model_packings")
 
 

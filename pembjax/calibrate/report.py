@@ -17,7 +17,7 @@ from pembjax import atomic
 
 if TYPE_CHECKING:
     from pembjax.calibrate.macro import MacroTarget
-    from pembjax.calibrate.production import ProductionCalibration
+    from pembjax.calibrate.production_result import ProductionCalibration
     from pembjax.calibrate.target import Target
 
 HISTORY_FIELDS = ["iter", "evals", "loss", "kn", "ks", "mu", "grad_norm", "wall_s"]

@@ -10,7 +10,7 @@ Between two chunks the runner (on the host)
 * records observations, shows progress (:mod:`pembjax.progress`: a bar or log lines, rate and ETA with
   the compile time apart), calls the chunk hooks (e.g. :class:`pembjax.output.Dumper`, which writes
   frames for ParaView / OVITO as the run goes), and writes checkpoints from which a run resumes
-  bit-for-bit (the chunk schedule is anchored at absolute step counts).
+  bit-for-bit (the chunk schedule is anchored at absolute step counts; :mod:`pembjax.dem.run_checkpoints`).
 
 Hooks see the state only between chunks: a hook that wants a frame every N steps gets it at the first
 chunk boundary at or after each multiple of N (exactly every N steps when N is a multiple of the chunk
@@ -24,22 +24,21 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-import dataclasses
 import functools
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Iterator, Optional, Sequence, Tuple, Union
+from typing import Callable, Iterator, Optional, Sequence, Union
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pembjax import store
 from pembjax.dem import engine, neighbors, stiffness
 from pembjax.dem.parameters import check_params
+from pembjax.dem.run_checkpoints import checkpoint_key, load_checkpoint, save_checkpoint, stack_records
 from pembjax.dem.timestep import check_timestep
-from pembjax.dem.types import STEP_OPTION_DEFAULTS, Config, Params, State, WallSpec
+from pembjax.dem.types import Config, Params, State
 from pembjax.progress import ChunkProgress
 
 
@@ -318,7 +317,7 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
             raise SimulationError(
                 f"{label}: {msg} at step {int(np.max(s.step))}; the state of step {done} and all records "
                 f"before it are kept", cause=cause, step=int(np.max(s.step)), particle=i, state=state,
-                records=_stack(records), config=config)
+                records=stack_records(records), config=config)
         step_now = int(np.max(new.step))
         state = new
         done = step_now
@@ -336,7 +335,7 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
             h(done - start_step, target - start_step, state)
     if bar is not None:
         bar.close()
-    return RunResult(config=config, state=state, records=_stack(records), steps=done - start_step,
+    return RunResult(config=config, state=state, records=stack_records(records), steps=done - start_step,
                      wall_time_s=prior + time.perf_counter() - t0, reallocations=realloc,
                      resumed_wall_time_s=prior, resumed=resumed)
 
@@ -350,13 +349,6 @@ def _flatten_obs(obs):
     return flat
 
 
-def _stack(records):
-    if not records:
-        return {}
-    keys = records[0].keys()
-    return {k: np.concatenate([r[k] for r in records], axis=0) for k in keys}
-
-
 def _count(name, v, lo):
     """``v`` as an int if it is an integer (Python or numpy; not a bool, not a float) >= ``lo``."""
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
@@ -364,79 +356,3 @@ def _count(name, v, lo):
     if v < lo:
         raise ValueError(f"{name} must be an integer >= {lo}; got {v!r}")
     return int(v)
-
-
-# ------------------------------------------------------------------ checkpoints
-#
-# A checkpoint is a :mod:`pembjax.store` file: the state's leaves (``state__<leaf>``), the records so far
-# (``rec__<name>``), the (possibly re-allocated) Config, the wall time so far and the caller's extras in its
-# metadata, under a key naming everything that determines the trajectory (see :func:`checkpoint_key`).
-# A file of another key is refused (StoreMismatch, a ValueError); a damaged one is ignored with a
-# StoreWarning and the run starts over (and overwrites it).
-
-CHECKPOINT_VERSION = 3  # 2: pair list (State.pairs, pair_slot; per-pair shear and fn); 3: wall candidates
-
-
-def _callable_name(f) -> Optional[str]:
-    if f is None:
-        return None
-    return f"{getattr(f, '__module__', '?')}.{getattr(f, '__qualname__', type(f).__name__)}"
-
-
-def checkpoint_key(config: Config, state: State, params: Params, *, kind: str = "pembjax.dem.run",
-                   **settings) -> dict:
-    """The key of a checkpoint: ``kind`` and version, the Config, every Params value, the initial state's
-    fingerprint (sha256 of all its leaves, so also its step and dtype) and the caller's ``settings``
-    (the runner: n_steps, chunk, observe_every, the observer's name, batched).
-
-    The step's named choices of the Config (``damping_law``, its widths, ``servo_stiffness``) enter the key
-    only where they differ from their defaults, and ``params.servo_contacts`` only with
-    ``servo_stiffness="fixed"`` (the one rule that uses it): keys of the default cycle are those written
-    before these choices existed, so such checkpoints still resume."""
-    cfg = {f.name: getattr(config, f.name) for f in dataclasses.fields(Config)
-           if not (f.name in STEP_OPTION_DEFAULTS and getattr(config, f.name) == STEP_OPTION_DEFAULTS[f.name])}
-    unused = () if config.servo_stiffness == "fixed" else ("servo_contacts",)
-    return dict(kind=kind, version=CHECKPOINT_VERSION, config=cfg,
-                params={f.name: np.asarray(getattr(params, f.name)) for f in dataclasses.fields(Params)
-                        if f.name not in unused},
-                initial_state=store.fingerprint(state),
-                **{k: (_callable_name(v) if callable(v) else v) for k, v in settings.items()})
-
-
-def _config_from_dict(d: dict) -> Config:
-    d = dict(d)
-    d["walls"] = tuple(WallSpec(**{**w, "servo_length_walls": tuple(w["servo_length_walls"])
-                                   if w["servo_length_walls"] is not None else None})
-                       for w in d["walls"])
-    d["box"] = tuple(d["box"])
-    return Config(**d)
-
-
-def save_checkpoint(path: str, key: dict, config: Config, state: State, records: list, wall_time_s: float = 0.0,
-                    extra: Optional[dict] = None) -> None:
-    """Write a keyed, checksummed, atomic checkpoint (state leaves, config, records, wall time so far [s],
-    and the JSON-ready ``extra`` dict)."""
-    arrays = {f"state__{f.name}": np.asarray(getattr(state, f.name)) for f in dataclasses.fields(State)}
-    arrays.update({f"rec__{k}": v for k, v in _stack(records).items()})
-    store.save(path, key, arrays, meta=dict(config=config, wall_time_s=float(wall_time_s), extra=extra or {}))
-
-
-def checkpoint_wall_time(path: str) -> float:
-    """Wall time [s] a checkpoint's run had spent when it was written (raises ValueError if damaged)."""
-    return float(store.peek_meta(path)["wall_time_s"])
-
-
-def load_checkpoint(path: str, key: dict) -> Optional[Tuple[Config, State, list, dict]]:
-    """``(config, state, records, meta)`` of a checkpoint of exactly ``key``; None if there is none or it is
-    damaged (with a StoreWarning); StoreMismatch (ValueError) if it belongs to another run."""
-    found = store.load(path, key, what="checkpoint", on_mismatch="refuse")
-    if found is None:
-        return None
-    z = found.arrays
-    try:
-        leaves = {f.name: jnp.asarray(z[f"state__{f.name}"]) for f in dataclasses.fields(State)}
-        ck_config = _config_from_dict(found.meta["config"])
-    except (KeyError, TypeError) as e:
-        raise ValueError(f"checkpoint {path} is incomplete ({type(e).__name__}: {e})") from None
-    recs = {k[5:]: z[k] for k in z if k.startswith("rec__")}
-    return ck_config, State(**leaves), ([recs] if recs else []), found.meta

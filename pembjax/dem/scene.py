@@ -16,7 +16,7 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pembjax.dem import engine, stiffness
+from pembjax.dem import engine, initial_state, stiffness
 from pembjax.dem.types import FIXED, PLANE, SEGMENT, SERVO, VELOCITY, Config, Params, State, WallSpec
 from pembjax.study import DAMPING, DENSITY, DT, GRAVITY, KN, KS, MU
 
@@ -146,7 +146,7 @@ class Scene:
             servo_stress=[w["servo_stress"] for w in self.walls] or None,
             servo_length=[w["servo_length"] for w in self.walls] or None,
             servo_gain=servo_gain, servo_vmax=servo_vmax)
-        state = engine.init_state(
+        state = initial_state.init_state(
             config, pos, rad, density=self.density, vel=self.velocities, omega=self.omegas,
             wall_p0=np.array([w["p0"] for w in self.walls]).reshape(-1, 2) if self.walls else None,
             wall_p1=np.array([w["p1"] for w in self.walls]).reshape(-1, 2) if self.walls else None,

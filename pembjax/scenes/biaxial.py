@@ -32,174 +32,33 @@ convention. ``sigma1_floor`` and ``floor_over_top_to_peak`` tell how quasi-stati
 """
 from __future__ import annotations
 
-import dataclasses
 import logging
 import time
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pembjax import dem
 from pembjax.dem import observables
 from pembjax.dem.members import batch_mode, run_members
 from pembjax.scenes.biaxial_analysis import (friction_angle_through_origin, mohr_coulomb_fit,  # noqa: F401
                                              unload_branch_moduli)
+from pembjax.scenes.biaxial_result import BiaxialResult
+from pembjax.scenes.biaxial_walls import build_phase, observe_walls, stack_members, wall_stresses
 from pembjax.study import CONFINING_PA, DAMPING, DENSITY, DT, KN, KS, MU, POROSITY
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
-    from pembjax.dem.types import Config, Params, State
-
 logger = logging.getLogger("pembjax.scenes.biaxial")
 
-FLOOR, RIGHT, TOP, LEFT = 0, 1, 2, 3
-
-
-@dataclass
-class BiaxialResult:
-    """Curves and derived values of a biaxial test (SI units; stresses in Pa, compression positive).
-
-    Arrays with two axes are (confining stress, record).
-    """
-    confining: np.ndarray
-    axial_strain: np.ndarray
-    volumetric_strain: np.ndarray
-    sigma1: np.ndarray
-    sigma3: np.ndarray
-    q: np.ndarray
-    peak_q: np.ndarray
-    peak_friction_angle_deg: np.ndarray
-    residual_q: np.ndarray
-    initial_modulus: np.ndarray          # E50 = (q_peak / 2) / eps_a at q_peak / 2 [Pa]
-    # the study's friction angle: eq. 4 with c = 0, the envelope through the origin over the peak states
-    friction_angle_deg: float
-    friction_angle_se_deg: float
-    # the Mohr-Coulomb fit with a free cohesion over the peak states (not the study's definition)
-    mohr_coulomb_friction_angle_deg: float
-    mohr_coulomb_friction_angle_se_deg: float
-    cohesion_pa: float
-    cohesion_se_pa: float
-    porosity: float
-    platen_speed: float
-    inertial_number: np.ndarray
-    n_particles: int
-    steps: dict = field(default_factory=dict)
-    wall_time_s: dict = field(default_factory=dict)
-    # eq. 4 at the residual state (mean q and sigma_3 over the last 10 % of the records), per sigma_3
-    residual_friction_angle_deg: np.ndarray = None
-    # sigma_1 from the floor's force (the top platen's is ``sigma1``); they differ by the net force on the
-    # particles (inertia, and PFC's local damping on the absolute velocity: ``damping_frame="absolute"``)
-    sigma1_floor: np.ndarray = None
-    # mean floor force / mean top-platen force over the loading up to the peak of q, per sigma_3 (1 in
-    # a quasi-static test)
-    floor_over_top_to_peak: np.ndarray = None
-    damping_frame: str = "affine"
-    # the unload-reload loop (``unload_reload`` of :func:`biaxial_test`), else None: dict of per-sigma_3
-    # arrays ``modulus`` E_ur [Pa] and ``poisson`` nu_ur [-] of the unloading branch, the loop's ``at``
-    # and ``strain`` [-], and the record indices ``start``, ``turn``, ``end`` (unloading from start to turn,
-    # reloading from turn to end); :func:`monotonic` gives the curves without the loop
-    unload_reload: dict | None = None
-
-    def to_json(self) -> dict:
-        out = {}
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, dict):
-                v = {k: x.tolist() if isinstance(x, np.ndarray) else x for k, x in v.items()}
-            out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
-        return out
-
-
-def monotonic(res: BiaxialResult, name: str = "q") -> np.ndarray:
-    """The records of ``name`` (an attribute of shape (S, R + 1): ``q``, ``axial_strain``, ...) without
-    the unload-reload loop's records (those after its start up to its end), so that the axial strain
-    grows monotonically; the arrays themselves when the test had no loop."""
-    a = np.asarray(getattr(res, name))
-    if not res.unload_reload:
-        return a
-    i0, i1 = int(res.unload_reload["start"]), int(res.unload_reload["end"])
-    return np.concatenate([a[:, :i0 + 1], a[:, i1 + 1:]], axis=1)
-
-
-def _walls(scene, width, height, phase):
-    servo_side = dict(kind="plane", mode="servo", servo_length_walls=(TOP, FLOOR))
-    scene.add_wall((0.0, 0.0), (width, 0.0), kind="plane", name="floor")
-    scene.add_wall((width, 0.0), (width, height), name="right", **servo_side)
-    if phase == "consolidate":
-        scene.add_wall((width, height), (0.0, height), kind="plane", mode="servo",
-                       servo_length_walls=(RIGHT, LEFT), name="top")
-    else:
-        scene.add_wall((width, height), (0.0, height), kind="plane", mode="velocity", name="top")
-    scene.add_wall((0.0, height), (0.0, 0.0), name="left", **servo_side)
-
-
-DAMPING_FRAMES = {"affine": (LEFT, RIGHT, FLOOR, TOP), "absolute": None}
 
 #: the defaults of :func:`biaxial_test`'s ``unload_reload`` loop: from 0.5 % axial strain, unload by 0.1 %
 #: at the platen's speed, 10 records each way (at 200 mm the loop's nu_ur then moves with ks by about
 #: a packing std per 10 %; a smaller, slower loop near the peak sees the plastic flow instead:
 #: benchmarks/calibration.md, "What sees ks")
 UNLOAD_RELOAD = dict(at=0.005, strain=1e-3, speed=1.0, records=10)
-
-
-def build_phase(pos: ArrayLike, radii: ArrayLike, width: float, height: float, phase: str, *, kn: float, ks: float,
-                mu: float, wall_mu: float, density: float, damping: float, dt: float, box: tuple, servo_vmax: float,
-                nbr_capacity: int | None = None, cell_capacity: int | None = None,
-                pair_capacity: int | None = None, wall_capacity: int | None = None,
-                damping_frame: str = "absolute", contact_dtype: str | None = None) -> tuple[Config, State, Params]:
-    """The engine's ``(config, state, params)`` of one sample in one phase of the biaxial test.
-
-    ``pos`` (N, 2), ``radii`` (N,) [m] fill 0 <= x <= width, 0 <= y <= height; ``phase`` is
-    ``"consolidate"`` (top platen a servo wall) or ``"shear"`` (top platen at a prescribed velocity);
-    walls numbered :data:`FLOOR`, :data:`RIGHT`, :data:`TOP`, :data:`LEFT`, no gravity. kn, ks [N/m], mu,
-    wall_mu [-], density [kg/m^3], damping [-], dt [s], box (x0, x1, y0, y1) [m], servo_vmax [m/s]; the
-    capacities default to the engine's estimate (give them to share one config between samples/phases).
-    damping_frame: ``"absolute"`` (PFC's local damping on the absolute velocity; the default here, which
-    the calibration's forward model uses) or ``"affine"`` (on the velocity relative to the four walls'
-    affine field, :data:`DAMPING_FRAMES`; :func:`biaxial_test`'s default). contact_dtype: None (float64
-    throughout) or ``"float32"``, the mixed-precision mode (:class:`pembjax.dem.types.Config`).
-    """
-    if phase not in ("consolidate", "shear"):
-        raise ValueError(f"phase must be 'consolidate' or 'shear'; got {phase!r}")
-    if damping_frame not in DAMPING_FRAMES:
-        raise ValueError(f"damping_frame must be one of {sorted(DAMPING_FRAMES)}; got {damping_frame!r}")
-    sc = dem.Scene(pos, radii, density=density)
-    _walls(sc, width, height, phase)
-    return sc.build(kn=kn, ks=ks, mu=mu, damping=damping, gravity=None, dt=dt, box=box,
-                    servo_vmax=servo_vmax, nbr_capacity=nbr_capacity, cell_capacity=cell_capacity,
-                    pair_capacity=pair_capacity, wall_capacity=wall_capacity,
-                    max_overlap=0.5, damping_frame=DAMPING_FRAMES[damping_frame], contact_dtype=contact_dtype)
-
-
-def stack_members(tree: Any, n: int) -> Any:
-    """``n`` copies of a pytree (a State or Params) stacked on a new leading batch axis."""
-    return jax.tree_util.tree_map(lambda x: jnp.stack([x] * n), tree)
-
-
-def observe_walls(s: State) -> dict:
-    """The record of one (unbatched) state: wall positions ``top``, ``floor`` (y), ``right``, ``left`` (x)
-    [m] and the compressive wall forces ``f_top``, ``f_floor``, ``f_right``, ``f_left`` [N/m] (unit
-    thickness, compression positive). Traceable (an ``observe`` for :func:`pembjax.dem.run`; vmap it for a
-    batch)."""
-    return dict(top=s.wall_p0[TOP, 1], floor=s.wall_p0[FLOOR, 1], right=s.wall_p0[RIGHT, 0],
-                left=s.wall_p0[LEFT, 0], f_top=s.wall_force[TOP, 1], f_floor=-s.wall_force[FLOOR, 1],
-                f_right=s.wall_force[RIGHT, 0],
-                f_left=-s.wall_force[LEFT, 0])
-
-
-def wall_stresses(rec: dict) -> tuple[Any, Any, Any, Any]:
-    """``(sigma_1, sigma_3, width, height)`` from records of :func:`observe_walls` (any shape, numpy or
-    jax): sigma_1 = F_top / width, sigma_3 = mean side force / height [Pa], compression positive; width,
-    height [m] the current gaps between the walls."""
-    w = rec["right"] - rec["left"]
-    h = rec["top"] - rec["floor"]
-    s1 = rec["f_top"] / w
-    s3 = 0.5 * (rec["f_right"] + rec["f_left"]) / h
-    return s1, s3, w, h
 
 
 def biaxial_sample(size: float = 0.2, porosity: float = POROSITY, *, seed: int = 0,
@@ -221,7 +80,7 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     confining: sigma_3 values [Pa], run as one batch. axial_strain: final eps_a. Consolidation runs in
     chunks until sigma_1 and sigma_3 are within ``consolidation_tol`` of the target (at most
     ``consolidation_steps``). The platen speed ramps up linearly over the first ``ramp_records``
-    records (0: start at full speed). Returns a :class:`BiaxialResult`.
+    records (0: start at full speed). Returns a :class:`~pembjax.scenes.biaxial_result.BiaxialResult`.
 
     damping_frame: ``"affine"`` (default): the local damping acts on each particle's velocity relative
     to the affine field of the four walls (the homogeneous deformation they impose), so that it damps
@@ -239,8 +98,8 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     its speed, then reloads as far, recording ``n`` records each way, and the test goes on to
     ``axial_strain``. The unloading branch gives the
     elastic moduli E_ur and nu_ur (:func:`unload_branch_moduli`; ``unload_reload`` of the result), in
-    which ks shows (benchmarks/calibration.md); the loop's records stay in the curves (:func:`monotonic`
-    takes them out).
+    which ks shows (benchmarks/calibration.md); the loop's records stay in the curves
+    (:func:`~pembjax.scenes.biaxial_result.monotonic` takes them out).
 
     contact_dtype: None (default: float64 throughout) or ``"float32"``: the mixed-precision mode
     (:class:`pembjax.dem.types.Config`; its error: benchmarks/mixed_precision.md).

@@ -1,4 +1,4 @@
-"""Files of a biaxial test's result (:class:`pembjax.scenes.biaxial.BiaxialResult`): the curves as CSV
+"""Files of a biaxial test's result (:class:`pembjax.scenes.biaxial_result.BiaxialResult`): the curves as CSV
 (:func:`write_outputs`) and two figures, q / eps_v against eps_a (:func:`plot_curves`) and the peak
 Mohr circles with the fitted envelopes (:func:`plot_mohr`). Used by ``pembjax biaxial`` and
 ``pembjax reproduce``. Stresses in Pa in the CSV, kPa on the figures; the user's matplotlib backend is
@@ -15,7 +15,7 @@ import numpy as np
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from pembjax.scenes.biaxial import BiaxialResult
+    from pembjax.scenes.biaxial_result import BiaxialResult
 
 
 def write_outputs(res: BiaxialResult, out: str) -> None:

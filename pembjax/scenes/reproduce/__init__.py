@@ -35,6 +35,7 @@ The package: :mod:`~pembjax.scenes.reproduce.config` (scales, constants, :func:`
 :mod:`~pembjax.scenes.reproduce.stages` (the computations),
 :mod:`~pembjax.scenes.reproduce.pipeline` (the stages of a configuration, the keyed stage files, :func:`run`),
 :mod:`~pembjax.scenes.reproduce.report` (report.md / report.json),
+:mod:`~pembjax.scenes.reproduce.report_md` (report.md's text),
 :mod:`~pembjax.scenes.reproduce.figures` (the figures it draws itself) and
 :mod:`~pembjax.scenes.reproduce.cli` (the ``pembjax reproduce`` command; a CLI module, not imported here).
 """
@@ -46,7 +47,8 @@ from pembjax.scenes.reproduce.config import (CASE_1A, CASE_EXTERNAL, CASE_NO_EXT
 from pembjax.scenes.reproduce.figures import plot_arching, plot_stress
 from pembjax.scenes.reproduce.pipeline import (Context, Stage, load_stage, registry, run, save_stage, stage_key,
                                                stage_path)
-from pembjax.scenes.reproduce.report import build_report, command_line, markdown
+from pembjax.scenes.reproduce.report import build_report, command_line
+from pembjax.scenes.reproduce.report_md import markdown
 from pembjax.scenes.reproduce.stages import (FIT_FAILURES, MODEL_PHI, held_sigma, model_phi_deg, one_fit,
                                              stage_biaxial, stage_case, stage_fit, stage_models)
 

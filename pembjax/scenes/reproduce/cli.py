@@ -15,8 +15,8 @@ from pembjax.cli_common import add_json_option, add_out_option, check_output_tre
 from pembjax.errors import UsageError
 from pembjax.scenes.reproduce.config import DATA_LABEL, DEFAULT_OUT, SCALES, clean, log
 from pembjax.scenes.reproduce.pipeline import planned_tree, run
-from pembjax.scenes.reproduce.report import fmt
-from pembjax.scenes.trapdoor.cli import INERTIAL_MIN
+from pembjax.scenes.reproduce.report_md import fmt
+from pembjax.scenes.trapdoor.case_cli import INERTIAL_MIN
 
 SEED_MAX = 2**32 - 1   # the sample seed, as the other scene commands take it
 

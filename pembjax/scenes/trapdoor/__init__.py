@@ -113,8 +113,9 @@ The package, one responsibility per module (this module re-exports their public 
 * :mod:`~pembjax.scenes.trapdoor.run`: :func:`trapdoor_test`;
 * :mod:`~pembjax.scenes.trapdoor.grid`: the ``trapdoor-grid`` runner (cases, checkpoints, the queue);
 * :mod:`~pembjax.scenes.trapdoor.grid_tables`: the grid's table, CSVs (seed scatter too) and figure;
-* :mod:`~pembjax.scenes.trapdoor.cli`: the ``pembjax trapdoor`` and ``pembjax trapdoor-grid`` commands
-  (the only module that reads command-line arguments; no library module imports it).
+* :mod:`~pembjax.scenes.trapdoor.cli`, :mod:`~pembjax.scenes.trapdoor.grid_cli`: the ``pembjax trapdoor`` and
+  ``pembjax trapdoor-grid`` commands, and :mod:`~pembjax.scenes.trapdoor.case_cli` the options of a case they
+  share (the only modules that read command-line arguments; no library module imports them).
 """
 from __future__ import annotations
 

@@ -5,7 +5,7 @@ the numbers (SI units: m, m/s, N/m, kg/m^3, s). It is at once
 
 * the options of the library function (``trapdoor_test(case)``, or the keyword form
   ``trapdoor_test(s, h, b, delta_max=...)``, which builds the case through :meth:`TrapdoorCase.from_options`);
-* what the CLI builds from its arguments (:func:`pembjax.scenes.trapdoor.cli.case_from_args`; the
+* what the CLI builds from its arguments (:func:`pembjax.scenes.trapdoor.case_cli.case_from_args`; the
   fields the CLI leaves at their defaults are listed there, ``FIXED_BY_CLI``);
 * the checkpoint key (:meth:`TrapdoorCase.key`): the JSON-ready dict of the checkpoint folder's
   ``case.json`` and of its ``sample.npz``.

@@ -1,5 +1,5 @@
 """The ``trapdoor-grid`` runner: one trapdoor case per (s, h), each in its own checkpoint folder, and
-the grid's table, CSV and figure (the command itself: :mod:`pembjax.scenes.trapdoor.cli`).
+the grid's table, CSV and figure (the command itself: :mod:`pembjax.scenes.trapdoor.grid_cli`).
 
 Layout of a grid folder: ``cases/<case>/`` (:func:`~pembjax.scenes.trapdoor.case.case_name`) with
 ``checkpoint/`` while the case runs, then ``summary.json`` and ``result.npz``; beside ``cases/``
