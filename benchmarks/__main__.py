@@ -4,6 +4,7 @@ A benchmark is a script ``benchmarks/<name>.py`` with a ``__main__`` block (help
 ``common.py`` and ``*_lib.py`` -- are not benchmarks); its one-line description is the first line of its
 docstring. Each accepts ``--help``. Run from the repository root (the folder that holds ``benchmarks/``).
 """
+
 from __future__ import annotations
 
 import ast

@@ -13,6 +13,7 @@ and a recommended default (the solver/tolerance that reaches 1e-10 relative erro
 the lowest worst-case wall time), then the throughput of a vmapped sweep of 1e5 parameter sets and of
 the gradient of E with respect to (phi, gamma, h).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -88,8 +89,9 @@ def diffrax_runs(solvers, tols, cases, ref):
 
         @jax.jit
         def f(s, b, h, phi, gamma, rtol, atol, solver=solver):
-            r = inclined(s, b, h, phi, gamma, solver=solver, rtol=rtol, atol=atol, check=False,
-                         max_steps=20000, n_profile=2)
+            r = inclined(
+                s, b, h, phi, gamma, solver=solver, rtol=rtol, atol=atol, check=False, max_steps=20000, n_profile=2
+            )
             return r.efficacy, r.num_steps, r.valid
 
         for cname, case in cases.items():
@@ -99,10 +101,22 @@ def diffrax_runs(solvers, tols, cases, ref):
                 E, steps, ok = f(*args, tol, tol / 100)
                 err = abs(float(E) / ref[cname] - 1.0) if bool(ok) else float("nan")
                 wall = timeit(lambda: f(*args, tol, tol / 100)[0].block_until_ready())
-                rows.append(dict(case=cname, method=name, kind="implicit" if name in IMPLICIT else "explicit",
-                                 tol=tol, rel_err=err, steps=int(steps), ok=bool(ok), wall_s=wall))
-                print(f"  {cname:18s} {name:9s} tol={tol:.0e} err={err:.2e} steps={int(steps):5d} "
-                      f"{wall * 1e6:9.1f} us", file=sys.stderr)
+                rows.append(
+                    dict(
+                        case=cname,
+                        method=name,
+                        kind="implicit" if name in IMPLICIT else "explicit",
+                        tol=tol,
+                        rel_err=err,
+                        steps=int(steps),
+                        ok=bool(ok),
+                        wall_s=wall,
+                    )
+                )
+                print(
+                    f"  {cname:18s} {name:9s} tol={tol:.0e} err={err:.2e} steps={int(steps):5d} {wall * 1e6:9.1f} us",
+                    file=sys.stderr,
+                )
     return rows
 
 
@@ -141,23 +155,47 @@ def scipy_runs(methods, tols, cases, ref):
                 E = 1 - (1 - m) * sol.y[0, -1]
                 err = abs(E / ref[cname] - 1.0) if sol.success else float("nan")
                 wall = timeit(solve, min_time=0.1, batches=2)
-                rows.append(dict(case=cname, method="scipy-" + meth, kind="scipy", tol=tol, rel_err=err,
-                                 steps=int(len(sol.t) - 1), ok=bool(sol.success), wall_s=wall))
-                print(f"  {cname:18s} scipy-{meth:6s} tol={tol:.0e} err={err:.2e} steps={len(sol.t) - 1:5d} "
-                      f"{wall * 1e6:9.1f} us", file=sys.stderr)
+                rows.append(
+                    dict(
+                        case=cname,
+                        method="scipy-" + meth,
+                        kind="scipy",
+                        tol=tol,
+                        rel_err=err,
+                        steps=int(len(sol.t) - 1),
+                        ok=bool(sol.success),
+                        wall_s=wall,
+                    )
+                )
+                print(
+                    f"  {cname:18s} scipy-{meth:6s} tol={tol:.0e} err={err:.2e} steps={len(sol.t) - 1:5d} "
+                    f"{wall * 1e6:9.1f} us",
+                    file=sys.stderr,
+                )
     return rows
 
 
 def closed_rows(cases, ref):
-    f = jax.jit(lambda s, b, h, phi, gamma: inclined_closed_form(s, b, h, phi, gamma, check=False,
-                                                                 n_profile=2).efficacy)
+    f = jax.jit(
+        lambda s, b, h, phi, gamma: inclined_closed_form(s, b, h, phi, gamma, check=False, n_profile=2).efficacy
+    )
     rows = []
     for cname, case in cases.items():
         p = case_params(case)
         args = (p["s"], p["b"], p["h"], p["phi"], p["gamma"])
         wall = timeit(lambda: f(*args).block_until_ready())
-        rows.append(dict(case=cname, method="closed-form", kind="closed", tol=float("nan"),
-                         rel_err=abs(float(f(*args)) / ref[cname] - 1.0), steps=0, ok=True, wall_s=wall))
+        rows.append(
+            dict(
+                case=cname,
+                method="closed-form",
+                kind="closed",
+                tol=float("nan"),
+                rel_err=abs(float(f(*args)) / ref[cname] - 1.0),
+                steps=0,
+                ok=True,
+                wall_s=wall,
+            )
+        )
     return rows
 
 
@@ -169,9 +207,15 @@ def recommend(rows, cases, target=TARGET):
         for tol in tols:
             sel = [r for r in rows if r["method"] == meth and r["tol"] == tol]
             if len(sel) == len(cases) and all(r["ok"] and r["rel_err"] <= target for r in sel):
-                best.append(dict(method=meth, tol=tol, worst_wall_s=max(r["wall_s"] for r in sel),
-                                 max_steps=max(r["steps"] for r in sel),
-                                 worst_err=max(r["rel_err"] for r in sel)))
+                best.append(
+                    dict(
+                        method=meth,
+                        tol=tol,
+                        worst_wall_s=max(r["wall_s"] for r in sel),
+                        max_steps=max(r["steps"] for r in sel),
+                        worst_err=max(r["rel_err"] for r in sel),
+                    )
+                )
                 break
     best.sort(key=lambda d: d["worst_wall_s"])
     return best
@@ -190,15 +234,13 @@ def throughput(n_sweep, n_grad, seed=0):
     # the library path: array inputs, vmapped in chunks of 1024 (lax.map(..., batch_size=1024))
     ode = jax.jit(lambda s, b, h, p, g: inclined(s, b, h, p, g, check=False, n_profile=2).efficacy)
     # one plain 1e5-wide vmap of the scalar solve, for comparison
-    ode_plain = jax.jit(jax.vmap(lambda s, b, h, p, g: inclined(s, b, h, p, g, check=False,
-                                                                n_profile=2).efficacy))
+    ode_plain = jax.jit(jax.vmap(lambda s, b, h, p, g: inclined(s, b, h, p, g, check=False, n_profile=2).efficacy))
     cf = jax.jit(lambda s, b, h, p, g: inclined_closed_form(s, b, h, p, g, check=False, n_profile=2).efficacy)
     t = time.perf_counter()
     E = ode(*args).block_until_ready()
     out["sweep_compile_and_first_s"] = time.perf_counter() - t
     out["sweep_ode_chunked_s"] = timeit(lambda: ode(*args).block_until_ready(), min_time=0.5, batches=3)
-    out["sweep_ode_plain_vmap_s"] = timeit(lambda: ode_plain(*args).block_until_ready(), min_time=0.5,
-                                           batches=2)
+    out["sweep_ode_plain_vmap_s"] = timeit(lambda: ode_plain(*args).block_until_ready(), min_time=0.5, batches=2)
     out["sweep_closed_s"] = timeit(lambda: cf(*args).block_until_ready(), min_time=0.2, batches=3)
     Ec = cf(*args)
     out["sweep_max_rel_err_vs_closed"] = float(jnp.max(jnp.abs(E / Ec - 1)))
@@ -211,8 +253,11 @@ def throughput(n_sweep, n_grad, seed=0):
     g1(x0, 0.45, 0.1).block_until_ready()
     out["grad_single_s"] = timeit(lambda: g1(x0, 0.45, 0.1).block_until_ready(), min_time=0.2)
     # per-set gradients of a batch: grad of sum(E) w.r.t. the (phi, gamma, h) arrays (sets independent)
-    gv = jax.jit(jax.grad(lambda p, g, h, s, b: jnp.sum(inclined(s, b, h, p, g, check=False,
-                                                                 n_profile=2).efficacy), argnums=(0, 1, 2)))
+    gv = jax.jit(
+        jax.grad(
+            lambda p, g, h, s, b: jnp.sum(inclined(s, b, h, p, g, check=False, n_profile=2).efficacy), argnums=(0, 1, 2)
+        )
+    )
     sl = slice(0, n_grad)
     gargs = (args[3][sl], args[4][sl], args[2][sl], args[0][sl], args[1][sl])
     t = time.perf_counter()
@@ -233,8 +278,13 @@ def markdown_table(rows, cases):
         for meth in methods:
             cells = []
             for tol in tols:
-                sel = [r for r in rows if r["case"] == cname and r["method"] == meth
-                       and (r["tol"] == tol or (math.isnan(r["tol"]) and tol == tols[0]))]
+                sel = [
+                    r
+                    for r in rows
+                    if r["case"] == cname
+                    and r["method"] == meth
+                    and (r["tol"] == tol or (math.isnan(r["tol"]) and tol == tols[0]))
+                ]
                 if not sel:
                     cells.append("")
                     continue
@@ -288,7 +338,7 @@ def main(argv=None):
         cases = dict(CASES)
         n_sweep, n_grad = 10_000, 1_000
     else:
-        tols = [10.0 ** -k for k in range(3, 13)]
+        tols = [10.0**-k for k in range(3, 13)]
         solvers = EXPLICIT + IMPLICIT
         methods = ["RK45", "DOP853", "Radau", "LSODA"]
         cases = {**CASES, **EXTREME}
@@ -300,10 +350,12 @@ def main(argv=None):
     rows = diffrax_runs(solvers, tols, cases, ref) + scipy_runs(methods, tols, cases, ref) + closed_rows(cases, ref)
     rec = recommend(rows, cases)
     thr = throughput(n_sweep, n_grad)
-    machine = common.machine_info(platform=platform.platform(), jax=jax.__version__, diffrax=diffrax.__version__,
-                                  device=str(jax.devices()[0]))
-    result = dict(machine=machine, reference_E=ref, rows=rows, recommendation=rec, throughput=thr,
-                  target_rel_err=TARGET)
+    machine = common.machine_info(
+        platform=platform.platform(), jax=jax.__version__, diffrax=diffrax.__version__, device=str(jax.devices()[0])
+    )
+    result = dict(
+        machine=machine, reference_E=ref, rows=rows, recommendation=rec, throughput=thr, target_rel_err=TARGET
+    )
     with open(out / "work_precision.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
@@ -318,8 +370,10 @@ def main(argv=None):
     print(markdown_table(rows, cases))
     print(f"\nrecommendation (loosest tolerance reaching {TARGET:g} on every case, ranked by worst wall time):")
     for r in rec:
-        print(f"  {r['method']:9s} tol={r['tol']:.0e}  worst wall {r['worst_wall_s'] * 1e6:8.1f} us  "
-              f"max steps {r['max_steps']:5d}  worst err {r['worst_err']:.1e}")
+        print(
+            f"  {r['method']:9s} tol={r['tol']:.0e}  worst wall {r['worst_wall_s'] * 1e6:8.1f} us  "
+            f"max steps {r['max_steps']:5d}  worst err {r['worst_err']:.1e}"
+        )
     print("\nthroughput:", json.dumps(thr, indent=1))
     print(f"\nwrote {out / 'work_precision.csv'}, {out / 'work_precision.png'}, {out / 'work_precision.json'}")
     return 0

@@ -17,6 +17,7 @@ The limit: for each packing, a least-squares line phi(I) = phi_0 + b I through i
 is labelled as such); phi_0 is reported as the mean over the packings with the standard error of that mean,
 and each rate's distance from it.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -46,6 +47,7 @@ def sample(size, seed, cache):
     """(pos, radii, porosity) of the cached radius-expansion sample (made once per size and seed)."""
     import numpy as np
     from pembjax.scenes.biaxial import biaxial_sample
+
     os.makedirs(cache, exist_ok=True)
     path = os.path.join(cache, f"biaxial_{size:g}_seed{seed}.npz")
     if os.path.exists(path):
@@ -59,7 +61,8 @@ def sample(size, seed, cache):
 def run(args):
     import pembjax
     from pembjax.runtime.cores import scene_cpus
-    scene_cpus("auto", 3000)          # one core, as the CLI's default for a scene of this size
+
+    scene_cpus("auto", 3000)  # one core, as the CLI's default for a scene of this size
     pembjax.enable_x64()
     import numpy as np
     from pembjax.atomic import write_json
@@ -74,18 +77,38 @@ def run(args):
                 continue
             pos, r = sample(args.size, seed, args.cache)
             w0, c0 = time.perf_counter(), time.process_time()
-            res = biaxial_test(pos, r, args.size, args.size, CONF, inertial_number=rate, axial_strain=args.strain,
-                               n_records=args.records, damping_frame=args.damping_frame)
+            res = biaxial_test(
+                pos,
+                r,
+                args.size,
+                args.size,
+                CONF,
+                inertial_number=rate,
+                axial_strain=args.strain,
+                n_records=args.records,
+                damping_frame=args.damping_frame,
+            )
             wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-            db[k] = dict(key=k, size=args.size, seed=seed, inertial_number=rate, damping_frame=args.damping_frame,
-                         n=int(len(r)), friction_angle_deg=float(res.friction_angle_deg),
-                         peak_friction_angle_deg=res.peak_friction_angle_deg.tolist(),
-                         mohr_coulomb_friction_angle_deg=float(res.mohr_coulomb_friction_angle_deg),
-                         cohesion_pa=float(res.cohesion_pa),
-                         floor_over_top_to_peak=res.floor_over_top_to_peak.tolist(),
-                         peak_q_pa=res.peak_q.tolist(), porosity=float(res.porosity), steps=res.steps,
-                         wall_time_s=wall, cpu_time_s=cpu, loadavg=os.getloadavg()[0],
-                         curves=dict(eps_a=np.round(res.axial_strain, 6).tolist(), q=np.round(res.q, 2).tolist()))
+            db[k] = dict(
+                key=k,
+                size=args.size,
+                seed=seed,
+                inertial_number=rate,
+                damping_frame=args.damping_frame,
+                n=int(len(r)),
+                friction_angle_deg=float(res.friction_angle_deg),
+                peak_friction_angle_deg=res.peak_friction_angle_deg.tolist(),
+                mohr_coulomb_friction_angle_deg=float(res.mohr_coulomb_friction_angle_deg),
+                cohesion_pa=float(res.cohesion_pa),
+                floor_over_top_to_peak=res.floor_over_top_to_peak.tolist(),
+                peak_q_pa=res.peak_q.tolist(),
+                porosity=float(res.porosity),
+                steps=res.steps,
+                wall_time_s=wall,
+                cpu_time_s=cpu,
+                loadavg=os.getloadavg()[0],
+                curves=dict(eps_a=np.round(res.axial_strain, 6).tolist(), q=np.round(res.q, 2).tolist()),
+            )
             write_json(args.out, db, indent=1)
             print(json.dumps({a: b for a, b in db[k].items() if a != "curves"}), flush=True)
 
@@ -97,6 +120,7 @@ def fit_limit(rows, slowest=3):
     is the extrapolation used, and the power law shows how far the limit depends on the model."""
     import numpy as np
     from scipy.optimize import curve_fit
+
     by_seed = {}
     for o in rows:
         by_seed.setdefault(o["seed"], []).append((o["inertial_number"], o["friction_angle_deg"]))
@@ -110,8 +134,7 @@ def fit_limit(rows, slowest=3):
         p0 = pw = float("nan")
         if len(I) >= 4:
             try:
-                (p0, _, pw), _ = curve_fit(lambda x, f0, c, q: f0 + c * x ** q, I, phi, p0=(a, 100.0, 0.6),
-                                           maxfev=20000)
+                (p0, _, pw), _ = curve_fit(lambda x, f0, c, q: f0 + c * x**q, I, phi, p0=(a, 100.0, 0.6), maxfev=20000)
             except RuntimeError:
                 pass
         out[s] = (float(a), float(b), res, float(p0), float(pw))
@@ -120,6 +143,7 @@ def fit_limit(rows, slowest=3):
 
 def report(args):
     import numpy as np
+
     db = load(args.out)
     for frame in sorted({o["damping_frame"] for o in db.values()}):
         rows = [o for o in db.values() if o["damping_frame"] == frame and o["size"] == args.size]
@@ -129,11 +153,15 @@ def report(args):
         phi0 = np.array([v[0] for v in lim.values()])
         m0 = float(phi0.mean()) if len(phi0) else float("nan")
         se0 = float(phi0.std(ddof=1) / np.sqrt(len(phi0))) if len(phi0) > 1 else float("nan")
-        print(f"\n### damping frame: {frame}, {args.size * 1e3:.0f} mm ({rows[0]['n']} disks, seeds "
-              f"{sorted({o['seed'] for o in rows})})\n")
-        print("| I (20 kPa) | c = 0 phi per packing [deg] | mean +- std [deg] | mean - phi_0 [deg] | "
-              "peak phi 20/30/40, mean [deg] | MC phi / c [deg / kPa], mean | floor/top to peak, min | "
-              "wall [s], mean | CPU [s], mean | load |")
+        print(
+            f"\n### damping frame: {frame}, {args.size * 1e3:.0f} mm ({rows[0]['n']} disks, seeds "
+            f"{sorted({o['seed'] for o in rows})})\n"
+        )
+        print(
+            "| I (20 kPa) | c = 0 phi per packing [deg] | mean +- std [deg] | mean - phi_0 [deg] | "
+            "peak phi 20/30/40, mean [deg] | MC phi / c [deg / kPa], mean | floor/top to peak, min | "
+            "wall [s], mean | CPU [s], mean | load |"
+        )
         print("|---|---|---|---|---|---|---|---|---|---|")
         for rate in sorted({o["inertial_number"] for o in rows}, reverse=True):
             rr = sorted((o for o in rows if o["inertial_number"] == rate), key=lambda o: o["seed"])
@@ -146,26 +174,36 @@ def report(args):
             cpu = np.mean([o["cpu_time_s"] for o in rr])
             lavg = np.mean([o["loadavg"] for o in rr])
             sd = phi.std(ddof=1) if len(phi) > 1 else float("nan")
-            print(f"| {rate:g} | {', '.join(f'{p:.2f}' for p in phi)} | {phi.mean():.2f} +- {sd:.2f} | "
-                  f"{phi.mean() - m0:+.2f} | {'/'.join(f'{p:.1f}' for p in pk)} | {mc:.1f} / {c:.1f} | {ft:.3f} | "
-                  f"{wall:.0f} | {cpu:.0f} | {lavg:.1f} |")
-        print("\nExtrapolated limit I -> 0 per packing (line through the three slowest rates; power law through "
-              "all rates):")
+            print(
+                f"| {rate:g} | {', '.join(f'{p:.2f}' for p in phi)} | {phi.mean():.2f} +- {sd:.2f} | "
+                f"{phi.mean() - m0:+.2f} | {'/'.join(f'{p:.1f}' for p in pk)} | {mc:.1f} / {c:.1f} | {ft:.3f} | "
+                f"{wall:.0f} | {cpu:.0f} | {lavg:.1f} |"
+            )
+        print(
+            "\nExtrapolated limit I -> 0 per packing (line through the three slowest rates; power law through "
+            "all rates):"
+        )
         for s, v in lim.items():
-            print(f"- seed {s}: {v[0]:.2f} deg (slope {v[1] * 1e-4:.2f} deg per 1e-4, max residual {v[2]:.2f} deg); "
-                  f"power law {v[3]:.2f} deg (exponent {v[4]:.2f})")
+            print(
+                f"- seed {s}: {v[0]:.2f} deg (slope {v[1] * 1e-4:.2f} deg per 1e-4, max residual {v[2]:.2f} deg); "
+                f"power law {v[3]:.2f} deg (exponent {v[4]:.2f})"
+            )
         pw = np.array([v[3] for v in lim.values()])
-        print(f"- phi_0 = {m0:.2f} +- {se0:.2f} deg (mean +- standard error over {len(phi0)} packings, line); "
-              f"power law: {np.nanmean(pw):.2f} deg (range {np.nanmin(pw):.2f} - {np.nanmax(pw):.2f})")
+        print(
+            f"- phi_0 = {m0:.2f} +- {se0:.2f} deg (mean +- standard error over {len(phi0)} packings, line); "
+            f"power law: {np.nanmean(pw):.2f} deg (range {np.nanmin(pw):.2f} - {np.nanmax(pw):.2f})"
+        )
     if args.figure:
         figure(db, args)
 
 
 def figure(db, args):
     import matplotlib
-    matplotlib.use("Agg")        # a benchmark script, not library code: files only
+
+    matplotlib.use("Agg")  # a benchmark script, not library code: files only
     import matplotlib.pyplot as plt
     import numpy as np
+
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     for frame, mk in (("affine", "o"), ("absolute", "s")):
         rows = [o for o in db.values() if o["damping_frame"] == frame and o["size"] == args.size]
@@ -173,10 +211,20 @@ def figure(db, args):
             continue
         for seed in sorted({o["seed"] for o in rows}):
             rr = sorted((o for o in rows if o["seed"] == seed), key=lambda o: o["inertial_number"])
-            ax[0].plot([o["cpu_time_s"] for o in rr], [o["friction_angle_deg"] for o in rr], mk + "-",
-                       label=f"{frame}, seed {seed}", alpha=0.8)
-            ax[1].plot([o["inertial_number"] for o in rr], [o["friction_angle_deg"] for o in rr], mk + "-",
-                       label=f"{frame}, seed {seed}", alpha=0.8)
+            ax[0].plot(
+                [o["cpu_time_s"] for o in rr],
+                [o["friction_angle_deg"] for o in rr],
+                mk + "-",
+                label=f"{frame}, seed {seed}",
+                alpha=0.8,
+            )
+            ax[1].plot(
+                [o["inertial_number"] for o in rr],
+                [o["friction_angle_deg"] for o in rr],
+                mk + "-",
+                label=f"{frame}, seed {seed}",
+                alpha=0.8,
+            )
         lim = fit_limit(rows)
         if lim:
             m0 = np.mean([v[0] for v in lim.values()])

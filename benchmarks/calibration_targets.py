@@ -20,6 +20,7 @@ seed 119, curves to 2 %) and H (three specimens, seeds 120-122, curves to 5 %). 
 ``benchmarks/results/cache``; the results are appended to the JSON file (command, machine, date, versions
 with each entry).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -65,9 +66,11 @@ def write_target(name: str, case: dict, log) -> str:
     import numpy as np
 
     import pembjax
+
     pembjax.enable_x64()
     from pembjax.calibrate import THETA_REF, insilico
     from pembjax.samples.packings import make_packings
+
     truth = THETA_REF * np.array(case["truth"])
     path = WORK / f"target_{name}.csv"
     if path.exists():
@@ -78,17 +81,29 @@ def write_target(name: str, case: dict, log) -> str:
     if case["kind"] == "curves":
         packs = make_packings(0.2, case["seeds"], cache_dir=str(CACHE / "packings"))
         strain = case.get("strain", 0.02)
-        tgt = insilico.curves_target(packs, 0.2, 0.2, (20e3, 30e3, 40e3), fit_strain=strain, n_points=21,
-                                     axial_strain=1.25 * strain, kn=float(truth[0]), ks=float(truth[1]),
-                                     mu=float(truth[2]))
+        tgt = insilico.curves_target(
+            packs,
+            0.2,
+            0.2,
+            (20e3, 30e3, 40e3),
+            fit_strain=strain,
+            n_points=21,
+            axial_strain=1.25 * strain,
+            kn=float(truth[0]),
+            ks=float(truth[1]),
+            mu=float(truth[2]),
+        )
     else:
         from pembjax import parallel
+
         backend = parallel.open_backend()
         try:
             from pembjax.samples.packings import make_packings_on
+
             packs = make_packings_on(backend, 0.2, list(case["seeds"]), str(CACHE / "packings"), log=log)
-            tgt, _ = insilico.macro_target(packs, 0.2, (20e3, 30e3, 40e3), case["quantities"], theta=truth,
-                                           backend=backend, log=log)
+            tgt, _ = insilico.macro_target(
+                packs, 0.2, (20e3, 30e3, 40e3), case["quantities"], theta=truth, backend=backend, log=log
+            )
         finally:
             backend.close()
     tgt.to_csv(str(path) + ".tmp", comment=what)
@@ -99,23 +114,26 @@ def write_target(name: str, case: dict, log) -> str:
 
 def run_case(name: str, case: dict, jobs, log) -> dict:
     import numpy as np
+
     out = WORK / f"out_{name}"
     argv = ["pembjax", "-q", "calibrate"]
     if case["kind"] == "phi":
         argv += ["--phi", str(case["phi"])]
     else:
         tgt = write_target(name, case, log)
-        argv += ([tgt] if case["kind"] == "curves" else ["--macro", tgt]) + ["--target-samples",
-                                                                             str(len(case["seeds"]))]
+        argv += ([tgt] if case["kind"] == "curves" else ["--macro", tgt]) + [
+            "--target-samples",
+            str(len(case["seeds"])),
+        ]
     argv += ["--cache", str(CACHE / "packings"), "--out", str(out), "--json"]
     if jobs:
         argv += ["--jobs", str(jobs)]
-    first = None                     # a finished earlier run of this case (the rerun reads its store)
+    first = None  # a finished earlier run of this case (the rerun reads its store)
     if (out / "result.json").exists():
         first = json.loads((out / "result.json").read_text())
         first = first.get("first_run", first)
     t0 = time.perf_counter()
-    argv = [os.path.relpath(a, ROOT) if a.startswith(str(ROOT)) else a for a in argv]   # the command as run
+    argv = [os.path.relpath(a, ROOT) if a.startswith(str(ROOT)) else a for a in argv]  # the command as run
     # the cache is gitignored: the record names it $CACHE (benchmarks/results/cache) so that no document
     # cites a file the repository does not hold
     shown = [a.replace(os.path.relpath(CACHE, ROOT), "$CACHE", 1) for a in argv]
@@ -129,10 +147,11 @@ def run_case(name: str, case: dict, jobs, log) -> dict:
         first = dict(wall_time_s=res["wall_time_s"], member_runs=res["member_runs"], evaluations=res["evaluations"])
     else:
         first = {k: first[k] for k in ("wall_time_s", "member_runs", "evaluations")}
-    res_file = json.loads((out / "result.json").read_text())      # remember the first run beside its result
+    res_file = json.loads((out / "result.json").read_text())  # remember the first run beside its result
     res_file["first_run"] = first
     (out / "result.json").write_text(json.dumps(res_file, indent=1) + "\n")
     from pembjax.calibrate import NAMES, THETA_REF
+
     truth = THETA_REF * np.array(case.get("truth", (1.0, 1.0, 1.0)))
     rows = {}
     for est, params in ((k, v["parameters"]) for k, v in res["estimates"].items()):
@@ -140,17 +159,30 @@ def run_case(name: str, case: dict, jobs, log) -> dict:
         for i, n in enumerate(NAMES):
             p_ = params[n]
             lo, hi = p_["ci95"]
-            rows[est][n] = dict(value=p_["value"], log_error=math.log(p_["value"] / truth[i]),
-                                holds=bool((lo is None or lo <= truth[i]) and (hi is None or truth[i] <= hi)),
-                                half_width_log=None if lo is None or hi is None else 0.5 * math.log(hi / lo),
-                                held=res["parameters"][n].get("held", False),
-                                identified=res["parameters"][n]["identified"])
-    return dict(case=name, **{k: list(v) if isinstance(v, tuple) else v for k, v in case.items()},
-                command=" ".join(shown), wall_s=first["wall_time_s"], evaluations=first["evaluations"],
-                member_runs=first["member_runs"], this_run_wall_s=wall,
-                loss=res["loss"], noise_loss=res["noise_loss"], estimates=rows, estimate=res["estimate"]["name"],
-                macro=res.get("macro"),
-                date=time.strftime("%Y-%m-%d %H:%M"), machine=machine())
+            rows[est][n] = dict(
+                value=p_["value"],
+                log_error=math.log(p_["value"] / truth[i]),
+                holds=bool((lo is None or lo <= truth[i]) and (hi is None or truth[i] <= hi)),
+                half_width_log=None if lo is None or hi is None else 0.5 * math.log(hi / lo),
+                held=res["parameters"][n].get("held", False),
+                identified=res["parameters"][n]["identified"],
+            )
+    return dict(
+        case=name,
+        **{k: list(v) if isinstance(v, tuple) else v for k, v in case.items()},
+        command=" ".join(shown),
+        wall_s=first["wall_time_s"],
+        evaluations=first["evaluations"],
+        member_runs=first["member_runs"],
+        this_run_wall_s=wall,
+        loss=res["loss"],
+        noise_loss=res["noise_loss"],
+        estimates=rows,
+        estimate=res["estimate"]["name"],
+        macro=res.get("macro"),
+        date=time.strftime("%Y-%m-%d %H:%M"),
+        machine=machine(),
+    )
 
 
 def summary(entries: list) -> str:
@@ -159,8 +191,10 @@ def summary(entries: list) -> str:
     last = {}
     for e in entries:
         last[e["case"]] = e
-    lines = ["| case | target | truth (x Table 1) | estimate | kn | ks | mu | wall [s] | runs |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| case | target | truth (x Table 1) | estimate | kn | ks | mu | wall [s] | runs |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
 
     def cell(v):
         if v["held"]:
@@ -168,22 +202,29 @@ def summary(entries: list) -> str:
         hw = "open" if v["half_width_log"] is None else f"+-{100 * (math.exp(v['half_width_log']) - 1):.0f} %"
         flag = "" if v["identified"] else ", *not identified*"
         return f"{100 * (math.exp(v['log_error']) - 1):+.1f} % ({hw}{flag}){'' if v['holds'] else ' **misses**'}"
+
     sums: dict = {}
     for name, e in sorted(last.items()):
-        what = {"curves": f"curves 0-{100 * e.get('strain', 0.02):g} %, {len(e.get('seeds', ()))} specimen(s)",
-                "phi": f"--phi {e.get('phi')}", "macro": "--macro " +
-                ",".join(e.get("quantities", []))}[e["kind"]]
+        what = {
+            "curves": f"curves 0-{100 * e.get('strain', 0.02):g} %, {len(e.get('seeds', ()))} specimen(s)",
+            "phi": f"--phi {e.get('phi')}",
+            "macro": "--macro " + ",".join(e.get("quantities", [])),
+        }[e["kind"]]
         truth = ", ".join(f"{t:g}" for t in e.get("truth", (1, 1, 1))) if e["kind"] != "phi" else "(the study: Table 1)"
         for est, rows in e["estimates"].items():
-            lines.append(f"| {name} | {what} | {truth} | {est} | {cell(rows['kn'])} | {cell(rows['ks'])} | "
-                         f"{cell(rows['mu'])} | {e['wall_s']:.0f} | {e['member_runs']} |")
+            lines.append(
+                f"| {name} | {what} | {truth} | {est} | {cell(rows['kn'])} | {cell(rows['ks'])} | "
+                f"{cell(rows['mu'])} | {e['wall_s']:.0f} | {e['member_runs']} |"
+            )
             if e["kind"] == "curves":
                 for n in ("kn", "mu"):
                     sums.setdefault((est, n), []).append(rows[n]["log_error"])
     lines.append("")
     for (est, n), v in sorted(sums.items()):
-        lines.append(f"- {est}, {n}: mean log error {sum(v) / len(v):+.3f}, mean |log error| "
-                     f"{sum(abs(x) for x in v) / len(v):.3f} over {len(v)} curves targets")
+        lines.append(
+            f"- {est}, {n}: mean log error {sum(v) / len(v):+.3f}, mean |log error| "
+            f"{sum(abs(x) for x in v) / len(v):.3f} over {len(v)} curves targets"
+        )
     return "\n".join(lines)
 
 
@@ -202,17 +243,34 @@ def headline_figures(entries) -> list:
     fitted = [v for e in entries for v in e["estimates"][e["estimate"]].values() if not v["held"]]
     out = []
     if curves:
+
         def err(e, p):
             return 100 * abs(math.exp(e["estimates"][e["estimate"]][p]["log_error"]) - 1)
+
         for p in ("kn", "mu"):
-            out.append(common.headline(f"largest {p} error over {len(curves)} in-silico curves targets",
-                                       round(max(err(e, p) for e in curves), 1), "%"))
+            out.append(
+                common.headline(
+                    f"largest {p} error over {len(curves)} in-silico curves targets",
+                    round(max(err(e, p) for e in curves), 1),
+                    "%",
+                )
+            )
     if fitted:
-        out.append(common.headline(f"95 % intervals or ranges holding the truth ({len(entries)} targets)",
-                                   sum(v["holds"] for v in fitted), f"of {len(fitted)}"))
+        out.append(
+            common.headline(
+                f"95 % intervals or ranges holding the truth ({len(entries)} targets)",
+                sum(v["holds"] for v in fitted),
+                f"of {len(fitted)}",
+            )
+        )
     if curves:
-        out.append(common.headline(f"wall time of one curves fit, two cores (longest of {len(curves)})",
-                                   round(max(e["wall_s"] for e in curves) / 60, 1), "min"))
+        out.append(
+            common.headline(
+                f"wall time of one curves fit, two cores (longest of {len(curves)})",
+                round(max(e["wall_s"] for e in curves) / 60, 1),
+                "min",
+            )
+        )
     return out
 
 
@@ -240,12 +298,25 @@ def main(argv=None) -> int:
     for n in names:
         e = run_case(n, CASES[n], a.jobs, log)
         entries.append(e)
-        common.write_result("calibration_targets", "python -m benchmarks calibration_targets",
-                            headline_figures(entries), raw=entries, path=a.out)
-        log(f"{n}: {e['wall_s']:.0f} s; " + "; ".join(
-            f"{est}: " + ", ".join(f"{k} {100 * (math.exp(v['log_error']) - 1):+.1f} %{'' if v['holds'] else ' MISS'}"
-                                   for k, v in rows.items() if not v["held"])
-            for est, rows in e["estimates"].items()))
+        common.write_result(
+            "calibration_targets",
+            "python -m benchmarks calibration_targets",
+            headline_figures(entries),
+            raw=entries,
+            path=a.out,
+        )
+        log(
+            f"{n}: {e['wall_s']:.0f} s; "
+            + "; ".join(
+                f"{est}: "
+                + ", ".join(
+                    f"{k} {100 * (math.exp(v['log_error']) - 1):+.1f} %{'' if v['holds'] else ' MISS'}"
+                    for k, v in rows.items()
+                    if not v["held"]
+                )
+                for est, rows in e["estimates"].items()
+            )
+        )
     return 0
 
 

@@ -14,6 +14,7 @@ the documentation, docs/results.md, is generated from them by docs/hooks/results
 
 A file without ``benchmark`` and ``headline`` is a raw file: the results page lists it without a row.
 """
+
 from __future__ import annotations
 
 import datetime
@@ -53,6 +54,7 @@ def machine_info(**extra) -> dict:
 def versions() -> dict:
     """``{python, jax, jaxlib, pembjax}``: the versions installed (None for a package that is not)."""
     from importlib import metadata
+
     out = dict(python=platform.python_version())
     for name in ("jax", "jaxlib", "pembjax"):
         try:
@@ -75,8 +77,15 @@ def headline(quantity, value, unit, peer=None, peer_value=None, ratio=None) -> d
 
 def result(name, command, headline=(), raw=None, machine=None, date=None, versions_=None) -> dict:
     """A result object of the schema above (the machine, date and versions of now by default)."""
-    return dict(benchmark=name, command=command, machine=machine or machine_info(), date=date or today(),
-                versions=versions_ or versions(), headline=list(headline), raw=raw)
+    return dict(
+        benchmark=name,
+        command=command,
+        machine=machine or machine_info(),
+        date=date or today(),
+        versions=versions_ or versions(),
+        headline=list(headline),
+        raw=raw,
+    )
 
 
 def write_result(name, command, headline=(), raw=None, path=None, **kw) -> Path:
@@ -96,6 +105,7 @@ def sibling(name: str):
     """The module ``benchmarks/<name>.py`` beside this one: ``benchmarks.NAME`` when the suite runs as a package
     (``python -m benchmarks ...``), else ``NAME`` (a script run as a file has its folder on sys.path)."""
     import importlib
+
     try:
         return importlib.import_module(f"benchmarks.{name}")
     except ModuleNotFoundError:

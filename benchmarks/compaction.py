@@ -9,6 +9,7 @@ compilations included, as a user sees it), steps, disks, overall porosity of the
 0.18. Run it pinned to one core (``taskset -c 0``) to compare with the grid's per-case times, which
 ran one case per core.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,22 +38,36 @@ def main(argv=None) -> int:
     if args.quick:
         args.width, args.height = 0.1, 0.1
     import pembjax
+
     pembjax.enable_x64()
     from pembjax.samples import multilayer_compaction
     from pembjax.study import POROSITY
+
     options = json.loads(args.options)
     t0 = time.perf_counter()
     pos, rad, info = multilayer_compaction(args.width, args.height, 0.1, seed=args.seed, **options)
     wall = time.perf_counter() - t0
     bands = np.asarray(info["band_porosity"])
-    out = dict(width_m=args.width, height_m=args.height, seed=args.seed, options=options,
-               wall_time_s=round(wall, 1), steps=int(info["steps"]), disks=len(rad),
-               porosity=round(float(info["porosity"]), 4), band_min=round(float(bands.min()), 4),
-               band_max=round(float(bands.max()), 4), band_tol=args.band_tol,
-               bands_outside=int(np.sum(np.abs(bands - POROSITY) > args.band_tol)), n_bands=len(bands),
-               bands=[round(float(b), 4) for b in bands],
-               lift_steps=[int(rec["equilibrium_steps"]) for rec in info["lifts"]],
-               cores=common.cores(), machine=common.machine_info(), date=common.today())
+    out = dict(
+        width_m=args.width,
+        height_m=args.height,
+        seed=args.seed,
+        options=options,
+        wall_time_s=round(wall, 1),
+        steps=int(info["steps"]),
+        disks=len(rad),
+        porosity=round(float(info["porosity"]), 4),
+        band_min=round(float(bands.min()), 4),
+        band_max=round(float(bands.max()), 4),
+        band_tol=args.band_tol,
+        bands_outside=int(np.sum(np.abs(bands - POROSITY) > args.band_tol)),
+        n_bands=len(bands),
+        bands=[round(float(b), 4) for b in bands],
+        lift_steps=[int(rec["equilibrium_steps"]) for rec in info["lifts"]],
+        cores=common.cores(),
+        machine=common.machine_info(),
+        date=common.today(),
+    )
     text = json.dumps(out)
     print(text)
     if args.json:

@@ -1,6 +1,7 @@
 """Helpers of benchmarks/dem_throughput.py (and mixed_precision.py): the settled packings of
 benchmarks/data as pembjax scenes with the LAMMPS-matched contact law, timing/memory helpers, and the
 measurements of the extras on a built scene (a batch of 8 scenes, the cost of AD, one neighbour rebuild)."""
+
 from __future__ import annotations
 
 import resource
@@ -33,8 +34,14 @@ def load(tag):
     pos, rad = d["positions"], d["radii"]
     cell = 2 * rad.max() + SKIN
     o = neighbors.spatial_order(pos, cell)
-    return dict(pos=pos[o], rad=rad[o], vel=d["velocities"][o], om=d["omegas"][o],
-                rho=float(d["density"]), box=tuple(float(b) for b in d["box"]))
+    return dict(
+        pos=pos[o],
+        rad=rad[o],
+        vel=d["velocities"][o],
+        om=d["omegas"][o],
+        rho=float(d["density"]),
+        box=tuple(float(b) for b in d["box"]),
+    )
 
 
 def tight_capacity(p):
@@ -55,9 +62,20 @@ def build(p, dtype="float64", nbr_capacity=None):
     sc.add_wall((0, 1), (0, 0), kind="plane", name="left")
     H = float((p["pos"][:, 1] + p["rad"]).max())
     c = 2 * p["rad"].max() + SKIN
-    return sc.build(kn=2 * KN_C, ks=2 * KS_C, mu=MU, damping=0.0, gravity=(0.0, -G), dt=DT, skin=SKIN,
-                    dtype=dtype, box=(-c, W + c, -c, H + 0.05), max_overlap=1.0,
-                    nbr_capacity=nbr_capacity, contact_dtype=contact_dtype)
+    return sc.build(
+        kn=2 * KN_C,
+        ks=2 * KS_C,
+        mu=MU,
+        damping=0.0,
+        gravity=(0.0, -G),
+        dt=DT,
+        skin=SKIN,
+        dtype=dtype,
+        box=(-c, W + c, -c, H + 0.05),
+        max_overlap=1.0,
+        nbr_capacity=nbr_capacity,
+        contact_dtype=contact_dtype,
+    )
 
 
 def timed(fn, *args, repeats=3):
@@ -73,8 +91,11 @@ def timed(fn, *args, repeats=3):
 def mem_analysis(compiled):
     try:
         m = compiled.memory_analysis()
-        return dict(temp_bytes=int(m.temp_size_in_bytes), argument_bytes=int(m.argument_size_in_bytes),
-                    output_bytes=int(m.output_size_in_bytes))
+        return dict(
+            temp_bytes=int(m.temp_size_in_bytes),
+            argument_bytes=int(m.argument_size_in_bytes),
+            output_bytes=int(m.output_size_in_bytes),
+        )
     except Exception as e:  # pragma: no cover
         return dict(error=str(e))
 
@@ -92,8 +113,7 @@ def bench_batch(cfg, st, pr, B, n_steps, repeats):
     bstep = engine.make_batched_step(cfg)
     vstep = jax.vmap(engine.make_step(cfg))
     for name, fn in (("make_batched_step", bstep), ("vmap(make_step)", vstep)):
-        f = jax.jit(lambda s, q, fn=fn: jax.lax.scan(lambda c, _: (fn(c, q), None), s, None,
-                                                      length=n_steps)[0])
+        f = jax.jit(lambda s, q, fn=fn: jax.lax.scan(lambda c, _: (fn(c, q), None), s, None, length=n_steps)[0])
         med, ts, out = timed(f, bst, bpr, repeats=repeats)
         res[name] = dict(aggregate_particle_steps_per_s=B * cfg.n * n_steps / med, times_s=ts)
     return res
@@ -115,6 +135,7 @@ def bench_ad(cfg, st, pr, n_steps, repeats, checkpoint_every):
     def jvp3(kn, ks, mu):
         basis = jnp.eye(3, dtype=kn.dtype)
         return jax.vmap(lambda v: jax.jvp(obs, (kn, ks, mu), (v[0], v[1], v[2]))[1])(basis)
+
     t_j, _, _ = timed(jax.jit(jvp3), *args, repeats=repeats)
     out = dict(steps=n_steps, primal_s=t_p, jvp3_s=t_j, jvp3_over_primal=t_j / t_p)
     for ck in (0, checkpoint_every):

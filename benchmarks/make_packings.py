@@ -19,6 +19,7 @@ Writes ``benchmarks/data/packing_<tag>.npz`` with arrays ``positions`` (N,2) [m]
 porosity, contacts per particle, computed with the logic of ``shared/peers/lammps/analyze_packing.py``)
 and ``metadata`` (JSON: how it was generated).
 """
+
 from __future__ import annotations
 
 import json
@@ -118,7 +119,7 @@ def read_dump(fn):
     bounds = np.array([[float(v) for v in lines[i + 1 + k].split()[:2]] for k in range(3)])
     j = next(k for k, l in enumerate(lines) if l.startswith("ITEM: ATOMS"))
     cols = lines[j].split()[2:]
-    a = np.loadtxt(lines[j + 1:], ndmin=2)
+    a = np.loadtxt(lines[j + 1 :], ndmin=2)
     return bounds, {c: a[:, k] for k, c in enumerate(cols)}
 
 
@@ -199,19 +200,36 @@ def make(tag, keep_dir=None):
         generated_by="benchmarks/make_packings.py (template copied from shared/peers/lammps/in.settle)",
         lammps=version,
         lammps_command=" ".join(cmd[1:]),
-        parameters=dict(case, tag=tag, density=DENSITY, diameters_m=[0.003, 0.004, 0.005],
-                        number_fractions=[0.52016, 0.29259, 0.18726], dt=2.1e-5,
-                        settle=("stage 1: gran/hooke/history kn=2.25e7 kt=1.5e7 gamma_n=2e4 mu=0.7, S1 steps, "
-                                "then 10000 steps with fix viscous 0.5; stage 2: gamma_n=1e3, mu=0.7, 6000 steps "
-                                "with fix viscous 0.2 + 4000 free steps; gravity 9.81 along -y; walls x=0, x=W, "
-                                "y=0; box shrunk to height H")),
+        parameters=dict(
+            case,
+            tag=tag,
+            density=DENSITY,
+            diameters_m=[0.003, 0.004, 0.005],
+            number_fractions=[0.52016, 0.29259, 0.18726],
+            dt=2.1e-5,
+            settle=(
+                "stage 1: gran/hooke/history kn=2.25e7 kt=1.5e7 gamma_n=2e4 mu=0.7, S1 steps, "
+                "then 10000 steps with fix viscous 0.5; stage 2: gamma_n=1e3, mu=0.7, 6000 steps "
+                "with fix viscous 0.2 + 4000 free steps; gravity 9.81 along -y; walls x=0, x=W, "
+                "y=0; box shrunk to height H"
+            ),
+        ),
         wall_clock_s=wall,
         note="computed data (settled with LAMMPS), not measured; velocities/omegas are the settled residuals",
     )
     out = DATA / f"packing_{tag}.npz"
     DATA.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out, positions=pos, radii=rad, density=np.float64(DENSITY), box=box,
-                        velocities=vel, omegas=om, stats=json.dumps(stats), metadata=json.dumps(meta))
+    np.savez_compressed(
+        out,
+        positions=pos,
+        radii=rad,
+        density=np.float64(DENSITY),
+        box=box,
+        velocities=vel,
+        omegas=om,
+        stats=json.dumps(stats),
+        metadata=json.dumps(meta),
+    )
     (DATA / f"settle_{tag}.log").write_text(Path(wd / f"settle_{tag}.log").read_text())
     if not keep_dir:
         shutil.rmtree(wd, ignore_errors=True)
@@ -222,6 +240,7 @@ def make(tag, keep_dir=None):
 
 if __name__ == "__main__":
     import argparse
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("tags", nargs="*", help=f"packings to make (default: all of {', '.join(CASES)})")
     tags = ap.parse_args().tags or list(CASES)

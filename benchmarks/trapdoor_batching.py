@@ -16,6 +16,7 @@ then times ``--steps`` steps of the moving door:
 Reported: member-steps/s (N x steps x B / wall time, after a warm-up run of the same length so compile
 time is excluded), the batched / sequential ratio (> 1: batching pays), and the particle count.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,8 +41,10 @@ def main(argv=None):
         a.steps, a.batches = 500, "2"
     if a.cpus:
         from pembjax.runtime.cores import limit_cpus
+
         limit_cpus(a.cpus)
     import pembjax
+
     pembjax.enable_x64()
     import jax
     import jax.numpy as jnp
@@ -62,7 +65,8 @@ def main(argv=None):
             r = dem.run(cfg, st, pr, a.steps, chunk=1000, batched=batched, label="bench:lower")
             jax.block_until_ready(r.state.pos)
             return r
-        go()                                         # compile + warm-up
+
+        go()  # compile + warm-up
         t0 = time.perf_counter()
         go()
         return time.perf_counter() - t0
@@ -74,8 +78,7 @@ def main(argv=None):
         prs = jax.tree_util.tree_map(lambda x: jnp.stack([x] * B), params)
         prs = prs.replace(mu=jnp.asarray(np.linspace(0.5, 0.7, B)).reshape((B,) + params.mu.shape))
         tb = timed(config, sts, prs, True)
-        rows.append(dict(B=B, mode="batched", wall_s=tb, member_steps_per_s=n * a.steps * B / tb,
-                         ratio=B * t1 / tb))
+        rows.append(dict(B=B, mode="batched", wall_s=tb, member_steps_per_s=n * a.steps * B / tb, ratio=B * t1 / tb))
     out = dict(n_particles=n, steps=a.steps, cpus=a.cpus, devices=str(jax.devices()), rows=rows)
     if a.json:
         print(json.dumps(out, indent=1))
@@ -84,8 +87,7 @@ def main(argv=None):
         print("| B | mode | wall [s] | member-steps/s | batched / sequential |")
         print("|---|---|---|---|---|")
         for r in rows:
-            print(f"| {r['B']} | {r['mode']} | {r['wall_s']:.2f} | {r['member_steps_per_s']:.3g} | "
-                  f"{r['ratio']:.2f} |")
+            print(f"| {r['B']} | {r['mode']} | {r['wall_s']:.2f} | {r['member_steps_per_s']:.3g} | {r['ratio']:.2f} |")
     return 0
 
 

@@ -1,6 +1,7 @@
 """Helpers of benchmarks/trapdoor.py: the study's grid (STUDY_S, STUDY_B, STUDY_H), a case folder's summary
 and failure surfaces, the arching fits of a grid's efficacy CSV and the cost estimates (of the full grid from
 reduced cases, of missing cases from finished ones); the markdown tables are in trapdoor_tables_lib.py."""
+
 from __future__ import annotations
 
 import json
@@ -83,39 +84,74 @@ def stage_surfaces(case_dir, sm):
         with np.load(hold) as hz:
             pk = hz["state__pos"]
         dk = sm["held"]["delta"][k + 1]
-        disp = T.displacement_field(p0, pk, sm["s"], top, cell=4 * float(r.max()))     # 2 d_max, as the run
+        disp = T.displacement_field(p0, pk, sm["s"], top, cell=4 * float(r.max()))  # 2 d_max, as the run
         crit = {}
         for ref, fe in CRITERIA:
             fs = T.failure_surfaces(disp, sm["s"], sm["b"], dk, f_external=fe, reference=ref)
             crit[f"{ref} {fe:g}"] = [bool(fs["external_exists"]), fs["theta_deg"]]
             if ref == "absolute":
-                wm = fs["w"]                     # settlement / delta, mirror-averaged
+                wm = fs["w"]  # settlement / delta, mirror-averaged
             if (ref, fe) == ("pile_column", 0.1):
-                reach = fs["outward_reach"]      # the default criterion's curve OB
-        rows.append(dict(delta=dk, E=sm["held"]["efficacy"][k + 1], w_top_pile=float(wm[-1, 0]),
-                         w_top_centre=float(np.nanmax(wm[-1])), outward_reach=reach, criteria=crit))
+                reach = fs["outward_reach"]  # the default criterion's curve OB
+        rows.append(
+            dict(
+                delta=dk,
+                E=sm["held"]["efficacy"][k + 1],
+                w_top_pile=float(wm[-1, 0]),
+                w_top_centre=float(np.nanmax(wm[-1])),
+                outward_reach=reach,
+                criteria=crit,
+            )
+        )
     return rows
 
 
-FITS = (("inclined", "phi", ()), ("inclined", "ka_factor", ("--phi", "24")), ("terzaghi", "K", ("--phi", "24")),
-        ("terzaghi", "phi,K", ()))
+FITS = (
+    ("inclined", "phi", ()),
+    ("inclined", "ka_factor", ("--phi", "24")),
+    ("terzaghi", "K", ("--phi", "24")),
+    ("terzaghi", "phi,K", ()),
+)
 
 
 def arching_fits(csv_path, gamma):
     """``pembjax arching-fit`` of an efficacy CSV with each option set of FITS (its JSON per fit)."""
     rows = []
     for model, params, extra in FITS:
-        cmd = [sys.executable, "-m", "pembjax.cli", "arching-fit", csv_path, "--gamma", f"{gamma:.0f}",
-               "--model", model, "--params", params, *extra, "--json"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "pembjax.cli",
+            "arching-fit",
+            csv_path,
+            "--gamma",
+            f"{gamma:.0f}",
+            "--model",
+            model,
+            "--params",
+            params,
+            *extra,
+            "--json",
+        ]
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode not in (0, 1, 3):
             sys.stderr.write(p.stderr[-2000:])
             raise SystemExit(p.returncode)
         r = json.loads(p.stdout)
-        rows.append(dict(options=f"--model {model} --params {params}" + (" " + " ".join(extra) if extra else ""),
-                         exit_status=p.returncode, values=r["values"], stderr=r["stderr"], chi2=r["chi2"],
-                         chi2_reduced=r["chi2_reduced"], n_data=r["n_data"], at_bound=r["at_bound"],
-                         wall_s=r["wall_s"], compile_s=r["compile_s"]))
+        rows.append(
+            dict(
+                options=f"--model {model} --params {params}" + (" " + " ".join(extra) if extra else ""),
+                exit_status=p.returncode,
+                values=r["values"],
+                stderr=r["stderr"],
+                chi2=r["chi2"],
+                chi2_reduced=r["chi2_reduced"],
+                n_data=r["n_data"],
+                at_bound=r["at_bound"],
+                wall_s=r["wall_s"],
+                compile_s=r["compile_s"],
+            )
+        )
     return rows
 
 
@@ -136,13 +172,27 @@ def estimate(cases, args):
     for s in STUDY_S:
         for h in STUDY_H:
             n = per_area * s * h
-            v = min(coef * h ** 1.5, v_lag)
+            v = min(coef * h**1.5, v_lag)
             steps = 0.01725 / (v * T.DT) + other
-            rows.append(dict(s=s, h=h, n_particles=int(n), speed=v, steps=int(steps),
-                             wall_time_s=float(np.median(rate) * n * steps)))
-    return dict(seconds_per_particle_step=float(np.median(rate)), rate_range=[float(min(rate)), float(max(rate))],
-                particles_per_m2=per_area, settle_hold_steps=other, speed_coefficient=coef, cases=rows,
-                total_wall_time_s=float(sum(r["wall_time_s"] for r in rows)))
+            rows.append(
+                dict(
+                    s=s,
+                    h=h,
+                    n_particles=int(n),
+                    speed=v,
+                    steps=int(steps),
+                    wall_time_s=float(np.median(rate) * n * steps),
+                )
+            )
+    return dict(
+        seconds_per_particle_step=float(np.median(rate)),
+        rate_range=[float(min(rate)), float(max(rate))],
+        particles_per_m2=per_area,
+        settle_hold_steps=other,
+        speed_coefficient=coef,
+        cases=rows,
+        total_wall_time_s=float(sum(r["wall_time_s"] for r in rows)),
+    )
 
 
 def estimate_missing(cases, missing):
@@ -162,18 +212,26 @@ def estimate_missing(cases, missing):
     hold_per_m = float(np.sum(hs * [st(c, "hold") for c in cases]) / np.sum(hs * hs))
     coef = float(np.median([c["speed"] / c["h"] ** 1.5 for c in cases]))
     per_area = float(np.median([c["n_particles"] / (c["s"] * c["h"]) for c in cases]))
-    sample_rate = float(np.median([c["wall_time_s"]["sample"] / (c["n_particles"] * round(c["h"] / 0.1))
-                                   for c in cases]))
+    sample_rate = float(
+        np.median([c["wall_time_s"]["sample"] / (c["n_particles"] * round(c["h"] / 0.1)) for c in cases])
+    )
     rows = []
     for m in missing:
         s, h = m["s"], m["h"]
         n = per_area * s * h
-        steps = settle_per_m * h + hold_per_m * h + 0.01725 / (coef * h ** 1.5 * T.DT)
+        steps = settle_per_m * h + hold_per_m * h + 0.01725 / (coef * h**1.5 * T.DT)
         wall = rate * n * steps + sample_rate * n * round(h / 0.1)
         rows.append(dict(s=s, h=h, n_particles=int(n), steps=int(steps), wall_time_s=float(wall)))
-    return dict(seconds_per_particle_step=rate, settle_steps_per_m=settle_per_m, hold_steps_per_m=hold_per_m,
-                speed_coefficient=coef, particles_per_m2=per_area, sample_s_per_disk_lift=sample_rate,
-                cases=rows, total_wall_time_s=float(sum(r["wall_time_s"] for r in rows)))
+    return dict(
+        seconds_per_particle_step=rate,
+        settle_steps_per_m=settle_per_m,
+        hold_steps_per_m=hold_per_m,
+        speed_coefficient=coef,
+        particles_per_m2=per_area,
+        sample_s_per_disk_lift=sample_rate,
+        cases=rows,
+        total_wall_time_s=float(sum(r["wall_time_s"] for r in rows)),
+    )
 
 
 def portable(obj):

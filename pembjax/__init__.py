@@ -21,6 +21,7 @@ Precision is an explicit choice: importing pembjax never changes JAX's global co
 Call :func:`pembjax.enable_x64` (or ``jax.config.update("jax_enable_x64", True)``) before building
 float64 DEM states; the DEM refuses float64 requests when x64 is off instead of silently degrading.
 """
+
 from importlib.metadata import PackageNotFoundError as _NotInstalled, version as _version
 
 from pembjax.precision import enable_x64, x64_enabled, default_float

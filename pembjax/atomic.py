@@ -8,6 +8,7 @@ infinity become ``null``; numpy scalars and arrays become numbers and lists), wr
 :func:`save_outputs` writes a finished run's results and, when the folder cannot be written, writes
 them to a fresh temporary folder instead (so a finished computation is never lost).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -45,6 +46,7 @@ def write_text(path: str, text: str) -> None:
 def savez(path: str, **arrays) -> None:
     """Atomic ``np.savez(path, **arrays)`` (``path`` should end in ``.npz``)."""
     import numpy as np
+
     with atomic_path(path, ".npz") as tmp:
         np.savez(tmp, **arrays)
 
@@ -86,6 +88,10 @@ def save_outputs(out: str, write: Callable[[str], Any], command: str) -> tuple[s
         return out, write(out), True
     except OSError as e:
         tmp = tempfile.mkdtemp(prefix=f"pembjax-{command}-")
-        print(f"pembjax {command}: warning: writing to {out!r} failed ({e.strerror or e}); the results are "
-              f"saved in {tmp} instead", file=sys.stderr, flush=True)
+        print(
+            f"pembjax {command}: warning: writing to {out!r} failed ({e.strerror or e}); the results are "
+            f"saved in {tmp} instead",
+            file=sys.stderr,
+            flush=True,
+        )
         return tmp, write(tmp), False

@@ -18,6 +18,7 @@ recomputed with a :class:`pembjax.store.StoreWarning`.
 
 Layer: above :mod:`pembjax.dem` and :mod:`pembjax.store`, below samples and scenes.
 """
+
 from __future__ import annotations
 
 import json
@@ -37,12 +38,17 @@ if TYPE_CHECKING:
 
 def save_sample(path: str, key: dict, pos: ArrayLike, radii: ArrayLike, meta: Optional[dict] = None) -> None:
     """Atomic keyed file of a sample: ``pos`` (N, 2) and ``radii`` (N,) [m], ``meta`` JSON-ready."""
-    store.save(path, key, dict(pos=np.asarray(pos, float), radii=np.asarray(radii, float)),
-               meta=json.loads(json.dumps(meta or {}, default=float)))
+    store.save(
+        path,
+        key,
+        dict(pos=np.asarray(pos, float), radii=np.asarray(radii, float)),
+        meta=json.loads(json.dumps(meta or {}, default=float)),
+    )
 
 
-def load_sample(path: str, key: dict, *, what: str = "sample checkpoint",
-                on_mismatch: str = "refuse") -> tuple[np.ndarray, np.ndarray, dict] | None:
+def load_sample(
+    path: str, key: dict, *, what: str = "sample checkpoint", on_mismatch: str = "refuse"
+) -> tuple[np.ndarray, np.ndarray, dict] | None:
     """``(pos, radii, meta)`` of the sample file of ``key``, or None (missing; damaged: StoreWarning;
     another key: refused with ValueError, or None when ``on_mismatch="recompute"``)."""
     found = store.load(path, key, what=what, on_mismatch=on_mismatch)
@@ -59,6 +65,7 @@ def fingerprint_arrays(*arrays) -> str:
 def loop_key(config: Config, state: State, params: Params, *, kind: str, **settings: Any) -> dict:
     """Key of a loop's checkpoint: the runner's key (Config, Params, initial state) and the settings."""
     from pembjax.dem.run_checkpoints import checkpoint_key
+
     return checkpoint_key(config, state, params, kind=kind, **settings)
 
 
@@ -66,12 +73,14 @@ def save_loop(path: str, key: dict, config: Config, state: State, **counters: An
     """Atomic keyed checkpoint of a loop's state; ``counters`` (JSON scalars, with ``spent``, the wall
     time so far [s]) go into its metadata."""
     from pembjax.dem.run_checkpoints import save_checkpoint
+
     save_checkpoint(path, key, config, state, [], wall_time_s=counters["spent"], extra=counters)
 
 
 def load_loop(path: str, key: dict) -> tuple[Config, State, dict] | None:
     """``(config, state, counters)`` of a loop's checkpoint of ``key``, or None (see the runner)."""
     from pembjax.dem.run_checkpoints import load_checkpoint
+
     found = load_checkpoint(path, key)
     if found is None:
         return None
@@ -91,9 +100,10 @@ def open_case_folder(folder: str, key: dict, *, option: str = "checkpoint_dir") 
     path = os.path.join(folder, "case.json")
     found, reason = store.read_json(path, key)
     if reason.startswith("mismatch"):
-        raise UsageError(f"{option} {folder!r} holds a run with other parameters ({reason[10:]}); "
-                         "use another folder or delete it")
+        raise UsageError(
+            f"{option} {folder!r} holds a run with other parameters ({reason[10:]}); use another folder or delete it"
+        )
     if found is None:
-        store.load_json(path, key, what="checkpoint folder file")   # warns if it was damaged
+        store.load_json(path, key, what="checkpoint folder file")  # warns if it was damaged
         store.save_json(path, key, dict(case=key.get("case")))
     return folder

@@ -21,6 +21,7 @@ Errors, told apart by their exit status:
   error (a bug in pembjax, not in your input): <type>: <message>; please report it ...``, status 1
   (also when :func:`main` is called from Python code with ``argv``: it returns 1, it does not raise).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,7 +44,6 @@ COMMAND_MODULES = [
     "pembjax.scenes.trapdoor.grid_cli",
     "pembjax.scenes.reproduce.cli",
 ]
-
 
 
 class _StderrHandler(logging.Handler):
@@ -93,22 +93,44 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="pembjax", description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
     verb = p.add_mutually_exclusive_group()
-    verb.add_argument("-q", "--quiet", action="store_const", const=-1, dest="verbosity", default=0,
-                      help="only warnings and errors on stderr: no progress bars or progress lines")
-    verb.add_argument("-v", "--verbose", action="store_const", const=1, dest="verbosity",
-                      help="debug messages too (e.g. neighbour-list re-allocations), with the logger names")
-    p.add_argument("--float32", action="store_true", dest="use_float32",
-                   help="run in float32 (default: float64). Only 'arching --closed-form' supports it (E "
-                        "within ~1e-6 relative of float64); every other command refuses it: DEM positions "
-                        "need float64 and the arching ODE solve does not converge in float32")
+    verb.add_argument(
+        "-q",
+        "--quiet",
+        action="store_const",
+        const=-1,
+        dest="verbosity",
+        default=0,
+        help="only warnings and errors on stderr: no progress bars or progress lines",
+    )
+    verb.add_argument(
+        "-v",
+        "--verbose",
+        action="store_const",
+        const=1,
+        dest="verbosity",
+        help="debug messages too (e.g. neighbour-list re-allocations), with the logger names",
+    )
+    p.add_argument(
+        "--float32",
+        action="store_true",
+        dest="use_float32",
+        help="run in float32 (default: float64). Only 'arching --closed-form' supports it (E "
+        "within ~1e-6 relative of float64); every other command refuses it: DEM positions "
+        "need float64 and the arching ODE solve does not converge in float32",
+    )
     from pembjax.runtime.cores import ALL_CORES_FROM_DISKS
-    p.add_argument("--cpus", default="auto", metavar="N|auto|all",
-                   help="cores for the DEM: 'auto' runs a command that advances one scene at a time "
-                        f"on one core when the scene has fewer than {ALL_CORES_FROM_DISKS:,} disks (XLA's split of "
-                        "its small kernels over all cores is slower; a core no other pembjax run holds, else the least "
-                        "claimed) and on every core above (faster), and leaves "
-                        "accelerators and multi-process commands alone (environment variable PEMBJAX_CPUS "
-                        "overrides it); N pins the process to N cores; 'all' leaves the affinity as it is")
+
+    p.add_argument(
+        "--cpus",
+        default="auto",
+        metavar="N|auto|all",
+        help="cores for the DEM: 'auto' runs a command that advances one scene at a time "
+        f"on one core when the scene has fewer than {ALL_CORES_FROM_DISKS:,} disks (XLA's split of "
+        "its small kernels over all cores is slower; a core no other pembjax run holds, else the least "
+        "claimed) and on every core above (faster), and leaves "
+        "accelerators and multi-process commands alone (environment variable PEMBJAX_CPUS "
+        "overrides it); N pins the process to N cores; 'all' leaves the affinity as it is",
+    )
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
@@ -136,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     # precision must be chosen before any array exists
     from pembjax.precision import enable_x64, x64_enabled
+
     x64_before = x64_enabled()
     enable_x64("--float32" not in argv)
     state = {}
@@ -143,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         _install_sigint_handler()
         # a rerun or a resume skips the compilation of the programs it compiled before (PEMBJAX_COMPILE_CACHE)
         from pembjax.runtime.compile_cache import enable_compile_cache
+
         enable_compile_cache()
     try:
         return _main(argv, state)
@@ -151,8 +175,11 @@ def main(argv: list[str] | None = None) -> int:
         command = _command(state)
         resumes = getattr(args, "resumes", False)
         resumable = bool(resumes(args) if callable(resumes) else resumes)
-        how = ("resume with the same command" if resumable
-               else "nothing of this run was kept; run the command again to start over")
+        how = (
+            "resume with the same command"
+            if resumable
+            else "nothing of this run was kept; run the command again to start over"
+        )
         print(f"\npembjax {command}: interrupted; {how}", file=sys.stderr, flush=True)
         if as_program:
             # leave at once: an interpreter shutdown while XLA's threads are still inside the interrupted
@@ -160,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
             sys.stdout.flush()
             os._exit(130)
         return 130
-    except UsageError as e:   # raised outside the command's handler (the handler's own are caught in _main)
+    except UsageError as e:  # raised outside the command's handler (the handler's own are caught in _main)
         print(f"pembjax {_command(state)}: error: {_one_line(e)}", file=sys.stderr, flush=True)
         return 2
     except Exception as e:  # noqa: BLE001 - an internal error: a bug, told apart from the user's errors
@@ -183,11 +210,16 @@ def _one_line(e: BaseException) -> str:
 def _report_bug(command: str, e: BaseException) -> None:
     """The traceback of an exception no command expected, then one line saying it is pembjax's bug."""
     import traceback
+
     sys.stdout.flush()
     traceback.print_exception(type(e), e, e.__traceback__, file=sys.stderr)
     msg = _one_line(e)
-    print(f"pembjax {command}: internal error (a bug in pembjax, not in your input): {type(e).__name__}"
-          f"{': ' + msg if msg else ''}; please report it with the traceback above", file=sys.stderr, flush=True)
+    print(
+        f"pembjax {command}: internal error (a bug in pembjax, not in your input): {type(e).__name__}"
+        f"{': ' + msg if msg else ''}; please report it with the traceback above",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def _main(argv, state) -> int:
@@ -197,6 +229,7 @@ def _main(argv, state) -> int:
     args.argv = list(argv)  # the full command line (global options included), e.g. for reports
     configure_logging(args.verbosity)
     from pembjax.runtime.cores import scene_cpus
+
     cpus = args.cpus
     # cpu_policy: None for commands without a DEM scene in this process (arching models, the grid's parent
     # when workers run the cases), else a callable giving the scene's estimated disk count (or None)
@@ -219,8 +252,10 @@ def _main(argv, state) -> int:
     command = args.command
     try:
         if args.use_float32 and not getattr(args, "float32", False):
-            raise UsageError(f"--float32 is not supported by '{command}' (DEM positions and the arching ODE "
-                             "solve need float64; see pembjax --help); run it without --float32")
+            raise UsageError(
+                f"--float32 is not supported by '{command}' (DEM positions and the arching ODE "
+                "solve need float64; see pembjax --help); run it without --float32"
+            )
         return int(args.func(args) or 0)
     except UsageError as e:
         print(f"pembjax {command}: error: {_one_line(e)}", file=sys.stderr, flush=True)

@@ -16,6 +16,7 @@ never lost.
 Every :class:`UsageError` reaching :func:`pembjax.cli.main` becomes ``pembjax <command>: error:
 <message>`` on stderr and exit status 2.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -46,8 +47,9 @@ def _as_float(value) -> float:
         raise InvalidValue(f"must be a number; got {value!r}") from None
 
 
-def float_in(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = True, hi_open: bool = True,
-             unit: str = "") -> Callable[[Any], Any]:
+def float_in(
+    lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = True, hi_open: bool = True, unit: str = ""
+) -> Callable[[Any], Any]:
     """Validator: a finite float in the interval (lo, hi) / [lo, hi] (``lo_open``, ``hi_open``)."""
     unit = f" {unit}" if unit else ""
     lo_open = lo_open or lo == -math.inf
@@ -56,7 +58,7 @@ def float_in(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = Tru
 
     def check(value):
         x = _as_float(value)
-        ok = (math.isfinite(x) and (x > lo if lo_open else x >= lo) and (x < hi if hi_open else x <= hi))
+        ok = math.isfinite(x) and (x > lo if lo_open else x >= lo) and (x < hi if hi_open else x <= hi)
         if not ok:
             raise InvalidValue(f"must be a finite number in {rng}{unit}; got {value!r}")
         return x
@@ -116,8 +118,14 @@ def int_in(lo: int | None = None, hi: int | None = None) -> Callable[[Any], Any]
     return check
 
 
-def float_list(item: Callable[[Any], Any] | None = None, *, min_len: int = 1, max_len: int | None = None,
-               unit: str = "", distinct: bool = False) -> Callable[[Any], Any]:
+def float_list(
+    item: Callable[[Any], Any] | None = None,
+    *,
+    min_len: int = 1,
+    max_len: int | None = None,
+    unit: str = "",
+    distinct: bool = False,
+) -> Callable[[Any], Any]:
     """Validator: a comma-separated list of numbers (text or a sequence), each checked by ``item``.
 
     Empty entries (``"1,,2"``) and an empty list are refused; returns a list of floats.
@@ -128,22 +136,31 @@ def float_list(item: Callable[[Any], Any] | None = None, *, min_len: int = 1, ma
         if isinstance(value, str):
             parts = [p.strip() for p in value.split(",")]
             if any(p == "" for p in parts) and value.strip():
-                raise InvalidValue(f"must be a comma-separated list of numbers, each {getattr(item, 'range', '')}, "
-                                   f"without empty entries; got {value!r}")
+                raise InvalidValue(
+                    f"must be a comma-separated list of numbers, each {getattr(item, 'range', '')}, "
+                    f"without empty entries; got {value!r}"
+                )
             parts = [p for p in parts if p]
         else:
             parts = list(value)
         if len(parts) < min_len or (max_len is not None and len(parts) > max_len):
-            n = f"{min_len}" if max_len == min_len else f"at least {min_len}" if max_len is None else \
-                f"{min_len} to {max_len}"
+            n = (
+                f"{min_len}"
+                if max_len == min_len
+                else f"at least {min_len}"
+                if max_len is None
+                else f"{min_len} to {max_len}"
+            )
             raise InvalidValue(f"must be a comma-separated list of {n} number(s); got {value!r}")
         out = []
         for k, p in enumerate(parts):
             try:
                 out.append(item(p))
             except InvalidValue:
-                raise InvalidValue(f"must be a comma-separated list of numbers, each {getattr(item, 'range', '')}; "
-                                   f"entry {k + 1} is {p!r}") from None
+                raise InvalidValue(
+                    f"must be a comma-separated list of numbers, each {getattr(item, 'range', '')}; "
+                    f"entry {k + 1} is {p!r}"
+                ) from None
         if distinct and len(set(out)) != len(out):
             raise InvalidValue(f"must not repeat a value; got {value!r}")
         return out
@@ -159,8 +176,9 @@ def choice_list(choices: Iterable[str], *, min_len: int = 1, distinct: bool = Tr
     def check(value):
         names = [p.strip() for p in str(value).split(",")]
         if not value or any(not n for n in names):
-            raise InvalidValue(f"must be a comma-separated list from {list(choices)} without empty entries; "
-                               f"got {value!r}")
+            raise InvalidValue(
+                f"must be a comma-separated list from {list(choices)} without empty entries; got {value!r}"
+            )
         bad = [n for n in names if n not in choices]
         if bad:
             raise InvalidValue(f"unknown name(s) {bad}; choose from {list(choices)}")
@@ -200,6 +218,7 @@ def check_value(name: str, value: Any, check: Callable[[Any], Any]) -> Any:
 
 # ------------------------------------------------------------------ shared options
 
+
 def add_out_option(p: argparse.ArgumentParser, default: str, help: str | None = None) -> None:
     """``--out DIR``: the command's output folder (checked by :func:`prepare_out` before any work)."""
     p.add_argument("--out", default=default, help=help or f"output folder (default {default})")
@@ -215,8 +234,14 @@ def add_plots_option(p: argparse.ArgumentParser, help: str = "skip the PNG figur
     p.add_argument("--no-plots", action="store_true", dest="no_plots", help=help)
 
 
-def add_output_options(p: argparse.ArgumentParser, default_out: str, *, out_help: str | None = None,
-                       json_help: str = "print only the JSON object", plots_help: str | None = None) -> None:
+def add_output_options(
+    p: argparse.ArgumentParser,
+    default_out: str,
+    *,
+    out_help: str | None = None,
+    json_help: str = "print only the JSON object",
+    plots_help: str | None = None,
+) -> None:
     """The options every result-writing command shares: ``--out``, ``--json`` and, when ``plots_help`` is
     given, ``--no-plots``."""
     add_out_option(p, default_out, out_help)
@@ -229,22 +254,36 @@ def add_cluster_options(g: Any, what: str, jobs_help: str) -> None:
     """``--jobs N`` / ``--scheduler ADDRESS`` / ``--dask-local N``: where the independent runs of a
     command go (:func:`pembjax.parallel.open_backend`); ``what`` names one task (e.g. "case")."""
     g.add_argument("--jobs", type=int, default=None, help=jobs_help)
-    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help=f"run each {what} as a task on a running dask.distributed scheduler at ADDRESS "
-                        "[tcp://host:port], e.g. tcp://host:8786 (--out must be a folder the workers share; "
-                        "needs pembjax[cluster]) (default: none, the tasks run on this machine)")
-    g.add_argument("--dask-local", type=int, default=None, dest="dask_local", metavar="N",
-                   help="start a dask LocalCluster of N single-thread worker processes [processes] here, each "
-                        f"pinned to (usable cores) // N cores, and run each {what} as a task on it (needs "
-                        "pembjax[cluster]) (default: none)")
+    g.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help=f"run each {what} as a task on a running dask.distributed scheduler at ADDRESS "
+        "[tcp://host:port], e.g. tcp://host:8786 (--out must be a folder the workers share; "
+        "needs pembjax[cluster]) (default: none, the tasks run on this machine)",
+    )
+    g.add_argument(
+        "--dask-local",
+        type=int,
+        default=None,
+        dest="dask_local",
+        metavar="N",
+        help="start a dask LocalCluster of N single-thread worker processes [processes] here, each "
+        f"pinned to (usable cores) // N cores, and run each {what} as a task on it (needs "
+        "pembjax[cluster]) (default: none)",
+    )
 
 
 def check_cluster_options(args: argparse.Namespace, needs_dask: bool = True) -> None:
     """Check --jobs / --scheduler / --dask-local (UsageError naming the option), before any work;
     ``needs_dask``: refuse the dask options when dask.distributed is not installed."""
     from pembjax import parallel
-    given = [o for o, v in (("--jobs", args.jobs), ("--scheduler", args.scheduler),
-                            ("--dask-local", args.dask_local)) if v is not None]
+
+    given = [
+        o
+        for o, v in (("--jobs", args.jobs), ("--scheduler", args.scheduler), ("--dask-local", args.dask_local))
+        if v is not None
+    ]
     if len(given) > 1:
         raise UsageError(f"{' and '.join(given)} exclude each other: give one")
     n = len(parallel.usable_cores())
@@ -254,16 +293,16 @@ def check_cluster_options(args: argparse.Namespace, needs_dask: bool = True) -> 
     if args.scheduler is not None and not args.scheduler.strip():
         raise UsageError("--scheduler must be a dask scheduler address, e.g. tcp://host:8786")
     if (args.scheduler is not None or args.dask_local is not None) and needs_dask and not parallel.dask_available():
-        raise UsageError(f"{given[0]} needs dask.distributed: pip install \"pembjax[cluster]\"")
+        raise UsageError(f'{given[0]} needs dask.distributed: pip install "pembjax[cluster]"')
 
 
 def cluster_option(args: argparse.Namespace) -> str:
     """The option that chose the backend (for messages)."""
-    return ("--scheduler" if args.scheduler is not None else "--dask-local" if args.dask_local is not None
-            else "--jobs")
+    return "--scheduler" if args.scheduler is not None else "--dask-local" if args.dask_local is not None else "--jobs"
 
 
 # ------------------------------------------------------------------ output folders
+
 
 def _write_error(folder: str) -> str | None:
     """Why no file can be created in the existing folder ``folder`` (probed with one), None when it can."""
@@ -317,8 +356,15 @@ def prepare_out(path: str | os.PathLike, option: str = "--out") -> str:
     return path
 
 
-def check_output_tree(option: str, root: str | os.PathLike, folders: Iterable[str] = (),
-                      files: Iterable[str] = (), *, create: bool = True, must_exist: bool = False) -> str:
+def check_output_tree(
+    option: str,
+    root: str | os.PathLike,
+    folders: Iterable[str] = (),
+    files: Iterable[str] = (),
+    *,
+    create: bool = True,
+    must_exist: bool = False,
+) -> str:
     """Walk the whole output tree a command plans under ``root`` before its first expensive step.
 
     ``folders`` / ``files``: paths relative to ``root`` of the folders the command will create (or use)
@@ -353,9 +399,10 @@ def check_output_tree(option: str, root: str | os.PathLike, folders: Iterable[st
             want_file = is_file and k == len(parts) - 1
             if not os.path.exists(here):
                 if os.path.lexists(here):
-                    raise UsageError(f"{option}: {here} is a broken link, a {'file' if want_file else 'folder'} "
-                                     "must go there")
-                writable(parent or os.curdir)    # everything from here down is created in parent
+                    raise UsageError(
+                        f"{option}: {here} is a broken link, a {'file' if want_file else 'folder'} must go there"
+                    )
+                writable(parent or os.curdir)  # everything from here down is created in parent
                 return
             if want_file:
                 if os.path.isdir(here):
@@ -370,13 +417,14 @@ def check_output_tree(option: str, root: str | os.PathLike, folders: Iterable[st
         check_folder(root, option)
         probed.add(root)
         if not os.path.isdir(root):
-            return root                          # it will be made: nothing below it exists yet
+            return root  # it will be made: nothing below it exists yet
     for rel, is_file in [(os.fspath(f), False) for f in folders] + [(os.fspath(f), True) for f in files]:
         walk(root, rel, is_file)
     return root
 
 
 # ------------------------------------------------------------------ memory
+
 
 def check_memory(n_disks: int, what: str, option: str = "", *, n_walls: int = 4, batch: int = 1) -> None:
     """Refuse a scene whose DEM arrays cannot fit in the memory available now (one line with both).
@@ -388,6 +436,8 @@ def check_memory(n_disks: int, what: str, option: str = "", *, n_walls: int = 4,
     need = estimate_bytes(n_disks, n_walls=n_walls, batch=batch)
     have = available_memory()
     if have is not None and need > have:
-        raise UsageError(f"{what} means about {n_disks:.3g} disks, an estimated "
-                         f"{need / 2**30:.3g} GiB of DEM arrays, more than the {have / 2**30:.3g} GiB of memory "
-                         "available; choose a smaller value")
+        raise UsageError(
+            f"{what} means about {n_disks:.3g} disks, an estimated "
+            f"{need / 2**30:.3g} GiB of DEM arrays, more than the {have / 2**30:.3g} GiB of memory "
+            "available; choose a smaller value"
+        )

@@ -6,6 +6,7 @@ range, and the command-line entry point (:func:`pembjax.cli.main`) turns it into
 ``pembjax <command>: error: <message>`` on stderr and exit status 2, without a traceback. Its message
 names the option or parameter, its allowed range (with units) and the value given.
 """
+
 from __future__ import annotations
 
 #: the largest length [m] a user may give (a spacing, width, height or sample side, on the command line or
@@ -23,6 +24,7 @@ def read_text_file(path: str, error: type[Exception] = UsageError, what: str = "
     """The text of a user's data file (UTF-8, a byte-order mark dropped), or ``error`` with one line
     naming the file: missing, a folder, unreadable, or not UTF-8 text (the byte that is not)."""
     import pathlib
+
     try:
         raw = pathlib.Path(path).read_bytes()
     except FileNotFoundError:

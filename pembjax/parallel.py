@@ -26,6 +26,7 @@ yields ``(task, result, error)`` as each one finishes. :func:`open_backend` pick
 Every task runs with the float precision of the process that submitted it (:func:`_call` sets it in the
 worker). dask.distributed is an optional dependency: ``pip install "pembjax[cluster]"``.
 """
+
 from __future__ import annotations
 
 import concurrent.futures as cf
@@ -52,7 +53,7 @@ def core_sets(jobs: int, cores: Iterable[int] | None = None) -> list[list[int]]:
     if not 1 <= int(jobs) <= len(cores):
         raise ValueError(f"jobs must be in [1, {len(cores)}] (the cores this process may use); got {jobs!r}")
     k = len(cores) // int(jobs)
-    return [cores[i * k:(i + 1) * k] for i in range(int(jobs))]
+    return [cores[i * k : (i + 1) * k] for i in range(int(jobs))]
 
 
 def pin_process(cores: Iterable[int]) -> list[int]:
@@ -65,6 +66,7 @@ def pin_process(cores: Iterable[int]) -> list[int]:
     either way), so that a pembjax process started meanwhile with ``--cpus auto`` takes another core.
     """
     from pembjax.runtime.cores import claim_cores, limit_cpus
+
     got = limit_cpus(cores=list(cores))
     try:
         claim_cores(got)
@@ -85,6 +87,7 @@ def pin_process(cores: Iterable[int]) -> list[int]:
 def _call(fn, args, x64):
     """Run ``fn(*args)`` in a worker with the submitting process's float precision."""
     from pembjax.precision import enable_x64, x64_enabled
+
     if x64_enabled() != bool(x64):
         enable_x64(bool(x64))
     return fn(*args)
@@ -92,17 +95,19 @@ def _call(fn, args, x64):
 
 def _x64():
     from pembjax.precision import x64_enabled
+
     return x64_enabled()
 
 
 @dataclass
 class Task:
     """One independent case: ``fn(*args)`` with a display ``name`` and an estimated ``cost`` (any unit)."""
+
     name: str
     fn: object
     args: tuple = ()
     cost: float = 0.0
-    data: dict = field(default_factory=dict)     # the caller's own bookkeeping (not sent to workers)
+    data: dict = field(default_factory=dict)  # the caller's own bookkeeping (not sent to workers)
 
 
 class _Deferred(cf.Future):
@@ -125,6 +130,7 @@ class _Deferred(cf.Future):
 
 class InProcess:
     """Sequential backend: tasks run here, one after the other, in submission order."""
+
     kind = "in-process"
     workers = 1
 
@@ -160,13 +166,14 @@ def _end_with_parent() -> None:
         return
     import ctypes
     import signal
+
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)          # 1 = PR_SET_PDEATHSIG
-    except (OSError, AttributeError):                         # pragma: no cover - no prctl in this libc
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - no prctl in this libc
         return
     parent = multiprocessing.parent_process()
-    if parent is not None and os.getppid() != parent.pid:    # the parent died before the call above
+    if parent is not None and os.getppid() != parent.pid:  # the parent died before the call above
         os.kill(os.getpid(), signal.SIGTERM)
 
 
@@ -177,11 +184,13 @@ def _init_pool_worker(queue, x64):
     cores = queue.get(timeout=120)
     pin_process(cores)
     from pembjax.precision import enable_x64
+
     enable_x64(bool(x64))
 
 
 class LocalPool(InProcess):
     """``jobs`` spawned worker processes on this machine, each pinned to its own cores."""
+
     kind = "local-pool"
 
     def __init__(self, jobs: int, cores: Iterable[int] | None = None) -> None:
@@ -192,8 +201,9 @@ class LocalPool(InProcess):
         for s in self.sets:
             queue.put(s)
         self._queue = queue
-        self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
-                                            initializer=_init_pool_worker, initargs=(queue, _x64()))
+        self._pool = cf.ProcessPoolExecutor(
+            max_workers=self.workers, mp_context=ctx, initializer=_init_pool_worker, initargs=(queue, _x64())
+        )
 
     def submit(self, fn: Callable, *args: Any, name: str | None = None, priority: int = 0) -> cf.Future:
         return self._pool.submit(_call, fn, args, _x64())
@@ -216,6 +226,7 @@ def _pin_cores_class():
         """dask worker plugin: pin the worker named ``name`` to ``assignment[name]`` (LocalCluster names its
         workers 0, 1, ...; a replacement for a lost worker keeps the name). Workers without an entry, or
         that already started JAX, keep their affinity (a warning says so)."""
+
         name = "pembjax-pin-cores"
 
         def __init__(self, assignment):
@@ -251,26 +262,35 @@ def __getattr__(name):
 
 def dask_available() -> bool:
     import importlib.util
+
     return importlib.util.find_spec("distributed") is not None
 
 
 class Dask(InProcess):
     """Tasks on a dask.distributed cluster: a running scheduler (``scheduler`` address) or a LocalCluster
     of ``local`` single-thread worker processes, pinned to ``len(cores) // local`` cores each."""
+
     kind = "dask"
 
-    def __init__(self, scheduler: str | None = None, local: int | None = None, cores: Iterable[int] | None = None,
-                 timeout: float = 30) -> None:
+    def __init__(
+        self,
+        scheduler: str | None = None,
+        local: int | None = None,
+        cores: Iterable[int] | None = None,
+        timeout: float = 30,
+    ) -> None:
         if (scheduler is None) == (local is None):
             raise ValueError("give exactly one of scheduler (an address) and local (a worker count)")
         if not dask_available():
-            raise ValueError("the dask backend needs dask.distributed: pip install \"pembjax[cluster]\"")
+            raise ValueError('the dask backend needs dask.distributed: pip install "pembjax[cluster]"')
         from distributed import Client, LocalCluster
+
         self.cluster = None
         if local is not None:
             sets = core_sets(local, cores)
-            self.cluster = LocalCluster(n_workers=len(sets), threads_per_worker=1, processes=True,
-                                        dashboard_address=None)
+            self.cluster = LocalCluster(
+                n_workers=len(sets), threads_per_worker=1, processes=True, dashboard_address=None
+            )
             self.client = Client(self.cluster)
             pin = _pin_cores()
             self.client.register_plugin(pin({i: s for i, s in enumerate(sets)}), name=pin.name)
@@ -286,6 +306,7 @@ class Dask(InProcess):
 
     def as_completed(self, futures: Iterable[Any]) -> Iterator[Any]:
         from distributed import as_completed
+
         return as_completed(futures)
 
     def describe(self) -> dict:
@@ -300,8 +321,12 @@ class Dask(InProcess):
             self.cluster.close()
 
 
-def open_backend(jobs: int | None = None, scheduler: str | None = None, dask_local: int | None = None,
-                 cores: Iterable[int] | None = None) -> InProcess:
+def open_backend(
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    dask_local: int | None = None,
+    cores: Iterable[int] | None = None,
+) -> InProcess:
     """The backend for ``jobs`` local workers (1: in this process), a dask ``scheduler`` address or a
     LocalCluster of ``dask_local`` workers (at most one of the three). ValueError for a bad count."""
     if sum(x is not None for x in (jobs, scheduler, dask_local)) > 1:
@@ -309,7 +334,7 @@ def open_backend(jobs: int | None = None, scheduler: str | None = None, dask_loc
     if scheduler is not None or dask_local is not None:
         return Dask(scheduler=scheduler, local=dask_local, cores=cores)
     jobs = len(usable_cores()) if jobs is None else int(jobs)
-    core_sets(jobs, cores)                                  # validates the count
+    core_sets(jobs, cores)  # validates the count
     return InProcess() if jobs == 1 else LocalPool(jobs, cores)
 
 
@@ -318,8 +343,11 @@ def run(backend: InProcess, tasks: Iterable[Task]) -> Iterator[tuple[Task, Any, 
     exception a task raised, else None). With several workers the costliest tasks go first (ties keep
     the list's order); one worker keeps the list's order."""
     tasks = list(tasks)
-    order = (sorted(range(len(tasks)), key=lambda i: -float(tasks[i].cost)) if backend.workers > 1
-             else list(range(len(tasks))))
+    order = (
+        sorted(range(len(tasks)), key=lambda i: -float(tasks[i].cost))
+        if backend.workers > 1
+        else list(range(len(tasks)))
+    )
     futures = {}
     for rank, i in enumerate(order):
         t = tasks[i]

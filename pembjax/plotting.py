@@ -4,6 +4,7 @@ Every figure of pembjax is built with :func:`figure`: a ``matplotlib.figure.Figu
 never through ``pyplot``, so importing or using pembjax leaves the user's backend (``plt.show()`` in an
 interactive session, the inline backend of a notebook) as it was.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
@@ -18,8 +19,14 @@ if TYPE_CHECKING:
     from pembjax.dem.types import Config, State
 
 
-def figure(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float] | None = None, layout: str = "constrained",
-           **subplot_kw: Any) -> tuple[Figure, Any]:
+def figure(
+    nrows: int = 1,
+    ncols: int = 1,
+    *,
+    figsize: tuple[float, float] | None = None,
+    layout: str = "constrained",
+    **subplot_kw: Any,
+) -> tuple[Figure, Any]:
     """A new figure and its axes, independent of pyplot: ``(fig, ax)`` or ``(fig, axes array)``.
 
     The figure gets its own Agg canvas and is not registered with pyplot, so pembjax never changes
@@ -42,8 +49,15 @@ def colorbar(fig: Figure, mappable: Any, ax: Axes, label: str | None = None, **k
     return cb
 
 
-def plot_packing(config: Config, state: State, *, ax: Axes | None = None, title: str | None = None, chains: bool = True,
-                 cmap: str = "viridis") -> tuple[Figure, Axes]:
+def plot_packing(
+    config: Config,
+    state: State,
+    *,
+    ax: Axes | None = None,
+    title: str | None = None,
+    chains: bool = True,
+    cmap: str = "viridis",
+) -> tuple[Figure, Axes]:
     """Disks coloured by the sum of their contact normal forces, sum F_n [N], with force chains (line width
     proportional to the contact normal force); walls in red."""
     from matplotlib.collections import LineCollection, PatchCollection

@@ -6,6 +6,7 @@ never flips ``jax_enable_x64`` behind the user's back: importing pembjax leaves 
 was. Entry points that need float64 (the CLI, the benchmarks, the test-suite) call :func:`enable_x64`
 explicitly, and library functions asked for float64 while x64 is off raise :class:`PrecisionError`.
 """
+
 from __future__ import annotations
 
 import jax
@@ -46,5 +47,6 @@ def resolve_dtype(dtype: Any) -> np.dtype:
     if dt == np.float64 and not x64_enabled():
         raise PrecisionError(
             "float64 was requested but jax_enable_x64 is off; call pembjax.enable_x64() at the start "
-            "of your program (before creating arrays), or pass dtype='float32' explicitly")
+            "of your program (before creating arrays), or pass dtype='float32' explicitly"
+        )
     return dt

@@ -18,6 +18,7 @@ Where the output goes:
 
 This module configures no logging handler; only the CLI does (:func:`pembjax.cli.configure_logging`).
 """
+
 from __future__ import annotations
 
 import logging
@@ -84,8 +85,17 @@ class ChunkProgress:
     the bar goes (default: ``sys.stderr`` at creation). ``use_tqdm``: None = when installed.
     """
 
-    def __init__(self, label: str, total: int, n_particles: int, *, compile_timer: Optional[CompileTimer] = None,
-                 file=None, use_tqdm: Optional[bool] = None, start_step: int = 0):
+    def __init__(
+        self,
+        label: str,
+        total: int,
+        n_particles: int,
+        *,
+        compile_timer: Optional[CompileTimer] = None,
+        file=None,
+        use_tqdm: Optional[bool] = None,
+        start_step: int = 0,
+    ):
         self.label = label
         self.total = int(total)
         self.n_particles = int(n_particles)
@@ -97,10 +107,16 @@ class ChunkProgress:
         tq = _tqdm() if (use_tqdm is None or use_tqdm) else None
         self._bar = None
         if self.enabled and tq is not None:
-            self._bar = tq(total=self.total, desc=f"[{label}]", unit="step", file=file or sys.stderr,
-                           leave=True, dynamic_ncols=True, mininterval=0.0,
-                           bar_format="{desc} {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} "
-                                      "[{elapsed}{postfix}]")
+            self._bar = tq(
+                total=self.total,
+                desc=f"[{label}]",
+                unit="step",
+                file=file or sys.stderr,
+                leave=True,
+                dynamic_ncols=True,
+                mininterval=0.0,
+                bar_format="{desc} {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]",
+            )
 
     # ---------------------------------------------------------------- numbers
 
@@ -140,8 +156,14 @@ class ChunkProgress:
             self._bar.set_postfix_str(self.describe(), refresh=False)
             self._bar.update(step)
         else:
-            logger.info("[%s] step %d/%d (%.0f%%)  %s", self.label, self.start_step + done,
-                        self.start_step + self.total, 100.0 * done / max(self.total, 1), self.describe())
+            logger.info(
+                "[%s] step %d/%d (%.0f%%)  %s",
+                self.label,
+                self.start_step + done,
+                self.start_step + self.total,
+                100.0 * done / max(self.total, 1),
+                self.describe(),
+            )
 
     def close(self) -> None:
         if self._bar is not None:
@@ -151,8 +173,15 @@ class ChunkProgress:
             rate, prate, _ = self.rates()
             c = self.compile_s
             comp = f" (compiled in {c:.1f} s)" if c is not None else ""
-            logger.info("[%s] %d steps in %.1f s%s: %.3g steps/s, %.3g particle-steps/s", self.label,
-                        self.done, self.elapsed, comp, rate, prate)
+            logger.info(
+                "[%s] %d steps in %.1f s%s: %.3g steps/s, %.3g particle-steps/s",
+                self.label,
+                self.done,
+                self.elapsed,
+                comp,
+                rate,
+                prate,
+            )
 
 
 class TaskProgress:
@@ -168,8 +197,18 @@ class TaskProgress:
     ``enabled=False``.
     """
 
-    def __init__(self, label: str, total: int, *, workers: int = 1, unit: str = "run", file=None,
-                 use_tqdm: Optional[bool] = None, log=None, enabled: bool = True):
+    def __init__(
+        self,
+        label: str,
+        total: int,
+        *,
+        workers: int = 1,
+        unit: str = "run",
+        file=None,
+        use_tqdm: Optional[bool] = None,
+        log=None,
+        enabled: bool = True,
+    ):
         self.label = label
         self.total = int(total)
         self.workers = max(int(workers), 1)
@@ -184,9 +223,16 @@ class TaskProgress:
         tq = _tqdm() if (use_tqdm is None or use_tqdm) else None
         self._bar = None
         if self.enabled and tq is not None and self.total > 0:
-            self._bar = tq(total=self.total, desc=f"[{label}]", unit=unit, file=file or sys.stderr,
-                           leave=True, dynamic_ncols=True, mininterval=0.0,
-                           bar_format="{desc} {n_fmt}/{total_fmt} " + unit + "s |{bar}| [{elapsed}{postfix}]")
+            self._bar = tq(
+                total=self.total,
+                desc=f"[{label}]",
+                unit=unit,
+                file=file or sys.stderr,
+                leave=True,
+                dynamic_ncols=True,
+                mininterval=0.0,
+                bar_format="{desc} {n_fmt}/{total_fmt} " + unit + "s |{bar}| [{elapsed}{postfix}]",
+            )
 
     @property
     def elapsed(self) -> float:
@@ -213,8 +259,7 @@ class TaskProgress:
             text += f", {r:.3g} particle-steps/s per worker (compile excluded)"
         return text
 
-    def update(self, note: str = "", *, particle_steps: int = 0, wall_s: float = 0.0,
-               compile_s: float = 0.0) -> None:
+    def update(self, note: str = "", *, particle_steps: int = 0, wall_s: float = 0.0, compile_s: float = 0.0) -> None:
         """One task finished: ``note`` says which; ``particle_steps``, ``wall_s`` [s] and ``compile_s``
         [s], its own numbers where it reports them."""
         check_interrupt()
@@ -228,14 +273,23 @@ class TaskProgress:
             self._bar.set_postfix_str(self.describe(), refresh=False)
             self._bar.update(1)
         else:
-            self._log(f"[{self.label}] {self.unit} {self.done}/{self.total} done"
-                      + (f" ({note})" if note else "") + f"; {self.elapsed:.0f} s so far, {self.describe()}")
+            self._log(
+                f"[{self.label}] {self.unit} {self.done}/{self.total} done"
+                + (f" ({note})" if note else "")
+                + f"; {self.elapsed:.0f} s so far, {self.describe()}"
+            )
 
     def close(self) -> None:
         if self._bar is not None:
             self._bar.close()
             self._bar = None
         if self.enabled and self.done:
-            self._log(f"[{self.label}] {self.done} {self.unit}(s) in {self.elapsed:.0f} s on {self.workers} "
-                      f"worker(s)" + (f", {self.rate():.3g} particle-steps/s per worker (compile excluded)"
-                                       if self.rate() == self.rate() else ""))
+            self._log(
+                f"[{self.label}] {self.done} {self.unit}(s) in {self.elapsed:.0f} s on {self.workers} "
+                f"worker(s)"
+                + (
+                    f", {self.rate():.3g} particle-steps/s per worker (compile excluded)"
+                    if self.rate() == self.rate()
+                    else ""
+                )
+            )

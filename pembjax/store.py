@@ -31,6 +31,7 @@ it (:class:`StoreMismatch`) before any work, since the result computed could not
 
 Stored results are never reused on anything but an exact key and checksum match.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -47,9 +48,9 @@ import numpy as np
 from pembjax import atomic
 from pembjax.errors import UsageError
 
-FORMAT = 1                 # version of the file layout below (bump on any change of it)
-_HEADER = "__store__"      # name of the header entry of an .npz store, and of the JSON store's entry
-_SMALL = 64                # arrays up to this many elements go into a key as values, larger ones by sha256
+FORMAT = 1  # version of the file layout below (bump on any change of it)
+_HEADER = "__store__"  # name of the header entry of an .npz store, and of the JSON store's entry
+_SMALL = 64  # arrays up to this many elements go into a key as values, larger ones by sha256
 _ZIP_MAGIC = b"PK\x03\x04"
 
 
@@ -70,6 +71,7 @@ class Stored:
 
 
 # ------------------------------------------------------------------ keys
+
 
 def canonical(x: Any) -> Any:
     """JSON-ready canonical form of a key: dict keys as sorted strings, tuples as lists, numpy scalars as
@@ -148,8 +150,12 @@ def key_diff(stored: Any, wanted: Any, prefix: str = "", limit: int = 6) -> list
         if isinstance(a, dict) and isinstance(b, dict):
             for k in sorted(set(a) | set(b)):
                 walk(a.get(k, "<absent>"), b.get(k, "<absent>"), f"{p}.{k}" if p else k)
-        elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b) and not all(
-                isinstance(v, (int, float)) for v in a + b):
+        elif (
+            isinstance(a, list)
+            and isinstance(b, list)
+            and len(a) == len(b)
+            and not all(isinstance(v, (int, float)) for v in a + b)
+        ):
             for i, (u, v) in enumerate(zip(a, b)):
                 walk(u, v, f"{p}[{i}]")
         elif a != b:
@@ -174,6 +180,7 @@ def _checksum(header_without_sum: dict, arrays: dict) -> str:
 
 
 # ------------------------------------------------------------------ .npz stores
+
 
 def save(path: str, key: dict, arrays: Optional[dict] = None, meta: Optional[dict] = None) -> None:
     """Atomically write ``arrays`` (name -> array) with ``key`` and ``meta`` (JSON-ready) to ``path``."""
@@ -202,7 +209,7 @@ def read(path: str, key: dict) -> tuple[Stored | None, str]:
                     return None, "damaged: no store header (written by an older pembjax, or not a pembjax file)"
                 header = json.loads(str(z[_HEADER]))
                 arrays = {k: z[k] for k in z.files if k != _HEADER}
-    except Exception as e:          # truncated / flipped zips raise BadZipFile, EOFError, ValueError, ...
+    except Exception as e:  # truncated / flipped zips raise BadZipFile, EOFError, ValueError, ...
         return None, f"damaged: unreadable ({type(e).__name__}: {e})"
     return _verify(header, arrays, key)
 
@@ -225,13 +232,16 @@ def _verify(header, arrays, key, check_key=True):
 
 def _decide(path, found, reason, what, on_mismatch):
     if os.path.isdir(path):
-        raise StoreMismatch(f"{what} {path} is a folder, not a stored file (a result computed now could not be "
-                            "written there); give another path or remove the folder")
+        raise StoreMismatch(
+            f"{what} {path} is a folder, not a stored file (a result computed now could not be "
+            "written there); give another path or remove the folder"
+        )
     if found is not None or reason == "missing":
         return found
     if reason.startswith("mismatch") and on_mismatch == "refuse":
-        raise StoreMismatch(f"{what} {path} was written with other settings ({reason[10:]}); "
-                            f"use another path or delete it")
+        raise StoreMismatch(
+            f"{what} {path} was written with other settings ({reason[10:]}); use another path or delete it"
+        )
     if reason.startswith("damaged"):
         warnings.warn(f"{what} {path} is {reason}; ignoring it and recomputing", StoreWarning, stacklevel=3)
     return None
@@ -264,6 +274,7 @@ def peek_meta(path: str) -> dict:
 
 
 # ------------------------------------------------------------------ JSON stores
+
 
 def save_json(path: str, key: dict, data: dict) -> None:
     """Atomically write the JSON-ready dict ``data`` with an entry ``"__store__"`` (format, key, sha256).

@@ -2,6 +2,7 @@
 (tanh local damping, fixed servo contact count), as the former calibrate module biaxial_fit had it before the
 engine took these choices as Config options (``damping_law="tanh"``, ``servo_stiffness="fixed"``).
 The engine's composed step must stay equal to it bit for bit."""
+
 import functools
 
 import jax
@@ -27,6 +28,7 @@ def smooth_physics_step(config, state, params, n_ref, v_eps: float, w_eps: float
     """
     from pembjax.dem.contact import pair_forces
     from pembjax.dem.walls import wall_forces, wall_velocities
+
     force, torque, shear, fn = pair_forces(config, params, state)
     upd = dict(shear=shear, fn=fn)
     fw, tw, wshear, wfn, wall_force, kc = wall_forces(config, params, state)
@@ -54,12 +56,13 @@ def smooth_physics_step(config, state, params, n_ref, v_eps: float, w_eps: float
 def make_batched_smooth_step(config, n_ref, v_eps: float, w_eps: float):
     """:func:`pembjax.dem.engine.make_batched_step` with :func:`smooth_physics_step`."""
     if config.gravity or config.dashpots or not config.local_damping or not config.n_walls:
-        raise ValueError("the smoothed step is written for the biaxial scene (walls, local damping, "
-                         "no gravity, no dashpots)")
+        raise ValueError(
+            "the smoothed step is written for the biaxial scene (walls, local damping, no gravity, no dashpots)"
+        )
 
     def bstep(states, params):
         need = jnp.any(jax.vmap(functools.partial(engine.needs_rebuild, config))(states))
         states = jax.lax.cond(need, jax.vmap(functools.partial(engine.rebuild, config)), lambda s: s, states)
-        return jax.vmap(functools.partial(smooth_physics_step, config, v_eps=v_eps, w_eps=w_eps))(
-            states, params, n_ref)
+        return jax.vmap(functools.partial(smooth_physics_step, config, v_eps=v_eps, w_eps=w_eps))(states, params, n_ref)
+
     return bstep

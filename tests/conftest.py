@@ -9,6 +9,7 @@ of it, and ``-n auto`` starts at most ``PEMBJAX_TEST_GPU_WORKERS`` (default 4) w
 (:func:`pytest_xdist_auto_num_workers`; ``PEMBJAX_TEST_GPUS=N`` overrides the GPU detection). On a
 CPU-only machine ``-n auto`` stays one worker per core. ``-n N`` on the command line always wins.
 """
+
 import os
 import sys
 
@@ -64,8 +65,9 @@ def auto_workers(n_gpus, n_cpus, environ=os.environ):
 
 def pytest_xdist_auto_num_workers(config):
     """pytest-xdist hook: bound ``-n auto`` on a GPU machine (returning None keeps xdist's default)."""
-    return auto_workers(gpu_count(), len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                        else (os.cpu_count() or 1))
+    return auto_workers(
+        gpu_count(), len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    )
 
 
 # pytest-xdist (``-n auto`` in pyproject.toml) runs one worker per core; each worker is pinned to its
@@ -74,6 +76,7 @@ def pytest_xdist_auto_num_workers(config):
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "")
 if _worker.startswith("gw") and hasattr(os, "sched_setaffinity"):
     from pembjax.runtime.cores import limit_cpus
+
     _allowed = sorted(os.sched_getaffinity(0))
     if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) <= len(_allowed):
         limit_cpus(cores=[_allowed[int(_worker[2:]) % len(_allowed)]])
@@ -84,13 +87,20 @@ if _worker.startswith("gw") and hasattr(os, "sched_setaffinity"):
 # process compiled is read by the others (PEMBJAX_COMPILE_CACHE=off: every process compiles everything)
 if not _worker and "PEMBJAX_COMPILE_CACHE" not in os.environ:
     import tempfile
+
     os.environ["PEMBJAX_COMPILE_CACHE"] = _SESSION_CACHE = tempfile.mkdtemp(prefix="pembjax-test-xla-")
 else:
     _SESSION_CACHE = None
 
 # a worker that dies of a fatal signal: its dump is printed at the end, its test run once more
-from crash_rerun import (pytest_configure, pytest_handlecrashitem,  # noqa: E402,F401
-                         pytest_report_teststatus, pytest_terminal_summary, remove_dumps, start_dumps)
+from crash_rerun import (
+    pytest_configure,
+    pytest_handlecrashitem,
+    pytest_report_teststatus,
+    pytest_terminal_summary,
+    remove_dumps,
+    start_dumps,
+)
 
 _CRASH_DIR = start_dumps()
 
@@ -110,10 +120,21 @@ try:
 except ImportError:  # the test extra brings it; without it the property tests fail at import, not here
     pass
 else:
-    _hyp_settings.register_profile("ci", derandomize=True, max_examples=100, deadline=None, database=None,
-                                   suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-    _hyp_settings.register_profile("deep", max_examples=2000, deadline=None, database=None,
-                                   suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    _hyp_settings.register_profile(
+        "ci",
+        derandomize=True,
+        max_examples=100,
+        deadline=None,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
+    _hyp_settings.register_profile(
+        "deep",
+        max_examples=2000,
+        deadline=None,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
     _hyp_settings.load_profile("deep" if os.environ.get("PEMBJAX_HYPOTHESIS", "").lower() == "deep" else "ci")
 
 
@@ -122,5 +143,6 @@ def pytest_unconfigure(config):
     removes them)."""
     if _SESSION_CACHE:
         import shutil
+
         shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
     remove_dumps(_CRASH_DIR)

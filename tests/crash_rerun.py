@@ -19,6 +19,7 @@ reproduced here. So:
 The summary line counts the reruns (``1 rerun``), ``-ra`` lists them with the worker's name, and the
 dump follows. Nothing here changes a test that fails by assertion or error: only worker crashes.
 """
+
 from __future__ import annotations
 
 import faulthandler
@@ -31,8 +32,8 @@ MAX_CRASH_RERUNS = 3
 #: the session folder of the workers' dumps (made by the controller, inherited by the workers)
 DUMP_DIR_ENV = "PEMBJAX_TEST_CRASH_DIR"
 
-_crashed: dict[str, int] = {}     # crashes per test
-_rerun: set[str] = set()          # the tests whose (first) crash was turned into a rerun
+_crashed: dict[str, int] = {}  # crashes per test
+_rerun: set[str] = set()  # the tests whose (first) crash was turned into a rerun
 _dump_file = None
 
 
@@ -46,6 +47,7 @@ def start_dumps() -> str | None:
     if _worker_id():
         return None
     import tempfile
+
     folder = tempfile.mkdtemp(prefix="pembjax-test-crash-")
     os.environ[DUMP_DIR_ENV] = folder
     return folder
@@ -73,7 +75,7 @@ def pytest_handlecrashitem(crashitem, report, sched):
     _crashed[crashitem] = n
     if n > 1 or sum(_crashed.values()) > MAX_CRASH_RERUNS:
         return
-    if not isinstance(sched, LoadScopeScheduling):   # LoadScope's remove_node already re-queued the unit
+    if not isinstance(sched, LoadScopeScheduling):  # LoadScope's remove_node already re-queued the unit
         try:
             sched.mark_test_pending(crashitem)
         except (AttributeError, NotImplementedError):
@@ -125,7 +127,8 @@ def _current_thread_first(text: str, current_lines: int = 30, other_lines: int =
     others = [b for b in blocks if b not in head and b not in current]
 
     def cut(b, n):
-        return b[:1 + n] + (["  ..."] if len(b) > 1 + n else [])
+        return b[: 1 + n] + (["  ..."] if len(b) > 1 + n else [])
+
     current = [cut(b, current_lines) for b in current]
     others = [cut(b, other_lines) for b in others]
     return [line for b in head + current + others for line in b]
@@ -135,4 +138,5 @@ def remove_dumps(folder: str | None) -> None:
     """Controller, at the session's end: the dump folder goes (its dumps were printed)."""
     if folder and not _worker_id():
         import shutil
+
         shutil.rmtree(folder, ignore_errors=True)

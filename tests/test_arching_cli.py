@@ -1,4 +1,5 @@
 """CLI sub-commands arching, arching-sweep, arching-fit (through pembjax.arching.cli.register)."""
+
 import json
 
 import numpy as np
@@ -10,6 +11,7 @@ def run(argv, capsys):
     # through the entry point: bad input raises pembjax.errors.UsageError, which pembjax.cli.main turns
     # into one line on stderr and exit status 2
     from pembjax.cli import main
+
     rc = main(argv)
     out = capsys.readouterr()
     return rc, out.out, out.err
@@ -49,8 +51,7 @@ def test_sweep_and_fit_commands(tmp_path, capsys):
     S = (cs[:, None] + 0.1) * np.ones_like(h)
     H = np.ones_like(cs)[:, None] * h
     syn = synthetic_efficacy("inclined", s=S, b=0.1, h=H, phi=np.radians(22.0))
-    path = write_efficacy_csv(tmp_path / "syn.csv", syn["s"], syn["b"], syn["h"], syn["E"],
-                              comment=syn["comments"][0])
+    path = write_efficacy_csv(tmp_path / "syn.csv", syn["s"], syn["b"], syn["h"], syn["E"], comment=syn["comments"][0])
     rc, out, _ = run(["arching-fit", str(path), "--params", "phi", "--init", "phi=28", "--json"], capsys)
     d = json.loads(out)
     assert rc == 0 and d["success"] and abs(d["values"]["phi"] - 22.0) < 1e-6 and d["units"]["phi"] == "deg"
@@ -60,6 +61,7 @@ def test_sweep_and_fit_commands(tmp_path, capsys):
 
 def test_fit_at_a_bound_exits_3_with_a_warning(capsys):
     import pathlib
+
     csv = pathlib.Path(__file__).resolve().parents[1] / "benchmarks/results/trapdoor_grid_study.csv"
     rc, out, err = run(["arching-fit", str(csv), "--params", "phi,ka_factor", "--json"], capsys)
     d = json.loads(out)

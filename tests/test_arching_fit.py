@@ -1,4 +1,5 @@
 """Least-squares fitting of arching models to (synthetic, model-generated) efficacy data."""
+
 import math
 
 import numpy as np
@@ -70,8 +71,7 @@ def test_noisy_fit_has_honest_error_bars():
 
 def test_csv_roundtrip_and_errors(tmp_path):
     d = synthetic_efficacy("inclined", s=S, b=0.1, h=HH, phi=TRUE["phi"], noise=0.01, seed=1)
-    p = write_efficacy_csv(tmp_path / "d.csv", d["s"], d["b"], d["h"], d["E"], d["sigma_E"],
-                           comment=d["comments"][0])
+    p = write_efficacy_csv(tmp_path / "d.csv", d["s"], d["b"], d["h"], d["E"], d["sigma_E"], comment=d["comments"][0])
     back = load_efficacy_csv(p)
     for k in ("s", "b", "h", "E", "sigma_E"):
         np.testing.assert_array_equal(back[k], d[k])
@@ -85,7 +85,8 @@ def test_csv_roundtrip_and_errors(tmp_path):
 
 def test_parameter_ranges_and_bound_check():
     from pembjax.arching.fit import _bound_check, parameter_range
-    assert parameter_range("inclined", "phi") == (0.0, math.pi / 6)          # a1 > 0 with the default alpha
+
+    assert parameter_range("inclined", "phi") == (0.0, math.pi / 6)  # a1 > 0 with the default alpha
     assert parameter_range("inclined", "phi", {"alpha": 0.5}) == (0.0, math.pi / 2)
     assert parameter_range("terzaghi", "K") == (0.0, math.inf)
     assert abs(parameter_range("inclined", "alpha", {"phi": math.radians(20)})[1] - math.radians(70)) < 1e-12
@@ -105,6 +106,7 @@ def test_fit_that_ends_at_a_bound_says_so():
     # the 18 full-size DEM cases ask for more arching than the inclined model gives: phi runs to 0
     data = load_efficacy_csv(STUDY_CSV)
     from pembjax.arching.fit import FitBoundWarning
+
     with pytest.warns(FitBoundWarning, match="phi = .* ended at the lower bound of its range"):
         r = fit(data, "inclined", ("phi", "ka_factor"), closed_form=True)
     assert r.at_bound == ("phi",) and r.values["phi"] < 1e-6 and len(r.warnings) == 1

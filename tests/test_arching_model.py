@@ -1,4 +1,5 @@
 """Inclined arching model: diffrax solve vs the closed form, validation, limits, gradients, stiffness."""
+
 import math
 
 import diffrax
@@ -8,7 +9,7 @@ import numpy as np
 import optimistix as optx
 import pytest
 
-from pembjax.arching import (degenerate_phi, inclined, inclined_closed_form, inclined_coefficients)
+from pembjax.arching import degenerate_phi, inclined, inclined_closed_form, inclined_coefficients
 
 D = math.radians
 STUDY = dict(s=0.45, b=0.10, h=0.60, phi=D(24.0), gamma=62e3)
@@ -54,8 +55,14 @@ def test_closed_form_against_independent_scipy_solution():
         t, kappa = float(co.t), float(co.kappa)
         zst = min(h, b / (2 * t))
         # integrate eq. 13 in z directly (downward): D Ps' = 2 kappa Ps - gamma D
-        sol = solve_ivp(lambda z, p: 2 * kappa * p / (s - b + 2 * z * t) - gamma, (zst, 0.0),
-                        [q + gamma * (h - zst)], method="DOP853", rtol=1e-13, atol=1e-10)
+        sol = solve_ivp(
+            lambda z, p: 2 * kappa * p / (s - b + 2 * z * t) - gamma,
+            (zst, 0.0),
+            [q + gamma * (h - zst)],
+            method="DOP853",
+            rtol=1e-13,
+            atol=1e-10,
+        )
         c = inclined_closed_form(s, b, h, phi, gamma, q)
         assert abs(float(c.p_soil) / sol.y[0, -1] - 1) < 1e-9
 
@@ -97,21 +104,24 @@ def test_study_values_and_projected_variant_change():
     assert abs(float(inclined_closed_form(**STUDY).efficacy) - 0.5420358596) < 1e-9
 
 
-@pytest.mark.parametrize("bad,name,fragment", [
-    (dict(phi=D(30.0)), "phi", "(0, 30) degrees"),
-    (dict(phi=D(31.0)), "phi", "got 31 degrees"),
-    (dict(phi=0.0), "phi", "(0, 30) degrees"),
-    (dict(phi=-0.1), "phi", "(0, 30) degrees"),
-    (dict(s=0.1), "s", "s must be > b"),
-    (dict(s=0.05), "s", "s must be > b"),
-    (dict(h=0.0), "h", "(0, inf) m"),
-    (dict(h=-1.0), "h", "(0, inf) m"),
-    (dict(gamma=0.0), "gamma", "(0, inf) N/m^3"),
-    (dict(gamma=-5.0), "gamma", "(0, inf) N/m^3"),
-    (dict(q=-1.0), "q", "[0, inf) Pa"),
-    (dict(alpha=D(70.0)), "alpha", "(0, pi/2 - phi)"),
-    (dict(ka=-0.2), "ka", "(0, inf)"),
-])
+@pytest.mark.parametrize(
+    "bad,name,fragment",
+    [
+        (dict(phi=D(30.0)), "phi", "(0, 30) degrees"),
+        (dict(phi=D(31.0)), "phi", "got 31 degrees"),
+        (dict(phi=0.0), "phi", "(0, 30) degrees"),
+        (dict(phi=-0.1), "phi", "(0, 30) degrees"),
+        (dict(s=0.1), "s", "s must be > b"),
+        (dict(s=0.05), "s", "s must be > b"),
+        (dict(h=0.0), "h", "(0, inf) m"),
+        (dict(h=-1.0), "h", "(0, inf) m"),
+        (dict(gamma=0.0), "gamma", "(0, inf) N/m^3"),
+        (dict(gamma=-5.0), "gamma", "(0, inf) N/m^3"),
+        (dict(q=-1.0), "q", "[0, inf) Pa"),
+        (dict(alpha=D(70.0)), "alpha", "(0, pi/2 - phi)"),
+        (dict(ka=-0.2), "ka", "(0, inf)"),
+    ],
+)
 def test_invalid_inputs_raise_eagerly(bad, name, fragment):
     kw = dict(STUDY)
     kw.update(bad)
@@ -136,8 +146,7 @@ def test_invalid_inputs_traced_give_nan_and_mask():
     assert np.asarray(r2.valid).tolist() == [True, False, False, False, False]
     np.testing.assert_array_equal(np.asarray(r2.efficacy), np.asarray(r.efficacy))
     # gradients stay finite for the valid lanes and are zero (not NaN) for the masked ones
-    g = jax.grad(lambda p: jnp.nansum(inclined(0.45, 0.1, hs, p, 62e3, check=False,
-                                               n_profile=2).efficacy))(phis)
+    g = jax.grad(lambda p: jnp.nansum(inclined(0.45, 0.1, hs, p, 62e3, check=False, n_profile=2).efficacy))(phis)
     assert np.isfinite(np.asarray(g)).all() and float(g[0]) != 0.0 and float(g[2]) == 0.0
     # the closed form follows the same convention
     c = inclined_closed_form(0.45, 0.1, hs, phis, 62e3, check=False)
@@ -205,11 +214,11 @@ def _E8(x, adjoint="reverse"):
 
 _G_REV = jax.jit(jax.grad(_E8))
 _G_FWD = jax.jit(jax.jacfwd(lambda x: _E8(x, "forward")))
-_G_CF = jax.jit(jax.grad(lambda x: inclined_closed_form(*x[:6], alpha=x[6], ka=x[7], check=False,
-                                                        n_profile=2).efficacy))
+_G_CF = jax.jit(
+    jax.grad(lambda x: inclined_closed_form(*x[:6], alpha=x[6], ka=x[7], check=False, n_profile=2).efficacy)
+)
 _G_CF_DEFAULT = jax.jit(jax.grad(lambda x: inclined_closed_form(*x, check=False, n_profile=2).efficacy))
-_E_CF = jax.jit(lambda x: inclined_closed_form(*x[:6], alpha=x[6], ka=x[7], check=False,
-                                               n_profile=2).efficacy)
+_E_CF = jax.jit(lambda x: inclined_closed_form(*x[:6], alpha=x[6], ka=x[7], check=False, n_profile=2).efficacy)
 
 
 @pytest.mark.parametrize("pt", POINTS, ids=["study", "phi29.9", "h1mm", "h20m", "b_small", "span_small"])
@@ -250,6 +259,7 @@ def test_gradients_match_finite_differences(pt):
 # ---------------------------------------------------------------------------------------------------
 # stiffness near phi = 30 deg
 # ---------------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("phi_deg", [29.5, 29.9])
 def test_default_solver_near_30_degrees(phi_deg):

@@ -1,4 +1,5 @@
 """Vmapped / sharded sweeps and the Fig. 13-style study."""
+
 import json
 import math
 import os
@@ -63,10 +64,15 @@ print(json.dumps({m: {"max_abs_diff": float(np.max(np.abs(a[m]["efficacy"] - u[m
 
 
 def test_sharded_sweep_equals_unsharded_on_4_host_devices():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu",
-               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    p = subprocess.run([sys.executable, "-c", SHARD_SCRIPT], env=env, capture_output=True, text=True,
-                       timeout=300, cwd=ROOT)
+    env = dict(
+        os.environ,
+        XLA_FLAGS="--xla_force_host_platform_device_count=4",
+        JAX_PLATFORMS="cpu",
+        PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+    )
+    p = subprocess.run(
+        [sys.executable, "-c", SHARD_SCRIPT], env=env, capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     res = json.loads(p.stdout.strip().splitlines()[-1])
     for m, v in res.items():
@@ -75,7 +81,9 @@ def test_sharded_sweep_equals_unsharded_on_4_host_devices():
     # and the same numbers as this (single-device) process
     rng = np.random.default_rng(5)
     n = 1003
-    s = rng.uniform(0.3, 2.0, n); b = s * rng.uniform(0.1, 0.5, n); h = rng.uniform(0.05, 5.0, n)  # noqa: E702
+    s = rng.uniform(0.3, 2.0, n)
+    b = s * rng.uniform(0.1, 0.5, n)
+    h = rng.uniform(0.05, 5.0, n)
     phi = np.radians(rng.uniform(10, 29, n))
     u = sweep(s, b, h, phi, 62e3, shard=False)
     for m in res:

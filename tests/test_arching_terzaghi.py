@@ -1,4 +1,5 @@
 """Terzaghi's method: printed (eqs. 17-18) and classical forms."""
+
 import math
 
 import numpy as np
@@ -87,13 +88,23 @@ def test_validation_and_dispatch():
         evaluate("nope", 0.45, 0.1, 0.6, D(24.0), 62e3)
 
 
-@pytest.mark.parametrize("model, closed_form", [("terzaghi", False), ("terzaghi-classical", False),
-                                                ("inclined", True), ("inclined-projected", True),
-                                                ("inclined", False)])
+@pytest.mark.parametrize(
+    "model, closed_form",
+    [
+        ("terzaghi", False),
+        ("terzaghi-classical", False),
+        ("inclined", True),
+        ("inclined-projected", True),
+        ("inclined", False),
+    ],
+)
 def test_evaluate_refuses_unknown_options(model, closed_form):
     # a misspelt keyword was dropped without a word for the closed forms and Terzaghi (n_pofile -> 33 points)
-    with pytest.raises(ValueError, match=r"^evaluate: unknown option 'n_pofile'; allowed: n_profile, solver, "
-                                         r"rtol, .*chunk_size"):
+    with pytest.raises(
+        ValueError,
+        match=r"^evaluate: unknown option 'n_pofile'; allowed: n_profile, solver, "
+        r"rtol, .*chunk_size",
+    ):
         evaluate(model, 0.45, 0.1, 0.6, D(24.0), 62e3, closed_form=closed_form, n_pofile=2)
     with pytest.raises(ValueError, match=r"unknown options 'foo', 'rtl'"):
         evaluate(model, 0.45, 0.1, 0.6, D(24.0), 62e3, closed_form=closed_form, rtl=1e-8, foo=1)

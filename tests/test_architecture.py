@@ -29,6 +29,7 @@ Lazy imports inside functions (and ``TYPE_CHECKING`` imports) count like the one
 ``python -m pytest tests/test_architecture.py -q -s`` (or ``python tests/test_architecture.py``)
 prints the import graph between packages.
 """
+
 from __future__ import annotations
 
 import ast
@@ -41,11 +42,20 @@ MAX_LINES = 450
 
 #: layer of each module, by the longest matching prefix of its dotted name (CLI modules are found by name)
 LAYERS = {
-    "pembjax": 0, "pembjax.errors": 0, "pembjax.study": 0, "pembjax.precision": 0, "pembjax.runtime": 0,
-    "pembjax.atomic": 0, "pembjax.store": 0, "pembjax.progress": 0, "pembjax.parallel": 0,
-    "pembjax.dem": 1, "pembjax.peers": 1,
+    "pembjax": 0,
+    "pembjax.errors": 0,
+    "pembjax.study": 0,
+    "pembjax.precision": 0,
+    "pembjax.runtime": 0,
+    "pembjax.atomic": 0,
+    "pembjax.store": 0,
+    "pembjax.progress": 0,
+    "pembjax.parallel": 0,
+    "pembjax.dem": 1,
+    "pembjax.peers": 1,
     "pembjax.plotting": 2,
-    "pembjax.arching": 3, "pembjax.output": 3,
+    "pembjax.arching": 3,
+    "pembjax.output": 3,
     "pembjax.checkpoints": 4,
     "pembjax.samples": 5,
     "pembjax.scenes": 6,
@@ -106,7 +116,7 @@ def _base(mod: str, node: ast.ImportFrom) -> str:
     if not node.level:
         return node.module or ""
     pkg = mod if MODULES[mod][1] else mod.rpartition(".")[0]
-    parts = pkg.split(".")[:len(pkg.split(".")) - (node.level - 1)]
+    parts = pkg.split(".")[: len(pkg.split(".")) - (node.level - 1)]
     return ".".join(parts + ([node.module] if node.module else []))
 
 
@@ -116,17 +126,21 @@ def imports(mod: str):
         if isinstance(node, ast.Import):
             for a in node.names:
                 if a.name.split(".")[0] == "pembjax":
-                    yield _resolve(a.name), node.lineno, None, {(a.asname or a.name.split(".")[0]):
-                                                                (a.name if a.asname else "pembjax")}
+                    yield (
+                        _resolve(a.name),
+                        node.lineno,
+                        None,
+                        {(a.asname or a.name.split(".")[0]): (a.name if a.asname else "pembjax")},
+                    )
         elif isinstance(node, ast.ImportFrom):
             base = _base(mod, node)
             if base.split(".")[0] != "pembjax":
                 continue
             for a in node.names:
                 full = f"{base}.{a.name}"
-                if full in MODULES:       # a module (from pembjax.scenes import trapdoor as T)
+                if full in MODULES:  # a module (from pembjax.scenes import trapdoor as T)
                     yield full, node.lineno, None, {a.asname or a.name: full}
-                else:                     # a name defined in the module base
+                else:  # a name defined in the module base
                     yield _resolve(base), node.lineno, a.name, {}
 
 
@@ -207,19 +221,23 @@ def private_uses(mod: str) -> list:
 
 # ------------------------------------------------------------------ the assertions
 
+
 def test_every_module_has_a_layer():
     assert [m for m in MODULES if not is_cli(m) and layer(m) is None] == []
 
 
 def test_layers_only_import_downwards():
-    bad = [f"{m} ({LAYER_NAMES[layer(m)]}) imports {t} ({LAYER_NAMES[layer(t)]})"
-           for m, ts in edges().items() for t in ts if layer(t) > layer(m)]
+    bad = [
+        f"{m} ({LAYER_NAMES[layer(m)]}) imports {t} ({LAYER_NAMES[layer(t)]})"
+        for m, ts in edges().items()
+        for t in ts
+        if layer(t) > layer(m)
+    ]
     assert bad == [], "\n".join(bad)
 
 
 def test_library_code_imports_no_cli_module():
-    bad = [f"{m} imports the CLI module {t}" for m, ts in edges().items() if not is_cli(m) for t in ts
-           if is_cli(t)]
+    bad = [f"{m} imports the CLI module {t}" for m, ts in edges().items() if not is_cli(m) for t in ts if is_cli(t)]
     assert bad == [], "\n".join(bad)
 
 
@@ -240,10 +258,15 @@ def test_no_import_cycle_inside_a_package():
 
 # ------------------------------------------------------------------ the checker itself
 
+
 def test_the_checker_sees_what_it_must(tmp_path, monkeypatch):
     # a fake module tree: an upward import, a CLI import, a private name both ways; each must be reported
-    src = {"pembjax.dem.bad": ("from pembjax.scenes import trapdoor as T\nfrom pembjax.cli_common import x\n"
-                               "from pembjax.store import _hidden\nT._build()\n")}
+    src = {
+        "pembjax.dem.bad": (
+            "from pembjax.scenes import trapdoor as T\nfrom pembjax.cli_common import x\n"
+            "from pembjax.store import _hidden\nT._build()\n"
+        )
+    }
     for m, text in src.items():
         monkeypatch.setitem(MODULES, m, (tmp_path / "bad.py", False))
         monkeypatch.setitem(TREES, m, ast.parse(text))
@@ -260,12 +283,14 @@ def test_the_cycle_check_sees_what_it_must(tmp_path, monkeypatch):
     # a fake package: a -> b -> c -> a through a submodule import, a relative one, a name import and a lazy
     # one (a cycle), d <-> e (a cycle), and the __init__ re-exporting a and d that a and d import names from
     # (no cycle); pembjax.arching.model is in another package (no edge)
-    src = {"pembjax.fake": ("from pembjax.fake.a import f\nfrom pembjax.fake import d\n", True),
-           "pembjax.fake.a": ("from pembjax.fake import b, g\nfrom pembjax.arching import model\n", False),
-           "pembjax.fake.b": ("from .c import h\n", False),
-           "pembjax.fake.c": ("def h():\n    import pembjax.fake.a\n", False),
-           "pembjax.fake.d": ("from pembjax.fake import f\nfrom pembjax.fake.e import x\n", False),
-           "pembjax.fake.e": ("from pembjax.fake import d as D\n", False)}
+    src = {
+        "pembjax.fake": ("from pembjax.fake.a import f\nfrom pembjax.fake import d\n", True),
+        "pembjax.fake.a": ("from pembjax.fake import b, g\nfrom pembjax.arching import model\n", False),
+        "pembjax.fake.b": ("from .c import h\n", False),
+        "pembjax.fake.c": ("def h():\n    import pembjax.fake.a\n", False),
+        "pembjax.fake.d": ("from pembjax.fake import f\nfrom pembjax.fake.e import x\n", False),
+        "pembjax.fake.e": ("from pembjax.fake import d as D\n", False),
+    }
     for m, (text, is_pkg) in src.items():
         monkeypatch.setitem(MODULES, m, (tmp_path / f"{m}.py", is_pkg))
         monkeypatch.setitem(TREES, m, ast.parse(text))
@@ -273,11 +298,14 @@ def test_the_cycle_check_sees_what_it_must(tmp_path, monkeypatch):
     assert "pembjax.fake" in e["pembjax.fake.a"] and "pembjax.fake.b" in e["pembjax.fake.a"]
     assert "pembjax.fake.a" in e["pembjax.fake"] and "pembjax.fake" in e["pembjax.fake.d"]
     fake = [c for c in import_cycles() if c[0].startswith("pembjax.fake")]
-    assert fake == [["pembjax.fake.a", "pembjax.fake.b", "pembjax.fake.c", "pembjax.fake.a"],
-                    ["pembjax.fake.d", "pembjax.fake.e", "pembjax.fake.d"]], fake
+    assert fake == [
+        ["pembjax.fake.a", "pembjax.fake.b", "pembjax.fake.c", "pembjax.fake.a"],
+        ["pembjax.fake.d", "pembjax.fake.e", "pembjax.fake.d"],
+    ], fake
 
 
 # ------------------------------------------------------------------ the graph between packages
+
 
 def package(mod: str) -> str:
     """``pembjax.<first part>`` (CLI modules collapsed into ``cli``)."""
@@ -294,13 +322,17 @@ def package_graph() -> str:
             if package(m) != package(t):
                 counts[package(m), package(t)] += 1
     pkgs = sorted({package(m) for m in MODULES}, key=lambda p: (CLI_LAYER if p == "cli" else layer(p), p))
-    lines = ["import graph between packages ([layer] package -> imported packages (number of module-to-module "
-             "imports); CLI modules collapsed into 'cli'):"]
+    lines = [
+        "import graph between packages ([layer] package -> imported packages (number of module-to-module "
+        "imports); CLI modules collapsed into 'cli'):"
+    ]
     for p in pkgs:
         lay = CLI_LAYER if p == "cli" else layer(p)
         deps = sorted((t for s, t in counts if s == p), key=lambda t: (CLI_LAYER if t == "cli" else layer(t), t))
-        lines.append(f"  [{lay} {LAYER_NAMES[lay]:<11}] {p:<20} -> " +
-                     (", ".join(f"{t.removeprefix('pembjax.')} ({counts[p, t]})" for t in deps) or "-"))
+        lines.append(
+            f"  [{lay} {LAYER_NAMES[lay]:<11}] {p:<20} -> "
+            + (", ".join(f"{t.removeprefix('pembjax.')} ({counts[p, t]})" for t in deps) or "-")
+        )
     return "\n".join(lines)
 
 
@@ -313,10 +345,13 @@ def test_print_the_package_graph(capsys):
 
 if __name__ == "__main__":
     print(package_graph())
-    for name, fn in (("layers", test_layers_only_import_downwards), ("cli", test_library_code_imports_no_cli_module),
-                     ("private", test_no_module_uses_another_modules_private_names),
-                     ("lines", test_every_module_is_under_450_lines),
-                     ("cycles", test_no_import_cycle_inside_a_package)):
+    for name, fn in (
+        ("layers", test_layers_only_import_downwards),
+        ("cli", test_library_code_imports_no_cli_module),
+        ("private", test_no_module_uses_another_modules_private_names),
+        ("lines", test_every_module_is_under_450_lines),
+        ("cycles", test_no_import_cycle_inside_a_package),
+    ):
         try:
             fn()
             print(f"{name}: ok")

@@ -1,6 +1,7 @@
 """benchmarks/ as a suite: ``python -m benchmarks`` lists every script, each answers ``--help``, the scripts
 stay small and share their helpers through benchmarks/common.py (no sys.path tricks, no private imports
 from another script), and the results page (docs/results.md) is generated from the result files."""
+
 import ast
 import importlib.util
 import json
@@ -19,8 +20,9 @@ MODULES = {p.stem for p in BENCH.glob("*.py")}
 
 
 def _run(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "benchmarks", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "benchmarks", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_the_entry_point_lists_every_benchmark_script():
@@ -86,8 +88,13 @@ def test_the_hook_skips_a_file_without_the_schema(tmp_path, monkeypatch):
     spec = importlib.util.spec_from_file_location("bench_common", BENCH / "common.py")
     common = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(common)
-    common.write_result("demo", "python -m benchmarks demo", [common.headline("speed", 2.0, "x/s", "peer", 1.0)],
-                        raw={"a": 1}, path=tmp_path / "demo.json")
+    common.write_result(
+        "demo",
+        "python -m benchmarks demo",
+        [common.headline("speed", 2.0, "x/s", "peer", 1.0)],
+        raw={"a": 1},
+        path=tmp_path / "demo.json",
+    )
     monkeypatch.setattr(hook, "RESULTS", tmp_path)
     ok, raw = hook.load()
     assert [n for n, _ in ok] == ["demo.json"] and raw == ["broken.json", "old.json"]

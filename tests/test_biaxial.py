@@ -1,4 +1,5 @@
 """Biaxial test scene: servo confinement, shearing, stresses and the Mohr-Coulomb fit."""
+
 import json
 import subprocess
 import sys
@@ -20,15 +21,23 @@ def sample():
 @pytest.fixture(scope="module")
 def result(sample):
     pos, r, info = sample
-    return biaxial_test(pos, r, SIZE, SIZE, (20e3, 40e3), axial_strain=0.03, n_records=20,
-                        inertial_number=1e-3), info
+    return biaxial_test(pos, r, SIZE, SIZE, (20e3, 40e3), axial_strain=0.03, n_records=20, inertial_number=1e-3), info
 
 
 @pytest.fixture(scope="module")
 def result_absolute(sample):
     pos, r, _ = sample
-    return biaxial_test(pos, r, SIZE, SIZE, (20e3, 40e3), axial_strain=0.03, n_records=20,
-                        inertial_number=1e-3, damping_frame="absolute")
+    return biaxial_test(
+        pos,
+        r,
+        SIZE,
+        SIZE,
+        (20e3, 40e3),
+        axial_strain=0.03,
+        n_records=20,
+        inertial_number=1e-3,
+        damping_frame="absolute",
+    )
 
 
 def test_mohr_coulomb_fit_recovers_a_known_envelope():
@@ -59,11 +68,12 @@ def test_friction_angle_through_origin_closed_form():
     phi_f, se = friction_angle_through_origin(s1, s3)
     assert phi_f == pytest.approx(np.degrees(np.arcsin(0.46)), abs=1e-9)
     # residuals 1 - 0.92 = 0.08 and 0.3 - 0.46 = -0.16, 1 dof: se(sin) = sqrt(0.032 / 5)
-    assert se == pytest.approx(np.degrees(np.sqrt(0.032 / 5) / np.sqrt(1 - 0.46 ** 2)), rel=1e-9)
+    assert se == pytest.approx(np.degrees(np.sqrt(0.032 / 5) / np.sqrt(1 - 0.46**2)), rel=1e-9)
     # with a cohesive envelope the c = 0 fit is steeper than the Mohr-Coulomb phi
     c = 10e3
-    s1 = ((s3_ := np.array([20e3, 30e3, 40e3])) * (1 + np.sin(phi)) / (1 - np.sin(phi))
-          + 2 * c * np.cos(phi) / (1 - np.sin(phi)))
+    s1 = (s3_ := np.array([20e3, 30e3, 40e3])) * (1 + np.sin(phi)) / (1 - np.sin(phi)) + 2 * c * np.cos(phi) / (
+        1 - np.sin(phi)
+    )
     assert friction_angle_through_origin(s1, s3_)[0] > mohr_coulomb_fit(s1, s3_)[0] + 5
 
 
@@ -93,8 +103,15 @@ def test_confinement_is_held_and_the_sample_shears(result):
     assert res.peak_friction_angle_deg.min() - 1e-9 <= res.friction_angle_deg
     assert res.friction_angle_deg <= res.peak_friction_angle_deg.max() + 1e-9
     assert (res.friction_angle_deg, res.friction_angle_se_deg) == friction_angle_through_origin(s1p, s3p)
-    np.testing.assert_array_equal([res.mohr_coulomb_friction_angle_deg, res.mohr_coulomb_friction_angle_se_deg,
-                                   res.cohesion_pa, res.cohesion_se_pa], mohr_coulomb_fit(s1p, s3p))   # nan: 2 points
+    np.testing.assert_array_equal(
+        [
+            res.mohr_coulomb_friction_angle_deg,
+            res.mohr_coulomb_friction_angle_se_deg,
+            res.cohesion_pa,
+            res.cohesion_se_pa,
+        ],
+        mohr_coulomb_fit(s1p, s3p),
+    )  # nan: 2 points
     # eq. 4 at the residual state (tail means of q and sigma_3)
     tail = max(1, res.q.shape[1] // 10)
     qr, s3r = res.q[:, -tail:].mean(axis=1), res.sigma3[:, -tail:].mean(axis=1)
@@ -102,9 +119,10 @@ def test_confinement_is_held_and_the_sample_shears(result):
     # sigma_1 from the floor: equal to the platen's in the consolidated state
     assert res.sigma1_floor.shape == res.sigma1.shape
     np.testing.assert_allclose(res.sigma1_floor[:, 0], res.sigma1[:, 0], rtol=0.03)
-    for k in rows:     # the ratio over the loading to the peak, as reported
-        assert res.floor_over_top_to_peak[k] == pytest.approx(res.sigma1_floor[k, 1:ipk[k] + 1].mean()
-                                                              / res.sigma1[k, 1:ipk[k] + 1].mean())
+    for k in rows:  # the ratio over the loading to the peak, as reported
+        assert res.floor_over_top_to_peak[k] == pytest.approx(
+            res.sigma1_floor[k, 1 : ipk[k] + 1].mean() / res.sigma1[k, 1 : ipk[k] + 1].mean()
+        )
     assert res.damping_frame == "affine"
     assert np.all(res.inertial_number <= 1e-3 + 1e-12)
     assert 10 < res.mohr_coulomb_friction_angle_deg < 45
@@ -145,29 +163,66 @@ def test_phase_set_up_and_wall_records():
     """The public set-up / record functions (the calibration builds its batched graph from them)."""
     pos = np.array([[0.01, 0.01], [0.03, 0.01], [0.01, 0.03], [0.03, 0.03]])
     r = np.full(4, 0.009)
-    kw = dict(kn=1e6, ks=1e6, mu=0.5, wall_mu=0.0, density=2000.0, damping=0.7, dt=1e-5,
-              box=(-0.01, 0.05, -0.01, 0.05), servo_vmax=0.5)
+    kw = dict(
+        kn=1e6,
+        ks=1e6,
+        mu=0.5,
+        wall_mu=0.0,
+        density=2000.0,
+        damping=0.7,
+        dt=1e-5,
+        box=(-0.01, 0.05, -0.01, 0.05),
+        servo_vmax=0.5,
+    )
     for phase in ("consolidate", "shear"):
         cfg, st, pr = build_phase(pos, r, 0.04, 0.03, phase, **kw)
         rec = observe_walls(st)
         assert [float(rec[k]) for k in ("floor", "top", "left", "right")] == [0.0, 0.03, 0.0, 0.04]
     assert stack_members(st, 3).pos.shape == (3, 4, 2)
-    s1, s3, w, h = wall_stresses(dict(top=0.03, floor=0.0, right=0.04, left=0.0, f_top=400.0, f_right=300.0,
-                                      f_left=330.0))
+    s1, s3, w, h = wall_stresses(
+        dict(top=0.03, floor=0.0, right=0.04, left=0.0, f_top=400.0, f_right=300.0, f_left=330.0)
+    )
     assert (w, h) == (0.04, 0.03) and s1 == pytest.approx(1e4) and s3 == pytest.approx(1.05e4)
     with pytest.raises(ValueError, match="phase must be 'consolidate' or 'shear'"):
         build_phase(pos, r, 0.04, 0.03, "load", **kw)
 
 
 def test_cli_json(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "pembjax", "biaxial", "--size", "0.05", "--confining",
-                          "20e3,40e3", "--strain", "0.01", "--records", "5", "--inertial", "1e-3", "--json", "--out",
-                          str(tmp_path)], capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pembjax",
+            "biaxial",
+            "--size",
+            "0.05",
+            "--confining",
+            "20e3,40e3",
+            "--strain",
+            "0.01",
+            "--records",
+            "5",
+            "--inertial",
+            "1e-3",
+            "--json",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     d = json.loads(out.stdout.strip().splitlines()[-1])
-    for key in ("friction_angle_deg", "mohr_coulomb_friction_angle_deg", "cohesion_pa", "peak_q_pa", "porosity",
-                "floor_over_top_to_peak",
-                "floor_over_top_mean"):
+    for key in (
+        "friction_angle_deg",
+        "mohr_coulomb_friction_angle_deg",
+        "cohesion_pa",
+        "peak_q_pa",
+        "porosity",
+        "floor_over_top_to_peak",
+        "floor_over_top_mean",
+    ):
         assert key in d
     assert len(d["floor_over_top_mean"]) == 2 and all(0.3 < x < 1.2 for x in d["floor_over_top_mean"])
     assert len(d["peak_q_pa"]) == 2

@@ -1,5 +1,6 @@
 """The biaxial test's unload-reload loop (``unload_reload``): the elastic moduli of its unloading branch
 against the closed form of a triangular lattice, the records with and without the loop, bad input."""
+
 import numpy as np
 import pytest
 
@@ -43,8 +44,21 @@ def test_unloading_branch_gives_the_lattice_moduli(ks_over_kn):
     against 0.231."""
     pos, r, w, h = hex_lattice(20, 23)
     ks = ks_over_kn * KN
-    res = bx.biaxial_test(pos, r, w, h, [20e3], kn=KN, ks=ks, mu=10.0, axial_strain=4e-4, inertial_number=1e-5,
-                          n_records=20, unload_reload=dict(at=2e-4, strain=5e-5), consolidation_steps=40000)
+    res = bx.biaxial_test(
+        pos,
+        r,
+        w,
+        h,
+        [20e3],
+        kn=KN,
+        ks=ks,
+        mu=10.0,
+        axial_strain=4e-4,
+        inertial_number=1e-5,
+        n_records=20,
+        unload_reload=dict(at=2e-4, strain=5e-5),
+        consolidation_steps=40000,
+    )
     u = res.unload_reload
     E, nu = lattice_moduli(KN / 2, ks / 2)
     assert u["poisson"][0] == pytest.approx(nu, abs=0.03)
@@ -53,7 +67,7 @@ def test_unloading_branch_gives_the_lattice_moduli(ks_over_kn):
     i0, it, i1 = u["start"], u["turn"], u["end"]
     ea = res.axial_strain[0]
     assert ea[i0] - ea[it] == pytest.approx(5e-5, rel=0.1) and ea[i1] == pytest.approx(ea[i0], abs=2e-6)
-    assert np.all(np.diff(ea[i0:it + 1]) < 0) and np.all(np.diff(ea[it:i1 + 1]) > 0)
+    assert np.all(np.diff(ea[i0 : it + 1]) < 0) and np.all(np.diff(ea[it : i1 + 1]) > 0)
     mono = monotonic(res, "axial_strain")[0]
     assert len(mono) == len(ea) - (i1 - i0) and np.all(np.diff(mono) >= 0)
     assert res.to_json()["unload_reload"]["poisson"] == [float(u["poisson"][0])]
@@ -67,8 +81,17 @@ def test_unload_branch_moduli_are_the_slopes():
     assert E == pytest.approx(2e7) and nu == pytest.approx(0.25)
 
 
-@pytest.mark.parametrize("loop", [dict(at=0.05), dict(at=0.01, strain=0.02), dict(at=0.01, speed=0.0),
-                                  dict(at=float("nan")), dict(at=0.01, records=1), dict(depth=1)])
+@pytest.mark.parametrize(
+    "loop",
+    [
+        dict(at=0.05),
+        dict(at=0.01, strain=0.02),
+        dict(at=0.01, speed=0.0),
+        dict(at=float("nan")),
+        dict(at=0.01, records=1),
+        dict(depth=1),
+    ],
+)
 def test_bad_loops_are_refused_before_any_work(loop):
     pos, r, w, h = hex_lattice(4, 4)
     with pytest.raises(ValueError, match="unload_reload"):

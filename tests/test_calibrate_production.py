@@ -1,5 +1,6 @@
 """The production calibration: the packing-sandwich intervals (coverage on a linear problem with a known
 truth), the stored members, and ``pembjax calibrate`` end to end with a killed run resumed."""
+
 from __future__ import annotations
 
 import json
@@ -23,9 +24,9 @@ from pembjax.calibrate import intervals  # noqa: E402
 def _linear_problem(rng, m=40, p=3):
     """A linear curve model c(z) = J z with packing scatter e_k correlated along the m points (smooth
     packing-to-packing differences, as the DEM curves have): J (m, p) and the scatter's Cholesky factor."""
-    J = rng.normal(size=(m, p)) * np.array([1.0, 0.3, 0.1])      # one stiff, two weak directions
+    J = rng.normal(size=(m, p)) * np.array([1.0, 0.3, 0.1])  # one stiff, two weak directions
     x = np.linspace(0, 1, m)
-    L = np.linalg.cholesky(np.exp(-((x[:, None] - x[None]) / 0.2) ** 2) + 1e-6 * np.eye(m))
+    L = np.linalg.cholesky(np.exp(-(((x[:, None] - x[None]) / 0.2) ** 2)) + 1e-6 * np.eye(m))
     return J, L
 
 
@@ -38,9 +39,9 @@ def test_sandwich_intervals_hold_the_truth_95_percent_of_the_time_on_a_linear_pr
     widths = []
     trials = 400
     for _ in range(trials):
-        noise = lambda k: (L @ rng.normal(size=(L.shape[0], k))).T * 0.05   # noqa: E731  (k, m)
-        target = J @ z_true + noise(n_t).mean(axis=0)           # the target: the true curve + its samples' scatter
-        model = noise(P)                                         # the model's packings: c_k(z) = J z + e_k
+        noise = lambda k: (L @ rng.normal(size=(L.shape[0], k))).T * 0.05  # noqa: E731  (k, m)
+        target = J @ z_true + noise(n_t).mean(axis=0)  # the target: the true curve + its samples' scatter
+        model = noise(P)  # the model's packings: c_k(z) = J z + e_k
         # least squares of the mean residuals r(z) = J z + mean(e_k) - target
         z_hat = np.linalg.lstsq(J, target - model.mean(axis=0), rcond=None)[0]
         R = np.vstack([model, noise(n_rep)]) + J @ z_hat - target  # single-packing residuals at the fit
@@ -51,7 +52,7 @@ def test_sandwich_intervals_hold_the_truth_95_percent_of_the_time_on_a_linear_pr
     assert np.all((cover > 0.91) & (cover < 0.99)), cover
     # and not by being wide: the half-width is about t * the true std of the estimate
     A = np.linalg.pinv(J)
-    true_sd = np.sqrt(np.diag(A @ (0.05 ** 2 * L @ L.T) @ A.T) * (1 / P + 1 / n_t))
+    true_sd = np.sqrt(np.diag(A @ (0.05**2 * L @ L.T) @ A.T) * (1 / P + 1 / n_t))
     np.testing.assert_allclose(np.median(widths, axis=0) / true_sd, intervals.t975(P + n_rep - 1), rtol=0.15)
 
 
@@ -74,6 +75,7 @@ SIZE = 0.03
 def test_evaluator_stores_each_member_and_reuses_it_only_under_its_key(tmp_path, caplog):
     from pembjax.calibrate import THETA_REF, make_packings
     from pembjax.calibrate.evaluations import Evaluator
+
     caplog.set_level(logging.INFO, logger="pembjax")
     packs = dict(zip((0,), make_packings(SIZE, (0,), cache_dir=str(tmp_path / "cache"))))
     lines = []
@@ -88,17 +90,23 @@ def test_evaluator_stores_each_member_and_reuses_it_only_under_its_key(tmp_path,
     assert ev2.member_runs == 0 and ev2.member_reused == 1
     for k in ("eps_a", "q", "eps_v", "peak_q"):
         np.testing.assert_array_equal(a[k], b[k])
-    ev2.curves([THETA_REF * np.array([1.0, 1.0, 1.1])], [0])          # another mu: another run
+    ev2.curves([THETA_REF * np.array([1.0, 1.0, 1.1])], [0])  # another mu: another run
     assert ev2.member_runs == 1 and len(os.listdir(tmp_path / "runs")) == 2
     # a member alone at sigma3 runs at the platen speed of the whole test (set at the smallest sigma3)
     ev3 = Evaluator(packs, SIZE, [20e3, 40e3], 0.002)
-    assert ev3.member_options(40e3)["inertial_number"] == pytest.approx(ev3.member_options(20e3)["inertial_number"]
-                                                                         / np.sqrt(2))
+    assert ev3.member_options(40e3)["inertial_number"] == pytest.approx(
+        ev3.member_options(20e3)["inertial_number"] / np.sqrt(2)
+    )
 
 
 def _cli(*args, timeout=900, **kw):
-    return subprocess.Popen([sys.executable, "-m", "pembjax", "calibrate", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "pembjax", "calibrate", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
 
 
 def test_production_cli_default_writes_intervals_and_a_killed_run_resumes_bit_for_bit(tmp_path):
@@ -107,10 +115,40 @@ def test_production_cli_default_writes_intervals_and_a_killed_run_resumes_bit_fo
     some of its production runs were stored ends, when run again, exactly where an uninterrupted run ends."""
     cache = str(tmp_path / "cache")
     tgt = str(tmp_path / "t.csv")
-    common = ["--size", str(SIZE), "--seeds", "1", "--replicate-packings", "2", "--iters", "2", "--restarts", "0",
-              "--jobs", "1", "--init", "2.6e7,1.3e7,0.8", "--cache", cache]
-    r = _cli(tgt, "--write-in-silico", "--size", str(SIZE), "--seeds", "1", "--strain", "0.002", "--confining",
-             "20000", "--cache", cache, "--out", str(tmp_path / "w"))
+    common = [
+        "--size",
+        str(SIZE),
+        "--seeds",
+        "1",
+        "--replicate-packings",
+        "2",
+        "--iters",
+        "2",
+        "--restarts",
+        "0",
+        "--jobs",
+        "1",
+        "--init",
+        "2.6e7,1.3e7,0.8",
+        "--cache",
+        cache,
+    ]
+    r = _cli(
+        tgt,
+        "--write-in-silico",
+        "--size",
+        str(SIZE),
+        "--seeds",
+        "1",
+        "--strain",
+        "0.002",
+        "--confining",
+        "20000",
+        "--cache",
+        cache,
+        "--out",
+        str(tmp_path / "w"),
+    )
     assert r.wait(timeout=900) == 0, r.stderr.read()
     full = _cli(tgt, *common, "--out", str(tmp_path / "full"), "--json")
     out, err = full.communicate(timeout=1800)
@@ -122,7 +160,7 @@ def test_production_cli_default_writes_intervals_and_a_killed_run_resumes_bit_fo
         assert isinstance(p["identified"], bool)
         if p["identified"]:
             assert lo < p["value"] < hi and p["range"].startswith("95 % interval")
-        else:         # the range the curves leave: the +-0.3 step in log where the loss rose, else open
+        else:  # the range the curves leave: the +-0.3 step in log where the loss rose, else open
             assert p["range"].startswith("not identified")
             for end, sgn in ((lo, -1), (hi, 1)):
                 assert end is None or end == pytest.approx(p["value"] * np.exp(sgn * 0.3), rel=1e-9)

@@ -9,6 +9,7 @@
 
 The command handlers are replaced by stubs (monkeypatch), so nothing here runs a model.
 """
+
 import subprocess
 import sys
 
@@ -34,11 +35,20 @@ def _run(argv, capsys):
 def _raising(exc):
     def handler(args):
         raise exc
+
     return handler
 
 
-@pytest.mark.parametrize("exc", [RuntimeError("solver state went bad"), KeyError("phi"), TypeError("bug"),
-                                 ZeroDivisionError("division by zero"), AssertionError()])
+@pytest.mark.parametrize(
+    "exc",
+    [
+        RuntimeError("solver state went bad"),
+        KeyError("phi"),
+        TypeError("bug"),
+        ZeroDivisionError("division by zero"),
+        AssertionError(),
+    ],
+)
 def test_an_internal_error_is_a_traceback_a_bug_line_and_status_1(exc, monkeypatch, capsys):
     monkeypatch.setattr(arching_cli, "cmd_arching", _raising(exc))
     rc, out, err = _run(ARGV, capsys)
@@ -49,15 +59,17 @@ def test_an_internal_error_is_a_traceback_a_bug_line_and_status_1(exc, monkeypat
     assert last.endswith("please report it with the traceback above"), last
     if str(exc):
         assert str(exc) in last
-    assert ": error:" not in err            # not dressed up as the user's error
+    assert ": error:" not in err  # not dressed up as the user's error
 
 
 def test_a_multiline_internal_message_still_ends_in_one_bug_line(monkeypatch, capsys):
     monkeypatch.setattr(arching_cli, "cmd_arching", _raising(ValueError("first\nsecond")))
     rc, out, err = _run(ARGV, capsys)
     assert rc == 1
-    assert err.rstrip("\n").splitlines()[-1] == BUG_LINE + "ValueError: first second; please report it with " \
-                                                           "the traceback above"
+    assert (
+        err.rstrip("\n").splitlines()[-1] == BUG_LINE + "ValueError: first second; please report it with "
+        "the traceback above"
+    )
 
 
 def test_a_usage_error_is_exactly_one_line_and_status_2(monkeypatch, capsys):
@@ -74,6 +86,7 @@ def test_a_usage_error_is_exactly_one_line_and_status_2(monkeypatch, capsys):
 
 def test_a_subclass_of_usage_error_is_still_the_users(monkeypatch, capsys):
     from pembjax.arching.data import EfficacyDataError
+
     monkeypatch.setattr(arching_cli, "cmd_arching", _raising(EfficacyDataError("x.csv: no data rows")))
     rc, out, err = _run(ARGV, capsys)
     assert rc == 2 and err.splitlines() == ["pembjax arching: error: x.csv: no data rows"]
@@ -82,11 +95,13 @@ def test_a_subclass_of_usage_error_is_still_the_users(monkeypatch, capsys):
 def test_a_file_of_another_run_is_the_users_error(monkeypatch, capsys, tmp_path):
     """store.StoreMismatch (a checkpoint or cache of other settings, or a folder in its place) is a UsageError."""
     from pembjax import store
+
     p = str(tmp_path / "ck.npz")
     store.save(p, dict(kind="t", version=1, n=1), dict(a=[1.0]))
 
     def handler(args):
         store.load(p, dict(kind="t", version=1, n=2), what="checkpoint")
+
     monkeypatch.setattr(arching_cli, "cmd_arching", handler)
     rc, out, err = _run(ARGV, capsys)
     assert rc == 2 and len(err.splitlines()) == 1, err
@@ -99,7 +114,7 @@ def test_a_real_bad_value_stays_one_line_status_2(capsys):
 
 
 def test_argparse_refusals_and_ctrl_c_keep_their_status(monkeypatch, capsys):
-    rc, out, err = _run(ARGV + ["--phi", "abc"], capsys)        # argparse: usage + one error line
+    rc, out, err = _run(ARGV + ["--phi", "abc"], capsys)  # argparse: usage + one error line
     assert rc == 2 and "Traceback" not in err and "internal error" not in err
     assert [ln for ln in err.splitlines() if ln.startswith("pembjax arching: error:")]
     monkeypatch.setattr(arching_cli, "cmd_arching", _raising(KeyboardInterrupt()))
@@ -110,6 +125,7 @@ def test_argparse_refusals_and_ctrl_c_keep_their_status(monkeypatch, capsys):
 def test_an_error_before_the_command_is_known_is_a_bug_too(monkeypatch, capsys):
     def broken_parser():
         raise RuntimeError("a command module failed to register")
+
     monkeypatch.setattr(cli, "build_parser", broken_parser)
     rc, out, err = _run(ARGV, capsys)
     assert rc == 1 and "Traceback" in err
@@ -118,9 +134,11 @@ def test_an_error_before_the_command_is_known_is_a_bug_too(monkeypatch, capsys):
 
 def test_the_program_exits_1_on_a_bug(tmp_path):
     """As the console script runs it (argv from sys.argv): exit status 1 and the bug line."""
-    code = ("import sys\nfrom pembjax import cli\nfrom pembjax.arching import cli as a\n"
-            "def boom(args):\n    raise RuntimeError('boom')\n"
-            "a.cmd_arching = boom\nsys.argv = ['pembjax'] + sys.argv[1:]\nsys.exit(cli.main())\n")
+    code = (
+        "import sys\nfrom pembjax import cli\nfrom pembjax.arching import cli as a\n"
+        "def boom(args):\n    raise RuntimeError('boom')\n"
+        "a.cmd_arching = boom\nsys.argv = ['pembjax'] + sys.argv[1:]\nsys.exit(cli.main())\n"
+    )
     script = tmp_path / "run.py"
     script.write_text(code)
     r = subprocess.run([sys.executable, str(script), *ARGV], capture_output=True, text=True, timeout=120)

@@ -4,6 +4,7 @@ The property: a malformed input never gives a traceback and never exit status 0;
 one error line that names the file (and line, column) or the option. Nothing is written to ``--out``.
 All probes run in-process through :func:`pembjax.cli.main` (no JAX work starts for a refused input).
 """
+
 import os
 import random
 
@@ -30,7 +31,7 @@ def _malformed_csv(rng):
     """(file bytes, fragments the error must contain) of a CSV with at least one bad value or row."""
     header = list(COLUMNS)
     rows = [list(r) for r in GOOD_ROWS]
-    bad_rows, fragments = [], []   # bad_rows: 0-based data rows whose line the message must name
+    bad_rows, fragments = [], []  # bad_rows: 0-based data rows whose line the message must name
     kind = rng.choice(["cell", "cell", "cell", "short", "long", "header", "dup", "s_le_b", "empty"])
     if kind == "cell":
         for _ in range(rng.randint(1, 3)):
@@ -40,7 +41,7 @@ def _malformed_csv(rng):
             bad_rows.append(i)
     elif kind == "short":
         i = rng.randrange(len(rows))
-        rows[i] = rows[i][:rng.randint(1, 3)]  # (an empty line is skipped, as blank lines are)
+        rows[i] = rows[i][: rng.randint(1, 3)]  # (an empty line is skipped, as blank lines are)
         bad_rows.append(i)
     elif kind == "long":
         i = rng.randrange(len(rows))
@@ -62,8 +63,12 @@ def _malformed_csv(rng):
         rows = []
         fragments.append("no data rows")
     comment = rng.random() < 0.3
-    text = ("# in-silico test data\n" if comment else "") + ",".join(header) + "\n" \
+    text = (
+        ("# in-silico test data\n" if comment else "")
+        + ",".join(header)
+        + "\n"
         + "".join(",".join(r) + "\n" for r in rows)
+    )
     first_data_line = 3 if comment else 2
     fragments += [f"line {first_data_line + i}" for i in sorted(set(bad_rows))]
     data = text.encode()
@@ -97,17 +102,56 @@ def _bad_values(kind, rng):
 
 SCENE_OPTIONS = {
     "demo": [("--n", "int1"), ("--time", "pos"), ("--width", "pos"), ("--chunk", "int1"), ("--seed", "int0")],
-    "biaxial": [("--size", "pos"), ("--kn", "pos"), ("--ks", "pos"), ("--porosity", "unit"), ("--strain", "unit"),
-                ("--inertial", "pos"), ("--records", "int1"), ("--seed", "int0"), ("--confining", "list")],
-    "trapdoor": [("--s", "pos"), ("--h", "pos"), ("--b", "pos"), ("--delta", "pos"), ("--speed", "pos"),
-                 ("--inertial-number", "pos"), ("--records", "int1"), ("--stages", "int1"), ("--seed", "int0"),
-                 ("--checkpoint-every", "int1"), ("--phi", "pos")],
-    "trapdoor-grid": [("--s", "list"), ("--h", "list"), ("--delta", "pos"), ("--records", "int1"),
-                      ("--stages", "int1"), ("--checkpoint-every", "int1")],
-    "calibrate": [("--size", "pos"), ("--seeds", "int1"), ("--iters", "int1"), ("--strain", "unit"),
-                  ("--inertial-number", "pos"), ("--init", "list"), ("--confining", "list")],
-    "calibrate-gradient": [("--size", "pos"), ("--seeds", "int1"), ("--iters", "int1"), ("--strain", "unit"),
-                           ("--records", "int1"), ("--inertial-number", "pos"), ("--init", "list")],
+    "biaxial": [
+        ("--size", "pos"),
+        ("--kn", "pos"),
+        ("--ks", "pos"),
+        ("--porosity", "unit"),
+        ("--strain", "unit"),
+        ("--inertial", "pos"),
+        ("--records", "int1"),
+        ("--seed", "int0"),
+        ("--confining", "list"),
+    ],
+    "trapdoor": [
+        ("--s", "pos"),
+        ("--h", "pos"),
+        ("--b", "pos"),
+        ("--delta", "pos"),
+        ("--speed", "pos"),
+        ("--inertial-number", "pos"),
+        ("--records", "int1"),
+        ("--stages", "int1"),
+        ("--seed", "int0"),
+        ("--checkpoint-every", "int1"),
+        ("--phi", "pos"),
+    ],
+    "trapdoor-grid": [
+        ("--s", "list"),
+        ("--h", "list"),
+        ("--delta", "pos"),
+        ("--records", "int1"),
+        ("--stages", "int1"),
+        ("--checkpoint-every", "int1"),
+    ],
+    "calibrate": [
+        ("--size", "pos"),
+        ("--seeds", "int1"),
+        ("--iters", "int1"),
+        ("--strain", "unit"),
+        ("--inertial-number", "pos"),
+        ("--init", "list"),
+        ("--confining", "list"),
+    ],
+    "calibrate-gradient": [
+        ("--size", "pos"),
+        ("--seeds", "int1"),
+        ("--iters", "int1"),
+        ("--strain", "unit"),
+        ("--records", "int1"),
+        ("--inertial-number", "pos"),
+        ("--init", "list"),
+    ],
     "arching": [("--s", "pos"), ("--b", "pos"), ("--h", "pos"), ("--gamma", "pos"), ("--phi", "pos")],
     "arching-sweep": [("--b", "pos"), ("--clear-spans", "list"), ("--h", "list"), ("--gamma", "pos")],
 }

@@ -1,5 +1,6 @@
 """pembjax.runtime's compile cache: where it lives, its pruning, and a CLI rerun that reads it and
 gives the same numbers."""
+
 import json
 import os
 import subprocess
@@ -16,9 +17,9 @@ def test_compile_cache_dir_from_the_environment(monkeypatch, tmp_path):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert compile_cache.compile_cache_dir() == str(tmp_path / "xdg" / "pembjax" / "xla")
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "jaxown"))
-    assert compile_cache.compile_cache_dir() == str(tmp_path / "jaxown")       # the user's own JAX setting
+    assert compile_cache.compile_cache_dir() == str(tmp_path / "jaxown")  # the user's own JAX setting
     monkeypatch.setenv("PEMBJAX_COMPILE_CACHE", str(tmp_path / "mine"))
-    assert compile_cache.compile_cache_dir() == str(tmp_path / "mine")         # pembjax's wins
+    assert compile_cache.compile_cache_dir() == str(tmp_path / "mine")  # pembjax's wins
     for off in ("off", "0", "no", "FALSE"):
         monkeypatch.setenv("PEMBJAX_COMPILE_CACHE", off)
         assert compile_cache.compile_cache_dir() is None
@@ -29,7 +30,7 @@ def test_prune_removes_the_oldest_entries_first(tmp_path):
     for i in range(5):
         p = tmp_path / f"e{i}-cache"
         p.write_bytes(b"x" * 1000)
-        os.utime(p, (1000 + i, 1000 + i))            # e0 the oldest
+        os.utime(p, (1000 + i, 1000 + i))  # e0 the oldest
     assert compile_cache.prune_compile_cache(str(tmp_path), max_bytes=2500) == 3000
     assert sorted(p.name for p in tmp_path.iterdir()) == ["e3-cache", "e4-cache"]
     assert compile_cache.prune_compile_cache(str(tmp_path), max_bytes=2500) == 0
@@ -37,9 +38,28 @@ def test_prune_removes_the_oldest_entries_first(tmp_path):
 
 
 def _demo(env, out):
-    r = subprocess.run([sys.executable, "-m", "pembjax", "-q", "demo", "--n", "60", "--time", "0.05",
-                        "--chunk", "500", "--out", str(out), "--json"], capture_output=True, text=True,
-                       timeout=300, env=env)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pembjax",
+            "-q",
+            "demo",
+            "--n",
+            "60",
+            "--time",
+            "0.05",
+            "--chunk",
+            "500",
+            "--out",
+            str(out),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
 
@@ -51,7 +71,7 @@ def test_cli_rerun_reads_the_cache_and_gives_the_same_numbers(tmp_path):
     entries = sorted(os.listdir(tmp_path / "xla"))
     assert entries, "the first run stored no compiled program"
     b = _demo(env, tmp_path / "b")
-    assert sorted(os.listdir(tmp_path / "xla")) == entries     # the rerun compiled nothing new to store
+    assert sorted(os.listdir(tmp_path / "xla")) == entries  # the rerun compiled nothing new to store
     timing = {"wall_time_s", "compile_s", "stepping_time_s", "particle_steps_per_s", "files", "out", "png"}
     same = {k: v for k, v in a.items() if k not in timing}
     assert same and same == {k: v for k, v in b.items() if k not in timing}

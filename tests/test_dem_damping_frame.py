@@ -1,4 +1,5 @@
 """Local damping relative to the walls' affine field (Config.damping_frame) against closed forms."""
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -29,13 +30,13 @@ def _box(frame, *, v_top=-0.3, v_right=0.2):
 
 
 def test_affine_velocity_is_linear_between_the_walls():
-    p0 = jnp.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]])        # floor, right, top, left
+    p0 = jnp.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]])  # floor, right, top, left
     wv = jnp.array([[0.0, 0.1], [0.4, 0.0], [0.0, -0.5], [-0.2, 0.0]])
     pos = jnp.array([[0.0, 0.0], [2.0, 1.0], [1.0, 0.5], [0.5, 0.25]])
     v = np.asarray(affine_velocity((3, 1, 0, 2), pos, p0, wv))
-    np.testing.assert_allclose(v[0], [-0.2, 0.1])          # on the left wall and the floor
-    np.testing.assert_allclose(v[1], [0.4, -0.5])          # on the right wall and the top
-    np.testing.assert_allclose(v[2], [0.1, -0.2])          # midway
+    np.testing.assert_allclose(v[0], [-0.2, 0.1])  # on the left wall and the floor
+    np.testing.assert_allclose(v[1], [0.4, -0.5])  # on the right wall and the top
+    np.testing.assert_allclose(v[2], [0.1, -0.2])  # midway
     np.testing.assert_allclose(v[3], [-0.2 + 0.25 * 0.6, 0.1 - 0.25 * 0.6])
 
 
@@ -53,7 +54,7 @@ def test_one_step_of_free_disks_moving_with_the_affine_field(frame):
     new = engine.make_step(cfg)(st, pr)
     acc = np.asarray((new.vel - st.vel) / DT)
     vy = np.asarray(v_aff[:, 1])
-    assert np.all(vy < 0)                    # every disk moves down with the platen's field
+    assert np.all(vy < 0)  # every disk moves down with the platen's field
     if frame is None:
         np.testing.assert_allclose(acc[:, 1], -G * (1 - ALPHA), rtol=1e-12)
     else:

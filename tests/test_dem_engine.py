@@ -1,4 +1,5 @@
 """Engine behaviour: time step, neighbour list, re-allocation, batching, checks, checkpoints, errors."""
+
 import os
 import subprocess
 import sys
@@ -25,6 +26,7 @@ def _max_rel(a, b):
 
 
 # ------------------------------------------------------------------ time step
+
 
 def test_study_timestep_passes_for_table1_particles():
     pos, r = lattice_packing(5, 5, radii=(0.0015, 0.002, 0.0025))
@@ -67,6 +69,7 @@ def test_twice_the_estimate_blows_up_and_the_estimate_is_stable(box_scene):
 
 
 # ------------------------------------------------------------------ neighbour list and history
+
 
 def test_rebuild_every_step_equals_skin_rebuilds(box_scene):
     cfg, st, pr = box_scene
@@ -113,14 +116,16 @@ def test_history_is_carried_through_reallocation(box_scene):
                     q = np.flatnonzero((pairs[0] == min(i, j)) & (pairs[1] == max(i, j)))
                     assert q.size == 1 and full[i, k] == sh[q[0]]
         return {(int(a), int(b)): v for a, b, v in zip(pairs[0], pairs[1], sh) if a < n}
+
     t1, t2 = table(s, cfg.n), table(s2, cfg.n)
-    assert sum(v != 0 for v in t1.values()) > 0   # friction was active: there is history to carry
+    assert sum(v != 0 for v in t1.values()) > 0  # friction was active: there is history to carry
     for key, v in t1.items():
         if v != 0:
             assert t2[key] == v
 
 
 # ------------------------------------------------------------------ batching
+
 
 def test_batched_step_equals_individual_runs(box_scene):
     cfg, st, pr = box_scene
@@ -141,6 +146,7 @@ def test_batched_step_equals_individual_runs(box_scene):
 
 # ------------------------------------------------------------------ checks between chunks
 
+
 def test_nan_and_escape_are_reported_with_step_and_particle(box_scene):
     cfg, st, pr = box_scene
     bad = st.replace(vel=st.vel.at[7].set(jnp.array([jnp.nan, 0.0])))
@@ -151,12 +157,17 @@ def test_nan_and_escape_are_reported_with_step_and_particle(box_scene):
     # a fast particle leaves the grid box
     fast = st.replace(vel=st.vel.at[3].set(jnp.array([0.0, -50.0])))
     cfg_nowall = cfg.replace(walls=())
-    fast = fast.replace(wall_p0=fast.wall_p0[:0], wall_p1=fast.wall_p1[:0], wall_vel=fast.wall_vel[:0],
-                        wall_shear=fast.wall_shear[:, :0], wall_fn=fast.wall_fn[:, :0],
-                        wall_force=fast.wall_force[:0], wall_ref=fast.wall_ref[:0],
-                        wall_cand=fast.wall_cand[:0])
-    pr_nowall = engine.make_params(cfg_nowall, kn=KN, ks=KS, mu=0.5, damping=0.0, gravity=(0, 0),
-                                   dt=1e-5)
+    fast = fast.replace(
+        wall_p0=fast.wall_p0[:0],
+        wall_p1=fast.wall_p1[:0],
+        wall_vel=fast.wall_vel[:0],
+        wall_shear=fast.wall_shear[:, :0],
+        wall_fn=fast.wall_fn[:, :0],
+        wall_force=fast.wall_force[:0],
+        wall_ref=fast.wall_ref[:0],
+        wall_cand=fast.wall_cand[:0],
+    )
+    pr_nowall = engine.make_params(cfg_nowall, kn=KN, ks=KS, mu=0.5, damping=0.0, gravity=(0, 0), dt=1e-5)
     with pytest.raises(dem.SimulationError) as e:
         dem.run(cfg_nowall, fast, pr_nowall, 1000, chunk=50)
     assert e.value.cause == "left_box" and e.value.particle == 3
@@ -174,6 +185,7 @@ def test_records_before_a_failure_are_kept(box_scene):
 
 # ------------------------------------------------------------------ checkpoints
 
+
 def test_checkpoint_resume_is_bit_for_bit(box_scene, tmp_path):
     cfg, st, pr = box_scene
     obs = lambda s: s.wall_force[2, 1]  # noqa: E731
@@ -188,11 +200,22 @@ def test_checkpoint_resume_is_bit_for_bit(box_scene, tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        dem.run(cfg, st, pr, 800, chunk=200, observe=obs, observe_every=100, checkpoint=path,
-                checkpoint_every=1, progress=interrupt)
+        dem.run(
+            cfg,
+            st,
+            pr,
+            800,
+            chunk=200,
+            observe=obs,
+            observe_every=100,
+            checkpoint=path,
+            checkpoint_every=1,
+            progress=interrupt,
+        )
     assert os.path.exists(path)
     from pembjax.dem.run_checkpoints import checkpoint_wall_time
-    before = checkpoint_wall_time(path)          # wall time of the part the killed run saved
+
+    before = checkpoint_wall_time(path)  # wall time of the part the killed run saved
     assert before > 0
     resumed = dem.run(cfg, st, pr, 800, chunk=200, observe=obs, observe_every=100, checkpoint=path)
     # the resumed run's wall time counts the saved part too
@@ -207,6 +230,7 @@ def test_checkpoint_resume_is_bit_for_bit(box_scene, tmp_path):
 
 
 # ------------------------------------------------------------------ bad input
+
 
 def test_bad_inputs_raise_clear_errors():
     pos, r = lattice_packing(3, 3)
@@ -234,6 +258,7 @@ def test_bad_inputs_raise_clear_errors():
 
 
 # ------------------------------------------------------------------ compile only what is needed
+
 
 def _jaxpr_uses(config, state, params, leaf_name):
     """Whether the step's jaxpr reads the params leaf ``leaf_name``, and its equation count."""
@@ -275,16 +300,19 @@ def test_scene_compiles_only_what_it_needs():
 
 # ------------------------------------------------------------------ precision
 
+
 def test_import_does_not_flip_x64_and_float64_needs_it():
-    code = ("import jax, pembjax; from pembjax import dem, arching; "
-            "assert not jax.config.jax_enable_x64; "
-            "import numpy as np\n"
-            "try:\n"
-            "    dem.Scene(np.zeros((1,2)), np.ones(1)*1e-3).build(gravity=None)\n"
-            "    raise SystemExit('no error')\n"
-            "except pembjax.precision.PrecisionError as e:\n"
-            "    assert 'enable_x64' in str(e)\n"
-            "print('ok')")
+    code = (
+        "import jax, pembjax; from pembjax import dem, arching; "
+        "assert not jax.config.jax_enable_x64; "
+        "import numpy as np\n"
+        "try:\n"
+        "    dem.Scene(np.zeros((1,2)), np.ones(1)*1e-3).build(gravity=None)\n"
+        "    raise SystemExit('no error')\n"
+        "except pembjax.precision.PrecisionError as e:\n"
+        "    assert 'enable_x64' in str(e)\n"
+        "print('ok')"
+    )
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert out.returncode == 0, out.stderr
@@ -302,17 +330,15 @@ def test_float32_loses_a_trapdoor_step_at_half_a_metre():
     for dtype in ("float32", "float64"):
         for sign in (-1.0, 1.0):
             sc = dem.Scene(np.array([[0.0, 0.2]]), np.array([0.002]), density=RHO)
-            sc.add_wall((-1.0, 0.5), (1.0, 0.5), kind="segment", mode="velocity",
-                        velocity=(0.0, sign * 1e-3))
-            cfg, st, pr = sc.build(gravity=None, damping=0.0, dt=2.1e-5, dtype=dtype,
-                                   box=(-1.0, 1.0, 0.0, 1.0))
+            sc.add_wall((-1.0, 0.5), (1.0, 0.5), kind="segment", mode="velocity", velocity=(0.0, sign * 1e-3))
+            cfg, st, pr = sc.build(gravity=None, damping=0.0, dt=2.1e-5, dtype=dtype, box=(-1.0, 1.0, 0.0, 1.0))
             out = dem.run(cfg, st, pr, 1000, chunk=1000).state
             moved[dtype, sign] = abs(float(out.wall_p0[0, 1]) - 0.5)
     exact = 1000 * 2.1e-8
     assert moved["float64", -1.0] == pytest.approx(exact, rel=1e-9)
     assert moved["float64", 1.0] == pytest.approx(exact, rel=1e-9)
     assert moved["float32", 1.0] == 0.0
-    assert moved["float32", -1.0] / exact == pytest.approx(2.0 ** -25 / 2.1e-8, rel=1e-6)
+    assert moved["float32", -1.0] / exact == pytest.approx(2.0**-25 / 2.1e-8, rel=1e-6)
 
 
 def test_moved_beyond_takes_the_max_displacement_decision():
@@ -338,7 +364,7 @@ def test_moved_beyond_takes_the_max_displacement_decision():
         want = bool(neighbors.max_displacement(a, b) > lim)
         assert bool(neighbors.moved_beyond(a, b, lim)) == want
         decisions.append(want)
-    assert any(decisions) and not all(decisions)       # both answers occur among the cases
+    assert any(decisions) and not all(decisions)  # both answers occur among the cases
 
 
 def test_pair_gather_barrier_changes_no_value(box_scene, monkeypatch):
@@ -346,10 +372,11 @@ def test_pair_gather_barrier_changes_no_value(box_scene, monkeypatch):
     the traced step on a CPU (only there), and the identity: 300 steps of ``make_advance`` and a forward-mode
     derivative along kn through ``scan_steps`` give the same bits with it as without it."""
     from pembjax.dem import contact
+
     cfg, st, pr = box_scene
     step = engine.make_step(cfg)
     traced = str(jax.make_jaxpr(lambda s, q: contact.pair_forces(cfg, q, s))(st, pr))
-    assert ("optimization_barrier" in traced) == (jax.default_backend() == "cpu")   # a CPU-only fence
+    assert ("optimization_barrier" in traced) == (jax.default_backend() == "cpu")  # a CPU-only fence
 
     def results():
         adv = engine.make_advance(cfg)
@@ -361,12 +388,13 @@ def test_pair_gather_barrier_changes_no_value(box_scene, monkeypatch):
     fenced = results()
     monkeypatch.setattr(contact, "_flat_gathers", lambda gathered: gathered)
     plain = results()
-    assert float(np.max(np.abs(fenced[-1]))) > 0            # the derivative is not trivially zero
+    assert float(np.max(np.abs(fenced[-1]))) > 0  # the derivative is not trivially zero
     for a, b in zip(fenced, plain):
         assert np.array_equal(a, b)
 
 
 # ------------------------------------------------------------------ pair list (Newton's third law)
+
 
 def test_pair_list_holds_every_listed_pair_once_and_maps_every_slot(box_scene):
     cfg, st, pr = box_scene
@@ -377,8 +405,8 @@ def test_pair_list_holds_every_listed_pair_once_and_maps_every_slot(box_scene):
     got = [(int(a), int(b)) for a, b in pairs.T if a < n]
     assert len(got) == len(set(got)) == len(listed) and set(got) == listed
     assert all(a < b for a, b in got)
-    assert got == sorted(got)                        # ordered by i, then j
-    assert np.all(pairs[:, len(got):] == n)          # padding
+    assert got == sorted(got)  # ordered by i, then j
+    assert np.all(pairs[:, len(got) :] == n)  # padding
     for i in range(n):
         for k, j in enumerate(nbr[:, i]):
             q = slot[k, i]
@@ -393,6 +421,7 @@ def test_pair_forces_equal_a_brute_force_sum_over_all_pairs(box_scene):
     cfg, st, pr = box_scene
     s = dem.run(cfg, st, pr, 300, chunk=300).state
     from pembjax.dem.contact import pair_forces
+
     force, torque, shear, fn = pair_forces(cfg, pr, s)
     pos, r = np.asarray(s.pos), np.asarray(s.radius)
     n = cfg.n
@@ -432,13 +461,14 @@ def test_while_advance_is_bit_for_bit_the_scanned_step(box_scene, mode):
     pr2 = pr.replace(wall_velocity=pr.wall_velocity.at[2].set(jnp.array([0.0, -0.05])))
     a = jax.jit(lambda s, q: engine.scan_steps(engine.make_step(cfg), s, q, 700))(st, pr2)
     b = jax.jit(lambda s, q: engine.make_advance(cfg)(s, q, 700))(st, pr2)
-    assert int(a.n_rebuilds) > int(st.n_rebuilds) + 3    # several rebuilds happened on the way
+    assert int(a.n_rebuilds) > int(st.n_rebuilds) + 3  # several rebuilds happened on the way
     assert int(a.step) == int(st.step) + 700
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 # ------------------------------------------------------------------ wall contact candidates
+
 
 def _moving_top(cfg, st, pr):
     # frequent rebuilds; candidate lists (a scene this small would use none by default)
@@ -465,6 +495,7 @@ def test_wall_candidate_lists_give_the_dense_wall_kernel(box_scene):
     s_c = a.state
     s_d = engine.reallocate(cfg, s_c, dense)
     from pembjax.dem.walls import wall_forces
+
     fc = wall_forces(cfg, pr, s_c)
     fd = wall_forces(dense, pr, s_d)
     for x, y in zip(fc, fd):

@@ -1,4 +1,5 @@
 """Derivatives through the DEM (kn, ks, mu): forward and reverse mode against central differences."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -26,6 +27,7 @@ def _observable(cfg, st, pr, checkpoint_every=0):
         p = pr.replace(kn=theta[0], ks=theta[1], mu=theta[2])
         out = engine.scan_steps(step, st, p, N_STEPS, checkpoint_every=checkpoint_every)
         return out.wall_force[2, 1]  # vertical force on the moving top wall [N]
+
     return f
 
 

@@ -23,6 +23,7 @@ depending on the relaxation details, growing instead of shrinking when dt was ha
 first order (1e-13 m) and with mu = 0 round-off (3e-16 m). The lattice has no rattlers, so the
 comparison measures the contact law, not the chaos.
 """
+
 import functools
 
 import jax
@@ -74,8 +75,7 @@ def _chunk_fn(cfg):
 def run_pembjax(pos, rad, vel, om, X, Y, box, dt, n_steps, mu=MU):
     """pembjax: start_from_synchronous, then n_steps - 1 regular steps (chunks of CHUNK + remainder)."""
     sc = _walls(dem.Scene(pos, rad, density=RHO, velocities=vel, omegas=om), X, Y)
-    cfg, st, pr = sc.build(kn=KN, ks=KS, mu=mu, damping=0.0, gravity=None, dt=dt, box=box,
-                           max_overlap=1.0)
+    cfg, st, pr = sc.build(kn=KN, ks=KS, mu=mu, damping=0.0, gravity=None, dt=dt, box=box, max_overlap=1.0)
     st = dem.start_from_synchronous(cfg, st, pr)
     rest = n_steps - 1
     f = _chunk_fn(cfg)
@@ -89,10 +89,24 @@ def run_pembjax(pos, rad, vel, om, X, Y, box, dt, n_steps, mu=MU):
 
 
 def run_peer(pos, rad, vel, om, X, Y, box, dt, n_steps, mu=MU):
-    return run_lammps(pos, rad, RHO, velocities=vel, omegas=om, kn_contact=KN / 2, kt_contact=KS / 2,
-                      mu=mu, dt=dt, n_steps=n_steps, gravity=0.0,
-                      walls={"xplane": (0.0, X), "yplane": (0.0, Y)}, gamma_n=0.0, dampflag=0,
-                      box=box, atom_sort=False).positions
+    return run_lammps(
+        pos,
+        rad,
+        RHO,
+        velocities=vel,
+        omegas=om,
+        kn_contact=KN / 2,
+        kt_contact=KS / 2,
+        mu=mu,
+        dt=dt,
+        n_steps=n_steps,
+        gravity=0.0,
+        walls={"xplane": (0.0, X), "yplane": (0.0, Y)},
+        gamma_n=0.0,
+        dampflag=0,
+        box=box,
+        atom_sort=False,
+    ).positions
 
 
 @pytest.fixture(scope="module")
@@ -106,8 +120,8 @@ def scene():
 def test_scene_is_a_loaded_frictional_packing(scene):
     pos, rad = scene[:2]
     _, st = run_pembjax(*scene, dt=1e-5, n_steps=1)
-    assert 2 * np.sum(np.asarray(st.fn) > 0) / len(rad) > 5.0    # contacts per disk (fn is per pair)
-    assert np.all(np.sum(np.asarray(st.wall_fn) > 0, axis=0) >= 7)   # every wall carries load
+    assert 2 * np.sum(np.asarray(st.fn) > 0) / len(rad) > 5.0  # contacts per disk (fn is per pair)
+    assert np.all(np.sum(np.asarray(st.wall_fn) > 0, axis=0) >= 7)  # every wall carries load
     # friction is active: contacts reach the Coulomb limit in the first steps
     _, st = run_pembjax(*scene, dt=1e-5, n_steps=3)
     fn, fs = np.asarray(st.fn), KS / 2 * np.abs(np.asarray(st.shear))
@@ -120,8 +134,8 @@ def test_positions_match_lammps_after_2000_steps(scene):
     xl = run_peer(*scene, dt=dt, n_steps=n)
     pos = scene[0]
     print(f"max displacement {np.max(np.abs(xp - pos)):.3e} m")
-    assert np.max(np.abs(xp - pos)) > 2e-6            # it moved (by more than the overlaps)
-    assert np.max(np.abs(np.asarray(st.omega))) > 1.0   # and rotates
+    assert np.max(np.abs(xp - pos)) > 2e-6  # it moved (by more than the overlaps)
+    assert np.max(np.abs(np.asarray(st.omega))) > 1.0  # and rotates
     err = np.max(np.abs(xp - xl))
     print(f"max |x_pembjax - x_lammps| = {err:.3e} m, median {np.median(np.abs(xp - xl)):.3e} m")
     assert err < 1e-8, f"max position difference {err:.3e} m"
@@ -145,10 +159,11 @@ def test_difference_is_first_order_in_dt(scene):
     o_max = np.log2(np.array(mx[:-1]) / np.array(mx[1:]))
     o_rms = np.log2(np.array(rms[:-1]) / np.array(rms[1:]))
     print("max", mx, "orders", o_max, "rms", rms, "orders", o_rms)
-    assert mx[-1] > 1e-14, mx                        # well above round-off: a real, measured difference
+    assert mx[-1] > 1e-14, mx  # well above round-off: a real, measured difference
     assert np.all((o_rms > 0.8) & (o_rms < 1.25)), (rms, o_rms)
     assert np.all((o_max > 0.8) & (o_max < 1.3)), (mx, o_max)
-    e0 = np.max(np.abs(run_pembjax(*scene, dt=1e-5, n_steps=500, mu=0.0)[0]
-                       - run_peer(*scene, dt=1e-5, n_steps=500, mu=0.0)))
+    e0 = np.max(
+        np.abs(run_pembjax(*scene, dt=1e-5, n_steps=500, mu=0.0)[0] - run_peer(*scene, dt=1e-5, n_steps=500, mu=0.0))
+    )
     print("mu = 0:", e0)
-    assert e0 < 1e-15, e0                            # no friction -> no history -> round-off only
+    assert e0 < 1e-15, e0  # no friction -> no history -> round-off only

@@ -1,4 +1,5 @@
 """Validation of the DEM physics against analytic results."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -18,8 +19,9 @@ def _two_disks(v0, r=0.002, gap=1e-5, damping=0.0, dt=None, rotation=True):
     k = KN / 2  # series combination of two equal particle stiffnesses
     T = np.pi * np.sqrt(0.5 * m / k)
     dt = T / 2000 if dt is None else dt
-    cfg, st, pr = sc.build(kn=KN, ks=KS, mu=0.5, damping=damping, gravity=None, dt=dt,
-                           rotation=rotation, box=(-0.02, 0.02, -0.02, 0.02))
+    cfg, st, pr = sc.build(
+        kn=KN, ks=KS, mu=0.5, damping=damping, gravity=None, dt=dt, rotation=rotation, box=(-0.02, 0.02, -0.02, 0.02)
+    )
     return cfg, st, pr, m, k
 
 
@@ -80,8 +82,9 @@ def _incline(theta_deg, mu, n_steps=20000):
     sc = dem.Scene(pos, np.array([r]), density=RHO)
     sc.add_wall((-1.0, 0.0), (1.0, 0.0), kind="plane")
     dt = 2e-6
-    cfg, st, pr = sc.build(kn=KN, ks=KS, mu=mu, damping=0.0, dt=dt,
-                           gravity=(g * np.sin(th), -g * np.cos(th)), box=(-0.5, 0.5, -0.1, 0.1))
+    cfg, st, pr = sc.build(
+        kn=KN, ks=KS, mu=mu, damping=0.0, dt=dt, gravity=(g * np.sin(th), -g * np.cos(th)), box=(-0.5, 0.5, -0.1, 0.1)
+    )
     step = engine.make_step(cfg)
 
     def body(s, _):
@@ -120,8 +123,9 @@ def test_pressed_contact_shear_load_cap_unload():
     sc = dem.Scene(pos, np.array([r, r]), density=RHO)
     mu = 0.4
     dt = 1e-6
-    cfg, st, pr = sc.build(kn=KN, ks=KS, mu=mu, damping=0.0, gravity=None, dt=dt, rotation=False,
-                           box=(-0.1, 0.1, -0.1, 0.1))
+    cfg, st, pr = sc.build(
+        kn=KN, ks=KS, mu=mu, damping=0.0, gravity=None, dt=dt, rotation=False, box=(-0.1, 0.1, -0.1, 0.1)
+    )
     kn_c, ks_c = KN / 2, KS / 2
     fn = kn_c * delta
     u_slip = mu * fn / ks_c
@@ -140,7 +144,7 @@ def test_pressed_contact_shear_load_cap_unload():
         n10 = np.array(s.pos[0] - s.pos[1])
         n10 /= np.linalg.norm(n10)
         t10 = np.array([-n10[1], n10[0]])
-        rec.append((u, float(np.dot(np.asarray(force[1]), t10)), float(fnk.max())))   # one pair: one normal force
+        rec.append((u, float(np.dot(np.asarray(force[1]), t10)), float(fnk.max())))  # one pair: one normal force
         # move particle 1 tangentially by exactly the increment used for the spring
         s = s.replace(shear=shear, pos=s.pos.at[1, 0].add(vi * dt))
     rec = np.array(rec)
@@ -148,8 +152,7 @@ def test_pressed_contact_shear_load_cap_unload():
     fn_now = rec[:, 2]
     load = u < 0.9 * u_slip
     # elastic loading: |fs| = ks_c * u (to 1e-6: the tangent turns by u / 2r as particle 1 moves in x)
-    np.testing.assert_allclose(np.abs(fx[:n_load][load[:n_load]]), ks_c * u[:n_load][load[:n_load]],
-                               rtol=1e-6)
+    np.testing.assert_allclose(np.abs(fx[:n_load][load[:n_load]]), ks_c * u[:n_load][load[:n_load]], rtol=1e-6)
     # capped at mu fn once u > u_slip
     cap = mu * fn_now[:n_load][u[:n_load] > 1.1 * u_slip]
     np.testing.assert_allclose(np.abs(fx[:n_load][u[:n_load] > 1.1 * u_slip]), cap, rtol=1e-9)
@@ -165,11 +168,11 @@ def _gas(n_side=12, seed=3, dt_frac=0.02, steps=10000):
     pos, r = lattice_packing(n_side, n_side, seed=seed, spacing=0.008)
     vel = rng.normal(0, 0.5, pos.shape)
     sc = dem.Scene(pos, r, density=RHO, velocities=vel)
-    probe_cfg, probe_st, probe_pr = sc.build(kn=KN, ks=KS, mu=0.0, damping=0.0, gravity=None,
-                                             dt=1e-6, box=(-0.2, 0.3, -0.2, 0.3))
+    probe_cfg, probe_st, probe_pr = sc.build(
+        kn=KN, ks=KS, mu=0.0, damping=0.0, gravity=None, dt=1e-6, box=(-0.2, 0.3, -0.2, 0.3)
+    )
     dt = dt_frac * dem.critical_timestep(probe_cfg, probe_st, probe_pr)
-    return sc.build(kn=KN, ks=KS, mu=0.0, damping=0.0, gravity=None, dt=dt,
-                    box=(-0.2, 0.3, -0.2, 0.3))
+    return sc.build(kn=KN, ks=KS, mu=0.0, damping=0.0, gravity=None, dt=dt, box=(-0.2, 0.3, -0.2, 0.3))
 
 
 def _gas_energy_error(dt_frac, steps=10000):
@@ -183,7 +186,7 @@ def _gas_energy_error(dt_frac, steps=10000):
 
 def test_frictionless_gas_conserves_energy_and_momentum():
     err, cfg, st, s1 = _gas_energy_error(0.008)
-    assert int(s1.n_rebuilds) > 1              # the list was rebuilt on the way
+    assert int(s1.n_rebuilds) > 1  # the list was rebuilt on the way
     assert err < 1e-6
     p0 = np.asarray(observables.momentum(st))
     p1 = np.asarray(observables.momentum(s1))
@@ -205,8 +208,7 @@ def test_settled_column_bottom_force_equals_weight():
     sc.add_wall((0, 0), (W, 0), kind="plane", name="floor")
     sc.add_wall((W, 0), (W, 1), kind="plane", mu=0.0, name="right")
     sc.add_wall((0, 1), (0, 0), kind="plane", mu=0.0, name="left")
-    cfg, st, pr = sc.build(kn=KN, ks=KS, mu=0.5, damping=0.7, dt=2.1e-5,
-                           box=(-0.01, W + 0.01, -0.01, 0.15))
+    cfg, st, pr = sc.build(kn=KN, ks=KS, mu=0.5, damping=0.7, dt=2.1e-5, box=(-0.01, W + 0.01, -0.01, 0.15))
     # the loose lattice collapses, then comes to rest; when it does depends on rounding-level detail
     # (its collapse is chaotic), so run until the kinetic energy has died out
     weight = float(np.sum(np.asarray(st.mass))) * 9.81
@@ -215,7 +217,7 @@ def test_settled_column_bottom_force_equals_weight():
         if float(dem.observables.kinetic_energy(res.state)) < 1e-9:
             break
         res = dem.run(res.config, res.state, pr, 17500, chunk=17500)
-    assert float(dem.observables.kinetic_energy(res.state)) < 1e-9   # at rest
+    assert float(dem.observables.kinetic_energy(res.state)) < 1e-9  # at rest
     fb = -float(res.state.wall_force[0, 1])
     assert abs(fb - weight) / weight < 1e-4
     assert abs(float(res.state.wall_force[1, 1])) < 1e-9 * weight  # frictionless side walls
@@ -233,8 +235,17 @@ def test_normal_dashpot_restitution_matches_an_independent_ode_solution():
     k = KN / 2
     me = 0.5 * m
     T = np.pi * np.sqrt(me / k)
-    cfg, st, pr = sc.build(kn=KN, ks=KS, mu=0.5, damping=0.0, gravity=None, dt=T / 4000,
-                           beta_n=beta, beta_s=0.0, box=(-0.02, 0.02, -0.02, 0.02))
+    cfg, st, pr = sc.build(
+        kn=KN,
+        ks=KS,
+        mu=0.5,
+        damping=0.0,
+        gravity=None,
+        dt=T / 4000,
+        beta_n=beta,
+        beta_s=0.0,
+        box=(-0.02, 0.02, -0.02, 0.02),
+    )
     assert cfg.dashpots
     gap, v, t = _collide(cfg, st, pr, 12000)
     c = 2 * beta * np.sqrt(me * k)
@@ -245,9 +256,10 @@ def test_normal_dashpot_restitution_matches_an_independent_ode_solution():
 
     def release(_, y):
         return k * y[0] + c * y[1] if y[0] > 0 or y[1] > 0 else 1.0
+
     release.terminal, release.direction = True, -1
     sol = solve_ivp(rhs, (0, 5 * T), [0.0, 2 * v0], events=release, rtol=1e-11, atol=1e-16, max_step=T / 50)
-    v_rel_out = -sol.y_events[0][0][1]          # d' < 0 when the force vanishes
+    v_rel_out = -sol.y_events[0][0][1]  # d' < 0 when the force vanishes
     e_ode = v_rel_out / (2 * v0)
     e_dem = -v[-1] / v0
     print(f"restitution DEM {e_dem:.6f} ODE {e_ode:.6f}")

@@ -1,5 +1,6 @@
 """The step's named choices (Config.damping_law, Config.servo_stiffness), parameters a Config compiles out
 (pembjax.dem.parameters.check_params), and the one uniform/per-particle stiffness helper (dem.stiffness)."""
+
 import dataclasses
 
 import jax
@@ -10,7 +11,7 @@ import pytest
 from pembjax import calibrate, dem, store
 from pembjax.dem import engine, run_checkpoints, stiffness, walls
 
-from calibration_reference_cycle import make_batched_smooth_step   # the calibration's former copy
+from calibration_reference_cycle import make_batched_smooth_step  # the calibration's former copy
 
 from dem_helpers import KN, KS, RHO, compressed_box, lattice_packing
 
@@ -21,11 +22,15 @@ def _smooth(v_eps, w_eps):
 
 
 def _differing_leaves(a, b):
-    return [f.name for f in dataclasses.fields(a)
-            if not np.array_equal(np.asarray(getattr(a, f.name)), np.asarray(getattr(b, f.name)))]
+    return [
+        f.name
+        for f in dataclasses.fields(a)
+        if not np.array_equal(np.asarray(getattr(a, f.name)), np.asarray(getattr(b, f.name)))
+    ]
 
 
 # ------------------------------------------------------------ the calibration's cycle, composed
+
 
 @pytest.fixture(scope="module")
 def biaxial():
@@ -33,27 +38,28 @@ def biaxial():
     pos, r = lattice_packing(6, 6, seed=2, jitter=3e-4)
     pos = pos - pos.min(0) + r.max()
     w, h = float((pos[:, 0] + r).max()), float((pos[:, 1] + r).max())
-    return calibrate.make_problem([(pos, r)], w, h, (20e3, 40e3), axial_strain=0.002, n_records=2,
-                           consolidation_steps=300)
+    return calibrate.make_problem(
+        [(pos, r)], w, h, (20e3, 40e3), axial_strain=0.002, n_records=2, consolidation_steps=300
+    )
 
 
 def test_composed_step_is_the_calibrations_smooth_cycle_bit_for_bit(biaxial):
     pb = biaxial
-    n_ref = jnp.asarray(pb.info["n_ref"])                      # (B, W) fixed servo contact counts
+    n_ref = jnp.asarray(pb.info["n_ref"])  # (B, W) fixed servo contact counts
     w_eps = pb.v_eps / float(pb.info["d_mean"] / 2)
     opts = _smooth(pb.v_eps, w_eps)
     run = lambda step, n: jax.jit(lambda s, p: engine.scan_steps(step, s, p, n))  # noqa: E731
     # consolidation (three servo walls), then shear (two servo walls and the moving platen)
     ref = run(make_batched_smooth_step(pb.cfg_c, n_ref, pb.v_eps, w_eps), 300)(pb.state0, pb.params_c)
     new = run(engine.make_batched_step(pb.cfg_c.replace(**opts)), 300)(
-        pb.state0, pb.params_c.replace(servo_contacts=n_ref))
-    assert int(np.max(ref.n_rebuilds)) > 1 and float(jnp.max(ref.fn)) > 0     # contacts formed, lists rebuilt
+        pb.state0, pb.params_c.replace(servo_contacts=n_ref)
+    )
+    assert int(np.max(ref.n_rebuilds)) > 1 and float(jnp.max(ref.fn)) > 0  # contacts formed, lists rebuilt
     assert _differing_leaves(ref, new) == []
     ref_s = run(make_batched_smooth_step(pb.cfg_s, n_ref, pb.v_eps, w_eps), 300)(ref, pb.params_s)
-    new_s = run(engine.make_batched_step(pb.cfg_s.replace(**opts)), 300)(
-        new, pb.params_s.replace(servo_contacts=n_ref))
+    new_s = run(engine.make_batched_step(pb.cfg_s.replace(**opts)), 300)(new, pb.params_s.replace(servo_contacts=n_ref))
     assert _differing_leaves(ref_s, new_s) == []
-    assert not np.array_equal(np.asarray(ref_s.wall_p0), np.asarray(ref.wall_p0))   # the platen moved
+    assert not np.array_equal(np.asarray(ref_s.wall_p0), np.asarray(ref.wall_p0))  # the platen moved
     # the engine's default cycle is another one (the test sees the options)
     plain = run(engine.make_batched_step(pb.cfg_c), 300)(pb.state0, pb.params_c)
     assert "pos" in _differing_leaves(ref, plain)
@@ -74,8 +80,9 @@ def test_servo_stiffness_rules():
     # the fixed rule reads params.servo_contacts, the default rule does not trace it
     for c, p, used in ((cfg, pr, False), (fixed, pr_f, True)):
         jaxpr = jax.make_jaxpr(engine.make_step(c))(st, p).jaxpr
-        var = jaxpr.invars[len(jax.tree_util.tree_leaves(st)) + list(dem.Params.__dataclass_fields__).index(
-            "servo_contacts")]
+        var = jaxpr.invars[
+            len(jax.tree_util.tree_leaves(st)) + list(dem.Params.__dataclass_fields__).index("servo_contacts")
+        ]
         assert any(v is var for eq in jaxpr.eqns for v in eq.invars) is used
 
 
@@ -101,9 +108,9 @@ def test_tanh_damping_derivatives_match_central_differences(loaded_box):
     theta = jnp.array([float(pr.kn), float(pr.ks), float(pr.mu)])
     fj = jax.jit(f)
     val = float(fj(theta))
-    assert abs(val) > 1.0                                                   # the wall carries load
+    assert abs(val) > 1.0  # the wall carries load
     sign_val = float(jax.jit(lambda p: engine.scan_steps(engine.make_step(cfg), st, p, 500).wall_force[2, 1])(pr))
-    assert val != sign_val                                                  # the law is in effect
+    assert val != sign_val  # the law is in effect
     jac = np.asarray(jax.jit(jax.jacfwd(f))(theta))
     for k, name in enumerate(("kn", "ks", "mu")):
         h = 1e-7 * float(theta[k])
@@ -114,17 +121,23 @@ def test_tanh_damping_derivatives_match_central_differences(loaded_box):
 
 # ------------------------------------------------------------ Config validation of the choices
 
-@pytest.mark.parametrize("kw, match", [
-    (dict(damping_law="viscous"), r"damping_law must be one of \('sign', 'tanh'\)"),
-    (dict(damping_law="tanh"), "damping_v_eps must be > 0 m/s"),
-    (dict(damping_law="tanh", damping_v_eps=1e-3), "damping_w_eps must be > 0 rad/s"),
-    (dict(damping_law="tanh", damping_v_eps=float("nan"), damping_w_eps=1.0), "damping_v_eps must be > 0"),
-    (dict(damping_v_eps=1e-3), "damping_v_eps is the width of damping_law='tanh'"),
-    (dict(damping_law="tanh", damping_v_eps=1e-3, damping_w_eps=1.0, local_damping=False),
-     "needs local_damping=True"),
-    (dict(servo_stiffness="mean"), r"servo_stiffness must be one of \('contacts', 'fixed'\)"),
-    (dict(servo_stiffness="fixed"), "servo_stiffness='fixed' needs a servo wall"),
-])
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(damping_law="viscous"), r"damping_law must be one of \('sign', 'tanh'\)"),
+        (dict(damping_law="tanh"), "damping_v_eps must be > 0 m/s"),
+        (dict(damping_law="tanh", damping_v_eps=1e-3), "damping_w_eps must be > 0 rad/s"),
+        (dict(damping_law="tanh", damping_v_eps=float("nan"), damping_w_eps=1.0), "damping_v_eps must be > 0"),
+        (dict(damping_v_eps=1e-3), "damping_v_eps is the width of damping_law='tanh'"),
+        (
+            dict(damping_law="tanh", damping_v_eps=1e-3, damping_w_eps=1.0, local_damping=False),
+            "needs local_damping=True",
+        ),
+        (dict(servo_stiffness="mean"), r"servo_stiffness must be one of \('contacts', 'fixed'\)"),
+        (dict(servo_stiffness="fixed"), "servo_stiffness='fixed' needs a servo wall"),
+    ],
+)
 def test_config_refuses_bad_or_compiled_out_choices(kw, match):
     with pytest.raises(ValueError, match=match):
         dem.Config(n=4, nbr_capacity=4, cell_capacity=4, box=(0, 1, 0, 1), cell_size=0.5, skin=0.01, **kw)
@@ -139,6 +152,7 @@ def test_config_with_choices_is_hashable_and_defaults_are_the_pfc_cycle():
 
 # ------------------------------------------------------------ parameters the Config compiles out
 
+
 @pytest.fixture(scope="module")
 def bare():
     """A packing with overlaps (it pushes apart: contacts), a floor, no gravity, damping or dashpots."""
@@ -150,25 +164,28 @@ def bare():
     return cfg, st, pr
 
 
-@pytest.mark.parametrize("leaf, value, match", [
-    ("gravity", [0.0, -9.81], r"gravity is \[0.0, -9.81\] m/s\^2 but the Config has gravity=False"),
-    ("damping", 0.7, "damping is 0.7 but the Config has local_damping=False"),
-    ("beta_n", 0.1, "beta_n/beta_s given but the Config has dashpots=False"),
-    ("kn", np.full(16, KN), r"kn is per-particle \(shape \(16,\)\) but the Config has uniform_stiffness=True"),
-    ("servo_contacts", [3.0], "servo_contacts is \\[3.0\\] but the Config has servo_stiffness='contacts'"),
-    ("mu", 0.5, "mu/wall_mu is non-zero but the Config has friction=False"),
-    ("wall_mu", [0.5], "mu/wall_mu is non-zero but the Config has friction=False"),
-])
+@pytest.mark.parametrize(
+    "leaf, value, match",
+    [
+        ("gravity", [0.0, -9.81], r"gravity is \[0.0, -9.81\] m/s\^2 but the Config has gravity=False"),
+        ("damping", 0.7, "damping is 0.7 but the Config has local_damping=False"),
+        ("beta_n", 0.1, "beta_n/beta_s given but the Config has dashpots=False"),
+        ("kn", np.full(16, KN), r"kn is per-particle \(shape \(16,\)\) but the Config has uniform_stiffness=True"),
+        ("servo_contacts", [3.0], "servo_contacts is \\[3.0\\] but the Config has servo_stiffness='contacts'"),
+        ("mu", 0.5, "mu/wall_mu is non-zero but the Config has friction=False"),
+        ("wall_mu", [0.5], "mu/wall_mu is non-zero but the Config has friction=False"),
+    ],
+)
 def test_a_compiled_out_parameter_is_refused(bare, leaf, value, match):
     cfg, st, pr = bare
     if leaf in ("mu", "wall_mu"):
         cfg, pr = cfg.replace(friction=False), pr.replace(mu=jnp.zeros_like(pr.mu), wall_mu=jnp.zeros_like(pr.wall_mu))
     bad = pr.replace(**{leaf: jnp.asarray(value, pr.dt.dtype)})
     with pytest.raises(ValueError, match=match):
-        dem.run(cfg, st, bad, 10, chunk=10)                 # before any step
+        dem.run(cfg, st, bad, 10, chunk=10)  # before any step
     with pytest.raises(ValueError, match=match):
         dem.check_params(cfg, bad)
-    if leaf != "kn":                                        # (kn arrays: make_params's own message)
+    if leaf != "kn":  # (kn arrays: make_params's own message)
         with pytest.raises(ValueError, match=match):
             dem.make_params(cfg, **{leaf: value})
 
@@ -178,7 +195,7 @@ def test_friction_compiled_out_gives_the_mu_0_run(bare):
     bit (positions, velocities, normal forces, wall forces), and keeps no shear history."""
     cfg, st, pr = bare
     zero = pr.replace(mu=jnp.zeros_like(pr.mu), wall_mu=jnp.zeros_like(pr.wall_mu))
-    for steps in (20, 150):              # in contact; then flown apart (no damping, no gravity), relisted
+    for steps in (20, 150):  # in contact; then flown apart (no damping, no gravity), relisted
         a = dem.run(cfg, st, zero, steps, chunk=10).state
         b = dem.run(cfg.replace(friction=False), st, zero, steps, chunk=10).state
         for name in ("pos", "vel", "omega", "fn", "wall_force", "wall_fn"):
@@ -192,7 +209,7 @@ def test_friction_compiled_out_gives_the_mu_0_run(bare):
 
 def test_make_params_defaults_follow_the_config(bare):
     cfg, st, pr = bare
-    p = dem.make_params(cfg)                                # no gravity, no damping: zeros, no error
+    p = dem.make_params(cfg)  # no gravity, no damping: zeros, no error
     assert np.all(np.asarray(p.gravity) == 0) and float(p.damping) == 0.0
     on = dem.make_params(cfg.replace(gravity=True, local_damping=True))
     np.testing.assert_array_equal(np.asarray(on.gravity), [0.0, -9.81])
@@ -214,17 +231,18 @@ def test_gradient_with_respect_to_compiled_out_leaves_is_exactly_zero(bare):
 
     def f(p):
         s = engine.scan_steps(step, st, p, 50)
-        return jnp.sum(s.pos ** 2) + jnp.sum(s.wall_force)
+        return jnp.sum(s.pos**2) + jnp.sum(s.wall_force)
 
     # traced values are not checked: a gradient at a compiled-out leaf's non-zero value is allowed, and 0
     p = pr.replace(gravity=jnp.array([0.0, -9.81]), damping=jnp.asarray(0.7))
     g = jax.jit(jax.grad(f))(p)
     for leaf in ("gravity", "damping", "beta_n", "beta_s", "servo_contacts", "servo_gain"):
         assert np.all(np.asarray(getattr(g, leaf)) == 0.0), leaf
-    assert float(g.kn) != 0.0                                               # the contacts are seen
+    assert float(g.kn) != 0.0  # the contacts are seen
 
 
 # ------------------------------------------------------------ checkpoint keys of the choices
+
 
 def test_checkpoint_keys_leave_default_choices_out_and_name_others(bare, tmp_path):
     cfg, st, pr = bare
@@ -249,6 +267,7 @@ def test_checkpoint_keys_leave_default_choices_out_and_name_others(bare, tmp_pat
 
 # ------------------------------------------------------------ uniform or per-particle stiffness
 
+
 def test_stiffness_helper_is_the_one_decision():
     cfg = dem.Config(n=3, nbr_capacity=4, cell_capacity=4, box=(0, 1, 0, 1), cell_size=0.5, skin=0.01)
     per = cfg.replace(uniform_stiffness=False)
@@ -261,7 +280,7 @@ def test_stiffness_helper_is_the_one_decision():
     np.testing.assert_array_equal(np.asarray(mu_c), [0.1, 0.3])
     uni = dem.make_params(cfg, kn=2e7, ks=1e7, mu=0.4)
     assert [float(x) for x in stiffness.pair_values(cfg, uni, i, j)] == [1e7, 5e6, 0.4]
-    assert [float(x) for x in stiffness.particle_values(cfg, uni, i)] == [2e7, 1e7, 0.4]   # no gather
+    assert [float(x) for x in stiffness.particle_values(cfg, uni, i)] == [2e7, 1e7, 0.4]  # no gather
     with pytest.raises(ValueError, match=r"kn must be a scalar or have shape \(3,\)"):
         dem.make_params(per, kn=np.ones(4) * 1e7)
 
@@ -275,5 +294,6 @@ def test_per_particle_equal_values_give_the_uniform_run(bare):
     b = dem.run(per, st, pp, 100, chunk=100).state
     np.testing.assert_allclose(np.asarray(b.pos), np.asarray(a.pos), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(b.fn), np.asarray(a.fn), rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(float(dem.observables.strain_energy(per, b, pp)),
-                               float(dem.observables.strain_energy(cfg, a, pr)), rtol=1e-12)
+    np.testing.assert_allclose(
+        float(dem.observables.strain_energy(per, b, pp)), float(dem.observables.strain_energy(cfg, a, pr)), rtol=1e-12
+    )

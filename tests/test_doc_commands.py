@@ -25,6 +25,7 @@ repository's (the documented inputs under ``benchmarks/results/`` resolve); all 
 compilation cache, so a program compiled by one command is reused by the next. ``python`` is this
 interpreter and ``pembjax`` the console script beside it.
 """
+
 import os
 import pathlib
 import re
@@ -57,8 +58,13 @@ def blocks(path):
         j = next(k for k in range(i + 1, len(lines)) if lines[k].startswith("```"))
         if m.group(1) == "bash":
             mk = MARKER.match(lines[i - 1]) if i else None
-            out.append((i + 1, (mk.group(1), mk.group(2) or "") if mk else None,
-                        [ln for ln in lines[i + 1:j] if ln.strip() and not ln.lstrip().startswith("#")]))
+            out.append(
+                (
+                    i + 1,
+                    (mk.group(1), mk.group(2) or "") if mk else None,
+                    [ln for ln in lines[i + 1 : j] if ln.strip() and not ln.lstrip().startswith("#")],
+                )
+            )
         i = j + 1
     return out
 
@@ -77,8 +83,7 @@ def commands(line):
 
 
 def page_commands(path, kinds=("run", "help")):
-    return {shlex.join(c) for _, mk, body in blocks(path) if mk and mk[0] in kinds
-            for ln in body for c in commands(ln)}
+    return {shlex.join(c) for _, mk, body in blocks(path) if mk and mk[0] in kinds for ln in body for c in commands(ln)}
 
 
 PAGES_WITH_COMMANDS = [p for p in PAGES if blocks(p)]
@@ -87,8 +92,14 @@ PAGES_WITH_COMMANDS = [p for p in PAGES if blocks(p)]
 def test_every_bash_block_has_a_marker_and_the_guides_are_covered():
     missing = [f"{rel(p)}:{n}" for p in PAGES for n, mk, _ in blocks(p) if mk is None]
     assert not missing, f"bash blocks without a '<!-- ci: ... -->' marker on the line above: {missing}"
-    assert {"README.md", "docs/guides/calibrate.md", "docs/guides/pse-case.md", "docs/guides/arching-fit.md",
-            "docs/guides/sweeps.md", "docs/guides/cluster.md"} <= {rel(p) for p in PAGES_WITH_COMMANDS}
+    assert {
+        "README.md",
+        "docs/guides/calibrate.md",
+        "docs/guides/pse-case.md",
+        "docs/guides/arching-fit.md",
+        "docs/guides/sweeps.md",
+        "docs/guides/cluster.md",
+    } <= {rel(p) for p in PAGES_WITH_COMMANDS}
     ran = [c for p in PAGES for c in page_commands(p, ("run",))]
     assert len(ran) >= 6
     assert {"calibrate", "trapdoor", "arching-fit", "arching-sweep", "demo"} <= {shlex.split(c)[1] for c in ran}
@@ -104,6 +115,7 @@ def _pembjax_parse(argv):
     import io
 
     from pembjax.cli import build_parser
+
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
@@ -133,7 +145,7 @@ def _check_help(cmd, cwd, env):
     """A command that is not run: the problem with it, or None."""
     if cmd[0] == "pembjax":
         return _pembjax_parse(cmd[1:])
-    while cmd and cmd[0] in ("taskset", "nice") and len(cmd) > 2:     # taskset -c CORES ..., nice -n N ...
+    while cmd and cmd[0] in ("taskset", "nice") and len(cmd) > 2:  # taskset -c CORES ..., nice -n N ...
         cmd = cmd[3:]
     if cmd[0] in (".", "source"):
         return None
@@ -145,8 +157,9 @@ def _check_help(cmd, cwd, env):
     if cmd[0].startswith("python") and words[:1] == ["-m"]:
         lead, words = words[:2], words[2:]
     k = next((i for i, w in enumerate(words) if w.startswith("-")), len(words))
-    r = subprocess.run(prog + lead + words[:k] + ["--help"], cwd=cwd, env=env, capture_output=True, text=True,
-                       timeout=300)
+    r = subprocess.run(
+        prog + lead + words[:k] + ["--help"], cwd=cwd, env=env, capture_output=True, text=True, timeout=300
+    )
     if r.returncode != 0:
         return f"--help exited with {r.returncode}: {r.stderr[-600:]}"
     text = r.stdout + r.stderr
@@ -154,11 +167,16 @@ def _check_help(cmd, cwd, env):
         if w.startswith("-") and not re.fullmatch(r"-[\d.e+-]+", w):
             opt = w.split("=")[0]
             if not re.search(r"(?<![\w-])" + re.escape(opt) + r"(?![\w-])", text):
-                return f"option {opt} is not in the --help of {' '.join(cmd[:k + 1])}"
+                return f"option {opt} is not in the --help of {' '.join(cmd[: k + 1])}"
     extras = re.findall(r"\.\[([\w,-]+)\]", " ".join(cmd))
     if extras:
-        declared = set(re.findall(r"^(\S+) = \[", (ROOT / "pyproject.toml").read_text().split(
-            "[project.optional-dependencies]")[1].split("\n[")[0], re.M))
+        declared = set(
+            re.findall(
+                r"^(\S+) = \[",
+                (ROOT / "pyproject.toml").read_text().split("[project.optional-dependencies]")[1].split("\n[")[0],
+                re.M,
+            )
+        )
         bad = {e for group in extras for e in group.split(",")} - declared
         if bad:
             return f"extras {sorted(bad)} are not declared in pyproject.toml"
@@ -173,8 +191,12 @@ def jax_cache(tmp_path_factory):
 @pytest.mark.parametrize("page", PAGES_WITH_COMMANDS, ids=rel)
 def test_documented_commands(page, tmp_path, jax_cache):
     (tmp_path / "benchmarks").symlink_to(ROOT / "benchmarks")
-    env = dict(os.environ, MPLBACKEND="Agg", JAX_COMPILATION_CACHE_DIR=str(jax_cache),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    env = dict(
+        os.environ,
+        MPLBACKEND="Agg",
+        JAX_COMPILATION_CACHE_DIR=str(jax_cache),
+        JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+    )
     env.pop("PEMBJAX_CI_SMALL", None)
     problems = []
     for n, mk, body in blocks(page):
@@ -184,8 +206,12 @@ def test_documented_commands(page, tmp_path, jax_cache):
             target = ROOT / arg
             assert target.exists(), f"{where}: ci: see {arg}: no such page"
             theirs = page_commands(target)
-            problems += [f"{where}: {shlex.join(c)!r} is not a command of {arg}"
-                         for ln in body for c in commands(ln) if shlex.join(c) not in theirs]
+            problems += [
+                f"{where}: {shlex.join(c)!r} is not a command of {arg}"
+                for ln in body
+                for c in commands(ln)
+                if shlex.join(c) not in theirs
+            ]
             continue
         for ln in body:
             for cmd in commands(ln):
@@ -202,8 +228,7 @@ def test_documented_commands(page, tmp_path, jax_cache):
                     cmd = cmd + shlex.split(arg)
                 prog = _program(cmd[0])
                 assert prog, f"{where}: {cmd[0]}: no such program"
-                r = subprocess.run(prog + cmd[1:], cwd=tmp_path, env=env, capture_output=True, text=True,
-                                   timeout=900)
+                r = subprocess.run(prog + cmd[1:], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
                 if r.returncode != 0:
                     problems.append(f"{where}: {shlex.join(cmd)} exited with {r.returncode}:\n{r.stderr[-2000:]}")
     assert not problems, "\n".join(problems)

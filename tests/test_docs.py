@@ -1,6 +1,7 @@
 """The documentation site (mkdocs.yml, docs/): its home page maps the pages, and every
 module of pembjax that is not a CLI module has an API reference entry. The build itself
 (``mkdocs build --strict``) runs in .ci/run after the tests, and here when mkdocs is installed."""
+
 import importlib.util
 import pathlib
 import re
@@ -31,10 +32,17 @@ def test_every_library_module_has_an_api_entry():
     assert modules <= documented, sorted(modules - documented)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("mkdocs") is None or shutil.which("mkdocs") is None,
-                    reason="mkdocs not installed (pip install -e '.[docs]')")
+@pytest.mark.skipif(
+    importlib.util.find_spec("mkdocs") is None or shutil.which("mkdocs") is None,
+    reason="mkdocs not installed (pip install -e '.[docs]')",
+)
 def test_mkdocs_build_strict(tmp_path):
-    r = subprocess.run(["mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")], cwd=ROOT,
-                       capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        ["mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert (tmp_path / "site" / "api" / "dem" / "index.html").exists()

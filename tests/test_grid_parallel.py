@@ -8,6 +8,7 @@ dask reruns the task on a live worker, which resumes from the checkpoint, and th
 the uninterrupted one. The subprocesses widen their CPU affinity to the machine's cores (pytest-xdist pins
 its workers to one core each) and share a JAX persistent compilation cache.
 """
+
 import csv
 import json
 import os
@@ -24,18 +25,41 @@ from dem_helpers import WIDEN, machine_cores, subprocess_env
 from pembjax import parallel
 from pembjax.scenes import trapdoor as T
 
-CASES = ["--s", "0.06", "--h", "0.04,0.03", "--b", "0.02", "--delta", "0.001", "--inertial-number", "1e-3",
-         "--records", "4", "--stages", "2", "--sample", "radius_expansion",
-         "--sample-options", '{"stages": 6, "steps_per_stage": 400}', "--checkpoint-every", "1"]
+CASES = [
+    "--s",
+    "0.06",
+    "--h",
+    "0.04,0.03",
+    "--b",
+    "0.02",
+    "--delta",
+    "0.001",
+    "--inertial-number",
+    "1e-3",
+    "--records",
+    "4",
+    "--stages",
+    "2",
+    "--sample",
+    "radius_expansion",
+    "--sample-options",
+    '{"stages": 6, "steps_per_stage": 400}',
+    "--checkpoint-every",
+    "1",
+]
 NAMES = [T.case_name(0.06, 0.02, h) for h in (0.04, 0.03)]
 
 
-PEMBJAX = [sys.executable, "-c", WIDEN + "import runpy\nrunpy.run_module('pembjax.cli', run_name='__main__', "
-                                         "alter_sys=True)\n"]
+PEMBJAX = [
+    sys.executable,
+    "-c",
+    WIDEN + "import runpy\nrunpy.run_module('pembjax.cli', run_name='__main__', alter_sys=True)\n",
+]
 
 
-needs_2_cores = pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(machine_cores()) < 2,
-                                   reason="needs 2 cores (Linux affinity)")
+needs_2_cores = pytest.mark.skipif(
+    not hasattr(os, "sched_setaffinity") or len(machine_cores()) < 2, reason="needs 2 cores (Linux affinity)"
+)
 needs_dask = pytest.mark.skipif(not parallel.dask_available(), reason="needs dask.distributed (pembjax[cluster])")
 
 
@@ -67,7 +91,7 @@ def _without_wall_times(out):
     with open(out / "trapdoor_grid_table.csv") as f:
         rows = list(csv.reader(f))
     col = rows[0].index("wall_time_s")
-    table = [r[:col] + r[col + 1:] for r in rows]
+    table = [r[:col] + r[col + 1 :] for r in rows]
     with open(out / "trapdoor_grid.json") as f:
         cases = json.load(f)
     for c in cases:
@@ -78,9 +102,9 @@ def _without_wall_times(out):
 
 def _assert_same_results(out, ref_out):
     a, b = _without_wall_times(out), _without_wall_times(ref_out)
-    assert a[0] == b[0]                                   # trapdoor_grid.csv byte for byte
-    assert a[1] == b[1] and len(a[1]) == 3                # the table, every column but the wall time
-    assert a[2] == b[2]                                   # every case summary
+    assert a[0] == b[0]  # trapdoor_grid.csv byte for byte
+    assert a[1] == b[1] and len(a[1]) == 3  # the table, every column but the wall time
+    assert a[2] == b[2]  # every case summary
     for name in NAMES:
         with np.load(out / "cases" / name / "result.npz") as x, np.load(ref_out / "cases" / name / "result.npz") as y:
             assert sorted(x.files) == sorted(y.files) and "positions_end" in x.files
@@ -90,8 +114,10 @@ def _assert_same_results(out, ref_out):
 
 # ------------------------------------------------------------------ the execution layer alone
 
+
 class _Recorder(parallel.InProcess):
     """In-process backend that claims several workers, to see the submission order."""
+
     workers = 3
 
     def __init__(self):
@@ -112,8 +138,8 @@ def test_run_orders_costliest_first_and_reports_failures():
     tasks = [parallel.Task(n, _fail_on_b, (n,), cost=c) for n, c in (("a", 1.0), ("b", 5.0), ("c", 3.0), ("d", 3.0))]
     rec = _Recorder()
     got = list(parallel.run(rec, tasks))
-    assert [n for n, _ in rec.names] == ["b", "c", "d", "a"]          # costliest first, ties in list order
-    assert [p for _, p in rec.names] == [4, 3, 2, 1]                  # dask priorities: higher runs first
+    assert [n for n, _ in rec.names] == ["b", "c", "d", "a"]  # costliest first, ties in list order
+    assert [p for _, p in rec.names] == [4, 3, 2, 1]  # dask priorities: higher runs first
     res = {t.name: (v, e) for t, v, e in got}
     assert res["a"] == ("A", None) and res["c"] == ("C", None) and res["d"] == ("D", None)
     assert isinstance(res["b"][1], RuntimeError) and res["b"][0] is None  # reported; the others went on
@@ -157,15 +183,20 @@ if __name__ == "__main__":
 def test_pool_workers_are_pinned_to_their_own_cores(tmp_path):
     script = tmp_path / "pool_check.py"
     script.write_text(WIDEN + _POOL_CHECK)
-    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300,
-                       env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    p = subprocess.run(
+        [sys.executable, str(script)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=dict(os.environ, JAX_PLATFORMS="cpu"),
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     r = json.loads(p.stdout)
     k = len(machine_cores()) // 2
     assert r["kind"] == "local-pool" and all(len(s) == k for s in r["sets"])
     assert len({g["pid"] for g in r["got"]}) == 2
-    assert sorted(g["cores"] for g in r["got"]) == sorted(r["sets"])     # each worker on its own set
-    assert all(g["x64"] for g in r["got"])                                # the parent's precision
+    assert sorted(g["cores"] for g in r["got"]) == sorted(r["sets"])  # each worker on its own set
+    assert all(g["x64"] for g in r["got"])  # the parent's precision
 
 
 _ORPHAN_CHECK = """
@@ -195,8 +226,13 @@ def test_pool_workers_end_when_their_parent_is_killed(tmp_path):
     running its case to the end on a core that a new run would take."""
     script = tmp_path / "orphan_check.py"
     script.write_text(_ORPHAN_CHECK)
-    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True, env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    parent = subprocess.Popen(
+        [sys.executable, str(script)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, JAX_PLATFORMS="cpu"),
+    )
     worker = None
     try:
         line = parent.stdout.readline()
@@ -205,7 +241,7 @@ def test_pool_workers_end_when_their_parent_is_killed(tmp_path):
         assert _alive(worker)
         parent.kill()
         parent.wait(timeout=60)
-        deadline = time.monotonic() + 60        # a bound on the wait, not a measurement
+        deadline = time.monotonic() + 60  # a bound on the wait, not a measurement
         while _alive(worker) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert not _alive(worker), f"worker {worker} outlived its parent"
@@ -230,25 +266,31 @@ def test_dask_local_cluster_workers_are_pinned(tmp_path):
         "        aff = b.client.run(lambda: sorted(os.sched_getaffinity(0)))\n"
         "        got = [v for _, v, e in parallel.run(b, [parallel.Task(f't{i}', parallel.usable_cores) "
         "for i in range(3)])]\n"
-        "        print(json.dumps(dict(sets=b.sets, aff=sorted(aff.values()), got=got)))\n")
+        "        print(json.dumps(dict(sets=b.sets, aff=sorted(aff.values()), got=got)))\n"
+    )
     p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
     r = json.loads(p.stdout)
     assert r["aff"] == sorted(r["sets"]) and len(r["sets"]) == 2
-    assert all(g in r["sets"] for g in r["got"]) and len(r["got"]) == 3   # each task's result gathered
+    assert all(g in r["sets"] for g in r["got"]) and len(r["got"]) == 3  # each task's result gathered
 
 
 # ------------------------------------------------------------------ CLI options
 
-@pytest.mark.parametrize("extra, msg", [
-    (["--jobs", "0"], "--jobs must be in [1, "),
-    (["--jobs", "100000"], "--jobs must be in [1, "),
-    (["--dask-local", "0"], "--dask-local must be in [1, "),
-    (["--jobs", "1", "--dask-local", "1"], "--jobs and --dask-local exclude each other"),
-    (["--scheduler", " "], "--scheduler must be a dask scheduler address"),
-])
+
+@pytest.mark.parametrize(
+    "extra, msg",
+    [
+        (["--jobs", "0"], "--jobs must be in [1, "),
+        (["--jobs", "100000"], "--jobs must be in [1, "),
+        (["--dask-local", "0"], "--dask-local must be in [1, "),
+        (["--jobs", "1", "--dask-local", "1"], "--jobs and --dask-local exclude each other"),
+        (["--scheduler", " "], "--scheduler must be a dask scheduler address"),
+    ],
+)
 def test_backend_options_are_checked_before_any_work(tmp_path, capsys, extra, msg):
     from pembjax.cli import main
+
     assert main(["trapdoor-grid", "--json", "--out", str(tmp_path / "o"), *extra]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and msg in err[0] and err[0].startswith("pembjax trapdoor-grid: error:")
@@ -256,6 +298,7 @@ def test_backend_options_are_checked_before_any_work(tmp_path, capsys, extra, ms
 
 
 # ------------------------------------------------------------------ real DEM cases
+
 
 @needs_2_cores
 def test_jobs_2_gives_the_files_of_a_sequential_run(tmp_path, env, reference):
@@ -269,7 +312,7 @@ def test_jobs_2_gives_the_files_of_a_sequential_run(tmp_path, env, reference):
     starts = [ln for ln in lines if ": starting [pid" in ln]
     assert sorted(n for n in NAMES for ln in starts if n in ln) == sorted(NAMES) and len(starts) == 2
     cores = sorted(ln.split("cores ")[1].rstrip("]") + "]" for ln in starts)
-    assert len(set(cores)) == 2                                           # the two cases on different cores
+    assert len(set(cores)) == 2  # the two cases on different cores
     assert all(any(f"case {n} done in " in ln and " s: E = " in ln for ln in lines) for n in NAMES)
     assert "costliest first" in p.stderr
     # a second run recomputes nothing, and --report gathers the same cases
@@ -280,7 +323,7 @@ def test_jobs_2_gives_the_files_of_a_sequential_run(tmp_path, env, reference):
     assert json.loads(again.stdout)["missing"] == []
 
 
-def _wait_for(path, proc, what, limit=1800):   # a hang guard, not a speed check
+def _wait_for(path, proc, what, limit=1800):  # a hang guard, not a speed check
     t0 = time.monotonic()
     while not path.exists():
         assert proc.poll() is None, f"the grid ended before {what}: {proc.communicate()[1][-3000:]}"
@@ -297,27 +340,43 @@ def _exit_soon():
 @needs_dask
 def test_dask_cluster_reruns_a_killed_workers_case_from_its_checkpoint(tmp_path, env, reference, monkeypatch):
     from distributed import Client, LocalCluster
+
     ref_out, ref = reference
-    for k in ("JAX_PLATFORMS", "JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
-              "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"):
-        monkeypatch.setenv(k, env[k])                     # the worker processes inherit them
+    for k in (
+        "JAX_PLATFORMS",
+        "JAX_COMPILATION_CACHE_DIR",
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
+        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES",
+    ):
+        monkeypatch.setenv(k, env[k])  # the worker processes inherit them
     victim = NAMES[0]
-    with LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
+    with (
+        LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
         pids0 = client.run(os.getpid)
-        cmd = [*PEMBJAX, "trapdoor-grid", *CASES, "--no-plots", "--json", "--out", str(tmp_path),
-               "--scheduler", cluster.scheduler_address]
+        cmd = [
+            *PEMBJAX,
+            "trapdoor-grid",
+            *CASES,
+            "--no-plots",
+            "--json",
+            "--out",
+            str(tmp_path),
+            "--scheduler",
+            cluster.scheduler_address,
+        ]
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         _wait_for(tmp_path / "cases" / victim / "checkpoint" / "lower_0.npz", proc, "first lowering checkpoint")
         where = [w for w, keys in client.processing().items() if any(str(k).startswith(victim) for k in keys)]
         assert len(where) == 1, client.processing()
-        client.run(_exit_soon, workers=where)                         # the worker process dies mid-case
+        client.run(_exit_soon, workers=where)  # the worker process dies mid-case
         out, err = proc.communicate(timeout=600)
         assert proc.returncode == 0, err[-3000:]
         pids1 = client.run(os.getpid)
-    assert pids0[where[0]] not in pids1.values()                      # that worker was really replaced
+    assert pids0[where[0]] not in pids1.values()  # that worker was really replaced
     with open(tmp_path / "cases" / victim / "summary.json") as f:
         sm = json.load(f)
-    assert {"sample", "settle", "lower_0"} <= set(sm["resumed"])      # rerun, from the killed run's checkpoint
-    _assert_same_results(tmp_path, ref_out)                           # bit-for-bit the uninterrupted result
+    assert {"sample", "settle", "lower_0"} <= set(sm["resumed"])  # rerun, from the killed run's checkpoint
+    _assert_same_results(tmp_path, ref_out)  # bit-for-bit the uninterrupted result
     assert [r["E"] for r in json.loads(out)["cases"]] == [r["E"] for r in ref["cases"]]

@@ -1,5 +1,6 @@
 """Logging and progress: the ``pembjax`` logger, the bar with rate / ETA / compile time, ``-q`` / ``-v``,
 and ``--dump-every`` on a tiny ``pembjax demo`` (50 disks, a few hundred steps)."""
+
 import contextlib
 import io
 import json
@@ -18,7 +19,7 @@ from pembjax import cli, dem, progress
 from pembjax.runtime import compile_timer, interrupt
 from pembjax.peers.lammps import read_dump
 
-TINY = ["--n", "50", "--width", "0.05", "--time", "0.0063", "--chunk", "100"]   # 300 steps of 2.1e-5 s
+TINY = ["--n", "50", "--width", "0.05", "--time", "0.0063", "--chunk", "100"]  # 300 steps of 2.1e-5 s
 
 
 @pytest.fixture(autouse=True)
@@ -42,8 +43,7 @@ def _cli(argv):
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    rc, stdout, stderr = _cli(["demo", *TINY, "--out", str(out), "--dump-every", "100",
-                               "--dump-format", "vtk,lammps"])
+    rc, stdout, stderr = _cli(["demo", *TINY, "--out", str(out), "--dump-every", "100", "--dump-format", "vtk,lammps"])
     return rc, stdout, stderr, out
 
 
@@ -52,9 +52,9 @@ def test_demo_shows_progress_with_rate_eta_and_compile_time(demo_run):
     assert rc == 0
     assert "steps/s" in stderr and "particle-steps/s" in stderr and "eta" in stderr
     assert "compiled in" in stderr
-    assert "[demo] 300 steps in" in stderr                 # the closing line of the run
-    assert "steps/s" not in stdout                         # stdout keeps the user's summary only
-    json.loads(stdout[stdout.index("{"):])
+    assert "[demo] 300 steps in" in stderr  # the closing line of the run
+    assert "steps/s" not in stdout  # stdout keeps the user's summary only
+    json.loads(stdout[stdout.index("{") :])
 
 
 def test_demo_dump_every_writes_frames_for_paraview_and_ovito(demo_run):
@@ -79,7 +79,7 @@ def test_quiet_silences_progress(tmp_path):
     rc, stdout, stderr = _cli(["-q", "demo", *TINY, "--out", str(tmp_path)])
     assert rc == 0
     assert "[demo]" not in stderr and "steps/s" not in stderr and "%|" not in stderr
-    assert json.loads(stdout[stdout.index("{"):])["steps"] == 300
+    assert json.loads(stdout[stdout.index("{") :])["steps"] == 300
 
 
 def test_verbose_names_the_loggers(tmp_path):
@@ -89,13 +89,16 @@ def test_verbose_names_the_loggers(tmp_path):
     assert logging.getLogger("pembjax").level == logging.DEBUG
 
 
-@pytest.mark.parametrize("argv, option", [
-    (["--dump-every", "0"], "--dump-every"),
-    (["--dump-every", "1.5"], "--dump-every"),
-    (["--dump-every", "nan"], "--dump-every"),
-    (["--dump-every", "10", "--dump-format", "vtu"], "--dump-format"),
-    (["--dump-format", "lammps"], "--dump-format"),
-])
+@pytest.mark.parametrize(
+    "argv, option",
+    [
+        (["--dump-every", "0"], "--dump-every"),
+        (["--dump-every", "1.5"], "--dump-every"),
+        (["--dump-every", "nan"], "--dump-every"),
+        (["--dump-every", "10", "--dump-format", "vtu"], "--dump-format"),
+        (["--dump-format", "lammps"], "--dump-format"),
+    ],
+)
 @pytest.mark.parametrize("command", ["demo", "biaxial", "trapdoor"])
 def test_bad_dump_options_one_line_exit_2(command, argv, option, tmp_path):
     out = tmp_path / "o"
@@ -108,8 +111,10 @@ def test_bad_dump_options_one_line_exit_2(command, argv, option, tmp_path):
 
 # ------------------------------------------------------------------ library side
 
+
 def _tiny():
     from pembjax.scenes.pour import pour_scene
+
     return pour_scene(50, 0.05, seed=0)
 
 
@@ -157,17 +162,24 @@ def test_compile_timer_counts_compilation_only():
     f(jnp.arange(7.0)).block_until_ready()
     assert t.seconds > 0.0
     t2 = compile_timer.CompileTimer()
-    f(jnp.arange(7.0)).block_until_ready()          # cached: nothing compiled
+    f(jnp.arange(7.0)).block_until_ready()  # cached: nothing compiled
     assert t2.seconds == 0.0
 
 
 def test_library_configures_no_logging_at_import():
-    code = ("import logging, pembjax, pembjax.dem, pembjax.output, pembjax.progress, pembjax.scenes.trapdoor, "
-            "pembjax.scenes.biaxial, pembjax.scenes.reproduce, pembjax.samples, pembjax.cli; "
-            "print(len(logging.getLogger().handlers), len(logging.getLogger('pembjax').handlers), "
-            "logging.getLogger('pembjax').level)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
-                       env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    code = (
+        "import logging, pembjax, pembjax.dem, pembjax.output, pembjax.progress, pembjax.scenes.trapdoor, "
+        "pembjax.scenes.biaxial, pembjax.scenes.reproduce, pembjax.samples, pembjax.cli; "
+        "print(len(logging.getLogger().handlers), len(logging.getLogger('pembjax').handlers), "
+        "logging.getLogger('pembjax').level)"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["0", "0", "0"]
 
@@ -176,15 +188,16 @@ def test_a_recorded_ctrl_c_stops_a_run_at_its_next_chunk(monkeypatch):
     """A Ctrl-C that the CLI recorded (pembjax.runtime.interrupt.note_interrupt) but whose KeyboardInterrupt
     was swallowed (inside JAX's compilation) stops the run at the next chunk; nothing happens without one."""
     cfg, st, pr = _tiny()
-    dem.run(cfg, st, pr, 200, chunk=100, progress=True, label="tiny")       # no interrupt recorded
+    dem.run(cfg, st, pr, 200, chunk=100, progress=True, label="tiny")  # no interrupt recorded
     monkeypatch.setattr(interrupt, "_pending", False)
     calls = []
     real = dem.run
 
-    def swallowed(*a, **k):             # what a swallowed KeyboardInterrupt leaves behind: only the record
+    def swallowed(*a, **k):  # what a swallowed KeyboardInterrupt leaves behind: only the record
         calls.append(1)
         interrupt.note_interrupt()
         return real(*a, **k)
+
     with pytest.raises(KeyboardInterrupt):
         swallowed(cfg, st, pr, 300, chunk=100, progress=True, label="tiny")
     assert calls == [1] and interrupt.interrupt_pending()
@@ -203,7 +216,7 @@ def test_task_progress_log_lines_count_tasks_and_exclude_compile_from_the_rate(m
     assert lines[-1].startswith("[eval 1] run 1/4 done (packing 0); 10 s so far")
     assert "eta 00:30" in lines[-1] and "500 particle-steps/s per worker (compile excluded)" in lines[-1]
     now[0] = 20.0
-    p.update("packing 1", particle_steps=3000, wall_s=2.0)                   # 4000 steps in 4 s stepping
+    p.update("packing 1", particle_steps=3000, wall_s=2.0)  # 4000 steps in 4 s stepping
     assert "eta 00:20" in lines[-1] and "1e+03 particle-steps/s" in lines[-1]
     p.close()
     assert lines[-1].startswith("[eval 1] 2 run(s) in 20 s on 2 worker(s)") and len(lines) == 3
@@ -218,7 +231,7 @@ def test_task_progress_bar_with_tqdm_and_silent_when_disabled(caplog):
     for k in range(3):
         p.update(f"run {k}", particle_steps=10, wall_s=1.0)
     p.close()
-    assert "3/3 runs" in buf.getvalue() and len(lines) == 1            # the bar, then the closing line
+    assert "3/3 runs" in buf.getvalue() and len(lines) == 1  # the bar, then the closing line
     quiet = []
     q = progress.TaskProgress("eval", 2, log=quiet.append, enabled=False)
     q.update("x")

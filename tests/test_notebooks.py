@@ -1,4 +1,5 @@
 """Execute every notebook in notebooks/ (small settings: PEMBJAX_CI_SMALL=1)."""
+
 import os
 import pathlib
 
@@ -16,11 +17,13 @@ def test_notebook_executes(path, tmp_path):
     nb = nbformat.read(path, as_version=4)
     os.environ["PEMBJAX_CI_SMALL"] = "1"
     os.environ["MPLBACKEND"] = "Agg"
-    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
-                                     resources={"metadata": {"path": str(tmp_path)}})
+    client = nbclient.NotebookClient(
+        nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    )
     client.execute()
-    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-              if o.get("output_type") == "error"]
+    errors = [
+        o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.get("output_type") == "error"
+    ]
     assert not errors
 
 

@@ -1,4 +1,5 @@
 """Frame output (pembjax.output): the files read back, with parsers of their own, equal the state exactly."""
+
 import base64
 import os
 import shutil
@@ -28,8 +29,9 @@ def _scene():
     sc.add_wall((W, 0), (W, H), kind="plane", name="right")
     sc.add_wall((W, H), (0, H), kind="segment", mode="velocity", velocity=(0, -0.01), name="lid")
     sc.add_wall((0, H), (0, 0), kind="plane", name="left")
-    return sc.build(kn=2.25e7, ks=1.5e7, mu=0.5, damping=0.7, dt=1e-5,
-                    box=(-0.01, W + 0.01, -0.01, H + 0.01), max_overlap=0.2)
+    return sc.build(
+        kn=2.25e7, ks=1.5e7, mu=0.5, damping=0.7, dt=1e-5, box=(-0.01, W + 0.01, -0.01, H + 0.01), max_overlap=0.2
+    )
 
 
 @pytest.fixture(scope="module")
@@ -51,6 +53,7 @@ def run_frames(scene, tmp_path_factory):
 
 
 # ------------------------------------------------------------------ independent readers
+
 
 def _decode(da, header="UInt64"):
     """Values of one VTK XML <DataArray> (ascii, or inline base64 binary with a byte-count header)."""
@@ -75,12 +78,15 @@ def _read_vtp(path):
     header = root.get("header_type", "UInt32")
     pd = root.find("PolyData")
     piece = pd.find("Piece")
-    out = {"field": {da.get("Name"): _decode(da, header) for da in pd.find("FieldData") or []},
-           "point": {da.get("Name"): _decode(da, header) for da in piece.find("PointData")},
-           "cell": {da.get("Name"): _decode(da, header) for da in piece.find("CellData")},
-           "points": _decode(piece.find("Points").find("DataArray"), header),
-           "n_points": int(piece.get("NumberOfPoints")), "n_verts": int(piece.get("NumberOfVerts")),
-           "n_lines": int(piece.get("NumberOfLines"))}
+    out = {
+        "field": {da.get("Name"): _decode(da, header) for da in pd.find("FieldData") or []},
+        "point": {da.get("Name"): _decode(da, header) for da in piece.find("PointData")},
+        "cell": {da.get("Name"): _decode(da, header) for da in piece.find("CellData")},
+        "points": _decode(piece.find("Points").find("DataArray"), header),
+        "n_points": int(piece.get("NumberOfPoints")),
+        "n_verts": int(piece.get("NumberOfVerts")),
+        "n_lines": int(piece.get("NumberOfLines")),
+    }
     for kind in ("Verts", "Lines"):
         el = piece.find(kind)
         if el is not None:
@@ -147,14 +153,15 @@ def _check_vtk_frame(folder, step, s, ref_pos, cfg):
 
 # ------------------------------------------------------------------ VTK
 
+
 def test_vtk_frames_hold_the_state_exactly(scene, run_frames):
     cfg, st, _ = scene
     out, d, states, res = run_frames
     assert d.steps == [0, 100, 200, 300]
     ref = np.asarray(st.pos)
     n_contacts = [_check_vtk_frame(str(out), k, states[k], ref, res.config) for k in d.steps]
-    assert max(n_contacts) > 0                                  # the scene has force chains
-    assert np.any(np.asarray(states[300].wall_fn) > 0)          # ... and wall contacts
+    assert max(n_contacts) > 0  # the scene has force chains
+    assert np.any(np.asarray(states[300].wall_fn) > 0)  # ... and wall contacts
     for name in ("particles", "walls", "contacts"):
         idx = _pvd(os.path.join(out, f"{name}.pvd"))
         assert [f for _, f in idx] == [f"{name}_{k:010d}.vtp" for k in d.steps]
@@ -174,22 +181,31 @@ def test_vtk_ascii_encoding_is_exact_too(scene, tmp_path):
 
 # ------------------------------------------------------------------ LAMMPS dump
 
+
 def test_lammps_frames_read_back_exactly(scene, run_frames):
     cfg, st, _ = scene
     out, d, states, res = run_frames
     for k in d.steps:
         s = states[k]
-        (step, cols), = read_dump(os.path.join(out, f"particles_{k:010d}.lammpstrj"))
+        ((step, cols),) = read_dump(os.path.join(out, f"particles_{k:010d}.lammpstrj"))
         assert step == k
         assert list(cols) == list(lammps_dump.COLUMNS)
         np.testing.assert_array_equal(cols["id"], np.arange(1, cfg.n + 1))
         np.testing.assert_array_equal(cols["type"], np.ones(cfg.n))
         pos, vel, f = np.asarray(s.pos), np.asarray(s.vel), np.asarray(s.force)
-        for name, want in (("x", pos[:, 0]), ("y", pos[:, 1]), ("radius", np.asarray(s.radius)),
-                           ("vx", vel[:, 0]), ("vy", vel[:, 1]), ("omegaz", np.asarray(s.omega)),
-                           ("fx", f[:, 0]), ("fy", f[:, 1]), ("dx", pos[:, 0] - np.asarray(st.pos)[:, 0]),
-                           ("dy", pos[:, 1] - np.asarray(st.pos)[:, 1]),
-                           ("coordination", np.asarray(observables.coordination(res.config, s, True)))):
+        for name, want in (
+            ("x", pos[:, 0]),
+            ("y", pos[:, 1]),
+            ("radius", np.asarray(s.radius)),
+            ("vx", vel[:, 0]),
+            ("vy", vel[:, 1]),
+            ("omegaz", np.asarray(s.omega)),
+            ("fx", f[:, 0]),
+            ("fy", f[:, 1]),
+            ("dx", pos[:, 0] - np.asarray(st.pos)[:, 0]),
+            ("dy", pos[:, 1] - np.asarray(st.pos)[:, 1]),
+            ("coordination", np.asarray(observables.coordination(res.config, s, True))),
+        ):
             np.testing.assert_array_equal(cols[name], want, err_msg=name)
         for name in ("z", "vz", "fz", "dz"):
             assert not np.any(cols[name])
@@ -212,15 +228,30 @@ def test_lammps_itself_reads_the_dump(scene, run_frames, tmp_path):
     shutil.copy(out / "particles_0000000200.lammpstrj", tmp_path / "frame.lammpstrj")
     box = (tmp_path / "frame.lammpstrj").read_text().splitlines()[5:8]
     b = " ".join(box)
-    (tmp_path / "in.read").write_text("\n".join([
-        "units si", "dimension 2", "atom_style sphere", "boundary f f p",
-        f"region box block {b}", "create_box 1 box",
-        "read_dump frame.lammpstrj 200 x y vx vy box yes add yes",
-        "write_dump all custom back.dump id x y vx vy modify format float %.17g sort id", ""]))
-    r = subprocess.run([lammps_binary(), "-in", "in.read", "-log", "none", "-echo", "none"], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=120)
+    (tmp_path / "in.read").write_text(
+        "\n".join(
+            [
+                "units si",
+                "dimension 2",
+                "atom_style sphere",
+                "boundary f f p",
+                f"region box block {b}",
+                "create_box 1 box",
+                "read_dump frame.lammpstrj 200 x y vx vy box yes add yes",
+                "write_dump all custom back.dump id x y vx vy modify format float %.17g sort id",
+                "",
+            ]
+        )
+    )
+    r = subprocess.run(
+        [lammps_binary(), "-in", "in.read", "-log", "none", "-echo", "none"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    (step, cols), = read_dump(str(tmp_path / "back.dump"))
+    ((step, cols),) = read_dump(str(tmp_path / "back.dump"))
     assert step == 200
     np.testing.assert_array_equal(cols["id"], np.arange(1, len(s.radius) + 1))
     np.testing.assert_array_equal(cols["x"], np.asarray(s.pos)[:, 0])
@@ -230,6 +261,7 @@ def test_lammps_itself_reads_the_dump(scene, run_frames, tmp_path):
 
 
 # ------------------------------------------------------------------ the Dumper and the runner's hooks
+
 
 def test_frames_off_the_chunk_grid_come_at_the_next_chunk_end(scene, tmp_path):
     """every = 150, chunk = 100: frames at the first chunk end at or after each multiple of 150."""
@@ -245,10 +277,10 @@ def test_chunk_hook_streams_only_the_runs_it_names(scene, tmp_path):
     cfg, st, pr = scene
     d = Dumper(str(tmp_path / "f"), 100, "vtk", contacts=False)
     with dem.runner.chunk_hook(d, labels="scene:"):
-        res = dem.run(cfg, st, pr, 200, chunk=100, label="scene:a")        # start + 2 chunks
-        dem.run(res.config, res.state, pr, 200, chunk=100, label="other")   # not named: no frames
+        res = dem.run(cfg, st, pr, 200, chunk=100, label="scene:a")  # start + 2 chunks
+        dem.run(res.config, res.state, pr, 200, chunk=100, label="other")  # not named: no frames
         dem.run(res.config, res.state, pr, 100, chunk=100, label="scene:b")  # start: step 200 again, skipped
-    dem.run(cfg, st, pr, 100, chunk=100, label="scene:c")                   # outside the block
+    dem.run(cfg, st, pr, 100, chunk=100, label="scene:c")  # outside the block
     assert d.steps == [0, 100, 200, 300]
     assert [f for _, f in _pvd(tmp_path / "f" / "particles.pvd")] == [f"particles_{k:010d}.vtp" for k in d.steps]
     assert not any(n.startswith("contacts") for n in os.listdir(tmp_path / "f"))
@@ -282,20 +314,24 @@ def test_dumper_refuses_a_bad_interval(tmp_path, every):
         Dumper(str(tmp_path), every)
 
 
-@pytest.mark.parametrize("kw, msg", [
-    (dict(dump_every="0"), "--dump-every must be a positive integer"),
-    (dict(dump_every="-5"), "--dump-every must be a positive integer"),
-    (dict(dump_every="2.5"), "--dump-every must be a positive integer"),
-    (dict(dump_every="nan"), "--dump-every must be a positive integer"),
-    (dict(dump_every="inf"), "--dump-every must be a positive integer"),
-    (dict(dump_every="ten"), "--dump-every must be a positive integer"),
-    (dict(dump_every="10", dump_format="vtu"), "--dump-format must be vtk, lammps or vtk,lammps"),
-    (dict(dump_every="10", dump_format="vtk,vtk"), "--dump-format must be"),
-    (dict(dump_format="lammps"), "--dump-format needs --dump-every"),
-    (dict(dump_dir="x"), "--dump-dir needs --dump-every"),
-])
+@pytest.mark.parametrize(
+    "kw, msg",
+    [
+        (dict(dump_every="0"), "--dump-every must be a positive integer"),
+        (dict(dump_every="-5"), "--dump-every must be a positive integer"),
+        (dict(dump_every="2.5"), "--dump-every must be a positive integer"),
+        (dict(dump_every="nan"), "--dump-every must be a positive integer"),
+        (dict(dump_every="inf"), "--dump-every must be a positive integer"),
+        (dict(dump_every="ten"), "--dump-every must be a positive integer"),
+        (dict(dump_every="10", dump_format="vtu"), "--dump-format must be vtk, lammps or vtk,lammps"),
+        (dict(dump_every="10", dump_format="vtk,vtk"), "--dump-format must be"),
+        (dict(dump_format="lammps"), "--dump-format needs --dump-every"),
+        (dict(dump_dir="x"), "--dump-dir needs --dump-every"),
+    ],
+)
 def test_dump_options_errors_name_the_option(kw, msg):
     import argparse
+
     args = argparse.Namespace(**{"dump_every": None, "dump_format": None, "dump_dir": None, "out": "o", **kw})
     err = cli_options.dump_options_error(args)
     assert err is not None and err.startswith(msg) and "\n" not in err
@@ -303,6 +339,7 @@ def test_dump_options_errors_name_the_option(kw, msg):
 
 def test_dump_options_accept_good_values(tmp_path):
     import argparse
+
     args = argparse.Namespace(dump_every="1e3", dump_format="lammps,vtk", dump_dir=None, out=str(tmp_path))
     assert cli_options.dump_options_error(args) is None
     assert args.dump_every == 1000 and args.dump_format == ("lammps", "vtk")
@@ -316,6 +353,7 @@ def test_vtk_library_reads_the_frames(scene, run_frames):
     optional ``vtk`` package is installed)."""
     vtkio = pytest.importorskip("vtkmodules.vtkIOXML")
     from vtkmodules.util.numpy_support import vtk_to_numpy
+
     out, d, states, res = run_frames
     s = states[300]
 

@@ -1,5 +1,6 @@
 """Packaging and documentation hygiene: licence, single-source version, declared dependencies, and
 documents that cite only files of the repository (never paths of a machine)."""
+
 import ast
 import importlib.metadata as md
 import pathlib
@@ -50,8 +51,11 @@ def test_every_imported_package_is_a_declared_dependency():
     toml = _toml()
     declared = {re.split(r"[<>=!~\[ ;]", d, maxsplit=1)[0].lower() for d in toml["project"]["dependencies"]}
     # optional features import their library only when used (progress bars, the dask cluster backend)
-    optional = {re.split(r"[<>=!~\[ ;]", d, maxsplit=1)[0].lower()
-                for extra in ("progress", "cluster") for d in toml["project"]["optional-dependencies"][extra]}
+    optional = {
+        re.split(r"[<>=!~\[ ;]", d, maxsplit=1)[0].lower()
+        for extra in ("progress", "cluster")
+        for d in toml["project"]["optional-dependencies"][extra]
+    }
     declared |= optional
     dist_of = md.packages_distributions()
     missing = []
@@ -79,14 +83,23 @@ def _tracked_files():
         files = [ROOT / f for f in out.splitlines()]
     except (OSError, subprocess.CalledProcessError):
         pytest.skip("not a git checkout")
-    return [f for f in files if f.is_file() and f.suffix in (".py", ".md", ".ipynb", ".json", ".toml", ".yml", "")
-            and "tests" not in f.relative_to(ROOT).parts]
+    return [
+        f
+        for f in files
+        if f.is_file()
+        and f.suffix in (".py", ".md", ".ipynb", ".json", ".toml", ".yml", "")
+        and "tests" not in f.relative_to(ROOT).parts
+    ]
 
 
 def test_no_paths_of_a_machine_outside_tests():
     pat = re.compile(r"(/work/|/tmp/|/root/|/home/)")
-    bad = [f"{f.relative_to(ROOT)}:{i}" for f in _tracked_files()
-           for i, line in enumerate(f.read_text(errors="replace").splitlines(), 1) if pat.search(line)]
+    bad = [
+        f"{f.relative_to(ROOT)}:{i}"
+        for f in _tracked_files()
+        for i, line in enumerate(f.read_text(errors="replace").splitlines(), 1)
+        if pat.search(line)
+    ]
     assert not bad, bad
 
 

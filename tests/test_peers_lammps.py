@@ -2,6 +2,7 @@
 
 Each LAMMPS run here is a handful of atoms and takes well under a second.
 """
+
 import numpy as np
 import pytest
 
@@ -31,8 +32,20 @@ def test_disk_masses_are_rho_pi_r2():
 @needs_lmp
 def test_free_fall_matches_velocity_verlet():
     y0, vx0, vy0, g, dt, n = 0.5, 0.01, 0.2, 9.81, 1e-4, 1000
-    res = run_lammps([[0.1, y0]], [0.002], RHO, velocities=[[vx0, vy0]], omegas=[3.0], kn_contact=KN,
-                     kt_contact=KT, mu=0.7, dt=dt, n_steps=n, gravity=g, box=(0.0, 0.2, 0.0, 1.0))
+    res = run_lammps(
+        [[0.1, y0]],
+        [0.002],
+        RHO,
+        velocities=[[vx0, vy0]],
+        omegas=[3.0],
+        kn_contact=KN,
+        kt_contact=KT,
+        mu=0.7,
+        dt=dt,
+        n_steps=n,
+        gravity=g,
+        box=(0.0, 0.2, 0.0, 1.0),
+    )
     t = n * dt
     assert abs(res.positions[0, 1] - (y0 + vy0 * t - 0.5 * g * t * t)) < 1e-12
     assert abs(res.positions[0, 0] - (0.1 + vx0 * t)) < 1e-12
@@ -61,8 +74,18 @@ def test_head_on_collision_elastic_and_contact_time():
     gap = 2 * v * dt * 5.5
     pos = [[0.1 - R - gap / 2, 0.1], [0.1 + R + gap / 2, 0.1]]
     n = int(1.3 * tc / dt) + 10
-    res = run_lammps(pos, [R, R], RHO, velocities=[[v, 0.0], [-v, 0.0]], kn_contact=KN, kt_contact=KT,
-                     mu=0.7, dt=dt, n_steps=n, dump_every=1)
+    res = run_lammps(
+        pos,
+        [R, R],
+        RHO,
+        velocities=[[v, 0.0], [-v, 0.0]],
+        kn_contact=KN,
+        kt_contact=KT,
+        mu=0.7,
+        dt=dt,
+        n_steps=n,
+        dump_every=1,
+    )
     e = (res.velocities[1, 0] - res.velocities[0, 0]) / (2 * v)
     assert abs(e - 1.0) < 1e-3
     np.testing.assert_allclose(res.velocities[:, 1], 0.0, atol=1e-15)
@@ -80,8 +103,20 @@ def test_wall_contact_uses_particle_mass():
     dt = tc / 100
     y0 = R + v * dt * 5.5
     n = int(1.3 * tc / dt) + 10
-    res = run_lammps([[0.05, y0]], [R], RHO, velocities=[[0.0, -v]], kn_contact=KN, kt_contact=KT, mu=0.7,
-                     dt=dt, n_steps=n, walls={"yplane": (0.0, None)}, box=(0.0, 0.1, 0.0, 0.1), dump_every=1)
+    res = run_lammps(
+        [[0.05, y0]],
+        [R],
+        RHO,
+        velocities=[[0.0, -v]],
+        kn_contact=KN,
+        kt_contact=KT,
+        mu=0.7,
+        dt=dt,
+        n_steps=n,
+        walls={"yplane": (0.0, None)},
+        box=(0.0, 0.1, 0.0, 0.1),
+        dump_every=1,
+    )
     tr = res.trajectory
     overlap = R - tr["positions"][:, 0, 1]
     assert abs(_contact_duration(tr, overlap, dt) / tc - 1) < 1e-2
@@ -187,9 +222,23 @@ def test_matches_numpy_reference_of_lammps_conventions():
     w = np.array([20.0, -35.0, 50.0])
     kw = dict(kn=KN, kt=KT, gn=2.0e3, gt=1.0e3, mu=0.3, dt=2e-6, n=300, g=9.81, ywall=0.0)
     xr, vr, wr = _lammps_reference(x, v, w, R, RHO, **kw)
-    res = run_lammps(x, R, RHO, velocities=v, omegas=w, kn_contact=KN, kt_contact=KT, mu=kw["mu"],
-                     dt=kw["dt"], n_steps=kw["n"], gravity=kw["g"], gamma_n=kw["gn"],
-                     walls={"yplane": (0.0, None)}, box=(0.0, 0.03, 0.0, 0.03), atom_sort=False)
+    res = run_lammps(
+        x,
+        R,
+        RHO,
+        velocities=v,
+        omegas=w,
+        kn_contact=KN,
+        kt_contact=KT,
+        mu=kw["mu"],
+        dt=kw["dt"],
+        n_steps=kw["n"],
+        gravity=kw["g"],
+        gamma_n=kw["gn"],
+        walls={"yplane": (0.0, None)},
+        box=(0.0, 0.03, 0.0, 0.03),
+        atom_sort=False,
+    )
     # (gamma_t is passed as NULL -> gamma_n/2 = 1e3, which the reference uses explicitly)
     assert np.max(np.abs(xr - x)) > 1e-5  # it did move
     # agreement is at round-off level (~1e-18 m here); projecting vs rotating the tangential spring
@@ -204,26 +253,40 @@ def test_matches_numpy_reference_of_lammps_conventions():
 def test_lammps_error_is_runtime_error_with_log():
     # an atom leaving a fixed box is lost -> LAMMPS error
     with pytest.raises(RuntimeError, match="Lost atoms|LAMMPS failed"):
-        run_lammps([[0.05, 0.05]], [0.002], RHO, velocities=[[100.0, 0.0]], kn_contact=KN, kt_contact=KT,
-                   mu=0.5, dt=1e-4, n_steps=100, box=(0.0, 0.1, 0.0, 0.1))
+        run_lammps(
+            [[0.05, 0.05]],
+            [0.002],
+            RHO,
+            velocities=[[100.0, 0.0]],
+            kn_contact=KN,
+            kt_contact=KT,
+            mu=0.5,
+            dt=1e-4,
+            n_steps=100,
+            box=(0.0, 0.1, 0.0, 0.1),
+        )
 
 
-@pytest.mark.parametrize("kwargs, name", [
-    (dict(radii=[-0.001]), "radii"),
-    (dict(radii=[0.0]), "radii"),
-    (dict(kn_contact=0.0), "kn_contact"),
-    (dict(kn_contact=-1.0), "kn_contact"),
-    (dict(mu=-0.1), "mu"),
-    (dict(dt=0.0), "dt"),
-    (dict(dt=-1e-5), "dt"),
-    (dict(density=-1.0), "density"),
-    (dict(n_steps=-1), "n_steps"),
-    (dict(positions=[[0.0, 0.0, 0.0]]), "positions"),
-    (dict(walls={"zplane": (0, 1)}), "walls"),
-])
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        (dict(radii=[-0.001]), "radii"),
+        (dict(radii=[0.0]), "radii"),
+        (dict(kn_contact=0.0), "kn_contact"),
+        (dict(kn_contact=-1.0), "kn_contact"),
+        (dict(mu=-0.1), "mu"),
+        (dict(dt=0.0), "dt"),
+        (dict(dt=-1e-5), "dt"),
+        (dict(density=-1.0), "density"),
+        (dict(n_steps=-1), "n_steps"),
+        (dict(positions=[[0.0, 0.0, 0.0]]), "positions"),
+        (dict(walls={"zplane": (0, 1)}), "walls"),
+    ],
+)
 def test_bad_inputs_raise_value_error(kwargs, name):
-    args = dict(positions=[[0.05, 0.05]], radii=[0.002], density=RHO, kn_contact=KN, kt_contact=KT, mu=0.5,
-                dt=1e-5, n_steps=10)
+    args = dict(
+        positions=[[0.05, 0.05]], radii=[0.002], density=RHO, kn_contact=KN, kt_contact=KT, mu=0.5, dt=1e-5, n_steps=10
+    )
     args.update(kwargs)
     with pytest.raises(ValueError, match=name):
         run_lammps(args.pop("positions"), args.pop("radii"), args.pop("density"), **args)

@@ -1,4 +1,5 @@
 """pembjax's figures never touch the user's matplotlib backend (they are built without pyplot)."""
+
 import subprocess
 import sys
 
@@ -26,8 +27,9 @@ print("backend kept:", before)
 
 def _run(backend, tmp_path):
     out = tmp_path / "stress.png"
-    r = subprocess.run([sys.executable, "-c", CODE.format(backend=backend, out=out)], capture_output=True,
-                       text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-c", CODE.format(backend=backend, out=out)], capture_output=True, text=True, timeout=300
+    )
     assert r.returncode == 0, r.stderr
     assert out.stat().st_size > 5_000
     return r.stdout
@@ -42,6 +44,7 @@ def test_colorbar_is_as_tall_as_its_equal_aspect_axes():
     import numpy as np
 
     from pembjax.plotting import colorbar, figure
+
     fig, ax = figure(figsize=(6, 6))
     pm = ax.pcolormesh(np.arange(11), np.arange(3), np.ones((2, 10)))
     ax.set_aspect("equal")

@@ -15,6 +15,7 @@
 Profiles (tests/conftest.py): "ci" by default (derandomized, a few dozen examples per property);
 ``PEMBJAX_HYPOTHESIS=deep`` for thousands of random examples.
 """
+
 import math
 import os
 import shutil
@@ -30,19 +31,59 @@ from pembjax.calibrate.macro import QUANTITIES, load_macro_csv
 from pembjax.calibrate.target import TargetError, load_target_csv
 
 DEEP = os.environ.get("PEMBJAX_HYPOTHESIS", "").lower() == "deep"
-CLI_EXAMPLES = 300 if DEEP else 25         # each CLI example builds the whole parser
-FIXTURES_OK = settings(suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-                       max_examples=CLI_EXAMPLES)
+CLI_EXAMPLES = 300 if DEEP else 25  # each CLI example builds the whole parser
+FIXTURES_OK = settings(
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow], max_examples=CLI_EXAMPLES
+)
 
 # tokens a cell may become: non-finite, huge, tiny, negative, zero, not numbers, quoting trouble
-SPECIAL = ["nan", "NaN", "inf", "-inf", "Infinity", "1e300", "-1e300", "1e-300", "-1e-300", "0", "-0", "-1",
-           "-0.5", "1e400", "-1e400", "abc", "", "  ", "0x10", '"1,5"', "1_000", "\u0661", "'", '"', '"open',
-           "\u221e", "1e", ".", "-", "+", "1.5.2", "0.25", "0.5", "2", "20000", "1e8", "1e12", "#", "\x00"]
+SPECIAL = [
+    "nan",
+    "NaN",
+    "inf",
+    "-inf",
+    "Infinity",
+    "1e300",
+    "-1e300",
+    "1e-300",
+    "-1e-300",
+    "0",
+    "-0",
+    "-1",
+    "-0.5",
+    "1e400",
+    "-1e400",
+    "abc",
+    "",
+    "  ",
+    "0x10",
+    '"1,5"',
+    "1_000",
+    "\u0661",
+    "'",
+    '"',
+    '"open',
+    "\u221e",
+    "1e",
+    ".",
+    "-",
+    "+",
+    "1.5.2",
+    "0.25",
+    "0.5",
+    "2",
+    "20000",
+    "1e8",
+    "1e12",
+    "#",
+    "\x00",
+]
 JUNK_COLUMNS = ["x", "", " ", "Sigma3 ", "E ", "q_", "sigma", "value2", "\ufeffs", "#c"]
 BOM = b"\xef\xbb\xbf"
 
 
 # ------------------------------------------------------------------ generated files
+
 
 def _num(draw, lo, hi):
     return repr(draw(st.floats(lo, hi, allow_nan=False, allow_infinity=False)))
@@ -51,13 +92,17 @@ def _num(draw, lo, hi):
 @st.composite
 def target_text(draw):
     """A valid target CSV (curves per sigma3, maybe eps_v, maybe an unload-reload loop)."""
-    stresses = draw(st.lists(st.sampled_from([20e3, 30e3, 40e3, 1.0, 1e8, 123.456]), min_size=1, max_size=3,
-                             unique=True))
+    stresses = draw(
+        st.lists(st.sampled_from([20e3, 30e3, 40e3, 1.0, 1e8, 123.456]), min_size=1, max_size=3, unique=True)
+    )
     has_v, loop = draw(st.booleans()), draw(st.sampled_from([None, "poisson", "modulus", "both"]))
     cols = ["sigma3", "axial_strain", "q"] + (["volumetric_strain"] if has_v else [])
     if loop:
-        cols += ["unload_at", "unload_strain"] + {"poisson": ["unload_poisson"], "modulus": ["unload_modulus"],
-                                                  "both": ["unload_poisson", "unload_modulus"]}[loop]
+        cols += ["unload_at", "unload_strain"] + {
+            "poisson": ["unload_poisson"],
+            "modulus": ["unload_modulus"],
+            "both": ["unload_poisson", "unload_modulus"],
+        }[loop]
     ucells = ["0.005", "0.001", "0.21", "3e7"]
     rows = []
     for s3 in stresses:
@@ -70,21 +115,23 @@ def target_text(draw):
                 row += ucells[:2] + {"poisson": ucells[2:3], "modulus": ucells[3:], "both": ucells[2:]}[loop]
             rows.append(row)
     if draw(st.booleans()):
-        rows = draw(st.permutations(rows))    # rows of different sigma3 interleave (order within kept or not)
+        rows = draw(st.permutations(rows))  # rows of different sigma3 interleave (order within kept or not)
     return cols, rows
 
 
 @st.composite
 def macro_text(draw):
-    stresses = draw(st.lists(st.sampled_from([20000.0, 30000.0, 40000.0, 1.0, 1e8]), min_size=1, max_size=3,
-                             unique=True))
+    stresses = draw(
+        st.lists(st.sampled_from([20000.0, 30000.0, 40000.0, 1.0, 1e8]), min_size=1, max_size=3, unique=True)
+    )
     rows = [["confining", repr(s), "", ""] for s in stresses] if draw(st.booleans()) else []
     for q in draw(st.lists(st.sampled_from(sorted(QUANTITIES)), min_size=1, max_size=4, unique=True)):
         unit, per, (lo, hi), _ = QUANTITIES[q]
         sd = draw(st.sampled_from(["", "0.01", "1"]))
-        for s3 in (stresses if per else [None]):
-            rows.append([q, "" if s3 is None else repr(s3), _num(draw, lo + (hi - lo) * 1e-3, hi - (hi - lo) * 1e-3),
-                         sd])
+        for s3 in stresses if per else [None]:
+            rows.append(
+                [q, "" if s3 is None else repr(s3), _num(draw, lo + (hi - lo) * 1e-3, hi - (hi - lo) * 1e-3), sd]
+            )
     if draw(st.booleans()):
         rows += [["unload_at", "", "0.006", ""], ["unload_strain", "", "0.002", ""]]
     return ["quantity", "sigma3", "value", "sd"], rows
@@ -96,8 +143,10 @@ def efficacy_text(draw):
     rows = []
     for _ in range(draw(st.integers(1, 5))):
         b = draw(st.floats(1e-3, 1.0))
-        rows.append([repr(b * draw(st.floats(1.01, 10.0))), repr(b), _num(draw, 1e-3, 20.0), _num(draw, 0.0, 1.0)]
-                    + ([_num(draw, 1e-4, 1.0)] if len(cols) == 5 else []))
+        rows.append(
+            [repr(b * draw(st.floats(1.01, 10.0))), repr(b), _num(draw, 1e-3, 20.0), _num(draw, 0.0, 1.0)]
+            + ([_num(draw, 1e-4, 1.0)] if len(cols) == 5 else [])
+        )
     return cols, rows
 
 
@@ -110,8 +159,23 @@ def _join(cols, rows, draw):
     return (end.join(lines) + (end if draw(st.booleans()) else "")).encode()
 
 
-MUTATIONS = ["cell", "cell", "cell", "drop", "extra", "truncate", "repeat", "swap", "bytes", "non-utf8", "bom",
-             "header", "dup-header", "huge", "blank-all"]
+MUTATIONS = [
+    "cell",
+    "cell",
+    "cell",
+    "drop",
+    "extra",
+    "truncate",
+    "repeat",
+    "swap",
+    "bytes",
+    "non-utf8",
+    "bom",
+    "header",
+    "dup-header",
+    "huge",
+    "blank-all",
+]
 
 
 def _mutate(draw, data: bytes, kinds=MUTATIONS) -> bytes:
@@ -135,7 +199,7 @@ def _mutate(draw, data: bytes, kinds=MUTATIONS) -> bytes:
         lines[i] = b",".join(cells)
         return b"\n".join(lines)
     if kind == "truncate":
-        return data[:draw(st.integers(0, len(data)))]
+        return data[: draw(st.integers(0, len(data)))]
     if kind == "repeat":
         i = draw(st.integers(0, len(lines)))
         k = draw(st.integers(i, len(lines)))
@@ -158,6 +222,7 @@ def _mutate(draw, data: bytes, kinds=MUTATIONS) -> bytes:
 
 def files(valid, names, kinds=MUTATIONS):
     """Bytes of a file: valid, mutated 1-3 times, or free-form junk from the column names and SPECIAL."""
+
     @st.composite
     def strat(draw):
         mode = draw(st.sampled_from(["valid", "mutated", "mutated", "mutated", "junk", "binary"]))
@@ -173,6 +238,7 @@ def files(valid, names, kinds=MUTATIONS):
         for _ in range(draw(st.integers(1, 3)) if mode == "mutated" else 0):
             data = _mutate(draw, data, kinds)
         return data
+
     return strat()
 
 
@@ -199,8 +265,16 @@ def _load(load, error, path, data):
 
 # ------------------------------------------------------------------ the loaders
 
-TARGET_NAMES = ["sigma3", "axial_strain", "q", "volumetric_strain", "unload_at", "unload_strain", "unload_poisson",
-                "unload_modulus"]
+TARGET_NAMES = [
+    "sigma3",
+    "axial_strain",
+    "q",
+    "volumetric_strain",
+    "unload_at",
+    "unload_strain",
+    "unload_poisson",
+    "unload_modulus",
+]
 
 
 def _check_target(t):
@@ -266,8 +340,9 @@ def _check_efficacy(d):
         assert np.all(np.isfinite(d[c])), c
     assert np.all(d["b"] > 0) and np.all(d["s"] > d["b"]) and np.all(d["h"] > 0)
     assert np.all((d["E"] >= 0) & (d["E"] <= 1))
-    assert d["sigma_E"] is None or (len(d["sigma_E"]) == n and np.all(np.isfinite(d["sigma_E"]))
-                                    and np.all(d["sigma_E"] > 0))
+    assert d["sigma_E"] is None or (
+        len(d["sigma_E"]) == n and np.all(np.isfinite(d["sigma_E"])) and np.all(d["sigma_E"] > 0)
+    )
     assert all(isinstance(c, str) for c in d["comments"])
 
 
@@ -277,6 +352,7 @@ def _huge_field_bug() -> bool:
     issue 35; until it is fixed the property below leaves that damage out and the xfail test shows it."""
     import csv
     import tempfile
+
     with tempfile.TemporaryDirectory() as d:
         p = os.path.join(d, "huge.csv")
         with open(p, "w") as f:
@@ -293,8 +369,12 @@ def _huge_field_bug() -> bool:
 HUGE_FIELD_BUG = _huge_field_bug()
 
 
-@pytest.mark.xfail(HUGE_FIELD_BUG, reason="pembjax/arching/data.py: csv.Error (field larger than field limit) "
-                                          "escapes load_efficacy_csv instead of EfficacyDataError", strict=True)
+@pytest.mark.xfail(
+    HUGE_FIELD_BUG,
+    reason="pembjax/arching/data.py: csv.Error (field larger than field limit) "
+    "escapes load_efficacy_csv instead of EfficacyDataError",
+    strict=True,
+)
 def test_efficacy_csv_with_a_huge_field_is_refused_in_one_line(tmp_path):
     p = tmp_path / "huge.csv"
     p.write_text("s,b,h,E\n0.45,0.1,0.6," + "1" * 140_000 + "\n")
@@ -302,8 +382,11 @@ def test_efficacy_csv_with_a_huge_field_is_refused_in_one_line(tmp_path):
         load_efficacy_csv(str(p))
 
 
-@given(data=files(efficacy_text(), ["s", "b", "h", "E", "sigma_E"],
-                  [k for k in MUTATIONS if not (HUGE_FIELD_BUG and k == "huge")]))
+@given(
+    data=files(
+        efficacy_text(), ["s", "b", "h", "E", "sigma_E"], [k for k in MUTATIONS if not (HUGE_FIELD_BUG and k == "huge")]
+    )
+)
 def test_efficacy_csv_is_read_whole_or_refused_in_one_line(data, scratch):
     d = _load(load_efficacy_csv, EfficacyDataError, str(scratch / "efficacy.csv"), data)
     if d is not None:
@@ -311,6 +394,7 @@ def test_efficacy_csv_is_read_whole_or_refused_in_one_line(data, scratch):
 
 
 # ------------------------------------------------------------------ through the CLI
+
 
 class Reached(BaseException):
     """Raised where the expensive work would start (a BaseException: pembjax.cli.main lets it through)."""
@@ -326,6 +410,7 @@ def _stop(*a, **k):
 
 def _stop_evaluate(model, s, b, h, phi, gamma, *a, **k):
     import argparse
+
     raise Reached(argparse.Namespace(s=s, b=b, h=h, phi=math.degrees(phi), gamma=gamma))
 
 
@@ -355,9 +440,11 @@ def no_work(monkeypatch):
     monkeypatch.setattr("pembjax.arching.fit.fit", _stop)
 
 
-BAD = {"calibrate": (target_text(), TARGET_NAMES, load_target_csv, TargetError, []),
-       "calibrate --macro": (macro_text(), MACRO_NAMES, load_macro_csv, TargetError, ["--macro"]),
-       "arching-fit": (efficacy_text(), ["s", "b", "h", "E"], load_efficacy_csv, EfficacyDataError, [])}
+BAD = {
+    "calibrate": (target_text(), TARGET_NAMES, load_target_csv, TargetError, []),
+    "calibrate --macro": (macro_text(), MACRO_NAMES, load_macro_csv, TargetError, ["--macro"]),
+    "arching-fit": (efficacy_text(), ["s", "b", "h", "E"], load_efficacy_csv, EfficacyDataError, []),
+}
 KINDS = {"arching-fit": [k for k in MUTATIONS if not (HUGE_FIELD_BUG and k == "huge")]}
 
 
@@ -372,13 +459,14 @@ def test_a_bad_file_is_one_line_status_2_before_any_work(how, data, tmp_path, ca
         f.write(raw)
     try:
         load(path)
-        assume(False)                                    # a file the loader takes is not a bad file
+        assume(False)  # a file the loader takes is not a bad file
     except error:
         pass
     out = str(tmp_path / "out")
     command = how.split()[0]
-    argv = [command, *flag, path] + (["--json"] if command == "arching-fit" else
-                                     ["--out", out, "--cache", str(tmp_path / "cache"), "--jobs", "1"])
+    argv = [command, *flag, path] + (
+        ["--json"] if command == "arching-fit" else ["--out", out, "--cache", str(tmp_path / "cache"), "--jobs", "1"]
+    )
     rc, stdout, err = _run(argv, capsys)
     assert rc == 2 and stdout == "", (raw, rc, err)
     assert path in _one_error_line(command, err)
@@ -388,30 +476,45 @@ def test_a_bad_file_is_one_line_status_2_before_any_work(how, data, tmp_path, ca
 @pytest.mark.parametrize("how", sorted(BAD))
 def test_a_good_file_reaches_the_work_the_bad_ones_never_reach(how, tmp_path, capsys, no_work):
     """The fixture's stand-ins sit where the work starts: a sound file gets there."""
-    text = {"calibrate": "sigma3,axial_strain,q\n20000,0,0\n20000,0.01,15000\n",
-            "calibrate --macro": "quantity,sigma3,value\nphi,,25\n",
-            "arching-fit": "s,b,h,E\n0.45,0.1,0.6,0.5\n0.55,0.1,0.6,0.45\n"}[how]
+    text = {
+        "calibrate": "sigma3,axial_strain,q\n20000,0,0\n20000,0.01,15000\n",
+        "calibrate --macro": "quantity,sigma3,value\nphi,,25\n",
+        "arching-fit": "s,b,h,E\n0.45,0.1,0.6,0.5\n0.55,0.1,0.6,0.45\n",
+    }[how]
     path = tmp_path / "in.csv"
     path.write_text(text)
     command = how.split()[0]
-    argv = [command, *BAD[how][4], str(path)] + (["--json"] if command == "arching-fit" else
-                                                 ["--out", str(tmp_path / "out"), "--cache", str(tmp_path / "c"),
-                                                  "--jobs", "1"])
+    argv = [command, *BAD[how][4], str(path)] + (
+        ["--json"]
+        if command == "arching-fit"
+        else ["--out", str(tmp_path / "out"), "--cache", str(tmp_path / "c"), "--jobs", "1"]
+    )
     with pytest.raises(Reached):
         cli.main(argv)
 
 
 def _numbers():
     """Strings a user might type for a number (or a comma list of them)."""
-    one = st.one_of(st.sampled_from(SPECIAL), st.floats().map(repr), st.integers(-10**6, 10**6).map(str),
-                    st.floats(0.0, 100.0).map(lambda x: f"{x:.3g}"), st.text("0123456789.,-+eEinfa ", max_size=10))
+    one = st.one_of(
+        st.sampled_from(SPECIAL),
+        st.floats().map(repr),
+        st.integers(-(10**6), 10**6).map(str),
+        st.floats(0.0, 100.0).map(lambda x: f"{x:.3g}"),
+        st.text("0123456789.,-+eEinfa ", max_size=10),
+    )
     return st.one_of(one, st.lists(one, min_size=1, max_size=4).map(",".join))
 
 
-OPTIONS = {"arching": {"--phi": (0.0, 90.0), "--s": (0.0, math.inf), "--b": (0.0, math.inf),
-                       "--h": (0.0, math.inf), "--gamma": (0.0, 1e6)},
-           "calibrate": {"--phi": (0.0, 89.0), "--size": (0.02, 2.0), "--strain": (0.0, 0.5),
-                         "--confining": (1.0, 1e8)}}
+OPTIONS = {
+    "arching": {
+        "--phi": (0.0, 90.0),
+        "--s": (0.0, math.inf),
+        "--b": (0.0, math.inf),
+        "--h": (0.0, math.inf),
+        "--gamma": (0.0, 1e6),
+    },
+    "calibrate": {"--phi": (0.0, 89.0), "--size": (0.02, 2.0), "--strain": (0.0, 0.5), "--confining": (1.0, 1e8)},
+}
 # a refusal's line names the option, or (known, reported in issue 35) the check behind it: --confining
 # below 1 Pa passes the option's own check (> 0 Pa) and is refused by the --phi target's [1, 1e8] Pa check
 ALSO_NAMED = {"--confining": "sigma3 must be in [1, 1e8] Pa"}
@@ -424,14 +527,17 @@ def test_numeric_options_are_in_range_or_one_line_status_2(command, data, tmp_pa
     opts = OPTIONS[command]
     picks = data.draw(st.lists(st.sampled_from(sorted(opts)), min_size=1, max_size=2, unique=True))
     values = {o: data.draw(_numbers()) for o in picks}
-    argv = [command] + (["--s", "0.45", "--b", "0.1", "--h", "0.6"] if command == "arching" else
-                        ["--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache"), "--jobs", "1"])
+    argv = [command] + (
+        ["--s", "0.45", "--b", "0.1", "--h", "0.6"]
+        if command == "arching"
+        else ["--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache"), "--jobs", "1"]
+    )
     if command == "calibrate" and "--phi" not in values:
         argv += ["--phi", "25"]
     argv += [f"{o}={v}" for o, v in values.items()]
     try:
         rc, stdout, err = _run(argv, capsys)
-    except Reached as r:                     # accepted: every value reached the work finite and in range
+    except Reached as r:  # accepted: every value reached the work finite and in range
         capsys.readouterr()
         event("accepted")
         args = r.args_seen

@@ -1,4 +1,5 @@
 """Lifts shared between samples of one width and seed (pembjax.samples.lifts)."""
+
 import threading
 import time
 import warnings
@@ -55,6 +56,7 @@ def test_other_options_do_not_meet_the_stored_lifts(shared):
 
 def test_a_damaged_lift_file_is_recomputed_with_a_warning(shared, tmp_path):
     import shutil
+
     folder = str(tmp_path / "copy")
     shutil.copytree(shared[0], folder)
     for p in __import__("pathlib").Path(folder).glob("lifts_*_1.npz"):
@@ -84,7 +86,7 @@ def test_a_claimed_prefix_is_computed_once(tmp_path):
         t = threading.Thread(target=second)
         t.start()
         time.sleep(0.3)
-        assert order == []              # the second claimant is waiting for the lock
+        assert order == []  # the second claimant is waiting for the lock
         ls.save(key, 1, pos, rad, dict(lifts=[]))
         order.append("saved")
     t.join(timeout=30)
@@ -93,4 +95,4 @@ def test_a_claimed_prefix_is_computed_once(tmp_path):
     assert ls.longest(key, 3)[0] == 1 and ls.longest(key, 3, j_min=2) == (0, None)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert ls.load(dict(key, width=0.2), 1) is None     # another key: another file, nothing stored
+        assert ls.load(dict(key, width=0.2), 1) is None  # another key: another file, nothing stored

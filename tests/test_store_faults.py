@@ -8,6 +8,7 @@ StoreWarning (and a recomputation gives the uninterrupted result bit-for-bit). A
 non-integer step counts (it used to spin forever on 10.5), and the DEM refuses NaN/inf parameters.
 Tiny scenes (24-72 disks, a few thousand steps).
 """
+
 import json
 import os
 import shutil
@@ -28,6 +29,7 @@ from dem_helpers import RHO, lattice_packing
 
 # ------------------------------------------------------------------ damage
 
+
 def truncate(path):
     data = open(path, "rb").read()
     open(path, "wb").write(data[: len(data) // 2])
@@ -39,7 +41,7 @@ def flip(path):
     data = bytearray(open(path, "rb").read())
     i = data.find(b"\x93NUMPY")
     if i >= 0:
-        header_len = int.from_bytes(data[i + 8:i + 10], "little")
+        header_len = int.from_bytes(data[i + 8 : i + 10], "little")
         at = i + 10 + header_len + 3
     else:
         at = len(data) // 2
@@ -60,6 +62,7 @@ def warned(record, path):
 
 
 # ------------------------------------------------------------------ the store itself
+
 
 def test_store_round_trip_and_every_kind_of_damage(tmp_path):
     key = dict(kind="t", version=1, size=0.0296, arr=np.arange(3.0), big=np.arange(1000.0), flag=True)
@@ -103,14 +106,14 @@ def test_json_store_round_trip_damage_and_valid_json(tmp_path):
     key = dict(kind="t", version=1, x=1.0)
     p = str(tmp_path / "x.json")
     store.save_json(p, key, dict(result=dict(E=0.5, curve=[0.1, 0.2]), config=dict(s=0.16)))
-    doc = json.loads(open(p).read())                  # a readable JSON document of the data
+    doc = json.loads(open(p).read())  # a readable JSON document of the data
     assert doc["result"]["E"] == 0.5 and "__store__" in doc
     assert store.load_json(p, key)["result"]["curve"] == [0.1, 0.2]
     assert store.load_json(p, dict(key, x=2.0), on_mismatch="recompute") is None
     with pytest.raises(store.StoreMismatch, match="x: stored 1.0, wanted 2.0"):
         store.load_json(p, dict(key, x=2.0))
     text = open(p).read()
-    open(p, "w").write(text.replace("0.5", "0.6"))      # an edited / flipped value: checksum
+    open(p, "w").write(text.replace("0.5", "0.6"))  # an edited / flipped value: checksum
     with pytest.warns(store.StoreWarning, match="checksum"):
         assert store.load_json(p, key) is None
     for name, damage in DAMAGE.items():
@@ -118,12 +121,13 @@ def test_json_store_round_trip_damage_and_valid_json(tmp_path):
         damage(p)
         assert store.read_json(p, key)[0] is None, name
     with pytest.raises(ValueError):
-        store.save_json(p, key, dict(E=float("nan")))   # never writes invalid JSON
+        store.save_json(p, key, dict(E=float("nan")))  # never writes invalid JSON
     with pytest.raises(TypeError):
-        store.canonical(dict(f=lambda x: x))           # a key never depends on repr()
+        store.canonical(dict(f=lambda x: x))  # a key never depends on repr()
 
 
 # ------------------------------------------------------------------ runner checkpoints
+
 
 @pytest.fixture(scope="module")
 def small():
@@ -135,8 +139,9 @@ def small():
 
 def _run(small, path, n=300, params=None, **kw):
     cfg, st, pr = small
-    return dem.run(cfg, st, pr if params is None else params, n, chunk=100, checkpoint=path,
-                   observe=_obs, observe_every=50, **kw)
+    return dem.run(
+        cfg, st, pr if params is None else params, n, chunk=100, checkpoint=path, observe=_obs, observe_every=50, **kw
+    )
 
 
 def _obs(s):
@@ -147,27 +152,27 @@ def test_runner_checkpoint_of_another_run_is_refused(small, tmp_path):
     cfg, st, pr = small
     p = str(tmp_path / "ck.npz")
     ref = _run(small, p)
-    again = _run(small, p)                  # the same call: the finished checkpoint, without stepping
+    again = _run(small, p)  # the same call: the finished checkpoint, without stepping
     assert again.resumed and again.resumed_wall_time_s > 0
     assert np.array_equal(again.state.pos, ref.state.pos)
     assert np.array_equal(again.records["value"], ref.records["value"])
     before = open(p, "rb").read()
     # what used to return the stored result silently: more steps, other Params, other schedule/state
-    for kw, what in ((dict(n=500), "n_steps: stored 300, wanted 500"),
-                     (dict(params=pr.replace(mu=jnp.zeros_like(pr.mu))), "params.mu: stored 0.7, wanted 0.0"),
-                     (dict(params=pr.replace(dt=jnp.asarray(1e-5))), "params.dt"),
-                     (dict(allow_unstable_dt=False, params=pr.replace(
-                         gravity=jnp.asarray([0.0, -1.0]))), "params.gravity")):
+    for kw, what in (
+        (dict(n=500), "n_steps: stored 300, wanted 500"),
+        (dict(params=pr.replace(mu=jnp.zeros_like(pr.mu))), "params.mu: stored 0.7, wanted 0.0"),
+        (dict(params=pr.replace(dt=jnp.asarray(1e-5))), "params.dt"),
+        (dict(allow_unstable_dt=False, params=pr.replace(gravity=jnp.asarray([0.0, -1.0]))), "params.gravity"),
+    ):
         with pytest.raises(ValueError, match=what):
             _run(small, p, **kw)
     with pytest.raises(store.StoreMismatch, match="chunk"):
         dem.run(cfg, st, pr, 300, chunk=50, checkpoint=p, observe=_obs, observe_every=50)
     with pytest.raises(store.StoreMismatch, match="initial_state"):
-        dem.run(cfg, st.replace(pos=st.pos + 1e-6), pr, 300, chunk=100, checkpoint=p, observe=_obs,
-                observe_every=50)
+        dem.run(cfg, st.replace(pos=st.pos + 1e-6), pr, 300, chunk=100, checkpoint=p, observe=_obs, observe_every=50)
     with pytest.raises(store.StoreMismatch, match="observe"):
         dem.run(cfg, st, pr, 300, chunk=100, checkpoint=p, observe=lambda s: s.pos[0, 1], observe_every=50)
-    assert open(p, "rb").read() == before     # a refused checkpoint is left as it was
+    assert open(p, "rb").read() == before  # a refused checkpoint is left as it was
 
 
 @pytest.mark.parametrize("damage", sorted(DAMAGE))
@@ -180,23 +185,37 @@ def test_damaged_runner_checkpoint_is_recomputed_with_a_warning(small, tmp_path,
         warnings.simplefilter("always")
         got = _run(small, p)
     assert warned(rec, p), [str(w.message) for w in rec]
-    assert got.resumed_wall_time_s == 0.0 and not got.resumed   # started over
-    assert np.array_equal(got.state.pos, ref.state.pos)       # ... to the same bits
+    assert got.resumed_wall_time_s == 0.0 and not got.resumed  # started over
+    assert np.array_equal(got.state.pos, ref.state.pos)  # ... to the same bits
     assert np.array_equal(got.records["value"], ref.records["value"])
-    assert store.read(p, checkpoint_key(*small, n_steps=300, chunk=100, observe_every=50, observe=_obs,
-                                        batched=False))[1] == "ok"   # and rewrote it
+    assert (
+        store.read(p, checkpoint_key(*small, n_steps=300, chunk=100, observe_every=50, observe=_obs, batched=False))[1]
+        == "ok"
+    )  # and rewrote it
 
 
 # ------------------------------------------------------------------ item 1: step counts
 
-@pytest.mark.parametrize("kw, name", [
-    (dict(n_steps=10.5), "n_steps"), (dict(n_steps=-1), "n_steps"), (dict(n_steps=10.0), "n_steps"),
-    (dict(n_steps=True), "n_steps"), (dict(n_steps="10"), "n_steps"),
-    (dict(chunk=0), "chunk"), (dict(chunk=-5), "chunk"), (dict(chunk=2.5), "chunk"), (dict(chunk=10.0), "chunk"),
-    (dict(observe_every=0), "observe_every"), (dict(observe_every=5.0), "observe_every"),
-    (dict(checkpoint_every=0), "checkpoint_every"), (dict(checkpoint_every=1.5), "checkpoint_every"),
-    (dict(max_overlap=float("nan")), "max_overlap"),
-])
+
+@pytest.mark.parametrize(
+    "kw, name",
+    [
+        (dict(n_steps=10.5), "n_steps"),
+        (dict(n_steps=-1), "n_steps"),
+        (dict(n_steps=10.0), "n_steps"),
+        (dict(n_steps=True), "n_steps"),
+        (dict(n_steps="10"), "n_steps"),
+        (dict(chunk=0), "chunk"),
+        (dict(chunk=-5), "chunk"),
+        (dict(chunk=2.5), "chunk"),
+        (dict(chunk=10.0), "chunk"),
+        (dict(observe_every=0), "observe_every"),
+        (dict(observe_every=5.0), "observe_every"),
+        (dict(checkpoint_every=0), "checkpoint_every"),
+        (dict(checkpoint_every=1.5), "checkpoint_every"),
+        (dict(max_overlap=float("nan")), "max_overlap"),
+    ],
+)
 def test_runner_refuses_non_integer_or_out_of_range_counts(small, kw, name):
     cfg, st, pr = small
     args = dict(n_steps=20, chunk=10)
@@ -217,11 +236,27 @@ def test_runner_accepts_numpy_integers(small):
 NAN, INF = float("nan"), float("inf")
 
 
-@pytest.mark.parametrize("name, value", [
-    ("kn", NAN), ("kn", INF), ("ks", NAN), ("mu", NAN), ("damping", NAN), ("dt", NAN), ("dt", INF),
-    ("beta_n", NAN), ("gravity", (0.0, NAN)), ("wall_kn", NAN), ("wall_mu", INF), ("servo_gain", NAN),
-    ("servo_vmax", NAN), ("servo_stress", NAN), ("servo_length", NAN), ("wall_velocity", [[NAN, 0.0]]),
-])
+@pytest.mark.parametrize(
+    "name, value",
+    [
+        ("kn", NAN),
+        ("kn", INF),
+        ("ks", NAN),
+        ("mu", NAN),
+        ("damping", NAN),
+        ("dt", NAN),
+        ("dt", INF),
+        ("beta_n", NAN),
+        ("gravity", (0.0, NAN)),
+        ("wall_kn", NAN),
+        ("wall_mu", INF),
+        ("servo_gain", NAN),
+        ("servo_vmax", NAN),
+        ("servo_stress", NAN),
+        ("servo_length", NAN),
+        ("wall_velocity", [[NAN, 0.0]]),
+    ],
+)
 def test_make_params_refuses_nan_and_inf(small, name, value):
     cfg = small[0]
     with pytest.raises(ValueError, match=rf"^{name} must be in .* and finite; got"):
@@ -236,13 +271,19 @@ def test_traced_parameters_are_not_checked(small):
     assert float(g) == 2.0
 
 
-@pytest.mark.parametrize("kw, match", [
-    (dict(density=NAN), "density must be > 0 kg/m"), (dict(density=INF), "density must be > 0 kg/m"),
-    (dict(density=None, mass=NAN), "mass must be > 0 kg and finite"),
-    (dict(vel="nan"), "vel must be finite"), (dict(omega="nan"), "omega must be finite"),
-    (dict(radius=NAN), "radius must be > 0 m and finite"), (dict(pos=NAN), "pos must be finite"),
-    (dict(max_overlap=NAN), "max_overlap must be"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(density=NAN), "density must be > 0 kg/m"),
+        (dict(density=INF), "density must be > 0 kg/m"),
+        (dict(density=None, mass=NAN), "mass must be > 0 kg and finite"),
+        (dict(vel="nan"), "vel must be finite"),
+        (dict(omega="nan"), "omega must be finite"),
+        (dict(radius=NAN), "radius must be > 0 m and finite"),
+        (dict(pos=NAN), "pos must be finite"),
+        (dict(max_overlap=NAN), "max_overlap must be"),
+    ],
+)
 def test_init_state_refuses_nan(small, kw, match):
     cfg = small[0]
     pos, r = lattice_packing(5, 5)
@@ -268,9 +309,15 @@ def test_scene_and_timestep_refuse_nan(small):
     bad = pos.copy()
     bad[6, 0] = NAN
     with pytest.raises(ValueError, match=r"^positions must be finite \[m\]; particle 6"):
-        dem.Scene(bad, r, density=RHO).build()          # was: "cannot convert float NaN to integer"
-    for kw in (dict(kn=NAN), dict(mu=NAN), dict(dt=NAN), dict(gravity=(0.0, INF)), dict(skin=NAN),
-               dict(box=(0.0, NAN, 0.0, 1.0))):
+        dem.Scene(bad, r, density=RHO).build()  # was: "cannot convert float NaN to integer"
+    for kw in (
+        dict(kn=NAN),
+        dict(mu=NAN),
+        dict(dt=NAN),
+        dict(gravity=(0.0, INF)),
+        dict(skin=NAN),
+        dict(box=(0.0, NAN, 0.0, 1.0)),
+    ):
         with pytest.raises(ValueError, match=f"^{next(iter(kw))} must be"):
             dem.Scene(pos, r, density=RHO).build(**kw)
     with pytest.raises(ValueError, match="density must be"):
@@ -288,17 +335,19 @@ def test_scene_and_timestep_refuse_nan(small):
 
 # ------------------------------------------------------------------ the trapdoor's checkpoint folder
 
-TRAP = dict(delta_max=2e-4, speed=0.01, stages=1, hold=True, hold_tol=0.5, hold_v_tol=1.0, eq_tol=0.5,
-            v_tol=1.0, n_records=4)
+TRAP = dict(
+    delta_max=2e-4, speed=0.01, stages=1, hold=True, hold_tol=0.5, hold_v_tol=1.0, eq_tol=0.5, v_tol=1.0, n_records=4
+)
 
 
 @pytest.fixture(scope="module")
 def trap_sample():
-    return lattice_packing(6, 12)         # 72 disks in a 40 mm wide cell
+    return lattice_packing(6, 12)  # 72 disks in a 40 mm wide cell
 
 
 def _trap(sample, folder, **kw):
     from pembjax.scenes import trapdoor as T
+
     return T.trapdoor_test(0.04, 0.05, 0.01, **{**TRAP, **kw}, sample=sample, checkpoint_dir=str(folder))
 
 
@@ -310,12 +359,17 @@ def trap_ref(trap_sample, tmp_path_factory):
     return res, folder
 
 
-@pytest.mark.parametrize("name, damage", [
-    ("case.json", "truncated"), ("sample.npz", "bit-flipped"), ("settle.npz", "truncated"),
-    ("lower_0.npz", "random bytes"), ("hold_0.npz", "bit-flipped"),
-])
-def test_damaged_trapdoor_checkpoint_file_is_recomputed_with_a_warning(trap_sample, trap_ref, tmp_path,
-                                                                       name, damage):
+@pytest.mark.parametrize(
+    "name, damage",
+    [
+        ("case.json", "truncated"),
+        ("sample.npz", "bit-flipped"),
+        ("settle.npz", "truncated"),
+        ("lower_0.npz", "random bytes"),
+        ("hold_0.npz", "bit-flipped"),
+    ],
+)
+def test_damaged_trapdoor_checkpoint_file_is_recomputed_with_a_warning(trap_sample, trap_ref, tmp_path, name, damage):
     ref, ref_folder = trap_ref
     folder = tmp_path / "ck"
     shutil.copytree(ref_folder, folder)
@@ -325,7 +379,7 @@ def test_damaged_trapdoor_checkpoint_file_is_recomputed_with_a_warning(trap_samp
         got = _trap(trap_sample, folder)
     assert warned(rec, folder / name), [str(w.message) for w in rec]
     phase = {"sample.npz": "sample", "settle.npz": "settle", "lower_0.npz": "lower_0"}.get(name)
-    if phase:                                   # that phase was run again, the others read back
+    if phase:  # that phase was run again, the others read back
         assert phase not in got.checkpoint["resumed"]
     assert len(got.checkpoint["resumed"]) >= 2
     for k in ("positions_end", "efficacy", "held_efficacy", "delta"):
@@ -342,7 +396,7 @@ def test_trapdoor_checkpoint_files_of_another_run_are_refused(trap_sample, trap_
     other = _trap(trap_sample, tmp_path / "fast", speed=0.02)
     folder = tmp_path / "mixed"
     shutil.copytree(ref_folder, folder)
-    shutil.copy(tmp_path / "fast" / "lower_0.npz", folder / "lower_0.npz")   # a file of another run
+    shutil.copy(tmp_path / "fast" / "lower_0.npz", folder / "lower_0.npz")  # a file of another run
     with pytest.raises(store.StoreMismatch, match=r"lower_0.npz was written with other settings \("):
         _trap(trap_sample, folder)
     assert other.speed != trap_ref[0].speed
@@ -359,6 +413,7 @@ class _Stop(Exception):
 
 def test_multilayer_lift_checkpoint_faults(tmp_path, monkeypatch):
     from pembjax.samples import multilayer as compaction
+
     ck = str(tmp_path / "lifts.npz")
     real = compaction.random_packing
     origins = []
@@ -370,12 +425,12 @@ def test_multilayer_lift_checkpoint_faults(tmp_path, monkeypatch):
         return real(*a, origin=origin, **kw)
 
     monkeypatch.setattr(compaction, "random_packing", spy)
-    with pytest.raises(_Stop):                      # killed while generating lift 2: lift 1 is saved
+    with pytest.raises(_Stop):  # killed while generating lift 2: lift 1 is saved
         compaction.multilayer_compaction(0.03, 0.02, 0.01, seed=0, checkpoint=ck, **ML)
     assert store.peek_meta(ck)["lifts_done"] == 1
     good = open(ck, "rb").read()
 
-    def stop_at_first_lift(*a, origin=(0.0, 0.0), **kw):      # from now on: note where it starts, stop
+    def stop_at_first_lift(*a, origin=(0.0, 0.0), **kw):  # from now on: note where it starts, stop
         origins.append(origin[1])
         raise _Stop
 
@@ -387,12 +442,12 @@ def test_multilayer_lift_checkpoint_faults(tmp_path, monkeypatch):
             compaction.multilayer_compaction(0.03, 0.02, 0.01, seed=0, checkpoint=ck, **{**ML, **kw})
         return origins[0]
 
-    assert first_origin() > 0                       # a sound checkpoint: resumes at lift 2
+    assert first_origin() > 0  # a sound checkpoint: resumes at lift 2
     for name, damage in DAMAGE.items():
         open(ck, "wb").write(good)
         damage(ck)
         with pytest.warns(store.StoreWarning, match="lifts.npz"):
-            assert first_origin() == 0.0, name       # damaged: starts over at lift 1, with a warning
+            assert first_origin() == 0.0, name  # damaged: starts over at lift 1, with a warning
     open(ck, "wb").write(good)
     for kw in (dict(seed=1), dict(dt=2e-5), dict(chunk=250)):
         with pytest.raises(store.StoreMismatch, match="lifts.npz was written with other settings"):
@@ -401,9 +456,11 @@ def test_multilayer_lift_checkpoint_faults(tmp_path, monkeypatch):
 
 # ------------------------------------------------------------------ the calibration's sample cache
 
+
 def test_calibration_sample_cache_is_keyed_exactly_and_recovers(tmp_path, monkeypatch):
     from pembjax.samples import compaction
     from pembjax.samples import packings as T
+
     calls = []
 
     def fake_sample(width, height, n_target=0.18, seed=0, **kw):
@@ -415,33 +472,38 @@ def test_calibration_sample_cache_is_keyed_exactly_and_recovers(tmp_path, monkey
     cache = str(tmp_path / "cache")
     (a,) = T.make_packings(0.03, (0,), cache_dir=cache)
     (b,) = T.make_packings(0.03, (0,), cache_dir=cache)
-    assert len(calls) == 1 and np.array_equal(a[0], b[0])          # reused for the same settings
-    (c,) = T.make_packings(0.0296, (0,), cache_dir=cache)             # used to reuse the 30 mm sample
+    assert len(calls) == 1 and np.array_equal(a[0], b[0])  # reused for the same settings
+    (c,) = T.make_packings(0.0296, (0,), cache_dir=cache)  # used to reuse the 30 mm sample
     assert len(calls) == 2 and c[1][0] == 0.0296 / 20
     T.make_packings(0.03, (0,), cache_dir=cache, porosity=0.2)
-    T.make_packings(0.03, (0,), cache_dir=cache, stages=3)           # options are part of the key too
+    T.make_packings(0.03, (0,), cache_dir=cache, stages=3)  # options are part of the key too
     assert len(calls) == 4 and len(os.listdir(cache)) == 4
-    (path,) = [os.path.join(cache, f) for f in os.listdir(cache)
-               if f.startswith("biaxial_30mm") and store.read(os.path.join(cache, f), T.sample_cache_key(
-                   0.03, 0, 0.18, {}))[1] == "ok"]
+    (path,) = [
+        os.path.join(cache, f)
+        for f in os.listdir(cache)
+        if f.startswith("biaxial_30mm")
+        and store.read(os.path.join(cache, f), T.sample_cache_key(0.03, 0, 0.18, {}))[1] == "ok"
+    ]
     for name, damage in DAMAGE.items():
         damage(path)
         with pytest.warns(store.StoreWarning, match="calibration sample cache"):
-            (d,) = T.make_packings(0.03, (0,), cache_dir=cache)      # was: BadZipFile on every run
+            (d,) = T.make_packings(0.03, (0,), cache_dir=cache)  # was: BadZipFile on every run
         assert np.array_equal(d[0], a[0]), name
-        assert store.read(path, T.sample_cache_key(0.03, 0, 0.18, {}))[1] == "ok"   # rewritten
+        assert store.read(path, T.sample_cache_key(0.03, 0, 0.18, {}))[1] == "ok"  # rewritten
     n = len(calls)
     T.make_packings(0.03, (0,), cache_dir=cache, force=True)
     assert len(calls) == n + 1
-    assert not [f for f in os.listdir(cache) if ".tmp" in f]        # atomic writes leave no temporaries
+    assert not [f for f in os.listdir(cache) if ".tmp" in f]  # atomic writes leave no temporaries
 
 
 # ------------------------------------------------------------------ reproduce's sample caches and stages
+
 
 def test_reproduce_sample_caches_refuse_damage_and_force_remakes(tmp_path, monkeypatch):
     from pembjax.scenes import biaxial as B
     from pembjax.scenes import reproduce as R
     from pembjax.scenes import trapdoor as T
+
     made, used = [], []
 
     def fake_sample(s, h, **kw):
@@ -454,8 +516,11 @@ def test_reproduce_sample_caches_refuse_damage_and_force_remakes(tmp_path, monke
 
     monkeypatch.setattr(T, "trapdoor_sample", fake_sample)
     monkeypatch.setattr(T, "trapdoor_test", stop)
-    monkeypatch.setattr(B, "biaxial_sample", lambda size, por, seed=0, **kw: (fake_sample(size, size, seed=seed)[:2]
-                                                                             + ({"porosity": por},)))
+    monkeypatch.setattr(
+        B,
+        "biaxial_sample",
+        lambda size, por, seed=0, **kw: fake_sample(size, size, seed=seed)[:2] + ({"porosity": por},),
+    )
     monkeypatch.setattr(B, "biaxial_test", stop)
     out = str(tmp_path)
     os.makedirs(os.path.join(out, "stages"))
@@ -472,34 +537,35 @@ def test_reproduce_sample_caches_refuse_damage_and_force_remakes(tmp_path, monke
         made.clear()
         call(name, fn)
         call(name, fn)
-        assert len(made) == 1                      # made once, read back once
+        assert len(made) == 1  # made once, read back once
         call(name, fn, force=True)
-        assert len(made) == 2                      # --force: made again without reading
+        assert len(made) == 2  # --force: made again without reading
         call(name, fn, cfg=dict(cfgs[name], seed=3))
-        assert len(made) == 3 and made[-1][2] == 3     # another key: made again (the documented behaviour)
+        assert len(made) == 3 and made[-1][2] == 3  # another key: made again (the documented behaviour)
         call(name, fn)
         assert len(made) == 4
         for dname, damage in DAMAGE.items():
             damage(path)
             with pytest.warns(store.StoreWarning, match=file):
-                call(name, fn)                     # was: BadZipFile on every rerun, --force included
-            call(name, fn)                         # rewritten: read back
+                call(name, fn)  # was: BadZipFile on every rerun, --force included
+            call(name, fn)  # rewritten: read back
         assert len(made) == 4 + len(DAMAGE)
         damage(path)
         with warnings.catch_warnings(record=True) as rec:
             warnings.simplefilter("always")
-            call(name, fn, force=True)             # --force never even reads the damaged file
+            call(name, fn, force=True)  # --force never even reads the damaged file
         assert not warned(rec, path) and len(made) == 5 + len(DAMAGE)
 
 
 def test_reproduce_stage_files_are_keyed_and_checked(tmp_path):
     from pembjax.scenes import reproduce as R
+
     out = str(tmp_path)
     os.makedirs(os.path.join(out, "stages"))
     cfg = R.make_config("tiny")["models"]
     R.save_stage(out, "models", cfg, dict(config=cfg, result=dict(E=0.5, theta=None), timing=dict(wall_s=1.0)))
     assert R.load_stage(out, "models", cfg)["result"] == dict(E=0.5, theta=None)
-    assert R.load_stage(out, "models", dict(cfg, extra=1)) is None       # another setting: redone
+    assert R.load_stage(out, "models", dict(cfg, extra=1)) is None  # another setting: redone
     p = R.stage_path(out, "models")
     good = open(p, "rb").read()
     for name, damage in DAMAGE.items():

@@ -11,6 +11,7 @@ the file's place). Never altered numbers, never another exception.
 
 Profiles (tests/conftest.py): "ci" by default (derandomized), ``PEMBJAX_HYPOTHESIS=deep`` for many more.
 """
+
 import json
 import os
 import shutil
@@ -30,27 +31,59 @@ from dem_helpers import RHO, lattice_packing
 FIXTURES_OK = settings(suppress_health_check=[HealthCheck.function_scoped_fixture])
 NAMES = st.text("abcdefgh_xyz0123456789", min_size=1, max_size=8)
 FLOATS = st.floats(allow_nan=True, allow_infinity=True)
-KEY_VALUES = st.one_of(FLOATS, st.integers(-2**62, 2**62), st.booleans(), st.none(), st.text(max_size=10),
-                       st.lists(st.floats(allow_nan=False), max_size=4))
-ARRAYS = st.dictionaries(NAMES, hnp.arrays(st.sampled_from([np.float64, np.float32, np.int64, np.int32, np.bool_,
-                                                             np.uint8, np.complex128]),
-                                           hnp.array_shapes(min_dims=0, max_dims=3, max_side=5)),
-                         max_size=4)
-JSON_LEAVES = st.one_of(st.floats(allow_nan=False, allow_infinity=False), st.integers(-10**20, 10**20),
-                        st.booleans(), st.none(), st.text(max_size=12))
-JSON_DATA = st.dictionaries(NAMES, st.recursive(JSON_LEAVES, lambda c: st.lists(c, max_size=4)
-                                                | st.dictionaries(NAMES, c, max_size=4), max_leaves=12), max_size=5)
+KEY_VALUES = st.one_of(
+    FLOATS,
+    st.integers(-(2**62), 2**62),
+    st.booleans(),
+    st.none(),
+    st.text(max_size=10),
+    st.lists(st.floats(allow_nan=False), max_size=4),
+)
+ARRAYS = st.dictionaries(
+    NAMES,
+    hnp.arrays(
+        st.sampled_from([np.float64, np.float32, np.int64, np.int32, np.bool_, np.uint8, np.complex128]),
+        hnp.array_shapes(min_dims=0, max_dims=3, max_side=5),
+    ),
+    max_size=4,
+)
+JSON_LEAVES = st.one_of(
+    st.floats(allow_nan=False, allow_infinity=False),
+    st.integers(-(10**20), 10**20),
+    st.booleans(),
+    st.none(),
+    st.text(max_size=12),
+)
+JSON_DATA = st.dictionaries(
+    NAMES,
+    st.recursive(JSON_LEAVES, lambda c: st.lists(c, max_size=4) | st.dictionaries(NAMES, c, max_size=4), max_leaves=12),
+    max_size=5,
+)
 #: damage that may leave every byte a reader uses as it was (a zip timestamp flipped, bytes before a zip
 #: or after it, white space before JSON): the numbers come back unchanged
 UNREAD_BYTES = ("flip", "append", "prepend")
-DAMAGE = ["truncate", "truncate", "flip", "flip", "flip", "empty", "random", "prepend", "append", "other-key",
-          "other-format", "folder"]
+DAMAGE = [
+    "truncate",
+    "truncate",
+    "flip",
+    "flip",
+    "flip",
+    "empty",
+    "random",
+    "prepend",
+    "append",
+    "other-key",
+    "other-format",
+    "folder",
+]
 
 
 def keys():
-    return st.builds(lambda extra, v: dict(kind="test", version=v, **extra),
-                     st.dictionaries(NAMES.filter(lambda s: s not in ("kind", "version")), KEY_VALUES, max_size=4),
-                     st.integers(1, 3))
+    return st.builds(
+        lambda extra, v: dict(kind="test", version=v, **extra),
+        st.dictionaries(NAMES.filter(lambda s: s not in ("kind", "version")), KEY_VALUES, max_size=4),
+        st.integers(1, 3),
+    )
 
 
 def _damage(data, path, good: bytes, other: bytes, how: str) -> None:
@@ -60,7 +93,7 @@ def _damage(data, path, good: bytes, other: bytes, how: str) -> None:
         os.mkdir(path)
         return
     if how == "truncate":
-        bad = good[:data.draw(st.integers(0, len(good) - 1), label="truncate at")]
+        bad = good[: data.draw(st.integers(0, len(good) - 1), label="truncate at")]
     elif how == "flip":
         at, bit = data.draw(st.integers(0, len(good) - 1), label="byte"), data.draw(st.integers(0, 7), label="bit")
         bad = bytearray(good)
@@ -74,15 +107,16 @@ def _damage(data, path, good: bytes, other: bytes, how: str) -> None:
         bad = data.draw(st.binary(min_size=1, max_size=64), label="bytes") + good
     elif how == "append":
         bad = good + data.draw(st.binary(min_size=1, max_size=64), label="bytes")
-    else:                       # other-key / other-format: a sound file, of another key or store format
+    else:  # other-key / other-format: a sound file, of another key or store format
         bad = other
     with open(path, "wb") as f:
         f.write(bad)
 
 
 def _same_arrays(a: dict, b: dict) -> bool:
-    return set(a) == set(b) and all(a[k].dtype == b[k].dtype and a[k].shape == b[k].shape
-                                    and a[k].tobytes() == b[k].tobytes() for k in a)
+    return set(a) == set(b) and all(
+        a[k].dtype == b[k].dtype and a[k].shape == b[k].shape and a[k].tobytes() == b[k].tobytes() for k in a
+    )
 
 
 def _expect_refused(load):
@@ -94,16 +128,22 @@ def _expect_refused(load):
 
 # ------------------------------------------------------------------ the .npz store
 
+
 @FIXTURES_OK
-@given(key=keys(), arrays=ARRAYS, meta=st.dictionaries(NAMES, KEY_VALUES, max_size=3), how=st.sampled_from(DAMAGE),
-       data=st.data())
+@given(
+    key=keys(),
+    arrays=ARRAYS,
+    meta=st.dictionaries(NAMES, KEY_VALUES, max_size=3),
+    how=st.sampled_from(DAMAGE),
+    data=st.data(),
+)
 def test_a_damaged_npz_store_is_never_read_as_numbers(key, arrays, meta, how, data, tmp_path):
     p = str(tmp_path / "x.npz")
     if os.path.isdir(p):
         shutil.rmtree(p)
     store.save(p, key, arrays, meta=meta)
     got = store.load(p, key)
-    assert _same_arrays(got.arrays, arrays) and got.meta == store.canonical(meta)   # the round trip
+    assert _same_arrays(got.arrays, arrays) and got.meta == store.canonical(meta)  # the round trip
     good = open(p, "rb").read()
     other_key = dict(key, version=key["version"] + 1)
     other = str(tmp_path / "other")
@@ -124,18 +164,19 @@ def test_a_damaged_npz_store_is_never_read_as_numbers(key, arrays, meta, how, da
         for mode in ("refuse", "recompute"):
             assert "is a folder" in _expect_refused(lambda: store.load(p, key, on_mismatch=mode))
         return
-    if found is not None:                      # a byte nothing reads: exactly the numbers written
+    if found is not None:  # a byte nothing reads: exactly the numbers written
         assert reason == "ok" and _same_arrays(found.arrays, arrays) and found.meta == store.canonical(meta)
         assert how in UNREAD_BYTES, how
         return
     assert reason.startswith("damaged"), reason
     with pytest.warns(store.StoreWarning, match="recomputing"):
         assert store.load(p, key, on_mismatch=data.draw(st.sampled_from(["refuse", "recompute"]))) is None
-    store.save(p, key, arrays, meta=meta)         # the caller's recomputation overwrites it
+    store.save(p, key, arrays, meta=meta)  # the caller's recomputation overwrites it
     assert _same_arrays(store.load(p, key).arrays, arrays)
 
 
 # ------------------------------------------------------------------ the JSON store
+
 
 @FIXTURES_OK
 @given(key=keys(), doc=JSON_DATA, how=st.sampled_from(DAMAGE), data=st.data())
@@ -175,6 +216,7 @@ def test_a_damaged_json_store_is_never_read_as_numbers(key, doc, how, data, tmp_
 
 # ------------------------------------------------------------------ checkpoints
 
+
 @FIXTURES_OK
 @given(how=st.sampled_from(DAMAGE), data=st.data())
 def test_a_damaged_sample_checkpoint_is_never_read_as_numbers(how, data, tmp_path):
@@ -209,6 +251,7 @@ def test_a_damaged_sample_checkpoint_is_never_read_as_numbers(how, data, tmp_pat
 @pytest.fixture(scope="module")
 def loop_state():
     from pembjax import dem
+
     pos, r = lattice_packing(3, 3)
     sc = dem.Scene(pos, r, density=RHO)
     sc.add_wall((0.0, 0.004), (0.05, 0.004), kind="plane")
@@ -270,5 +313,5 @@ def test_a_damaged_case_folder_file_is_rewritten_or_refused(how, data, tmp_path)
             return
     damaged = [w for w in rec if issubclass(w.category, store.StoreWarning)]
     assert bool(damaged) or how in UNREAD_BYTES, how
-    assert store.read_json(p, key)[1] == "ok"      # sound again (rewritten, or never read as other numbers)
+    assert store.read_json(p, key)[1] == "ok"  # sound again (rewritten, or never read as other numbers)
     assert json.load(open(p))["case"] == key["case"]

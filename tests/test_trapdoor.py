@@ -3,6 +3,7 @@
 One tiny cell (s = 80 mm, b = 40 mm, h = 60 mm, ~350 disks, radius-expansion sample) is built, settled
 and lowered by 2 mm in 4 stages with equilibrium holds once per module (~30 s on 2 cores).
 """
+
 import argparse
 import json
 import os
@@ -21,22 +22,26 @@ S, B, H, DELTA = 0.08, 0.04, 0.06, 0.002
 @pytest.fixture(scope="module")
 def result():
     pos, radii, _ = T.trapdoor_sample(S, H, method="radius_expansion", seed=0, stages=10, steps_per_stage=500)
-    return T.trapdoor_test(S, H, B, delta_max=DELTA, inertial_number_target=1e-3, sample=(pos, radii),
-                           n_records=20, stages=4)
+    return T.trapdoor_test(
+        S, H, B, delta_max=DELTA, inertial_number_target=1e-3, sample=(pos, radii), n_records=20, stages=4
+    )
 
 
-@pytest.mark.parametrize("kw, name", [
-    (dict(s=0.08, b=0.08, h=0.06), "b"),
-    (dict(s=0.08, b=0.1, h=0.06), "b"),
-    (dict(s=0.08, b=0.02, h=0.0), "h"),
-    (dict(s=0.08, b=0.02, h=-0.1), "h"),
-    (dict(s=0.08, b=0.02, h=0.06, delta_max=0.0), "delta_max"),
-    (dict(s=0.08, b=0.02, h=0.06, delta_max=-1e-3), "delta_max"),
-    (dict(s=-0.08, b=0.02, h=0.06), "s"),
-    (dict(s=0.08, b=0.0, h=0.06), "b"),
-    (dict(s=0.08, b=0.02, h=0.06, speed=0.0), "speed"),
-    (dict(s=0.08, b=0.02, h=0.06, lag_fraction=0.0), "lag_fraction"),
-])
+@pytest.mark.parametrize(
+    "kw, name",
+    [
+        (dict(s=0.08, b=0.08, h=0.06), "b"),
+        (dict(s=0.08, b=0.1, h=0.06), "b"),
+        (dict(s=0.08, b=0.02, h=0.0), "h"),
+        (dict(s=0.08, b=0.02, h=-0.1), "h"),
+        (dict(s=0.08, b=0.02, h=0.06, delta_max=0.0), "delta_max"),
+        (dict(s=0.08, b=0.02, h=0.06, delta_max=-1e-3), "delta_max"),
+        (dict(s=-0.08, b=0.02, h=0.06), "s"),
+        (dict(s=0.08, b=0.0, h=0.06), "b"),
+        (dict(s=0.08, b=0.02, h=0.06, speed=0.0), "speed"),
+        (dict(s=0.08, b=0.02, h=0.06, lag_fraction=0.0), "lag_fraction"),
+    ],
+)
 def test_bad_inputs_raise_naming_the_parameter(kw, name):
     with pytest.raises(ValueError, match=rf"^{name} must"):
         T.trapdoor_test(**kw)
@@ -52,7 +57,7 @@ def test_sum_of_wall_forces_equals_weight_at_equilibrium(result):
     np.testing.assert_allclose(result.held_support, 1.0, atol=1e-3)
     np.testing.assert_allclose(result.support, (result.pile_force + result.trapdoor_force) / W, rtol=1e-12)
     # W is the weight of the disks: rho pi r^2 g per m of thickness
-    np.testing.assert_allclose(W, np.sum(T.DENSITY * np.pi * result.radii ** 2) * T.GRAVITY, rtol=1e-12)
+    np.testing.assert_allclose(W, np.sum(T.DENSITY * np.pi * result.radii**2) * T.GRAVITY, rtol=1e-12)
 
 
 def test_geostatic_efficacy_equals_area_ratio(result):
@@ -91,10 +96,11 @@ def test_study_rule_flags(result):
     assert sm["h_gt_s_minus_b"] is True
     assert sm["external_matches_study"] is (result.external_failure_surface is True)
     import dataclasses
+
     low = dataclasses.replace(result, h=0.03)
     assert low.h_exceeds_clear_span is False
     assert low.external_matches_study is (not result.external_failure_surface)
-    assert result.checkpoint == {}            # no checkpoint folder given
+    assert result.checkpoint == {}  # no checkpoint folder given
 
 
 def test_quasi_static_speed_and_inertial_number(result):
@@ -104,8 +110,9 @@ def test_quasi_static_speed_and_inertial_number(result):
     np.testing.assert_allclose(result.inertial_number, I, rtol=1e-12)
     assert result.free_fall_lag <= 0.01 * DELTA * (1 + 1e-9)
     np.testing.assert_allclose(T.speed_for_lag(T.free_fall_lag(0.02)), 0.02, rtol=1e-12)
-    np.testing.assert_allclose(T.inertial_number(T.speed_for_inertial_number(1e-4, 0.4, 0.004, 6e4), 0.4,
-                                                 0.004, 6e4), 1e-4, rtol=1e-12)
+    np.testing.assert_allclose(
+        T.inertial_number(T.speed_for_inertial_number(1e-4, 0.4, 0.004, 6e4), 0.4, 0.004, 6e4), 1e-4, rtol=1e-12
+    )
 
 
 def test_unit_weight_from_stress_depth_slope(result):
@@ -156,8 +163,23 @@ def _parser():
 
 def test_cli_json_keys(result, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(T, "trapdoor_test", lambda *a, **k: result)
-    args = _parser().parse_args(["trapdoor", "--s", str(S), "--h", str(H), "--b", str(B), "--delta",
-                                 str(DELTA), "--json", "--no-models", "--out", str(tmp_path)])
+    args = _parser().parse_args(
+        [
+            "trapdoor",
+            "--s",
+            str(S),
+            "--h",
+            str(H),
+            "--b",
+            str(B),
+            "--delta",
+            str(DELTA),
+            "--json",
+            "--no-models",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert args.func(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["efficacy"] == pytest.approx(float(result.held_efficacy[-1]))
@@ -175,10 +197,15 @@ def test_cli_json_keys(result, tmp_path, monkeypatch, capsys):
         assert os.path.exists(f)
 
 
-@pytest.mark.parametrize("argv, name", [
-    (["--b", "0.4"], "b"), (["--h", "0"], "--h"), (["--delta", "-0.001"], "--delta"),
-    (["--speed", "0"], "--speed"),
-])
+@pytest.mark.parametrize(
+    "argv, name",
+    [
+        (["--b", "0.4"], "b"),
+        (["--h", "0"], "--h"),
+        (["--delta", "-0.001"], "--delta"),
+        (["--speed", "0"], "--speed"),
+    ],
+)
 def test_cli_rejects_bad_inputs(argv, name, tmp_path, capsys):
     # through the entry point, which turns the UsageError into one line and exit status 2
     assert cli.main(["trapdoor", "--out", str(tmp_path / "out")] + argv) == 2
@@ -189,6 +216,7 @@ def test_cli_rejects_bad_inputs(argv, name, tmp_path, capsys):
 def test_measurement_circles_match_region_stress(result):
     import jax.numpy as jnp
     from pembjax.dem import observables
+
     config, state, params = result.config, result.state, result.params
     r = result.radii
     m = T.particle_stress_moments(config, state, params)
@@ -219,9 +247,9 @@ def _synthetic(s, b, theta_deg, y_stable, top=0.4, cell=0.01):
     x = (np.arange(int(round(s / cell))) + 0.5) * cell
     y = (np.arange(int(round(top / cell))) + 0.5) * cell
     X, Y = np.meshgrid(x, y)
-    edge = 0.5 * b - Y / np.tan(np.radians(theta_deg))            # outward-leaning external surface
+    edge = 0.5 * b - Y / np.tan(np.radians(theta_deg))  # outward-leaning external surface
     moving = (np.minimum(X, s - X) >= edge) & (Y < y_stable)
-    core = np.minimum(X, s - X) >= 0.5 * b + 0.1 * Y                # active zone (internal surface)
+    core = np.minimum(X, s - X) >= 0.5 * b + 0.1 * Y  # active zone (internal surface)
     w = np.where(moving, np.where(core, 1.0, 0.5), 0.0)
     return dict(x=x, y=y, ux=np.zeros_like(w), uy=-0.01 * w, count=np.ones_like(w))
 
@@ -255,13 +283,31 @@ def test_failure_surfaces_on_synthetic_fields():
 
 def test_grid_cli_writes_an_efficacy_csv(result, tmp_path, monkeypatch, capsys):
     from pembjax.arching.data import load_efficacy_csv
+
     calls = []
     monkeypatch.setattr(T, "trapdoor_test", lambda *a, **k: calls.append((a, k)) or result)
-    args = _parser().parse_args(["trapdoor-grid", "--s", "0.08", "--h", "0.06,0.07", "--b", str(B),
-                                 "--delta", str(DELTA), "--stages", "4", "--json", "--jobs", "1",
-                                 "--out", str(tmp_path)])       # in this process: the stand-in is seen
+    args = _parser().parse_args(
+        [
+            "trapdoor-grid",
+            "--s",
+            "0.08",
+            "--h",
+            "0.06,0.07",
+            "--b",
+            str(B),
+            "--delta",
+            str(DELTA),
+            "--stages",
+            "4",
+            "--json",
+            "--jobs",
+            "1",
+            "--out",
+            str(tmp_path),
+        ]
+    )  # in this process: the stand-in is seen
     assert args.func(args) == 0
-    cases = [c[0][0] for c in calls]                             # the grid passes one TrapdoorCase per run
+    cases = [c[0][0] for c in calls]  # the grid passes one TrapdoorCase per run
     assert [(c.s, c.h, c.b) for c in cases] == [(0.08, 0.06, B), (0.08, 0.07, B)]
     assert all(c.stages == 4 and c.hold and not c.settle_frictionless for c in cases)
     out = json.loads(capsys.readouterr().out)
@@ -270,8 +316,9 @@ def test_grid_cli_writes_an_efficacy_csv(result, tmp_path, monkeypatch, capsys):
     np.testing.assert_allclose(data["E"], result.held_efficacy[-1], rtol=1e-15)
     assert np.all(np.isfinite(data["sigma_E"]))
     # bad grid values are refused before any run
-    assert cli.main(["trapdoor-grid", "--s", "0.08", "--h", "0.06,-1", "--b", "0.02",
-                     "--out", str(tmp_path / "bad")]) == 2
+    assert (
+        cli.main(["trapdoor-grid", "--s", "0.08", "--h", "0.06,-1", "--b", "0.02", "--out", str(tmp_path / "bad")]) == 2
+    )
     assert "--h must" in capsys.readouterr().err and not os.path.exists(tmp_path / "bad")
 
 
@@ -287,9 +334,10 @@ def test_settle_frictionless_first(result, monkeypatch):
             raise Stop
         return config, state, dict(steps=0, imbalance=0.0, vmax=0.0, wall_time_s=0.0)
 
-    monkeypatch.setattr(T.run, "settle", fake_settle)     # where trapdoor_test looks it up
+    monkeypatch.setattr(T.run, "settle", fake_settle)  # where trapdoor_test looks it up
     with pytest.raises(Stop):
-        T.trapdoor_test(S, H, B, delta_max=DELTA, sample=(result.positions_start, result.radii),
-                        settle_frictionless=True)
+        T.trapdoor_test(
+            S, H, B, delta_max=DELTA, sample=(result.positions_start, result.radii), settle_frictionless=True
+        )
     assert seen[0] == (0.0, [0.0] * 7)
     assert seen[1][0] == T.MU and seen[1][1][:5] == [T.MU] * 5 and seen[1][1][5:] == [0.0, 0.0]

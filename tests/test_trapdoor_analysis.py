@@ -1,11 +1,12 @@
 """The trapdoor analysis on a hand-made stored state (positions written to an .npz by numpy; no DEM run),
 against hand-computed values."""
+
 import numpy as np
 import pytest
 
 from pembjax.scenes import trapdoor as T
 
-S, B, TOP, CELL, DELTA = 0.2, 0.08, 0.1, 0.01, 0.01     # 20 x 10 cells of 10 mm; b/2 = 40 mm
+S, B, TOP, CELL, DELTA = 0.2, 0.08, 0.1, 0.01, 0.01  # 20 x 10 cells of 10 mm; b/2 = 40 mm
 NX, NY = 20, 10
 #: the settlement w = -u_y / delta per cell: an inclined external boundary leaning out over the cap
 #: (first moving column 3, 2, 1 in rows 0, 1, 2: 45 degrees, one cell per row), an active core two
@@ -17,7 +18,7 @@ def _w():
     w = np.zeros((NY, NX))
     for j, i0 in EDGE.items():
         for i in range(NX):
-            k = min(i, NX - 1 - i)                  # column counted from the nearer pile centre line
+            k = min(i, NX - 1 - i)  # column counted from the nearer pile centre line
             w[j, i] = 1.0 if k >= i0 + 2 else 0.5 if k >= i0 else 0.0
     return w
 
@@ -45,7 +46,7 @@ def test_displacement_field_of_a_rigid_shift(tmp_path):
     np.testing.assert_allclose(d["uy"], -0.002, rtol=1e-12)
     # disks above the top go to the top row, below the base to the bottom row; an empty cell is NaN
     extra = np.array([[0.005, 0.15], [0.005, -0.01], [0.195, 0.0999], [0.105, 0.055]])
-    q0 = np.r_[p0[:-1], extra]                                  # the last cell (top right) loses its disk ...
+    q0 = np.r_[p0[:-1], extra]  # the last cell (top right) loses its disk ...
     u = np.r_[np.zeros((len(p0) - 1, 2)), [[0.0, -0.004], [0.0, -0.002], [0.001, 0.0], [0.0, 0.0]]]
     d = T.displacement_field(q0, q0 + u, S, TOP, cell=CELL)
     assert d["count"][NY - 1, 0] == 2 and d["uy"][NY - 1, 0] == pytest.approx(-0.002)
@@ -61,12 +62,12 @@ def test_failure_surfaces_of_a_known_inclined_boundary(tmp_path, reference):
     p0, p1, _ = _stored_state(tmp_path)
     d = T.displacement_field(p0, p1, S, TOP, cell=CELL)
     np.testing.assert_allclose(-d["uy"] / DELTA, _w(), rtol=1e-12, atol=1e-15)
-    out = T.failure_surfaces(d, S, B, DELTA, reference=reference)   # column 0 at rest: the same either way
+    out = T.failure_surfaces(d, S, B, DELTA, reference=reference)  # column 0 at rest: the same either way
     np.testing.assert_allclose(out["external"], [(0.035, 0.005), (0.025, 0.015), (0.015, 0.025)], rtol=1e-12)
     np.testing.assert_allclose(out["internal"], [(0.055, 0.005), (0.045, 0.015), (0.035, 0.025)], rtol=1e-12)
-    assert out["external_exists"]                      # rows 3-9 at rest span the cell above the moving zone
+    assert out["external_exists"]  # rows 3-9 at rest span the cell above the moving zone
     assert out["rows_stable"].tolist() == [False] * 3 + [True] * 7
-    np.testing.assert_allclose(out["point_b"], (0.015, 0.025), rtol=1e-12)    # farthest over the cap: row 2, column 1
+    np.testing.assert_allclose(out["point_b"], (0.015, 0.025), rtol=1e-12)  # farthest over the cap: row 2, column 1
     assert out["theta_deg"] == pytest.approx(45.0, abs=1e-9)  # O = (b/2, 0) = (0.04, 0) to B
     assert out["outward_reach"] == pytest.approx(0.04 - 0.015)
     zone = out["zone"]
@@ -77,7 +78,7 @@ def test_failure_surfaces_of_a_known_inclined_boundary(tmp_path, reference):
 
 def test_moving_zone_up_to_the_surface_has_no_external_surface(tmp_path):
     p0, _, _ = _stored_state(tmp_path)
-    w = np.tile(_w()[2], (NY, 1))                              # every row moves like row 2
+    w = np.tile(_w()[2], (NY, 1))  # every row moves like row 2
     p1 = p0 - np.c_[np.zeros(len(p0)), DELTA * w.ravel()]
     out = T.failure_surfaces(T.displacement_field(p0, p1, S, TOP, cell=CELL), S, B, DELTA)
     assert not out["external_exists"] and out["theta_deg"] is None and out["point_b"] is None
@@ -95,7 +96,7 @@ def test_surface_height_unit_weight_and_circle_stresses_by_hand():
         T.unit_weight_from_slope(y[:1], y[:1])
     m = np.arange(16, dtype=float).reshape(4, 2, 2)
     sig = T.circle_stresses(m, pos, r, [[0.004, 0.03], [0.1, 0.1]], 0.021)
-    np.testing.assert_allclose(sig[0], (m[0] + m[1] + m[2]) / (np.pi * 0.021 ** 2), rtol=1e-12)  # 4th: 0.026 away
+    np.testing.assert_allclose(sig[0], (m[0] + m[1] + m[2]) / (np.pi * 0.021**2), rtol=1e-12)  # 4th: 0.026 away
     assert np.all(sig[1] == 0.0)
     assert T.outward_reach([(0.01, 0.0), (0.03, 0.02)], 0.08) == pytest.approx(0.03)
     assert T.outward_reach([], 0.08) is None

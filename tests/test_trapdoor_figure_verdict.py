@@ -5,6 +5,7 @@ from above by a stable zone (accepted), the same with the moving zone up to the 
 moving zone at all (rejected). The figure's legend is read through its matplotlib objects; the numbers
 that decided the verdict must be in the result's summary, the trapdoor CLI's JSON and the reproduce report.
 """
+
 import argparse
 import json
 
@@ -39,16 +40,47 @@ def _result(disp):
     n = 4
     z = np.zeros(n)
     return T.TrapdoorResult(
-        s=S, b=B, h=TOP, n_particles=10, weight=1.0, surface=TOP, porosity=0.2, unit_weight=6e4,
-        unit_weight_mean=6e4, equilibrium_imbalance=0.0, stress_y=z, stress_zz=z, stress_xx=z, speed=1e-3,
-        inertial_number=1e-4, free_fall_lag=0.0, delta=np.linspace(0, DELTA, n), pile_force=z, trapdoor_force=z,
-        efficacy=np.linspace(0.3, 0.5, n), pile_stress=z, soil_stress=z, support=np.ones(n),
-        held_delta=np.linspace(0, DELTA, n), held_efficacy=np.linspace(0.3, 0.5, n), held_pile_stress=z,
-        held_soil_stress=z, held_support=np.ones(n), positions_start=np.zeros((10, 2)),
-        positions_end=np.zeros((10, 2)), radii=np.full(10, 0.002), displacement=disp, surfaces=surf,
-        external_failure_surface=bool(surf["external_exists"]), theta_deg=surf["theta_deg"], k_external=None,
-        field_initial=dict(k=z), field_final=dict(k=z), steps=dict(settle=1, lower=2, hold=3),
-        wall_time_s=dict(total=1.0))
+        s=S,
+        b=B,
+        h=TOP,
+        n_particles=10,
+        weight=1.0,
+        surface=TOP,
+        porosity=0.2,
+        unit_weight=6e4,
+        unit_weight_mean=6e4,
+        equilibrium_imbalance=0.0,
+        stress_y=z,
+        stress_zz=z,
+        stress_xx=z,
+        speed=1e-3,
+        inertial_number=1e-4,
+        free_fall_lag=0.0,
+        delta=np.linspace(0, DELTA, n),
+        pile_force=z,
+        trapdoor_force=z,
+        efficacy=np.linspace(0.3, 0.5, n),
+        pile_stress=z,
+        soil_stress=z,
+        support=np.ones(n),
+        held_delta=np.linspace(0, DELTA, n),
+        held_efficacy=np.linspace(0.3, 0.5, n),
+        held_pile_stress=z,
+        held_soil_stress=z,
+        held_support=np.ones(n),
+        positions_start=np.zeros((10, 2)),
+        positions_end=np.zeros((10, 2)),
+        radii=np.full(10, 0.002),
+        displacement=disp,
+        surfaces=surf,
+        external_failure_surface=bool(surf["external_exists"]),
+        theta_deg=surf["theta_deg"],
+        k_external=None,
+        field_initial=dict(k=z),
+        field_final=dict(k=z),
+        steps=dict(settle=1, lower=2, hold=3),
+        wall_time_s=dict(total=1.0),
+    )
 
 
 def _accepted_with_a_stray_row():
@@ -74,7 +106,7 @@ def test_accepted_surface_is_labelled_and_stray_candidates_are_grey(tmp_path):
     res = _result(_accepted_with_a_stray_row())
     sf = res.surfaces
     assert res.external_failure_surface and sf["external_exists"]
-    assert [p[1] for p in sf["external_rejected"]] == [pytest.approx(0.125)]     # above the stable row
+    assert [p[1] for p in sf["external_rejected"]] == [pytest.approx(0.125)]  # above the stable row
     assert all(p[1] < 0.06 for p in sf["external_accepted"]) and len(sf["external_accepted"]) == 6
     assert sorted(sf["external_accepted"] + sf["external_rejected"]) == sorted(sf["external"])
     ax, labels = _legend(res, tmp_path, "accepted")
@@ -98,8 +130,7 @@ def test_accepted_surface_is_labelled_and_stray_candidates_are_grey(tmp_path):
     assert c["theta_deg"] == pytest.approx(res.theta_deg) and c["point_b"] == pytest.approx(list(sf["point_b"]))
 
 
-@pytest.mark.parametrize("y_stable, why", [(1.0, "the moving zone reaches the surface"),
-                                           (0.0, "no moving zone")])
+@pytest.mark.parametrize("y_stable, why", [(1.0, "the moving zone reaches the surface"), (0.0, "no moving zone")])
 def test_rejected_surface_is_not_labelled_external(tmp_path, y_stable, why):
     res = _result(_synthetic(y_stable))
     assert not res.external_failure_surface and res.theta_deg is None
@@ -110,7 +141,7 @@ def test_rejected_surface_is_not_labelled_external(tmp_path, y_stable, why):
     assert why in verdict.replace("\n", " ")
     assert "verdict: no external failure surface" in ax.get_title()
     cand = [lb for lb in labels if lb.startswith("candidate points")]
-    if y_stable > 0:                       # one candidate per row, all drawn grey and hollow
+    if y_stable > 0:  # one candidate per row, all drawn grey and hollow
         assert len(cand) == 1 and cand[0].endswith("rejected")
         (line,) = _marker_lines(ax, cand[0])
         assert line.get_markerfacecolor() == "none" and len(line.get_xdata()) == int(round(TOP / 0.01))
@@ -128,20 +159,38 @@ def test_rejected_surface_is_not_labelled_external(tmp_path, y_stable, why):
 def test_summary_json_is_strict_and_carries_the_criteria():
     for disp, accepted in ((_synthetic(0.06), True), (_synthetic(1.0), False), (_synthetic(0.0), False)):
         sm = _result(disp).summary()
-        text = json.dumps(sm["external_criteria"], allow_nan=False)      # no NaN: null where n/a
+        text = json.dumps(sm["external_criteria"], allow_nan=False)  # no NaN: null where n/a
         c = json.loads(text)
         assert c["accepted"] is sm["external_failure_surface"] is accepted
         assert sm["external_reason"] == c["reason"] and c["reason"]
-        for k in ("f_external", "f_internal", "reference", "measure", "moving_row_y", "moving_row_w_max",
-                  "rows_above_moving", "rows_above_w_max_min", "rows_above_w_max_min_y", "stable_row_y",
-                  "stable_row_w_max", "top_row_w_max", "n_candidate_points", "n_accepted_points", "theta_deg",
-                  "point_b", "outward_reach"):
+        for k in (
+            "f_external",
+            "f_internal",
+            "reference",
+            "measure",
+            "moving_row_y",
+            "moving_row_w_max",
+            "rows_above_moving",
+            "rows_above_w_max_min",
+            "rows_above_w_max_min_y",
+            "stable_row_y",
+            "stable_row_w_max",
+            "top_row_w_max",
+            "n_candidate_points",
+            "n_accepted_points",
+            "theta_deg",
+            "point_b",
+            "outward_reach",
+        ):
             assert k in c, k
         assert (c["stable_row_y"] is not None) is accepted and (c["theta_deg"] is not None) is accepted
     # a surfaces dict made without the criteria (older stored results) still summarises and plots
     res = _result(_synthetic(0.06))
-    res.surfaces = {k: v for k, v in res.surfaces.items() if k not in ("external_criteria", "external_accepted",
-                                                                       "external_rejected")}
+    res.surfaces = {
+        k: v
+        for k, v in res.surfaces.items()
+        if k not in ("external_criteria", "external_accepted", "external_rejected")
+    }
     assert res.summary()["external_criteria"] is None and res.summary()["external_reason"] is None
     assert any(lb.startswith(EXT) for lb in T.legend_labels(T.plot_displacement(res)[1]))
 
@@ -151,8 +200,23 @@ def test_trapdoor_cli_json_and_reproduce_report_carry_the_criteria(tmp_path, mon
     monkeypatch.setattr(T, "trapdoor_test", lambda *a, **k: res)
     p = argparse.ArgumentParser()
     trapdoor_cli.register(p.add_subparsers(dest="command"))
-    args = p.parse_args(["trapdoor", "--s", str(S), "--h", str(TOP), "--b", str(B), "--delta", str(DELTA),
-                         "--json", "--no-models", "--out", str(tmp_path / "td")])
+    args = p.parse_args(
+        [
+            "trapdoor",
+            "--s",
+            str(S),
+            "--h",
+            str(TOP),
+            "--b",
+            str(B),
+            "--delta",
+            str(DELTA),
+            "--json",
+            "--no-models",
+            "--out",
+            str(tmp_path / "td"),
+        ]
+    )
     assert args.func(args) == 0
     out = json.loads(capsys.readouterr().out)
     stored = json.loads((tmp_path / "td" / "trapdoor_summary.json").read_text())
@@ -167,8 +231,9 @@ def test_trapdoor_cli_json_and_reproduce_report_carry_the_criteria(tmp_path, mon
     R.build_report(str(tmp_path), "tiny", {"trapdoor_x": sm}, timing, ["reproduce"])
     rep = json.loads((tmp_path / "report.json").read_text())
     c = rep["cases"][0]["external_criteria"]
-    assert c["accepted"] is False and c["rows_above_w_max_min"] == pytest.approx(sm["external_criteria"]
-                                                                                ["rows_above_w_max_min"])
+    assert c["accepted"] is False and c["rows_above_w_max_min"] == pytest.approx(
+        sm["external_criteria"]["rows_above_w_max_min"]
+    )
     md = (tmp_path / "report.md").read_text()
     assert "**no external failure surface**" in md and "< f_external = 0.1 | no |" in md
     assert f"| {c['moving_row_w_max']:.3f} | >= f_external = 0.1 | yes |" in md

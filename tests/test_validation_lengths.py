@@ -6,6 +6,7 @@ traceback. Each probe here runs in-process through :func:`pembjax.cli.main` with
 expensive entry point replaced by one that fails the test if reached: the refusal must be one line
 naming the option (status 2), nothing on stdout, no ``--out`` created.
 """
+
 import json
 import os
 
@@ -38,12 +39,15 @@ def _refused(rc, out, err, command, option, out_dir):
 @pytest.fixture
 def no_work(monkeypatch):
     """The expensive first step of every command here fails the test if it is reached."""
+
     def reached(*a, **k):
         raise AssertionError("the expensive step was reached")
+
     import pembjax.scenes.biaxial as B
     import pembjax.scenes.trapdoor as T
     from pembjax.scenes.reproduce import cli as reproduce_cli
     from pembjax.scenes.trapdoor import grid as G
+
     monkeypatch.setattr(B, "biaxial_sample", reached)
     monkeypatch.setattr(T, "trapdoor_test", reached)
     monkeypatch.setattr(G, "run_grid", reached)
@@ -55,14 +59,21 @@ MANY_S = ",".join(f"{0.3 + 0.001 * k:.3f}" for k in range(100))
 
 PROBES = [
     # biaxial: the sample side (calibrate's 2 m bound), and what the platen speed and step count come from
-    ("biaxial", ["--size", "1e200"], "--size"), ("biaxial", ["--size", "2.5"], "--size"),
-    ("biaxial", ["--confining", "20e3,1e300"], "--confining"), ("biaxial", ["--confining", "1e-300"], "--confining"),
-    ("biaxial", ["--inertial", "1e-300"], "--inertial"), ("biaxial", ["--mu", "1e300"], "--mu"),
-    ("biaxial", ["--wall-mu", "1e300"], "--wall-mu"), ("biaxial", ["--records", "1000000000"], "--records"),
+    ("biaxial", ["--size", "1e200"], "--size"),
+    ("biaxial", ["--size", "2.5"], "--size"),
+    ("biaxial", ["--confining", "20e3,1e300"], "--confining"),
+    ("biaxial", ["--confining", "1e-300"], "--confining"),
+    ("biaxial", ["--inertial", "1e-300"], "--inertial"),
+    ("biaxial", ["--mu", "1e300"], "--mu"),
+    ("biaxial", ["--wall-mu", "1e300"], "--wall-mu"),
+    ("biaxial", ["--records", "1000000000"], "--records"),
     # trapdoor: every length, the speed / inertial number the lowering steps come from, the counts
-    ("trapdoor", ["--s", "1e200", "--h", "1e200"], "--s"), ("trapdoor", ["--h", "1e200"], "--h"),
-    ("trapdoor", ["--b", "1e200"], "--b"), ("trapdoor", ["--s", "2000"], "--s"),
-    ("trapdoor", ["--speed", "1e-300"], "--speed"), ("trapdoor", ["--speed", "1e200"], "--speed"),
+    ("trapdoor", ["--s", "1e200", "--h", "1e200"], "--s"),
+    ("trapdoor", ["--h", "1e200"], "--h"),
+    ("trapdoor", ["--b", "1e200"], "--b"),
+    ("trapdoor", ["--s", "2000"], "--s"),
+    ("trapdoor", ["--speed", "1e-300"], "--speed"),
+    ("trapdoor", ["--speed", "1e200"], "--speed"),
     ("trapdoor", ["--inertial-number", "1e-300"], "--inertial-number"),
     ("trapdoor", ["--records", "1000000000000"], "--records"),
     ("trapdoor", ["--checkpoint-every", "1000000000000"], "--checkpoint-every"),
@@ -70,13 +81,15 @@ PROBES = [
     ("trapdoor", ["--sample-options", '{"max_equilibrium_steps": 1000000000000000000000}'], "--sample-options"),
     ("trapdoor", ["--sample-options", '{"diameters": [0.003, 1e200]}'], "--sample-options"),
     # trapdoor-grid: the lists, and the number of cases they make
-    ("trapdoor-grid", ["--s", "0.32,1e200"], "--s"), ("trapdoor-grid", ["--h", "0.2,1e200"], "--h"),
-    ("trapdoor-grid", ["--b", "1e200"], "--b"), ("trapdoor-grid", ["--speed", "1e-300"], "--speed"),
+    ("trapdoor-grid", ["--s", "0.32,1e200"], "--s"),
+    ("trapdoor-grid", ["--h", "0.2,1e200"], "--h"),
+    ("trapdoor-grid", ["--b", "1e200"], "--b"),
+    ("trapdoor-grid", ["--speed", "1e-300"], "--speed"),
     ("trapdoor-grid", ["--inertial-number", "1e-300"], "--inertial-number"),
     ("trapdoor-grid", ["--s", MANY_S, "--h", MANY_H], "--s/--h/--seed"),
     # reproduce: the lowering's inertial number and the seed
     ("reproduce", ["--inertial-number", "1e-300"], "--inertial-number"),
-    ("reproduce", ["--seed", str(2 ** 40)], "--seed"),
+    ("reproduce", ["--seed", str(2**40)], "--seed"),
 ]
 
 
@@ -89,11 +102,14 @@ def test_lengths_and_counts_are_bounded_before_any_arithmetic(command, argv, opt
 
 def test_the_refusal_gives_the_range_and_its_unit(tmp_path, capsys, no_work):
     rc, out, err = _main(["trapdoor", "--out", str(tmp_path / "out"), "--s", "1e200", "--h", "1e200"], capsys)
-    assert rc == 2 and err.strip() == "pembjax trapdoor: error: --s must be a finite number in " \
-                                      f"(0, {LENGTH_MAX:g}] m; got 1e+200", err
+    assert (
+        rc == 2
+        and err.strip() == f"pembjax trapdoor: error: --s must be a finite number in (0, {LENGTH_MAX:g}] m; got 1e+200"
+    ), err
     rc, out, err = _main(["biaxial", "--out", str(tmp_path / "out"), "--size", "1e200"], capsys)
-    assert rc == 2 and err.strip() == "pembjax biaxial: error: --size must be a finite number in [0.02, 2] m; " \
-                                      "got 1e+200", err
+    assert (
+        rc == 2 and err.strip() == "pembjax biaxial: error: --size must be a finite number in [0.02, 2] m; got 1e+200"
+    ), err
 
 
 def test_a_large_cell_within_the_bound_still_gets_the_memory_refusal(tmp_path, capsys, no_work):
@@ -104,8 +120,11 @@ def test_a_large_cell_within_the_bound_still_gets_the_memory_refusal(tmp_path, c
 
 @pytest.mark.parametrize("command", ["arching", "arching-sweep"])
 def test_arching_lengths_share_the_bound(command, tmp_path, capsys):
-    argv = [command, "--s", "0.45", "--b", "0.1", "--h", "0.6"] if command == "arching" else \
-        [command, "--out", str(tmp_path / "out")]
+    argv = (
+        [command, "--s", "0.45", "--b", "0.1", "--h", "0.6"]
+        if command == "arching"
+        else [command, "--out", str(tmp_path / "out")]
+    )
     rc, out, err = _main(argv + ["--b", str(2 * LENGTH_MAX)], capsys)
     _refused(rc, out, err, command, "--b", tmp_path / "out")
     assert f"{LENGTH_MAX:g}] m" in err
@@ -124,12 +143,28 @@ def test_length_validator():
 def test_in_range_values_are_accepted(tmp_path, capsys, monkeypatch):
     """The bounds refuse typos, not the study's values: the checks pass and the run starts (stand-in)."""
     import pembjax.scenes.trapdoor as T
+
     seen = []
 
     def stop(case, **k):
         seen.append(case)
-        raise KeyboardInterrupt          # the run was reached: stop there (status 130)
+        raise KeyboardInterrupt  # the run was reached: stop there (status 130)
+
     monkeypatch.setattr(T, "trapdoor_test", stop)
-    rc, out, err = _main(["trapdoor", "--out", str(tmp_path / "out"), "--s", "0.55", "--h", "1.2", "--speed", "0.05",
-                          "--sample-options", json.dumps({"lift": 0.1})], capsys)
+    rc, out, err = _main(
+        [
+            "trapdoor",
+            "--out",
+            str(tmp_path / "out"),
+            "--s",
+            "0.55",
+            "--h",
+            "1.2",
+            "--speed",
+            "0.05",
+            "--sample-options",
+            json.dumps({"lift": 0.1}),
+        ],
+        capsys,
+    )
     assert rc == 130 and len(seen) == 1 and seen[0].s == 0.55 and seen[0].speed == 0.05, err

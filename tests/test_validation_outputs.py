@@ -7,6 +7,7 @@ trapdoor-grid's ``<out>/cases/<case>/checkpoint/`` and the files beside ``cases/
 ``--checkpoint-dir``, biaxial's, arching-sweep's and calibrate's ``--out``. Each command's expensive
 entry point is replaced by one that fails the test if it is reached.
 """
+
 import os
 
 import pytest
@@ -15,7 +16,7 @@ from pembjax import cli
 from pembjax.cli_common import check_output_tree
 from pembjax.errors import UsageError
 
-GRID_CASE = os.path.join("cases", "s320_b100_h400mm")      # the case of trapdoor-grid's defaults
+GRID_CASE = os.path.join("cases", "s320_b100_h400mm")  # the case of trapdoor-grid's defaults
 
 
 def _main(argv, capsys):
@@ -48,6 +49,7 @@ def no_work(monkeypatch):
     from pembjax.arching import sweep
     from pembjax.scenes.reproduce import cli as reproduce_cli
     from pembjax.scenes.trapdoor import grid as G
+
     monkeypatch.setattr(B, "biaxial_sample", _reached)
     monkeypatch.setattr(T, "trapdoor_test", _reached)
     monkeypatch.setattr(G, "run_grid", _reached)
@@ -72,18 +74,20 @@ FILE_NOT_FOLDER, FOLDER_NOT_FILE = "is a file, a folder must go there", "is a fo
 
 # ------------------------------------------------------------------ the checker itself
 
+
 def test_check_output_tree_walks_every_planned_path(tmp_path):
     _make(tmp_path, "a/b", "file")
     with pytest.raises(UsageError, match=f"^--x: {tmp_path / 'a' / 'b'} {FILE_NOT_FOLDER}$"):
         check_output_tree("--x", tmp_path, folders=["a/b/c"])
     with pytest.raises(UsageError, match=f"^--x: {tmp_path / 'a' / 'b'} {FILE_NOT_FOLDER}$"):
-        check_output_tree("--x", tmp_path, files=["a/b/c.json"])         # a file's folders too
+        check_output_tree("--x", tmp_path, files=["a/b/c.json"])  # a file's folders too
     _make(tmp_path, "d/e.json", "dir")
     with pytest.raises(UsageError, match=f"^--x: {tmp_path / 'd' / 'e.json'} {FOLDER_NOT_FILE}$"):
         check_output_tree("--x", tmp_path, files=["d/e.json"])
     # a sound plan passes and creates nothing below the root
-    assert check_output_tree("--x", tmp_path / "new", folders=["f/g"], files=["f/g/h.npz", "i.csv"]) == \
-        str(tmp_path / "new")
+    assert check_output_tree("--x", tmp_path / "new", folders=["f/g"], files=["f/g/h.npz", "i.csv"]) == str(
+        tmp_path / "new"
+    )
     assert os.listdir(tmp_path / "new") == []
 
 
@@ -128,13 +132,16 @@ def _writable(folder):
 # ------------------------------------------------------------------ trapdoor-grid
 
 GRID_PROBES = [
-    ("cases", "file", FILE_NOT_FOLDER), (GRID_CASE, "file", FILE_NOT_FOLDER),
+    ("cases", "file", FILE_NOT_FOLDER),
+    (GRID_CASE, "file", FILE_NOT_FOLDER),
     (os.path.join(GRID_CASE, "checkpoint"), "file", FILE_NOT_FOLDER),
     (os.path.join(GRID_CASE, "checkpoint", "case.json"), "dir", FOLDER_NOT_FILE),
     (os.path.join(GRID_CASE, "summary.json"), "dir", FOLDER_NOT_FILE),
     (os.path.join(GRID_CASE, "result.npz"), "dir", FOLDER_NOT_FILE),
-    ("lifts", "file", FILE_NOT_FOLDER), ("trapdoor_grid.csv", "dir", FOLDER_NOT_FILE),
-    ("trapdoor_grid_table.csv", "dir", FOLDER_NOT_FILE), ("trapdoor_grid.json", "dir", FOLDER_NOT_FILE),
+    ("lifts", "file", FILE_NOT_FOLDER),
+    ("trapdoor_grid.csv", "dir", FOLDER_NOT_FILE),
+    ("trapdoor_grid_table.csv", "dir", FOLDER_NOT_FILE),
+    ("trapdoor_grid.json", "dir", FOLDER_NOT_FILE),
     ("trapdoor_grid_efficacy.png", "dir", FOLDER_NOT_FILE),
 ]
 
@@ -146,7 +153,7 @@ def test_grid_tree_is_checked_before_any_case(rel, kind, what, tmp_path, capsys,
     before = sorted(os.walk(out))
     rc, o, err = _main(["trapdoor-grid", "--out", str(out)], capsys)
     _refused(rc, o, err, "trapdoor-grid", "--out", bad, what)
-    assert sorted(os.walk(out)) == before                   # nothing made in --out
+    assert sorted(os.walk(out)) == before  # nothing made in --out
 
 
 def test_grid_seed_files_are_checked_with_several_seeds(tmp_path, capsys, no_work):
@@ -165,8 +172,10 @@ def test_grid_report_checks_the_files_it_writes(tmp_path, capsys, no_work):
 
 # ------------------------------------------------------------------ reproduce
 
+
 def _reproduce_tree(out):
     from pembjax.scenes.reproduce.pipeline import planned_tree
+
     return planned_tree(str(out), "tiny")
 
 
@@ -174,12 +183,17 @@ def _reproduce_probes():
     folders, files = _reproduce_tree("OUT")
     case = next(f for f in folders if f.startswith("trapdoor_"))
     checkpoint = next(f for f in folders if f.endswith(".checkpoint"))
-    return [("stages", "file", FILE_NOT_FOLDER), (os.path.join("stages", "lifts"), "file", FILE_NOT_FOLDER),
-            (checkpoint, "file", FILE_NOT_FOLDER), (case, "file", FILE_NOT_FOLDER),
-            (os.path.join("stages", "fit.json"), "dir", FOLDER_NOT_FILE),
-            (os.path.join("stages", "biaxial_sample.npz"), "dir", FOLDER_NOT_FILE),
-            (os.path.join(case, "trapdoor_result.npz"), "dir", FOLDER_NOT_FILE),
-            ("report.md", "dir", FOLDER_NOT_FILE), ("biaxial_curves.csv", "dir", FOLDER_NOT_FILE)]
+    return [
+        ("stages", "file", FILE_NOT_FOLDER),
+        (os.path.join("stages", "lifts"), "file", FILE_NOT_FOLDER),
+        (checkpoint, "file", FILE_NOT_FOLDER),
+        (case, "file", FILE_NOT_FOLDER),
+        (os.path.join("stages", "fit.json"), "dir", FOLDER_NOT_FILE),
+        (os.path.join("stages", "biaxial_sample.npz"), "dir", FOLDER_NOT_FILE),
+        (os.path.join(case, "trapdoor_result.npz"), "dir", FOLDER_NOT_FILE),
+        ("report.md", "dir", FOLDER_NOT_FILE),
+        ("biaxial_curves.csv", "dir", FOLDER_NOT_FILE),
+    ]
 
 
 @pytest.mark.parametrize("rel, kind, what", _reproduce_probes())
@@ -193,6 +207,7 @@ def test_reproduce_tree_is_checked_before_any_stage(rel, kind, what, tmp_path, c
 def test_reproduce_plan_covers_every_stage_file(tmp_path):
     from pembjax.scenes.reproduce.config import make_config
     from pembjax.scenes.reproduce.pipeline import registry, stage_path
+
     folders, files = _reproduce_tree(tmp_path)
     for name in registry(make_config("tiny")):
         assert os.path.relpath(stage_path(str(tmp_path), name), tmp_path) in files
@@ -201,12 +216,13 @@ def test_reproduce_plan_covers_every_stage_file(tmp_path):
 
 # ------------------------------------------------------------------ trapdoor, biaxial, arching-sweep, calibrate
 
+
 def test_trapdoor_out_and_checkpoint_dir_are_checked_before_either_is_made(tmp_path, capsys, no_work):
     out = tmp_path / "out"
     bad = _make(tmp_path, "ck", "file")
     rc, o, err = _main(["trapdoor", "--out", str(out), "--checkpoint-dir", str(bad)], capsys)
     _refused(rc, o, err, "trapdoor", "--checkpoint-dir", bad, "must be a folder")
-    assert not out.exists()                                  # --out was not made either
+    assert not out.exists()  # --out was not made either
     bad = _make(tmp_path, os.path.join("ck2", "case.json"), "dir")
     rc, o, err = _main(["trapdoor", "--out", str(out), "--checkpoint-dir", str(tmp_path / "ck2")], capsys)
     _refused(rc, o, err, "trapdoor", "--checkpoint-dir", bad, FOLDER_NOT_FILE)
@@ -216,17 +232,26 @@ def test_trapdoor_out_and_checkpoint_dir_are_checked_before_either_is_made(tmp_p
     _refused(rc, o, err, "trapdoor", "--out", bad, FOLDER_NOT_FILE)
 
 
-@pytest.mark.parametrize("command, extra, rel, kind", [
-    ("biaxial", [], "biaxial_summary.json", "dir"), ("biaxial", [], "biaxial_mohr.png", "dir"),
-    ("arching-sweep", [], "arching_sweep.csv", "dir"),
-    ("calibrate", ["TARGET"], "runs", "file"), ("calibrate", ["TARGET"], "result.json", "dir"),
-])
+@pytest.mark.parametrize(
+    "command, extra, rel, kind",
+    [
+        ("biaxial", [], "biaxial_summary.json", "dir"),
+        ("biaxial", [], "biaxial_mohr.png", "dir"),
+        ("arching-sweep", [], "arching_sweep.csv", "dir"),
+        ("calibrate", ["TARGET"], "runs", "file"),
+        ("calibrate", ["TARGET"], "result.json", "dir"),
+    ],
+)
 def test_other_commands_check_their_out_tree(command, extra, rel, kind, tmp_path, capsys, no_work):
     target = tmp_path / "target.csv"
     target.write_text("sigma3,axial_strain,q\n20000,0,0\n20000,0.01,15000\n40000,0,0\n40000,0.01,30000\n")
     out = tmp_path / "out"
     bad = _make(out, rel, kind)
     argv = [str(target) if a == "TARGET" else a for a in extra]
-    rc, o, err = _main([command] + argv + ["--out", str(out), "--cache", str(tmp_path / "cache")]
-                       if command == "calibrate" else [command, "--out", str(out)], capsys)
+    rc, o, err = _main(
+        [command] + argv + ["--out", str(out), "--cache", str(tmp_path / "cache")]
+        if command == "calibrate"
+        else [command, "--out", str(out)],
+        capsys,
+    )
     _refused(rc, o, err, command, "--out", bad, FILE_NOT_FOLDER if kind == "file" else FOLDER_NOT_FILE)

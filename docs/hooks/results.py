@@ -8,6 +8,7 @@ between them at build time, so the site always shows the measurements as stored.
 holds the same text (``python docs/hooks/results.py`` rewrites it; tests/test_benchmarks_suite.py checks
 that it is current), so that the page reads the same on GitHub.
 """
+
 from __future__ import annotations
 
 import json
@@ -65,13 +66,17 @@ def load():
 
 def table() -> str:
     ok, raw = load()
-    lines = ["| benchmark | figure | peer figure | ratio | machine | date | command to rerun |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| benchmark | figure | peer figure | ratio | machine | date | command to rerun |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for name, d in ok:
         m = d.get("machine") or {}
         cores = m.get("cores")
-        machine = ", ".join(x for x in (m.get("cpu") or "", f"{cores} core{'s' if cores != 1 else ''}" if cores else "")
-                            if x) or "not recorded"
+        machine = (
+            ", ".join(x for x in (m.get("cpu") or "", f"{cores} core{'s' if cores != 1 else ''}" if cores else "") if x)
+            or "not recorded"
+        )
         first = True
         for h in d["headline"]:
             if not isinstance(h, dict):
@@ -79,15 +84,30 @@ def table() -> str:
             peer = f"{h['peer']}: {_figure(h.get('peer_value'), h.get('unit', ''))}" if h.get("peer") else ""
             ratio = f"{number(h['ratio'])}x" if h.get("ratio") is not None else ""
             bench = f'<a id="{d["benchmark"]}"></a>**{d["benchmark"]}** (`{name}`)' if first else ""
-            lines.append("| " + " | ".join(_cell(c) for c in (
-                bench, f"{h.get('quantity', '')}: **{_figure(h.get('value'), h.get('unit', ''))}**", peer, ratio,
-                machine if first else "", (d.get("date") or "not recorded")[:12] if first else "",
-                f"`{d['command']}`" if first and d.get("command") else "")) + " |")
+            lines.append(
+                "| "
+                + " | ".join(
+                    _cell(c)
+                    for c in (
+                        bench,
+                        f"{h.get('quantity', '')}: **{_figure(h.get('value'), h.get('unit', ''))}**",
+                        peer,
+                        ratio,
+                        machine if first else "",
+                        (d.get("date") or "not recorded")[:12] if first else "",
+                        f"`{d['command']}`" if first and d.get("command") else "",
+                    )
+                )
+                + " |"
+            )
             first = False
     out = "\n".join(lines) + "\n"
     if raw:
-        out += ("\nRaw files (no headline; the detailed records in `benchmarks/*.md` cite them): "
-                + ", ".join(f"`{n}`" for n in raw) + ".\n")
+        out += (
+            "\nRaw files (no headline; the detailed records in `benchmarks/*.md` cite them): "
+            + ", ".join(f"`{n}`" for n in raw)
+            + ".\n"
+        )
     return out
 
 

@@ -10,12 +10,32 @@
 All functions take SI inputs (m, Pa, N/m^3, radians), broadcast, jit, vmap and differentiate; see
 :mod:`pembjax.arching.validate` for the validity mask of traced calls.
 """
+
 from pembjax.arching.api import MODELS, evaluate
 from pembjax.arching.grid import ArchingResult
-from pembjax.arching.model import (InclinedCoefficients, default_alpha, default_ka, default_solver,
-                                   degenerate_phi, inclined, inclined_closed_form, inclined_coefficients)
+from pembjax.arching.model import (
+    InclinedCoefficients,
+    default_alpha,
+    default_ka,
+    default_solver,
+    degenerate_phi,
+    inclined,
+    inclined_closed_form,
+    inclined_coefficients,
+)
 from pembjax.arching.terzaghi import terzaghi
 
-__all__ = ["MODELS", "ArchingResult", "InclinedCoefficients", "default_alpha", "default_ka",
-           "default_solver", "degenerate_phi", "evaluate", "inclined", "inclined_closed_form",
-           "inclined_coefficients", "terzaghi"]
+__all__ = [
+    "MODELS",
+    "ArchingResult",
+    "InclinedCoefficients",
+    "default_alpha",
+    "default_ka",
+    "default_solver",
+    "degenerate_phi",
+    "evaluate",
+    "inclined",
+    "inclined_closed_form",
+    "inclined_coefficients",
+    "terzaghi",
+]

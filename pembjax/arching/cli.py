@@ -3,6 +3,7 @@
 Angles are given in **degrees** on the command line (``--phi``, ``--alpha``); everything else is SI
 (m, Pa, N/m^3). Internally the models work in radians.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -11,9 +12,22 @@ import pathlib
 import sys
 
 from pembjax import atomic
-from pembjax.cli_common import (InvalidValue, add_json_option, add_out_option, check_args, check_output_tree,
-                                check_value, choice_list, float_in, float_list, int_in, length, nonnegative_float,
-                                positive_float, save_outputs)
+from pembjax.cli_common import (
+    InvalidValue,
+    add_json_option,
+    add_out_option,
+    check_args,
+    check_output_tree,
+    check_value,
+    choice_list,
+    float_in,
+    float_list,
+    int_in,
+    length,
+    nonnegative_float,
+    positive_float,
+    save_outputs,
+)
 from pembjax.errors import UsageError
 from pembjax.study import MACRO_FRICTION_ANGLE_DEG, UNIT_WEIGHT
 
@@ -23,10 +37,18 @@ DEFAULT_OUT = "pembjax-out/arching"
 # overflows the stresses to inf)
 LENGTH = length()
 #: option checks shared by the three commands (angles in degrees; the models check their own ranges)
-CHECKS = dict(s=LENGTH, b=LENGTH, h=LENGTH, phi=float_in(0.0, 90.0, unit="deg"),
-              gamma=positive_float("N/m^3", hi=1e6, hi_open=False), q=nonnegative_float("Pa", hi=1e9, hi_open=False),
-              k=positive_float(), ka=positive_float(), ka_factor=positive_float(),
-              alpha=float_in(0.0, 90.0, unit="deg"))
+CHECKS = dict(
+    s=LENGTH,
+    b=LENGTH,
+    h=LENGTH,
+    phi=float_in(0.0, 90.0, unit="deg"),
+    gamma=positive_float("N/m^3", hi=1e6, hi_open=False),
+    q=nonnegative_float("Pa", hi=1e9, hi_open=False),
+    k=positive_float(),
+    ka=positive_float(),
+    ka_factor=positive_float(),
+    alpha=float_in(0.0, 90.0, unit="deg"),
+)
 
 
 def _models():
@@ -47,8 +69,10 @@ def _heights(text):
             a, b = LENGTH(parts[0]), LENGTH(parts[1])
             n = int_in(1, 100_000)(parts[2])
         except InvalidValue as e:
-            raise InvalidValue(f"as 'start:stop:n' needs start and stop in {LENGTH.range} and n an integer in "
-                               f"[1, 100000]; got {text!r} ({e})") from None
+            raise InvalidValue(
+                f"as 'start:stop:n' needs start and stop in {LENGTH.range} and n an integer in "
+                f"[1, 100000]; got {text!r} ({e})"
+            ) from None
         return np.linspace(a, b, n)
     return np.array(float_list(LENGTH)(text))
 
@@ -79,8 +103,10 @@ def cmd_arching(args: argparse.Namespace) -> int:
 
     check_args(args, CHECKS)
     if not jax.config.jax_enable_x64 and not args.closed_form:
-        raise UsageError("--float32 needs --closed-form for 'arching' (the diffrax solve does not converge in "
-                         "float32; the closed form agrees with float64 to about 1e-6 relative)")
+        raise UsageError(
+            "--float32 needs --closed-form for 'arching' (the diffrax solve does not converge in "
+            "float32; the closed form agrees with float64 to about 1e-6 relative)"
+        )
     kw = {}
     if args.model.startswith("inclined"):
         if args.alpha is not None:
@@ -92,12 +118,24 @@ def cmd_arching(args: argparse.Namespace) -> int:
         kw["K"] = args.k
     try:
         r = evaluate(args.model, args.s, args.b, args.h, math.radians(args.phi), args.gamma, args.q, **kw)
-    except ValueError as e:   # a model's range check (one line; pembjax.cli prints it, exit status 2)
+    except ValueError as e:  # a model's range check (one line; pembjax.cli prints it, exit status 2)
         raise UsageError(str(e)) from None
-    out = {"efficacy": float(r.efficacy), "p_soil": float(r.p_soil), "p_pile": float(r.p_pile),
-           "model": args.model, "area_ratio": float(r.area_ratio),
-           "inputs": {"s": args.s, "b": args.b, "h": args.h, "phi_deg": args.phi, "gamma": args.gamma,
-                      "q": args.q, "k": args.k if args.model.startswith("terzaghi") else None}}
+    out = {
+        "efficacy": float(r.efficacy),
+        "p_soil": float(r.p_soil),
+        "p_pile": float(r.p_pile),
+        "model": args.model,
+        "area_ratio": float(r.area_ratio),
+        "inputs": {
+            "s": args.s,
+            "b": args.b,
+            "h": args.h,
+            "phi_deg": args.phi,
+            "gamma": args.gamma,
+            "q": args.q,
+            "k": args.k if args.model.startswith("terzaghi") else None,
+        },
+    }
     if args.json:
         print(atomic.dumps_json(out))
     else:
@@ -118,25 +156,36 @@ def cmd_arching_sweep(args: argparse.Namespace) -> int:
     spans = check_value("--clear-spans", args.clear_spans, float_list(LENGTH))
     out = pathlib.Path(check_output_tree("--out", args.out, files=("arching_sweep.csv", "arching_sweep.png")))
     try:
-        data = fig13_sweep(h=h, clear_spans=spans, b=args.b, phi=math.radians(args.phi), gamma=args.gamma,
-                           models=tuple(models))
+        data = fig13_sweep(
+            h=h, clear_spans=spans, b=args.b, phi=math.radians(args.phi), gamma=args.gamma, models=tuple(models)
+        )
     except ValueError as e:
         raise UsageError(str(e)) from None
     import numpy as np
+
     bad = [m for m in models if not np.all(np.isfinite(np.asarray(data[m])))]
     if bad:  # a NaN efficacy is a failed solve, never a result: nothing is written
-        print(f"pembjax arching-sweep: error: model(s) {bad} returned non-finite efficacies (failed solves); "
-              "nothing written", file=sys.stderr)
+        print(
+            f"pembjax arching-sweep: error: model(s) {bad} returned non-finite efficacies (failed solves); "
+            "nothing written",
+            file=sys.stderr,
+        )
         return 1
 
     def write(folder):
         folder = pathlib.Path(folder)
-        return write_sweep_csv(folder / "arching_sweep.csv", data, models), plot_sweep(folder / "arching_sweep.png",
-                                                                                       data, models)
+        return write_sweep_csv(folder / "arching_sweep.csv", data, models), plot_sweep(
+            folder / "arching_sweep.png", data, models
+        )
 
     _, (csv_path, png_path), written = save_outputs(out, write, "arching-sweep")
-    summary = {"csv": str(csv_path), "png": str(png_path), "models": models,
-               "clear_spans": list(map(float, data["clear_span"])), "n_h": int(len(data["h"]))}
+    summary = {
+        "csv": str(csv_path),
+        "png": str(png_path),
+        "models": models,
+        "clear_spans": list(map(float, data["clear_span"])),
+        "n_h": int(len(data["h"])),
+    }
     if args.json:
         summary["efficacy"] = {m: data[m].tolist() for m in models}
         summary["h"] = data["h"].tolist()
@@ -167,37 +216,68 @@ def cmd_arching_fit(args: argparse.Namespace) -> int:
     # the start point must be a valid input of the model at every data row (the fit itself runs unchecked)
     start = dict(fixed, **init)
     try:
-        evaluate(args.model, data["s"], data["b"], data["h"], start["phi"], start["gamma"], start["q"],
-                 closed_form=True, n_profile=2, check=True,
-                 **({"K": start.get("K", 1.0)} if args.model.startswith("terzaghi") else
-                    {"ka_factor": start.get("ka_factor", 1.0), "alpha": start.get("alpha")}))
+        evaluate(
+            args.model,
+            data["s"],
+            data["b"],
+            data["h"],
+            start["phi"],
+            start["gamma"],
+            start["q"],
+            closed_form=True,
+            n_profile=2,
+            check=True,
+            **(
+                {"K": start.get("K", 1.0)}
+                if args.model.startswith("terzaghi")
+                else {"ka_factor": start.get("ka_factor", 1.0), "alpha": start.get("alpha")}
+            ),
+        )
     except ValueError as e:
         raise UsageError(f"{args.data}: at the start values: {e}") from None
     with warnings.catch_warnings():  # reported below as one line on stderr, with exit status 3
         warnings.simplefilter("ignore", FitBoundWarning)
         r = fit(data, args.model, names, init=init, fixed=fixed, method=args.method)
     deg = {"phi", "alpha"}
-    out = {"model": r.model, "method": r.method, "success": r.success, "n_data": r.n_data,
-           "values": {k: (math.degrees(v) if k in deg else v) for k, v in r.values.items()},
-           "stderr": {k: (math.degrees(v) if k in deg else v) for k, v in r.stderr.items()},
-           "units": {k: ("deg" if k in deg else "-") for k in r.values},
-           "chi2": r.chi2, "chi2_reduced": r.chi2_reduced, "absolute_sigma": r.absolute_sigma,
-           "at_bound": list(r.at_bound), "warnings": list(r.warnings),
-           "n_steps": r.n_steps, "wall_s": r.wall_s, "compile_s": r.compile_s, "data_comments": data["comments"]}
+    out = {
+        "model": r.model,
+        "method": r.method,
+        "success": r.success,
+        "n_data": r.n_data,
+        "values": {k: (math.degrees(v) if k in deg else v) for k, v in r.values.items()},
+        "stderr": {k: (math.degrees(v) if k in deg else v) for k, v in r.stderr.items()},
+        "units": {k: ("deg" if k in deg else "-") for k in r.values},
+        "chi2": r.chi2,
+        "chi2_reduced": r.chi2_reduced,
+        "absolute_sigma": r.absolute_sigma,
+        "at_bound": list(r.at_bound),
+        "warnings": list(r.warnings),
+        "n_steps": r.n_steps,
+        "wall_s": r.wall_s,
+        "compile_s": r.compile_s,
+        "data_comments": data["comments"],
+    }
     if args.json:
         print(atomic.dumps_json(out))
     else:
         for c in data["comments"]:
             print(f"# {c}")
-        print(f"fit of {args.model} with {args.method}: success={r.success}, {r.n_steps} steps, "
-              f"{r.wall_s:.3g} s (+ {r.compile_s:.3g} s compile), chi2_red = {r.chi2_reduced:.4g}")
+        print(
+            f"fit of {args.model} with {args.method}: success={r.success}, {r.n_steps} steps, "
+            f"{r.wall_s:.3g} s (+ {r.compile_s:.3g} s compile), chi2_red = {r.chi2_reduced:.4g}"
+        )
         for k in r.values:
             print(f"  {k:10s} = {out['values'][k]:.10g} +- {out['stderr'][k]:.3g} {out['units'][k]}")
-        print("  (standard errors: Gauss-Newton approximation; "
-              + ("sigma_E taken as absolute)" if r.absolute_sigma else "scaled by the residual variance)"))
+        print(
+            "  (standard errors: Gauss-Newton approximation; "
+            + ("sigma_E taken as absolute)" if r.absolute_sigma else "scaled by the residual variance)")
+        )
     if not r.success:
-        print(f"pembjax arching-fit: the fit did not converge in {r.n_steps} steps (values above are where it "
-              "stopped, not a result)", file=sys.stderr)
+        print(
+            f"pembjax arching-fit: the fit did not converge in {r.n_steps} steps (values above are where it "
+            "stopped, not a result)",
+            file=sys.stderr,
+        )
     for w in r.warnings:
         print(f"pembjax arching-fit: warning: {w}", file=sys.stderr)
     if r.at_bound:
@@ -210,30 +290,46 @@ def _add_common(p, with_geometry=True):
         p.add_argument("--s", type=float, required=True, help="pile spacing s [m]")
         p.add_argument("--b", type=float, required=True, help="pile cap width b [m]")
         p.add_argument("--h", type=float, required=True, help="embankment height h [m]")
-    p.add_argument("--phi", type=float, default=MACRO_FRICTION_ANGLE_DEG,
-                   help="friction angle phi in DEGREES (default: the study's, %(default)g)")
-    p.add_argument("--gamma", type=float, default=UNIT_WEIGHT,
-                   help="unit weight gamma [N/m^3] (default: the study's, %(default)g)")
+    p.add_argument(
+        "--phi",
+        type=float,
+        default=MACRO_FRICTION_ANGLE_DEG,
+        help="friction angle phi in DEGREES (default: the study's, %(default)g)",
+    )
+    p.add_argument(
+        "--gamma", type=float, default=UNIT_WEIGHT, help="unit weight gamma [N/m^3] (default: the study's, %(default)g)"
+    )
     p.add_argument("--q", type=float, default=0.0, help="surcharge q [Pa] (default 0)")
     add_json_option(p, "print one JSON object")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     models = _models()
-    p = subparsers.add_parser("arching", help="efficacy of one embankment by an arching model",
-                              description="Prints E, p_soil and p_pile (Pa) for one geometry.")
+    p = subparsers.add_parser(
+        "arching",
+        help="efficacy of one embankment by an arching model",
+        description="Prints E, p_soil and p_pile (Pa) for one geometry.",
+    )
     _add_common(p)
     p.add_argument("--model", choices=models, default="inclined", help="arching model")
     p.add_argument("--k", type=float, default=1.0, help="Terzaghi's earth-pressure ratio K [-] (default 1)")
-    p.add_argument("--alpha", type=float, default=None,
-                   help="failure-surface inclination in DEGREES (default 45 + phi/2)")
-    p.add_argument("--ka", type=float, default=None,
-                   help="lateral earth-pressure coefficient ka [-] (default: Rankine's tan^2(45 - phi/2))")
+    p.add_argument(
+        "--alpha", type=float, default=None, help="failure-surface inclination in DEGREES (default 45 + phi/2)"
+    )
+    p.add_argument(
+        "--ka",
+        type=float,
+        default=None,
+        help="lateral earth-pressure coefficient ka [-] (default: Rankine's tan^2(45 - phi/2))",
+    )
     p.add_argument("--closed-form", action="store_true", help="inclined models: exact solution, no ODE")
-    p.set_defaults(func=cmd_arching, float32=True)   # with --closed-form only (cmd_arching refuses the ODE)
+    p.set_defaults(func=cmd_arching, float32=True)  # with --closed-form only (cmd_arching refuses the ODE)
 
-    p = subparsers.add_parser("arching-sweep", help="E(h) curves for several clear spans (Fig. 13-style)",
-                              description="Writes arching_sweep.csv and arching_sweep.png to --out.")
+    p = subparsers.add_parser(
+        "arching-sweep",
+        help="E(h) curves for several clear spans (Fig. 13-style)",
+        description="Writes arching_sweep.csv and arching_sweep.png to --out.",
+    )
     _add_common(p, with_geometry=False)
     p.add_argument("--b", type=float, default=0.10, help="pile cap width b [m] (default 0.1)")
     p.add_argument("--clear-spans", default="0.22,0.35,0.55", help="clear spans s - b [m], comma-separated")
@@ -242,23 +338,35 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_out_option(p, DEFAULT_OUT)
     p.set_defaults(func=cmd_arching_sweep)
 
-    p = subparsers.add_parser("arching-fit", help="least-squares fit of an arching model to efficacy data",
-                              description="DATA: CSV with columns s,b,h,E[,sigma_E] (SI; '#' comments). Exit "
-                                          "status 0: converged; 1: not converged; 2: bad input; 3: a "
-                                          "parameter ended at or outside the edge of its range (the fit "
-                                          "is not an estimate; a warning on stderr names it).")
+    p = subparsers.add_parser(
+        "arching-fit",
+        help="least-squares fit of an arching model to efficacy data",
+        description="DATA: CSV with columns s,b,h,E[,sigma_E] (SI; '#' comments). Exit "
+        "status 0: converged; 1: not converged; 2: bad input; 3: a "
+        "parameter ended at or outside the edge of its range (the fit "
+        "is not an estimate; a warning on stderr names it).",
+    )
     p.add_argument("data", help="CSV file with columns s,b,h,E[,sigma_E] (lengths [m], E [-])")
     _add_common(p, with_geometry=False)
     p.add_argument("--model", choices=models, default="inclined", help="arching model to fit")
-    p.add_argument("--params", default="phi",
-                   help="parameters to fit, comma list: phi, ka_factor, alpha (inclined); phi, K (Terzaghi)")
-    p.add_argument("--init", default="", help="start values, e.g. 'phi=20,ka_factor=1.2', angles in deg "
-                                              "(default: the values of --phi, --ka-factor, --alpha, --k)")
+    p.add_argument(
+        "--params",
+        default="phi",
+        help="parameters to fit, comma list: phi, ka_factor, alpha (inclined); phi, K (Terzaghi)",
+    )
+    p.add_argument(
+        "--init",
+        default="",
+        help="start values, e.g. 'phi=20,ka_factor=1.2', angles in deg "
+        "(default: the values of --phi, --ka-factor, --alpha, --k)",
+    )
     p.add_argument("--k", type=float, default=1.0, help="Terzaghi's K [-] when not fitted")
     p.add_argument("--ka-factor", type=float, default=1.0, help="ka multiplier [-] when not fitted")
-    p.add_argument("--alpha", type=float, default=None,
-                   help="alpha in DEGREES when not fitted (default: 45 + phi/2)")
-    p.add_argument("--method", default="optimistix-lm",
-                   choices=["optimistix-lm", "optimistix-gn", "optax-lbfgs"],
-                   help="optimiser: Levenberg-Marquardt, Gauss-Newton (optimistix) or L-BFGS (optax)")
+    p.add_argument("--alpha", type=float, default=None, help="alpha in DEGREES when not fitted (default: 45 + phi/2)")
+    p.add_argument(
+        "--method",
+        default="optimistix-lm",
+        choices=["optimistix-lm", "optimistix-gn", "optax-lbfgs"],
+        help="optimiser: Levenberg-Marquardt, Gauss-Newton (optimistix) or L-BFGS (optax)",
+    )
     p.set_defaults(func=cmd_arching_fit)

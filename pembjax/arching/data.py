@@ -5,6 +5,7 @@ with pembjax (the study's comparison data, Jenck et al. 2007, are published in f
 read off figures are not data); :func:`synthetic_efficacy` makes data *computed by the model itself*,
 labelled as such, for tests and demos.
 """
+
 from __future__ import annotations
 
 import csv
@@ -69,7 +70,7 @@ def load_efficacy_csv(path: str | os.PathLike) -> dict:
             continue
         try:
             fields = next(csv.reader([ln]))
-        except csv.Error as e:   # e.g. a field beyond the csv module's limit (131,072 characters)
+        except csv.Error as e:  # e.g. a field beyond the csv module's limit (131,072 characters)
             raise EfficacyDataError(f"{path}: line {lineno}: not a CSV line ({e})") from None
         if header is None:
             header, header_line = [f.strip() for f in fields], lineno
@@ -82,8 +83,10 @@ def load_efficacy_csv(path: str | os.PathLike) -> dict:
         raise EfficacyDataError(f"{path}: line {header_line}: column(s) {dup} appear more than once in the header")
     missing = [c for c in REQUIRED if c not in header]
     if missing:
-        raise EfficacyDataError(f"{path}: line {header_line}: missing column(s) {missing}; need {list(REQUIRED)} "
-                                f"(+ optional sigma_E); the header is {header}")
+        raise EfficacyDataError(
+            f"{path}: line {header_line}: missing column(s) {missing}; need {list(REQUIRED)} "
+            f"(+ optional sigma_E); the header is {header}"
+        )
     if not rows:
         raise EfficacyDataError(f"{path}: no data rows")
     cols = [c for c in REQUIRED + OPTIONAL if c in header]
@@ -119,8 +122,15 @@ def load_efficacy_csv(path: str | os.PathLike) -> dict:
     return out
 
 
-def write_efficacy_csv(path: str | os.PathLike, s: ArrayLike, b: ArrayLike, h: ArrayLike, E: ArrayLike,
-                       sigma_E: ArrayLike | None = None, comment: str | None = None) -> pathlib.Path:
+def write_efficacy_csv(
+    path: str | os.PathLike,
+    s: ArrayLike,
+    b: ArrayLike,
+    h: ArrayLike,
+    E: ArrayLike,
+    sigma_E: ArrayLike | None = None,
+    comment: str | None = None,
+) -> pathlib.Path:
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     cols = [np.asarray(x, float) for x in (s, b, h, E)]
@@ -140,9 +150,19 @@ def write_efficacy_csv(path: str | os.PathLike, s: ArrayLike, b: ArrayLike, h: A
     return path
 
 
-def synthetic_efficacy(model: str = "inclined", *, s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike,
-                       gamma: ArrayLike = UNIT_WEIGHT, q: ArrayLike = 0.0, noise: float = 0.0, seed: int = 0,
-                       **params) -> dict:
+def synthetic_efficacy(
+    model: str = "inclined",
+    *,
+    s: ArrayLike,
+    b: ArrayLike,
+    h: ArrayLike,
+    phi: ArrayLike,
+    gamma: ArrayLike = UNIT_WEIGHT,
+    q: ArrayLike = 0.0,
+    noise: float = 0.0,
+    seed: int = 0,
+    **params,
+) -> dict:
     """In-silico efficacy data computed by ``model`` (plus optional Gaussian noise of std ``noise``).
 
     Returns a dict like :func:`load_efficacy_csv` with a ``comments`` entry stating its origin.
@@ -150,13 +170,24 @@ def synthetic_efficacy(model: str = "inclined", *, s: ArrayLike, b: ArrayLike, h
     from pembjax.arching.api import evaluate
 
     s, b, h = np.broadcast_arrays(*(np.asarray(x, float) for x in (s, b, h)))
-    E = np.asarray(evaluate(model, s, b, h, phi, gamma, q, closed_form=model.startswith("inclined"),
-                            n_profile=2, **params).efficacy)
+    E = np.asarray(
+        evaluate(
+            model, s, b, h, phi, gamma, q, closed_form=model.startswith("inclined"), n_profile=2, **params
+        ).efficacy
+    )
     rng = np.random.default_rng(seed)
     if noise:
         E = E + noise * rng.standard_normal(E.shape)
-    desc = (f"SYNTHETIC (in-silico) data computed by pembjax.arching model {model!r} with phi = {phi!r} rad, "
-            f"gamma = {gamma!r}, q = {q!r}, {params!r}, Gaussian noise std {noise!r} (seed {seed}); "
-            "not experimental data")
-    return {"s": s.ravel(), "b": b.ravel(), "h": h.ravel(), "E": E.ravel(),
-            "sigma_E": None if not noise else np.full(E.size, float(noise)), "comments": [desc]}
+    desc = (
+        f"SYNTHETIC (in-silico) data computed by pembjax.arching model {model!r} with phi = {phi!r} rad, "
+        f"gamma = {gamma!r}, q = {q!r}, {params!r}, Gaussian noise std {noise!r} (seed {seed}); "
+        "not experimental data"
+    )
+    return {
+        "s": s.ravel(),
+        "b": b.ravel(),
+        "h": h.ravel(),
+        "E": E.ravel(),
+        "sigma_E": None if not noise else np.full(E.size, float(noise)),
+        "comments": [desc],
+    }

@@ -24,6 +24,7 @@ not an estimate: :func:`fit` then lists the parameters in ``FitResult.at_bound``
 ``FitResult.warnings`` and issues a :class:`FitBoundWarning` (the CLI exits with status 3). The ranges are
 those of :mod:`pembjax.arching.validate` (:func:`parameter_range`).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -155,8 +156,10 @@ def _bound_check(model, names, values, theta0, fixed):
         elif v - lo < tol or hi - v < tol:
             at.append(n)
             side = "lower" if v - lo < tol else "upper"
-            msgs.append(f"{n} = {f(v)} ended at the {side} bound of its range {rng}: the model cannot fit "
-                        f"these data inside its range; the value and its standard error are not an estimate")
+            msgs.append(
+                f"{n} = {f(v)} ended at the {side} bound of its range {rng}: the model cannot fit "
+                f"these data inside its range; the value and its standard error are not an estimate"
+            )
     return tuple(at), tuple(msgs)
 
 
@@ -182,9 +185,15 @@ def _residual_fn(model, names, base_items, adjoint, closed_form):
     return residuals
 
 
-def make_residuals(data: dict, model: str = "inclined", names: Sequence[str] = ("phi",),
-                   fixed: dict | None = None, scale: ArrayLike | None = None, adjoint: str = "reverse",
-                   closed_form: bool = False) -> Callable:
+def make_residuals(
+    data: dict,
+    model: str = "inclined",
+    names: Sequence[str] = ("phi",),
+    fixed: dict | None = None,
+    scale: ArrayLike | None = None,
+    adjoint: str = "reverse",
+    closed_form: bool = False,
+) -> Callable:
     """Return ``r(x) -> residual vector`` with ``theta = x * scale`` (a pure, jittable function)."""
     names = tuple(names)
     _check_names(model, names)
@@ -211,8 +220,11 @@ def _runner(model, names, base_items, closed_form, method, rtol, atol, max_steps
     res_fwd = _residual_fn(model, names, base_items, "forward", closed_form)
     jac = jax.jit(lambda x, args: (res_fwd(x, args), jax.jacfwd(res_fwd)(x, args)))
     if method.startswith("optimistix"):
-        solver = (optx.LevenbergMarquardt(rtol=rtol, atol=atol) if method == "optimistix-lm"
-                  else optx.GaussNewton(rtol=rtol, atol=atol))
+        solver = (
+            optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+            if method == "optimistix-lm"
+            else optx.GaussNewton(rtol=rtol, atol=atol)
+        )
 
         @jax.jit
         def run(x, args):
@@ -246,9 +258,18 @@ def _runner(model, names, base_items, closed_form, method, rtol, atol, max_steps
     return run, jac
 
 
-def fit(data: dict, model: str = "inclined", params: Sequence[str] = ("phi",), init: dict | None = None,
-        fixed: dict | None = None, method: str = "optimistix-lm", rtol: float = 1e-8, atol: float = 1e-8,
-        max_steps: int = 200, closed_form: bool = False) -> FitResult:
+def fit(
+    data: dict,
+    model: str = "inclined",
+    params: Sequence[str] = ("phi",),
+    init: dict | None = None,
+    fixed: dict | None = None,
+    method: str = "optimistix-lm",
+    rtol: float = 1e-8,
+    atol: float = 1e-8,
+    max_steps: int = 200,
+    closed_form: bool = False,
+) -> FitResult:
     """Least-squares fit of ``params`` of ``model`` to efficacy ``data`` (a dict as from
     :func:`pembjax.arching.data.load_efficacy_csv`).
 
@@ -269,15 +290,18 @@ def fit(data: dict, model: str = "inclined", params: Sequence[str] = ("phi",), i
         raise ValueError(f"init has start values for {extra}, which are not fitted (params = {list(names)})")
     theta0 = np.array([float(init.get(n, base[n])) for n in names])
     if np.any(theta0 == 0) or not np.all(np.isfinite(theta0)):
-        raise ValueError("initial values must be finite and non-zero (parameters are scaled by them); got "
-                         + ", ".join(f"{n} = {v!r}" for n, v in zip(names, theta0)))
+        raise ValueError(
+            "initial values must be finite and non-zero (parameters are scaled by them); got "
+            + ", ".join(f"{n} = {v!r}" for n, v in zip(names, theta0))
+        )
     args = _data_args(data, names, theta0)
     n = int(args[4].shape[0])
     absolute = data.get("sigma_E") is not None
     x0 = jnp.ones(len(names))
     tc = time.perf_counter()
-    run, jac = _runner(model, names, tuple(sorted(base.items())), bool(closed_form), method, float(rtol),
-                       float(atol), int(max_steps))
+    run, jac = _runner(
+        model, names, tuple(sorted(base.items())), bool(closed_form), method, float(rtol), float(atol), int(max_steps)
+    )
     run = run.lower(x0, args).compile()
     compile_s = time.perf_counter() - tc
     t0 = time.perf_counter()
@@ -296,14 +320,30 @@ def fit(data: dict, model: str = "inclined", params: Sequence[str] = ("phi",), i
     theta = np.asarray(x) * theta0
     # first-order optimality |J^T r| <= 1e-7 |J| |r| also counts as converged: optimistix's LM can keep
     # rejecting steps at an optimum of a noisy problem until max_steps without reporting success
-    stationary = finite and bool(np.linalg.norm(Jx.T @ r) <= 1e-7 * np.linalg.norm(Jx) * max(np.linalg.norm(r), 1e-300)
-                                 or rss < 1e-24)
+    stationary = finite and bool(
+        np.linalg.norm(Jx.T @ r) <= 1e-7 * np.linalg.norm(Jx) * max(np.linalg.norm(r), 1e-300) or rss < 1e-24
+    )
     success = finite and (success or stationary)
     values = {nm: float(v) for nm, v in zip(names, theta)}
     at_bound, msgs = _bound_check(model, names, values, theta0, fixed)
     for m in msgs:
         warnings.warn(m, FitBoundWarning, stacklevel=2)
-    return FitResult(model=model, method=method, names=names, values=values, at_bound=at_bound, warnings=msgs,
-                     stderr={nm: float(math.sqrt(cov[i, i])) for i, nm in enumerate(names)},
-                     cov=cov, chi2=rss, chi2_reduced=rss / dof, n_data=n, n_steps=n_steps, success=success,
-                     wall_s=wall, compile_s=compile_s, absolute_sigma=absolute, residuals=r)
+    return FitResult(
+        model=model,
+        method=method,
+        names=names,
+        values=values,
+        at_bound=at_bound,
+        warnings=msgs,
+        stderr={nm: float(math.sqrt(cov[i, i])) for i, nm in enumerate(names)},
+        cov=cov,
+        chi2=rss,
+        chi2_reduced=rss / dof,
+        n_data=n,
+        n_steps=n_steps,
+        success=success,
+        wall_s=wall,
+        compile_s=compile_s,
+        absolute_sigma=absolute,
+        residuals=r,
+    )

@@ -5,6 +5,7 @@ model (:class:`ArchingResult`) and building it, NaN-masked, from the dimensionle
 
 Units SI (m, Pa, N/m^3, radians). Everything here traces (jit / vmap / grad).
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, Callable, Mapping, NamedTuple, Sequence
@@ -50,8 +51,9 @@ def as_float(x: ArrayLike) -> jax.Array:
     return jnp.asarray(x, dtype=default_float())
 
 
-def prepare(names: Sequence[str], values: Sequence, checks: Sequence[validate.Check], safe: Mapping[str, float],
-            check: bool) -> tuple[dict, jax.Array, tuple]:
+def prepare(
+    names: Sequence[str], values: Sequence, checks: Sequence[validate.Check], safe: Mapping[str, float], check: bool
+) -> tuple[dict, jax.Array, tuple]:
     """Cast, validate (eagerly or as a mask), substitute safe values for invalid entries, broadcast.
 
     names / values: the inputs; checks: the model's checks (:mod:`pembjax.arching.validate`); safe: a
@@ -88,9 +90,19 @@ def zgrid(h: jax.Array, n_profile: int) -> jax.Array:
     return jnp.linspace(0.0, 1.0, n_profile, dtype=h.dtype) * h
 
 
-def finish(y0: ArrayLike, y_prof: ArrayLike, z: ArrayLike, s: ArrayLike, b: ArrayLike, h: ArrayLike,
-           gamma: ArrayLike, q: ArrayLike, valid: ArrayLike, num_steps: ArrayLike,
-           ok: ArrayLike) -> ArchingResult:
+def finish(
+    y0: ArrayLike,
+    y_prof: ArrayLike,
+    z: ArrayLike,
+    s: ArrayLike,
+    b: ArrayLike,
+    h: ArrayLike,
+    gamma: ArrayLike,
+    q: ArrayLike,
+    valid: ArrayLike,
+    num_steps: ArrayLike,
+    ok: ArrayLike,
+) -> ArchingResult:
     """Build an :class:`ArchingResult` from the dimensionless soil stress
     ``y = Ps / (gamma h + q)`` at the pile tops (``y0``) and along the profile (``y_prof`` at heights
     ``z``); entries where ``valid & ok`` is False are NaN."""
@@ -106,5 +118,6 @@ def finish(y0: ArrayLike, y_prof: ArrayLike, z: ArrayLike, s: ArrayLike, b: Arra
         v = valid.reshape(valid.shape + (1,) * (x.ndim - valid.ndim))
         return jnp.where(v, x, nan)
 
-    return ArchingResult(mask(E), mask(p_soil), mask(p_pile), mask(m), mask(z),
-                         mask(P[..., None] * y_prof), valid, num_steps)
+    return ArchingResult(
+        mask(E), mask(p_soil), mask(p_pile), mask(m), mask(z), mask(P[..., None] * y_prof), valid, num_steps
+    )

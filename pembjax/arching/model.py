@@ -63,6 +63,7 @@ Limits (documented and tested): ``h -> 0``: ``E -> m`` (no arching). ``h -> inf`
 Precision: every function works in the active JAX precision. The 1e-10 relative agreement of the ODE
 solve with the closed form needs float64 (``pembjax.enable_x64()``); in float32 expect ~1e-6.
 """
+
 from __future__ import annotations
 
 import math
@@ -74,6 +75,7 @@ import jax
 import jax.numpy as jnp
 
 from pembjax.arching import validate as _v
+
 # ArchingResult (the result type of every model) lives in grid, beside finish that builds it; imported here for
 # the annotations (and so that pembjax.arching.model.ArchingResult still names it)
 from pembjax.arching.grid import ArchingResult, as_float, finish, map_batch, prepare, zgrid
@@ -117,8 +119,13 @@ def default_ka(phi: ArrayLike) -> jax.Array:
     return jnp.tan(jnp.pi / 4 - jnp.asarray(phi) / 2) ** 2
 
 
-def inclined_coefficients(phi: ArrayLike, alpha: ArrayLike | None = None, ka: ArrayLike | None = None,
-                          ka_factor: ArrayLike = 1.0, variant: str = "published") -> InclinedCoefficients:
+def inclined_coefficients(
+    phi: ArrayLike,
+    alpha: ArrayLike | None = None,
+    ka: ArrayLike | None = None,
+    ka_factor: ArrayLike = 1.0,
+    variant: str = "published",
+) -> InclinedCoefficients:
     """Coefficients of eq. 13 for friction angle ``phi`` (rad); ``alpha``/``ka`` default as published."""
     if variant not in VARIANTS:
         raise ValueError(f"variant must be one of {VARIANTS}; got {variant!r}")
@@ -156,8 +163,9 @@ def _exprel(x):
 # ----------------------------------------------------------------------------------------------------
 
 _NAMES = ("s", "b", "h", "phi", "gamma", "q", "alpha", "ka")
-_SAFE = dict(s=1.0, b=0.25, h=1.0, phi=0.4, gamma=1.0, q=0.0,
-             alpha=math.pi / 4 + 0.2, ka=math.tan(math.pi / 4 - 0.2) ** 2)
+_SAFE = dict(
+    s=1.0, b=0.25, h=1.0, phi=0.4, gamma=1.0, q=0.0, alpha=math.pi / 4 + 0.2, ka=math.tan(math.pi / 4 - 0.2) ** 2
+)
 
 
 def _inclined_inputs(s, b, h, phi, gamma, q, alpha, ka, ka_factor, check):
@@ -187,6 +195,7 @@ def _coeffs(p, variant):
 # closed form (eq. 13 integrated exactly)
 # ----------------------------------------------------------------------------------------------------
 
+
 def _closed_scalar(p, variant, n_profile):
     co = _coeffs(p, variant)
     t, zst, P, y_st = _geometry(p)
@@ -203,10 +212,21 @@ def _closed_scalar(p, variant, n_profile):
     return y[0], y, z
 
 
-def inclined_closed_form(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: ArrayLike,
-                         q: ArrayLike = 0.0, *, alpha: ArrayLike | None = None, ka: ArrayLike | None = None,
-                         ka_factor: ArrayLike = 1.0, variant: str = "published", n_profile: int = 33,
-                         check: bool = True) -> ArchingResult:
+def inclined_closed_form(
+    s: ArrayLike,
+    b: ArrayLike,
+    h: ArrayLike,
+    phi: ArrayLike,
+    gamma: ArrayLike,
+    q: ArrayLike = 0.0,
+    *,
+    alpha: ArrayLike | None = None,
+    ka: ArrayLike | None = None,
+    ka_factor: ArrayLike = 1.0,
+    variant: str = "published",
+    n_profile: int = 33,
+    check: bool = True,
+) -> ArchingResult:
     """Exact solution of the inclined model (eq. 13 with the boundary condition of eq. 14).
 
     Arguments are SI: ``s``, ``b``, ``h`` in m, ``phi`` and ``alpha`` in rad, ``gamma`` in N/m^3, ``q``
@@ -221,13 +241,25 @@ def inclined_closed_form(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLik
         return y0, y, z
 
     y0, y, z = map_batch(one, vals, shape)
-    return finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid,
-                   jnp.zeros(shape, jnp.int32), jnp.asarray(True))
+    return finish(
+        y0,
+        y,
+        z,
+        vals["s"],
+        vals["b"],
+        vals["h"],
+        vals["gamma"],
+        vals["q"],
+        valid,
+        jnp.zeros(shape, jnp.int32),
+        jnp.asarray(True),
+    )
 
 
 # ----------------------------------------------------------------------------------------------------
 # diffrax solve
 # ----------------------------------------------------------------------------------------------------
+
 
 def _adjoint(adjoint):
     if isinstance(adjoint, diffrax.AbstractAdjoint):
@@ -277,8 +309,19 @@ def _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_
         # rather than of the solver's lower-order dense interpolant
         controller = diffrax.PIDController(rtol=rtol, atol=atol, dtmax=dtmax, step_ts=tau_save)
     sol = diffrax.diffeqsolve(
-        _TERM, solver, t0=0.0 * one, t1=one, dt0=dt0, y0=y_st, args=args, saveat=saveat,
-        stepsize_controller=controller, max_steps=max_steps, adjoint=adjoint, throw=False)
+        _TERM,
+        solver,
+        t0=0.0 * one,
+        t1=one,
+        dt0=dt0,
+        y0=y_st,
+        args=args,
+        saveat=saveat,
+        stepsize_controller=controller,
+        max_steps=max_steps,
+        adjoint=adjoint,
+        throw=False,
+    )
     y_ode = sol.ys[::-1]
     y_geo = (p["q"] + p["gamma"] * (p["h"] - z)) / P
     y = jnp.where(z < zst, y_ode, y_geo)
@@ -287,24 +330,40 @@ def _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_
 
 
 @eqx.filter_jit
-def _inclined_impl(vals, valid, shape, variant, solver, controller, rtol, atol, dtmax, max_steps,
-                   n_profile, adjoint, dt0, chunk_size):
+def _inclined_impl(
+    vals, valid, shape, variant, solver, controller, rtol, atol, dtmax, max_steps, n_profile, adjoint, dt0, chunk_size
+):
     def one(p):
-        return _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_profile,
-                           adjoint, dt0)
+        return _ode_scalar(p, variant, solver, controller, rtol, atol, dtmax, max_steps, n_profile, adjoint, dt0)
 
     y0, y, z, steps, ok = map_batch(one, vals, shape, chunk_size)
     return finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid, steps, ok)
 
 
-def inclined(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: ArrayLike, q: ArrayLike = 0.0, *,
-             alpha: ArrayLike | None = None, ka: ArrayLike | None = None, ka_factor: ArrayLike = 1.0,
-             variant: str = "published", solver: diffrax.AbstractSolver | None = None,
-             rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL, max_steps: int = DEFAULT_MAX_STEPS,
-             dtmax: float = DEFAULT_DTMAX,
-             stepsize_controller: diffrax.AbstractStepSizeController | None = None, dt0: float | None = None,
-             n_profile: int = 33, adjoint: str = "reverse", chunk_size: int = 1024,
-             check: bool = True) -> ArchingResult:
+def inclined(
+    s: ArrayLike,
+    b: ArrayLike,
+    h: ArrayLike,
+    phi: ArrayLike,
+    gamma: ArrayLike,
+    q: ArrayLike = 0.0,
+    *,
+    alpha: ArrayLike | None = None,
+    ka: ArrayLike | None = None,
+    ka_factor: ArrayLike = 1.0,
+    variant: str = "published",
+    solver: diffrax.AbstractSolver | None = None,
+    rtol: float = DEFAULT_RTOL,
+    atol: float = DEFAULT_ATOL,
+    max_steps: int = DEFAULT_MAX_STEPS,
+    dtmax: float = DEFAULT_DTMAX,
+    stepsize_controller: diffrax.AbstractStepSizeController | None = None,
+    dt0: float | None = None,
+    n_profile: int = 33,
+    adjoint: str = "reverse",
+    chunk_size: int = 1024,
+    check: bool = True,
+) -> ArchingResult:
     """The inclined-failure-surface model, eq. 13 solved numerically with diffrax.
 
     Parameters (SI units):
@@ -341,11 +400,26 @@ def inclined(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: Ar
     solver = default_solver() if solver is None else solver
     adj = _adjoint(adjoint)
 
-    res = _inclined_impl(vals, valid, shape, variant, solver, stepsize_controller, rtol, atol, dtmax,
-                         max_steps, n_profile, adj, dt0, chunk_size)
+    res = _inclined_impl(
+        vals,
+        valid,
+        shape,
+        variant,
+        solver,
+        stepsize_controller,
+        rtol,
+        atol,
+        dtmax,
+        max_steps,
+        n_profile,
+        adj,
+        dt0,
+        chunk_size,
+    )
     if check and _v.is_concrete(res.valid) and not bool(jnp.all(res.valid | ~valid)):
         raise RuntimeError(
             f"diffrax did not reach z = 0 within max_steps = {max_steps} for "
             f"{int(jnp.sum(valid & ~res.valid))} parameter set(s); raise max_steps or use an implicit "
-            "solver (e.g. diffrax.Kvaerno5()) near phi = 30 degrees")
+            "solver (e.g. diffrax.Kvaerno5()) near phi = 30 degrees"
+        )
     return res

@@ -10,6 +10,7 @@ set is an independent solve), so the numbers equal the unsharded run.
 s - b = 220, 350, 550 mm, b = 100 mm, phi = 24 deg, gamma = 62 kN/m^3, for the inclined model and
 Terzaghi's method. SI units throughout (phi in radians in the Python API).
 """
+
 from __future__ import annotations
 
 import csv
@@ -49,13 +50,23 @@ def _run(models, kw_items, mesh, s, b, h, phi, gamma, q):
     if mesh is None:
         return fn(s, b, h, phi, gamma, q)
     spec = P("batch")
-    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,) * 6, out_specs=spec,
-                         check_vma=False)(s, b, h, phi, gamma, q)
+    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,) * 6, out_specs=spec, check_vma=False)(s, b, h, phi, gamma, q)
 
 
-def sweep(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: ArrayLike, q: ArrayLike = 0.0, *,
-          models: Sequence[str] = ("inclined", "terzaghi"), model_kwargs: dict | None = None,
-          shard: bool | None = None, devices: Sequence | None = None, check: bool = True) -> dict:
+def sweep(
+    s: ArrayLike,
+    b: ArrayLike,
+    h: ArrayLike,
+    phi: ArrayLike,
+    gamma: ArrayLike,
+    q: ArrayLike = 0.0,
+    *,
+    models: Sequence[str] = ("inclined", "terzaghi"),
+    model_kwargs: dict | None = None,
+    shard: bool | None = None,
+    devices: Sequence | None = None,
+    check: bool = True,
+) -> dict:
     """Evaluate ``models`` on the broadcast inputs in one jitted, vmapped call.
 
     Returns ``{model: {"efficacy", "p_soil", "p_pile", "valid"}}`` with arrays of the broadcast shape.
@@ -74,8 +85,14 @@ def sweep(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: Array
     flat = [jnp.broadcast_to(a, shape).reshape(-1) for a in arrs]
     if check:  # eager validation with the models' own messages (cheap: closed forms)
         for m in models:
-            evaluate(m, *flat, closed_form=True, n_profile=2, check=True,
-                     **{k: v for k, v in model_kwargs.get(m, {}).items() if k in ("K", "ka_factor")})
+            evaluate(
+                m,
+                *flat,
+                closed_form=True,
+                n_profile=2,
+                check=True,
+                **{k: v for k, v in model_kwargs.get(m, {}).items() if k in ("K", "ka_factor")},
+            )
     devices = list(jax.devices() if devices is None else devices)
     shard = len(devices) > 1 if shard is None else shard
     n = flat[0].shape[0]
@@ -93,15 +110,23 @@ def sweep(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: Array
     return {m: {f: np.asarray(v)[:n].reshape(shape) for f, v in d.items()} for m, d in out.items()}
 
 
-STUDY = dict(b=PILE_WIDTH, phi_deg=MACRO_FRICTION_ANGLE_DEG, gamma=UNIT_WEIGHT,
-             clear_spans=tuple(round(s - PILE_WIDTH, 6) for s in TRAPDOOR_S))
+STUDY = dict(
+    b=PILE_WIDTH,
+    phi_deg=MACRO_FRICTION_ANGLE_DEG,
+    gamma=UNIT_WEIGHT,
+    clear_spans=tuple(round(s - PILE_WIDTH, 6) for s in TRAPDOOR_S),
+)
 
 
-def fig13_sweep(h: ArrayLike | None = None, clear_spans: ArrayLike = STUDY["clear_spans"],
-                b: ArrayLike = STUDY["b"], phi: ArrayLike = math.radians(STUDY["phi_deg"]),
-                gamma: ArrayLike = STUDY["gamma"],
-                models: Sequence[str] = ("inclined", "inclined-projected", "terzaghi", "terzaghi-classical"),
-                shard: bool | None = None) -> dict:
+def fig13_sweep(
+    h: ArrayLike | None = None,
+    clear_spans: ArrayLike = STUDY["clear_spans"],
+    b: ArrayLike = STUDY["b"],
+    phi: ArrayLike = math.radians(STUDY["phi_deg"]),
+    gamma: ArrayLike = STUDY["gamma"],
+    models: Sequence[str] = ("inclined", "inclined-projected", "terzaghi", "terzaghi-classical"),
+    shard: bool | None = None,
+) -> dict:
     """E(h) for each clear span s - b (one vmapped call for all models). Returns a dict of arrays:
     ``h`` (nh,), ``clear_span`` (nc,), and per model ``E`` of shape (nc, nh)."""
     h = np.linspace(0.05, 1.2, 116) if h is None else np.asarray(h, float)
@@ -125,8 +150,16 @@ def write_sweep_csv(path: str | os.PathLike, data: dict, models: Sequence[str]) 
         for m in models:
             for i, c in enumerate(data["clear_span"]):
                 for j, hh in enumerate(data["h"]):
-                    w.writerow([m, f"{c:.6g}", f"{c + data['b']:.6g}", f"{data['b']:.6g}", f"{hh:.6g}",
-                                f"{data[m][i, j]:.12g}"])
+                    w.writerow(
+                        [
+                            m,
+                            f"{c:.6g}",
+                            f"{c + data['b']:.6g}",
+                            f"{data['b']:.6g}",
+                            f"{hh:.6g}",
+                            f"{data[m][i, j]:.12g}",
+                        ]
+                    )
     return path
 
 
@@ -141,12 +174,19 @@ def plot_sweep(path: str | os.PathLike, data: dict, models: Sequence[str]) -> pa
     colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, c in enumerate(data["clear_span"]):
         for m in models:
-            ax.plot(data["h"] * 1e3, data[m][i], styles.get(m, "-"), color=colors[i % len(colors)],
-                    label=f"{m}, s-b = {c * 1e3:.0f} mm")
+            ax.plot(
+                data["h"] * 1e3,
+                data[m][i],
+                styles.get(m, "-"),
+                color=colors[i % len(colors)],
+                label=f"{m}, s-b = {c * 1e3:.0f} mm",
+            )
     ax.set_xlabel("embankment height h [mm]")
     ax.set_ylabel("efficacy E")
-    ax.set_title(f"b = {data['b'] * 1e3:.0f} mm, $\\varphi$ = {math.degrees(data['phi']):.1f}$^\\circ$ "
-                 f"(model curves only)", fontsize=10)
+    ax.set_title(
+        f"b = {data['b'] * 1e3:.0f} mm, $\\varphi$ = {math.degrees(data['phi']):.1f}$^\\circ$ (model curves only)",
+        fontsize=10,
+    )
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
     path = pathlib.Path(path)

@@ -25,6 +25,7 @@ Units SI (m, Pa, N/m^3, phi in rad). Inputs broadcast and may be traced (jit/vma
 inputs raise ValueError eagerly, or give NaN with ``valid = False`` when traced (see
 :mod:`pembjax.arching.validate`).
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -60,9 +61,19 @@ def _terzaghi_y(z, p, form):
     return ps / P
 
 
-def terzaghi(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: ArrayLike, q: ArrayLike = 0.0, *,
-             K: ArrayLike = 1.0, form: str = "printed", n_profile: int = 33,
-             check: bool = True) -> ArchingResult:
+def terzaghi(
+    s: ArrayLike,
+    b: ArrayLike,
+    h: ArrayLike,
+    phi: ArrayLike,
+    gamma: ArrayLike,
+    q: ArrayLike = 0.0,
+    *,
+    K: ArrayLike = 1.0,
+    form: str = "printed",
+    n_profile: int = 33,
+    check: bool = True,
+) -> ArchingResult:
     """Terzaghi's method (``form="printed"``: eqs. 17-18 of the study; ``"classical"``: attenuated
     surcharge term). SI units, phi in radians; ``K`` is the lateral stress ratio (default 1)."""
     if form not in FORMS:
@@ -75,5 +86,16 @@ def terzaghi(s: ArrayLike, b: ArrayLike, h: ArrayLike, phi: ArrayLike, gamma: Ar
         return y[0], y, z
 
     y0, y, z = map_batch(one, vals, shape)
-    return finish(y0, y, z, vals["s"], vals["b"], vals["h"], vals["gamma"], vals["q"], valid,
-                   jnp.zeros(shape, jnp.int32), jnp.asarray(True))
+    return finish(
+        y0,
+        y,
+        z,
+        vals["s"],
+        vals["b"],
+        vals["h"],
+        vals["gamma"],
+        vals["q"],
+        valid,
+        jnp.zeros(shape, jnp.int32),
+        jnp.asarray(True),
+    )

@@ -12,6 +12,7 @@ Every model function accepts plain numbers, NumPy arrays or JAX arrays (possibly
 
 Units are SI: lengths in m, stresses in Pa, unit weight in N/m^3, angles in **radians**.
 """
+
 from __future__ import annotations
 
 import math
@@ -48,56 +49,102 @@ def _deg(x) -> str:
 
 def _common_checks():
     return [
-        Check("s", lambda xp, p: xp.isfinite(p["s"]) & (p["s"] > 0),
-              lambda p, i: f"s (pile spacing) must be a finite length > 0 m; got {_fmt(p['s'][i])}"),
-        Check("b", lambda xp, p: xp.isfinite(p["b"]) & (p["b"] > 0),
-              lambda p, i: f"b (pile cap width) must be > 0 m (b -> 0 is a limit, see the docs); "
-                           f"got {_fmt(p['b'][i])}"),
-        Check("s", lambda xp, p: p["s"] > p["b"],
-              lambda p, i: f"s must be > b (clear span s - b > 0), i.e. s in ({_fmt(p['b'][i])}, inf) m "
-                           f"for b = {_fmt(p['b'][i])} m; got s = {_fmt(p['s'][i])} m"),
-        Check("h", lambda xp, p: xp.isfinite(p["h"]) & (p["h"] > 0),
-              lambda p, i: f"h (embankment height) must be in (0, inf) m; got {_fmt(p['h'][i])}"),
-        Check("gamma", lambda xp, p: xp.isfinite(p["gamma"]) & (p["gamma"] > 0),
-              lambda p, i: f"gamma (unit weight) must be in (0, inf) N/m^3; got {_fmt(p['gamma'][i])}"),
-        Check("q", lambda xp, p: xp.isfinite(p["q"]) & (p["q"] >= 0),
-              lambda p, i: f"q (surcharge) must be in [0, inf) Pa; got {_fmt(p['q'][i])}"),
+        Check(
+            "s",
+            lambda xp, p: xp.isfinite(p["s"]) & (p["s"] > 0),
+            lambda p, i: f"s (pile spacing) must be a finite length > 0 m; got {_fmt(p['s'][i])}",
+        ),
+        Check(
+            "b",
+            lambda xp, p: xp.isfinite(p["b"]) & (p["b"] > 0),
+            lambda p, i: f"b (pile cap width) must be > 0 m (b -> 0 is a limit, see the docs); got {_fmt(p['b'][i])}",
+        ),
+        Check(
+            "s",
+            lambda xp, p: p["s"] > p["b"],
+            lambda p, i: (
+                f"s must be > b (clear span s - b > 0), i.e. s in ({_fmt(p['b'][i])}, inf) m "
+                f"for b = {_fmt(p['b'][i])} m; got s = {_fmt(p['s'][i])} m"
+            ),
+        ),
+        Check(
+            "h",
+            lambda xp, p: xp.isfinite(p["h"]) & (p["h"] > 0),
+            lambda p, i: f"h (embankment height) must be in (0, inf) m; got {_fmt(p['h'][i])}",
+        ),
+        Check(
+            "gamma",
+            lambda xp, p: xp.isfinite(p["gamma"]) & (p["gamma"] > 0),
+            lambda p, i: f"gamma (unit weight) must be in (0, inf) N/m^3; got {_fmt(p['gamma'][i])}",
+        ),
+        Check(
+            "q",
+            lambda xp, p: xp.isfinite(p["q"]) & (p["q"] >= 0),
+            lambda p, i: f"q (surcharge) must be in [0, inf) Pa; got {_fmt(p['q'][i])}",
+        ),
     ]
 
 
 def inclined_checks(alpha_given: bool, ka_given: bool) -> list[Check]:
     checks = _common_checks()
     if not alpha_given:
-        checks.append(Check(
-            "phi", lambda xp, p: (p["phi"] > 0) & (p["phi"] < PHI_MAX_DEFAULT_ALPHA),
-            lambda p, i: "phi must be in (0, 30) degrees for the inclined model "
-                         "(a1 = cos(alpha) - tan(phi) sin(alpha) > 0 with alpha = pi/4 + phi/2); got "
-                         + _deg(p["phi"][i])))
+        checks.append(
+            Check(
+                "phi",
+                lambda xp, p: (p["phi"] > 0) & (p["phi"] < PHI_MAX_DEFAULT_ALPHA),
+                lambda p, i: (
+                    "phi must be in (0, 30) degrees for the inclined model "
+                    "(a1 = cos(alpha) - tan(phi) sin(alpha) > 0 with alpha = pi/4 + phi/2); got " + _deg(p["phi"][i])
+                ),
+            )
+        )
     else:
-        checks.append(Check(
-            "phi", lambda xp, p: (p["phi"] > 0) & (p["phi"] < math.pi / 2),
-            lambda p, i: "phi must be in (0, 90) degrees; got " + _deg(p["phi"][i])))
-        checks.append(Check(
-            "alpha", lambda xp, p: (p["alpha"] > 0) & (p["alpha"] < math.pi / 2 - p["phi"]),
-            lambda p, i: "alpha (failure-surface inclination from the vertical) must be in "
-                         f"(0, pi/2 - phi) = (0, {math.degrees(math.pi / 2 - float(p['phi'][i])):.6g}) "
-                         "degrees so that a1 = cos(alpha) - tan(phi) sin(alpha) > 0; got "
-                         + _deg(p["alpha"][i])))
-    checks.append(Check(
-        "ka", lambda xp, p: xp.isfinite(p["ka"]) & (p["ka"] > 0),
-        lambda p, i: ("ka (lateral earth-pressure coefficient, times ka_factor) must be in (0, inf); got "
-                      + _fmt(p["ka"][i]))))
+        checks.append(
+            Check(
+                "phi",
+                lambda xp, p: (p["phi"] > 0) & (p["phi"] < math.pi / 2),
+                lambda p, i: "phi must be in (0, 90) degrees; got " + _deg(p["phi"][i]),
+            )
+        )
+        checks.append(
+            Check(
+                "alpha",
+                lambda xp, p: (p["alpha"] > 0) & (p["alpha"] < math.pi / 2 - p["phi"]),
+                lambda p, i: (
+                    "alpha (failure-surface inclination from the vertical) must be in "
+                    f"(0, pi/2 - phi) = (0, {math.degrees(math.pi / 2 - float(p['phi'][i])):.6g}) "
+                    "degrees so that a1 = cos(alpha) - tan(phi) sin(alpha) > 0; got " + _deg(p["alpha"][i])
+                ),
+            )
+        )
+    checks.append(
+        Check(
+            "ka",
+            lambda xp, p: xp.isfinite(p["ka"]) & (p["ka"] > 0),
+            lambda p, i: (
+                "ka (lateral earth-pressure coefficient, times ka_factor) must be in (0, inf); got " + _fmt(p["ka"][i])
+            ),
+        )
+    )
     return checks
 
 
 def terzaghi_checks() -> list[Check]:
     checks = _common_checks()
-    checks.append(Check(
-        "phi", lambda xp, p: (p["phi"] > 0) & (p["phi"] < math.pi / 2),
-        lambda p, i: "phi must be in (0, 90) degrees for Terzaghi's method; got " + _deg(p["phi"][i])))
-    checks.append(Check(
-        "K", lambda xp, p: xp.isfinite(p["K"]) & (p["K"] > 0),
-        lambda p, i: f"K (Terzaghi's lateral stress ratio) must be in (0, inf); got {_fmt(p['K'][i])}"))
+    checks.append(
+        Check(
+            "phi",
+            lambda xp, p: (p["phi"] > 0) & (p["phi"] < math.pi / 2),
+            lambda p, i: "phi must be in (0, 90) degrees for Terzaghi's method; got " + _deg(p["phi"][i]),
+        )
+    )
+    checks.append(
+        Check(
+            "K",
+            lambda xp, p: xp.isfinite(p["K"]) & (p["K"] > 0),
+            lambda p, i: f"K (Terzaghi's lateral stress ratio) must be in (0, inf); got {_fmt(p['K'][i])}",
+        )
+    )
     return checks
 
 

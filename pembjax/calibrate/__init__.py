@@ -27,27 +27,83 @@ The gradient-based research path (``pembjax calibrate-gradient``):
 
 The packings both paths run on are made and cached by :mod:`pembjax.samples.packings`.
 """
+
 from pembjax.calibrate.fit import CalibrationResult, calibrate, fit_friction_angle
 from pembjax.calibrate.forward import BiaxialProblem, make_forward, make_problem, matched_problem
 from pembjax.calibrate.insilico import curves_target, macro_target
-from pembjax.calibrate.loss import (grid_residuals, loss_from_residuals, make_residuals, make_value,
-                                    make_value_and_grad, packing_whitening, peak_friction_angle,
-                                    residuals_of_curves, whitening_of_residuals)
+from pembjax.calibrate.loss import (
+    grid_residuals,
+    loss_from_residuals,
+    make_residuals,
+    make_value,
+    make_value_and_grad,
+    packing_whitening,
+    peak_friction_angle,
+    residuals_of_curves,
+    whitening_of_residuals,
+)
 from pembjax.calibrate.macro import MacroTarget, MacroValue, load_macro_csv, phi_target
 from pembjax.calibrate.optim import LevenbergMarquardt, LMState, gauss_newton_se, levenberg_marquardt
-from pembjax.calibrate.options import (NAMES, TABLE1, THETA_REF, BiaxialModel, FitOptions, IntervalOptions,
-                                       biaxial_default, parse_fix)
+from pembjax.calibrate.options import (
+    NAMES,
+    TABLE1,
+    THETA_REF,
+    BiaxialModel,
+    FitOptions,
+    IntervalOptions,
+    biaxial_default,
+    parse_fix,
+)
 from pembjax.calibrate.production import calibrate_production
 from pembjax.calibrate.production_result import ProductionCalibration
 from pembjax.calibrate.simulation import check_aux, simulate, target_from_simulation
 from pembjax.calibrate.target import Target, TargetError, load_replicates, load_target_csv, truncate
 from pembjax.samples.packings import make_packings
 
-__all__ = ["NAMES", "TABLE1", "THETA_REF", "BiaxialModel", "BiaxialProblem", "CalibrationResult", "FitOptions",
-           "IntervalOptions", "LMState", "LevenbergMarquardt", "MacroTarget", "MacroValue", "ProductionCalibration",
-           "Target", "TargetError", "biaxial_default", "calibrate", "calibrate_production", "check_aux",
-           "curves_target", "fit_friction_angle", "gauss_newton_se", "grid_residuals", "levenberg_marquardt",
-           "load_macro_csv", "load_replicates", "load_target_csv", "loss_from_residuals", "macro_target",
-           "make_forward", "make_packings", "make_problem", "make_residuals", "make_value", "make_value_and_grad",
-           "matched_problem", "packing_whitening", "parse_fix", "peak_friction_angle", "phi_target",
-           "residuals_of_curves", "simulate", "target_from_simulation", "truncate", "whitening_of_residuals"]
+__all__ = [
+    "NAMES",
+    "TABLE1",
+    "THETA_REF",
+    "BiaxialModel",
+    "BiaxialProblem",
+    "CalibrationResult",
+    "FitOptions",
+    "IntervalOptions",
+    "LMState",
+    "LevenbergMarquardt",
+    "MacroTarget",
+    "MacroValue",
+    "ProductionCalibration",
+    "Target",
+    "TargetError",
+    "biaxial_default",
+    "calibrate",
+    "calibrate_production",
+    "check_aux",
+    "curves_target",
+    "fit_friction_angle",
+    "gauss_newton_se",
+    "grid_residuals",
+    "levenberg_marquardt",
+    "load_macro_csv",
+    "load_replicates",
+    "load_target_csv",
+    "loss_from_residuals",
+    "macro_target",
+    "make_forward",
+    "make_packings",
+    "make_problem",
+    "make_residuals",
+    "make_value",
+    "make_value_and_grad",
+    "matched_problem",
+    "packing_whitening",
+    "parse_fix",
+    "peak_friction_angle",
+    "phi_target",
+    "residuals_of_curves",
+    "simulate",
+    "target_from_simulation",
+    "truncate",
+    "whitening_of_residuals",
+]

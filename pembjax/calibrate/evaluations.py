@@ -13,6 +13,7 @@ version) with :mod:`pembjax.store`. A calibration that is killed and run again f
 members there and repeats none of them; since the optimiser decides only from these values, the rerun
 ends where the uninterrupted run would have, bit for bit.
 """
+
 from __future__ import annotations
 
 import logging
@@ -31,8 +32,15 @@ logger = logging.getLogger("pembjax.calibrate")
 MEMBER_VERSION = 1
 
 
-def run_member(pos: np.ndarray, radii: np.ndarray, size: float, sigma3: float, theta: Sequence[float],
-               axial_strain: float, options: dict) -> dict:
+def run_member(
+    pos: np.ndarray,
+    radii: np.ndarray,
+    size: float,
+    sigma3: float,
+    theta: Sequence[float],
+    axial_strain: float,
+    options: dict,
+) -> dict:
     """One production biaxial test (one packing, one sigma_3 [Pa], theta = (kn [N/m], ks [N/m], mu)) to
     ``axial_strain``: its curves ``eps_a``, ``q`` [Pa], ``eps_v`` (records), ``peak_q`` [Pa], the steps and
     the wall time [s] and the part of it JAX spent compiling (``compile_s``, 0 when JAX has no compile
@@ -42,29 +50,46 @@ def run_member(pos: np.ndarray, radii: np.ndarray, size: float, sigma3: float, t
     from pembjax.runtime.compile_timer import CompileTimer
     from pembjax.scenes import biaxial as bx
     from pembjax.scenes.biaxial_result import monotonic
+
     t0 = time.perf_counter()
     timer = CompileTimer()
     kn, ks, mu = (float(x) for x in theta)
-    res = bx.biaxial_test(pos, radii, size, size, [float(sigma3)], kn=kn, ks=ks, mu=mu,
-                          axial_strain=float(axial_strain), **options)
+    res = bx.biaxial_test(
+        pos, radii, size, size, [float(sigma3)], kn=kn, ks=ks, mu=mu, axial_strain=float(axial_strain), **options
+    )
     compile_s = timer.seconds
-    out = dict(eps_a=monotonic(res, "axial_strain")[0], q=monotonic(res, "q")[0],
-               eps_v=monotonic(res, "volumetric_strain")[0], peak_q=float(res.peak_q[0]),
-               steps=int(res.steps["consolidation"] + res.steps["shear"]), wall_s=time.perf_counter() - t0,
-               compile_s=float(compile_s or 0.0))
-    if res.unload_reload:                 # the loop's elastic moduli; the curves above leave it out
-        out.update(unload_modulus=float(res.unload_reload["modulus"][0]),
-                   unload_poisson=float(res.unload_reload["poisson"][0]))
+    out = dict(
+        eps_a=monotonic(res, "axial_strain")[0],
+        q=monotonic(res, "q")[0],
+        eps_v=monotonic(res, "volumetric_strain")[0],
+        peak_q=float(res.peak_q[0]),
+        steps=int(res.steps["consolidation"] + res.steps["shear"]),
+        wall_s=time.perf_counter() - t0,
+        compile_s=float(compile_s or 0.0),
+    )
+    if res.unload_reload:  # the loop's elastic moduli; the curves above leave it out
+        out.update(
+            unload_modulus=float(res.unload_reload["modulus"][0]), unload_poisson=float(res.unload_reload["poisson"][0])
+        )
     return out
 
 
-def member_key(packing_fingerprint: str, sigma3: float, theta: Sequence[float], axial_strain: float,
-               options: dict) -> dict:
+def member_key(
+    packing_fingerprint: str, sigma3: float, theta: Sequence[float], axial_strain: float, options: dict
+) -> dict:
     """The store key of one member: every input that changes its numbers."""
     from pembjax.precision import x64_enabled
-    return dict(kind="pembjax.calibrate.member", version=MEMBER_VERSION, packing=packing_fingerprint,
-                sigma3=float(sigma3), theta=[float(x) for x in theta], axial_strain=float(axial_strain),
-                options=dict(options), x64=bool(x64_enabled()))
+
+    return dict(
+        kind="pembjax.calibrate.member",
+        version=MEMBER_VERSION,
+        packing=packing_fingerprint,
+        sigma3=float(sigma3),
+        theta=[float(x) for x in theta],
+        axial_strain=float(axial_strain),
+        options=dict(options),
+        x64=bool(x64_enabled()),
+    )
 
 
 class Evaluator:
@@ -78,10 +103,19 @@ class Evaluator:
     installed, else one ``log`` line per finished run).
     """
 
-    def __init__(self, packings: dict, size: float, confining: Sequence[float], axial_strain: float,
-                 options: dict | None = None, *, store_dir: str | None = None,
-                 backend: parallel.InProcess | None = None, log: Callable[[str], None] | None = None,
-                 progress: bool = True) -> None:
+    def __init__(
+        self,
+        packings: dict,
+        size: float,
+        confining: Sequence[float],
+        axial_strain: float,
+        options: dict | None = None,
+        *,
+        store_dir: str | None = None,
+        backend: parallel.InProcess | None = None,
+        log: Callable[[str], None] | None = None,
+        progress: bool = True,
+    ) -> None:
         self.packings = packings
         self.fingerprints = {s: store.fingerprint(np.asarray(p), np.asarray(r)) for s, (p, r) in packings.items()}
         self.size = float(size)
@@ -92,10 +126,10 @@ class Evaluator:
         self.backend = backend or parallel.InProcess()
         self.log = log or (lambda s: None)
         self.progress = bool(progress)
-        self.member_runs = 0          # members run by this process (not taken from the store)
-        self.member_reused = 0        # members read from the store
-        self.member_wall_s = 0.0      # the members' own wall time (run here or in workers)
-        self.member_compile_s = 0.0   # the part of it JAX spent compiling
+        self.member_runs = 0  # members run by this process (not taken from the store)
+        self.member_reused = 0  # members read from the store
+        self.member_wall_s = 0.0  # the members' own wall time (run here or in workers)
+        self.member_compile_s = 0.0  # the part of it JAX spent compiling
         self.member_particle_steps = 0
         if store_dir:
             os.makedirs(store_dir, exist_ok=True)
@@ -105,6 +139,7 @@ class Evaluator:
         one platen speed, set by the inertial number at the smallest sigma_3; a member alone at sigma_3
         gets the inertial number that gives that same speed, I * sqrt(min sigma_3 / sigma_3)."""
         from pembjax.calibrate.options import biaxial_default
+
         opts = dict(self.options)
         base = float(opts.get("inertial_number", biaxial_default("inertial_number")))
         opts["inertial_number"] = base * math.sqrt(min(self.confining) / float(sigma3))
@@ -126,9 +161,16 @@ class Evaluator:
     def _save(self, key, out):
         path = self._path(key)
         if path is not None:
-            store.save(path, key, {k: out[k] for k in ("eps_a", "q", "eps_v")},
-                       meta={k: out.get(k, 0.0) for k in ("peak_q", "steps", "wall_s", "compile_s")
-                             + tuple(k for k in ("unload_modulus", "unload_poisson") if k in out)})
+            store.save(
+                path,
+                key,
+                {k: out[k] for k in ("eps_a", "q", "eps_v")},
+                meta={
+                    k: out.get(k, 0.0)
+                    for k in ("peak_q", "steps", "wall_s", "compile_s")
+                    + tuple(k for k in ("unload_modulus", "unload_poisson") if k in out)
+                },
+            )
 
     def curves(self, thetas: Sequence[Sequence[float]], seeds: Sequence[int], label: str = "") -> list:
         """For each theta (kn, ks, mu), for each packing seed: dict ``eps_a``, ``q``, ``eps_v`` (S, R + 1),
@@ -149,16 +191,25 @@ class Evaluator:
                         self.member_reused += 1
                         continue
                     pos, r = self.packings[s]
-                    tasks.append(parallel.Task(name=f"member-{s}-{int(s3)}", fn=run_member,
-                                               args=(pos, r, self.size, s3, th, self.axial_strain, opts),
-                                               cost=1.0, data=dict(index=(i, s, k), key=key)))
+                    tasks.append(
+                        parallel.Task(
+                            name=f"member-{s}-{int(s3)}",
+                            fn=run_member,
+                            args=(pos, r, self.size, s3, th, self.axial_strain, opts),
+                            cost=1.0,
+                            data=dict(index=(i, s, k), key=key),
+                        )
+                    )
         n_all = len(thetas) * len(seeds) * len(self.confining)
         bar = None
         if tasks:
-            self.log(f"{label}: {len(tasks)} of {n_all} production runs to do ({n_all - len(tasks)} stored), "
-                     f"{self.backend.workers} worker(s)")
-            bar = TaskProgress(label or "evaluation", len(tasks), workers=self.backend.workers, log=self.log,
-                               enabled=self.progress)
+            self.log(
+                f"{label}: {len(tasks)} of {n_all} production runs to do ({n_all - len(tasks)} stored), "
+                f"{self.backend.workers} worker(s)"
+            )
+            bar = TaskProgress(
+                label or "evaluation", len(tasks), workers=self.backend.workers, log=self.log, enabled=self.progress
+            )
         try:
             for task, value, err in parallel.run(self.backend, tasks):
                 if err is not None:
@@ -171,9 +222,12 @@ class Evaluator:
                 self.member_wall_s += float(value["wall_s"])
                 self.member_compile_s += float(value.get("compile_s", 0.0))
                 self.member_particle_steps += ps
-                bar.update(f"packing {s}, sigma3 {self.confining[k] / 1e3:g} kPa, {value['wall_s']:.0f} s",
-                           particle_steps=ps, wall_s=float(value["wall_s"]),
-                           compile_s=float(value.get("compile_s", 0.0)))
+                bar.update(
+                    f"packing {s}, sigma3 {self.confining[k] / 1e3:g} kPa, {value['wall_s']:.0f} s",
+                    particle_steps=ps,
+                    wall_s=float(value["wall_s"]),
+                    compile_s=float(value.get("compile_s", 0.0)),
+                )
         finally:
             if bar is not None:
                 bar.close()
@@ -183,9 +237,12 @@ class Evaluator:
             for s in seeds:
                 rows = [results[(i, s, k)] for k in range(len(self.confining))]
                 n = min(len(r["eps_a"]) for r in rows)
-                d = dict(eps_a=np.stack([r["eps_a"][:n] for r in rows]), q=np.stack([r["q"][:n] for r in rows]),
-                         eps_v=np.stack([r["eps_v"][:n] for r in rows]),
-                         peak_q=np.array([float(r["peak_q"]) for r in rows]))
+                d = dict(
+                    eps_a=np.stack([r["eps_a"][:n] for r in rows]),
+                    q=np.stack([r["q"][:n] for r in rows]),
+                    eps_v=np.stack([r["eps_v"][:n] for r in rows]),
+                    peak_q=np.array([float(r["peak_q"]) for r in rows]),
+                )
                 for k in ("unload_modulus", "unload_poisson"):
                     if all(k in r for r in rows):
                         d[k] = np.array([float(r[k]) for r in rows])

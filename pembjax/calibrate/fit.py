@@ -9,6 +9,7 @@ log space (:func:`pembjax.calibrate.optim.gauss_newton_se`).
 
 Units SI (Pa, N/m).
 """
+
 from __future__ import annotations
 
 import time
@@ -30,12 +31,13 @@ from pembjax.calibrate.target import Target
 @dataclass
 class CalibrationResult:
     """The outcome of :func:`calibrate` (theta as (kn [N/m], ks [N/m], mu [-]))."""
-    theta: np.ndarray               # fitted (kn, ks, mu)
+
+    theta: np.ndarray  # fitted (kn, ks, mu)
     theta0: np.ndarray
     loss: float
     loss0: float
-    history: list                   # dicts: iter, evals, loss, kn, ks, mu, grad_norm, wall_s
-    se_rel: np.ndarray              # Gauss-Newton standard error of log theta (= relative error)
+    history: list  # dicts: iter, evals, loss, kn, ks, mu, grad_norm, wall_s
+    se_rel: np.ndarray  # Gauss-Newton standard error of log theta (= relative error)
     method: str
     mode: str
     n_evals: int
@@ -45,19 +47,45 @@ class CalibrationResult:
 
     def to_json(self) -> dict:
         """The result as a JSON-ready dict (without the curves)."""
-        return dict(theta=dict(zip(NAMES, self.theta.tolist())), theta0=dict(zip(NAMES, self.theta0.tolist())),
-                    loss=self.loss, loss0=self.loss0, se_rel=dict(zip(NAMES, self.se_rel.tolist())),
-                    method=self.method, mode=self.mode, n_evals=self.n_evals, wall_time_s=self.wall_time_s,
-                    converged=self.converged, history=self.history)
+        return dict(
+            theta=dict(zip(NAMES, self.theta.tolist())),
+            theta0=dict(zip(NAMES, self.theta0.tolist())),
+            loss=self.loss,
+            loss0=self.loss0,
+            se_rel=dict(zip(NAMES, self.se_rel.tolist())),
+            method=self.method,
+            mode=self.mode,
+            n_evals=self.n_evals,
+            wall_time_s=self.wall_time_s,
+            converged=self.converged,
+            history=self.history,
+        )
 
 
-def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], *, method: str = "lm",
-              mode: str = "fwd", iters: int = 20, lr: float = 0.05, clip: float = 1.0, max_step: float = 0.3,
-              free: Sequence[bool] = (True, True, True), tol: float = 1e-10, w_q: float = 1.0,
-              w_v: Optional[float] = None, broyden: bool = True, rtol: float = 1e-3,
-              callback: Optional[Callable] = None, residuals: Optional[Callable] = None,
-              value_and_grad: Optional[Callable] = None, jacobian: str = "every",
-              fd_step: float = 0.1, restarts: int = 0) -> CalibrationResult:
+def calibrate(
+    problem: BiaxialProblem,
+    target: Target,
+    theta0: Sequence[float],
+    *,
+    method: str = "lm",
+    mode: str = "fwd",
+    iters: int = 20,
+    lr: float = 0.05,
+    clip: float = 1.0,
+    max_step: float = 0.3,
+    free: Sequence[bool] = (True, True, True),
+    tol: float = 1e-10,
+    w_q: float = 1.0,
+    w_v: Optional[float] = None,
+    broyden: bool = True,
+    rtol: float = 1e-3,
+    callback: Optional[Callable] = None,
+    residuals: Optional[Callable] = None,
+    value_and_grad: Optional[Callable] = None,
+    jacobian: str = "every",
+    fd_step: float = 0.1,
+    restarts: int = 0,
+) -> CalibrationResult:
     """Fit (kn, ks, mu) from ``theta0`` to ``target``.
 
     method: "lm" (Levenberg-Marquardt on the forward-mode Jacobian; needs mode "fwd"; with ``broyden``
@@ -88,6 +116,7 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
     the trials into a direction the rough loss does not go.
     """
     import optax
+
     t_start = time.perf_counter()
     if residuals is None:
         residuals = make_residuals(problem, target, w_q=w_q, w_v=w_v, checkpoint=(mode == "rev"))
@@ -113,7 +142,7 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
     def evaluate(z_, with_jacobian=True):
         nonlocal n_evals
         n_evals += 1
-        if not with_jacobian:          # Broyden trial: the loss and residuals only
+        if not with_jacobian:  # Broyden trial: the loss and residuals only
             L, r, aux = primal(z_)
             check_aux(aux)
             return float(L), None, r, None, aux
@@ -123,13 +152,21 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
 
     def record(it, L, g, z_):
         th = np.asarray(THETA_REF * np.exp(np.asarray(z_)))
-        e = dict(iter=it, evals=n_evals, loss=L, kn=float(th[0]), ks=float(th[1]), mu=float(th[2]),
-                 grad_norm=float(jnp.linalg.norm(g)), wall_s=time.perf_counter() - t_start)
+        e = dict(
+            iter=it,
+            evals=n_evals,
+            loss=L,
+            kn=float(th[0]),
+            ks=float(th[1]),
+            mu=float(th[2]),
+            grad_norm=float(jnp.linalg.norm(g)),
+            wall_s=time.perf_counter() - t_start,
+        )
         hist.append(e)
         if callback:
             callback(e)
 
-    def fd_jacobian(z_, r_):          # forward differences of the primal on the scale of the fit
+    def fd_jacobian(z_, r_):  # forward differences of the primal on the scale of the fit
         cols = []
         for j in range(len(free)):
             if free[j]:
@@ -152,7 +189,7 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
         state = lm.init(z, (L, r, J))
         last = []
 
-        def value(zt):      # one trial; the accepted trial is the last one of each update
+        def value(zt):  # one trial; the accepted trial is the last one of each update
             last[:] = [zt, *evaluate(zt, jacobian == "every")]
             return last[1], last[3], last[4]
 
@@ -166,18 +203,18 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
                 zt, Lt, gt, rt, Jt, auxt = last
                 small = (L - Lt) < rtol * L
                 z, L, g, r, J, aux = zt, Lt, gt, rt, Jt, auxt
-                if g is None:                  # the secant model's gradient
+                if g is None:  # the secant model's gradient
                     J = state.jacobian + state.correction
                     g = jnp.asarray(2.0 * state.jtr / r.shape[0])
             record(it, L, g, z)
             if not state.accepted or small:
-                if restarts > 0 and it < iters:       # a fresh secant Jacobian here, LM from the start
+                if restarts > 0 and it < iters:  # a fresh secant Jacobian here, LM from the start
                     restarts -= 1
                     J, g = fd_jacobian(z, r)
                     state = lm.init(z, (L, r, J))
                     hist[-1]["restart"] = True
                     continue
-                converged = True   # no (significant) decrease possible at this noise level
+                converged = True  # no (significant) decrease possible at this noise level
                 break
     elif method in ("adam", "lbfgs"):
         if method == "adam":
@@ -200,7 +237,7 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
                     d *= max_step / n
                 t, ok = 1.0, False
                 gd = float(np.dot(np.asarray(g), d))
-                for _ in range(6):   # Armijo backtracking
+                for _ in range(6):  # Armijo backtracking
                     zt = z + t * jnp.asarray(d)
                     Lt, gt, rt, Jt, auxt = evaluate(zt)
                     if Lt <= L + 1e-4 * t * gd:
@@ -220,16 +257,35 @@ def calibrate(problem: BiaxialProblem, target: Target, theta0: Sequence[float], 
     se, _, _ = gauss_newton_se(r, np.asarray(J) * np.asarray(mask))
     th = np.asarray(THETA_REF * np.exp(np.asarray(z)))
     curves = {k: np.asarray(v) for k, v in aux["curves"].items()}
-    return CalibrationResult(theta=th, theta0=theta0, loss=L, loss0=loss0, history=hist, se_rel=se,
-                             method=method, mode=mode, n_evals=n_evals, wall_time_s=time.perf_counter() - t_start,
-                             converged=converged, curves=curves)
+    return CalibrationResult(
+        theta=th,
+        theta0=theta0,
+        loss=L,
+        loss0=loss0,
+        history=hist,
+        se_rel=se,
+        method=method,
+        mode=mode,
+        n_evals=n_evals,
+        wall_time_s=time.perf_counter() - t_start,
+        converged=converged,
+        curves=curves,
+    )
 
 
 # --------------------------------------------------------------------------------------- macro mode
 
-def fit_friction_angle(problem: BiaxialProblem, phi_target_deg: float = 24.0, *,
-                       theta: Optional[Sequence[float]] = None, mu0: Optional[float] = None, iters: int = 8,
-                       tol_deg: float = 0.05, callback: Optional[Callable] = None) -> dict:
+
+def fit_friction_angle(
+    problem: BiaxialProblem,
+    phi_target_deg: float = 24.0,
+    *,
+    theta: Optional[Sequence[float]] = None,
+    mu0: Optional[float] = None,
+    iters: int = 8,
+    tol_deg: float = 0.05,
+    callback: Optional[Callable] = None,
+) -> dict:
     """Macro mode: Newton iterations on mu (forward-mode derivative) so that the mean smooth peak
     friction angle of the sample (eq. 4) equals ``phi_target_deg``; kn, ks held at ``theta``."""
     th = np.array(THETA_REF if theta is None else theta, float)
@@ -246,12 +302,13 @@ def fit_friction_angle(problem: BiaxialProblem, phi_target_deg: float = 24.0, *,
     hist = []
     t0 = time.perf_counter()
     lm = float(np.log(mu))
-    lo = hi = None          # bracket in log mu: (x, err) with err < 0 and err > 0
+    lo = hi = None  # bracket in log mu: (x, err) with err < 0 and err > 0
     for it in range(iters + 1):
         phi, dphi, aux = f(jnp.asarray(lm))
         check_aux(aux)
-        e = dict(iter=it, mu=float(np.exp(lm)), phi_deg=float(phi), dphi_dlogmu=float(dphi),
-                 wall_s=time.perf_counter() - t0)
+        e = dict(
+            iter=it, mu=float(np.exp(lm)), phi_deg=float(phi), dphi_dlogmu=float(dphi), wall_s=time.perf_counter() - t0
+        )
         hist.append(e)
         if callback:
             callback(e)
@@ -271,6 +328,10 @@ def fit_friction_angle(problem: BiaxialProblem, phi_target_deg: float = 24.0, *,
             if not (a < x < b):
                 x = lo[0] - lo[1] * (hi[0] - lo[0]) / (hi[1] - lo[1])
         lm = x
-    return dict(mu=hist[-1]["mu"], phi_deg=hist[-1]["phi_deg"], history=hist,
-                wall_time_s=time.perf_counter() - t0, converged=abs(hist[-1]["phi_deg"] - phi_target_deg) < tol_deg)
-
+    return dict(
+        mu=hist[-1]["mu"],
+        phi_deg=hist[-1]["phi_deg"],
+        history=hist,
+        wall_time_s=time.perf_counter() - t0,
+        converged=abs(hist[-1]["phi_deg"] - phi_target_deg) < tol_deg,
+    )

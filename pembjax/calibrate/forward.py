@@ -25,6 +25,7 @@ servo gain), and by default the state's derivative is truncated at every record 
 
 Units SI (Pa, N/m); float64 required.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -39,15 +40,17 @@ from pembjax.dem import engine
 from pembjax.scenes import biaxial_walls as bw
 from pembjax.study import CONFINING_PA, DAMPING, DENSITY, DT
 
+
 @dataclass
 class BiaxialProblem:
     """Static description of the forward model (batch = packings x confining stresses, packing-major)."""
+
     cfg_c: object
     cfg_s: object
-    state0: object            # batched State (B = P * S)
-    params_c: object          # batched Params, consolidation phase
-    params_s: object          # batched Params, shear phase
-    confining: np.ndarray     # (S,) [Pa]
+    state0: object  # batched State (B = P * S)
+    params_c: object  # batched Params, consolidation phase
+    params_s: object  # batched Params, shear phase
+    confining: np.ndarray  # (S,) [Pa]
     n_packings: int
     n_particles: int
     width: float
@@ -58,7 +61,7 @@ class BiaxialProblem:
     platen_speed: float
     dt: float
     axial_strain: float
-    v_eps: float = 0.0        # local-damping smoothing speed [m/s] (0 = the engine's exact sign(v))
+    v_eps: float = 0.0  # local-damping smoothing speed [m/s] (0 = the engine's exact sign(v))
     tangent_decay: float = 1.0  # derivative kept across each block boundary (1 = exact)
     info: dict = field(default_factory=dict)
 
@@ -71,14 +74,28 @@ class BiaxialProblem:
         return self.n_packings * len(self.confining)
 
 
-
-def make_problem(packings: Sequence, width: float, height: float, confining: Sequence[float] = CONFINING_PA[::2], *,
-                 axial_strain: float = 0.02, n_records: int = 20, consolidation_steps: int = 3000,
-                 inertial_number: float = 2e-3, dt: float = DT, damping: float = DAMPING,
-                 density: float = DENSITY, wall_mu: float = 0.0, servo_vmax: float = 0.5,
-                 theta_build: Optional[Sequence[float]] = None, v_eps: float = 1e-3,
-                 tangent_decay: float = 0.0, preconsolidation_steps: int = 0,
-                 damping_frame: str = "absolute", record_steps: Optional[int] = None) -> BiaxialProblem:
+def make_problem(
+    packings: Sequence,
+    width: float,
+    height: float,
+    confining: Sequence[float] = CONFINING_PA[::2],
+    *,
+    axial_strain: float = 0.02,
+    n_records: int = 20,
+    consolidation_steps: int = 3000,
+    inertial_number: float = 2e-3,
+    dt: float = DT,
+    damping: float = DAMPING,
+    density: float = DENSITY,
+    wall_mu: float = 0.0,
+    servo_vmax: float = 0.5,
+    theta_build: Optional[Sequence[float]] = None,
+    v_eps: float = 1e-3,
+    tangent_decay: float = 0.0,
+    preconsolidation_steps: int = 0,
+    damping_frame: str = "absolute",
+    record_steps: Optional[int] = None,
+) -> BiaxialProblem:
     """Build the problem for ``packings``: a list of (pos (N,2), radii (N,)) of the same N, each filling
     the box 0 <= x <= width, 0 <= y <= height [m] (e.g. :func:`pembjax.scenes.biaxial.biaxial_sample`
     with several seeds; :func:`pembjax.calibrate.target.make_packings` caches them).
@@ -109,8 +126,18 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
     th = THETA_REF if theta_build is None else np.asarray(theta_build, float)
     margin = 0.25 * max(width, height)
     box = (-margin, width + margin, -margin, height + margin)
-    kw = dict(kn=float(th[0]), ks=float(th[1]), mu=float(th[2]), wall_mu=wall_mu, density=density,
-              damping=damping, dt=dt, box=box, servo_vmax=servo_vmax, damping_frame=damping_frame)
+    kw = dict(
+        kn=float(th[0]),
+        ks=float(th[1]),
+        mu=float(th[2]),
+        wall_mu=wall_mu,
+        density=density,
+        damping=damping,
+        dt=dt,
+        box=box,
+        servo_vmax=servo_vmax,
+        damping_frame=damping_frame,
+    )
     # capacities large enough for every packing (checked after every forward run via overflow)
     caps = []
     for pos, r in packings:
@@ -122,11 +149,31 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
     Wc = max(c[3] for c in caps) + 16
     states = []
     for pos, r in packings:
-        cfg_c, st, pr_c = bw.build_phase(pos, r, width, height, "consolidate", nbr_capacity=K,
-                                         cell_capacity=C, pair_capacity=Pc, wall_capacity=Wc, **kw)
+        cfg_c, st, pr_c = bw.build_phase(
+            pos,
+            r,
+            width,
+            height,
+            "consolidate",
+            nbr_capacity=K,
+            cell_capacity=C,
+            pair_capacity=Pc,
+            wall_capacity=Wc,
+            **kw,
+        )
         states.append(st)
-    cfg_s, _, pr_s = bw.build_phase(packings[0][0], packings[0][1], width, height, "shear", nbr_capacity=K,
-                                    cell_capacity=C, pair_capacity=Pc, wall_capacity=Wc, **kw)
+    cfg_s, _, pr_s = bw.build_phase(
+        packings[0][0],
+        packings[0][1],
+        width,
+        height,
+        "shear",
+        nbr_capacity=K,
+        cell_capacity=C,
+        pair_capacity=Pc,
+        wall_capacity=Wc,
+        **kw,
+    )
     S, P = len(confining), len(packings)
     B = S * P
     stack = lambda trees: jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)  # noqa: E731
@@ -144,16 +191,37 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
         n_records = max(1, -(-n_steps // int(record_steps)))
     every = max(1, -(-n_steps // n_records))
     prs = bw.stack_members(pr_s.replace(wall_mu=jnp.full_like(pr_s.wall_mu, wall_mu)), B)
-    prs = prs.replace(servo_stress=jnp.asarray(np.outer(sig, [0.0, 1.0, 0.0, 1.0])),
-                      wall_velocity=jnp.asarray(np.tile(np.array([[0, 0], [0, 0], [0, -v], [0, 0]], float),
-                                                        (B, 1, 1))))
-    pb = BiaxialProblem(cfg_c=cfg_c, cfg_s=cfg_s, state0=state0, params_c=prc, params_s=prs,
-                        confining=confining, n_packings=P, n_particles=int(len(r_all)), width=width,
-                        height=height, consolidation_steps=int(consolidation_steps), n_records=int(n_records),
-                        every=int(every), platen_speed=float(v), dt=float(dt), axial_strain=float(axial_strain),
-                        v_eps=float(v_eps), tangent_decay=float(tangent_decay),
-                        info=dict(inertial_number=inertial_number, d_mean=d_mean, box=box,
-                                  n_ref=_wall_counts(state0), damping_frame=damping_frame))
+    prs = prs.replace(
+        servo_stress=jnp.asarray(np.outer(sig, [0.0, 1.0, 0.0, 1.0])),
+        wall_velocity=jnp.asarray(np.tile(np.array([[0, 0], [0, 0], [0, -v], [0, 0]], float), (B, 1, 1))),
+    )
+    pb = BiaxialProblem(
+        cfg_c=cfg_c,
+        cfg_s=cfg_s,
+        state0=state0,
+        params_c=prc,
+        params_s=prs,
+        confining=confining,
+        n_packings=P,
+        n_particles=int(len(r_all)),
+        width=width,
+        height=height,
+        consolidation_steps=int(consolidation_steps),
+        n_records=int(n_records),
+        every=int(every),
+        platen_speed=float(v),
+        dt=float(dt),
+        axial_strain=float(axial_strain),
+        v_eps=float(v_eps),
+        tangent_decay=float(tangent_decay),
+        info=dict(
+            inertial_number=inertial_number,
+            d_mean=d_mean,
+            box=box,
+            n_ref=_wall_counts(state0),
+            damping_frame=damping_frame,
+        ),
+    )
     if preconsolidation_steps > 0:
         step = _steps(pb)[0]
         pr = _servo_counts(pb, _with_theta(prc, jnp.asarray(th)))
@@ -165,10 +233,18 @@ def make_problem(packings: Sequence, width: float, height: float, confining: Seq
     return pb
 
 
-def matched_problem(packings: Sequence, width: float, height: float,
-                       confining: Sequence[float] = CONFINING_PA, *, axial_strain: float = 0.015,
-                       record_steps: int = 108, consolidation_steps: int = 500,
-                       preconsolidation_steps: int = 3000, **kw) -> BiaxialProblem:
+def matched_problem(
+    packings: Sequence,
+    width: float,
+    height: float,
+    confining: Sequence[float] = CONFINING_PA,
+    *,
+    axial_strain: float = 0.015,
+    record_steps: int = 108,
+    consolidation_steps: int = 500,
+    preconsolidation_steps: int = 3000,
+    **kw,
+) -> BiaxialProblem:
     """The forward model matched to the production biaxial test (:func:`pembjax.scenes.biaxial.biaxial_test`),
     for calibrating against curves that test (or a laboratory's quasi-static test) produced: its default
     inertial number and damping frame, and record blocks of at most ``record_steps`` steps.
@@ -181,9 +257,17 @@ def matched_problem(packings: Sequence, width: float, height: float,
     """
     kw.setdefault("inertial_number", biaxial_default("inertial_number"))
     kw.setdefault("damping_frame", biaxial_default("damping_frame"))
-    return make_problem(packings, width, height, confining, axial_strain=axial_strain, record_steps=record_steps,
-                        consolidation_steps=consolidation_steps, preconsolidation_steps=preconsolidation_steps,
-                        **kw)
+    return make_problem(
+        packings,
+        width,
+        height,
+        confining,
+        axial_strain=axial_strain,
+        record_steps=record_steps,
+        consolidation_steps=consolidation_steps,
+        preconsolidation_steps=preconsolidation_steps,
+        **kw,
+    )
 
 
 def smooth_options(pb: "BiaxialProblem") -> dict:
@@ -193,8 +277,12 @@ def smooth_options(pb: "BiaxialProblem") -> dict:
     (the production cycle, sign(v))."""
     if not pb.v_eps:
         return {}
-    return dict(damping_law="tanh", damping_v_eps=pb.v_eps, damping_w_eps=pb.v_eps / float(pb.info["d_mean"] / 2),
-                servo_stiffness="fixed")
+    return dict(
+        damping_law="tanh",
+        damping_v_eps=pb.v_eps,
+        damping_w_eps=pb.v_eps / float(pb.info["d_mean"] / 2),
+        servo_stiffness="fixed",
+    )
 
 
 def _steps(pb):
@@ -218,7 +306,7 @@ def _wall_counts(states, gap=0.1):
     p1 = np.asarray(states.wall_p1)
     t = p1 - p0
     t /= np.linalg.norm(t, axis=-1, keepdims=True)
-    nrm = np.stack([-t[..., 1], t[..., 0]], axis=-1)                      # left normal = inside
+    nrm = np.stack([-t[..., 1], t[..., 0]], axis=-1)  # left normal = inside
     d = np.einsum("bnk,bwk->bnw", pos, nrm) - np.einsum("bwk,bwk->bw", p0, nrm)[:, None, :]
     return np.maximum(np.sum(d < (1 + gap) * r[..., None], axis=1), 1).astype(float)
 
@@ -231,12 +319,19 @@ def _with_theta(p, theta):
     B, W = p.wall_kn.shape
     kn, ks, mu = theta[0], theta[1], theta[2]
     one = jnp.ones((B,), p.kn.dtype)
-    return p.replace(kn=kn * one, ks=ks * one, mu=mu * one, wall_kn=kn * jnp.ones((B, W)),
-                     wall_ks=ks * jnp.ones((B, W)))
+    return p.replace(
+        kn=kn * one, ks=ks * one, mu=mu * one, wall_kn=kn * jnp.ones((B, W)), wall_ks=ks * jnp.ones((B, W))
+    )
 
 
-def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidation_block: int = 500,
-                 tangent_decay: Optional[float] = None, devices: Optional[Sequence] = None) -> Callable:
+def make_forward(
+    problem: BiaxialProblem,
+    *,
+    checkpoint: bool = True,
+    consolidation_block: int = 500,
+    tangent_decay: Optional[float] = None,
+    devices: Optional[Sequence] = None,
+) -> Callable:
     """``forward(theta) -> (curves, aux)`` for theta = (kn [N/m], ks [N/m], mu [-]) (not jitted).
 
     curves: ``eps_a``, ``q`` [Pa], ``eps_v`` of shape (S, R + 1) (ensemble means over the packings; record 0
@@ -271,15 +366,15 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
             return st
         sg = jax.lax.stop_gradient(st)
         return jax.tree_util.tree_map(
-            lambda a, b: b + tangent_decay * (a - b) if jnp.issubdtype(a.dtype, jnp.floating) else a, st, sg)
+            lambda a, b: b + tangent_decay * (a - b) if jnp.issubdtype(a.dtype, jnp.floating) else a, st, sg
+        )
 
     def blocks(step, st, pr, n_blocks, length, observe):
-        return engine.scan_observe(step, st, pr, n_blocks, length, observe, checkpoint=checkpoint,
-                                   between=decay)
+        return engine.scan_observe(step, st, pr, n_blocks, length, observe, checkpoint=checkpoint, between=decay)
 
     def members(theta, state0, params_c, params_s):
         """The records (B_local, R + 1) and overflow flags (B_local,) of a slice of the batch."""
-        prc, prs = _with_theta(params_c, theta), _with_theta(params_s, theta)   # servo counts set in args0
+        prc, prs = _with_theta(params_c, theta), _with_theta(params_s, theta)  # servo counts set in args0
         st = state0
         if rem:
             st = engine.scan_steps(step_c, st, prc, rem)
@@ -296,14 +391,16 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
     n_dev = 1 if devices is None else len(devices)
     if n_dev > 1:
         from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
         Bp = -(-B // n_dev) * n_dev
         pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], Bp - B, axis=0)]) if Bp > B else x  # noqa: E731
         mesh = Mesh(np.array(devices), ("batch",))
         sh = NamedSharding(mesh, PartitionSpec("batch"))
         args0 = jax.device_put(jax.tree_util.tree_map(pad, args0), sh)
         spec = PartitionSpec("batch")
-        run = jax.shard_map(members, mesh=mesh, in_specs=(PartitionSpec(), spec, spec, spec),
-                            out_specs=(spec, spec), check_vma=False)
+        run = jax.shard_map(
+            members, mesh=mesh, in_specs=(PartitionSpec(), spec, spec, spec), out_specs=(spec, spec), check_vma=False
+        )
     else:
         run = members
 
@@ -316,8 +413,15 @@ def make_forward(problem: BiaxialProblem, *, checkpoint: bool = True, consolidat
         eps_v = 1 - (w * h) / (w[:, :1] * h[:, :1])
         q = s1 - s3
         m = lambda x: x.reshape(P, S, R + 1)  # noqa: E731
-        curves = dict(eps_a=m(eps_a).mean(0), q=m(q).mean(0), eps_v=m(eps_v).mean(0),
-                      eps_a_members=m(eps_a), q_members=m(q), eps_v_members=m(eps_v))
+        curves = dict(
+            eps_a=m(eps_a).mean(0),
+            q=m(q).mean(0),
+            eps_v=m(eps_v).mean(0),
+            eps_a_members=m(eps_a),
+            q_members=m(q),
+            eps_v_members=m(eps_v),
+        )
         aux = dict(overflow=overflow.any(), sigma3_c=s3[:, 0], sigma1_c=s1[:, 0])
         return curves, aux
+
     return forward

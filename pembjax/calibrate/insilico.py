@@ -7,6 +7,7 @@
 
 Both run at given parameters (default Table 1), so that a fit of them has a known truth.
 """
+
 from __future__ import annotations
 
 from typing import Optional, Sequence
@@ -23,8 +24,17 @@ from pembjax.scenes.biaxial_result import monotonic
 IN_SILICO_SEEDS_FROM = 101
 
 
-def curves_target(packings: Sequence, width: float, height: float, confining: Sequence[float], *,
-                  fit_strain: float = 0.01, n_points: int = 21, label: str = "", **biaxial_kw) -> Target:
+def curves_target(
+    packings: Sequence,
+    width: float,
+    height: float,
+    confining: Sequence[float],
+    *,
+    fit_strain: float = 0.01,
+    n_points: int = 21,
+    label: str = "",
+    **biaxial_kw,
+) -> Target:
     """In-silico target curves from the production biaxial test (:func:`pembjax.scenes.biaxial.biaxial_test`,
     its defaults unless ``biaxial_kw`` says otherwise, e.g. ``axial_strain``, ``kn``) run on each of
     ``packings`` (a list of (pos, radii) [m] filling width x height): the mean over the packings of q and
@@ -50,29 +60,50 @@ def curves_target(packings: Sequence, width: float, height: float, confining: Se
         pk.append(res.peak_q)
         if res.unload_reload:
             ur.append((res.unload_reload["poisson"], res.unload_reload["modulus"]))
-    q_all, v_all, pk = np.asarray(q_all), np.asarray(v_all), np.asarray(pk)      # (P, S, n), (P, S)
+    q_all, v_all, pk = np.asarray(q_all), np.asarray(v_all), np.asarray(pk)  # (P, S, n), (P, S)
     ddof = 1 if len(packings) > 1 else 0
     curves = {float(s3): (grid.copy(), q_all[:, k].mean(0), v_all[:, k].mean(0)) for k, s3 in enumerate(confining)}
-    spread = {float(s3): (q_all[:, k].std(0, ddof=ddof), v_all[:, k].std(0, ddof=ddof))
-              for k, s3 in enumerate(confining)}
+    spread = {
+        float(s3): (q_all[:, k].std(0, ddof=ddof), v_all[:, k].std(0, ddof=ddof)) for k, s3 in enumerate(confining)
+    }
     peak_q = {float(s3): pk[:, k].copy() for k, s3 in enumerate(confining)}
     unload, unload_spread = {}, {}
     if ur:
         loop = biaxial_kw["unload_reload"]
-        nu, em = np.array([u[0] for u in ur]), np.array([u[1] for u in ur])      # (P, S)
+        nu, em = np.array([u[0] for u in ur]), np.array([u[1] for u in ur])  # (P, S)
         for k, s3 in enumerate(confining):
-            unload[float(s3)] = dict(at=float(loop.get("at", bx.UNLOAD_RELOAD["at"])),
-                                     strain=float(loop.get("strain", bx.UNLOAD_RELOAD["strain"])),
-                                     poisson=float(nu[:, k].mean()), modulus=float(em[:, k].mean()))
-            unload_spread[float(s3)] = dict(poisson=float(nu[:, k].std(ddof=ddof)),
-                                            modulus=float(em[:, k].std(ddof=ddof)))
-    return Target(curves=curves, label=label or f"in-silico: production biaxial test on {len(packings)} packing(s)",
-                  spread=spread, peak_q=peak_q, unload=unload, unload_spread=unload_spread)
+            unload[float(s3)] = dict(
+                at=float(loop.get("at", bx.UNLOAD_RELOAD["at"])),
+                strain=float(loop.get("strain", bx.UNLOAD_RELOAD["strain"])),
+                poisson=float(nu[:, k].mean()),
+                modulus=float(em[:, k].mean()),
+            )
+            unload_spread[float(s3)] = dict(
+                poisson=float(nu[:, k].std(ddof=ddof)), modulus=float(em[:, k].std(ddof=ddof))
+            )
+    return Target(
+        curves=curves,
+        label=label or f"in-silico: production biaxial test on {len(packings)} packing(s)",
+        spread=spread,
+        peak_q=peak_q,
+        unload=unload,
+        unload_spread=unload_spread,
+    )
 
 
-def macro_target(packings: dict, size: float, confining: Sequence[float], quantities: Sequence[str], *,
-                 theta: Optional[Sequence[float]] = None, axial_strain: float = 0.03, loop: Optional[dict] = None,
-                 options: Optional[dict] = None, backend=None, log=None) -> tuple:
+def macro_target(
+    packings: dict,
+    size: float,
+    confining: Sequence[float],
+    quantities: Sequence[str],
+    *,
+    theta: Optional[Sequence[float]] = None,
+    axial_strain: float = 0.03,
+    loop: Optional[dict] = None,
+    options: Optional[dict] = None,
+    backend=None,
+    log=None,
+) -> tuple:
     """The macro values ``quantities`` (of :data:`pembjax.calibrate.macro.QUANTITIES`; the per-stress ones
     at every stress) of the production test at ``theta`` (default Table 1) on ``packings`` ({seed: (pos,
     radii)} [m], size [m]) to ``axial_strain``, each run measured as the calibration measures its model
@@ -81,9 +112,10 @@ def macro_target(packings: dict, size: float, confining: Sequence[float], quanti
     values of each packing). ``loop``: dict(at=, strain=) of the unload-reload loop (the test's default
     loop when nu_ur or e_ur is asked for)."""
     from pembjax.calibrate.evaluations import Evaluator
+
     conf = tuple(sorted(float(c) for c in confining))
     vals = []
-    for q in quantities:             # the values are placeholders (inside each quantity's range) until measured
+    for q in quantities:  # the values are placeholders (inside each quantity's range) until measured
         x = 0.5 * sum(QUANTITIES[q][2])
         if QUANTITIES[q][1]:
             vals += [MacroValue(q, s3, x) for s3 in conf]
@@ -98,9 +130,12 @@ def macro_target(packings: dict, size: float, confining: Sequence[float], quanti
     ev = Evaluator(packings, size, conf, axial_strain, opts, backend=backend, log=log)
     seeds = sorted(packings)
     per = ev.curves([th], seeds, label="in-silico macro target")[0]
-    each = np.array([macro_values(shape, c) for c in per])                    # (P, n)
+    each = np.array([macro_values(shape, c) for c in per])  # (P, n)
     mean = each.mean(axis=0)
-    target = MacroTarget(confining=conf, values=tuple(MacroValue(v.quantity, v.sigma3, float(m))
-                                                      for v, m in zip(vals, mean)),
-                         loop=dict(shape.loop), label=f"in-silico: production biaxial test on {len(seeds)} packings")
+    target = MacroTarget(
+        confining=conf,
+        values=tuple(MacroValue(v.quantity, v.sigma3, float(m)) for v, m in zip(vals, mean)),
+        loop=dict(shape.loop),
+        label=f"in-silico: production biaxial test on {len(seeds)} packings",
+    )
     return target, each

@@ -21,6 +21,7 @@ packings), exp() back to theta. This assumes the target's samples scatter as the
 mean residuals, and the loss to be locally linear over the interval; :func:`sandwich` checks none of
 these, the coverage benchmark (benchmarks/calibration.md) measures how well they hold.
 """
+
 from __future__ import annotations
 
 import math
@@ -28,11 +29,13 @@ from typing import Sequence
 
 import numpy as np
 
+
 def t975(dof: int) -> float:
     """Student's t quantile of 0.975 for ``dof`` >= 1 degrees of freedom (scipy.stats)."""
     if int(dof) < 1:
         raise ValueError(f"dof must be >= 1; got {dof!r}")
     from scipy.stats import t
+
     return float(t.ppf(0.975, int(dof)))
 
 
@@ -45,9 +48,16 @@ def _target_part(C: np.ndarray, n_target: float, target_cov, target_rows) -> np.
     return part if target_cov is None else part + np.asarray(target_cov, float)
 
 
-def sandwich(J: np.ndarray, R: np.ndarray, *, n_model: int, n_target: float,
-             free: Sequence[bool] | None = None, target_cov: np.ndarray | None = None,
-             target_rows: Sequence[bool] | None = None) -> dict:
+def sandwich(
+    J: np.ndarray,
+    R: np.ndarray,
+    *,
+    n_model: int,
+    n_target: float,
+    free: Sequence[bool] | None = None,
+    target_cov: np.ndarray | None = None,
+    target_rows: Sequence[bool] | None = None,
+) -> dict:
     """The packing-scatter covariance of a least-squares fit (see the module).
 
     J (m, p): the Jacobian of the mean residuals at the fit (columns of fixed parameters are ignored);
@@ -71,8 +81,8 @@ def sandwich(J: np.ndarray, R: np.ndarray, *, n_model: int, n_target: float,
     p = J.shape[1]
     idx = np.flatnonzero(np.ones(p, bool) if free is None else np.asarray(free, bool))
     Jf = J[:, idx]
-    A = np.linalg.pinv(Jf.T @ Jf) @ Jf.T                  # (q, m)
-    D = (R - R.mean(axis=0)) @ A.T                        # (n, q): projected single-packing deviations
+    A = np.linalg.pinv(Jf.T @ Jf) @ Jf.T  # (q, m)
+    D = (R - R.mean(axis=0)) @ A.T  # (n, q): projected single-packing deviations
     C1 = D.T @ D / (n - 1)
     cov = np.zeros((p, p))
     if target_cov is None:
@@ -86,8 +96,14 @@ def sandwich(J: np.ndarray, R: np.ndarray, *, n_model: int, n_target: float,
     return dict(cov=cov, se=se, dof=n - 1, t=t, half_width=t * se)
 
 
-def noise_loss(R: np.ndarray, *, n_model: int, n_target: float, target_cov: np.ndarray | None = None,
-               target_rows: Sequence[bool] | None = None) -> float:
+def noise_loss(
+    R: np.ndarray,
+    *,
+    n_model: int,
+    n_target: float,
+    target_cov: np.ndarray | None = None,
+    target_rows: Sequence[bool] | None = None,
+) -> float:
     """The mean-square residual that the packings' scatter alone leaves at a perfect model: the expected
     loss mean(r^2) of (mean of n_model packings) - (mean of n_target samples) from the single-packing
     residuals R (n, m). A fitted loss far above it says the model does not reach the target (lack of fit)."""

@@ -14,6 +14,7 @@ where the packings rather than the model decide the fit, it narrows the fitted k
 
 Macro mode: :func:`peak_friction_angle`, the smooth peak friction angle of eq. 4 from the curves.
 """
+
 from __future__ import annotations
 
 import math
@@ -44,8 +45,9 @@ def _target_rows(target: Target, confining: Sequence[float], w_v: Optional[float
     return rows, w_v
 
 
-def residuals_of_curves(target: Target, confining: Sequence[float], curves: dict, *, w_q: float = 1.0,
-                        w_v: Optional[float] = None) -> jax.Array:
+def residuals_of_curves(
+    target: Target, confining: Sequence[float], curves: dict, *, w_q: float = 1.0, w_v: Optional[float] = None
+) -> jax.Array:
     """The calibration's residuals of given curves (``eps_a``, ``q`` [Pa], ``eps_v``, each (S, R + 1) for
     the S ``confining`` stresses; numpy or traced arrays) against ``target``.
 
@@ -73,8 +75,17 @@ def residuals_of_curves(target: Target, confining: Sequence[float], curves: dict
     return jnp.concatenate(res)
 
 
-def grid_residuals(target: Target, confining: Sequence[float], curves: dict, window: float, *, w_q: float = 1.0,
-                   w_v: float = 0.0, peak_window: float = 0.0, w_peak: float = 1.0) -> jax.Array:
+def grid_residuals(
+    target: Target,
+    confining: Sequence[float],
+    curves: dict,
+    window: float,
+    *,
+    w_q: float = 1.0,
+    w_v: float = 0.0,
+    peak_window: float = 0.0,
+    w_peak: float = 1.0,
+) -> jax.Array:
     """Residuals at the target's own strain points 0 < eps_t <= ``window``: (q(eps_t) - q_t) / q_scale (and
     (eps_v(eps_t) - eps_v,t) / v_scale when w_v > 0), the curves (``eps_a``, ``q``, ``eps_v`` (S, R + 1),
     numpy or traced) interpolated linearly at eps_t (differentiably, also in their strains); scales as in
@@ -94,8 +105,9 @@ def grid_residuals(target: Target, confining: Sequence[float], curves: dict, win
         res.append(math.sqrt(w_q) * (_interp_lin(x, e, jnp.asarray(curves["q"][k])) - np.asarray(tq)[sel]) / q_scale)
         if w_v > 0:
             v_scale = float(np.max(np.abs(tv))) or 1e-3
-            res.append(math.sqrt(w_v) * (_interp_lin(x, e, jnp.asarray(curves["eps_v"][k])) - np.asarray(tv)[sel])
-                       / v_scale)
+            res.append(
+                math.sqrt(w_v) * (_interp_lin(x, e, jnp.asarray(curves["eps_v"][k])) - np.asarray(tv)[sel]) / v_scale
+            )
     if peak_window > 0:
         pk = []
         for k, ((te, tq, _), sel) in enumerate(zip(rows, _grid_points(rows, confining, peak_window))):
@@ -107,9 +119,17 @@ def grid_residuals(target: Target, confining: Sequence[float], curves: dict, win
     return jnp.concatenate(res)
 
 
-def packing_whitening(target: Target, confining: Sequence[float], replicates: Sequence[dict], window: float, *,
-                      w_q: float = 1.0, w_v: float = 0.0, shrinkage: float = 0.5,
-                      peak_window: float = 0.0) -> np.ndarray:
+def packing_whitening(
+    target: Target,
+    confining: Sequence[float],
+    replicates: Sequence[dict],
+    window: float,
+    *,
+    w_q: float = 1.0,
+    w_v: float = 0.0,
+    shrinkage: float = 0.5,
+    peak_window: float = 0.0,
+) -> np.ndarray:
     """The whitening matrix W (m, m) of :func:`grid_residuals` from ``replicates``: curves of the same test
     on other packings (dicts with ``eps_a``, ``q``, ``eps_v`` (S, R + 1), e.g. the production biaxial test
     on seeds neither the model nor the target uses). C = the covariance of their residual vectors, shrunk
@@ -122,8 +142,12 @@ def packing_whitening(target: Target, confining: Sequence[float], replicates: Se
         raise ValueError(f"packing_whitening needs at least 3 replicate curves; got {len(replicates)}")
     if not 0 <= shrinkage <= 1:
         raise ValueError(f"shrinkage must be in [0, 1]; got {shrinkage}")
-    R = np.array([np.asarray(grid_residuals(target, confining, c, window, w_q=w_q, w_v=w_v, peak_window=peak_window))
-                  for c in replicates])
+    R = np.array(
+        [
+            np.asarray(grid_residuals(target, confining, c, window, w_q=w_q, w_v=w_v, peak_window=peak_window))
+            for c in replicates
+        ]
+    )
     return whitening_of_residuals(R, shrinkage)
 
 
@@ -139,11 +163,20 @@ def whitening_of_residuals(R: np.ndarray, shrinkage: float = 0.5) -> np.ndarray:
     return np.linalg.cholesky(np.linalg.inv(Cs)).T
 
 
-def make_residuals(problem: BiaxialProblem, target: Target, *, w_q: float = 1.0, w_v: Optional[float] = None,
-                   checkpoint: bool = True, theta_ref: Sequence[float] = THETA_REF,
-                   tangent_decay: Optional[float] = None, whiten: Optional[np.ndarray] = None,
-                   window: Optional[float] = None, peak_window: float = 0.0,
-                   devices: Optional[Sequence] = None) -> Callable:
+def make_residuals(
+    problem: BiaxialProblem,
+    target: Target,
+    *,
+    w_q: float = 1.0,
+    w_v: Optional[float] = None,
+    checkpoint: bool = True,
+    theta_ref: Sequence[float] = THETA_REF,
+    tangent_decay: Optional[float] = None,
+    whiten: Optional[np.ndarray] = None,
+    window: Optional[float] = None,
+    peak_window: float = 0.0,
+    devices: Optional[Sequence] = None,
+) -> Callable:
     """``residuals(z) -> (r, aux)`` with theta = theta_ref exp(z); r the weighted, scaled misfits of the
     forward model's curves (:func:`residuals_of_curves`), or with ``whiten`` (:func:`packing_whitening`,
     built with the same ``window``, default the problem's axial strain, w_q, w_v and ``peak_window``; w_v
@@ -152,7 +185,7 @@ def make_residuals(problem: BiaxialProblem, target: Target, *, w_q: float = 1.0,
     over them (:func:`pembjax.calibrate.forward.make_forward`)."""
     if whiten is not None and w_v is None:
         w_v = 0.0
-    _target_rows(target, problem.confining, w_v)          # refuse a target without these stresses now
+    _target_rows(target, problem.confining, w_v)  # refuse a target without these stresses now
     forward = make_forward(problem, checkpoint=checkpoint, tangent_decay=tangent_decay, devices=devices)
     ref = jnp.asarray(theta_ref)
     win = problem.axial_strain if window is None else float(window)
@@ -160,8 +193,9 @@ def make_residuals(problem: BiaxialProblem, target: Target, *, w_q: float = 1.0,
         W = np.asarray(whiten, float)
         rows, w_v = _target_rows(target, problem.confining, w_v)
         if peak_window < 0 or peak_window > problem.axial_strain * (1 + 1e-9):
-            raise ValueError(f"peak_window must be in [0, the problem's axial strain {problem.axial_strain:g}]; "
-                             f"got {peak_window}")
+            raise ValueError(
+                f"peak_window must be in [0, the problem's axial strain {problem.axial_strain:g}]; got {peak_window}"
+            )
         m = sum(int(sel.sum()) for sel in _grid_points(rows, problem.confining, win)) * (2 if w_v > 0 else 1)
         m += len(rows) if peak_window > 0 else 0
         if W.shape != (m, m):
@@ -177,6 +211,7 @@ def make_residuals(problem: BiaxialProblem, target: Target, *, w_q: float = 1.0,
             r = W @ grid_residuals(target, problem.confining, curves, win, w_q=w_q, w_v=w_v, peak_window=peak_window)
         aux = dict(aux, curves=curves)
         return r, aux
+
     return residuals
 
 
@@ -202,22 +237,25 @@ def _interp_lin(x, xp, fp):
 
 def loss_from_residuals(r: jax.Array) -> jax.Array:
     """The loss of residuals ``r``: mean(r^2)."""
-    return jnp.mean(r ** 2)
+    return jnp.mean(r**2)
 
 
 def make_value_and_grad(residuals: Callable, mode: str = "fwd") -> Callable:
     """jitted ``z -> (loss, grad, r, J or None, aux)``: mode "fwd" (jacfwd, 3 tangents, also gives J) or
     "rev" (reverse mode through the checkpointed scans)."""
     if mode == "fwd":
+
         def f(z):
             J, (r, aux) = jax.jacfwd(lambda z_: (lambda r_, a_: (r_, (r_, a_)))(*residuals(z_)), has_aux=True)(z)
             m = r.shape[0]
-            return jnp.mean(r ** 2), 2.0 * J.T @ r / m, r, J, aux
+            return jnp.mean(r**2), 2.0 * J.T @ r / m, r, J, aux
     elif mode == "rev":
+
         def f(z):
             def lf(z_):
                 r_, a_ = residuals(z_)
-                return jnp.mean(r_ ** 2), (r_, a_)
+                return jnp.mean(r_**2), (r_, a_)
+
             (L, (r, aux)), g = jax.value_and_grad(lf, has_aux=True)(z)
             return L, g, r, None, aux
     else:
@@ -227,7 +265,7 @@ def make_value_and_grad(residuals: Callable, mode: str = "fwd") -> Callable:
 
 def make_value(residuals: Callable) -> Callable:
     """jitted ``z -> (loss, r, aux)`` (the primal only)."""
-    return jax.jit(lambda z: (lambda r, a: (jnp.mean(r ** 2), r, a))(*residuals(z)))
+    return jax.jit(lambda z: (lambda r, a: (jnp.mean(r**2), r, a))(*residuals(z)))
 
 
 def peak_friction_angle(curves: dict, confining: Sequence[float], temperature: float = 0.02) -> jax.Array:
@@ -238,4 +276,3 @@ def peak_friction_angle(curves: dict, confining: Sequence[float], temperature: f
     scale = temperature * jax.lax.stop_gradient(jnp.max(q, axis=1, keepdims=True))
     qpk = scale[:, 0] * jax.scipy.special.logsumexp(q / scale, axis=1) - scale[:, 0] * jnp.log(q.shape[1])
     return jnp.degrees(jnp.arcsin(qpk / (qpk + 2 * s3[:, 0])))
-

@@ -22,6 +22,7 @@ Which parameter each quantity fixes (:data:`SEES`): phi and psi follow mu, E50 a
 follows ks (benchmarks/calibration.md, "What sees ks"). A fit frees the parameters its quantities see
 and holds the others (at ``--fix`` values, else at the start).
 """
+
 from __future__ import annotations
 
 import csv
@@ -53,6 +54,7 @@ LOOP_QUANTITIES = ("nu_ur", "e_ur")
 class MacroValue:
     """One measured value: ``quantity`` (a key of :data:`QUANTITIES`), ``sigma3`` [Pa] (None for phi),
     ``value`` in the quantity's unit, ``sd`` its standard uncertainty (None: not given)."""
+
     quantity: str
     sigma3: Optional[float]
     value: float
@@ -71,11 +73,12 @@ class MacroValue:
 @dataclass
 class MacroTarget:
     """Macroscopic values of biaxial tests at ``confining`` [Pa] (see the module)."""
+
     confining: tuple
     values: tuple
     source: str = ""
     label: str = ""
-    loop: dict = field(default_factory=dict)        # at, strain (axial strains) when a loop quantity is given
+    loop: dict = field(default_factory=dict)  # at, strain (axial strains) when a loop quantity is given
 
     def __post_init__(self):
         self.confining = tuple(sorted(float(c) for c in self.confining))
@@ -96,8 +99,11 @@ class MacroTarget:
         return np.array([v.sd is not None for v in self.values])
 
     def to_json(self) -> dict:
-        return dict(confining_pa=list(self.confining), loop=dict(self.loop),
-                    values=[dict(quantity=v.quantity, sigma3=v.sigma3, value=v.value, sd=v.sd) for v in self.values])
+        return dict(
+            confining_pa=list(self.confining),
+            loop=dict(self.loop),
+            values=[dict(quantity=v.quantity, sigma3=v.sigma3, value=v.value, sd=v.sd) for v in self.values],
+        )
 
     def to_csv(self, path: str, comment: str = "") -> None:
         """Write the target in the format :func:`load_macro_csv` reads (floats exactly)."""
@@ -111,8 +117,14 @@ class MacroTarget:
             for k, x in self.loop.items():
                 w.writerow([f"unload_{k}", "", repr(float(x)), ""])
             for v in self.values:
-                w.writerow([v.quantity, "" if v.sigma3 is None else repr(v.sigma3), repr(v.value),
-                            "" if v.sd is None else repr(v.sd)])
+                w.writerow(
+                    [
+                        v.quantity,
+                        "" if v.sigma3 is None else repr(v.sigma3),
+                        repr(v.value),
+                        "" if v.sd is None else repr(v.sd),
+                    ]
+                )
 
 
 def check_macro(t: MacroTarget) -> None:
@@ -129,23 +141,30 @@ def check_macro(t: MacroTarget) -> None:
     seen = set()
     for v in t.values:
         if v.quantity not in QUANTITIES:
-            raise TargetError(f"{t.source or 'macro target'}: unknown quantity {v.quantity!r} "
-                              f"(one of {', '.join(QUANTITIES)})")
+            raise TargetError(
+                f"{t.source or 'macro target'}: unknown quantity {v.quantity!r} (one of {', '.join(QUANTITIES)})"
+            )
         unit, per_s3, (lo, hi), _ = QUANTITIES[v.quantity]
         if per_s3 and v.sigma3 is None:
             raise TargetError(f"{t.source or 'macro target'}: {v.quantity} needs its sigma3 [Pa]")
         if not per_s3 and v.sigma3 is not None:
-            raise TargetError(f"{t.source or 'macro target'}: {v.quantity} is one value over all stresses "
-                              f"(eq. 4, c = 0): leave its sigma3 empty")
+            raise TargetError(
+                f"{t.source or 'macro target'}: {v.quantity} is one value over all stresses "
+                f"(eq. 4, c = 0): leave its sigma3 empty"
+            )
         if per_s3 and v.sigma3 not in t.confining:
-            raise TargetError(f"{t.source or 'macro target'}: {v.label}: sigma3 {v.sigma3!r} is not one of "
-                              f"the target's stresses {list(t.confining)}")
+            raise TargetError(
+                f"{t.source or 'macro target'}: {v.label}: sigma3 {v.sigma3!r} is not one of "
+                f"the target's stresses {list(t.confining)}"
+            )
         if not (math.isfinite(v.value) and lo < v.value < hi):
-            raise TargetError(f"{t.source or 'macro target'}: {v.label} must be in ({lo:g}, {hi:g}) {unit}; "
-                              f"got {v.value!r}")
+            raise TargetError(
+                f"{t.source or 'macro target'}: {v.label} must be in ({lo:g}, {hi:g}) {unit}; got {v.value!r}"
+            )
         if v.sd is not None and not (math.isfinite(v.sd) and 0 < v.sd < (hi - lo)):
-            raise TargetError(f"{t.source or 'macro target'}: the sd of {v.label} must be in (0, {hi - lo:g}) "
-                              f"{unit}; got {v.sd!r}")
+            raise TargetError(
+                f"{t.source or 'macro target'}: the sd of {v.label} must be in (0, {hi - lo:g}) {unit}; got {v.sd!r}"
+            )
         if (v.quantity, v.sigma3) in seen:
             raise TargetError(f"{t.source or 'macro target'}: {v.label} is given twice")
         seen.add((v.quantity, v.sigma3))
@@ -154,10 +173,13 @@ def check_macro(t: MacroTarget) -> None:
         raise TargetError(f"{t.source or 'macro target'}: unload_at / unload_strain without nu_ur or e_ur")
     if loop_q:
         from pembjax.scenes.biaxial import UNLOAD_RELOAD
+
         t.loop = {k: float(t.loop.get(k, UNLOAD_RELOAD[k])) for k in ("at", "strain")}
         if not 0 < t.loop["strain"] < t.loop["at"] < 0.5:
-            raise TargetError(f"{t.source or 'macro target'}: need 0 < unload_strain < unload_at < 0.5; got "
-                              f"unload_at {t.loop['at']!r}, unload_strain {t.loop['strain']!r}")
+            raise TargetError(
+                f"{t.source or 'macro target'}: need 0 < unload_strain < unload_at < 0.5; got "
+                f"unload_at {t.loop['at']!r}, unload_strain {t.loop['strain']!r}"
+            )
 
 
 def load_macro_csv(path: Union[str, os.PathLike], confining: Optional[Sequence[float]] = None) -> MacroTarget:
@@ -204,16 +226,18 @@ def load_macro_csv(path: Union[str, os.PathLike], confining: Optional[Sequence[f
             stresses.append(num(row[1], lineno, "sigma3"))
             continue
         if q in SETTINGS:
-            if q[len("unload_"):] in loop:
+            if q[len("unload_") :] in loop:
                 raise TargetError(f"{path}:{lineno}: {q} is given twice")
             x = num(row[2], lineno, "value")
             if not 0 < x < 0.5:
                 raise TargetError(f"{path}:{lineno}: {q} must be an axial strain in (0, 0.5); got {x!r}")
-            loop[q[len("unload_"):]] = x
+            loop[q[len("unload_") :]] = x
             continue
         if q not in QUANTITIES:
-            raise TargetError(f"{path}:{lineno}: unknown quantity {row[0].strip()!r} (one of "
-                              f"{', '.join(QUANTITIES)}, or confining, unload_at, unload_strain)")
+            raise TargetError(
+                f"{path}:{lineno}: unknown quantity {row[0].strip()!r} (one of "
+                f"{', '.join(QUANTITIES)}, or confining, unload_at, unload_strain)"
+            )
         s3 = num(row[1], lineno, "sigma3", required=QUANTITIES[q][1])
         if s3 is not None and not QUANTITIES[q][1]:
             raise TargetError(f"{path}:{lineno}: {q} is one value over all stresses: leave its sigma3 empty")
@@ -227,6 +251,7 @@ def load_macro_csv(path: Union[str, os.PathLike], confining: Optional[Sequence[f
 
 def _study_confining():
     from pembjax.study import CONFINING_PA
+
     return [float(c) for c in CONFINING_PA]
 
 
@@ -234,18 +259,23 @@ def phi_target(phi_deg: float, sd: Optional[float] = None, confining: Optional[S
     """The macro target of ``--phi``: the friction angle [deg] by eq. 4 (c = 0) at ``confining`` [Pa]
     (default the study's 20/30/40 kPa)."""
     conf = tuple(confining) if confining is not None else tuple(_study_confining())
-    return MacroTarget(confining=conf, values=(MacroValue("phi", None, float(phi_deg), sd),),
-                       source="--phi", label=f"phi = {phi_deg:g} deg (eq. 4, c = 0)")
+    return MacroTarget(
+        confining=conf,
+        values=(MacroValue("phi", None, float(phi_deg), sd),),
+        source="--phi",
+        label=f"phi = {phi_deg:g} deg (eq. 4, c = 0)",
+    )
 
 
 # --------------------------------------------------------------------------- the quantities of a run
+
 
 def e50_of_curve(eps_a: np.ndarray, q: np.ndarray) -> float:
     """E50 = (q_peak / 2) / eps_a at q_peak / 2 [Pa] of one loading curve (as the biaxial test's own)."""
     eps_a, q = np.asarray(eps_a, float), np.asarray(q, float)
     half = 0.5 * float(np.max(q))
     j = int(np.argmax(q >= half))
-    e = np.interp(half, q[:j + 1], eps_a[:j + 1]) if j > 0 else eps_a[min(1, len(eps_a) - 1)]
+    e = np.interp(half, q[: j + 1], eps_a[: j + 1]) if j > 0 else eps_a[min(1, len(eps_a) - 1)]
     return half / max(float(e), 1e-12)
 
 
@@ -268,6 +298,7 @@ def macro_values(target: MacroTarget, curves: dict) -> np.ndarray:
     ``eps_a``, ``q``, ``eps_v`` (S, R + 1) at ``target.confining``, and ``unload_poisson`` /
     ``unload_modulus`` (S,) with a loop)."""
     from pembjax.scenes.biaxial_analysis import friction_angle_through_origin
+
     conf = list(target.confining)
     out = []
     for v in target.values:

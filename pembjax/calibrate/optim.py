@@ -32,6 +32,7 @@ run) dominates every iteration, and the forward model is chaotic, so rounding di
 (XLA's dot/solve differ from numpy's BLAS/LAPACK in the last bits) would grow into different fits. The
 state is an immutable :class:`LMState`; nothing is kept between calls.
 """
+
 from __future__ import annotations
 
 import math
@@ -39,34 +40,43 @@ from typing import Callable, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
-Value = Tuple[float, np.ndarray, np.ndarray]      # (loss, r (m,), J (m, p)) at a point
+Value = Tuple[float, np.ndarray, np.ndarray]  # (loss, r (m,), J (m, p)) at a point
 
 
 class LMState(NamedTuple):
     """State of :func:`levenberg_marquardt` at its current (last accepted) point."""
-    damping: float                  # lambda of the next trial
-    loss: float                     # loss at the current point (inf: not evaluated yet)
-    residuals: Optional[np.ndarray]     # r (m,) at the current point
-    jacobian: Optional[np.ndarray]      # J (m, p) there, the columns of fixed parameters zeroed
-    correction: Optional[np.ndarray]    # Broyden secant correction C (m, p)
-    jtj: Optional[np.ndarray]           # (J + C)^T (J + C) at the last acceptance (p, p)
-    jtr: Optional[np.ndarray]           # (J + C)^T r (p,)
-    accepted: bool = False          # whether the last update found a lower loss
-    trials: int = 0                 # value evaluations of the last update
+
+    damping: float  # lambda of the next trial
+    loss: float  # loss at the current point (inf: not evaluated yet)
+    residuals: Optional[np.ndarray]  # r (m,) at the current point
+    jacobian: Optional[np.ndarray]  # J (m, p) there, the columns of fixed parameters zeroed
+    correction: Optional[np.ndarray]  # Broyden secant correction C (m, p)
+    jtj: Optional[np.ndarray]  # (J + C)^T (J + C) at the last acceptance (p, p)
+    jtr: Optional[np.ndarray]  # (J + C)^T r (p,)
+    accepted: bool = False  # whether the last update found a lower loss
+    trials: int = 0  # value evaluations of the last update
 
 
 class LevenbergMarquardt(NamedTuple):
     """The transform of :func:`levenberg_marquardt`: ``init``, ``update`` and the pure ``propose``/``tell``."""
+
     init: Callable[..., LMState]
     update: Callable[..., Tuple[np.ndarray, LMState]]
     propose: Callable[[LMState], np.ndarray]
     tell: Callable[[LMState, np.ndarray, Value], LMState]
 
 
-def levenberg_marquardt(damping0: float = 1e-3, *, max_step: Optional[float] = 0.3,
-                        free: Optional[Sequence[bool]] = None, secant: bool = True, max_trials: int = 6,
-                        damping_down: float = 3.0, damping_up: float = 4.0,
-                        damping_min: float = 1e-7) -> LevenbergMarquardt:
+def levenberg_marquardt(
+    damping0: float = 1e-3,
+    *,
+    max_step: Optional[float] = 0.3,
+    free: Optional[Sequence[bool]] = None,
+    secant: bool = True,
+    max_trials: int = 6,
+    damping_down: float = 3.0,
+    damping_up: float = 4.0,
+    damping_min: float = 1e-7,
+) -> LevenbergMarquardt:
     """Levenberg-Marquardt on flat parameter vectors (p,) with a value function ``(loss, r, J)``.
 
     ``damping0``: the initial lambda; the system is (JtJ + lambda D) dz = -Jt r with
@@ -120,20 +130,28 @@ def levenberg_marquardt(damping0: float = 1e-3, *, max_step: Optional[float] = 0
         loss_t, rt, Jt = value
         rt = np.asarray(rt)
         C = state.correction
-        if secant:   # secant information of the true (chaotic) model on the scale of the step
+        if secant:  # secant information of the true (chaotic) model on the scale of the step
             dr = rt - state.residuals
             C = C + np.outer(dr - (state.jacobian + C) @ dz, dz) / float(dz @ dz)
         if loss_t < state.loss:
-            if Jt is None:          # Broyden: no new derivative, the secant correction carries the change
+            if Jt is None:  # Broyden: no new derivative, the secant correction carries the change
                 if not secant:
                     raise ValueError("a value without a Jacobian (J = None) needs secant=True")
                 Jt = state.jacobian
             Jt = np.asarray(Jt) * _mask(dz.shape[0])
             Jc = Jt + C
-            return LMState(max(state.damping / damping_down, damping_min), float(loss_t), rt, Jt, C,
-                           Jc.T @ Jc, Jc.T @ rt, accepted=True, trials=state.trials + 1)
-        return state._replace(damping=state.damping * damping_up, correction=C, accepted=False,
-                              trials=state.trials + 1)
+            return LMState(
+                max(state.damping / damping_down, damping_min),
+                float(loss_t),
+                rt,
+                Jt,
+                C,
+                Jc.T @ Jc,
+                Jc.T @ rt,
+                accepted=True,
+                trials=state.trials + 1,
+            )
+        return state._replace(damping=state.damping * damping_up, correction=C, accepted=False, trials=state.trials + 1)
 
     def update(value_fn: Callable[..., Value], state: LMState, params) -> Tuple[np.ndarray, LMState]:
         """One LM iteration from ``params`` (the current point): ``(updates, state)``, ``updates`` the

@@ -12,6 +12,7 @@
 ``pembjax calibrate`` takes its option defaults from these classes; a library caller passes them to
 :func:`pembjax.calibrate.production.calibrate_production`.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -25,7 +26,7 @@ import numpy as np
 from pembjax.study import KN, KS, MU
 
 NAMES = ("kn", "ks", "mu")
-TABLE1 = {"kn": KN, "ks": KS, "mu": MU}     # study Table 1 [N/m, N/m, -]
+TABLE1 = {"kn": KN, "ks": KS, "mu": MU}  # study Table 1 [N/m, N/m, -]
 THETA_REF = np.array([TABLE1["kn"], TABLE1["ks"], TABLE1["mu"]])
 UNITS = {"kn": "N/m", "ks": "N/m", "mu": "-"}
 #: the estimates of a production calibration (how each is made: pembjax.calibrate.production_result.ESTIMATE_METHODS)
@@ -36,6 +37,7 @@ def biaxial_default(name: str):
     """The production biaxial test's default value of its keyword ``name``
     (:func:`pembjax.scenes.biaxial.biaxial_test`), read from its signature so that it is stated once."""
     from pembjax.scenes import biaxial as bx
+
     return inspect.signature(bx.biaxial_test).parameters[name].default
 
 
@@ -49,6 +51,7 @@ class BiaxialModel:
     (with the model's, at least 3 in all); inertial_number [-]: the platen speed at the smallest
     sigma_3 (None: the test's default); cache_dir: where the packings are cached (None: not cached).
     """
+
     size: float = 0.2
     model_seeds: tuple = (0, 1, 2)
     replicate_seeds: tuple = (3, 4, 5, 6, 7, 8)
@@ -60,8 +63,9 @@ class BiaxialModel:
         object.__setattr__(self, "replicate_seeds", tuple(int(s) for s in self.replicate_seeds))
         if not self.model_seeds or set(self.model_seeds) & set(self.replicate_seeds):
             raise ValueError("model_seeds must be non-empty and disjoint from replicate_seeds")
-        if len(set(self.model_seeds)) < len(self.model_seeds) or \
-                len(set(self.replicate_seeds)) < len(self.replicate_seeds):
+        if len(set(self.model_seeds)) < len(self.model_seeds) or len(set(self.replicate_seeds)) < len(
+            self.replicate_seeds
+        ):
             raise ValueError("model_seeds and replicate_seeds must not repeat a seed")
         if len(self.model_seeds) + len(self.replicate_seeds) < 3:
             raise ValueError("the interval needs at least 3 packings (model_seeds + replicate_seeds)")
@@ -71,8 +75,9 @@ class BiaxialModel:
     @classmethod
     def from_counts(cls, seeds: int = 3, replicate_packings: int = 6, **kw) -> "BiaxialModel":
         """Model seeds 0 .. seeds-1, replicate seeds after them (the CLI's --seeds / --replicate-packings)."""
-        return cls(model_seeds=tuple(range(seeds)), replicate_seeds=tuple(range(seeds, seeds + replicate_packings)),
-                   **kw)
+        return cls(
+            model_seeds=tuple(range(seeds)), replicate_seeds=tuple(range(seeds, seeds + replicate_packings)), **kw
+        )
 
     @property
     def seeds(self) -> tuple:
@@ -94,6 +99,7 @@ class FitOptions:
     the weight of eps_v in a curves target (None: 1 when the target has it, else 0); w_unload: the weight
     of each unload-reload residual (None: the number of target points per stress).
     """
+
     iters: int = 15
     restarts: int = 2
     fd_step: float = 0.1
@@ -118,6 +124,7 @@ class IntervalOptions:
     whose deviation every calibration would share, and the nine packings' mean cuts that common bias
     (benchmarks/calibration.md, "Macro targets and the common bias").
     """
+
     target_samples: float = 1.0
     fd_final: float = 0.3
     min_snr: float = 3.0
@@ -136,8 +143,10 @@ def free_mask(sees, fix) -> np.ndarray:
     ValueError when none is left."""
     free = np.array([n in sees and n not in fix for n in NAMES])
     if not free.any():
-        raise ValueError(f"no parameter is free: the target's values see only {', '.join(sorted(sees))}, and "
-                         f"--fix holds {', '.join(sorted(fix))}")
+        raise ValueError(
+            f"no parameter is free: the target's values see only {', '.join(sorted(sees))}, and "
+            f"--fix holds {', '.join(sorted(fix))}"
+        )
     return free
 
 

@@ -35,6 +35,7 @@ a laboratory would make: the fitted values through the production test on fresh 
 Every run is stored under its key (``store_dir``): a killed calibration run again resumes where it
 stopped and ends bit for bit where the uninterrupted run does.
 """
+
 from __future__ import annotations
 
 import math
@@ -56,25 +57,33 @@ from pembjax.samples.packings import make_packings_on
 
 # ----------------------------------------------------------------------------------------- the fit
 
+
 class _Fit:
     """The evaluations of one calibration: points z -> loss, mean residuals, per-packing rows, curves."""
 
-    def __init__(self, residuals, evaluator: Evaluator, model: BiaxialModel, intervals: IntervalOptions,
-                 free: np.ndarray, log: Callable[[str], None], t_start: float):
+    def __init__(
+        self,
+        residuals,
+        evaluator: Evaluator,
+        model: BiaxialModel,
+        intervals: IntervalOptions,
+        free: np.ndarray,
+        log: Callable[[str], None],
+        t_start: float,
+    ):
         self.res, self.ev, self.model, self.iv, self.free, self.log = residuals, evaluator, model, intervals, free, log
         self.n_eval = 0
         self.history: list = []
-        self.t_start = t_start                # the history's wall_s counts from here
+        self.t_start = t_start  # the history's wall_s counts from here
 
     def values(self, zs: list, label: str) -> list:
-        per_point = self.ev.curves([THETA_REF * np.exp(np.asarray(z)) for z in zs], self.model.model_seeds,
-                                   label=label)
+        per_point = self.ev.curves([THETA_REF * np.exp(np.asarray(z)) for z in zs], self.model.model_seeds, label=label)
         self.n_eval += len(zs)
         out = []
         for per in per_point:
             R = self.res.rows(per)
             r = R.mean(axis=0)
-            out.append((float(np.mean(r ** 2)), r, R, per))
+            out.append((float(np.mean(r**2)), r, R, per))
         return out
 
     def fd_points(self, z: np.ndarray, step: float) -> list:
@@ -90,16 +99,31 @@ class _Fit:
         """The loss the scatter alone leaves, estimated from the model's own packings (0 with one)."""
         if len(R) <= 1:
             return 0.0
-        return noise_loss(R, n_model=len(self.model.model_seeds), n_target=self.iv.target_samples,
-                          target_cov=self.res.target_cov, target_rows=getattr(self.res, "rows_with_sd", None))
+        return noise_loss(
+            R,
+            n_model=len(self.model.model_seeds),
+            n_target=self.iv.target_samples,
+            target_cov=self.res.target_cov,
+            target_rows=getattr(self.res, "rows_with_sd", None),
+        )
 
     def record(self, it: int, L: float, z: np.ndarray, extra: Optional[dict] = None) -> None:
         th = THETA_REF * np.exp(z)
-        e = dict(iter=it, evals=self.n_eval, loss=L, kn=float(th[0]), ks=float(th[1]), mu=float(th[2]),
-                 wall_s=time.perf_counter() - self.t_start, **(extra or {}))
+        e = dict(
+            iter=it,
+            evals=self.n_eval,
+            loss=L,
+            kn=float(th[0]),
+            ks=float(th[1]),
+            mu=float(th[2]),
+            wall_s=time.perf_counter() - self.t_start,
+            **(extra or {}),
+        )
         self.history.append(e)
-        self.log(f"it {it} (evaluations {self.n_eval}): loss {L:.4g}, kn {th[0]:.4g}, ks {th[1]:.4g}, "
-                 f"mu {th[2]:.4g} [{e['wall_s']:.0f} s]")
+        self.log(
+            f"it {it} (evaluations {self.n_eval}): loss {L:.4g}, kn {th[0]:.4g}, ks {th[1]:.4g}, "
+            f"mu {th[2]:.4g} [{e['wall_s']:.0f} s]"
+        )
 
 
 def _optimise(fit: _Fit, z: np.ndarray, opts: FitOptions):
@@ -115,7 +139,7 @@ def _optimise(fit: _Fit, z: np.ndarray, opts: FitOptions):
     restarts = int(opts.restarts)
 
     def value(zt):
-        (Lt, rt, Rt, pt), = fit.values([np.asarray(zt)], f"it {len(fit.history)} trial")
+        ((Lt, rt, Rt, pt),) = fit.values([np.asarray(zt)], f"it {len(fit.history)} trial")
         last[:] = [np.asarray(zt), Lt, rt, Rt, pt]
         return Lt, rt, None
 
@@ -130,7 +154,7 @@ def _optimise(fit: _Fit, z: np.ndarray, opts: FitOptions):
             z, L, r, R, per = zt, Lt, rt, Rt, pt
         fit.record(it, L, z, dict(accepted=bool(state.accepted), noise_loss=fit.noise(R)))
         if not state.accepted or small:
-            if restarts > 0 and it < opts.iters and L > fit.noise(R):   # at the noise floor a stall is the answer
+            if restarts > 0 and it < opts.iters and L > fit.noise(R):  # at the noise floor a stall is the answer
                 restarts -= 1
                 vals = fit.values(fit.fd_points(z, opts.fd_step), f"it {it} restart: difference Jacobian")
                 J = fit.fd_jacobian(r, vals, opts.fd_step)
@@ -148,19 +172,20 @@ def _intervals(fit: _Fit, z: np.ndarray, L: float, R: np.ndarray) -> dict:
     iv, free, step = fit.iv, fit.free, fit.iv.fd_final
     idx = np.flatnonzero(free)
     steps = [z + sgn * step * np.eye(3)[j] for j in idx for sgn in (1.0, -1.0)]
-    per_fd = fit.ev.curves([THETA_REF * np.exp(zz) for zz in steps], fit.model.model_seeds,
-                           label="central differences at the fit")
+    per_fd = fit.ev.curves(
+        [THETA_REF * np.exp(zz) for zz in steps], fit.model.model_seeds, label="central differences at the fit"
+    )
     fit.n_eval += len(steps)
-    R_fd = [fit.res.rows(p) for p in per_fd]              # steps (+, -) per free parameter
+    R_fd = [fit.res.rows(p) for p in per_fd]  # steps (+, -) per free parameter
     J = np.zeros((R.shape[1], 3))
     col_noise = np.zeros(3)
-    fd_loss = np.full((3, 2), np.nan)                     # the loss at z - step, z + step
+    fd_loss = np.full((3, 2), np.nan)  # the loss at z - step, z + step
     for n, j in enumerate(idx):
         c = (R_fd[2 * n] - R_fd[2 * n + 1]) / (2 * step)
         J[:, j] = c.mean(axis=0)
         col_noise[j] = np.linalg.norm(c.std(axis=0, ddof=1)) / math.sqrt(len(c)) if len(c) > 1 else 0.0
         fd_loss[j] = [float(np.mean(R_fd[2 * n + k].mean(axis=0) ** 2)) for k in (1, 0)]
-    snr = np.full(3, np.inf)                       # one model packing: no noise estimate, no test
+    snr = np.full(3, np.inf)  # one model packing: no noise estimate, no test
     np.divide(np.linalg.norm(J, axis=0), col_noise, out=snr, where=col_noise > 0)
     snr[~free] = np.nan
     reps = fit.model.replicate_seeds
@@ -180,8 +205,7 @@ def _intervals(fit: _Fit, z: np.ndarray, L: float, R: np.ndarray) -> dict:
             ci[j] = [None, None]
         elif not identified[j]:
             for side, sgn in ((0, -1.0), (1, 1.0)):
-                ci[j, side] = float(THETA_REF[j] * math.exp(z[j] + sgn * step)) if fd_loss[j, side] - L >= nl \
-                    else None
+                ci[j, side] = float(THETA_REF[j] * math.exp(z[j] + sgn * step)) if fd_loss[j, side] - L >= nl else None
     out = dict(ci=ci, identified=identified, se=sw["se"], dof=sw["dof"], noise_loss=nl, snr=snr, rep=rep)
     if rep:
         out["all_packings"] = _all_packings(z, J, R_all, identified, ci, iv, tc, step)
@@ -208,18 +232,29 @@ def _all_packings(z, J, R_all, identified, ci, iv: IntervalOptions, tc: dict, st
     return dict(theta=THETA_REF * np.exp(zz), ci=lohi, se=sw["se"], packings=int(n))
 
 
-
 def _estimate_json(est: dict) -> dict:
-    return dict(packings=est["packings"], parameters={
-        n: dict(value=float(est["theta"][j]), ci95=[None if x is None else float(x) for x in est["ci"][j]])
-        for j, n in enumerate(NAMES)})
+    return dict(
+        packings=est["packings"],
+        parameters={
+            n: dict(value=float(est["theta"][j]), ci95=[None if x is None else float(x) for x in est["ci"][j]])
+            for j, n in enumerate(NAMES)
+        },
+    )
 
 
-def calibrate_production(target: Union[Target, MacroTarget], *, model: BiaxialModel = BiaxialModel(),
-                         fit: FitOptions = FitOptions(), intervals: IntervalOptions = IntervalOptions(),
-                         theta0: Optional[Sequence[float]] = None, fix: Optional[Mapping[str, float]] = None,
-                         axial_strain: Optional[float] = None, backend=None, store_dir: Optional[str] = None,
-                         log: Optional[Callable[[str], None]] = None) -> ProductionCalibration:
+def calibrate_production(
+    target: Union[Target, MacroTarget],
+    *,
+    model: BiaxialModel = BiaxialModel(),
+    fit: FitOptions = FitOptions(),
+    intervals: IntervalOptions = IntervalOptions(),
+    theta0: Optional[Sequence[float]] = None,
+    fix: Optional[Mapping[str, float]] = None,
+    axial_strain: Optional[float] = None,
+    backend=None,
+    store_dir: Optional[str] = None,
+    log: Optional[Callable[[str], None]] = None,
+) -> ProductionCalibration:
     """Fit (kn, ks, mu) to ``target`` (curves or macro values) with the production biaxial test (see the
     module).
 
@@ -242,8 +277,16 @@ def calibrate_production(target: Union[Target, MacroTarget], *, model: BiaxialMo
     t0 = time.perf_counter()
     packs = make_packings_on(backend, model.size, list(model.seeds), model.cache_dir, log=log)
     log(f"packings {list(model.seeds)} of {model.size * 1e3:g} mm ready ({time.perf_counter() - t0:.0f} s)")
-    ev = Evaluator(packs, model.size, res.confining, res.run_strain, {**model.test_options(), **res.options},
-                   store_dir=store_dir, backend=backend, log=log)
+    ev = Evaluator(
+        packs,
+        model.size,
+        res.confining,
+        res.run_strain,
+        {**model.test_options(), **res.options},
+        store_dir=store_dir,
+        backend=backend,
+        log=log,
+    )
     f = _Fit(res, ev, model, intervals, free, log, t_start)
     z, L, r, R, per, loss0, converged = _optimise(f, z, fit)
     iv = _intervals(f, z, L, R)
@@ -252,9 +295,13 @@ def calibrate_production(target: Union[Target, MacroTarget], *, model: BiaxialMo
     if rep:
         n = min(c["q"].shape[1] for c in rep)
         q = np.array([c["q"][:, :n] for c in rep])
-        check = dict(seeds=list(model.replicate_seeds), eps_a=mean_curves(rep)["eps_a"], q_mean=q.mean(axis=0),
-                     q_std=q.std(axis=0, ddof=1) if len(rep) > 1 else np.zeros_like(q[0]),
-                     peak_q=np.array([c["peak_q"] for c in rep]))
+        check = dict(
+            seeds=list(model.replicate_seeds),
+            eps_a=mean_curves(rep)["eps_a"],
+            q_mean=q.mean(axis=0),
+            q_std=q.std(axis=0, ddof=1) if len(rep) > 1 else np.zeros_like(q[0]),
+            peak_q=np.array([c["peak_q"] for c in rep]),
+        )
     unload, macro = res.summary(per, rep)
     fitted = dict(theta=THETA_REF * np.exp(z), ci=iv["ci"], se=iv["se"], packings=len(model.model_seeds))
     estimates = {"model_packings": fitted}
@@ -265,13 +312,34 @@ def calibrate_production(target: Union[Target, MacroTarget], *, model: BiaxialMo
     stepping = ev.member_wall_s - ev.member_compile_s
     rate = ev.member_particle_steps / stepping if stepping > 0 else 0.0
     return ProductionCalibration(
-        theta=chosen["theta"], ci95=chosen["ci"], identified=iv["identified"], held=~free, se_log=chosen["se"],
-        theta0=th0, loss=L, loss0=loss0, noise_loss=iv["noise_loss"], history=f.history,
-        evaluations=f.n_eval, member_runs=ev.member_runs, member_reused=ev.member_reused,
-        wall_time_s=time.perf_counter() - t_start, converged=converged,
+        theta=chosen["theta"],
+        ci95=chosen["ci"],
+        identified=iv["identified"],
+        held=~free,
+        se_log=chosen["se"],
+        theta0=th0,
+        loss=L,
+        loss0=loss0,
+        noise_loss=iv["noise_loss"],
+        history=f.history,
+        evaluations=f.n_eval,
+        member_runs=ev.member_runs,
+        member_reused=ev.member_reused,
+        wall_time_s=time.perf_counter() - t_start,
+        converged=converged,
         seeds=dict(model=list(model.model_seeds), replicate=list(model.replicate_seeds)),
-        confining=np.asarray(res.confining), axial_strain=res.run_strain if res.kind == "macro" else res.window,
-        n_particles=[len(packs[s][1]) for s in model.seeds], target_samples=float(intervals.target_samples),
-        dof=iv["dof"], target_kind=res.kind, curves=mean_curves(per), check=check,
-        member_particle_steps_per_s=rate, jacobian_snr=iv["snr"], unload=unload, macro=macro,
-        estimate=name, estimates={k: _estimate_json(v) for k, v in estimates.items()})
+        confining=np.asarray(res.confining),
+        axial_strain=res.run_strain if res.kind == "macro" else res.window,
+        n_particles=[len(packs[s][1]) for s in model.seeds],
+        target_samples=float(intervals.target_samples),
+        dof=iv["dof"],
+        target_kind=res.kind,
+        curves=mean_curves(per),
+        check=check,
+        member_particle_steps_per_s=rate,
+        jacobian_snr=iv["snr"],
+        unload=unload,
+        macro=macro,
+        estimate=name,
+        estimates={k: _estimate_json(v) for k, v in estimates.items()},
+    )

@@ -10,6 +10,7 @@ Each has ``confining``, ``run_strain``, ``options`` (keywords of the biaxial tes
 ``sees`` (the parameters it can fix), ``target_cov`` (the laboratory's own uncertainty, or None),
 ``rows(per)`` and ``summary(per, rep)``.
 """
+
 from __future__ import annotations
 
 import math
@@ -39,32 +40,47 @@ def unload_residuals(target: Target, confining, curves: dict, cols: list, weight
 
 class CurveResiduals:
     """Residual rows of a curves target (q, eps_v at its points; the loop's values when it has one)."""
+
     kind = "curves"
 
     def __init__(self, target: Target, fit: FitOptions, strain: Optional[float] = None):
         self.target = target
         self.confining = target.confining
         self.window = float(min(np.max(c[0]) for c in target.curves.values()))
-        self.run_strain = float(strain) if strain is not None else self.window * 1.02   # past the last point
-        self.w_v = fit.w_v if fit.w_v is not None else (
-            1.0 if all(v[2] is not None for v in target.curves.values()) else 0.0)
+        self.run_strain = float(strain) if strain is not None else self.window * 1.02  # past the last point
+        self.w_v = (
+            fit.w_v if fit.w_v is not None else (1.0 if all(v[2] is not None for v in target.curves.values()) else 0.0)
+        )
         self.ucols = target.unload_values
         self.options = {}
-        if self.ucols:                                   # the model runs the target's loop
+        if self.ucols:  # the model runs the target's loop
             u0 = target.unload[float(self.confining[0])]
             if not u0["at"] < self.window:
-                raise ValueError(f"the target's unload-reload loop (at {u0['at']:g}) must start inside its "
-                                 f"curves' strain range (to {self.window:g})")
+                raise ValueError(
+                    f"the target's unload-reload loop (at {u0['at']:g}) must start inside its "
+                    f"curves' strain range (to {self.window:g})"
+                )
             self.options["unload_reload"] = dict(at=u0["at"], strain=u0["strain"])
-        self.w_unload = fit.w_unload if fit.w_unload is not None else float(
-            min(int(np.sum((c[0] > 0) & (c[0] <= self.window))) for c in target.curves.values()))
+        self.w_unload = (
+            fit.w_unload
+            if fit.w_unload is not None
+            else float(min(int(np.sum((c[0] > 0) & (c[0] <= self.window))) for c in target.curves.values()))
+        )
         self.sees = target.sees
         self.target_cov = None
 
     def rows(self, per: list) -> np.ndarray:
-        return np.array([np.concatenate([
-            np.asarray(grid_residuals(self.target, self.confining, c, self.window, w_v=self.w_v)),
-            unload_residuals(self.target, self.confining, c, self.ucols, self.w_unload)]) for c in per])
+        return np.array(
+            [
+                np.concatenate(
+                    [
+                        np.asarray(grid_residuals(self.target, self.confining, c, self.window, w_v=self.w_v)),
+                        unload_residuals(self.target, self.confining, c, self.ucols, self.w_unload),
+                    ]
+                )
+                for c in per
+            ]
+        )
 
     def summary(self, per: list, rep: list) -> tuple:
         """(unload, macro) of the result."""
@@ -72,18 +88,27 @@ class CurveResiduals:
             return {}, {}
         loop = self.options["unload_reload"]
         mean = mean_curves(per)
-        unload = dict(columns=list(self.ucols), at=float(loop["at"]), strain=float(loop["strain"]),
-                      target={c: [self.target.unload[float(s3)][c] for s3 in self.confining] for c in self.ucols},
-                      model={c: mean[f"unload_{c}"] for c in self.ucols})
+        unload = dict(
+            columns=list(self.ucols),
+            at=float(loop["at"]),
+            strain=float(loop["strain"]),
+            target={c: [self.target.unload[float(s3)][c] for s3 in self.confining] for c in self.ucols},
+            model={c: mean[f"unload_{c}"] for c in self.ucols},
+        )
         if rep:
             unload["check_mean"] = {c: np.mean([p[f"unload_{c}"] for p in rep], axis=0) for c in self.ucols}
-            unload["check_std"] = {c: np.std([p[f"unload_{c}"] for p in rep], axis=0, ddof=1) if len(rep) > 1
-                                   else np.zeros(len(self.confining)) for c in self.ucols}
+            unload["check_std"] = {
+                c: np.std([p[f"unload_{c}"] for p in rep], axis=0, ddof=1)
+                if len(rep) > 1
+                else np.zeros(len(self.confining))
+                for c in self.ucols
+            }
         return unload, {}
 
 
 class MacroResiduals:
     """Residual rows of a macro target: (model - target) / scale per value (:func:`macro_residuals`)."""
+
     kind = "macro"
 
     def __init__(self, target: MacroTarget, strain: Optional[float] = None):
@@ -93,8 +118,10 @@ class MacroResiduals:
         self.options = {}
         if target.loop:
             if not target.loop["at"] < self.run_strain:
-                raise ValueError(f"the target's unload-reload loop (at {target.loop['at']:g}) must start before "
-                                 f"the runs' final strain ({self.run_strain:g})")
+                raise ValueError(
+                    f"the target's unload-reload loop (at {target.loop['at']:g}) must start before "
+                    f"the runs' final strain ({self.run_strain:g})"
+                )
             self.options["unload_reload"] = dict(at=target.loop["at"], strain=target.loop["strain"])
         self.sees = target.sees
         self.target_cov = target_covariance(target) if target.has_sd.any() else None
@@ -112,11 +139,12 @@ class MacroResiduals:
         for i, v in enumerate(self.target.values):
             d = dict(quantity=v.quantity, sigma3=v.sigma3, target=v.value, sd=v.sd, model=float(model[:, i].mean()))
             if check is not None:
-                d.update(check_mean=float(check[:, i].mean()),
-                         check_std=float(check[:, i].std(ddof=1)) if len(check) > 1 else 0.0)
+                d.update(
+                    check_mean=float(check[:, i].mean()),
+                    check_std=float(check[:, i].std(ddof=1)) if len(check) > 1 else 0.0,
+                )
             values.append(d)
-        return {}, dict(values=values, runs_peak_at_end=int(self.peaks_at_end),
-                        loop=dict(self.target.loop))
+        return {}, dict(values=values, runs_peak_at_end=int(self.peaks_at_end), loop=dict(self.target.loop))
 
 
 def residuals_for(target: Union[Target, MacroTarget], fit: FitOptions, strain: Optional[float] = None):

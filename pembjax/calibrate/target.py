@@ -12,6 +12,7 @@ In-silico targets come from :mod:`pembjax.calibrate.insilico`, macroscopic ones 
 
 Units SI (Pa, m); strains compression positive.
 """
+
 from __future__ import annotations
 
 import csv
@@ -25,6 +26,7 @@ import numpy as np
 
 from pembjax.calibrate.options import NAMES
 from pembjax.errors import read_text_file
+
 
 class TargetError(ValueError):
     """A target CSV that cannot be used (missing columns, bad numbers, too few points)."""
@@ -40,6 +42,7 @@ class Target:
     values per sigma3 (see the field), which the production calibration fits beside the curves: ks shows
     in nu_ur (benchmarks/calibration.md, "What sees ks").
     """
+
     curves: dict
     source: str = ""
     label: str = ""
@@ -83,9 +86,11 @@ class Target:
             for s3 in self.confining:
                 e, q, v = self.curves[s3]
                 for k in range(len(e)):
-                    w.writerow([repr(float(s3)), repr(float(e[k])), repr(float(q[k]))]
-                               + ([repr(float(v[k]))] if has_v else [])
-                               + [repr(float(self.unload[s3][c[len("unload_"):]])) for c in ucols])
+                    w.writerow(
+                        [repr(float(s3)), repr(float(e[k])), repr(float(q[k]))]
+                        + ([repr(float(v[k]))] if has_v else [])
+                        + [repr(float(self.unload[s3][c[len("unload_") :]])) for c in ucols]
+                    )
 
 
 #: optional columns of a target CSV: an unload-reload loop per sigma3, the same value on each of its rows
@@ -94,11 +99,25 @@ UNLOAD_COLUMNS = ("unload_at", "unload_strain", "unload_poisson", "unload_modulu
 UNLOAD_VALUES = ("poisson", "modulus")
 #: the plausible range of each column (the engine's tests run at sigma3 up to 100 MPa; strains are
 #: fractions) and its unit; axial_strain and the loop's place have their own checks below
-PLAUSIBLE = dict(sigma3=(0.0, 1e8), q=(-1e9, 1e9), volumetric_strain=(-1.0, 1.0),
-                 unload_at=(0.0, 0.5), unload_strain=(0.0, 0.5), unload_poisson=(-1.0, 1.0),
-                 unload_modulus=(0.0, 1e12))
-UNITS = dict(sigma3="Pa", axial_strain="-", q="Pa", volumetric_strain="-", unload_at="-", unload_strain="-",
-             unload_poisson="-", unload_modulus="Pa")
+PLAUSIBLE = dict(
+    sigma3=(0.0, 1e8),
+    q=(-1e9, 1e9),
+    volumetric_strain=(-1.0, 1.0),
+    unload_at=(0.0, 0.5),
+    unload_strain=(0.0, 0.5),
+    unload_poisson=(-1.0, 1.0),
+    unload_modulus=(0.0, 1e12),
+)
+UNITS = dict(
+    sigma3="Pa",
+    axial_strain="-",
+    q="Pa",
+    volumetric_strain="-",
+    unload_at="-",
+    unload_strain="-",
+    unload_poisson="-",
+    unload_modulus="Pa",
+)
 
 
 def csv_fields(path: str, lineno: int, line: str) -> list:
@@ -115,8 +134,11 @@ def read_csv_table(path: str, expected: str) -> tuple:
     (lower case, stripped); TargetError for a file that cannot be read, an empty one (``expected``: the
     header it should have) or a header that repeats a column."""
     text = read_text_file(path, TargetError)
-    lines = [(i + 1, ln) for i, ln in enumerate(io.StringIO(text, newline=""))
-             if ln.strip() and not ln.lstrip().startswith("#")]
+    lines = [
+        (i + 1, ln)
+        for i, ln in enumerate(io.StringIO(text, newline=""))
+        if ln.strip() and not ln.lstrip().startswith("#")
+    ]
     if not lines:
         raise TargetError(f"{path}: empty (expected a header {expected})")
     header = [h.strip().lower() for h in csv_fields(path, *lines[0])]
@@ -141,14 +163,19 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
     need = ["sigma3", "axial_strain", "q"]
     missing = [c for c in need if c not in header]
     if missing:
-        raise TargetError(f"{path}: missing column(s) {missing}; header is {header} "
-                          f"(expected sigma3,axial_strain,q[,volumetric_strain], SI units)")
+        raise TargetError(
+            f"{path}: missing column(s) {missing}; header is {header} "
+            f"(expected sigma3,axial_strain,q[,volumetric_strain], SI units)"
+        )
     cols = need + (["volumetric_strain"] if "volumetric_strain" in header else [])
     ucols = [c for c in UNLOAD_COLUMNS if c in header]
-    if ucols and not ({"unload_at", "unload_strain"} <= set(ucols)
-                      and set(ucols) & {"unload_poisson", "unload_modulus"}):
-        raise TargetError(f"{path}: an unload-reload loop needs the columns unload_at, unload_strain and "
-                          f"unload_poisson and/or unload_modulus; got {ucols}")
+    if ucols and not (
+        {"unload_at", "unload_strain"} <= set(ucols) and set(ucols) & {"unload_poisson", "unload_modulus"}
+    ):
+        raise TargetError(
+            f"{path}: an unload-reload loop needs the columns unload_at, unload_strain and "
+            f"unload_poisson and/or unload_modulus; got {ucols}"
+        )
     cols = cols + ucols
     idx = [header.index(c) for c in cols]
     rows = []
@@ -172,20 +199,22 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
     if np.any(a[:, 0] <= 0):
         k = int(np.argmax(a[:, 0] <= 0))
         raise TargetError(f"{path}: sigma3 must be > 0 Pa (compression positive); data row {k + 1} has {a[k, 0]}")
-    for j, c in enumerate(cols):                # values no biaxial test could run with or produce
+    for j, c in enumerate(cols):  # values no biaxial test could run with or produce
         if c not in PLAUSIBLE:
             continue
         lo, hi = PLAUSIBLE[c]
         bad = (a[:, j] < lo) | (a[:, j] > hi)
         if np.any(bad):
             k = int(np.argmax(bad))
-            raise TargetError(f"{path}:{lines[k + 1][0]}: column {c!r} must be in [{lo:g}, {hi:g}] "
-                              f"{UNITS[c]}; got {float(a[k, j])!r}")
+            raise TargetError(
+                f"{path}:{lines[k + 1][0]}: column {c!r} must be in [{lo:g}, {hi:g}] {UNITS[c]}; got {float(a[k, j])!r}"
+            )
     bad = (a[:, 1] < -1e-9) | (a[:, 1] >= 0.5)  # (-1e-9 tolerates the round-off of a recorded zero)
     if np.any(bad):
         k = int(np.argmax(bad))
-        raise TargetError(f"{path}:{lines[k + 1][0]}: column 'axial_strain' must be in [0, 0.5); "
-                          f"got {float(a[k, 1])!r}")
+        raise TargetError(
+            f"{path}:{lines[k + 1][0]}: column 'axial_strain' must be in [0, 0.5); got {float(a[k, 1])!r}"
+        )
     curves, unload = {}, {}
     for s3 in np.unique(a[:, 0]):
         rows_s3 = np.flatnonzero(a[:, 0] == s3)
@@ -195,11 +224,13 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
         d = np.diff(sub[:, 1])
         if np.any(d == 0):
             raise TargetError(f"{path}: sigma3={s3:g} Pa has repeated axial_strain values")
-        if np.any(d < 0):       # an unloading branch or rows out of order: the loading curve is not defined
+        if np.any(d < 0):  # an unloading branch or rows out of order: the loading curve is not defined
             k = rows_s3[int(np.argmax(d < 0)) + 1]
-            raise TargetError(f"{path}:{lines[k + 1][0]}: column 'axial_strain' must increase within "
-                              f"sigma3={s3:g} Pa (one loading curve, rows in order); got {float(a[k, 1])!r} "
-                              f"after {float(a[rows_s3[int(np.argmax(d < 0))], 1])!r}")
+            raise TargetError(
+                f"{path}:{lines[k + 1][0]}: column 'axial_strain' must increase within "
+                f"sigma3={s3:g} Pa (one loading curve, rows in order); got {float(a[k, 1])!r} "
+                f"after {float(a[rows_s3[int(np.argmax(d < 0))], 1])!r}"
+            )
         nv = 4 if "volumetric_strain" in cols else 3
         curves[float(s3)] = (sub[:, 1], sub[:, 2], sub[:, 3] if nv > 3 else None)
         if ucols:
@@ -208,18 +239,24 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
                 col = sub[:, nv + j]
                 if np.any(col != col[0]):
                     k = rows_s3[int(np.argmax(col != col[0]))]
-                    raise TargetError(f"{path}:{lines[k + 1][0]}: column {c!r} must hold one value per sigma3 "
-                                      f"(sigma3={s3:g} Pa has {col[0]!r} and {float(a[k, nv + j])!r})")
-                loop[c[len("unload_"):]] = float(col[0])
+                    raise TargetError(
+                        f"{path}:{lines[k + 1][0]}: column {c!r} must hold one value per sigma3 "
+                        f"(sigma3={s3:g} Pa has {col[0]!r} and {float(a[k, nv + j])!r})"
+                    )
+                loop[c[len("unload_") :]] = float(col[0])
             if not 0 < loop["strain"] < loop["at"] < 0.5:
-                raise TargetError(f"{path}: sigma3={s3:g} Pa: need 0 < unload_strain < unload_at < 0.5; got "
-                                  f"unload_at {loop['at']!r}, unload_strain {loop['strain']!r}")
+                raise TargetError(
+                    f"{path}: sigma3={s3:g} Pa: need 0 < unload_strain < unload_at < 0.5; got "
+                    f"unload_at {loop['at']!r}, unload_strain {loop['strain']!r}"
+                )
             if loop.get("modulus", 1.0) <= 0:
                 raise TargetError(f"{path}: sigma3={s3:g} Pa: unload_modulus must be > 0 Pa; got {loop['modulus']!r}")
             unload[float(s3)] = loop
     if unload and len({(u["at"], u["strain"]) for u in unload.values()}) > 1:
-        raise TargetError(f"{path}: unload_at and unload_strain must be the same at every sigma3 (one loop "
-                          f"of the test); got {sorted({(u['at'], u['strain']) for u in unload.values()})}")
+        raise TargetError(
+            f"{path}: unload_at and unload_strain must be the same at every sigma3 (one loop "
+            f"of the test); got {sorted({(u['at'], u['strain']) for u in unload.values()})}"
+        )
     return Target(curves=curves, source=path, unload=unload)
 
 
@@ -237,12 +274,15 @@ def check_replicate(rep: Target, target: Target, strain: Optional[float] = None)
     where = f"at the target's confining stresses {[f'{x:g}' for x in tc]} Pa"
     for s3 in tc:
         if not any(_same_stress(s3, r) for r in rc):
-            raise TargetError(f"{rep.source}: no curve at sigma3 = {s3:g} Pa (a replicate is the target's test, "
-                              f"{where})")
+            raise TargetError(
+                f"{rep.source}: no curve at sigma3 = {s3:g} Pa (a replicate is the target's test, {where})"
+            )
     for r in rc:
         if not any(_same_stress(r, s3) for s3 in tc):
-            raise TargetError(f"{rep.source}: a curve at sigma3 = {r:g} Pa, which the target has not (a replicate "
-                              f"is the target's test, {where})")
+            raise TargetError(
+                f"{rep.source}: a curve at sigma3 = {r:g} Pa, which the target has not (a replicate "
+                f"is the target's test, {where})"
+            )
     for s3 in tc:
         te, _, tv = target.curves[s3]
         re_, _, rv = rep.curves[next(r for r in rc if _same_stress(s3, r))]
@@ -250,8 +290,10 @@ def check_replicate(rep: Target, target: Target, strain: Optional[float] = None)
             raise TargetError(f"{rep.source}: no volumetric_strain column (the target has one)")
         need = float(np.max(te)) if strain is None else min(float(strain), float(np.max(te)))
         if float(np.max(re_)) < need * (1 - 1e-9):
-            raise TargetError(f"{rep.source}: sigma3 = {s3:g} Pa ends at axial strain {float(np.max(re_)):g}, before "
-                              f"the fitted range's {need:g} (a replicate must cover the target's points)")
+            raise TargetError(
+                f"{rep.source}: sigma3 = {s3:g} Pa ends at axial strain {float(np.max(re_)):g}, before "
+                f"the fitted range's {need:g} (a replicate must cover the target's points)"
+            )
 
 
 def load_replicates(paths: Sequence[str], target: Target, strain: Optional[float] = None) -> list:
@@ -276,8 +318,10 @@ def truncate(target: Target, strain: Optional[float]) -> Target:
     if target.unload:
         at = min(u["at"] for u in target.unload.values())
         if not at < strain:
-            raise TargetError(f"--strain {strain:g} ends before the target's unload-reload loop (at axial strain "
-                              f"{at:g}); give --strain above {at:g} to keep the loop (it is what fixes ks)")
+            raise TargetError(
+                f"--strain {strain:g} ends before the target's unload-reload loop (at axial strain "
+                f"{at:g}); give --strain above {at:g} to keep the loop (it is what fixes ks)"
+            )
     curves, spread = {}, {}
     for s3, (e, q, v) in target.curves.items():
         keep = np.asarray(e) <= strain * (1 + 1e-12)
@@ -287,5 +331,12 @@ def truncate(target: Target, strain: Optional[float]) -> Target:
         if s3 in target.spread:
             sq, sv = target.spread[s3]
             spread[s3] = (np.asarray(sq)[keep], None if sv is None else np.asarray(sv)[keep])
-    return Target(curves=curves, source=target.source, label=target.label, spread=spread,
-                  peak_q=dict(target.peak_q), unload=dict(target.unload), unload_spread=dict(target.unload_spread))
+    return Target(
+        curves=curves,
+        source=target.source,
+        label=target.label,
+        spread=spread,
+        peak_q=dict(target.peak_q),
+        unload=dict(target.unload),
+        unload_spread=dict(target.unload_spread),
+    )

@@ -17,17 +17,53 @@ Layers:
 - :mod:`~pembjax.dem.scene`      numpy-facing builder for scripting
 - :mod:`~pembjax.dem.observables` energies, contact lists, stresses
 """
-from pembjax.dem.types import (FIXED, PLANE, SEGMENT, SERVO, VELOCITY, Config, Params, State,
-                               WallSpec)
-from pembjax.dem.engine import (check_params, make_batched_step, make_params, make_step, physics_step, rebuild,
-                                reallocate, scan_observe, scan_steps, start_from_synchronous)
+
+from pembjax.dem.types import FIXED, PLANE, SEGMENT, SERVO, VELOCITY, Config, Params, State, WallSpec
+from pembjax.dem.engine import (
+    check_params,
+    make_batched_step,
+    make_params,
+    make_step,
+    physics_step,
+    rebuild,
+    reallocate,
+    scan_observe,
+    scan_steps,
+    start_from_synchronous,
+)
 from pembjax.dem.initial_state import init_state
 from pembjax.dem.timestep import TimeStepError, check_timestep, critical_timestep
 from pembjax.dem.runner import RunResult, SimulationError, run
 from pembjax.dem.scene import Scene
 from pembjax.dem import observables
 
-__all__ = ["Config", "Params", "State", "WallSpec", "FIXED", "VELOCITY", "SERVO", "SEGMENT", "PLANE",
-           "init_state", "make_params", "check_params", "make_step", "make_batched_step", "physics_step", "rebuild",
-           "reallocate", "start_from_synchronous", "scan_steps", "scan_observe", "TimeStepError", "check_timestep",
-           "critical_timestep", "RunResult", "SimulationError", "run", "Scene", "observables"]
+__all__ = [
+    "Config",
+    "Params",
+    "State",
+    "WallSpec",
+    "FIXED",
+    "VELOCITY",
+    "SERVO",
+    "SEGMENT",
+    "PLANE",
+    "init_state",
+    "make_params",
+    "check_params",
+    "make_step",
+    "make_batched_step",
+    "physics_step",
+    "rebuild",
+    "reallocate",
+    "start_from_synchronous",
+    "scan_steps",
+    "scan_observe",
+    "TimeStepError",
+    "check_timestep",
+    "critical_timestep",
+    "RunResult",
+    "SimulationError",
+    "run",
+    "Scene",
+    "observables",
+]

@@ -16,6 +16,7 @@ tangent ``t = (-n_y, n_x)``:
 Contact stiffness is the series combination of the two bodies' stiffnesses (study eq. 3), the contact
 friction the smaller of the two coefficients. The history of contacts that open is reset to zero.
 """
+
 from __future__ import annotations
 
 from typing import Optional, Tuple
@@ -29,11 +30,24 @@ from pembjax.dem.types import Config, Params, State
 __all__ = ["linear_contact", "pair_forces", "series"]
 
 
-def linear_contact(delta: jax.Array, nx: jax.Array, ny: jax.Array, dvx: jax.Array, dvy: jax.Array,
-                   wsum: Optional[jax.Array], shear_old: jax.Array, touch: jax.Array, kn_c: jax.Array,
-                   ks_c: jax.Array, mu_c: jax.Array, dt: jax.Array, m_eff: Optional[jax.Array] = None,
-                   beta_n: Optional[jax.Array] = None,
-                   beta_s: Optional[jax.Array] = None, friction: bool = True) -> Tuple[jax.Array, ...]:
+def linear_contact(
+    delta: jax.Array,
+    nx: jax.Array,
+    ny: jax.Array,
+    dvx: jax.Array,
+    dvy: jax.Array,
+    wsum: Optional[jax.Array],
+    shear_old: jax.Array,
+    touch: jax.Array,
+    kn_c: jax.Array,
+    ks_c: jax.Array,
+    mu_c: jax.Array,
+    dt: jax.Array,
+    m_eff: Optional[jax.Array] = None,
+    beta_n: Optional[jax.Array] = None,
+    beta_s: Optional[jax.Array] = None,
+    friction: bool = True,
+) -> Tuple[jax.Array, ...]:
     """Evaluate the linear contact law element-wise (components kept as separate arrays, which
     vectorises far better on CPU than trailing (...,2) axes).
 
@@ -141,14 +155,15 @@ def pair_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
     m_eff = series(state.mass[i], state.mass[j]) if config.dashpots else None
     geometry = (delta, dx * inv, dy * inv, vx[i] - vx[j], vy[i] - vy[j], wsum)
     material = (knc, ksc, muc, params.dt, m_eff, params.beta_n, params.beta_s)
-    if config.contact_dtype is not None:   # Config allows it only beside dtype="float64"
+    if config.contact_dtype is not None:  # Config allows it only beside dtype="float64"
         # mixed precision: the geometry and the relative velocities above are float64; the contact law,
         # its per-pair outputs and the gather below run in float32, the shear spring (state.shear)
         # accumulates in float64 (measured: gathering float32 velocities instead gains nothing, 2.82e7
         # against 2.85e7 particle-steps/s at 25,047 disks)
         low = jnp.dtype(config.contact_dtype)
-        geometry, material = (tuple(None if a is None else jnp.asarray(a).astype(low) for a in group)
-                              for group in (geometry, material))
+        geometry, material = (
+            tuple(None if a is None else jnp.asarray(a).astype(low) for a in group) for group in (geometry, material)
+        )
     fx, fy, fs, fn, shear = linear_contact(*geometry, state.shear, touch, *material, friction=config.friction)
     shear, fn = shear.astype(state.shear.dtype), fn.astype(state.pos.dtype)
     zero = jnp.zeros((1,), fx.dtype)

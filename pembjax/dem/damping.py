@@ -21,6 +21,7 @@ A further law is one more name in :data:`pembjax.dem.types.DAMPING_LAWS` and one
 ``force_dtype`` read by the force kernels the way ``damping_law`` is read here, defaulting to
 ``Config.dtype`` so that existing programs stay bit for bit.
 """
+
 from __future__ import annotations
 
 from typing import Tuple
@@ -39,20 +40,20 @@ def direction(config: Config, x: jax.Array, width: float) -> jax.Array:
     return jnp.sign(x)
 
 
-def damped(config: Config, params: Params, state: State, force: jax.Array,
-           torque: jax.Array) -> Tuple[jax.Array, jax.Array]:
+def damped(
+    config: Config, params: Params, state: State, force: jax.Array, torque: jax.Array
+) -> Tuple[jax.Array, jax.Array]:
     """``(force, torque)`` with the local damping of the Config added (unchanged without local damping;
     the torque only with rotation). Evaluated at the half-step velocities ``state.vel``/``omega``; with
     ``Config.damping_frame`` the force's law sees the velocity relative to the walls' affine field
     (:func:`pembjax.dem.walls.affine_velocity`), the torque's the absolute spin."""
     if not config.local_damping:
         return force, torque
-    v_d = state.vel              # PFC: damping opposes the absolute velocity
-    if config.damping_frame is not None:   # ... or the velocity relative to the walls' affine field
+    v_d = state.vel  # PFC: damping opposes the absolute velocity
+    if config.damping_frame is not None:  # ... or the velocity relative to the walls' affine field
         v_d = state.vel - affine_velocity(config.damping_frame, state.pos, state.wall_p0, state.wall_vel)
     f_tot = force - params.damping * jnp.abs(force) * direction(config, v_d, config.damping_v_eps)
     t_tot = torque
     if config.rotation:
-        t_tot = torque - params.damping * jnp.abs(torque) * direction(config, state.omega,
-                                                                      config.damping_w_eps)
+        t_tot = torque - params.damping * jnp.abs(torque) * direction(config, state.omega, config.damping_w_eps)
     return f_tot, t_tot

@@ -27,6 +27,7 @@ The rebuild is a real branch (``lax.cond``, or the rebuild between two inner loo
 candidate ids with ``lax.optimization_barrier`` so that XLA does not recompute its gathers and distances
 in every consumer; the physics step itself has no barrier.
 """
+
 from __future__ import annotations
 
 import functools
@@ -43,9 +44,21 @@ from pembjax.dem.types import Config, Params, State
 from pembjax.dem.walls import candidates as wall_candidates
 from pembjax.dem.walls import wall_forces, wall_velocities
 
-__all__ = ["needs_rebuild", "rebuild", "maybe_rebuild", "physics_step", "make_step", "make_advance",
-           "start_from_synchronous", "make_batched_step", "scan_steps", "scan_observe", "make_params",
-           "check_params", "reallocate"]
+__all__ = [
+    "needs_rebuild",
+    "rebuild",
+    "maybe_rebuild",
+    "physics_step",
+    "make_step",
+    "make_advance",
+    "start_from_synchronous",
+    "make_batched_step",
+    "scan_steps",
+    "scan_observe",
+    "make_params",
+    "check_params",
+    "reallocate",
+]
 
 
 def needs_rebuild(config: Config, state: State) -> jax.Array:
@@ -67,7 +80,7 @@ def _relist(config: Config, state: State, pos, carry_fn: bool = True):
     pairs, pair_slot, kpos, povf = neighbors.pair_list(nbr, config.pair_capacity)
     if config.friction:
         shear = neighbors.remap_pairs(state.nbr, state.pair_slot, state.shear, nbr, kpos, config.n)
-    else:                    # no tangential history without friction
+    else:  # no tangential history without friction
         shear = jnp.zeros_like(state.shear, shape=(config.pair_capacity,))
     if carry_fn:
         fn = neighbors.remap_pairs(state.nbr, state.pair_slot, state.fn, nbr, kpos, config.n)
@@ -82,15 +95,25 @@ def rebuild(config: Config, state: State, carry_fn: bool = True) -> State:
     history (and the last step's normal forces, unless ``carry_fn=False``: the rebuild at the start of
     a step skips them, since the step recomputes ``fn`` -- 17 % of a rebuild at 25k disks)."""
     nbr, pairs, pair_slot, shear, fn, cand, ovf = _relist(config, state, state.pos, carry_fn)
-    return state.replace(nbr=nbr, pairs=pairs, pair_slot=pair_slot, shear=shear, fn=fn, wall_cand=cand,
-                         pos_ref=state.pos, wall_ref=state.wall_p0, overflow=state.overflow | ovf,
-                         n_rebuilds=state.n_rebuilds + 1)
+    return state.replace(
+        nbr=nbr,
+        pairs=pairs,
+        pair_slot=pair_slot,
+        shear=shear,
+        fn=fn,
+        wall_cand=cand,
+        pos_ref=state.pos,
+        wall_ref=state.wall_p0,
+        overflow=state.overflow | ovf,
+        n_rebuilds=state.n_rebuilds + 1,
+    )
 
 
 def maybe_rebuild(config: Config, state: State) -> State:
     """:func:`rebuild` if :func:`needs_rebuild` (a ``lax.cond``), else the state itself."""
-    return jax.lax.cond(needs_rebuild(config, state), functools.partial(rebuild, config, carry_fn=False),
-                        lambda s: s, state)
+    return jax.lax.cond(
+        needs_rebuild(config, state), functools.partial(rebuild, config, carry_fn=False), lambda s: s, state
+    )
 
 
 def physics_step(config: Config, state: State, params: Params, synchronous_start: bool = False) -> State:
@@ -122,8 +145,7 @@ def physics_step(config: Config, state: State, params: Params, synchronous_start
         upd.update(omega=omega, angle=state.angle + omega * dt)
     if config.n_walls:
         wvel = wall_velocities(config, params, state, upd["wall_force"], kc)
-        upd.update(wall_vel=wvel, wall_p0=state.wall_p0 + wvel * dt,
-                   wall_p1=state.wall_p1 + wvel * dt)
+        upd.update(wall_vel=wvel, wall_p0=state.wall_p0 + wvel * dt, wall_p1=state.wall_p1 + wvel * dt)
     upd.update(step=state.step + 1, time=state.time + dt)
     return state.replace(**upd)
 
@@ -134,8 +156,10 @@ def make_step(config: Config) -> Callable[[State, Params], State]:
     The cycle's named choices come with the Config, e.g. the calibration's smooth model is
     ``make_step(config.replace(damping_law="tanh", damping_v_eps=v_eps, damping_w_eps=w_eps,
     servo_stiffness="fixed"))`` with ``params.servo_contacts`` holding the fixed counts."""
+
     def step_fn(state: State, params: Params) -> State:
         return physics_step(config, maybe_rebuild(config, state), params)
+
     return step_fn
 
 
@@ -149,6 +173,7 @@ def make_advance(config: Config) -> Callable[[State, Params, int], State]:
     ``while_loop`` has no reverse-mode derivative: differentiate through :func:`scan_steps` instead
     (forward mode, ``jax.jvp``, works through both).
     """
+
     def physics(s, p):
         return physics_step(config, s, p)
 
@@ -163,6 +188,7 @@ def make_advance(config: Config) -> Callable[[State, Params, int], State]:
             return jax.lax.while_loop(inner_cond, lambda c: physics(c, params), s)
 
         return jax.lax.while_loop(lambda s: s.step < target, outer_body, state)
+
     return advance
 
 
@@ -173,8 +199,9 @@ def start_from_synchronous(config: Config, state: State, params: Params) -> Stat
     v_0, like LAMMPS, do their first step as velocity Verlet; this function does the same (see
     ``physics_step(synchronous_start=True)``), so that a cross-check starts from the identical state.
     """
-    return jax.jit(lambda s, p: physics_step(config, maybe_rebuild(config, s), p,
-                                             synchronous_start=True))(state, params)
+    return jax.jit(lambda s, p: physics_step(config, maybe_rebuild(config, s), p, synchronous_start=True))(
+        state, params
+    )
 
 
 def make_batched_step(config: Config) -> Callable[[State, Params], State]:
@@ -185,22 +212,23 @@ def make_batched_step(config: Config) -> Callable[[State, Params], State]:
     select and the rebuild would run every step. Rebuilding a member that did not need it is harmless
     (history is carried by partner id), so results equal the unbatched ones.
     """
+
     def bstep(states: State, params: Params) -> State:
         need = jnp.any(jax.vmap(functools.partial(needs_rebuild, config))(states))
-        states = jax.lax.cond(need, jax.vmap(functools.partial(rebuild, config, carry_fn=False)),
-                              lambda s: s, states)
+        states = jax.lax.cond(need, jax.vmap(functools.partial(rebuild, config, carry_fn=False)), lambda s: s, states)
         return jax.vmap(functools.partial(physics_step, config))(states, params)
+
     return bstep
 
 
-def scan_steps(step_fn: Callable, state: State, params: Params, n_steps: int,
-               checkpoint_every: int = 0) -> State:
+def scan_steps(step_fn: Callable, state: State, params: Params, n_steps: int, checkpoint_every: int = 0) -> State:
     """Run ``n_steps`` steps with ``lax.scan``.
 
     checkpoint_every > 0 nests the scan in chunks of that many steps wrapped in ``jax.checkpoint``:
     reverse-mode memory then scales with n_steps / checkpoint_every + checkpoint_every states
     instead of n_steps.
     """
+
     def body(s, _):
         return step_fn(s, params), None
 
@@ -218,9 +246,16 @@ def scan_steps(step_fn: Callable, state: State, params: Params, n_steps: int,
     return jax.lax.scan(body, state, None, length=n_steps)[0]
 
 
-def scan_observe(step_fn: Callable, state: State, params: Params, n_records: int, every: int,
-                 observe: Callable, checkpoint: bool = False,
-                 between: Optional[Callable] = None) -> Tuple[State, object]:
+def scan_observe(
+    step_fn: Callable,
+    state: State,
+    params: Params,
+    n_records: int,
+    every: int,
+    observe: Callable,
+    checkpoint: bool = False,
+    between: Optional[Callable] = None,
+) -> Tuple[State, object]:
     """Run ``n_records * every`` steps, recording ``observe(state)`` after every ``every`` steps.
 
     Returns ``(final_state, records)`` with records stacked along a leading axis. With
@@ -228,6 +263,7 @@ def scan_observe(step_fn: Callable, state: State, params: Params, n_records: int
     (optional, ``state -> state``) is applied to the carried state after each block, once it has been
     observed (e.g. to truncate tangents between blocks in a calibration).
     """
+
     def inner(s):
         return jax.lax.scan(lambda c, _: (step_fn(c, params), None), s, None, length=every)[0]
 
@@ -244,6 +280,7 @@ def scan_observe(step_fn: Callable, state: State, params: Params, n_records: int
 
 # ------------------------------------------------------------------ re-allocation
 
+
 @functools.lru_cache(maxsize=64)
 def _jitted_relist(config: Config) -> Callable:
     return jax.jit(lambda st: _relist(config, st, st.pos))
@@ -252,5 +289,14 @@ def _jitted_relist(config: Config) -> Callable:
 def reallocate(config: Config, state: State, new_config: Config) -> State:
     """Move ``state`` to a Config with other capacities, keeping every shear history by partner id."""
     nbr, pairs, pair_slot, shear, fn, cand, ovf = _jitted_relist(new_config)(state)
-    return state.replace(nbr=nbr, pairs=pairs, pair_slot=pair_slot, shear=shear, fn=fn, wall_cand=cand,
-                         pos_ref=state.pos, wall_ref=state.wall_p0, overflow=ovf)
+    return state.replace(
+        nbr=nbr,
+        pairs=pairs,
+        pair_slot=pair_slot,
+        shear=shear,
+        fn=fn,
+        wall_cand=cand,
+        pos_ref=state.pos,
+        wall_ref=state.wall_p0,
+        overflow=ovf,
+    )

@@ -2,6 +2,7 @@
 (shapes, positive and finite values, the box, the cell size, initial overlaps) and builds the first
 neighbour, pair and wall-candidate lists with :func:`pembjax.dem.engine.rebuild`.
 """
+
 from __future__ import annotations
 
 import functools
@@ -20,10 +21,19 @@ from pembjax.precision import resolve_dtype
 __all__ = ["init_state"]
 
 
-def init_state(config: Config, pos: ArrayLike, radius: ArrayLike, *, density: Optional[ArrayLike] = None,
-               mass: Optional[ArrayLike] = None, vel: Optional[ArrayLike] = None,
-               omega: Optional[ArrayLike] = None, wall_p0: Optional[ArrayLike] = None,
-               wall_p1: Optional[ArrayLike] = None, max_overlap: float = 0.05) -> State:
+def init_state(
+    config: Config,
+    pos: ArrayLike,
+    radius: ArrayLike,
+    *,
+    density: Optional[ArrayLike] = None,
+    mass: Optional[ArrayLike] = None,
+    vel: Optional[ArrayLike] = None,
+    omega: Optional[ArrayLike] = None,
+    wall_p0: Optional[ArrayLike] = None,
+    wall_p1: Optional[ArrayLike] = None,
+    max_overlap: float = 0.05,
+) -> State:
     """Build the initial :class:`State` (host-side validation, then the first neighbour list).
 
     pos (N,2) [m], radius (N,) [m], density [kg/m^3] (unit-thickness disks: m = rho pi r^2) or mass
@@ -54,7 +64,7 @@ def init_state(config: Config, pos: ArrayLike, radius: ArrayLike, *, density: Op
             raise ValueError(f"density must be a scalar or have shape ({n},); got {d.shape}")
         if not np.all(np.isfinite(d) & (d > 0)):
             raise ValueError(f"density must be > 0 kg/m^3 and finite; got {density!r}")
-        mass = d * np.pi * radius ** 2
+        mass = d * np.pi * radius**2
     mass = np.broadcast_to(np.asarray(mass, dtype=np.float64), (n,))
     if not np.all(np.isfinite(mass) & (mass > 0)):
         i = int(np.argmax(~(np.isfinite(mass) & (mass > 0))))
@@ -68,17 +78,26 @@ def init_state(config: Config, pos: ArrayLike, radius: ArrayLike, *, density: Op
                 raise ValueError(f"{name} must have shape {shape}; got {a.shape}") from None
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"{name} must be finite [{unit}]; it holds NaN or inf")
-    if not (isinstance(max_overlap, (int, float, np.integer, np.floating)) and np.isfinite(max_overlap)
-            and max_overlap >= 0):
+    if not (
+        isinstance(max_overlap, (int, float, np.integer, np.floating)) and np.isfinite(max_overlap) and max_overlap >= 0
+    ):
         raise ValueError(f"max_overlap must be >= 0 (x the smaller radius) and finite; got {max_overlap!r}")
-    if not (all(np.isfinite(config.box)) and np.isfinite(config.cell_size) and config.cell_size > 0
-            and config.box[0] < config.box[1] and config.box[2] < config.box[3]):
-        raise ValueError(f"the Config's box {config.box} and cell_size {config.cell_size} must be finite, "
-                         f"with xlo < xhi, ylo < yhi and cell_size > 0 [m]")
+    if not (
+        all(np.isfinite(config.box))
+        and np.isfinite(config.cell_size)
+        and config.cell_size > 0
+        and config.box[0] < config.box[1]
+        and config.box[2] < config.box[3]
+    ):
+        raise ValueError(
+            f"the Config's box {config.box} and cell_size {config.cell_size} must be finite, "
+            f"with xlo < xhi, ylo < yhi and cell_size > 0 [m]"
+        )
     xlo, xhi, ylo, yhi = config.box
     if config.cell_size < 2 * radius.max() + config.skin - 1e-15:
-        raise ValueError(f"cell_size must be >= 2 r_max + skin = {2 * radius.max() + config.skin}; "
-                         f"got {config.cell_size}")
+        raise ValueError(
+            f"cell_size must be >= 2 r_max + skin = {2 * radius.max() + config.skin}; got {config.cell_size}"
+        )
     out = (pos[:, 0] < xlo) | (pos[:, 0] > xhi) | (pos[:, 1] < ylo) | (pos[:, 1] > yhi)
     if out.any():
         i = int(np.argmax(out))
@@ -99,18 +118,36 @@ def init_state(config: Config, pos: ArrayLike, radius: ArrayLike, *, density: Op
     f = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
     K, P = config.nbr_capacity, config.pair_capacity
     state = State(
-        pos=f(pos), vel=f(np.zeros((n, 2)) if vel is None else vel),
-        angle=f(np.zeros(n)), omega=f(np.zeros(n) if omega is None else omega),
-        force=f(np.zeros((n, 2))), torque=f(np.zeros(n)),
-        radius=f(radius), mass=f(mass), inertia=f(0.5 * mass * radius ** 2),
-        nbr=jnp.full((K, n), n, jnp.int32), pairs=jnp.full((2, P), n, jnp.int32),
-        pair_slot=jnp.full((K, n), P, jnp.int32), shear=f(np.zeros(P)), fn=f(np.zeros(P)),
-        pos_ref=f(pos), wall_p0=f(wall_p0), wall_p1=f(wall_p1), wall_ref=f(wall_p0),
-        wall_cand=dense_candidates(config) if config.wall_capacity >= n else
-        jnp.full((W, config.wall_capacity), n, jnp.int32), wall_vel=f(np.zeros((W, 2))),
-        wall_shear=f(np.zeros((n, W))), wall_fn=f(np.zeros((n, W))), wall_force=f(np.zeros((W, 2))),
-        step=jnp.asarray(0, jnp.int32), time=f(0.0), overflow=jnp.asarray(False),
-        n_rebuilds=jnp.asarray(0, jnp.int32))
+        pos=f(pos),
+        vel=f(np.zeros((n, 2)) if vel is None else vel),
+        angle=f(np.zeros(n)),
+        omega=f(np.zeros(n) if omega is None else omega),
+        force=f(np.zeros((n, 2))),
+        torque=f(np.zeros(n)),
+        radius=f(radius),
+        mass=f(mass),
+        inertia=f(0.5 * mass * radius**2),
+        nbr=jnp.full((K, n), n, jnp.int32),
+        pairs=jnp.full((2, P), n, jnp.int32),
+        pair_slot=jnp.full((K, n), P, jnp.int32),
+        shear=f(np.zeros(P)),
+        fn=f(np.zeros(P)),
+        pos_ref=f(pos),
+        wall_p0=f(wall_p0),
+        wall_p1=f(wall_p1),
+        wall_ref=f(wall_p0),
+        wall_cand=dense_candidates(config)
+        if config.wall_capacity >= n
+        else jnp.full((W, config.wall_capacity), n, jnp.int32),
+        wall_vel=f(np.zeros((W, 2))),
+        wall_shear=f(np.zeros((n, W))),
+        wall_fn=f(np.zeros((n, W))),
+        wall_force=f(np.zeros((W, 2))),
+        step=jnp.asarray(0, jnp.int32),
+        time=f(0.0),
+        overflow=jnp.asarray(False),
+        n_rebuilds=jnp.asarray(0, jnp.int32),
+    )
     return _jitted_rebuild(config)(state)
 
 
@@ -144,6 +181,8 @@ def _check_overlaps(pos, radius, max_overlap):
         rel[mem[:, None] == cand[None]] = -np.inf
         if rel.max() > max_overlap:
             a, b = np.unravel_index(np.argmax(rel), rel.shape)
-            raise ValueError(f"initial overlap of particles {mem[a]} and {cand[b]} is "
-                             f"{rel[a, b]:.3g} x the smaller radius, above max_overlap={max_overlap} "
-                             f"(separate them or raise max_overlap)")
+            raise ValueError(
+                f"initial overlap of particles {mem[a]} and {cand[b]} is "
+                f"{rel[a, b]:.3g} x the smaller radius, above max_overlap={max_overlap} "
+                f"(separate them or raise max_overlap)"
+            )

@@ -17,6 +17,7 @@ so the two modes give the same numbers (the 60 mm biaxial test: identical curves
 a Config ever sum them in another order, they would agree to roundoff per step and, over a long
 quasi-static run, in distribution (chaos).
 """
+
 from __future__ import annotations
 
 import os
@@ -47,16 +48,19 @@ def _member(tree: Any, b: int) -> Any:
 
 def _stack(trees: list) -> Any:
     import jax.numpy as jnp
+
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
 def _common_config(results: list) -> tuple[Config, list]:
     """One Config with every member's largest capacities, and the members' states moved to it."""
     cfgs = [r.config for r in results]
-    merged = cfgs[0].replace(nbr_capacity=max(c.nbr_capacity for c in cfgs),
-                             cell_capacity=max(c.cell_capacity for c in cfgs),
-                             pair_capacity=max(c.pair_capacity for c in cfgs),
-                             wall_capacity=max(c.wall_capacity for c in cfgs))
+    merged = cfgs[0].replace(
+        nbr_capacity=max(c.nbr_capacity for c in cfgs),
+        cell_capacity=max(c.cell_capacity for c in cfgs),
+        pair_capacity=max(c.pair_capacity for c in cfgs),
+        wall_capacity=max(c.wall_capacity for c in cfgs),
+    )
     states = [r.state if r.config == merged else engine.reallocate(r.config, r.state, merged) for r in results]
     return merged, states
 
@@ -68,8 +72,17 @@ def _member_path(path: str | None, b: int) -> str | None:
     return f"{root}.member{b}{ext or '.npz'}"
 
 
-def run_members(config: Config, state: State, params: Params, n_steps: int, *, members: str = "auto",
-                label: str = "dem", checkpoint: str | None = None, **kw: Any) -> RunResult:
+def run_members(
+    config: Config,
+    state: State,
+    params: Params,
+    n_steps: int,
+    *,
+    members: str = "auto",
+    label: str = "dem",
+    checkpoint: str | None = None,
+    **kw: Any,
+) -> RunResult:
     """Advance a batch (``state``, ``params`` with a leading batch axis) by ``n_steps`` steps.
 
     members: ``"batched"`` (one program, :func:`pembjax.dem.run` with ``batched=True``), ``"sequential"``
@@ -86,22 +99,44 @@ def run_members(config: Config, state: State, params: Params, n_steps: int, *, m
     results = []
     for b in range(int(state.pos.shape[0])):
         try:
-            results.append(run(config, _member(state, b), _member(params, b), n_steps, label=label,
-                               checkpoint=_member_path(checkpoint, b), **kw))
+            results.append(
+                run(
+                    config,
+                    _member(state, b),
+                    _member(params, b),
+                    n_steps,
+                    label=label,
+                    checkpoint=_member_path(checkpoint, b),
+                    **kw,
+                )
+            )
         except SimulationError as e:
-            raise SimulationError(f"batch member {b}: {e}", cause=e.cause, step=e.step, particle=e.particle,
-                                  state=e.state, records=e.records, config=e.config) from None
+            raise SimulationError(
+                f"batch member {b}: {e}",
+                cause=e.cause,
+                step=e.step,
+                particle=e.particle,
+                state=e.state,
+                records=e.records,
+                config=e.config,
+            ) from None
     cfg, states = _common_config(results)
     recs = {}
     if results[0].records:
         import numpy as np
+
         for k in results[0].records:
             if k == "step":
                 recs[k] = results[0].records[k]
             else:
                 recs[k] = np.stack([r.records[k] for r in results], axis=1)
-    return RunResult(config=cfg, state=_stack(states), records=recs, steps=results[0].steps,
-                     wall_time_s=sum(r.wall_time_s for r in results),
-                     reallocations=sum(r.reallocations for r in results),
-                     resumed_wall_time_s=sum(r.resumed_wall_time_s for r in results),
-                     resumed=any(r.resumed for r in results))
+    return RunResult(
+        config=cfg,
+        state=_stack(states),
+        records=recs,
+        steps=results[0].steps,
+        wall_time_s=sum(r.wall_time_s for r in results),
+        reallocations=sum(r.reallocations for r in results),
+        resumed_wall_time_s=sum(r.resumed_wall_time_s for r in results),
+        resumed=any(r.resumed for r in results),
+    )

@@ -9,6 +9,7 @@ overlaps, forces: about ``PAIR_TEMPORARIES`` more ``(K, N)`` float arrays). It i
 order of magnitude and an under-estimate of the peak (JAX's runtime, the compiled programs and host
 copies are not counted): a size it refuses cannot run; a size it accepts may still be too large.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -25,8 +26,9 @@ PAIR_TEMPORARIES = 12
 DEFAULT_CAPACITY = 16
 
 
-def estimate_bytes(n: int, *, nbr_capacity: int = DEFAULT_CAPACITY, n_walls: int = 4, batch: int = 1,
-                   float_bytes: int = 8) -> int:
+def estimate_bytes(
+    n: int, *, nbr_capacity: int = DEFAULT_CAPACITY, n_walls: int = 4, batch: int = 1, float_bytes: int = 8
+) -> int:
     """Estimated bytes of device memory for ``batch`` scenes of ``n`` disks each."""
     n, K, W = int(n), int(nbr_capacity), int(n_walls)
     state = n * (PER_DISK_FLOATS * float_bytes + K * (4 + 2 * float_bytes) + 2 * W * float_bytes)
@@ -37,6 +39,7 @@ def estimate_bytes(n: int, *, nbr_capacity: int = DEFAULT_CAPACITY, n_walls: int
 def disks_in_area(area: float, porosity: float = POROSITY, diameters: Sequence[float] = DIAMETERS) -> float:
     """Number of disks of the study's mix (equal area fractions) filling ``area`` [m^2] at ``porosity``."""
     import math
+
     # equal area fractions: number fraction ~ 1/d^2, so the mean disk area by number is the harmonic mean
     mean_area = len(diameters) / sum(1.0 / (math.pi * d * d / 4.0) for d in diameters)
     return (1.0 - porosity) * float(area) / mean_area

@@ -20,6 +20,7 @@ normal force) is stored per pair, (P,).
 Shear history survives every rebuild and every re-allocation: pairs are matched by their partner ids
 (:func:`remap_pairs`), never by position in the list.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -69,12 +70,12 @@ def build(config: Config, pos: jax.Array, radius: jax.Array) -> tuple[jax.Array,
     cell_overflow = jnp.max(count) > C
 
     offsets = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int32)
-    ncx = cx[:, None] + offsets[None, :, 0]                       # (N, 9)
+    ncx = cx[:, None] + offsets[None, :, 0]  # (N, 9)
     ncy = cy[:, None] + offsets[None, :, 1]
     valid_cell = (ncx >= 0) & (ncx < nx) & (ncy >= 0) & (ncy < ny)
     ncid = jnp.where(valid_cell, ncx * ny + ncy, 0)
     slot = jnp.arange(C, dtype=jnp.int32)
-    st = start[ncid][:, :, None] + slot[None, None, :]              # (N, 9, C)
+    st = start[ncid][:, :, None] + slot[None, None, :]  # (N, 9, C)
     ok = valid_cell[:, :, None] & (slot[None, None, :] < count[ncid][:, :, None])
     cand = jax.lax.optimization_barrier(jnp.where(ok, order[jnp.clip(st, 0, n - 1)], n).reshape(n, 9 * C))
 
@@ -129,12 +130,12 @@ def pair_list(nbr: jax.Array, pair_capacity: int) -> tuple[jax.Array, jax.Array,
     K, n = nbr.shape
     P = int(pair_capacity)
     iota = jnp.arange(n, dtype=jnp.int32)
-    first = (nbr < n) & (nbr > iota[None, :])                         # (K,N): i owns the pair
+    first = (nbr < n) & (nbr > iota[None, :])  # (K,N): i owns the pair
     # particle-major order (i, then the row's ascending partner ids)
     flat = first.T.reshape(-1)
     count = jnp.sum(flat)
-    pos_pm = jnp.cumsum(flat.astype(jnp.int32)) - 1                     # pair index of owned slots
-    owned_idx = jnp.where(flat, pos_pm, P).reshape(n, K).T              # (K,N)
+    pos_pm = jnp.cumsum(flat.astype(jnp.int32)) - 1  # pair index of owned slots
+    owned_idx = jnp.where(flat, pos_pm, P).reshape(n, K).T  # (K,N)
     owned_idx = jnp.where(owned_idx < P, owned_idx, P)
     (sel,) = jnp.nonzero(flat, size=P, fill_value=n * K)
     i_of = (sel // K).astype(jnp.int32)
@@ -145,10 +146,10 @@ def pair_list(nbr: jax.Array, pair_capacity: int) -> tuple[jax.Array, jax.Array,
     pairs = jnp.stack([jnp.where(valid, i_of, n), j_of]).astype(jnp.int32)
     kpos = jnp.where(valid, k_of * n + i_of, K * n).astype(jnp.int32)
     # slots where i is the second particle: find i in the row of its partner j (< i)
-    jj = jnp.where(nbr < n, nbr, 0)                                     # (K,N)
-    rows = nbr[:, jj]                                                   # (K',K,N): partners of j
+    jj = jnp.where(nbr < n, nbr, 0)  # (K,N)
+    rows = nbr[:, jj]  # (K',K,N): partners of j
     hit = rows == iota[None, None, :]
-    kk = jnp.argmax(hit, axis=0)                                        # (K,N) slot of i in j's row
+    kk = jnp.argmax(hit, axis=0)  # (K,N) slot of i in j's row
     other = owned_idx[kk, jj]
     second = (nbr < n) & (nbr < iota[None, :])
     pair_slot = jnp.where(first, owned_idx, jnp.where(second, other, P)).astype(jnp.int32)
@@ -161,8 +162,14 @@ def full_view(pair_slot: jax.Array, values: jax.Array, fill: float = 0.0) -> jax
     return pad[pair_slot]
 
 
-def remap_pairs(old_nbr: jax.Array, old_pair_slot: jax.Array, old_vals: jax.Array, new_nbr: jax.Array,
-                new_kpos: jax.Array, sentinel: int) -> jax.Array:
+def remap_pairs(
+    old_nbr: jax.Array,
+    old_pair_slot: jax.Array,
+    old_vals: jax.Array,
+    new_nbr: jax.Array,
+    new_kpos: jax.Array,
+    sentinel: int,
+) -> jax.Array:
     """Carry per-pair history ``old_vals`` (P_old,) to the pairs of a new list, matched by partner ids.
 
     Pairs absent from the old list start at zero. Works for any capacities (rebuild, re-allocation).
@@ -190,8 +197,9 @@ def moved_beyond(pos: jax.Array, pos_ref: jax.Array, limit) -> jax.Array:
     return jnp.any(jnp.sqrt(dx * dx + dy * dy) > limit)
 
 
-def suggest_grid(pos: ArrayLike, radius: ArrayLike, skin: float,
-                 margin: float | None = None) -> tuple[tuple[float, float, float, float], float]:
+def suggest_grid(
+    pos: ArrayLike, radius: ArrayLike, skin: float, margin: float | None = None
+) -> tuple[tuple[float, float, float, float], float]:
     """Host helper: a (box, cell_size) pair covering ``pos`` with a margin [m]."""
     pos = np.asarray(pos)
     radius = np.asarray(radius)

@@ -1,4 +1,5 @@
 """Observables of a DEM state: energies, momenta, contact lists, coordination, stresses (SI units)."""
+
 from __future__ import annotations
 
 from typing import Optional, Tuple
@@ -49,13 +50,13 @@ def _pair_stiffness(config: Config, params: Params, state: State):
 def strain_energy(config: Config, state: State, params: Params) -> jax.Array:
     """Elastic energy [J] stored in the normal and shear springs of the last force evaluation."""
     kn_c, ks_c = _pair_stiffness(config, params, state)
-    e = 0.5 * jnp.sum(state.fn ** 2 / kn_c) + 0.5 * jnp.sum(ks_c * state.shear ** 2)
+    e = 0.5 * jnp.sum(state.fn**2 / kn_c) + 0.5 * jnp.sum(ks_c * state.shear**2)
     if config.n_walls:
         kn_p = jnp.broadcast_to(params.kn, (config.n,))[:, None]
         ks_p = jnp.broadcast_to(params.ks, (config.n,))[:, None]
         kn_w = kn_p * params.wall_kn[None] / (kn_p + params.wall_kn[None])
         ks_w = ks_p * params.wall_ks[None] / (ks_p + params.wall_ks[None])
-        e = e + 0.5 * jnp.sum(state.wall_fn ** 2 / kn_w) + 0.5 * jnp.sum(ks_w * state.wall_shear ** 2)
+        e = e + 0.5 * jnp.sum(state.wall_fn**2 / kn_w) + 0.5 * jnp.sum(ks_w * state.wall_shear**2)
     return e
 
 
@@ -67,8 +68,7 @@ def potential_energy(state: State, params: Params) -> jax.Array:
 
 def total_energy(config: Config, state: State, params: Params) -> jax.Array:
     """Kinetic (synchronous) + strain + gravitational potential energy [J]."""
-    return kinetic_energy(state, params.dt) + strain_energy(config, state, params) + \
-        potential_energy(state, params)
+    return kinetic_energy(state, params.dt) + strain_energy(config, state, params) + potential_energy(state, params)
 
 
 def momentum(state: State, dt: Optional[ArrayLike] = None) -> jax.Array:
@@ -121,7 +121,7 @@ def stress_moments(config: Config, state: State, params: Params) -> jax.Array:
     a region and divided by its area this is the study's eq. 6 (:func:`region_stress`).
     """
     n = config.n
-    nbr = state.nbr.T                     # (N, K)
+    nbr = state.nbr.T  # (N, K)
     valid = nbr < n
     j = jnp.where(valid, nbr, 0)
     d = state.pos[j] - state.pos[:, None, :]
@@ -129,7 +129,7 @@ def stress_moments(config: Config, state: State, params: Params) -> jax.Array:
     nvec = d / dist[..., None]
     t = jnp.stack([-nvec[..., 1], nvec[..., 0]], -1)
     ks_c = _pair_stiffness(config, params, state)[1]
-    if jnp.ndim(ks_c):                    # per pair (not one uniform value): to the (N, K) slots
+    if jnp.ndim(ks_c):  # per pair (not one uniform value): to the (N, K) slots
         ks_c = full_view(state.pair_slot, ks_c).T
     fn_t = full_view(state.pair_slot, state.fn).T
     shear_t = full_view(state.pair_slot, state.shear).T
@@ -151,8 +151,9 @@ def region_stress(config: Config, state: State, params: Params, mask: jax.Array,
     return jnp.sum(jnp.where(mask[:, None, None], m, 0.0), axis=0) / area
 
 
-def porosity(pos: ArrayLike, radius: ArrayLike, window: Tuple[float, float, float, float],
-             resolution: Optional[float] = None) -> float:
+def porosity(
+    pos: ArrayLike, radius: ArrayLike, window: Tuple[float, float, float, float], resolution: Optional[float] = None
+) -> float:
     """Porosity (void area fraction) of the rectangle ``window = (x0, x1, y0, y1)`` [m] (host, numpy).
 
     The disks are rasterised on a grid of pixels of size ``resolution`` [m] (default: min radius / 8,
@@ -171,8 +172,7 @@ def porosity(pos: ArrayLike, radius: ArrayLike, window: Tuple[float, float, floa
     solid = np.zeros((ny, nx), dtype=bool)
     xc = x0 + hx * (0.5 + np.arange(nx))
     yc = y0 + hy * (0.5 + np.arange(ny))
-    sel = np.flatnonzero((pos[:, 0] + r > x0) & (pos[:, 0] - r < x1) & (pos[:, 1] + r > y0) &
-                         (pos[:, 1] - r < y1))
+    sel = np.flatnonzero((pos[:, 0] + r > x0) & (pos[:, 0] - r < x1) & (pos[:, 1] + r > y0) & (pos[:, 1] - r < y1))
     for i in sel:
         (px, py), ri = pos[i], r[i]
         a = max(0, int((px - ri - x0) / hx))

@@ -19,6 +19,7 @@ A derivative with respect to a compiled-out leaf is exactly 0: the leaf does not
 Values the Config does not compile out but a wall's mode ignores (``servo_*`` of a non-servo wall,
 ``wall_velocity`` of a fixed or servo wall) are not checked.
 """
+
 from __future__ import annotations
 
 from typing import Optional
@@ -53,38 +54,61 @@ def check_params(config: Config, params: Params, batched: bool = False) -> None:
     ``config`` compiles out (list in the module docstring). ``batched``: every leaf of ``params`` has a
     leading batch axis (as in ``dem.run(..., batched=True)``)."""
     if not config.gravity and _nonzero(params.gravity):
-        raise ValueError(f"gravity is {_concrete(params.gravity).tolist()} m/s^2 but the Config has gravity=False "
-                         f"(compiled out, it would be ignored): build the scene with gravity, or set gravity "
-                         f"to (0, 0)")
+        raise ValueError(
+            f"gravity is {_concrete(params.gravity).tolist()} m/s^2 but the Config has gravity=False "
+            f"(compiled out, it would be ignored): build the scene with gravity, or set gravity "
+            f"to (0, 0)"
+        )
     if not config.local_damping and _nonzero(params.damping):
-        raise ValueError(f"damping is {_concrete(params.damping).tolist()} but the Config has local_damping=False "
-                         f"(compiled out, it would be ignored): build the scene with damping, or set damping "
-                         f"to 0")
+        raise ValueError(
+            f"damping is {_concrete(params.damping).tolist()} but the Config has local_damping=False "
+            f"(compiled out, it would be ignored): build the scene with damping, or set damping "
+            f"to 0"
+        )
     if not config.friction and (_nonzero(params.mu) or _nonzero(params.wall_mu)):
-        raise ValueError("mu/wall_mu is non-zero but the Config has friction=False (tangential forces compiled "
-                         "out, it would be ignored): build the scene with friction, or set mu and wall_mu to 0")
+        raise ValueError(
+            "mu/wall_mu is non-zero but the Config has friction=False (tangential forces compiled "
+            "out, it would be ignored): build the scene with friction, or set mu and wall_mu to 0"
+        )
     if not config.dashpots and (_nonzero(params.beta_n) or _nonzero(params.beta_s)):
-        raise ValueError("beta_n/beta_s given but the Config has dashpots=False (compiled out, they would be "
-                         "ignored)")
+        raise ValueError("beta_n/beta_s given but the Config has dashpots=False (compiled out, they would be ignored)")
     b = 1 if batched else 0
     if config.uniform_stiffness:
         for name in stiffness.PROPERTIES:
             if np.ndim(getattr(params, name)) > b:
-                raise ValueError(f"{name} is per-particle (shape {np.shape(getattr(params, name))}) but the "
-                                 f"Config has uniform_stiffness=True (compiled for scalars)")
+                raise ValueError(
+                    f"{name} is per-particle (shape {np.shape(getattr(params, name))}) but the "
+                    f"Config has uniform_stiffness=True (compiled for scalars)"
+                )
     if config.servo_stiffness != "fixed" and _nonzero(params.servo_contacts, 1.0):
-        raise ValueError(f"servo_contacts is {_concrete(params.servo_contacts).tolist()} but the Config has "
-                         f"servo_stiffness={config.servo_stiffness!r} (only 'fixed' uses it; it would be "
-                         f"ignored)")
+        raise ValueError(
+            f"servo_contacts is {_concrete(params.servo_contacts).tolist()} but the Config has "
+            f"servo_stiffness={config.servo_stiffness!r} (only 'fixed' uses it; it would be "
+            f"ignored)"
+        )
 
 
-def make_params(config: Config, *, kn: ArrayLike = KN, ks: ArrayLike = KS, mu: ArrayLike = MU,
-                damping: Optional[ArrayLike] = None, beta_n: ArrayLike = 0.0, beta_s: ArrayLike = 0.0,
-                gravity: Optional[ArrayLike] = None, dt: ArrayLike = DT, wall_kn: Optional[ArrayLike] = None,
-                wall_ks: Optional[ArrayLike] = None, wall_mu: Optional[ArrayLike] = None,
-                wall_velocity: Optional[ArrayLike] = None, servo_stress: Optional[ArrayLike] = None,
-                servo_length: Optional[ArrayLike] = None, servo_gain: ArrayLike = 0.8,
-                servo_vmax: ArrayLike = 0.1, servo_contacts: Optional[ArrayLike] = None) -> Params:
+def make_params(
+    config: Config,
+    *,
+    kn: ArrayLike = KN,
+    ks: ArrayLike = KS,
+    mu: ArrayLike = MU,
+    damping: Optional[ArrayLike] = None,
+    beta_n: ArrayLike = 0.0,
+    beta_s: ArrayLike = 0.0,
+    gravity: Optional[ArrayLike] = None,
+    dt: ArrayLike = DT,
+    wall_kn: Optional[ArrayLike] = None,
+    wall_ks: Optional[ArrayLike] = None,
+    wall_mu: Optional[ArrayLike] = None,
+    wall_velocity: Optional[ArrayLike] = None,
+    servo_stress: Optional[ArrayLike] = None,
+    servo_length: Optional[ArrayLike] = None,
+    servo_gain: ArrayLike = 0.8,
+    servo_vmax: ArrayLike = 0.1,
+    servo_contacts: Optional[ArrayLike] = None,
+) -> Params:
     """Build a :class:`Params` with validated values (defaults: the study's Table 1, SI units).
 
     damping defaults to the study's 0.7 with ``local_damping`` and to 0 without; gravity to (0, -9.81)
@@ -118,13 +142,17 @@ def make_params(config: Config, *, kn: ArrayLike = KN, ks: ArrayLike = KS, mu: A
             lo_b = "(" if lo_open or not np.isfinite(lo) else "["
             hi_b = ")" if hi_open or not np.isfinite(hi) else "]"
             first = float(v.reshape(-1)[np.argmax(bad.reshape(-1))])
-            raise ValueError(f"{name} must be in {lo_b}{lo}, {hi}{hi_b}{unit} and finite; got "
-                             f"{first!r}" + ("" if v.ndim == 0 else f" (in {name} of shape {v.shape})"))
+            raise ValueError(
+                f"{name} must be in {lo_b}{lo}, {hi}{hi_b}{unit} and finite; got "
+                f"{first!r}" + ("" if v.ndim == 0 else f" (in {name} of shape {v.shape})")
+            )
 
     stiffness.check_shapes(config, kn, ks, mu)
-    wall_kn, wall_ks, wall_mu = (stiffness.wall_default(kn) if wall_kn is None else wall_kn,
-                                 stiffness.wall_default(ks) if wall_ks is None else wall_ks,
-                                 stiffness.wall_default(mu) if wall_mu is None else wall_mu)
+    wall_kn, wall_ks, wall_mu = (
+        stiffness.wall_default(kn) if wall_kn is None else wall_kn,
+        stiffness.wall_default(ks) if wall_ks is None else wall_ks,
+        stiffness.wall_default(mu) if wall_mu is None else wall_mu,
+    )
     check("kn", kn, 0.0, lo_open=True, unit=" N/m")
     check("ks", ks, 0.0, lo_open=True, unit=" N/m")
     check("mu", mu, 0.0)
@@ -143,13 +171,23 @@ def make_params(config: Config, *, kn: ArrayLike = KN, ks: ArrayLike = KS, mu: A
     check("servo_vmax", servo_vmax, 0.0, lo_open=True, unit=" m/s")
     check("servo_contacts", servo_contacts, 1.0)
     params = Params(
-        kn=arr(kn), ks=arr(ks), mu=arr(mu), damping=arr(damping), beta_n=arr(beta_n),
-        beta_s=arr(beta_s), gravity=arr(gravity, (2,)), dt=arr(dt),
-        wall_kn=arr(wall_kn, (W,)), wall_ks=arr(wall_ks, (W,)), wall_mu=arr(wall_mu, (W,)),
+        kn=arr(kn),
+        ks=arr(ks),
+        mu=arr(mu),
+        damping=arr(damping),
+        beta_n=arr(beta_n),
+        beta_s=arr(beta_s),
+        gravity=arr(gravity, (2,)),
+        dt=arr(dt),
+        wall_kn=arr(wall_kn, (W,)),
+        wall_ks=arr(wall_ks, (W,)),
+        wall_mu=arr(wall_mu, (W,)),
         wall_velocity=arr(0.0 if wall_velocity is None else wall_velocity, (W, 2)),
         servo_stress=arr(0.0 if servo_stress is None else servo_stress, (W,)),
         servo_length=arr(1.0 if servo_length is None else servo_length, (W,)),
-        servo_gain=arr(servo_gain, (W,)), servo_vmax=arr(servo_vmax, (W,)),
-        servo_contacts=arr(1.0 if servo_contacts is None else servo_contacts, (W,)))
+        servo_gain=arr(servo_gain, (W,)),
+        servo_vmax=arr(servo_vmax, (W,)),
+        servo_contacts=arr(1.0 if servo_contacts is None else servo_contacts, (W,)),
+    )
     check_params(config, params)
     return params

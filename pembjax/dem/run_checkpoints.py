@@ -7,6 +7,7 @@ metadata, under a key naming everything that determines the trajectory (see :fun
 A file of another key is refused (StoreMismatch, a ValueError); a damaged one is ignored with a
 StoreWarning and the run starts over (and overwrites it).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -37,8 +38,7 @@ def _callable_name(f) -> Optional[str]:
     return f"{getattr(f, '__module__', '?')}.{getattr(f, '__qualname__', type(f).__name__)}"
 
 
-def checkpoint_key(config: Config, state: State, params: Params, *, kind: str = "pembjax.dem.run",
-                   **settings) -> dict:
+def checkpoint_key(config: Config, state: State, params: Params, *, kind: str = "pembjax.dem.run", **settings) -> dict:
     """The key of a checkpoint: ``kind`` and version, the Config, every Params value, the initial state's
     fingerprint (sha256 of all its leaves, so also its step and dtype) and the caller's ``settings``
     (the runner: n_steps, chunk, observe_every, the observer's name, batched).
@@ -47,27 +47,48 @@ def checkpoint_key(config: Config, state: State, params: Params, *, kind: str = 
     only where they differ from their defaults, and ``params.servo_contacts`` only with
     ``servo_stiffness="fixed"`` (the one rule that uses it): keys of the default cycle are those written
     before these choices existed, so such checkpoints still resume."""
-    cfg = {f.name: getattr(config, f.name) for f in dataclasses.fields(Config)
-           if not (f.name in STEP_OPTION_DEFAULTS and getattr(config, f.name) == STEP_OPTION_DEFAULTS[f.name])}
+    cfg = {
+        f.name: getattr(config, f.name)
+        for f in dataclasses.fields(Config)
+        if not (f.name in STEP_OPTION_DEFAULTS and getattr(config, f.name) == STEP_OPTION_DEFAULTS[f.name])
+    }
     unused = () if config.servo_stiffness == "fixed" else ("servo_contacts",)
-    return dict(kind=kind, version=CHECKPOINT_VERSION, config=cfg,
-                params={f.name: np.asarray(getattr(params, f.name)) for f in dataclasses.fields(Params)
-                        if f.name not in unused},
-                initial_state=store.fingerprint(state),
-                **{k: (_callable_name(v) if callable(v) else v) for k, v in settings.items()})
+    return dict(
+        kind=kind,
+        version=CHECKPOINT_VERSION,
+        config=cfg,
+        params={
+            f.name: np.asarray(getattr(params, f.name)) for f in dataclasses.fields(Params) if f.name not in unused
+        },
+        initial_state=store.fingerprint(state),
+        **{k: (_callable_name(v) if callable(v) else v) for k, v in settings.items()},
+    )
 
 
 def _config_from_dict(d: dict) -> Config:
     d = dict(d)
-    d["walls"] = tuple(WallSpec(**{**w, "servo_length_walls": tuple(w["servo_length_walls"])
-                                   if w["servo_length_walls"] is not None else None})
-                       for w in d["walls"])
+    d["walls"] = tuple(
+        WallSpec(
+            **{
+                **w,
+                "servo_length_walls": tuple(w["servo_length_walls"]) if w["servo_length_walls"] is not None else None,
+            }
+        )
+        for w in d["walls"]
+    )
     d["box"] = tuple(d["box"])
     return Config(**d)
 
 
-def save_checkpoint(path: str, key: dict, config: Config, state: State, records: list, wall_time_s: float = 0.0,
-                    extra: Optional[dict] = None) -> None:
+def save_checkpoint(
+    path: str,
+    key: dict,
+    config: Config,
+    state: State,
+    records: list,
+    wall_time_s: float = 0.0,
+    extra: Optional[dict] = None,
+) -> None:
     """Write a keyed, checksummed, atomic checkpoint (state leaves, config, records, wall time so far [s],
     and the JSON-ready ``extra`` dict)."""
     arrays = {f"state__{f.name}": np.asarray(getattr(state, f.name)) for f in dataclasses.fields(State)}

@@ -20,6 +20,7 @@ Compiled programs are cached per (Config, chunk length, observer) for a batch an
 per chunk, observer) for one scene (whose step count and record interval are traced), so parameters can
 change between runs without recompiling.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -73,9 +74,17 @@ def _context_hooks(label: str):
 class SimulationError(RuntimeError):
     """A run stopped on a failed check. ``state`` is the last good state, ``records`` all records."""
 
-    def __init__(self, message: str, *, cause: str, step: int, particle: Optional[int] = None,
-                 state: Optional[State] = None, records: Optional[dict] = None,
-                 config: Optional[Config] = None) -> None:
+    def __init__(
+        self,
+        message: str,
+        *,
+        cause: str,
+        step: int,
+        particle: Optional[int] = None,
+        state: Optional[State] = None,
+        records: Optional[dict] = None,
+        config: Optional[Config] = None,
+    ) -> None:
         super().__init__(message)
         self.cause = cause
         self.step = step
@@ -91,10 +100,10 @@ class RunResult:
     state: State
     records: dict = field(default_factory=dict)  # name -> np.ndarray stacked over records
     steps: int = 0
-    wall_time_s: float = 0.0       # includes the time of the part taken from a checkpoint
+    wall_time_s: float = 0.0  # includes the time of the part taken from a checkpoint
     reallocations: int = 0
-    resumed_wall_time_s: float = 0.0   # wall time [s] of the part taken from a checkpoint
-    resumed: bool = False              # whether the run continued from (or returned) a checkpoint
+    resumed_wall_time_s: float = 0.0  # wall time [s] of the part taken from a checkpoint
+    resumed: bool = False  # whether the run continued from (or returned) a checkpoint
 
 
 def _advance(config: Config, n_steps: int, every: int, observe: Optional[Callable], batched: bool = False):
@@ -128,6 +137,7 @@ def _advance_single(config: Config, n_records: int, observe: Optional[Callable])
     def block(s, p, every):
         s = adv(s, p, every)
         return s, observe(s)
+
     return jax.jit(lambda s, p, every: jax.lax.scan(lambda c, _: block(c, p, every), s, None, length=n_records))
 
 
@@ -146,6 +156,7 @@ def _diagnose(config: Config):
         rel = jnp.where(valid, (state.fn / kn_c) / jnp.minimum(state.radius[i], state.radius[j]), 0.0)
         rel_p = jnp.max(neighbors.full_view(state.pair_slot, rel), axis=0)
         return bad, out, rel_p
+
     return jax.jit(diag)
 
 
@@ -174,26 +185,42 @@ def _failure(config: Config, state: State, params: Params, max_overlap: float, b
     for mask, cause in ((bad, "nan"), (out, "left_box"), (rel > max_overlap, "overlap")):
         i = _first(mask)
         if i is not None:
-            msg = {"nan": f"particle {i} has a NaN/inf position or velocity",
-                   "left_box": f"particle {i} left the box {config.box} (at {np.asarray(state.pos[i])})",
-                   "overlap": f"particle {i} overlaps a neighbour by {rel[i]:.3g} x the smaller radius "
-                              f"(> max_overlap={max_overlap}); dt too large or forces too high?"}[cause]
+            msg = {
+                "nan": f"particle {i} has a NaN/inf position or velocity",
+                "left_box": f"particle {i} left the box {config.box} (at {np.asarray(state.pos[i])})",
+                "overlap": f"particle {i} overlaps a neighbour by {rel[i]:.3g} x the smaller radius "
+                f"(> max_overlap={max_overlap}); dt too large or forces too high?",
+            }[cause]
             return cause, i, msg
     return None
 
 
 def grow(config: Config) -> Config:
-    return config.replace(nbr_capacity=int(config.nbr_capacity * 1.5) + 2,
-                          cell_capacity=int(config.cell_capacity * 1.5) + 1,
-                          pair_capacity=int(config.pair_capacity * 1.25) + 16,
-                          wall_capacity=min(config.n, int(config.wall_capacity * 1.5) + 16))
+    return config.replace(
+        nbr_capacity=int(config.nbr_capacity * 1.5) + 2,
+        cell_capacity=int(config.cell_capacity * 1.5) + 1,
+        pair_capacity=int(config.pair_capacity * 1.25) + 16,
+        wall_capacity=min(config.n, int(config.wall_capacity * 1.5) + 16),
+    )
 
 
-def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: int = 1000,
-        observe: Optional[Callable] = None, observe_every: Optional[int] = None,
-        progress: bool | Callable = False, max_overlap: float = 0.5,
-        allow_unstable_dt: bool = False, checkpoint: Optional[str] = None,
-        checkpoint_every: int = 10, label: str = "dem", batched: bool = False) -> RunResult:
+def run(
+    config: Config,
+    state: State,
+    params: Params,
+    n_steps: int,
+    *,
+    chunk: int = 1000,
+    observe: Optional[Callable] = None,
+    observe_every: Optional[int] = None,
+    progress: bool | Callable = False,
+    max_overlap: float = 0.5,
+    allow_unstable_dt: bool = False,
+    checkpoint: Optional[str] = None,
+    checkpoint_every: int = 10,
+    label: str = "dem",
+    batched: bool = False,
+) -> RunResult:
     """Advance ``state`` by ``n_steps`` steps in chunks of ``chunk`` steps.
 
     observe: optional jax function ``state -> pytree`` recorded every ``observe_every`` steps
@@ -228,8 +255,12 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
     checkpoint_every = _count("checkpoint_every", checkpoint_every, 1)
     if observe_every is not None:
         observe_every = _count("observe_every", observe_every, 1)
-    if not (isinstance(max_overlap, (int, float, np.integer, np.floating)) and not isinstance(max_overlap, bool)
-            and np.isfinite(max_overlap) and max_overlap > 0):
+    if not (
+        isinstance(max_overlap, (int, float, np.integer, np.floating))
+        and not isinstance(max_overlap, bool)
+        and np.isfinite(max_overlap)
+        and max_overlap > 0
+    ):
         raise ValueError(f"max_overlap must be a finite number > 0 (x the smaller radius); got {max_overlap!r}")
     shapes = (int(state.nbr.shape[-2]), int(state.pairs.shape[-1]), int(state.wall_cand.shape[-1]))
     if shapes != (config.nbr_capacity, config.pair_capacity, config.wall_capacity):
@@ -253,9 +284,16 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
     ck_key = None
     resumed = False
     if checkpoint:
-        ck_key = checkpoint_key(config, state, params, n_steps=n_steps, chunk=chunk,
-                                observe_every=every if observe is not None else None, observe=observe,
-                                batched=batched)
+        ck_key = checkpoint_key(
+            config,
+            state,
+            params,
+            n_steps=n_steps,
+            chunk=chunk,
+            observe_every=every if observe is not None else None,
+            observe=observe,
+            batched=batched,
+        )
         found = load_checkpoint(checkpoint, ck_key)
         if found is not None:
             config, state, records, meta = found
@@ -264,9 +302,15 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
     done = int(np.max(state.step))
     failure = _failure(config, state, params, max_overlap, batched)
     if failure is not None:
-        raise SimulationError(f"{label}: the initial state fails its checks: {failure[2]} "
-                              f"(step {done})", cause=failure[0], step=done, particle=failure[1],
-                              state=state, records={}, config=config)
+        raise SimulationError(
+            f"{label}: the initial state fails its checks: {failure[2]} (step {done})",
+            cause=failure[0],
+            step=done,
+            particle=failure[1],
+            state=state,
+            records={},
+            config=config,
+        )
     hooks = list(progress) if isinstance(progress, (list, tuple)) else [progress]
     bar = None
     if any(h is True for h in hooks):
@@ -284,8 +328,7 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
         m_obs = m if observe is None else (m // every) * every
         if m_obs == 0:
             m_obs = m
-        adv = _advance(config, m_obs, every if observe is not None and m_obs % every == 0 else m_obs,
-                       observe, batched)
+        adv = _advance(config, m_obs, every if observe is not None and m_obs % every == 0 else m_obs, observe, batched)
         new, obs = adv(state, params)
         if bool(jnp.any(new.overflow)):
             # replay: capacity exceeded somewhere in this chunk
@@ -297,8 +340,14 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
                     state = engine.reallocate(config, state, new_config)
                 config = new_config
                 realloc += 1
-                logger.debug("[%s] neighbour/cell capacity exceeded at step %d: re-allocated to %d neighbours, "
-                             "%d per cell; chunk replayed", label, done, config.nbr_capacity, config.cell_capacity)
+                logger.debug(
+                    "[%s] neighbour/cell capacity exceeded at step %d: re-allocated to %d neighbours, "
+                    "%d per cell; chunk replayed",
+                    label,
+                    done,
+                    config.nbr_capacity,
+                    config.cell_capacity,
+                )
                 if not bool(jnp.any(state.overflow)):
                     break
             continue
@@ -316,8 +365,14 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
             cause, i, msg = first
             raise SimulationError(
                 f"{label}: {msg} at step {int(np.max(s.step))}; the state of step {done} and all records "
-                f"before it are kept", cause=cause, step=int(np.max(s.step)), particle=i, state=state,
-                records=stack_records(records), config=config)
+                f"before it are kept",
+                cause=cause,
+                step=int(np.max(s.step)),
+                particle=i,
+                state=state,
+                records=stack_records(records),
+                config=config,
+            )
         step_now = int(np.max(new.step))
         state = new
         done = step_now
@@ -328,16 +383,29 @@ def run(config: Config, state: State, params: Params, n_steps: int, *, chunk: in
             records.append({"step": steps, **flat})
         n_chunks += 1
         if checkpoint and (n_chunks % checkpoint_every == 0 or done >= target):
-            save_checkpoint(checkpoint, ck_key, config, state, records,
-                            wall_time_s=prior + time.perf_counter() - t0,
-                            extra=dict(start_step=start_step, target=target))
+            save_checkpoint(
+                checkpoint,
+                ck_key,
+                config,
+                state,
+                records,
+                wall_time_s=prior + time.perf_counter() - t0,
+                extra=dict(start_step=start_step, target=target),
+            )
         for h in hooks:
             h(done - start_step, target - start_step, state)
     if bar is not None:
         bar.close()
-    return RunResult(config=config, state=state, records=stack_records(records), steps=done - start_step,
-                     wall_time_s=prior + time.perf_counter() - t0, reallocations=realloc,
-                     resumed_wall_time_s=prior, resumed=resumed)
+    return RunResult(
+        config=config,
+        state=state,
+        records=stack_records(records),
+        steps=done - start_step,
+        wall_time_s=prior + time.perf_counter() - t0,
+        reallocations=realloc,
+        resumed_wall_time_s=prior,
+        resumed=resumed,
+    )
 
 
 def _flatten_obs(obs):

@@ -9,6 +9,7 @@
 Capacities (neighbour slots, cell occupancy) are measured on the initial packing and padded, so the
 neighbour list is tight; the runner grows them if the packing densifies.
 """
+
 from __future__ import annotations
 
 from typing import Optional, Sequence, Tuple
@@ -27,8 +28,15 @@ _MODES = {"fixed": FIXED, "velocity": VELOCITY, "servo": SERVO}
 class Scene:
     """Collects particles and walls; :meth:`build` validates and returns (config, state, params)."""
 
-    def __init__(self, positions: ArrayLike, radii: ArrayLike, *, density: float = DENSITY,
-                 velocities: Optional[ArrayLike] = None, omegas: Optional[ArrayLike] = None) -> None:
+    def __init__(
+        self,
+        positions: ArrayLike,
+        radii: ArrayLike,
+        *,
+        density: float = DENSITY,
+        velocities: Optional[ArrayLike] = None,
+        omegas: Optional[ArrayLike] = None,
+    ) -> None:
         self.positions = np.asarray(positions, dtype=np.float64)
         self.radii = np.asarray(radii, dtype=np.float64)
         self.density = density
@@ -36,11 +44,22 @@ class Scene:
         self.omegas = omegas
         self.walls: list[dict] = []
 
-    def add_wall(self, p0: ArrayLike, p1: ArrayLike, *, kind: str = "segment", mode: str = "fixed",
-                 velocity: ArrayLike = (0.0, 0.0),
-                 kn: Optional[float] = None, ks: Optional[float] = None, mu: Optional[float] = None,
-                 servo_stress: float = 0.0, servo_length: float = 1.0,
-                 servo_length_walls: Optional[Sequence[int]] = None, name: str = "") -> int:
+    def add_wall(
+        self,
+        p0: ArrayLike,
+        p1: ArrayLike,
+        *,
+        kind: str = "segment",
+        mode: str = "fixed",
+        velocity: ArrayLike = (0.0, 0.0),
+        kn: Optional[float] = None,
+        ks: Optional[float] = None,
+        mu: Optional[float] = None,
+        servo_stress: float = 0.0,
+        servo_length: float = 1.0,
+        servo_length_walls: Optional[Sequence[int]] = None,
+        name: str = "",
+    ) -> int:
         """Add a wall from p0 to p1 [m]; its inward side (and servo direction) is the left of p0->p1.
 
         kind: "segment" or "plane"; mode: "fixed", "velocity" (moves with ``velocity`` [m/s]) or
@@ -54,25 +73,53 @@ class Scene:
             raise ValueError(f"wall mode must be one of {sorted(_MODES)}; got {mode!r}")
         if servo_length_walls is not None and mode != "servo":
             raise ValueError("servo_length_walls only applies to servo walls")
-        self.walls.append(dict(p0=np.asarray(p0, float), p1=np.asarray(p1, float), kind=_KINDS[kind],
-                               mode=_MODES[mode], velocity=np.asarray(velocity, float), kn=kn, ks=ks,
-                               mu=mu, servo_stress=servo_stress, servo_length=servo_length,
-                               servo_length_walls=None if servo_length_walls is None
-                               else tuple(int(i) for i in servo_length_walls), name=name))
+        self.walls.append(
+            dict(
+                p0=np.asarray(p0, float),
+                p1=np.asarray(p1, float),
+                kind=_KINDS[kind],
+                mode=_MODES[mode],
+                velocity=np.asarray(velocity, float),
+                kn=kn,
+                ks=ks,
+                mu=mu,
+                servo_stress=servo_stress,
+                servo_length=servo_length,
+                servo_length_walls=None if servo_length_walls is None else tuple(int(i) for i in servo_length_walls),
+                name=name,
+            )
+        )
         return len(self.walls) - 1
 
-    def build(self, *, kn: ArrayLike = KN, ks: ArrayLike = KS, mu: ArrayLike = MU, damping: float = DAMPING,
-              gravity: Optional[ArrayLike] = (0.0, -GRAVITY), dt: float = DT, beta_n: float = 0.0,
-              beta_s: float = 0.0, skin: Optional[float] = None,
-              box: Optional[Tuple[float, float, float, float]] = None,
-              rotation: bool = True, dashpots: Optional[bool] = None, local_damping: Optional[bool] = None,
-              friction: bool = True, dtype: str = "float64", rebuild_every: int = 0, servo_gain: ArrayLike = 0.8,
-              servo_vmax: ArrayLike = 0.1,
-              nbr_capacity: Optional[int] = None, cell_capacity: Optional[int] = None,
-              pair_capacity: Optional[int] = None, wall_capacity: Optional[int] = None,
-              max_overlap: float = 0.05,
-              damping_frame: Optional[Tuple[int, int, int, int]] = None,
-              contact_dtype: Optional[str] = None) -> Tuple[Config, State, Params]:
+    def build(
+        self,
+        *,
+        kn: ArrayLike = KN,
+        ks: ArrayLike = KS,
+        mu: ArrayLike = MU,
+        damping: float = DAMPING,
+        gravity: Optional[ArrayLike] = (0.0, -GRAVITY),
+        dt: float = DT,
+        beta_n: float = 0.0,
+        beta_s: float = 0.0,
+        skin: Optional[float] = None,
+        box: Optional[Tuple[float, float, float, float]] = None,
+        rotation: bool = True,
+        dashpots: Optional[bool] = None,
+        local_damping: Optional[bool] = None,
+        friction: bool = True,
+        dtype: str = "float64",
+        rebuild_every: int = 0,
+        servo_gain: ArrayLike = 0.8,
+        servo_vmax: ArrayLike = 0.1,
+        nbr_capacity: Optional[int] = None,
+        cell_capacity: Optional[int] = None,
+        pair_capacity: Optional[int] = None,
+        wall_capacity: Optional[int] = None,
+        max_overlap: float = 0.05,
+        damping_frame: Optional[Tuple[int, int, int, int]] = None,
+        contact_dtype: Optional[str] = None,
+    ) -> Tuple[Config, State, Params]:
         """Validate and build ``(Config, State, Params)``.
 
         gravity=None (or zeros) compiles no gravity; damping=0 compiles no local damping; dashpots are
@@ -120,37 +167,68 @@ class Scene:
         if local_damping is None:
             local_damping = bool(np.any(np.asarray(damping) != 0))
         uniform = stiffness.is_uniform(kn, ks, mu)
-        walls = tuple(WallSpec(kind=w["kind"], mode=w["mode"], servo_length_walls=w["servo_length_walls"],
-                               name=w["name"]) for w in self.walls)
-        probe = Config(n=n, nbr_capacity=1, cell_capacity=1, box=box, cell_size=cell, skin=skin,
-                       walls=walls)
+        walls = tuple(
+            WallSpec(kind=w["kind"], mode=w["mode"], servo_length_walls=w["servo_length_walls"], name=w["name"])
+            for w in self.walls
+        )
+        probe = Config(n=n, nbr_capacity=1, cell_capacity=1, box=box, cell_size=cell, skin=skin, walls=walls)
         K, C, P = measure_capacities(probe, pos, rad)
         Cw = measure_wall_capacity(probe, pos, rad, [(w["p0"], w["p1"]) for w in self.walls])
-        config = Config(n=n, nbr_capacity=nbr_capacity or K, cell_capacity=cell_capacity or C,
-                        pair_capacity=pair_capacity or P, wall_capacity=wall_capacity or Cw,
-                        box=box, cell_size=cell, skin=skin, walls=walls, gravity=has_gravity,
-                        rotation=rotation, dashpots=dashpots, local_damping=local_damping, friction=friction,
-                        uniform_stiffness=uniform, rebuild_every=rebuild_every, dtype=dtype,
-                        damping_frame=damping_frame, contact_dtype=contact_dtype)
+        config = Config(
+            n=n,
+            nbr_capacity=nbr_capacity or K,
+            cell_capacity=cell_capacity or C,
+            pair_capacity=pair_capacity or P,
+            wall_capacity=wall_capacity or Cw,
+            box=box,
+            cell_size=cell,
+            skin=skin,
+            walls=walls,
+            gravity=has_gravity,
+            rotation=rotation,
+            dashpots=dashpots,
+            local_damping=local_damping,
+            friction=friction,
+            uniform_stiffness=uniform,
+            rebuild_every=rebuild_every,
+            dtype=dtype,
+            damping_frame=damping_frame,
+            contact_dtype=contact_dtype,
+        )
 
         def wall_vals(key, default):
             return [default if w[key] is None else w[key] for w in self.walls]
 
         params = engine.make_params(
-            config, kn=kn, ks=ks, mu=mu, damping=damping, beta_n=beta_n, beta_s=beta_s,
-            gravity=(0.0, 0.0) if gravity is None else gravity, dt=dt,
+            config,
+            kn=kn,
+            ks=ks,
+            mu=mu,
+            damping=damping,
+            beta_n=beta_n,
+            beta_s=beta_s,
+            gravity=(0.0, 0.0) if gravity is None else gravity,
+            dt=dt,
             wall_kn=wall_vals("kn", kn if uniform else float(np.mean(kn))) if self.walls else None,
             wall_ks=wall_vals("ks", ks if uniform else float(np.mean(ks))) if self.walls else None,
             wall_mu=wall_vals("mu", mu if uniform else float(np.mean(mu))) if self.walls else None,
             wall_velocity=np.array([w["velocity"] for w in self.walls]).reshape(len(self.walls), 2),
             servo_stress=[w["servo_stress"] for w in self.walls] or None,
             servo_length=[w["servo_length"] for w in self.walls] or None,
-            servo_gain=servo_gain, servo_vmax=servo_vmax)
+            servo_gain=servo_gain,
+            servo_vmax=servo_vmax,
+        )
         state = initial_state.init_state(
-            config, pos, rad, density=self.density, vel=self.velocities, omega=self.omegas,
+            config,
+            pos,
+            rad,
+            density=self.density,
+            vel=self.velocities,
+            omega=self.omegas,
             wall_p0=np.array([w["p0"] for w in self.walls]).reshape(-1, 2) if self.walls else None,
             wall_p1=np.array([w["p1"] for w in self.walls]).reshape(-1, 2) if self.walls else None,
-            max_overlap=max_overlap)
+            max_overlap=max_overlap,
+        )
         return config, state, params
 
 
@@ -187,8 +265,9 @@ def measure_wall_capacity(config: Config, pos: ArrayLike, rad: ArrayLike, walls:
     return cw if cw < n // 4 else n
 
 
-def measure_capacities(config: Config, pos: ArrayLike, rad: ArrayLike, pad: float = 1.5, pair_pad: float = 1.1,
-                       pairs_dense: float = 3.0) -> Tuple[int, int, int]:
+def measure_capacities(
+    config: Config, pos: ArrayLike, rad: ArrayLike, pad: float = 1.5, pair_pad: float = 1.1, pairs_dense: float = 3.0
+) -> Tuple[int, int, int]:
     """Host estimate of (neighbour, cell, pair capacity) for a packing.
 
     Neighbour and cell capacities are padded by ``pad``; the pair capacity by ``pair_pad`` and never
@@ -210,8 +289,7 @@ def measure_capacities(config: Config, pos: ArrayLike, rad: ArrayLike, pad: floa
     kmax = 0
     listed = 0
     for (a, b), members in buckets.items():
-        cand = np.array([j for dx in (-1, 0, 1) for dy in (-1, 0, 1)
-                         for j in buckets.get((a + dx, b + dy), ())])
+        cand = np.array([j for dx in (-1, 0, 1) for dy in (-1, 0, 1) for j in buckets.get((a + dx, b + dy), ())])
         mem = np.array(members)
         d = np.linalg.norm(pos[mem][:, None] - pos[cand][None], axis=-1)
         cut = rad[mem][:, None] + rad[cand][None] + config.skin

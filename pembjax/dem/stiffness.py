@@ -11,6 +11,7 @@ The pair kernel (:mod:`pembjax.dem.contact`), the wall kernel (:mod:`pembjax.dem
 the runner's overlap check, :func:`pembjax.dem.engine.make_params` and :class:`pembjax.dem.Scene` all
 take the choice from here, so a third form (e.g. per-material tables) would be added in this module only.
 """
+
 from __future__ import annotations
 
 from typing import Optional, Tuple
@@ -42,8 +43,10 @@ def check_shapes(config: Config, kn: ArrayLike, ks: ArrayLike, mu: ArrayLike) ->
     if config.uniform_stiffness:
         for name, x in zip(PROPERTIES, (kn, ks, mu)):
             if np.ndim(x) != 0:
-                raise ValueError(f"per-particle kn/ks/mu need Config(uniform_stiffness=False); {name} has "
-                                 f"shape {np.shape(x)}, uniform stiffness takes scalars only")
+                raise ValueError(
+                    f"per-particle kn/ks/mu need Config(uniform_stiffness=False); {name} has "
+                    f"shape {np.shape(x)}, uniform stiffness takes scalars only"
+                )
         return
     for name, x in zip(PROPERTIES, (kn, ks, mu)):
         if np.ndim(x) not in (0, 1) or (np.ndim(x) == 1 and np.shape(x)[0] != config.n):

@@ -14,6 +14,7 @@ twice the estimate is violently unstable
 modes of a dense packing can lower the true limit further; use a safety factor (the study's 2.1e-5 s is
 0.35 x the estimate of its smallest disk).
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -43,7 +44,7 @@ def critical_timestep(config: Config, state: State, params: Params) -> float:
         ks_c = np.maximum(ks_c, series(ks, np.asarray(params.wall_ks, np.float64).max()))
     dt_n = np.sqrt(m / kn_c)
     if config.rotation:
-        dt_r = np.sqrt(0.5 * m * r ** 2 / (ks_c * r ** 2))
+        dt_r = np.sqrt(0.5 * m * r**2 / (ks_c * r**2))
         return float(min(dt_n.min(), dt_r.min()))
     return float(dt_n.min())
 
@@ -57,19 +58,28 @@ def check_timestep(config: Config, state: State, params: Params, allow_unstable:
     dts = np.asarray(params.dt, dtype=np.float64)
     if not np.all(np.isfinite(dts) & (dts > 0)):
         raise ValueError(f"dt must be in (0, inf) s and finite; got {dts.tolist()!r}")
-    for name, x, unit in (("kn", params.kn, "N/m"), ("ks", params.ks, "N/m"), ("wall_kn", params.wall_kn, "N/m"),
-                          ("wall_ks", params.wall_ks, "N/m"), ("mass", state.mass, "kg"),
-                          ("radius", state.radius, "m")):
+    for name, x, unit in (
+        ("kn", params.kn, "N/m"),
+        ("ks", params.ks, "N/m"),
+        ("wall_kn", params.wall_kn, "N/m"),
+        ("wall_ks", params.wall_ks, "N/m"),
+        ("mass", state.mass, "kg"),
+        ("radius", state.radius, "m"),
+    ):
         a = np.asarray(x, dtype=np.float64)
         if not np.all(np.isfinite(a) & (a > 0)):
-            raise ValueError(f"{name} must be in (0, inf) {unit} and finite for the time-step estimate; "
-                             f"got {float(a.reshape(-1)[np.argmax(~(np.isfinite(a) & (a > 0)).reshape(-1))])!r}")
+            raise ValueError(
+                f"{name} must be in (0, inf) {unit} and finite for the time-step estimate; "
+                f"got {float(a.reshape(-1)[np.argmax(~(np.isfinite(a) & (a > 0)).reshape(-1))])!r}"
+            )
     est = critical_timestep(config, state, params)
     dt = float(np.max(dts))
     if not np.isfinite(est):
         raise ValueError(f"the critical time step is not finite ({est}); check masses and stiffnesses")
     if dt > est and not allow_unstable:
-        raise TimeStepError(f"dt = {dt:.4g} s is above the critical time step {est:.4g} s "
-                            f"(sqrt(m_min/kn_c), sqrt(I/(ks_c r^2))); choose dt <= {est:.4g} s or pass "
-                            f"allow_unstable_dt=True")
+        raise TimeStepError(
+            f"dt = {dt:.4g} s is above the critical time step {est:.4g} s "
+            f"(sqrt(m_min/kn_c), sqrt(I/(ks_c r^2))); choose dt <= {est:.4g} s or pass "
+            f"allow_unstable_dt=True"
+        )
     return est

@@ -15,6 +15,7 @@ Three kinds of data, kept apart on purpose:
 Units are SI throughout: m, s, kg, N, N/m, Pa. Disks have unit thickness (1 m) as in PFC2D, so a
 disk of radius r and density rho has mass rho*pi*r^2 [kg] and moment of inertia m r^2 / 2 [kg m^2].
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -26,12 +27,12 @@ import jax
 
 # Wall kinds (static per wall)
 SEGMENT = 0  # finite two-sided segment p0 -> p1 (contacts with its end points act as corners)
-PLANE = 1    # infinite one-sided line through p0 along p1 - p0; the inside is on its left
+PLANE = 1  # infinite one-sided line through p0 along p1 - p0; the inside is on its left
 
 # Wall motion modes (static per wall)
-FIXED = 0    # does not move (prescribed velocity is ignored)
+FIXED = 0  # does not move (prescribed velocity is ignored)
 VELOCITY = 1  # moves with the prescribed velocity params.wall_velocity[w]
-SERVO = 2    # servo-controlled along its servo direction to hold a target normal force
+SERVO = 2  # servo-controlled along its servo direction to hold a target normal force
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,7 @@ class WallSpec:
     the mid-points of walls a and b measured along wall a's servo direction (e.g. the lateral walls of
     a biaxial test use the gap between the platens).
     """
+
     kind: int = SEGMENT
     mode: int = FIXED
     servo_length_walls: Optional[Tuple[int, int]] = None
@@ -101,6 +103,7 @@ class Config:
         particle-wall contact stiffness: a fixed contact count, so that the gain does not jump when a
         contact opens or closes). ``"fixed"`` needs a servo wall.
     """
+
     n: int
     nbr_capacity: int
     cell_capacity: int
@@ -144,8 +147,10 @@ class Config:
         if self.damping_frame is not None:
             f = tuple(int(i) for i in self.damping_frame)
             if len(f) != 4 or len(set(f)) != 4 or not all(0 <= i < len(self.walls) for i in f):
-                raise ValueError("damping_frame must be four distinct wall indices (left, right, floor, top) "
-                                 f"in [0, {len(self.walls) - 1}]; got {self.damping_frame}")
+                raise ValueError(
+                    "damping_frame must be four distinct wall indices (left, right, floor, top) "
+                    f"in [0, {len(self.walls) - 1}]; got {self.damping_frame}"
+                )
             if any(self.walls[i].kind != PLANE for i in f):
                 raise ValueError(f"damping_frame walls must be plane walls; got {self.damping_frame}")
             object.__setattr__(self, "damping_frame", f)
@@ -163,8 +168,14 @@ DAMPING_LAWS = ("sign", "tanh")
 SERVO_STIFFNESS_RULES = ("contacts", "fixed")
 # the step's named choices at their defaults (checkpoint keys leave these out, so that checkpoints written
 # before the choices existed still resume)
-STEP_OPTION_DEFAULTS = dict(damping_law="sign", damping_v_eps=0.0, damping_w_eps=0.0,
-                            servo_stiffness="contacts", friction=True, contact_dtype=None)
+STEP_OPTION_DEFAULTS = dict(
+    damping_law="sign",
+    damping_v_eps=0.0,
+    damping_w_eps=0.0,
+    servo_stiffness="contacts",
+    friction=True,
+    contact_dtype=None,
+)
 CONTACT_DTYPES = (None, "float32")
 
 
@@ -176,16 +187,17 @@ def _check_step_options(c: "Config") -> None:
     widths = (("damping_v_eps", c.damping_v_eps, "m/s"), ("damping_w_eps", c.damping_w_eps, "rad/s"))
     if c.damping_law == "tanh":
         if not c.local_damping:
-            raise ValueError("damping_law='tanh' needs local_damping=True (the Config compiles no local "
-                             "damping)")
+            raise ValueError("damping_law='tanh' needs local_damping=True (the Config compiles no local damping)")
         for name, v, unit in widths:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0 {unit} and finite with damping_law='tanh'; got {v!r}")
     else:
         for name, v, unit in widths:
             if v != 0:
-                raise ValueError(f"{name} is the width of damping_law='tanh'; the Config has damping_law="
-                                 f"{c.damping_law!r}, so it must be 0 (got {v!r} {unit})")
+                raise ValueError(
+                    f"{name} is the width of damping_law='tanh'; the Config has damping_law="
+                    f"{c.damping_law!r}, so it must be 0 (got {v!r} {unit})"
+                )
     if c.servo_stiffness not in SERVO_STIFFNESS_RULES:
         raise ValueError(f"servo_stiffness must be one of {SERVO_STIFFNESS_RULES}; got {c.servo_stiffness!r}")
     if c.servo_stiffness == "fixed" and not c.has_servo:
@@ -193,8 +205,10 @@ def _check_step_options(c: "Config") -> None:
     if c.contact_dtype not in CONTACT_DTYPES:
         raise ValueError(f"contact_dtype must be None or 'float32'; got {c.contact_dtype!r}")
     if c.contact_dtype == "float32" and c.dtype != "float64":
-        raise ValueError(f"contact_dtype='float32' is the mixed mode of dtype='float64'; the Config has dtype="
-                         f"{c.dtype!r} (its contact law is already in that dtype: leave contact_dtype None)")
+        raise ValueError(
+            f"contact_dtype='float32' is the mixed mode of dtype='float64'; the Config has dtype="
+            f"{c.dtype!r} (its contact law is already in that dtype: leave contact_dtype None)"
+        )
 
 
 def _register(cls, data, meta=()):
@@ -222,6 +236,7 @@ class Params:
     servo_contacts: (W,) contact count [-] of the ``Config(servo_stiffness="fixed")`` rule (K_c =
         servo_contacts x the particle-wall contact stiffness); unused (1) with the default rule.
     """
+
     kn: jax.Array
     ks: jax.Array
     mu: jax.Array
@@ -269,6 +284,7 @@ class State:
     the particles on each wall; step (int), time [s]; overflow (bool, sticky: neighbour or cell
     capacity exceeded at some rebuild since it was cleared); n_rebuilds (int).
     """
+
     pos: jax.Array
     vel: jax.Array
     angle: jax.Array

@@ -16,6 +16,7 @@ stiffness so an empty wall approaches at the capped speed), F_measured the norma
 exert on the wall, F_target = stress x length x 1 m. K_c follows the Config's ``servo_stiffness`` rule
 (:func:`servo_stiffness`): summed over the current contacts (default), or a fixed contact count.
 """
+
 from __future__ import annotations
 
 from typing import Optional, Tuple
@@ -44,13 +45,13 @@ def _geometry(spec: WallSpec, p0, p1, x, y):
     False where a centre lies exactly on a segment (no normal)."""
     ex, ey = p1[0] - p0[0], p1[1] - p0[1]
     L = jnp.sqrt(ex * ex + ey * ey)
-    nwx, nwy = -ey / L, ex / L                      # inward normal
+    nwx, nwy = -ey / L, ex / L  # inward normal
     rx, ry = x - p0[0], y - p0[1]
     if spec.kind == PLANE:
-        dist = rx * nwx + ry * nwy                 # signed distance to the line
+        dist = rx * nwx + ry * nwy  # signed distance to the line
         return dist, jnp.broadcast_to(-nwx, x.shape), jnp.broadcast_to(-nwy, x.shape), None
     tc = jnp.clip((rx * ex + ry * ey) / (L * L), 0.0, 1.0)
-    dxc, dyc = rx - tc * ex, ry - tc * ey          # contact point -> particle centre
+    dxc, dyc = rx - tc * ex, ry - tc * ey  # contact point -> particle centre
     d2 = dxc * dxc + dyc * dyc
     inv = jax.lax.rsqrt(jnp.where(d2 > 0, d2, 1.0))
     return d2 * inv, -dxc * inv, -dyc * inv, d2 > 0
@@ -61,8 +62,9 @@ def dense_candidates(config: Config) -> jax.Array:
     return jnp.broadcast_to(jnp.arange(config.n, dtype=jnp.int32), (config.n_walls, config.n))
 
 
-def candidates(config: Config, pos: jax.Array, radius: jax.Array, wall_p0: jax.Array,
-               wall_p1: jax.Array) -> Tuple[jax.Array, jax.Array]:
+def candidates(
+    config: Config, pos: jax.Array, radius: jax.Array, wall_p0: jax.Array, wall_p1: jax.Array
+) -> Tuple[jax.Array, jax.Array]:
     """Contact candidates of every wall: ``(cand (W,Cw) int32, overflow)``.
 
     Row w lists, ascending and padded with N, the particles whose centre lies within radius + skin of
@@ -105,7 +107,7 @@ def wall_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
     vx, vy = state.vel[:, 0], state.vel[:, 1]
     r = state.radius
     wr = state.omega * r if config.rotation else None
-    dense = config.wall_capacity >= n           # every particle is a candidate: no gathers needed
+    dense = config.wall_capacity >= n  # every particle is a candidate: no gathers needed
     fx_tot = jnp.zeros_like(x)
     fy_tot = jnp.zeros_like(x)
     fs_tot = jnp.zeros_like(x)
@@ -114,11 +116,11 @@ def wall_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
     for w, spec in enumerate(config.walls):
         if dense:
             idx = i = None
-            g = (lambda a: a)  # noqa: E731
+            g = lambda a: a  # noqa: E731
         else:
             idx = state.wall_cand[w]
             i = jnp.where(idx < n, idx, 0)
-            g = (lambda a, i=i: a[i])  # noqa: E731
+            g = lambda a, i=i: a[i]  # noqa: E731
         xi, yi, ri = g(x), g(y), g(r)
         dist, nx, ny, ok = _geometry(spec, state.wall_p0[w], state.wall_p1[w], xi, yi)
         delta = ri - dist
@@ -131,9 +133,23 @@ def wall_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
         mu_c = jnp.minimum(mu_p, params.wall_mu[w])
         m_eff = g(state.mass) if config.dashpots else None
         fx, fy, fs, fn, s_new = linear_contact(
-            delta, nx, ny, g(vx) - state.wall_vel[w, 0], g(vy) - state.wall_vel[w, 1],
-            g(wr) if wr is not None else None, g(state.wall_shear[:, w]), touch, kn_c, ks_c, mu_c,
-            params.dt, m_eff, params.beta_n, params.beta_s, config.friction)
+            delta,
+            nx,
+            ny,
+            g(vx) - state.wall_vel[w, 0],
+            g(vy) - state.wall_vel[w, 1],
+            g(wr) if wr is not None else None,
+            g(state.wall_shear[:, w]),
+            touch,
+            kn_c,
+            ks_c,
+            mu_c,
+            params.dt,
+            m_eff,
+            params.beta_n,
+            params.beta_s,
+            config.friction,
+        )
         if dense:
             fx_tot, fy_tot, fs_tot = fx_tot + fx, fy_tot + fy, fs_tot + fs
             wall_shear = wall_shear.at[:, w].set(s_new)
@@ -151,8 +167,9 @@ def wall_forces(config: Config, params: Params, state: State) -> Tuple[jax.Array
     return force, torque, wall_shear, wall_fn, jnp.stack(wforces), jnp.stack(kcs)
 
 
-def affine_velocity(frame: Tuple[int, int, int, int], pos: jax.Array, wall_p0: jax.Array,
-                    wall_vel: jax.Array) -> jax.Array:
+def affine_velocity(
+    frame: Tuple[int, int, int, int], pos: jax.Array, wall_p0: jax.Array, wall_vel: jax.Array
+) -> jax.Array:
     """The affine velocity field (N, 2) [m/s] that four axis-aligned plane walls impose on the box they
     bound: frame = (left, right, floor, top) wall indices; the x-velocity is interpolated linearly in x
     between the left and right walls' x-velocities, the y-velocity in y between the floor's and the top's
@@ -195,8 +212,9 @@ def servo_stiffness(config: Config, params: Params, kc: Optional[jax.Array]) -> 
     return kc
 
 
-def wall_velocities(config: Config, params: Params, state: State, wall_force: jax.Array,
-                    kc: Optional[jax.Array]) -> jax.Array:
+def wall_velocities(
+    config: Config, params: Params, state: State, wall_force: jax.Array, kc: Optional[jax.Array]
+) -> jax.Array:
     """Velocity (W,2) [m/s] of every wall for the coming step (fixed, prescribed or servo); ``kc`` (W,):
     the summed contact normal stiffness of each wall (:func:`wall_forces`), which the default
     servo-stiffness rule uses (:func:`servo_stiffness`)."""

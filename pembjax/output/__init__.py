@@ -8,6 +8,7 @@
 
 This package sits just above :mod:`pembjax.dem` (it reads its ``State``) and below the scenes and the CLI.
 """
+
 from pembjax.output.dump import FORMATS, Dumper
 from pembjax.output.frames import contact_fields, particle_fields, wall_fields
 

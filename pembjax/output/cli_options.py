@@ -4,6 +4,7 @@
 (ParaView: ``.vtp`` + ``.pvd``), ``lammps`` (OVITO: LAMMPS text dump frames) or ``vtk,lammps``;
 ``--dump-dir`` is the folder (default: ``<--out>/frames``). Only the CLI modules import this module.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,17 +20,31 @@ DEFAULT_SUBDIR = "frames"
 def add_dump_options(p: argparse.ArgumentParser) -> None:
     """Add ``--dump-every``, ``--dump-format`` and ``--dump-dir`` to the sub-command parser ``p``."""
     g = p.add_argument_group("frame output for ParaView / OVITO")
-    g.add_argument("--dump-every", default=None, metavar="N", dest="dump_every",
-                   help="write a frame every N [steps] (positive integer; frames are written between the "
-                        "run's chunks: at the first chunk end at or after each multiple of N) (default: none, no "
-                        "frames)")
-    g.add_argument("--dump-format", default=None, metavar="FMT", dest="dump_format",
-                   help="file format of the frames: vtk (ParaView: particles/walls/contacts .vtp with .pvd time "
-                        "indexes), lammps (OVITO / LAMMPS: text dump frames particles_<step>.lammpstrj) or vtk,lammps "
-                        "(default: vtk)")
-    g.add_argument("--dump-dir", default=None, metavar="DIR", dest="dump_dir",
-                   help=f"folder of the frames (default: <--out>/{DEFAULT_SUBDIR}; files of an earlier "
-                        "dump there are replaced)")
+    g.add_argument(
+        "--dump-every",
+        default=None,
+        metavar="N",
+        dest="dump_every",
+        help="write a frame every N [steps] (positive integer; frames are written between the "
+        "run's chunks: at the first chunk end at or after each multiple of N) (default: none, no "
+        "frames)",
+    )
+    g.add_argument(
+        "--dump-format",
+        default=None,
+        metavar="FMT",
+        dest="dump_format",
+        help="file format of the frames: vtk (ParaView: particles/walls/contacts .vtp with .pvd time "
+        "indexes), lammps (OVITO / LAMMPS: text dump frames particles_<step>.lammpstrj) or vtk,lammps "
+        "(default: vtk)",
+    )
+    g.add_argument(
+        "--dump-dir",
+        default=None,
+        metavar="DIR",
+        dest="dump_dir",
+        help=f"folder of the frames (default: <--out>/{DEFAULT_SUBDIR}; files of an earlier dump there are replaced)",
+    )
 
 
 def dump_options_error(args: argparse.Namespace) -> Optional[str]:
@@ -69,6 +84,7 @@ def dump_options_error(args: argparse.Namespace) -> Optional[str]:
 def check_dump_options(args: argparse.Namespace, command: str = "") -> None:
     """Raise :class:`pembjax.errors.UsageError` (one line, exit status 2 from the CLI) for bad options."""
     from pembjax.errors import UsageError
+
     msg = dump_options_error(args)
     if msg is not None:
         raise UsageError(msg)

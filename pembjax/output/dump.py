@@ -36,6 +36,7 @@ names left in the folders by an earlier dumper are removed when the dumper start
 one run. Every file is written atomically; each ``.pvd`` is rewritten after each frame, so the index
 is usable while the run goes on and after it was killed.
 """
+
 from __future__ import annotations
 
 import os
@@ -82,8 +83,12 @@ class _Stream:
                 groups.append(("walls", lambda p: vtk.write_walls(p, wf, time=t, step=step, encoding=self.encoding)))
             if self.contacts:
                 cf = frames.contact_fields(state)
-                groups.append(("contacts", lambda p: vtk.write_contacts(p, pf["pos"], cf, time=t, step=step,
-                                                                        encoding=self.encoding)))
+                groups.append(
+                    (
+                        "contacts",
+                        lambda p: vtk.write_contacts(p, pf["pos"], cf, time=t, step=step, encoding=self.encoding),
+                    )
+                )
             for name, write in groups:
                 fname = f"{name}_{step:010d}.vtp"
                 write(os.path.join(self.dir, fname))
@@ -110,9 +115,18 @@ class Dumper:
     Attributes: ``frames`` (number written), ``steps`` (their steps), ``files`` (last frame's files).
     """
 
-    def __init__(self, directory: str, every: int, formats="vtk", *, encoding: str = "binary",
-                 walls: bool = True, contacts: bool = True, members: Optional[Sequence[str]] = None,
-                 reference=None):
+    def __init__(
+        self,
+        directory: str,
+        every: int,
+        formats="vtk",
+        *,
+        encoding: str = "binary",
+        walls: bool = True,
+        contacts: bool = True,
+        members: Optional[Sequence[str]] = None,
+        reference=None,
+    ):
         if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
             raise ValueError(f"every must be a positive integer (steps); got {every!r}")
         formats = (formats,) if isinstance(formats, str) else tuple(formats)
@@ -147,8 +161,10 @@ class Dumper:
         names = self.members or [f"member_{b}" for b in range(batch)]
         if len(names) != batch:
             raise ValueError(f"{len(names)} member names for a batch of {batch}")
-        self._streams = [_Stream(os.path.join(self.directory, nm), self.formats, self.encoding, self.walls,
-                                 self.contacts) for nm in names]
+        self._streams = [
+            _Stream(os.path.join(self.directory, nm), self.formats, self.encoding, self.walls, self.contacts)
+            for nm in names
+        ]
 
     def write(self, state: State) -> list:
         """Write a frame of ``state`` now (whatever its step); returns the files written."""
@@ -159,8 +175,10 @@ class Dumper:
             if self.reference is not None:
                 refs = self.reference if batched else [self.reference]
                 if len(refs) != len(self._streams):
-                    raise ValueError(f"reference positions of shape {self.reference.shape} for "
-                                     f"{len(self._streams)} particle system(s)")
+                    raise ValueError(
+                        f"reference positions of shape {self.reference.shape} for "
+                        f"{len(self._streams)} particle system(s)"
+                    )
                 for stream, ref in zip(self._streams, refs):
                     stream.reference = np.asarray(ref, np.float64)
         files = []

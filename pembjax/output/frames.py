@@ -3,6 +3,7 @@
 Both writers (:mod:`~pembjax.output.vtk`, :mod:`~pembjax.output.lammps_dump`) write these arrays; the
 tests compare the files with them. Vectors are 2D here; the writers add z = 0.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -33,7 +34,7 @@ def particle_fields(state: State, reference: ArrayLike | None = None) -> dict:
     """
     pos = np.asarray(state.pos, dtype=np.float64)
     n = pos.shape[0]
-    fn = _per_slot(state)                      # (K,N): each contact seen from both particles
+    fn = _per_slot(state)  # (K,N): each contact seen from both particles
     wall_fn = np.asarray(state.wall_fn, dtype=np.float64).reshape(n, -1)
     touch = fn > 0
     fn_sum = fn.sum(axis=0) + wall_fn.sum(axis=1)
@@ -45,22 +46,30 @@ def particle_fields(state: State, reference: ArrayLike | None = None) -> dict:
         if ref.shape != pos.shape:
             raise ValueError(f"reference positions have shape {ref.shape}, the state {pos.shape}")
         disp = pos - ref
-    return dict(id=np.arange(n, dtype=np.int64), pos=pos,
-                radius=np.asarray(state.radius, dtype=np.float64),
-                velocity=np.asarray(state.vel, dtype=np.float64),
-                omega=np.asarray(state.omega, dtype=np.float64),
-                force=np.asarray(state.force, dtype=np.float64),
-                displacement=disp, fn_sum=fn_sum, coordination=coord.astype(np.int64))
+    return dict(
+        id=np.arange(n, dtype=np.int64),
+        pos=pos,
+        radius=np.asarray(state.radius, dtype=np.float64),
+        velocity=np.asarray(state.vel, dtype=np.float64),
+        omega=np.asarray(state.omega, dtype=np.float64),
+        force=np.asarray(state.force, dtype=np.float64),
+        displacement=disp,
+        fn_sum=fn_sum,
+        coordination=coord.astype(np.int64),
+    )
 
 
 def wall_fields(state: State) -> dict:
     """Per-wall arrays: ``p0``, ``p1`` (W,2) [m] (end points; a plane is drawn as its segment p0 -> p1),
     ``id`` (W,), ``force`` (W,2) [N] (exerted by the particles on the wall), ``velocity`` (W,2) [m/s]."""
     p0 = np.asarray(state.wall_p0, dtype=np.float64).reshape(-1, 2)
-    return dict(id=np.arange(p0.shape[0], dtype=np.int64), p0=p0,
-                p1=np.asarray(state.wall_p1, dtype=np.float64).reshape(-1, 2),
-                force=np.asarray(state.wall_force, dtype=np.float64).reshape(-1, 2),
-                velocity=np.asarray(state.wall_vel, dtype=np.float64).reshape(-1, 2))
+    return dict(
+        id=np.arange(p0.shape[0], dtype=np.int64),
+        p0=p0,
+        p1=np.asarray(state.wall_p1, dtype=np.float64).reshape(-1, 2),
+        force=np.asarray(state.wall_force, dtype=np.float64).reshape(-1, 2),
+        velocity=np.asarray(state.wall_vel, dtype=np.float64).reshape(-1, 2),
+    )
 
 
 def contact_fields(state: State) -> dict:
@@ -71,5 +80,9 @@ def contact_fields(state: State) -> dict:
     pairs = np.asarray(state.pairs)
     fn = np.asarray(state.fn, dtype=np.float64)
     keep = np.flatnonzero((pairs[0] < n) & (fn > 0))
-    return dict(i=pairs[0, keep].astype(np.int64), j=pairs[1, keep].astype(np.int64), fn=fn[keep],
-                shear=np.asarray(state.shear, dtype=np.float64)[keep])
+    return dict(
+        i=pairs[0, keep].astype(np.int64),
+        j=pairs[1, keep].astype(np.int64),
+        fn=fn[keep],
+        shear=np.asarray(state.shear, dtype=np.float64)[keep],
+    )

@@ -23,6 +23,7 @@ omegaz, fx); ``dx dy dz`` (displacement since the reference frame [m]), ``fn_sum
 ``read_dump`` reads the standard ones). The box is the bounding box of the disks and walls; z is the
 thin slab [-r_max, r_max] of a 2D run (the walls are not part of the dump: use the VTK output for them).
 """
+
 from __future__ import annotations
 
 import io
@@ -31,8 +32,26 @@ import numpy as np
 
 from pembjax import atomic
 
-COLUMNS = ("id", "type", "x", "y", "z", "radius", "vx", "vy", "vz", "omegaz", "fx", "fy", "fz",
-           "dx", "dy", "dz", "fn_sum", "coordination")
+COLUMNS = (
+    "id",
+    "type",
+    "x",
+    "y",
+    "z",
+    "radius",
+    "vx",
+    "vy",
+    "vz",
+    "omegaz",
+    "fx",
+    "fy",
+    "fz",
+    "dx",
+    "dy",
+    "dz",
+    "fn_sum",
+    "coordination",
+)
 FLOAT_FORMAT = "%.17g"
 
 
@@ -52,10 +71,26 @@ def frame_text(step: int, fields: dict, box: tuple) -> str:
     """The text of one frame (see the module docstring) from :func:`pembjax.output.frames.particle_fields`."""
     n = fields["pos"].shape[0]
     zero = np.zeros(n)
-    cols = [fields["id"] + 1, np.ones(n, np.int64), fields["pos"][:, 0], fields["pos"][:, 1], zero,
-            fields["radius"], fields["velocity"][:, 0], fields["velocity"][:, 1], zero, fields["omega"],
-            fields["force"][:, 0], fields["force"][:, 1], zero, fields["displacement"][:, 0],
-            fields["displacement"][:, 1], zero, fields["fn_sum"], fields["coordination"]]
+    cols = [
+        fields["id"] + 1,
+        np.ones(n, np.int64),
+        fields["pos"][:, 0],
+        fields["pos"][:, 1],
+        zero,
+        fields["radius"],
+        fields["velocity"][:, 0],
+        fields["velocity"][:, 1],
+        zero,
+        fields["omega"],
+        fields["force"][:, 0],
+        fields["force"][:, 1],
+        zero,
+        fields["displacement"][:, 0],
+        fields["displacement"][:, 1],
+        zero,
+        fields["fn_sum"],
+        fields["coordination"],
+    ]
     ints = {0, 1, len(COLUMNS) - 1}
     buf = io.StringIO()
     buf.write(f"ITEM: TIMESTEP\n{int(step)}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ff ff pp\n")

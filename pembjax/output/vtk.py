@@ -11,6 +11,7 @@ offsets) and ``<PointData>`` / ``<CellData>`` / ``<FieldData>`` arrays. Arrays a
 Frames of one run go into a ``.pvd`` collection (``<Collection>`` of ``<DataSet timestep=... file=...>``)
 that ParaView opens as a time series (the time is the simulation time [s]). Points are 3D with z = 0.
 """
+
 from __future__ import annotations
 
 import base64
@@ -68,8 +69,16 @@ def data_array(name: Optional[str], values: ArrayLike, encoding: str = "binary")
     return el
 
 
-def polydata(points: ArrayLike, *, verts: bool = False, lines: ArrayLike | None = None, point_data: dict | None = None,
-             cell_data: dict | None = None, field_data: dict | None = None, encoding: str = "binary") -> ET.ElementTree:
+def polydata(
+    points: ArrayLike,
+    *,
+    verts: bool = False,
+    lines: ArrayLike | None = None,
+    point_data: dict | None = None,
+    cell_data: dict | None = None,
+    field_data: dict | None = None,
+    encoding: str = "binary",
+) -> ET.ElementTree:
     """A PolyData document: ``points`` (M,2|3) [m]; ``verts``: one vertex cell per point; ``lines``:
     (L,2) point indices, one line cell each; ``point_data`` / ``cell_data`` / ``field_data``: name ->
     array (cell data follow the cells: the vertices first, then the lines)."""
@@ -77,16 +86,25 @@ def polydata(points: ArrayLike, *, verts: bool = False, lines: ArrayLike | None 
     m = pts.shape[0]
     lines = np.zeros((0, 2), np.int64) if lines is None else np.asarray(lines, np.int64).reshape(-1, 2)
     n_verts = m if verts else 0
-    root = ET.Element("VTKFile", {"type": "PolyData", "version": "1.0", "byte_order": "LittleEndian",
-                                  "header_type": "UInt64"})
+    root = ET.Element(
+        "VTKFile", {"type": "PolyData", "version": "1.0", "byte_order": "LittleEndian", "header_type": "UInt64"}
+    )
     pd = ET.SubElement(root, "PolyData")
     if field_data:
         fd = ET.SubElement(pd, "FieldData")
         for k, v in field_data.items():
             fd.append(data_array(k, np.atleast_1d(v), encoding))
-    piece = ET.SubElement(pd, "Piece", {"NumberOfPoints": str(m), "NumberOfVerts": str(n_verts),
-                                        "NumberOfLines": str(lines.shape[0]), "NumberOfStrips": "0",
-                                        "NumberOfPolys": "0"})
+    piece = ET.SubElement(
+        pd,
+        "Piece",
+        {
+            "NumberOfPoints": str(m),
+            "NumberOfVerts": str(n_verts),
+            "NumberOfLines": str(lines.shape[0]),
+            "NumberOfStrips": "0",
+            "NumberOfPolys": "0",
+        },
+    )
     ptd = ET.SubElement(piece, "PointData")
     for k, v in (point_data or {}).items():
         ptd.append(data_array(k, _as3(v), encoding))
@@ -121,43 +139,74 @@ def _field_data(time, step):
     return fd
 
 
-def write_particles(path: str, fields: dict, *, time: float | None = None, step: int | None = None,
-                    encoding: str = "binary") -> None:
+def write_particles(
+    path: str, fields: dict, *, time: float | None = None, step: int | None = None, encoding: str = "binary"
+) -> None:
     """Particles of :func:`pembjax.output.frames.particle_fields` as points with one vertex each.
 
     Point data: ``id``, ``radius`` [m], ``velocity`` [m/s], ``omega_z`` [rad/s], ``displacement`` [m],
     ``force`` [N], ``fn_sum`` [N], ``coordination``; field data ``TimeValue`` [s] and ``step``.
     In ParaView: Glyph (sphere, scale by ``radius``, scale factor 2) or Point Gaussian (radius array).
     """
-    pd = {"id": fields["id"], "radius": fields["radius"], "velocity": fields["velocity"],
-          "omega_z": fields["omega"], "displacement": fields["displacement"], "force": fields["force"],
-          "fn_sum": fields["fn_sum"], "coordination": fields["coordination"]}
-    write_tree(path, polydata(fields["pos"], verts=True, point_data=pd, field_data=_field_data(time, step),
-                              encoding=encoding))
+    pd = {
+        "id": fields["id"],
+        "radius": fields["radius"],
+        "velocity": fields["velocity"],
+        "omega_z": fields["omega"],
+        "displacement": fields["displacement"],
+        "force": fields["force"],
+        "fn_sum": fields["fn_sum"],
+        "coordination": fields["coordination"],
+    }
+    write_tree(
+        path, polydata(fields["pos"], verts=True, point_data=pd, field_data=_field_data(time, step), encoding=encoding)
+    )
 
 
-def write_walls(path: str, walls: dict, *, time: float | None = None, step: int | None = None,
-                encoding: str = "binary") -> None:
+def write_walls(
+    path: str, walls: dict, *, time: float | None = None, step: int | None = None, encoding: str = "binary"
+) -> None:
     """Walls of :func:`pembjax.output.frames.wall_fields` as line cells p0 -> p1 (points 2w, 2w + 1).
 
     Cell data: ``id``, ``force`` [N] (by the particles on the wall), ``velocity`` [m/s]."""
     w = walls["p0"].shape[0]
     pts = np.stack([walls["p0"], walls["p1"]], axis=1).reshape(2 * w, 2)
     lines = np.arange(2 * w, dtype=np.int64).reshape(w, 2)
-    write_tree(path, polydata(pts, lines=lines, cell_data={"id": walls["id"], "force": walls["force"],
-                                                           "velocity": walls["velocity"]},
-                              field_data=_field_data(time, step), encoding=encoding))
+    write_tree(
+        path,
+        polydata(
+            pts,
+            lines=lines,
+            cell_data={"id": walls["id"], "force": walls["force"], "velocity": walls["velocity"]},
+            field_data=_field_data(time, step),
+            encoding=encoding,
+        ),
+    )
 
 
-def write_contacts(path: str, pos: ArrayLike, contacts: dict, *, time: float | None = None, step: int | None = None,
-                   encoding: str = "binary") -> None:
+def write_contacts(
+    path: str,
+    pos: ArrayLike,
+    contacts: dict,
+    *,
+    time: float | None = None,
+    step: int | None = None,
+    encoding: str = "binary",
+) -> None:
     """Force chains: the particle centres ``pos`` (N,2) as points, one line cell per contact
     (:func:`pembjax.output.frames.contact_fields`) with cell data ``fn`` [N] (normal force), ``shear`` [m],
     ``i``, ``j``. In ParaView: Tube filter, radius by ``fn`` (cell data to point data first)."""
     lines = np.stack([contacts["i"], contacts["j"]], axis=1)
-    write_tree(path, polydata(pos, lines=lines, cell_data={"fn": contacts["fn"], "shear": contacts["shear"],
-                                                           "i": contacts["i"], "j": contacts["j"]},
-                              field_data=_field_data(time, step), encoding=encoding))
+    write_tree(
+        path,
+        polydata(
+            pos,
+            lines=lines,
+            cell_data={"fn": contacts["fn"], "shear": contacts["shear"], "i": contacts["i"], "j": contacts["j"]},
+            field_data=_field_data(time, step),
+            encoding=encoding,
+        ),
+    )
 
 
 def write_pvd(path: str, entries: Iterable) -> None:
@@ -165,6 +214,7 @@ def write_pvd(path: str, entries: Iterable) -> None:
     root = ET.Element("VTKFile", {"type": "Collection", "version": "1.0", "byte_order": "LittleEndian"})
     col = ET.SubElement(root, "Collection")
     for t, f in entries:
-        ET.SubElement(col, "DataSet", {"timestep": repr(float(t)), "group": "", "part": "0",
-                                       "file": str(f).replace(os.sep, "/")})
+        ET.SubElement(
+            col, "DataSet", {"timestep": repr(float(t)), "group": "", "part": "0", "file": str(f).replace(os.sep, "/")}
+        )
     write_tree(path, ET.ElementTree(root))

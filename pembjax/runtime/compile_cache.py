@@ -1,5 +1,6 @@
 """XLA's compiled programs kept between processes: JAX's persistent compilation cache, where it lives
 for pembjax (``PEMBJAX_COMPILE_CACHE``), its pruning and its switch-on for a command and its workers."""
+
 from __future__ import annotations
 
 import os
@@ -33,8 +34,7 @@ def prune_compile_cache(folder: str, max_bytes: int = COMPILE_CACHE_MAX_BYTES) -
     returns the bytes removed. (JAX bounds its cache only with the optional ``filelock`` package; a
     process that reads an entry removed meanwhile warns and compiles the program again.)"""
     try:
-        entries = sorted(((e.stat(), e.path) for e in os.scandir(folder) if e.is_file()),
-                         key=lambda sp: sp[0].st_mtime)
+        entries = sorted(((e.stat(), e.path) for e in os.scandir(folder) if e.is_file()), key=lambda sp: sp[0].st_mtime)
     except OSError:
         return 0
     excess = sum(st.st_size for st, _ in entries) - max_bytes
@@ -73,7 +73,10 @@ def enable_compile_cache(folder: str | None = None) -> str | None:
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", str(COMPILE_CACHE_MIN_SECONDS))
     if "jax" in sys.modules:
         import jax
+
         jax.config.update("jax_compilation_cache_dir", folder)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs",
-                          float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+        jax.config.update(
+            "jax_persistent_cache_min_compile_time_secs",
+            float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]),
+        )
     return folder

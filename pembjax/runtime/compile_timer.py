@@ -1,5 +1,6 @@
 """The seconds JAX spends tracing, lowering and compiling, from its own ``jax.monitoring`` events, so that
 progress rates and ETAs count the time spent stepping only."""
+
 from __future__ import annotations
 
 import time
@@ -7,7 +8,7 @@ from typing import Optional
 
 _COMPILE_PREFIX = "/jax/core/compile/"
 
-_SPANS: list = []          # (start, end) [s, time.time()] of JAX compile events since the first timer
+_SPANS: list = []  # (start, end) [s, time.time()] of JAX compile events since the first timer
 _LISTENING = False
 
 
@@ -18,6 +19,7 @@ def _listen() -> bool:
         return True
     try:
         from jax import monitoring
+
         register = monitoring.register_event_time_span_listener
     except (ImportError, AttributeError):
         return False
@@ -50,7 +52,7 @@ class CompileTimer:
         if not self.available:
             return None
         total, cur_s, cur_e = 0.0, None, None
-        for s, e in sorted(_SPANS[self._first:]):
+        for s, e in sorted(_SPANS[self._first :]):
             s = max(s, self.t_open)
             if e <= s:
                 continue

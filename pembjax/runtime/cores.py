@@ -23,6 +23,7 @@ processes started at the same instant do not both take the same free core. Worke
 "auto" process avoids them. Explicit pins (``limit_cpus(n)``, ``--cpus N``) neither read nor write the
 registry. A child made by ``fork`` without ``exec`` shares its parent's claims until it ends. Linux only.
 """
+
 from __future__ import annotations
 
 import os
@@ -39,6 +40,7 @@ def backend_started() -> bool:
     """True once JAX has created a backend (after which the thread pool size is fixed)."""
     try:
         from jax._src import xla_bridge
+
         return bool(getattr(xla_bridge, "_backends", {}))
     except Exception:  # pragma: no cover - private API moved
         return False
@@ -54,13 +56,15 @@ def limit_cpus(n: int | None = None, cores: Iterable[int] | None = None) -> list
     if not hasattr(os, "sched_setaffinity"):
         raise RuntimeError("limit_cpus needs os.sched_setaffinity (Linux)")
     if backend_started():
-        raise RuntimeError("limit_cpus must be called before JAX's first computation: XLA's CPU thread "
-                           "pool is sized when the backend starts")
+        raise RuntimeError(
+            "limit_cpus must be called before JAX's first computation: XLA's CPU thread "
+            "pool is sized when the backend starts"
+        )
     allowed = sorted(os.sched_getaffinity(0))
     if cores is None:
         if n is None or not 1 <= int(n) <= len(allowed):
             raise ValueError(f"cpus must be in [1, {len(allowed)}] (the cores this process may use); got {n!r}")
-        cores = allowed[:int(n)]
+        cores = allowed[: int(n)]
     cores = [int(c) for c in cores]
     bad = [c for c in cores if c not in allowed]
     if not cores or bad:
@@ -91,6 +95,7 @@ def core_registry() -> str | None:
 def _lock(path: str) -> int | None:
     """The descriptor of ``path`` locked exclusively by this process, or None (held elsewhere, or no access)."""
     import fcntl
+
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
     except OSError:
@@ -113,6 +118,7 @@ class _Serialised:
 
     def __enter__(self):
         import time
+
         end = time.monotonic() + self.wait
         while self.fd is None and time.monotonic() < end:
             self.fd = _lock(self.path)
@@ -122,7 +128,7 @@ class _Serialised:
 
     def __exit__(self, *exc):
         if self.fd is not None:
-            os.close(self.fd)      # closing the descriptor releases the lock
+            os.close(self.fd)  # closing the descriptor releases the lock
             self.fd = None
 
 
@@ -139,7 +145,7 @@ def _live_claims(folder: str, core: int) -> int:
         if fd is None:
             held += 1
         else:
-            os.close(fd)       # nobody held it: a free slot
+            os.close(fd)  # nobody held it: a free slot
     return held
 
 
@@ -150,7 +156,7 @@ def _take_slot(folder: str, core: int) -> bool:
         if fd is not None:
             try:
                 os.ftruncate(fd, 0)
-                os.write(fd, f"{os.getpid()}\n".encode())   # who holds it, for a person reading the folder
+                os.write(fd, f"{os.getpid()}\n".encode())  # who holds it, for a person reading the folder
             except OSError:
                 pass
             _CLAIMS.append((core, fd))
@@ -202,6 +208,7 @@ def _accelerator_expected() -> bool:
         return any(p and p != "cpu" for p in plat.split(","))
     try:
         from importlib import metadata
+
         names = {(d.metadata.get("Name") or "").lower() for d in metadata.distributions()}
     except Exception:  # pragma: no cover - broken metadata
         return False

@@ -1,5 +1,6 @@
 """A Ctrl-C recorded for the rest of the process, so that a run whose KeyboardInterrupt was swallowed
 inside JAX's compilation still stops after its next chunk."""
+
 from __future__ import annotations
 
 #: set by the CLI's SIGINT handler (:func:`note_interrupt`); see :func:`check_interrupt`

@@ -1,4 +1,5 @@
 """The memory available to this process now (for the refusal of a scene that cannot fit, before any work)."""
+
 from __future__ import annotations
 
 import os

@@ -14,13 +14,25 @@ are host loops over :func:`pembjax.dem.run` (the scene is rebuilt when lifts are
 removed, and equilibrium stops are data dependent), so ensembles of compacted samples are built one
 seed at a time.
 """
-from pembjax.samples.generate import (count_for_porosity, lattice_packing, lattice_shape, min_gap,
-                                      random_packing)
+
+from pembjax.samples.generate import count_for_porosity, lattice_packing, lattice_shape, min_gap, random_packing
 from pembjax.samples.compaction import porosity_profile, radius_expansion, single_platen_compaction
 from pembjax.samples.lifts import LiftStore
 from pembjax.samples.multilayer import multilayer_compaction
 from pembjax.samples.packings import cached_packing, make_packings, make_packings_on
 
-__all__ = ["cached_packing", "make_packings", "make_packings_on", "count_for_porosity", "lattice_packing",
-           "lattice_shape", "min_gap", "random_packing", "multilayer_compaction", "LiftStore", "porosity_profile",
-           "radius_expansion", "single_platen_compaction"]
+__all__ = [
+    "cached_packing",
+    "make_packings",
+    "make_packings_on",
+    "count_for_porosity",
+    "lattice_packing",
+    "lattice_shape",
+    "min_gap",
+    "random_packing",
+    "multilayer_compaction",
+    "LiftStore",
+    "porosity_profile",
+    "radius_expansion",
+    "single_platen_compaction",
+]

@@ -6,6 +6,7 @@ platen) to a target height in whole chunks, cycles to an rms-speed equilibrium, 
 rebuilt when walls are added or removed. The compaction procedures of :mod:`pembjax.samples.compaction`
 and :mod:`pembjax.samples.multilayer` are written with it.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -22,8 +23,12 @@ if TYPE_CHECKING:
 def equilibrium_observe(state: State) -> dict:
     """Per-chunk records of a compaction: kinetic energy [J/m], largest and rms disk speed [m/s], wall forces [N/m]."""
     v2 = jnp.sum(state.vel * state.vel, axis=1)
-    return {"ke": 0.5 * jnp.sum(state.mass * v2), "vmax": jnp.sqrt(jnp.max(v2)),
-            "vrms": jnp.sqrt(jnp.mean(v2)), "wall_force": state.wall_force}
+    return {
+        "ke": 0.5 * jnp.sum(state.mass * v2),
+        "vmax": jnp.sqrt(jnp.max(v2)),
+        "vrms": jnp.sqrt(jnp.mean(v2)),
+        "wall_force": state.wall_force,
+    }
 
 
 class CompactionScene:
@@ -32,8 +37,18 @@ class CompactionScene:
     def __init__(self, pos, rad, walls, *, box, kn, dt, damping, density, chunk, skin=None):
         self.rad = np.asarray(rad, float)
         self.box = box
-        self.kw = dict(kn=kn, ks=kn / 1.5, mu=0.0, damping=damping, gravity=None, dt=dt, rotation=False,
-                       friction=False, box=box, skin=skin)
+        self.kw = dict(
+            kn=kn,
+            ks=kn / 1.5,
+            mu=0.0,
+            damping=damping,
+            gravity=None,
+            dt=dt,
+            rotation=False,
+            friction=False,
+            box=box,
+            skin=skin,
+        )
         self.density = density
         self.chunk = int(chunk)
         self.steps = 0
@@ -42,8 +57,9 @@ class CompactionScene:
     def _build(self, pos, walls):
         sc = dem.Scene(pos, self.rad, density=self.density)
         for w in walls:
-            sc.add_wall(w["p0"], w["p1"], kind=w.get("kind", "plane"), mode=w.get("mode", "fixed"),
-                        name=w.get("name", ""))
+            sc.add_wall(
+                w["p0"], w["p1"], kind=w.get("kind", "plane"), mode=w.get("mode", "fixed"), name=w.get("name", "")
+            )
         self.walls = walls
         self.config, self.state, self.params = sc.build(**self.kw, max_overlap=0.5)
 
@@ -71,8 +87,15 @@ class CompactionScene:
         self.params = self.params.replace(wall_velocity=jnp.asarray(v, self.params.dt.dtype))
         if n_steps <= 0:
             return None
-        res = dem.run(self.config, self.state, self.params, int(n_steps), chunk=self.chunk,
-                      observe=equilibrium_observe, max_overlap=0.5)
+        res = dem.run(
+            self.config,
+            self.state,
+            self.params,
+            int(n_steps),
+            chunk=self.chunk,
+            observe=equilibrium_observe,
+            max_overlap=0.5,
+        )
         self.config, self.state = res.config, res.state
         self.steps += res.steps
         return res
@@ -84,7 +107,7 @@ class CompactionScene:
         dist = y_target - y_now
         dt = float(self.params.dt)
         n = int(np.ceil(abs(dist) / (speed * dt)))
-        n = -(-n // self.chunk) * self.chunk      # whole chunks: one compiled program per scene
+        n = -(-n // self.chunk) * self.chunk  # whole chunks: one compiled program per scene
         if n == 0:
             return
         v = np.zeros((self.config.n_walls, 2))
@@ -94,8 +117,9 @@ class CompactionScene:
         p0 = np.asarray(self.state.wall_p0).copy()
         p1 = np.asarray(self.state.wall_p1).copy()
         p0[w, 1] = p1[w, 1] = y_target
-        self.state = self.state.replace(wall_p0=jnp.asarray(p0), wall_p1=jnp.asarray(p1),
-                                        wall_vel=jnp.zeros_like(self.state.wall_vel))
+        self.state = self.state.replace(
+            wall_p0=jnp.asarray(p0), wall_p1=jnp.asarray(p1), wall_vel=jnp.zeros_like(self.state.wall_vel)
+        )
         self.advance(0)
 
     def equilibrate(self, max_steps, v_tol, min_steps=0):

@@ -14,6 +14,7 @@ Two placements of the study's fill (3/4/5 mm, 1:1:1 by area, :func:`pembjax.stud
 Porosity here is the box (bulk) porosity ``1 - sum(pi r^2) / (width height)``; RSA at 0.59 (solid
 fraction 0.41) is far below the RSA jamming limit (~0.55), so placement never stalls there.
 """
+
 from __future__ import annotations
 
 import math
@@ -43,29 +44,43 @@ def check_region(width: float, height: float) -> None:
         raise ValueError(f"height must be > 0 m; got {height!r}")
 
 
-def count_for_porosity(area: float, porosity: float, diameters: ArrayLike = STUDY_DIAMETERS,
-                       area_fractions: ArrayLike | None = None, seed: int = 0) -> int:
+def count_for_porosity(
+    area: float,
+    porosity: float,
+    diameters: ArrayLike = STUDY_DIAMETERS,
+    area_fractions: ArrayLike | None = None,
+    seed: int = 0,
+) -> int:
     """Number of disks of the mix whose total area best matches ``(1 - porosity) * area`` [m^2]."""
     check_porosity("porosity", porosity)
     target = (1.0 - porosity) * area
     d = np.asarray(diameters, float)
     a = np.full(len(d), 1.0 / len(d)) if area_fractions is None else np.asarray(area_fractions, float)
-    w = a / d ** 2
-    mean_area = float(np.sum(w / w.sum() * np.pi * d ** 2 / 4))
+    w = a / d**2
+    mean_area = float(np.sum(w / w.sum() * np.pi * d**2 / 4))
     n0 = max(1, int(round(target / mean_area)))
     best, best_err = n0, np.inf
     for n in range(max(1, n0 - 3), n0 + 4):
         r = polydisperse_radii(n, diameters, area_fractions, seed=seed)
-        err = abs(np.sum(np.pi * r ** 2) - target)
+        err = abs(np.sum(np.pi * r**2) - target)
         if err < best_err:
             best, best_err = n, err
     return best
 
 
-def random_packing(width: float, height: float, porosity: float = INITIAL_POROSITY, *, seed: int = 0,
-                   origin: tuple[float, float] = (0.0, 0.0), gap: float = 0.0, diameters: ArrayLike = STUDY_DIAMETERS,
-                   area_fractions: ArrayLike | None = None, n: int | None = None,
-                   max_tries: int = 20000) -> tuple[np.ndarray, np.ndarray]:
+def random_packing(
+    width: float,
+    height: float,
+    porosity: float = INITIAL_POROSITY,
+    *,
+    seed: int = 0,
+    origin: tuple[float, float] = (0.0, 0.0),
+    gap: float = 0.0,
+    diameters: ArrayLike = STUDY_DIAMETERS,
+    area_fractions: ArrayLike | None = None,
+    n: int | None = None,
+    max_tries: int = 20000,
+) -> tuple[np.ndarray, np.ndarray]:
     """Non-overlapping random disks in ``[x0, x0 + width] x [y0, y0 + height]`` at ``porosity``.
 
     Returns ``(positions (N, 2), radii (N,))`` [m], numpy float64. ``gap`` [m] is a clearance kept
@@ -103,8 +118,7 @@ def random_packing(width: float, height: float, porosity: float = INITIAL_POROSI
             for c in cand:
                 cx = min(int((c[0] - x0) / cell), nx - 1)
                 cy = min(int((c[1] - y0) / cell), ny - 1)
-                nb = [j for dx in (-1, 0, 1) for dy in (-1, 0, 1)
-                      for j in grid.get((cx + dx, cy + dy), ())]
+                nb = [j for dx in (-1, 0, 1) for dy in (-1, 0, 1) for j in grid.get((cx + dx, cy + dy), ())]
                 if nb:
                     nb = np.asarray(nb)
                     dd = np.sum((pos[nb] - c) ** 2, axis=1)
@@ -115,14 +129,21 @@ def random_packing(width: float, height: float, porosity: float = INITIAL_POROSI
                 placed = True
                 break
         if not placed:
-            raise RuntimeError(f"random sequential addition could not place disk {i} (r = {ri} m) in "
-                               f"{max_tries} tries: porosity {porosity} is too low for RSA")
+            raise RuntimeError(
+                f"random sequential addition could not place disk {i} (r = {ri} m) in "
+                f"{max_tries} tries: porosity {porosity} is too low for RSA"
+            )
     return pos, r
 
 
-def lattice_shape(width: float, height: float, porosity: float = INITIAL_POROSITY, *,
-                  diameters: ArrayLike = STUDY_DIAMETERS,
-                  area_fractions: ArrayLike | None = None) -> tuple[int, int, int]:
+def lattice_shape(
+    width: float,
+    height: float,
+    porosity: float = INITIAL_POROSITY,
+    *,
+    diameters: ArrayLike = STUDY_DIAMETERS,
+    area_fractions: ArrayLike | None = None,
+) -> tuple[int, int, int]:
     """Static layout ``(n, nx, ny)`` of :func:`lattice_packing` (host side)."""
     check_porosity("porosity", porosity)
     check_region(width, height)
@@ -133,15 +154,24 @@ def lattice_shape(width: float, height: float, porosity: float = INITIAL_POROSIT
         ny += 1
     dmax = float(max(diameters))
     if width / nx < dmax or height / ny < dmax:
-        raise ValueError(f"porosity {porosity} is too low for a lattice of the largest disk "
-                         f"({nx} x {ny} cells of {width / nx:.4g} x {height / ny:.4g} m < d_max {dmax} m)")
+        raise ValueError(
+            f"porosity {porosity} is too low for a lattice of the largest disk "
+            f"({nx} x {ny} cells of {width / nx:.4g} x {height / ny:.4g} m < d_max {dmax} m)"
+        )
     return n, nx, ny
 
 
-def lattice_packing(key: jax.Array, width: float, height: float, porosity: float = INITIAL_POROSITY, *,
-                    origin: tuple[float, float] = (0.0, 0.0), diameters: ArrayLike = STUDY_DIAMETERS,
-                    area_fractions: ArrayLike | None = None,
-                    dtype: Any | None = None) -> tuple[jax.Array, jax.Array]:
+def lattice_packing(
+    key: jax.Array,
+    width: float,
+    height: float,
+    porosity: float = INITIAL_POROSITY,
+    *,
+    origin: tuple[float, float] = (0.0, 0.0),
+    diameters: ArrayLike = STUDY_DIAMETERS,
+    area_fractions: ArrayLike | None = None,
+    dtype: Any | None = None,
+) -> tuple[jax.Array, jax.Array]:
     """JAX jittered-lattice sample: ``(positions (n, 2), radii (n,))`` from a PRNG ``key``.
 
     ``width``, ``height``, ``porosity`` are static (Python floats); ``key`` may be batched with

@@ -21,6 +21,7 @@ its key).
 Locks use ``fcntl`` (POSIX); where it is missing the store still works, without the lock (two processes
 may then compute one prefix twice, to the same bits).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -29,9 +30,9 @@ from typing import Iterator, Optional
 
 from pembjax import checkpoints, store
 
-try:                              # POSIX; without it the store works unlocked
+try:  # POSIX; without it the store works unlocked
     import fcntl
-except ImportError:               # pragma: no cover
+except ImportError:  # pragma: no cover
     fcntl = None
 
 #: format version of a prefix file (the compaction's own version is in its options,
@@ -61,8 +62,9 @@ class LiftStore:
 
     def load(self, prefix_key: dict, j: int) -> Optional[tuple]:
         """``(pos, radii, meta)`` of the stored prefix, or None (missing, or damaged: StoreWarning)."""
-        return checkpoints.load_sample(self.path(prefix_key, j), self.key(prefix_key, j),
-                                       what="shared lift file", on_mismatch="recompute")
+        return checkpoints.load_sample(
+            self.path(prefix_key, j), self.key(prefix_key, j), what="shared lift file", on_mismatch="recompute"
+        )
 
     def save(self, prefix_key: dict, j: int, pos, radii, meta: dict) -> None:
         checkpoints.save_sample(self.path(prefix_key, j), self.key(prefix_key, j), pos, radii, meta)

@@ -46,6 +46,7 @@ mixed once, at its full height), and the platen's approach at 1 m/s (was 0.5) ch
 measurable (bands 0.171-0.187). Skipping the hold at the over-compacted state left 5 bands outside
 0.012, so the hold stays.
 """
+
 from __future__ import annotations
 
 import logging
@@ -77,6 +78,7 @@ MULTILAYER_VERSION = 2
 @dataclass
 class _Column:
     """The sample between lifts: disks at rest, the lifts' records and the counters."""
+
     pos: np.ndarray
     rad: np.ndarray
     lifts: list
@@ -84,17 +86,40 @@ class _Column:
     done: int = 0
 
 
-def multilayer_compaction(width: float, height: float, lift: float = 0.1, n_initial: float = INITIAL_POROSITY,
-                          n_target: float = POROSITY, n_transitional: float | None = None, *, seed: int = 0,
-                          platen_speed: float = 1.0, release_speed: float = 2.0, damping: float = DAMPING,
-                          dt: float = DT, kn: float = KN, density: float = DENSITY, v_tol: float = 1e-3,
-                          max_equilibrium_steps: int = 40_000, chunk: int = 1000, wall_void: float = 0.25e-3,
-                          band: float = 0.02, wall_margin: float | None = None, separators: str = "remove",
-                          release_damping: float = 0.0, mix_steps: int | None = None, mix_time: float = 4.0,
-                          mix_lifts: str = "last", hold_over: bool = True, skin: float | None = None,
-                          diameters: ArrayLike = STUDY_DIAMETERS, area_fractions: ArrayLike | None = None,
-                          progress: bool = False, checkpoint: str | None = None,
-                          lift_store: str | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+def multilayer_compaction(
+    width: float,
+    height: float,
+    lift: float = 0.1,
+    n_initial: float = INITIAL_POROSITY,
+    n_target: float = POROSITY,
+    n_transitional: float | None = None,
+    *,
+    seed: int = 0,
+    platen_speed: float = 1.0,
+    release_speed: float = 2.0,
+    damping: float = DAMPING,
+    dt: float = DT,
+    kn: float = KN,
+    density: float = DENSITY,
+    v_tol: float = 1e-3,
+    max_equilibrium_steps: int = 40_000,
+    chunk: int = 1000,
+    wall_void: float = 0.25e-3,
+    band: float = 0.02,
+    wall_margin: float | None = None,
+    separators: str = "remove",
+    release_damping: float = 0.0,
+    mix_steps: int | None = None,
+    mix_time: float = 4.0,
+    mix_lifts: str = "last",
+    hold_over: bool = True,
+    skin: float | None = None,
+    diameters: ArrayLike = STUDY_DIAMETERS,
+    area_fractions: ArrayLike | None = None,
+    progress: bool = False,
+    checkpoint: str | None = None,
+    lift_store: str | None = None,
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """The study's improved multilayer compaction (g = 0, mu = 0) of a ``width x height`` [m] sample.
 
     lift: design thickness of a lift [m] (the last lift takes the remainder of ``height``);
@@ -150,19 +175,38 @@ def multilayer_compaction(width: float, height: float, lift: float = 0.1, n_init
     t0 = time.perf_counter()
     n_lifts = max(1, int(np.ceil(height / lift - 1e-9)))
     thick = [lift] * (n_lifts - 1) + [height - lift * (n_lifts - 1)]
-    options = dict(width=width, lift=lift, n_initial=n_initial, n_target=n_target,
-                   n_transitional=n_transitional, seed=seed, platen_speed=platen_speed,
-                   release_speed=release_speed, damping=damping, dt=dt, kn=kn, density=density,
-                   v_tol=v_tol, max_equilibrium_steps=max_equilibrium_steps, chunk=chunk,
-                   wall_void=wall_void, separators=separators, release_damping=release_damping,
-                   mix_steps=mix_steps, mix_time=mix_time, mix_lifts=mix_lifts, hold_over=hold_over, skin=skin,
-                   diameters=np.asarray(diameters, float),
-                   area_fractions=None if area_fractions is None else np.asarray(area_fractions, float),
-                   x64=bool(jnp.zeros(()).dtype == jnp.float64))
+    options = dict(
+        width=width,
+        lift=lift,
+        n_initial=n_initial,
+        n_target=n_target,
+        n_transitional=n_transitional,
+        seed=seed,
+        platen_speed=platen_speed,
+        release_speed=release_speed,
+        damping=damping,
+        dt=dt,
+        kn=kn,
+        density=density,
+        v_tol=v_tol,
+        max_equilibrium_steps=max_equilibrium_steps,
+        chunk=chunk,
+        wall_void=wall_void,
+        separators=separators,
+        release_damping=release_damping,
+        mix_steps=mix_steps,
+        mix_time=mix_time,
+        mix_lifts=mix_lifts,
+        hold_over=hold_over,
+        skin=skin,
+        diameters=np.asarray(diameters, float),
+        area_fractions=None if area_fractions is None else np.asarray(area_fractions, float),
+        x64=bool(jnp.zeros(()).dtype == jnp.float64),
+    )
     prefix = dict(kind="pembjax.samples.multilayer_compaction", version=MULTILAYER_VERSION, **options)
     key = dict(prefix, height=height)
     col = _Column(np.zeros((0, 2)), np.zeros(0), [])
-    spent = shared_time = 0.0         # wall time [s] of this sample's earlier processes / of shared lifts
+    spent = shared_time = 0.0  # wall time [s] of this sample's earlier processes / of shared lifts
     shared = 0
     if checkpoint is not None:
         found = checkpoints.load_sample(checkpoint, key, what="multilayer compaction checkpoint")
@@ -173,11 +217,11 @@ def multilayer_compaction(width: float, height: float, lift: float = 0.1, n_init
     resumed = col.done
     lstore = LiftStore(lift_store) if lift_store is not None else None
 
-    def adopt(j, found):          # the stored prefix of j lifts replaces the first col.done ones
+    def adopt(j, found):  # the stored prefix of j lifts replaces the first col.done ones
         nonlocal col, shared, shared_time
         m = found[2]
         shared += j - col.done
-        shared_time += sum(float(rec["wall_time_s"]) for rec in m["lifts"][col.done:j])
+        shared_time += sum(float(rec["wall_time_s"]) for rec in m["lifts"][col.done : j])
         col = _Column(found[0], found[1], list(m["lifts"]), int(m["steps"]), j)
 
     def elapsed():
@@ -185,9 +229,20 @@ def multilayer_compaction(width: float, height: float, lift: float = 0.1, n_init
 
     def save():
         if checkpoint is not None:
-            checkpoints.save_sample(checkpoint, key, col.pos, col.rad,
-                                    dict(lifts_done=col.done, steps=col.steps, spent=elapsed(),
-                                         lifts=col.lifts, shared=shared, shared_time=shared_time))
+            checkpoints.save_sample(
+                checkpoint,
+                key,
+                col.pos,
+                col.rad,
+                dict(
+                    lifts_done=col.done,
+                    steps=col.steps,
+                    spent=elapsed(),
+                    lifts=col.lifts,
+                    shared=shared,
+                    shared_time=shared_time,
+                ),
+            )
 
     if lstore is not None and col.done < n_lifts - 1:
         j, found = lstore.longest(prefix, n_lifts - 1, col.done + 1)
@@ -196,36 +251,67 @@ def multilayer_compaction(width: float, height: float, lift: float = 0.1, n_init
             save()
     sim = None
     for k in range(col.done, n_lifts):
-        if lstore is not None and k < n_lifts - 1:     # a full lift that other heights share
+        if lstore is not None and k < n_lifts - 1:  # a full lift that other heights share
             with lstore.claim(prefix, k + 1) as found:
-                if found is not None:                  # made by another process while this one waited
+                if found is not None:  # made by another process while this one waited
                     adopt(k + 1, found)
                     sim = None
                 else:
                     sim = _lift(k, col, thick, options)
-                    lstore.save(prefix, k + 1, col.pos, col.rad,
-                                dict(lifts_done=col.done, steps=col.steps, lifts=col.lifts))
+                    lstore.save(
+                        prefix, k + 1, col.pos, col.rad, dict(lifts_done=col.done, steps=col.steps, lifts=col.lifts)
+                    )
         else:
             sim = _lift(k, col, thick, options)
         save()
         if progress:
             rec = col.lifts[-1]
-            logger.info("[multilayer] lift %d/%d: %d disks, platen stress %.3g Pa over-compacted, %.3g Pa "
-                        "released; %d steps, %.1f s", k + 1, n_lifts, rec["n_particles"],
-                        rec["platen_stress_over"], rec["platen_stress_released"], col.steps,
-                        time.perf_counter() - t0)
-    box = _lift_box(n_lifts - 1, thick, options)        # the last lift's: the final sample's
-    if sim is None:       # every lift came from the checkpoint: the scene rebuild() would make
-        sim = CompactionScene(col.pos, col.rad, box_walls(width, box[3]), box=box, kn=kn, dt=dt, damping=damping,
-                              density=density, chunk=chunk, skin=skin)
+            logger.info(
+                "[multilayer] lift %d/%d: %d disks, platen stress %.3g Pa over-compacted, %.3g Pa "
+                "released; %d steps, %.1f s",
+                k + 1,
+                n_lifts,
+                rec["n_particles"],
+                rec["platen_stress_over"],
+                rec["platen_stress_released"],
+                col.steps,
+                time.perf_counter() - t0,
+            )
+    box = _lift_box(n_lifts - 1, thick, options)  # the last lift's: the final sample's
+    if sim is None:  # every lift came from the checkpoint: the scene rebuild() would make
+        sim = CompactionScene(
+            col.pos,
+            col.rad,
+            box_walls(width, box[3]),
+            box=box,
+            kn=kn,
+            dt=dt,
+            damping=damping,
+            density=density,
+            chunk=chunk,
+            skin=skin,
+        )
     else:
         sim.rebuild(box_walls(width, box[3]))
     sim.steps = col.steps
     n_eq, vrms = sim.equilibrate(max_equilibrium_steps, v_tol)
-    info = dict(method="multilayer", separators=separators, lifts=col.lifts, n_lifts=n_lifts,
-                final_equilibrium_steps=n_eq, final_vrms=vrms, n_initial=n_initial, n_target=n_target,
-                n_transitional=n_transitional, damping=damping, dt=dt, resumed_lifts=resumed,
-                resumed_wall_time_s=spent, shared_lifts=shared, shared_wall_time_s=shared_time)
+    info = dict(
+        method="multilayer",
+        separators=separators,
+        lifts=col.lifts,
+        n_lifts=n_lifts,
+        final_equilibrium_steps=n_eq,
+        final_vrms=vrms,
+        n_initial=n_initial,
+        n_target=n_target,
+        n_transitional=n_transitional,
+        damping=damping,
+        dt=dt,
+        resumed_lifts=resumed,
+        resumed_wall_time_s=spent,
+        shared_lifts=shared,
+        shared_wall_time_s=shared_time,
+    )
     return finish(sim, col.rad, width, height, band, wall_margin, t0 - spent, info)
 
 
@@ -248,27 +334,44 @@ def _lift(k: int, col: _Column, thick: list, o: dict) -> CompactionScene:
     # lift, the (free) top of the last
     wl = 2 * t + width * ((k == 0) + (k == n_lifts - 1))
     area_fractions = o["area_fractions"]
-    n_k = lift_count(width, t, o["n_target"], o["wall_void"], o["seed"] + 7919 * k, o["diameters"],
-                     area_fractions, wl)
+    n_k = lift_count(width, t, o["n_target"], o["wall_void"], o["seed"] + 7919 * k, o["diameters"], area_fractions, wl)
     h_gen = t * ratio
     # generation region: [base, base + h_gen] (bulk porosity ~ n_initial), a little head room
-    p_k, r_k = random_packing(width, h_gen, o["n_initial"], seed=o["seed"] + 7919 * k, origin=(0.0, base),
-                              n=n_k, diameters=o["diameters"], area_fractions=area_fractions)
+    p_k, r_k = random_packing(
+        width,
+        h_gen,
+        o["n_initial"],
+        seed=o["seed"] + 7919 * k,
+        origin=(0.0, base),
+        n=n_k,
+        diameters=o["diameters"],
+        area_fractions=area_fractions,
+    )
     pos_all = np.concatenate([col.pos, p_k])
     rad = np.concatenate([col.rad, r_k])
     walls = box_walls(width, box[3])
     for j in range(k if o["separators"] == "keep" else 0):
-        y = sum(thick[:j + 1])
+        y = sum(thick[: j + 1])
         walls.append(dict(p0=(-0.01, y), p1=(width + 0.01, y), kind="segment", name=f"sep{j}"))
     walls.append(dict(p0=(width, base + h_gen), p1=(0.0, base + h_gen), mode="velocity", name="platen"))
     damping, chunk, dt = o["damping"], o["chunk"], o["dt"]
-    sim = CompactionScene(pos_all, rad, walls, box=box, kn=o["kn"], dt=dt, damping=damping,
-                          density=o["density"], chunk=chunk, skin=o["skin"])
+    sim = CompactionScene(
+        pos_all,
+        rad,
+        walls,
+        box=box,
+        kn=o["kn"],
+        dt=dt,
+        damping=damping,
+        density=o["density"],
+        chunk=chunk,
+        skin=o["skin"],
+    )
     sim.steps = col.steps
-    if o["separators"] == "keep":      # the lift alone between its separator and the platen
-        y_g = base + float(np.sum(np.pi * r_k ** 2)) / ((1.0 - o["n_transitional"]) * width)
-    else:                              # the platen compresses every lift below it (mu = 0, g = 0)
-        y_g = float(np.sum(np.pi * rad ** 2)) / ((1.0 - o["n_transitional"]) * width)
+    if o["separators"] == "keep":  # the lift alone between its separator and the platen
+        y_g = base + float(np.sum(np.pi * r_k**2)) / ((1.0 - o["n_transitional"]) * width)
+    else:  # the platen compresses every lift below it (mu = 0, g = 0)
+        y_g = float(np.sum(np.pi * rad**2)) / ((1.0 - o["n_transitional"]) * width)
     w = sim.wall_index("platen")
     sim.platen_to("platen", y_g, o["platen_speed"])
     f_over = float(sim.state.wall_force[w, 1])
@@ -284,8 +387,17 @@ def _lift(k: int, col: _Column, thick: list, o: dict) -> CompactionScene:
         sim.advance(-(-n_mix // chunk) * chunk)
     sim.params = sim.params.replace(damping=jnp.asarray(damping, sim.params.dt.dtype))
     n_eq, vrms = sim.equilibrate(o["max_equilibrium_steps"], o["v_tol"])
-    col.lifts.append(dict(thickness=t, n_particles=n_k, y_transitional=y_g, platen_stress_over=f_over / width,
-                          platen_stress_released=float(sim.state.wall_force[w, 1]) / width,
-                          equilibrium_steps=n_eq, vrms=vrms, wall_time_s=time.perf_counter() - t0))
+    col.lifts.append(
+        dict(
+            thickness=t,
+            n_particles=n_k,
+            y_transitional=y_g,
+            platen_stress_over=f_over / width,
+            platen_stress_released=float(sim.state.wall_force[w, 1]) / width,
+            equilibrium_steps=n_eq,
+            vrms=vrms,
+            wall_time_s=time.perf_counter() - t0,
+        )
+    )
     col.pos, col.rad, col.steps, col.done = np.asarray(sim.state.pos), rad, sim.steps, k + 1
     return sim

@@ -1,4 +1,5 @@
 """Ready-made scenes built on :mod:`pembjax.dem` (each compiles only the physics it needs)."""
+
 from pembjax.scenes.pour import pour_scene
 from pembjax.study import polydisperse_radii
 

@@ -30,6 +30,7 @@ I = 1.25e-4: the c = 0 angle is then within 0.5 deg of that limit (seed 0: 23.5 
 23.8 +- 0.3 deg). ``damping_frame="absolute"`` is PFC's
 convention. ``sigma1_floor`` and ``floor_over_top_to_peak`` tell how quasi-static a run was.
 """
+
 from __future__ import annotations
 
 import logging
@@ -42,8 +43,11 @@ import numpy as np
 
 from pembjax.dem import observables
 from pembjax.dem.members import batch_mode, run_members
-from pembjax.scenes.biaxial_analysis import (friction_angle_through_origin, mohr_coulomb_fit,  # noqa: F401
-                                             unload_branch_moduli)
+from pembjax.scenes.biaxial_analysis import (
+    friction_angle_through_origin,
+    mohr_coulomb_fit,
+    unload_branch_moduli,
+)
 from pembjax.scenes.biaxial_result import BiaxialResult
 from pembjax.scenes.biaxial_walls import build_phase, observe_walls, stack_members, wall_stresses
 from pembjax.study import CONFINING_PA, DAMPING, DENSITY, DT, KN, KS, MU, POROSITY
@@ -61,20 +65,43 @@ logger = logging.getLogger("pembjax.scenes.biaxial")
 UNLOAD_RELOAD = dict(at=0.005, strain=1e-3, speed=1.0, records=10)
 
 
-def biaxial_sample(size: float = 0.2, porosity: float = POROSITY, *, seed: int = 0,
-                   **kw: Any) -> tuple[np.ndarray, np.ndarray, dict]:
+def biaxial_sample(
+    size: float = 0.2, porosity: float = POROSITY, *, seed: int = 0, **kw: Any
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """A square sample [m] at ``porosity`` by radius expansion (g = 0, mu = 0); returns (pos, radii, info)."""
     from pembjax.samples import radius_expansion
+
     return radius_expansion(size, size, n_target=porosity, seed=seed, **kw)
 
 
-def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, confining: ArrayLike = CONFINING_PA, *,
-                 kn: float = KN, ks: float = KS, mu: float = MU, wall_mu: float = 0.0, density: float = DENSITY,
-                 damping: float = DAMPING, dt: float = DT, axial_strain: float = 0.1,
-                 inertial_number: float = 1.25e-4, n_records: int = 100, consolidation_steps: int = 20000,
-                 consolidation_tol: float = 0.01, chunk: int = 2000, servo_vmax: float = 0.5, ramp_records: int = 5,
-                 damping_frame: str = "affine", members: str = "auto", progress: bool = False,
-                 unload_reload: dict | None = None, contact_dtype: str | None = None) -> BiaxialResult:
+def biaxial_test(
+    pos: ArrayLike,
+    radii: ArrayLike,
+    width: float,
+    height: float,
+    confining: ArrayLike = CONFINING_PA,
+    *,
+    kn: float = KN,
+    ks: float = KS,
+    mu: float = MU,
+    wall_mu: float = 0.0,
+    density: float = DENSITY,
+    damping: float = DAMPING,
+    dt: float = DT,
+    axial_strain: float = 0.1,
+    inertial_number: float = 1.25e-4,
+    n_records: int = 100,
+    consolidation_steps: int = 20000,
+    consolidation_tol: float = 0.01,
+    chunk: int = 2000,
+    servo_vmax: float = 0.5,
+    ramp_records: int = 5,
+    damping_frame: str = "affine",
+    members: str = "auto",
+    progress: bool = False,
+    unload_reload: dict | None = None,
+    contact_dtype: str | None = None,
+) -> BiaxialResult:
     """Run the biaxial test on a sample (pos (N,2), radii (N,) [m], occupying [0,width] x [0,height]).
 
     confining: sigma_3 values [Pa], run as one batch. axial_strain: final eps_a. Consolidation runs in
@@ -111,7 +138,7 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
         raise ValueError(f"axial_strain must be in (0, 0.5); got {axial_strain}")
     if not 0 < inertial_number <= 1e-2:
         raise ValueError(f"inertial_number must be in (0, 1e-2]; got {inertial_number}")
-    batch_mode(members)                          # refuses an unknown value before any work
+    batch_mode(members)  # refuses an unknown value before any work
     loop = None
     if unload_reload is not None:
         extra = set(unload_reload) - {"at", "strain", "speed", "records"}
@@ -119,15 +146,33 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
             raise ValueError(f"unload_reload takes at, strain, speed, records; got {sorted(extra)}")
         loop = {k: float(unload_reload.get(k, d)) for k, d in UNLOAD_RELOAD.items()}
         loop["records"] = int(loop["records"])
-        if not (0 < loop["at"] < axial_strain and 0 < loop["strain"] < loop["at"] and 0 < loop["speed"] <= 1
-                and loop["records"] >= 2 and all(np.isfinite(list(loop.values())))):
-            raise ValueError(f"unload_reload needs 0 < at < axial_strain, 0 < strain < at, 0 < speed <= 1 and "
-                             f"records >= 2; got {unload_reload}")
+        if not (
+            0 < loop["at"] < axial_strain
+            and 0 < loop["strain"] < loop["at"]
+            and 0 < loop["speed"] <= 1
+            and loop["records"] >= 2
+            and all(np.isfinite(list(loop.values())))
+        ):
+            raise ValueError(
+                f"unload_reload needs 0 < at < axial_strain, 0 < strain < at, 0 < speed <= 1 and "
+                f"records >= 2; got {unload_reload}"
+            )
     nP = len(confining)
     margin = 0.25 * max(width, height)
     box = (-margin, width + margin, -margin, height + margin)
-    kw = dict(kn=kn, ks=ks, mu=mu, wall_mu=wall_mu, density=density, damping=damping, dt=dt, box=box,
-              servo_vmax=servo_vmax, damping_frame=damping_frame, contact_dtype=contact_dtype)
+    kw = dict(
+        kn=kn,
+        ks=ks,
+        mu=mu,
+        wall_mu=wall_mu,
+        density=density,
+        damping=damping,
+        dt=dt,
+        box=box,
+        servo_vmax=servo_vmax,
+        damping_frame=damping_frame,
+        contact_dtype=contact_dtype,
+    )
     cfg_c, st, pr_c = build_phase(pos, radii, width, height, "consolidate", **kw)
     pr_c = pr_c.replace(wall_mu=jnp.full_like(pr_c.wall_mu, wall_mu))
     t0 = time.perf_counter()
@@ -150,8 +195,10 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
             break
     t_cons = time.perf_counter() - t0
     if not conv:
-        raise RuntimeError(f"consolidation did not reach sigma_3 within {consolidation_tol:.0%} in "
-                           f"{consolidation_steps} steps (last error {err:.3g}); raise consolidation_steps")
+        raise RuntimeError(
+            f"consolidation did not reach sigma_3 within {consolidation_tol:.0%} in "
+            f"{consolidation_steps} steps (last error {err:.3g}); raise consolidation_steps"
+        )
     # --- shear phase: same state, top platen now prescribed
     d_mean = float(np.mean(2 * np.asarray(radii)))
     h0 = float(np.mean(rec["top"] - rec["floor"]))
@@ -161,13 +208,23 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     every = max(1, int(round(axial_strain * h0 / (v * dt) / (n_records - 0.5 * ramp))))
     n_steps = every * n_records
     chunk_s = every * max(1, chunk // every)
-    cfg_s, _, pr_s = build_phase(pos, radii, width, height, "shear", nbr_capacity=cfg_c.nbr_capacity,
-                            cell_capacity=cfg_c.cell_capacity, pair_capacity=cfg_c.pair_capacity,
-                            wall_capacity=cfg_c.wall_capacity, **kw)
+    cfg_s, _, pr_s = build_phase(
+        pos,
+        radii,
+        width,
+        height,
+        "shear",
+        nbr_capacity=cfg_c.nbr_capacity,
+        cell_capacity=cfg_c.cell_capacity,
+        pair_capacity=cfg_c.pair_capacity,
+        wall_capacity=cfg_c.wall_capacity,
+        **kw,
+    )
     pr_s = pr_s.replace(wall_mu=jnp.full_like(pr_s.wall_mu, wall_mu))
     prs_s = stack_members(pr_s, nP).replace(
         servo_stress=jnp.asarray(np.outer(confining, [0.0, 1.0, 0.0, 1.0])),
-        wall_velocity=jnp.asarray(np.tile(np.array([[0, 0], [0, 0], [0, -v], [0, 0]], float), (nP, 1, 1))))
+        wall_velocity=jnp.asarray(np.tile(np.array([[0, 0], [0, 0], [0, -v], [0, 0]], float), (nP, 1, 1))),
+    )
     sts = sts.replace(wall_vel=jnp.zeros_like(sts.wall_vel))
     st_cons = sts
     rec0 = {k: np.asarray(v_) for k, v_ in jax.vmap(observe_walls)(sts).items()}
@@ -178,8 +235,17 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     for k in range(ramp):
         frac = (k + 0.5) / ramp
         pr_k = prs_s.replace(wall_velocity=prs_s.wall_velocity * frac)
-        r_k = run_members(cfg_s, sts, pr_k, every, chunk=every, observe=observe_walls, observe_every=every,
-                          members=members, label="biaxial:ramp")
+        r_k = run_members(
+            cfg_s,
+            sts,
+            pr_k,
+            every,
+            chunk=every,
+            observe=observe_walls,
+            observe_every=every,
+            members=members,
+            label="biaxial:ramp",
+        )
         cfg_s, sts = r_k.config, r_k.state
         parts.append(r_k.records)
     left = n_steps - ramp * every
@@ -188,23 +254,52 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
         # loading to the loop's start (whole records; the ramp advanced at half speed), then the loop
         to_at = int(round((loop["at"] * h0 / (v * dt) + 0.5 * ramp * every) / every)) * every - ramp * every
         to_at = min(max(to_at, every), left - every)
-        res = run_members(cfg_s, sts, prs_s, to_at, chunk=chunk_s, observe=observe_walls, observe_every=every,
-                          members=members, progress=progress, label="biaxial:shear")
+        res = run_members(
+            cfg_s,
+            sts,
+            prs_s,
+            to_at,
+            chunk=chunk_s,
+            observe=observe_walls,
+            observe_every=every,
+            members=members,
+            progress=progress,
+            label="biaxial:shear",
+        )
         cfg_s, sts = res.config, res.state
         parts.append(res.records)
         i_start = 1 + sum(len(p_["top"]) for p_ in parts) - 1
         n_loop = max(1, int(round(loop["strain"] * h0 / (loop["speed"] * v * dt) / loop["records"])))
         for sgn, lab in ((-1.0, "biaxial:unload"), (1.0, "biaxial:reload")):
             pr_l = prs_s.replace(wall_velocity=prs_s.wall_velocity * (sgn * loop["speed"]))
-            r_l = run_members(cfg_s, sts, pr_l, n_loop * loop["records"], chunk=n_loop * loop["records"],
-                              observe=observe_walls, observe_every=n_loop, members=members, label=lab)
+            r_l = run_members(
+                cfg_s,
+                sts,
+                pr_l,
+                n_loop * loop["records"],
+                chunk=n_loop * loop["records"],
+                observe=observe_walls,
+                observe_every=n_loop,
+                members=members,
+                label=lab,
+            )
             cfg_s, sts = r_l.config, r_l.state
             parts.append(r_l.records)
         loop_idx = (i_start, i_start + loop["records"], i_start + 2 * loop["records"])
         left -= to_at
         n_steps += 2 * n_loop * loop["records"]
-    res = run_members(cfg_s, sts, prs_s, left, chunk=chunk_s, observe=observe_walls,
-                      observe_every=every, members=members, progress=progress, label="biaxial:shear")
+    res = run_members(
+        cfg_s,
+        sts,
+        prs_s,
+        left,
+        chunk=chunk_s,
+        observe=observe_walls,
+        observe_every=every,
+        members=members,
+        progress=progress,
+        label="biaxial:shear",
+    )
     parts.append(res.records)
     t_shear = time.perf_counter() - t1
     rec = {k: np.concatenate([rec0[k][None]] + [p_[k] for p_ in parts], axis=0).T for k in rec0}  # (P, R+1)
@@ -216,10 +311,22 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     ur = None
     if loop_idx is not None:
         i0, it, i1 = loop_idx
-        mods = np.array([unload_branch_moduli(eps_a[k, i0:it + 1], q[k, i0:it + 1], 1 - w[k, i0:it + 1] / w0[k, 0])
-                         for k in range(nP)])
-        ur = dict(modulus=mods[:, 0], poisson=mods[:, 1], at=loop["at"], strain=loop["strain"],
-                  speed=loop["speed"], start=i0, turn=it, end=i1)
+        mods = np.array(
+            [
+                unload_branch_moduli(eps_a[k, i0 : it + 1], q[k, i0 : it + 1], 1 - w[k, i0 : it + 1] / w0[k, 0])
+                for k in range(nP)
+            ]
+        )
+        ur = dict(
+            modulus=mods[:, 0],
+            poisson=mods[:, 1],
+            at=loop["at"],
+            strain=loop["strain"],
+            speed=loop["speed"],
+            start=i0,
+            turn=it,
+            end=i1,
+        )
     ip = np.argmax(q, axis=1)
     rows = np.arange(nP)
     peak_q = q[rows, ip]
@@ -233,7 +340,7 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     for k in range(nP):
         half = 0.5 * peak_q[k]
         j = int(np.argmax(q[k] >= half))
-        e = np.interp(half, q[k, :j + 1], eps_a[k, :j + 1]) if j > 0 else eps_a[k, 1]
+        e = np.interp(half, q[k, : j + 1], eps_a[k, : j + 1]) if j > 0 else eps_a[k, 1]
         e50[k] = half / max(e, 1e-12)
     phi, phi_se, c, c_se = mohr_coulomb_fit(s1p, s3p)
     phi0, phi0_se = friction_angle_through_origin(s1p, s3p)
@@ -246,17 +353,38 @@ def biaxial_test(pos: ArrayLike, radii: ArrayLike, width: float, height: float, 
     por0 = observables.porosity(np.asarray(st0.pos), r0, (x0c + inset, x1c - inset, y0c + inset, y1c - inset))
     inertial = (v / h0) * d_mean / np.sqrt(confining / density)
     s1f = rec["f_floor"] / w
-    to_peak = np.array([s1f[k, 1:ip[k] + 1].mean() / s1[k, 1:ip[k] + 1].mean() if ip[k] > 0 else np.nan
-                        for k in range(nP)])
+    to_peak = np.array(
+        [s1f[k, 1 : ip[k] + 1].mean() / s1[k, 1 : ip[k] + 1].mean() if ip[k] > 0 else np.nan for k in range(nP)]
+    )
     return BiaxialResult(
-        confining=confining, axial_strain=eps_a, volumetric_strain=eps_v, sigma1=s1, sigma3=s3, q=q,
-        peak_q=peak_q, peak_friction_angle_deg=phi_peak, residual_q=residual, initial_modulus=e50,
-        friction_angle_deg=phi0, friction_angle_se_deg=phi0_se, mohr_coulomb_friction_angle_deg=phi,
-        mohr_coulomb_friction_angle_se_deg=phi_se, cohesion_pa=c, cohesion_se_pa=c_se,
-        porosity=por0, platen_speed=float(v), inertial_number=inertial, n_particles=int(len(radii)),
+        confining=confining,
+        axial_strain=eps_a,
+        volumetric_strain=eps_v,
+        sigma1=s1,
+        sigma3=s3,
+        q=q,
+        peak_q=peak_q,
+        peak_friction_angle_deg=phi_peak,
+        residual_q=residual,
+        initial_modulus=e50,
+        friction_angle_deg=phi0,
+        friction_angle_se_deg=phi0_se,
+        mohr_coulomb_friction_angle_deg=phi,
+        mohr_coulomb_friction_angle_se_deg=phi_se,
+        cohesion_pa=c,
+        cohesion_se_pa=c_se,
+        porosity=por0,
+        platen_speed=float(v),
+        inertial_number=inertial,
+        n_particles=int(len(radii)),
         steps={"consolidation": done, "shear": n_steps},
-        wall_time_s={"consolidation": t_cons, "shear": t_shear}, residual_friction_angle_deg=phi_res,
-        sigma1_floor=s1f, floor_over_top_to_peak=to_peak, damping_frame=damping_frame, unload_reload=ur)
+        wall_time_s={"consolidation": t_cons, "shear": t_shear},
+        residual_friction_angle_deg=phi_res,
+        sigma1_floor=s1f,
+        floor_over_top_to_peak=to_peak,
+        damping_frame=damping_frame,
+        unload_reload=ur,
+    )
 
 
 def _member(tree, b):

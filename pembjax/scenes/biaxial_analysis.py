@@ -3,6 +3,7 @@ and the elastic moduli of an unload-reload loop's unloading branch. Used by
 :mod:`pembjax.scenes.biaxial` (which re-exports them) and usable on any records, e.g. a laboratory's.
 Stresses in Pa, compression positive.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -37,7 +38,7 @@ def mohr_coulomb_fit(sigma1: ArrayLike, sigma3: ArrayLike) -> tuple[float, float
         # c = a / cos(phi(b)): first-order propagation
         dc_da = 1 / np.cos(phi)
         dc_db = a * np.sin(phi) / np.cos(phi) ** 2 / np.sqrt(max(1 - b * b, 1e-30))
-        se_c = np.sqrt(dc_da ** 2 * cov[0, 0] + dc_db ** 2 * cov[1, 1] + 2 * dc_da * dc_db * cov[0, 1])
+        se_c = np.sqrt(dc_da**2 * cov[0, 0] + dc_db**2 * cov[1, 1] + 2 * dc_da * dc_db * cov[0, 1])
     else:
         se_phi = se_c = float("nan")
     return float(np.degrees(phi)), float(np.degrees(se_phi)), float(c), float(se_c)

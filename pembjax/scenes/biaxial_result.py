@@ -2,6 +2,7 @@
 its curves and derived values (SI units, compression positive) with their JSON form, and :func:`monotonic`,
 its curves without the unload-reload loop. numpy only.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -16,6 +17,7 @@ class BiaxialResult:
 
     Arrays with two axes are (confining stress, record).
     """
+
     confining: np.ndarray
     axial_strain: np.ndarray
     volumetric_strain: np.ndarray
@@ -25,7 +27,7 @@ class BiaxialResult:
     peak_q: np.ndarray
     peak_friction_angle_deg: np.ndarray
     residual_q: np.ndarray
-    initial_modulus: np.ndarray          # E50 = (q_peak / 2) / eps_a at q_peak / 2 [Pa]
+    initial_modulus: np.ndarray  # E50 = (q_peak / 2) / eps_a at q_peak / 2 [Pa]
     # the study's friction angle: eq. 4 with c = 0, the envelope through the origin over the peak states
     friction_angle_deg: float
     friction_angle_se_deg: float
@@ -73,4 +75,4 @@ def monotonic(res: BiaxialResult, name: str = "q") -> np.ndarray:
     if not res.unload_reload:
         return a
     i0, i1 = int(res.unload_reload["start"]), int(res.unload_reload["end"])
-    return np.concatenate([a[:, :i0 + 1], a[:, i1 + 1:]], axis=1)
+    return np.concatenate([a[:, : i0 + 1], a[:, i1 + 1 :]], axis=1)

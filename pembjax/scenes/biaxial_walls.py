@@ -8,6 +8,7 @@ batch axis; :func:`observe_walls` records the walls' positions and forces of a s
 thickness, compression positive). Used by :func:`pembjax.scenes.biaxial.biaxial_test` and by the
 calibration's forward model (:mod:`pembjax.calibrate.forward`).
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
@@ -30,8 +31,9 @@ def _walls(scene, width, height, phase):
     scene.add_wall((0.0, 0.0), (width, 0.0), kind="plane", name="floor")
     scene.add_wall((width, 0.0), (width, height), name="right", **servo_side)
     if phase == "consolidate":
-        scene.add_wall((width, height), (0.0, height), kind="plane", mode="servo",
-                       servo_length_walls=(RIGHT, LEFT), name="top")
+        scene.add_wall(
+            (width, height), (0.0, height), kind="plane", mode="servo", servo_length_walls=(RIGHT, LEFT), name="top"
+        )
     else:
         scene.add_wall((width, height), (0.0, height), kind="plane", mode="velocity", name="top")
     scene.add_wall((0.0, height), (0.0, 0.0), name="left", **servo_side)
@@ -40,11 +42,29 @@ def _walls(scene, width, height, phase):
 DAMPING_FRAMES = {"affine": (LEFT, RIGHT, FLOOR, TOP), "absolute": None}
 
 
-def build_phase(pos: ArrayLike, radii: ArrayLike, width: float, height: float, phase: str, *, kn: float, ks: float,
-                mu: float, wall_mu: float, density: float, damping: float, dt: float, box: tuple, servo_vmax: float,
-                nbr_capacity: int | None = None, cell_capacity: int | None = None,
-                pair_capacity: int | None = None, wall_capacity: int | None = None,
-                damping_frame: str = "absolute", contact_dtype: str | None = None) -> tuple[Config, State, Params]:
+def build_phase(
+    pos: ArrayLike,
+    radii: ArrayLike,
+    width: float,
+    height: float,
+    phase: str,
+    *,
+    kn: float,
+    ks: float,
+    mu: float,
+    wall_mu: float,
+    density: float,
+    damping: float,
+    dt: float,
+    box: tuple,
+    servo_vmax: float,
+    nbr_capacity: int | None = None,
+    cell_capacity: int | None = None,
+    pair_capacity: int | None = None,
+    wall_capacity: int | None = None,
+    damping_frame: str = "absolute",
+    contact_dtype: str | None = None,
+) -> tuple[Config, State, Params]:
     """The engine's ``(config, state, params)`` of one sample in one phase of the biaxial test.
 
     ``pos`` (N, 2), ``radii`` (N,) [m] fill 0 <= x <= width, 0 <= y <= height; ``phase`` is
@@ -64,10 +84,23 @@ def build_phase(pos: ArrayLike, radii: ArrayLike, width: float, height: float, p
         raise ValueError(f"damping_frame must be one of {sorted(DAMPING_FRAMES)}; got {damping_frame!r}")
     sc = dem.Scene(pos, radii, density=density)
     _walls(sc, width, height, phase)
-    return sc.build(kn=kn, ks=ks, mu=mu, damping=damping, gravity=None, dt=dt, box=box,
-                    servo_vmax=servo_vmax, nbr_capacity=nbr_capacity, cell_capacity=cell_capacity,
-                    pair_capacity=pair_capacity, wall_capacity=wall_capacity,
-                    max_overlap=0.5, damping_frame=DAMPING_FRAMES[damping_frame], contact_dtype=contact_dtype)
+    return sc.build(
+        kn=kn,
+        ks=ks,
+        mu=mu,
+        damping=damping,
+        gravity=None,
+        dt=dt,
+        box=box,
+        servo_vmax=servo_vmax,
+        nbr_capacity=nbr_capacity,
+        cell_capacity=cell_capacity,
+        pair_capacity=pair_capacity,
+        wall_capacity=wall_capacity,
+        max_overlap=0.5,
+        damping_frame=DAMPING_FRAMES[damping_frame],
+        contact_dtype=contact_dtype,
+    )
 
 
 def stack_members(tree: Any, n: int) -> Any:
@@ -80,10 +113,16 @@ def observe_walls(s: State) -> dict:
     [m] and the compressive wall forces ``f_top``, ``f_floor``, ``f_right``, ``f_left`` [N/m] (unit
     thickness, compression positive). Traceable (an ``observe`` for :func:`pembjax.dem.run`; vmap it for a
     batch)."""
-    return dict(top=s.wall_p0[TOP, 1], floor=s.wall_p0[FLOOR, 1], right=s.wall_p0[RIGHT, 0],
-                left=s.wall_p0[LEFT, 0], f_top=s.wall_force[TOP, 1], f_floor=-s.wall_force[FLOOR, 1],
-                f_right=s.wall_force[RIGHT, 0],
-                f_left=-s.wall_force[LEFT, 0])
+    return dict(
+        top=s.wall_p0[TOP, 1],
+        floor=s.wall_p0[FLOOR, 1],
+        right=s.wall_p0[RIGHT, 0],
+        left=s.wall_p0[LEFT, 0],
+        f_top=s.wall_force[TOP, 1],
+        f_floor=-s.wall_force[FLOOR, 1],
+        f_right=s.wall_force[RIGHT, 0],
+        f_left=-s.wall_force[LEFT, 0],
+    )
 
 
 def wall_stresses(rec: dict) -> tuple[Any, Any, Any, Any]:

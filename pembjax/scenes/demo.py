@@ -13,6 +13,7 @@ Timing keys of the summary: ``wall_time_s`` is the whole ``dem.run`` (JAX's comp
 (``rate_excludes_compile`` true; false, and the rate over the whole wall time, on a JAX without compile
 events, where ``compile_s`` is null). ``cores`` lists the CPU cores the process ran on (``--cpus``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,16 +25,25 @@ from typing import Any
 import numpy as np
 
 from pembjax import atomic
-from pembjax.cli_common import (add_output_options, check_args, check_memory, float_in, int_in, positive_float,
-                                prepare_out, save_outputs)
+from pembjax.cli_common import (
+    add_output_options,
+    check_args,
+    check_memory,
+    float_in,
+    int_in,
+    positive_float,
+    prepare_out,
+    save_outputs,
+)
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
 from pembjax.runtime.compile_timer import CompileTimer
 
 logger = logging.getLogger("pembjax.demo")
 
 #: option checks, applied before any work (one line naming the option, exit status 2)
-CHECKS = dict(n=int_in(1), time=positive_float("s"), width=float_in(0.02, unit="m"), seed=int_in(0, 2**32 - 1),
-              chunk=int_in(1))
+CHECKS = dict(
+    n=int_in(1), time=positive_float("s"), width=float_in(0.02, unit="m"), seed=int_in(0, 2**32 - 1), chunk=int_in(1)
+)
 
 
 def register(sub: Any) -> None:
@@ -45,7 +55,7 @@ def register(sub: Any) -> None:
     p.add_argument("--chunk", type=int, default=5000, help="time steps per compiled chunk [steps]")
     add_output_options(p, "pembjax-out/demo", json_help="print only the JSON summary")
     add_dump_options(p)
-    p.set_defaults(func=cmd_demo, cpu_policy=lambda a: int(a.n))   # disks of the scene (--cpus auto)
+    p.set_defaults(func=cmd_demo, cpu_policy=lambda a: int(a.n))  # disks of the scene (--cpus auto)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -62,21 +72,28 @@ def cmd_demo(args: argparse.Namespace) -> int:
     dt = float(pr.dt)
     n_steps = int(round(args.time / dt))
     if not args.json:
-        print(f"pembjax demo: {args.n} disks (3/4/5 mm, 1:1:1 by area), box {args.width * 1e3:.0f} mm wide,"
-              f" {n_steps} steps of {dt:.3g} s ({args.time:g} s), {dtype}")
+        print(
+            f"pembjax demo: {args.n} disks (3/4/5 mm, 1:1:1 by area), box {args.width * 1e3:.0f} mm wide,"
+            f" {n_steps} steps of {dt:.3g} s ({args.time:g} s), {dtype}"
+        )
     dumper = make_dumper(args)
     chunk = args.chunk
     if dumper is not None:
         chunk = min(chunk, dumper.every)
         if dumper.every % chunk:
-            logger.info("demo: --dump-every %d is not a multiple of the chunk (%d steps): each frame is "
-                        "written at the first chunk end at or after a multiple of %d", dumper.every, chunk,
-                        dumper.every)
+            logger.info(
+                "demo: --dump-every %d is not a multiple of the chunk (%d steps): each frame is "
+                "written at the first chunk end at or after a multiple of %d",
+                dumper.every,
+                chunk,
+                dumper.every,
+            )
         dumper.write(st)
     compile_timer = CompileTimer()
     t0 = time.perf_counter()
-    res = dem.run(cfg, st, pr, n_steps, chunk=chunk, progress=[not args.json, dumper] if dumper else not args.json,
-                  label="demo")
+    res = dem.run(
+        cfg, st, pr, n_steps, chunk=chunk, progress=[not args.json, dumper] if dumper else not args.json, label="demo"
+    )
     wall = time.perf_counter() - t0
     compile_s = compile_timer.seconds
     excludes_compile = compile_s is not None and compile_s < wall
@@ -90,22 +107,36 @@ def cmd_demo(args: argparse.Namespace) -> int:
     top = float(np.max(pos[:, 1] + r))
     window = (0.1 * args.width, 0.9 * args.width, 0.1 * top, 0.8 * top)
     summary = {
-        "scene": "pour", "n_particles": int(cfg.n), "steps": int(res.steps), "dt_s": dt,
-        "physical_time_s": res.steps * dt, "wall_time_s": round(wall, 3),
-        "compile_s": None if compile_s is None else round(compile_s, 3), "stepping_time_s": round(stepping, 3),
-        "particle_steps_per_s": cfg.n * res.steps / stepping, "rate_excludes_compile": excludes_compile,
+        "scene": "pour",
+        "n_particles": int(cfg.n),
+        "steps": int(res.steps),
+        "dt_s": dt,
+        "physical_time_s": res.steps * dt,
+        "wall_time_s": round(wall, 3),
+        "compile_s": None if compile_s is None else round(compile_s, 3),
+        "stepping_time_s": round(stepping, 3),
+        "particle_steps_per_s": cfg.n * res.steps / stepping,
+        "rate_excludes_compile": excludes_compile,
         "cores": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "precision": dtype,
-        "neighbour_capacity": int(res.config.nbr_capacity), "rebuilds": int(s.n_rebuilds),
+        "neighbour_capacity": int(res.config.nbr_capacity),
+        "rebuilds": int(s.n_rebuilds),
         "kinetic_energy_J": float(observables.kinetic_energy(s, pr.dt)),
-        "weight_N": weight, "floor_force_N": floor, "floor_force_over_weight": floor / weight,
+        "weight_N": weight,
+        "floor_force_N": floor,
+        "floor_force_over_weight": floor / weight,
         "packing_height_m": top,
         "bulk_porosity": observables.porosity(pos, r, window),
         "mean_coordination": float(np.mean(np.asarray(observables.coordination(res.config, s, True)))),
     }
     if dumper is not None:
-        summary["frames"] = {"dir": dumper.directory, "formats": list(dumper.formats), "every": dumper.every,
-                             "count": dumper.frames, "steps": [dumper.steps[0], dumper.steps[-1]]}
+        summary["frames"] = {
+            "dir": dumper.directory,
+            "formats": list(dumper.formats),
+            "every": dumper.every,
+            "count": dumper.frames,
+            "steps": [dumper.steps[0], dumper.steps[-1]],
+        }
     fig, _ = plotting.plot_packing(res.config, s, title=f"pembjax demo: {cfg.n} disks after {res.steps * dt:.2f} s")
 
     def write(folder):

@@ -1,4 +1,5 @@
 """Pour scene: polydisperse disks released from a loose jittered lattice into a box under gravity."""
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -12,9 +13,19 @@ if TYPE_CHECKING:
     from pembjax.dem.types import Config, Params, State
 
 
-def pour_scene(n: int = 2000, width: float = 0.2, *, seed: int = 0, mu: float = MU, kn: float = KN,
-               ks: float = KS, damping: float = DAMPING, dt: float = DT, density: float = DENSITY,
-               dtype: str = "float64") -> tuple[Config, State, Params]:
+def pour_scene(
+    n: int = 2000,
+    width: float = 0.2,
+    *,
+    seed: int = 0,
+    mu: float = MU,
+    kn: float = KN,
+    ks: float = KS,
+    damping: float = DAMPING,
+    dt: float = DT,
+    density: float = DENSITY,
+    dtype: str = "float64",
+) -> tuple[Config, State, Params]:
     """A box of width ``width`` [m] (floor and two side walls, particle stiffness and friction) and
     ``n`` disks of the study's 3/4/5 mm mix on a jittered lattice above the floor, at rest.
 
@@ -40,5 +51,4 @@ def pour_scene(n: int = 2000, width: float = 0.2, *, seed: int = 0, mu: float = 
     sc.add_wall((width, 0.0), (width, height), kind="plane", name="right")
     sc.add_wall((0.0, height), (0.0, 0.0), kind="plane", name="left")
     box = (-0.01, width + 0.01, -0.01, height + 0.02)
-    return sc.build(kn=kn, ks=ks, mu=mu, damping=damping, dt=dt, gravity=(0.0, -9.81), box=box,
-                    dtype=dtype)
+    return sc.build(kn=kn, ks=ks, mu=mu, damping=damping, dt=dt, gravity=(0.0, -9.81), box=box, dtype=dtype)

@@ -48,11 +48,11 @@ The package: :mod:`~pembjax.peers.lammps.deck` (input checks, data file, input s
 :func:`run_lammps`) and :mod:`~pembjax.peers.lammps.benchmark` (:func:`benchmark_lammps`); their public
 names are re-exported here (``from pembjax.peers import lammps as L; L.run_lammps(...)``).
 """
+
 from __future__ import annotations
 
 from pembjax.peers.lammps.benchmark import benchmark_lammps
 from pembjax.peers.lammps.parse import read_dump
 from pembjax.peers.lammps.run import LammpsResult, lammps_available, lammps_binary, run_lammps
 
-__all__ = ["LammpsResult", "lammps_available", "lammps_binary", "run_lammps", "benchmark_lammps",
-           "read_dump"]
+__all__ = ["LammpsResult", "lammps_available", "lammps_binary", "run_lammps", "benchmark_lammps", "read_dump"]

@@ -1,6 +1,7 @@
 """Throughput of LAMMPS on a packing (:func:`benchmark_lammps`, :mod:`pembjax.peers.lammps`): the
 median particle-steps/s of repeated single-core runs with the benchmark contact law. numpy only.
 """
+
 from __future__ import annotations
 
 import re
@@ -20,12 +21,28 @@ if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
 
-def benchmark_lammps(positions: ArrayLike, radii: ArrayLike, density: float, n_steps: int, *,
-                     velocities: ArrayLike | None = None, omegas: ArrayLike | None = None, kn_contact: float = KN,
-                     kt_contact: float = KS, mu: float = MU, dt: float = DT, gravity: float = GRAVITY,
-                     walls: str | Mapping | None = "box", gamma_n: float = 1.0e3, box: tuple | None = None,
-                     repeats: int = 3, warmup_steps: int = 0, return_details: bool = False, pin: bool = True,
-                     skin: float = 0.001) -> dict | float:
+def benchmark_lammps(
+    positions: ArrayLike,
+    radii: ArrayLike,
+    density: float,
+    n_steps: int,
+    *,
+    velocities: ArrayLike | None = None,
+    omegas: ArrayLike | None = None,
+    kn_contact: float = KN,
+    kt_contact: float = KS,
+    mu: float = MU,
+    dt: float = DT,
+    gravity: float = GRAVITY,
+    walls: str | Mapping | None = "box",
+    gamma_n: float = 1.0e3,
+    box: tuple | None = None,
+    repeats: int = 3,
+    warmup_steps: int = 0,
+    return_details: bool = False,
+    pin: bool = True,
+    skin: float = 0.001,
+) -> dict | float:
     """Throughput of LAMMPS [particle-steps/s] on one packing: median over ``repeats`` runs.
 
     Follows ``shared/peers/lammps/README.md`` / ``in.bench``: one rank, one thread
@@ -42,15 +59,32 @@ def benchmark_lammps(positions: ArrayLike, radii: ArrayLike, density: float, n_s
     pos = np.asarray(positions, dtype=np.float64)
     rad = np.asarray(radii, dtype=np.float64)
     if box is None:
-        box = (float((pos[:, 0] - rad).min()), float((pos[:, 0] + rad).max()),
-               float((pos[:, 1] - rad).min()), float((pos[:, 1] + rad).max()) + 0.01)
+        box = (
+            float((pos[:, 0] - rad).min()),
+            float((pos[:, 0] + rad).max()),
+            float((pos[:, 1] - rad).min()),
+            float((pos[:, 1] + rad).max()) + 0.01,
+        )
     if isinstance(walls, str) and walls == "box":
         walls = {"xplane": (box[0], box[1]), "yplane": (box[2], None)}
     if int(repeats) < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats!r}")
-    kw = dict(velocities=velocities, omegas=omegas, kn_contact=kn_contact, kt_contact=kt_contact, mu=mu,
-              dt=dt, gravity=gravity, walls=walls, gamma_n=gamma_n, box=box, timing_only=True, threads=1,
-              skin=skin, _pin_core=0 if pin else None)
+    kw = dict(
+        velocities=velocities,
+        omegas=omegas,
+        kn_contact=kn_contact,
+        kt_contact=kt_contact,
+        mu=mu,
+        dt=dt,
+        gravity=gravity,
+        walls=walls,
+        gamma_n=gamma_n,
+        box=box,
+        timing_only=True,
+        threads=1,
+        skin=skin,
+        _pin_core=0 if pin else None,
+    )
     loops, walls_s, walls0, cpu = [], [], [], []
     wd = Path(tempfile.mkdtemp(prefix="pembjax_lmpbench_"))
     try:
@@ -73,8 +107,17 @@ def benchmark_lammps(positions: ArrayLike, radii: ArrayLike, density: float, n_s
         return med
     diff = [a - b for a, b in zip(walls_s, walls0)]
     # cpu_use_percent: LAMMPS's own "% CPU use" of each timed run; well below 100 means the core was shared
-    return dict(particle_steps_per_s=med, rates=rates, loop_times_s=loops, cpu_use_percent=cpu,
-                wall_s=walls_s, wall0_s=walls0,
-                differential_particle_steps_per_s=float(statistics.median(
-                    [n * int(n_steps) / d for d in diff if d > 0])) if any(d > 0 for d in diff) else None,
-                n_atoms=n, n_steps=int(n_steps), lammps=lammps_binary())
+    return dict(
+        particle_steps_per_s=med,
+        rates=rates,
+        loop_times_s=loops,
+        cpu_use_percent=cpu,
+        wall_s=walls_s,
+        wall0_s=walls0,
+        differential_particle_steps_per_s=float(statistics.median([n * int(n_steps) / d for d in diff if d > 0]))
+        if any(d > 0 for d in diff)
+        else None,
+        n_atoms=n,
+        n_steps=int(n_steps),
+        lammps=lammps_binary(),
+    )

@@ -2,6 +2,7 @@
 naming the parameter), the walls, the default box, the data file (``data.pembjax``) and the input
 script (``in.pembjax``). numpy only. Units SI (m, kg/m^3, N/m, s).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -12,8 +13,8 @@ import numpy as np
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
-FMT = "%.17g"    #: float format of the dumps LAMMPS writes (round-trips float64)
-ZSLAB = 0.001    #: half thickness of the thin periodic z slab [m] (as in shared/peers/lammps/in.bench)
+FMT = "%.17g"  #: float format of the dumps LAMMPS writes (round-trips float64)
+ZSLAB = 0.001  #: half thickness of the thin periodic z slab [m] (as in shared/peers/lammps/in.bench)
 
 
 def as_float(name: str, value: Any) -> float:
@@ -27,9 +28,21 @@ def as_float(name: str, value: Any) -> float:
     return v
 
 
-def validate(positions: ArrayLike, radii: ArrayLike, density: float, velocities: ArrayLike | None,
-             omegas: ArrayLike | None, kn: float, kt: float, mu: float, dt: float, n_steps: int, gravity: float,
-             gamma_n: float, gamma_t: float | None) -> tuple:
+def validate(
+    positions: ArrayLike,
+    radii: ArrayLike,
+    density: float,
+    velocities: ArrayLike | None,
+    omegas: ArrayLike | None,
+    kn: float,
+    kt: float,
+    mu: float,
+    dt: float,
+    n_steps: int,
+    gravity: float,
+    gamma_n: float,
+    gamma_t: float | None,
+) -> tuple:
     """The checked inputs of :func:`pembjax.peers.lammps.run_lammps` as float64 arrays and floats:
     ``(pos, rad, rho, vel, om, kn, kt, mu, dt, n_steps, gravity, gamma_n, gamma_t)``; ValueError names a
     bad one."""
@@ -127,18 +140,26 @@ def default_box(pos: np.ndarray, rad: np.ndarray, walls: list) -> tuple:
     return (float(lo[0] - pad), float(hi[0] + pad), float(lo[1] - pad), float(hi[1] + pad))
 
 
-def write_data(path: str | Path, pos: np.ndarray, rad: np.ndarray, rho: float, vel: np.ndarray, om: np.ndarray,
-               box: tuple) -> None:
+def write_data(
+    path: str | Path, pos: np.ndarray, rad: np.ndarray, rho: float, vel: np.ndarray, om: np.ndarray, box: tuple
+) -> None:
     """The LAMMPS data file (atom_style sphere, ids 1..N in input order, velocities) at ``path``."""
     n = len(rad)
-    lines = ["LAMMPS data file written by pembjax.peers.lammps (atom_style sphere, dimension 2)", "",
-             f"{n} atoms", "1 atom types", "",
-             f"{box[0]:.17g} {box[1]:.17g} xlo xhi",
-             f"{box[2]:.17g} {box[3]:.17g} ylo yhi",
-             f"{-ZSLAB:.17g} {ZSLAB:.17g} zlo zhi", "",
-             # density column: LAMMPS 2021 turns it into 4/3 pi r^3 rho even in 2D; the disk mass is
-             # reset by 'set group all density/disc' in the input script.
-             "Atoms # sphere", ""]
+    lines = [
+        "LAMMPS data file written by pembjax.peers.lammps (atom_style sphere, dimension 2)",
+        "",
+        f"{n} atoms",
+        "1 atom types",
+        "",
+        f"{box[0]:.17g} {box[1]:.17g} xlo xhi",
+        f"{box[2]:.17g} {box[3]:.17g} ylo yhi",
+        f"{-ZSLAB:.17g} {ZSLAB:.17g} zlo zhi",
+        "",
+        # density column: LAMMPS 2021 turns it into 4/3 pi r^3 rho even in 2D; the disk mass is
+        # reset by 'set group all density/disc' in the input script.
+        "Atoms # sphere",
+        "",
+    ]
     diam = 2.0 * rad  # exact in binary: radius = 0.5 * diameter is recovered bit for bit
     for i in range(n):
         lines.append(f"{i + 1} 1 {diam[i]:.17g} {rho:.17g} {pos[i, 0]:.17g} {pos[i, 1]:.17g} 0")
@@ -153,9 +174,26 @@ def num(v: float | None) -> str:
     return "NULL" if v is None else f"{v:.17g}"
 
 
-def input_script(*, rho: float, kn: float, kt: float, mu: float, dt: float, n_steps: int, gravity: float, walls: list,
-                 gamma_n: float, gamma_t: float | None, dampflag: int | bool, box_given: bool, dump_every: int,
-                 timing_only: bool, skin: float, atom_sort: bool, thermo_every: int) -> str:
+def input_script(
+    *,
+    rho: float,
+    kn: float,
+    kt: float,
+    mu: float,
+    dt: float,
+    n_steps: int,
+    gravity: float,
+    walls: list,
+    gamma_n: float,
+    gamma_t: float | None,
+    dampflag: int | bool,
+    box_given: bool,
+    dump_every: int,
+    timing_only: bool,
+    skin: float,
+    atom_sort: bool,
+    thermo_every: int,
+) -> str:
     """The text of the LAMMPS input script (the physics of shared/peers/lammps/in.bench)."""
     gran = f"{kn:.17g} {kt:.17g} {gamma_n:.17g} {num(gamma_t)} {mu:.17g} {int(dampflag)}"
     bnd = "f f p" if box_given else "fm fm p"
@@ -189,15 +227,20 @@ def input_script(*, rho: float, kn: float, kt: float, mu: float, dt: float, n_st
     if timing_only:
         s += ["thermo_style    custom step atoms", f"thermo          {max(int(thermo_every), 0)}"]
     else:
-        s += ["thermo_style    custom step atoms ke", f"thermo          {max(int(thermo_every), 0)}",
-              "thermo_modify   norm no"]
+        s += [
+            "thermo_style    custom step atoms ke",
+            f"thermo          {max(int(thermo_every), 0)}",
+            "thermo_modify   norm no",
+        ]
     if dump_every and not timing_only:
-        s += [f"dump            traj all custom {int(dump_every)} traj.dump id x y vx vy omegaz",
-              f"dump_modify     traj format float {FMT} sort id"]
+        s += [
+            f"dump            traj all custom {int(dump_every)} traj.dump id x y vx vy omegaz",
+            f"dump_modify     traj format float {FMT} sort id",
+        ]
     s.append(f"run             {int(n_steps)}")
     if not timing_only:
-        s.append("write_dump      all custom final.dump id mass radius x y vx vy omegaz fx fy tqz "
-                 f"modify format float {FMT} sort id")
+        s.append(
+            "write_dump      all custom final.dump id mass radius x y vx vy omegaz fx fy tqz "
+            f"modify format float {FMT} sort id"
+        )
     return "\n".join(s) + "\n"
-
-

@@ -2,6 +2,7 @@
 "Loop time" line of the log (:func:`parse_loop`) and the input order of a dump's atoms
 (:func:`ordered`). numpy only.
 """
+
 from __future__ import annotations
 
 import re
@@ -26,7 +27,7 @@ def read_dump(path: str | Path) -> list:
         while not lines[j].startswith("ITEM: ATOMS"):
             j += 1
         cols = lines[j].split()[2:]
-        data = np.array([[float(v) for v in ln.split()] for ln in lines[j + 1:j + 1 + n]]).reshape(n, len(cols))
+        data = np.array([[float(v) for v in ln.split()] for ln in lines[j + 1 : j + 1 + n]]).reshape(n, len(cols))
         frames.append((step, {c: data[:, i] for i, c in enumerate(cols)}))
         k = j + 1 + n
     return frames
@@ -50,4 +51,3 @@ def ordered(cols: dict, n: int) -> np.ndarray:
     if ids.shape != (n,) or not np.array_equal(np.sort(ids), np.arange(1, n + 1)):
         raise RuntimeError(f"LAMMPS dump does not hold atoms 1..{n} (atoms lost?)")
     return np.argsort(ids)
-

@@ -2,6 +2,7 @@
 (:func:`run_lammps`: writes the deck of :mod:`~pembjax.peers.lammps.deck`, runs ``lmp``, reads the
 final state back with :mod:`~pembjax.peers.lammps.parse`) and its :class:`LammpsResult`. numpy only.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -39,21 +40,20 @@ def lammps_available() -> bool:
 class LammpsResult:
     """Final state of a LAMMPS run, arrays in the input order (atom ids 1..N)."""
 
-    positions: np.ndarray          # (N, 2) [m]
-    velocities: np.ndarray         # (N, 2) [m/s]
-    omegas: np.ndarray             # (N,) [rad/s], z component
-    loop_time_s: float             # LAMMPS "Loop time of X on ..." of the run
+    positions: np.ndarray  # (N, 2) [m]
+    velocities: np.ndarray  # (N, 2) [m/s]
+    omegas: np.ndarray  # (N,) [rad/s], z component
+    loop_time_s: float  # LAMMPS "Loop time of X on ..." of the run
     n_steps: int
     n_atoms: int
-    particle_steps_per_s: float    # n_atoms * n_steps / loop_time_s
+    particle_steps_per_s: float  # n_atoms * n_steps / loop_time_s
     log_text: str
-    masses: Optional[np.ndarray] = None    # (N,) [kg] as LAMMPS holds them
-    forces: Optional[np.ndarray] = None    # (N, 2) [N] last force evaluation (at x(n), v(n-1/2))
-    torques: Optional[np.ndarray] = None   # (N,) [N m] idem, z component
-    trajectory: Optional[dict] = None      # dump_every > 0: steps (F,), positions (F,N,2), velocities, omegas
+    masses: Optional[np.ndarray] = None  # (N,) [kg] as LAMMPS holds them
+    forces: Optional[np.ndarray] = None  # (N, 2) [N] last force evaluation (at x(n), v(n-1/2))
+    torques: Optional[np.ndarray] = None  # (N,) [N m] idem, z component
+    trajectory: Optional[dict] = None  # dump_every > 0: steps (F,), positions (F,N,2), velocities, omegas
     input_script: str = ""
-    workdir: Optional[str] = None          # kept only with keep_files=True
-
+    workdir: Optional[str] = None  # kept only with keep_files=True
 
 
 def run_lmp(wd: str | Path, threads: int, pin_core: Optional[int] = None, extra_args: Sequence[str] = ()) -> tuple:
@@ -74,18 +74,41 @@ def run_lmp(wd: str | Path, threads: int, pin_core: Optional[int] = None, extra_
     log_text = log_path.read_text(errors="replace") if log_path.exists() else ""
     if proc.returncode != 0 or "ERROR" in log_text:
         tail = "\n".join(log_text.splitlines()[-40:])
-        raise RuntimeError(f"LAMMPS failed (exit code {proc.returncode}) in {wd}.\n--- log tail ---\n{tail}\n"
-                           f"--- stdout/stderr tail ---\n{(proc.stdout or '')[-1500:]}{(proc.stderr or '')[-1500:]}")
+        raise RuntimeError(
+            f"LAMMPS failed (exit code {proc.returncode}) in {wd}.\n--- log tail ---\n{tail}\n"
+            f"--- stdout/stderr tail ---\n{(proc.stdout or '')[-1500:]}{(proc.stderr or '')[-1500:]}"
+        )
     return log_text, wall
 
 
-def run_lammps(positions: ArrayLike, radii: ArrayLike, density: float, *, velocities: ArrayLike | None = None,
-               omegas: ArrayLike | None = None, kn_contact: float, kt_contact: float, mu: float, dt: float,
-               n_steps: int, gravity: float = 0.0, walls: Mapping | None = None, gamma_n: float = 0.0,
-               gamma_t: float | None = None, dampflag: int = 1, box: tuple | None = None, dump_every: int = 0,
-               timing_only: bool = False, workdir: str | None = None, keep_files: bool = False, threads: int = 1,
-               skin: float = 0.001, atom_sort: bool = True, thermo_every: int = 0,
-               _pin_core: int | None = None) -> LammpsResult:
+def run_lammps(
+    positions: ArrayLike,
+    radii: ArrayLike,
+    density: float,
+    *,
+    velocities: ArrayLike | None = None,
+    omegas: ArrayLike | None = None,
+    kn_contact: float,
+    kt_contact: float,
+    mu: float,
+    dt: float,
+    n_steps: int,
+    gravity: float = 0.0,
+    walls: Mapping | None = None,
+    gamma_n: float = 0.0,
+    gamma_t: float | None = None,
+    dampflag: int = 1,
+    box: tuple | None = None,
+    dump_every: int = 0,
+    timing_only: bool = False,
+    workdir: str | None = None,
+    keep_files: bool = False,
+    threads: int = 1,
+    skin: float = 0.001,
+    atom_sort: bool = True,
+    thermo_every: int = 0,
+    _pin_core: int | None = None,
+) -> LammpsResult:
     """Run ``n_steps`` velocity-Verlet steps of the 2D disk DEM in LAMMPS and return the final state.
 
     Parameters
@@ -112,8 +135,20 @@ def run_lammps(positions: ArrayLike, radii: ArrayLike, density: float, *, veloci
     when LAMMPS fails.
     """
     pos, rad, rho, vel, om, kn, kt, mu, dt, n_steps, g, gn, gt = validate(
-        positions, radii, density, velocities, omegas, kn_contact, kt_contact, mu, dt, n_steps, gravity,
-        gamma_n, gamma_t)
+        positions,
+        radii,
+        density,
+        velocities,
+        omegas,
+        kn_contact,
+        kt_contact,
+        mu,
+        dt,
+        n_steps,
+        gravity,
+        gamma_n,
+        gamma_t,
+    )
     if dampflag not in (0, 1):
         raise ValueError(f"dampflag must be 0 or 1, got {dampflag!r}")
     if int(threads) < 1:
@@ -135,16 +170,30 @@ def run_lammps(positions: ArrayLike, radii: ArrayLike, density: float, *, veloci
             raise ValueError("box must be (xlo, xhi, ylo, yhi)") from None
         if len(box_t) != 4 or not (box_t[0] < box_t[1] and box_t[2] < box_t[3]):
             raise ValueError(f"box must be (xlo, xhi, ylo, yhi) with xlo < xhi, ylo < yhi, got {box!r}")
-        inside = ((pos[:, 0] >= box_t[0]) & (pos[:, 0] < box_t[1]) & (pos[:, 1] >= box_t[2])
-                  & (pos[:, 1] < box_t[3]))
+        inside = (pos[:, 0] >= box_t[0]) & (pos[:, 0] < box_t[1]) & (pos[:, 1] >= box_t[2]) & (pos[:, 1] < box_t[3])
         if not np.all(inside):
             raise ValueError(f"box {box_t} does not contain all positions ({np.sum(~inside)} outside)")
         box_given = True
 
-    script = input_script(rho=rho, kn=kn, kt=kt, mu=mu, dt=dt, n_steps=n_steps, gravity=g, walls=wl,
-                          gamma_n=gn, gamma_t=gt, dampflag=dampflag, box_given=box_given,
-                          dump_every=int(dump_every), timing_only=timing_only, skin=skin,
-                          atom_sort=atom_sort, thermo_every=thermo_every)
+    script = input_script(
+        rho=rho,
+        kn=kn,
+        kt=kt,
+        mu=mu,
+        dt=dt,
+        n_steps=n_steps,
+        gravity=g,
+        walls=wl,
+        gamma_n=gn,
+        gamma_t=gt,
+        dampflag=dampflag,
+        box_given=box_given,
+        dump_every=int(dump_every),
+        timing_only=timing_only,
+        skin=skin,
+        atom_sort=atom_sort,
+        thermo_every=thermo_every,
+    )
     if workdir is None:
         wd = Path(tempfile.mkdtemp(prefix="pembjax_lmp_"))
         remove = not keep_files
@@ -159,13 +208,20 @@ def run_lammps(positions: ArrayLike, radii: ArrayLike, density: float, *, veloci
         loop, steps, natoms = parse_loop(log_text)
         if natoms != n:
             raise RuntimeError(f"LAMMPS ran with {natoms} atoms, expected {n}:\n" + log_text[-2000:])
-        res = LammpsResult(positions=None, velocities=None, omegas=None, loop_time_s=loop, n_steps=steps,
-                           n_atoms=natoms,
-                           particle_steps_per_s=(natoms * steps / loop) if loop > 0 else float("inf"),
-                           log_text=log_text, input_script=script,
-                           workdir=str(wd) if not remove else None)
+        res = LammpsResult(
+            positions=None,
+            velocities=None,
+            omegas=None,
+            loop_time_s=loop,
+            n_steps=steps,
+            n_atoms=natoms,
+            particle_steps_per_s=(natoms * steps / loop) if loop > 0 else float("inf"),
+            log_text=log_text,
+            input_script=script,
+            workdir=str(wd) if not remove else None,
+        )
         if not timing_only:
-            (step, cols), = read_dump(wd / "final.dump")
+            ((step, cols),) = read_dump(wd / "final.dump")
             o = ordered(cols, n)
             res.positions = np.c_[cols["x"], cols["y"]][o]
             res.velocities = np.c_[cols["vx"], cols["vy"]][o]
@@ -186,4 +242,3 @@ def run_lammps(positions: ArrayLike, radii: ArrayLike, density: float, *, veloci
     finally:
         if remove:
             shutil.rmtree(wd, ignore_errors=True)
-

@@ -39,21 +39,81 @@ The package: :mod:`~pembjax.scenes.reproduce.config` (scales, constants, :func:`
 :mod:`~pembjax.scenes.reproduce.figures` (the figures it draws itself) and
 :mod:`~pembjax.scenes.reproduce.cli` (the ``pembjax reproduce`` command; a CLI module, not imported here).
 """
+
 from __future__ import annotations
 
-from pembjax.scenes.reproduce.config import (CASE_1A, CASE_EXTERNAL, CASE_NO_EXTERNAL, DATA_LABEL, DEFAULT_OUT,
-                                             PHI_MAX_DEG, SCALES, STORE_VERSION, STUDY_PHI_DEG, case_stage_name,
-                                             clean, make_config)
+from pembjax.scenes.reproduce.config import (
+    CASE_1A,
+    CASE_EXTERNAL,
+    CASE_NO_EXTERNAL,
+    DATA_LABEL,
+    DEFAULT_OUT,
+    PHI_MAX_DEG,
+    SCALES,
+    STORE_VERSION,
+    STUDY_PHI_DEG,
+    case_stage_name,
+    clean,
+    make_config,
+)
 from pembjax.scenes.reproduce.figures import plot_arching, plot_stress
-from pembjax.scenes.reproduce.pipeline import (Context, Stage, load_stage, registry, run, save_stage, stage_key,
-                                               stage_path)
+from pembjax.scenes.reproduce.pipeline import (
+    Context,
+    Stage,
+    load_stage,
+    registry,
+    run,
+    save_stage,
+    stage_key,
+    stage_path,
+)
 from pembjax.scenes.reproduce.report import build_report, command_line
 from pembjax.scenes.reproduce.report_md import markdown
-from pembjax.scenes.reproduce.stages import (FIT_FAILURES, MODEL_PHI, held_sigma, model_phi_deg, one_fit,
-                                             stage_biaxial, stage_case, stage_fit, stage_models)
+from pembjax.scenes.reproduce.stages import (
+    FIT_FAILURES,
+    MODEL_PHI,
+    held_sigma,
+    model_phi_deg,
+    one_fit,
+    stage_biaxial,
+    stage_case,
+    stage_fit,
+    stage_models,
+)
 
-__all__ = ["CASE_1A", "CASE_EXTERNAL", "CASE_NO_EXTERNAL", "DATA_LABEL", "DEFAULT_OUT", "PHI_MAX_DEG", "SCALES",
-           "STORE_VERSION", "STUDY_PHI_DEG", "case_stage_name", "clean", "make_config", "plot_arching", "plot_stress",
-           "Context", "Stage", "load_stage", "registry", "run", "save_stage", "stage_key", "stage_path",
-           "build_report", "command_line", "markdown", "FIT_FAILURES", "MODEL_PHI", "held_sigma", "model_phi_deg",
-           "one_fit", "stage_biaxial", "stage_case", "stage_fit", "stage_models"]
+__all__ = [
+    "CASE_1A",
+    "CASE_EXTERNAL",
+    "CASE_NO_EXTERNAL",
+    "DATA_LABEL",
+    "DEFAULT_OUT",
+    "PHI_MAX_DEG",
+    "SCALES",
+    "STORE_VERSION",
+    "STUDY_PHI_DEG",
+    "case_stage_name",
+    "clean",
+    "make_config",
+    "plot_arching",
+    "plot_stress",
+    "Context",
+    "Stage",
+    "load_stage",
+    "registry",
+    "run",
+    "save_stage",
+    "stage_key",
+    "stage_path",
+    "build_report",
+    "command_line",
+    "markdown",
+    "FIT_FAILURES",
+    "MODEL_PHI",
+    "held_sigma",
+    "model_phi_deg",
+    "one_fit",
+    "stage_biaxial",
+    "stage_case",
+    "stage_fit",
+    "stage_models",
+]

@@ -14,6 +14,7 @@ stage that ran is saved the moment it finishes; if ``out`` cannot be written, it
 it go to one temporary folder (named on stderr). A trapdoor case killed midway resumes from its own
 checkpoint folder. Then the report is written (:mod:`pembjax.scenes.reproduce.report`).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -32,24 +33,26 @@ from pembjax.scenes.reproduce.config import DEFAULT_OUT, STORE_VERSION, clean, l
 @dataclasses.dataclass(frozen=True)
 class Context:
     """What a stage's run function gets besides its configuration."""
-    out: str                  #: the output folder (figures of the stage; sample caches in out/stages)
-    progress: bool            #: progress lines on the ``pembjax.reproduce`` logger
-    force: bool               #: remake cached samples too
-    results: dict             #: results of the stages that ran before, by name
-    name: str = ""            #: the stage's own name
-    inner_progress: Optional[bool] = None   #: the DEM runs' own progress (None: as ``progress``)
+
+    out: str  #: the output folder (figures of the stage; sample caches in out/stages)
+    progress: bool  #: progress lines on the ``pembjax.reproduce`` logger
+    force: bool  #: remake cached samples too
+    results: dict  #: results of the stages that ran before, by name
+    name: str = ""  #: the stage's own name
+    inner_progress: Optional[bool] = None  #: the DEM runs' own progress (None: as ``progress``)
 
 
 @dataclasses.dataclass(frozen=True)
 class Stage:
     """One stage: ``run(config, context) -> result dict`` (JSON-ready after :func:`clean`); ``run`` is a
     module-level function, so that a worker process can be sent it."""
+
     name: str
     run: Callable[[dict, Context], dict]
-    needs: tuple = ()                                           #: upstream stages (their fingerprints key it)
-    fingerprint: Optional[Callable[[dict], dict]] = None        #: what of the result keys the downstream
-    config_of: Optional[Callable[[dict], dict]] = None          #: its part of the configuration (default: [name])
-    cost: float = 0.0                                           #: estimated cost (costliest first)
+    needs: tuple = ()  #: upstream stages (their fingerprints key it)
+    fingerprint: Optional[Callable[[dict], dict]] = None  #: what of the result keys the downstream
+    config_of: Optional[Callable[[dict], dict]] = None  #: its part of the configuration (default: [name])
+    cost: float = 0.0  #: estimated cost (costliest first)
 
     def config(self, configs: dict, upstream: dict) -> dict:
         """This stage's configuration plus the fingerprints of the stages it needs."""
@@ -96,7 +99,7 @@ def build_registry(*entries: Stage) -> dict:
     needs."""
     reg = {}
     for st in entries:
-        if st.name in reg or not all(n in reg for n in st.needs):   # unique names, upstream first
+        if st.name in reg or not all(n in reg for n in st.needs):  # unique names, upstream first
             raise ValueError(f"stage {st.name!r}: a duplicate name or a dependency not registered before it")
         reg[st.name] = st
     return reg
@@ -120,15 +123,25 @@ def registry(configs: dict) -> dict:
     names = tuple(configs["cases"])
     biax = configs["biaxial"]
     entries = [Stage("biaxial", run_biaxial, fingerprint=_biaxial_fingerprint, cost=_biaxial_cost(biax))]
-    entries += [Stage(n, run_case, fingerprint=_trapdoor_fingerprint,
-                      config_of=lambda c, n=n: c["cases"][n], cost=_case_cost(configs["cases"][n]))
-                for n in names]
-    entries += [Stage("models", run_models, needs=("biaxial",) + names),
-                Stage("fit", run_fit, needs=("biaxial",) + names)]
+    entries += [
+        Stage(
+            n,
+            run_case,
+            fingerprint=_trapdoor_fingerprint,
+            config_of=lambda c, n=n: c["cases"][n],
+            cost=_case_cost(configs["cases"][n]),
+        )
+        for n in names
+    ]
+    entries += [
+        Stage("models", run_models, needs=("biaxial",) + names),
+        Stage("fit", run_fit, needs=("biaxial",) + names),
+    ]
     return build_registry(*entries)
 
 
 # ------------------------------------------------------------------ stage store
+
 
 def stage_path(out: str, name: str) -> str:
     """``<out>/stages/<name>.json``."""
@@ -146,8 +159,7 @@ def load_stage(out: str, name: str, config: dict) -> dict | None:
     A stage file is a :mod:`pembjax.store` JSON file (keyed by the stage's settings, with a checksum); a
     changed setting redoes the stage, a damaged file is redone with a StoreWarning.
     """
-    return store.load_json(stage_path(out, name), stage_key(name, config), what="stage file",
-                           on_mismatch="recompute")
+    return store.load_json(stage_path(out, name), stage_key(name, config), what="stage file", on_mismatch="recompute")
 
 
 def save_stage(out: str, name: str, config: dict, data: dict) -> None:
@@ -163,6 +175,7 @@ def planned_tree(out: str, scale: str = "default", **overrides: Any) -> tuple[li
     its files; the biaxial files, ``arching_vs_dem.png`` and the report -- what ``pembjax reproduce``
     checks before the first stage runs (:func:`pembjax.cli_common.check_output_tree`)."""
     from pembjax.scenes.trapdoor.case import TrapdoorCase
+
     cfgs = make_config(scale, **overrides)
     reg = registry(cfgs)
     folders = ["stages", os.path.join("stages", "lifts")]
@@ -189,6 +202,7 @@ class Timer:
 
 # ------------------------------------------------------------------ runner
 
+
 class _Throttle(logging.Filter):
     """Lets through every line of ``pembjax.reproduce`` and warnings, and of the other (DEM progress)
     lines one per ``every`` seconds."""
@@ -212,11 +226,12 @@ def run_in_worker(stage_run: Callable, cfg: dict, ctx: Context, level: int) -> t
     runs' progress as one line every 30 s, no bars: several workers share the terminal), at the parent's
     logging ``level``; returns ``(result, wall [s], CPU [s])``."""
     from pembjax import progress as P
+
     lg = logging.getLogger("pembjax")
     if ctx.progress:
         mine = [h for h in lg.handlers if getattr(h, "_pembjax_worker", False)]
         h = mine[0] if mine else logging.StreamHandler(sys.stderr)
-        if not mine:                     # one handler per worker process, renamed for each stage it runs
+        if not mine:  # one handler per worker process, renamed for each stage it runs
             h._pembjax_worker = True
             h.addFilter(_Throttle(30.0))
             lg.addHandler(h)
@@ -229,8 +244,16 @@ def run_in_worker(stage_run: Callable, cfg: dict, ctx: Context, level: int) -> t
     return r, tm.wall, tm.cpu
 
 
-def run(out: str = DEFAULT_OUT, scale: str = "default", *, force: bool = False, progress: bool = True,
-        argv: Sequence[str] = (), jobs: int | None = None, **overrides: Any) -> dict:
+def run(
+    out: str = DEFAULT_OUT,
+    scale: str = "default",
+    *,
+    force: bool = False,
+    progress: bool = True,
+    argv: Sequence[str] = (),
+    jobs: int | None = None,
+    **overrides: Any,
+) -> dict:
     """Run (or resume) the pipeline; returns the report dict (also written to ``out``).
 
     jobs: worker processes for the stages that can run side by side (default: one per usable core, at most
@@ -238,18 +261,19 @@ def run(out: str = DEFAULT_OUT, scale: str = "default", *, force: bool = False, 
     (seed, delta, stages, inertial_number, model_phi).
     """
     from pembjax import parallel
+
     t_run = time.perf_counter()
     cfgs = make_config(scale, **overrides)
     reg = registry(cfgs)
     n = len(reg)
     order = {name: i for i, name in enumerate(reg)}
     os.makedirs(os.path.join(out, "stages"), exist_ok=True)
-    if force:   # every sample, lift and checkpoint is made again
+    if force:  # every sample, lift and checkpoint is made again
         for entry in os.listdir(os.path.join(out, "stages")):
             if entry.endswith(".checkpoint") or entry == "lifts":
                 shutil.rmtree(os.path.join(out, "stages", entry), ignore_errors=True)
     results, timing = {}, {"stages": {}}
-    state = dict(where=out)   # where the stage files and the report are written (a temporary folder if out fails)
+    state = dict(where=out)  # where the stage files and the report are written (a temporary folder if out fails)
     up = {}
 
     def finish(name, cfg, r, wall, cpu):
@@ -258,11 +282,12 @@ def run(out: str = DEFAULT_OUT, scale: str = "default", *, force: bool = False, 
         # a stage that ran is never lost: if its file cannot be written in out, it goes to a temporary folder
         # (once moved, the later stages and the report follow into the same temporary folder)
         record = dict(config=cfg, result=r, timing=tmd)
-        state["where"], _, _ = atomic.save_outputs(state["where"], lambda folder: save_stage(folder, name, cfg, record),
-                                                   "reproduce")
+        state["where"], _, _ = atomic.save_outputs(
+            state["where"], lambda folder: save_stage(folder, name, cfg, record), "reproduce"
+        )
         results[name] = r
         timing["stages"][name] = dict(tmd, skipped=False)
-        for entry in os.listdir(os.path.join(out, "stages")):     # its checkpoint served its purpose
+        for entry in os.listdir(os.path.join(out, "stages")):  # its checkpoint served its purpose
             if entry.startswith(name + ".") and entry.endswith(".checkpoint"):
                 shutil.rmtree(os.path.join(out, "stages", entry), ignore_errors=True)
         if progress:
@@ -280,24 +305,38 @@ def run(out: str = DEFAULT_OUT, scale: str = "default", *, force: bool = False, 
             stored = None if force else load_stage(out, name, cfg)
             if stored is not None:
                 if progress:
-                    log(f"stage {order[name] + 1}/{n} {name}: done before, read {stage_path(out, name)} "
-                        f"(--force to redo)")
+                    log(
+                        f"stage {order[name] + 1}/{n} {name}: done before, read {stage_path(out, name)} "
+                        f"(--force to redo)"
+                    )
                 results[name] = stored["result"]
                 timing["stages"][name] = dict(stored["timing"], skipped=True)
             else:
                 todo.append((name, cfg))
-        workers = (min(len(parallel.usable_cores()), len(todo)) if jobs is None else min(int(jobs), len(todo)))
-        if workers > 1 and not any(reg[nm].needs for nm, _ in todo):      # side by side, one worker per core
-            tasks = [parallel.Task(nm, run_in_worker, (reg[nm].run, cfg, Context(
-                         out=out, progress=progress, force=force, results={}, name=nm, inner_progress=progress),
-                         level), cost=reg[nm].cost, data=dict(cfg=cfg)) for nm, cfg in todo]
+        workers = min(len(parallel.usable_cores()), len(todo)) if jobs is None else min(int(jobs), len(todo))
+        if workers > 1 and not any(reg[nm].needs for nm, _ in todo):  # side by side, one worker per core
+            tasks = [
+                parallel.Task(
+                    nm,
+                    run_in_worker,
+                    (
+                        reg[nm].run,
+                        cfg,
+                        Context(out=out, progress=progress, force=force, results={}, name=nm, inner_progress=progress),
+                        level,
+                    ),
+                    cost=reg[nm].cost,
+                    data=dict(cfg=cfg),
+                )
+                for nm, cfg in todo
+            ]
             with parallel.open_backend(jobs=workers) as backend:
                 timing["side_by_side"] = dict(stages=[nm for nm, _ in todo], **backend.describe())
                 if progress:
                     log(f"stages {', '.join(nm for nm, _ in todo)}: running side by side on {backend.describe()}")
                 failed = []
                 for task, value, err in parallel.run(backend, tasks):
-                    if err is not None:          # the others finish and are saved; then it is raised
+                    if err is not None:  # the others finish and are saved; then it is raised
                         failed.append(err)
                         if progress:
                             log(f"stage {task.name}: failed ({type(err).__name__}: {err})")
@@ -315,13 +354,14 @@ def run(out: str = DEFAULT_OUT, scale: str = "default", *, force: bool = False, 
                 finish(name, cfg, r, tm.wall, tm.cpu)
         for name in wave:
             up[name] = reg[name].fingerprint(results[name]) if reg[name].fingerprint else None
-    timing["stages"] = {k: timing["stages"][k] for k in reg}      # in the pipeline's order
+    timing["stages"] = {k: timing["stages"][k] for k in reg}  # in the pipeline's order
     timing["stages_wall_s"] = sum(v["wall_s"] for v in timing["stages"].values())
     timing["stages_cpu_s"] = sum(v["cpu_s"] for v in timing["stages"].values())
     timing["this_run_wall_s"] = time.perf_counter() - t_run
     ordered = {k: results[k] for k in reg}
     _, rep, _ = atomic.save_outputs(
-        state["where"], lambda folder: report.build_report(folder, scale, ordered, timing, list(argv)), "reproduce")
+        state["where"], lambda folder: report.build_report(folder, scale, ordered, timing, list(argv)), "reproduce"
+    )
     if progress:
         log(f"report written: {os.path.join(out, 'report.md')}, {os.path.join(out, 'report.json')}")
     return rep

@@ -117,34 +117,104 @@ The package, one responsibility per module (this module re-exports their public 
   ``pembjax trapdoor-grid`` commands, and :mod:`~pembjax.scenes.trapdoor.case_cli` the options of a case they
   share (the only modules that read command-line arguments; no library module imports them).
 """
+
 from __future__ import annotations
 
 import logging
 
-from pembjax.scenes.trapdoor.analysis import (circle_stresses, displacement_field, failure_surfaces, k_along,
-                                              outward_reach, particle_stress_moments, stress_depth, stress_field,
-                                              surface_height, unit_weight_from_slope)
-from pembjax.scenes.trapdoor.case import (CASE_VERSION, TrapdoorCase, case_name, open_checkpoint_dir,
-                                          sample_file_key, validate)
+from pembjax.scenes.trapdoor.analysis import (
+    circle_stresses,
+    displacement_field,
+    failure_surfaces,
+    k_along,
+    outward_reach,
+    particle_stress_moments,
+    stress_depth,
+    stress_field,
+    surface_height,
+    unit_weight_from_slope,
+)
+from pembjax.scenes.trapdoor.case import (
+    CASE_VERSION,
+    TrapdoorCase,
+    case_name,
+    open_checkpoint_dir,
+    sample_file_key,
+    validate,
+)
 from pembjax.scenes.trapdoor.plots import legend_labels, plot_displacement, plot_efficacy
-from pembjax.scenes.trapdoor.quasistatic import (free_fall_lag, inertial_number, speed_for_inertial_number,
-                                                 speed_for_lag)
+from pembjax.scenes.trapdoor.quasistatic import free_fall_lag, inertial_number, speed_for_inertial_number, speed_for_lag
 from pembjax.scenes.trapdoor.result import TrapdoorResult, result_to_npz
 from pembjax.scenes.trapdoor.run import make_case, trapdoor_test
-from pembjax.scenes.trapdoor.scene import (CAP_LEFT, CAP_RIGHT, PILE_WALLS, SIDE_LEFT, SIDE_RIGHT, SYM_LEFT,
-                                           SYM_RIGHT, TRAPDOOR, build_trapdoor, lower_trapdoor, observe, settle,
-                                           trapdoor_sample, weight)
+from pembjax.scenes.trapdoor.scene import (
+    CAP_LEFT,
+    CAP_RIGHT,
+    PILE_WALLS,
+    SIDE_LEFT,
+    SIDE_RIGHT,
+    SYM_LEFT,
+    SYM_RIGHT,
+    TRAPDOOR,
+    build_trapdoor,
+    lower_trapdoor,
+    observe,
+    settle,
+    trapdoor_sample,
+    weight,
+)
 from pembjax.study import DAMPING, DELTA_MAX_1A, DENSITY, DT, GRAVITY, KN, KS, MU, PILE_WIDTH
 
 logger = logging.getLogger("pembjax.scenes.trapdoor")
 
 __all__ = [
-    "TrapdoorCase", "CASE_VERSION", "validate", "case_name", "open_checkpoint_dir", "sample_file_key",
-    "make_case", "trapdoor_test", "trapdoor_sample", "build_trapdoor", "weight", "settle", "lower_trapdoor",
-    "observe", "inertial_number", "free_fall_lag", "speed_for_lag", "speed_for_inertial_number",
-    "surface_height", "stress_depth", "unit_weight_from_slope", "displacement_field", "particle_stress_moments",
-    "circle_stresses", "stress_field", "failure_surfaces", "outward_reach", "k_along", "TrapdoorResult",
-    "result_to_npz", "plot_displacement", "plot_efficacy", "legend_labels",
-    "CAP_LEFT", "CAP_RIGHT", "TRAPDOOR", "SIDE_LEFT", "SIDE_RIGHT", "SYM_LEFT", "SYM_RIGHT", "PILE_WALLS",
-    "DAMPING", "DELTA_MAX_1A", "DENSITY", "DT", "GRAVITY", "KN", "KS", "MU", "PILE_WIDTH",
+    "TrapdoorCase",
+    "CASE_VERSION",
+    "validate",
+    "case_name",
+    "open_checkpoint_dir",
+    "sample_file_key",
+    "make_case",
+    "trapdoor_test",
+    "trapdoor_sample",
+    "build_trapdoor",
+    "weight",
+    "settle",
+    "lower_trapdoor",
+    "observe",
+    "inertial_number",
+    "free_fall_lag",
+    "speed_for_lag",
+    "speed_for_inertial_number",
+    "surface_height",
+    "stress_depth",
+    "unit_weight_from_slope",
+    "displacement_field",
+    "particle_stress_moments",
+    "circle_stresses",
+    "stress_field",
+    "failure_surfaces",
+    "outward_reach",
+    "k_along",
+    "TrapdoorResult",
+    "result_to_npz",
+    "plot_displacement",
+    "plot_efficacy",
+    "legend_labels",
+    "CAP_LEFT",
+    "CAP_RIGHT",
+    "TRAPDOOR",
+    "SIDE_LEFT",
+    "SIDE_RIGHT",
+    "SYM_LEFT",
+    "SYM_RIGHT",
+    "PILE_WALLS",
+    "DAMPING",
+    "DELTA_MAX_1A",
+    "DENSITY",
+    "DT",
+    "GRAVITY",
+    "KN",
+    "KS",
+    "MU",
+    "PILE_WIDTH",
 ]

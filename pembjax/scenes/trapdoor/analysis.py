@@ -12,6 +12,7 @@ Functions of positions and displacement fields only (:func:`surface_height`, :fu
 :func:`failure_surfaces`, :func:`outward_reach`, :func:`circle_stresses` with given moments) need no DEM
 objects; the others read ``(config, state, params)`` of :mod:`pembjax.dem`.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -33,13 +34,16 @@ def surface_height(pos: ArrayLike, radii: ArrayLike, s: float, n_columns: int | 
     w = 4.0 * float(radii.max())
     n = n_columns or max(1, int(s // w))
     edges = np.linspace(0.0, s, n + 1)
-    tops = [float(np.max((pos[:, 1] + radii)[(pos[:, 0] >= a) & (pos[:, 0] < c)], initial=0.0))
-            for a, c in zip(edges[:-1], edges[1:])]
+    tops = [
+        float(np.max((pos[:, 1] + radii)[(pos[:, 0] >= a) & (pos[:, 0] < c)], initial=0.0))
+        for a, c in zip(edges[:-1], edges[1:])
+    ]
     return float(np.mean(tops))
 
 
-def stress_depth(config: Config, state: State, params: Params, s: float, *,
-                 band: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+def stress_depth(
+    config: Config, state: State, params: Params, s: float, *, band: float | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Vertical and horizontal stress [Pa] (eq. 6, compression positive) in horizontal bands.
 
     Bands of height ``band`` (default 2 d_max) span the full cell width, from d_max above the base
@@ -95,8 +99,7 @@ def displacement_field(pos0: ArrayLike, pos1: ArrayLike, s: float, top: float, c
     with np.errstate(invalid="ignore", divide="ignore"):
         ux = np.where(cnt > 0, sx / cnt, np.nan)
         uy = np.where(cnt > 0, sy / cnt, np.nan)
-    return dict(x=(np.arange(nx) + 0.5) * s / nx, y=(np.arange(ny) + 0.5) * top / ny, ux=ux, uy=uy,
-                count=cnt)
+    return dict(x=(np.arange(nx) + 0.5) * s / nx, y=(np.arange(ny) + 0.5) * top / ny, ux=ux, uy=uy, count=cnt)
 
 
 def particle_stress_moments(config: Config, state: State, params: Params) -> np.ndarray:
@@ -110,8 +113,14 @@ def particle_stress_moments(config: Config, state: State, params: Params) -> np.
     return np.asarray(observables.stress_moments(config, state, params))
 
 
-def circle_stresses(moments: np.ndarray, pos: ArrayLike, radii: ArrayLike, centres: ArrayLike, radius: float,
-                    walls_clear: object | None = None) -> np.ndarray:
+def circle_stresses(
+    moments: np.ndarray,
+    pos: ArrayLike,
+    radii: ArrayLike,
+    centres: ArrayLike,
+    radius: float,
+    walls_clear: object | None = None,
+) -> np.ndarray:
     """Measurement circles (eq. 6): stress [Pa] (M, 2, 2) of circles of ``radius`` [m] at ``centres``.
 
     sigma_ij = (1 - n) / sum S_p sum_{p in circle} M_p,ij, with n the porosity in the circle; with the
@@ -129,8 +138,16 @@ def circle_stresses(moments: np.ndarray, pos: ArrayLike, radii: ArrayLike, centr
     return out
 
 
-def stress_field(config: Config, state: State, params: Params, s: float, top: float, *,
-                 radius: float | None = None, spacing: float | None = None) -> dict:
+def stress_field(
+    config: Config,
+    state: State,
+    params: Params,
+    s: float,
+    top: float,
+    *,
+    radius: float | None = None,
+    spacing: float | None = None,
+) -> dict:
     """sigma_xx, sigma_zz [Pa] (compression positive) and k = sigma_xx / sigma_zz on a grid of circles.
 
     Circles of ``radius`` (default 2.5 d_max) on a grid of ``spacing`` (default one radius... 2 R) that
@@ -147,8 +164,14 @@ def stress_field(config: Config, state: State, params: Params, s: float, top: fl
     xs = np.arange(lo, s - lo + 1e-12, sp)
     ys = np.arange(lo, top - R - d + 1e-12, sp)
     if len(xs) == 0 or len(ys) == 0:
-        return dict(x=xs, y=ys, sxx=np.zeros((len(ys), len(xs))), szz=np.zeros((len(ys), len(xs))),
-                    k=np.zeros((len(ys), len(xs))), radius=R)
+        return dict(
+            x=xs,
+            y=ys,
+            sxx=np.zeros((len(ys), len(xs))),
+            szz=np.zeros((len(ys), len(xs))),
+            k=np.zeros((len(ys), len(xs))),
+            radius=R,
+        )
     X, Y = np.meshgrid(xs, ys)
     sig = circle_stresses(m, pos, r, np.c_[X.ravel(), Y.ravel()], R).reshape(len(ys), len(xs), 2, 2)
     sxx, szz = -sig[..., 0, 0], -sig[..., 1, 1]
@@ -157,8 +180,16 @@ def stress_field(config: Config, state: State, params: Params, s: float, top: fl
     return dict(x=xs, y=ys, sxx=sxx, szz=szz, k=k, radius=R)
 
 
-def failure_surfaces(disp: dict, s: float, b: float, delta: float, *, f_external: float = 0.1,
-                     f_internal: float = 0.9, reference: str = "pile_column") -> dict:
+def failure_surfaces(
+    disp: dict,
+    s: float,
+    b: float,
+    delta: float,
+    *,
+    f_external: float = 0.1,
+    f_internal: float = 0.9,
+    reference: str = "pile_column",
+) -> dict:
     """Zones and failure surfaces from the binned displacement field; decides ``external_exists``.
 
     This docstring is the one statement of the criteria; ``external_criteria`` of the returned dict
@@ -219,7 +250,7 @@ def failure_surfaces(disp: dict, s: float, b: float, delta: float, *, f_external
     """
     x, y = np.asarray(disp["x"]), np.asarray(disp["y"])
     w = -np.asarray(disp["uy"]) / delta
-    wm = 0.5 * (w + w[:, ::-1])                       # mirror about x = s/2 (cell centres are symmetric)
+    wm = 0.5 * (w + w[:, ::-1])  # mirror about x = s/2 (cell centres are symmetric)
     if reference == "pile_column":
         w0 = np.nan_to_num(wm[:, :1], nan=0.0)
         wm = (wm - w0) / np.maximum(1.0 - w0, 1e-12)
@@ -229,10 +260,11 @@ def failure_surfaces(disp: dict, s: float, b: float, delta: float, *, f_external
     half = x <= 0.5 * s
     xh = x[half]
     ext, intl = [], []
-    moving_rows = np.array([np.nanmax(wm[j, half]) >= f_external if np.any(np.isfinite(wm[j, half]))
-                            else False for j in range(len(y))])
+    moving_rows = np.array(
+        [np.nanmax(wm[j, half]) >= f_external if np.any(np.isfinite(wm[j, half])) else False for j in range(len(y))]
+    )
     row_max = np.array([float(np.max(np.nan_to_num(wm[j], nan=0.0))) for j in range(len(y))])
-    stable_rows = row_max < f_external               # w < f_external in every cell of the row
+    stable_rows = row_max < f_external  # w < f_external in every cell of the row
     for j in range(len(y)):
         row = np.nan_to_num(wm[j, half], nan=0.0)
         ie = np.flatnonzero(row >= f_external)
@@ -244,12 +276,12 @@ def failure_surfaces(disp: dict, s: float, b: float, delta: float, *, f_external
     exists, j0, j_stop = False, None, None
     if moving_rows.any():
         j0 = int(np.flatnonzero(moving_rows)[0])
-        exists = bool(np.any(stable_rows[j0 + 1:]))
+        exists = bool(np.any(stable_rows[j0 + 1 :]))
     theta, pb = None, None
     accepted, rejected = [], list(ext)
     if exists:
         # the external boundary below the first fully stable row above the moving zone
-        j_stop = j0 + 1 + int(np.flatnonzero(stable_rows[j0 + 1:])[0])
+        j_stop = j0 + 1 + int(np.flatnonzero(stable_rows[j0 + 1 :])[0])
         accepted = [p for p in ext if p[1] < y[j_stop]]
         rejected = [p for p in ext if p[1] >= y[j_stop]]
         if accepted:
@@ -259,11 +291,27 @@ def failure_surfaces(disp: dict, s: float, b: float, delta: float, *, f_external
             theta = float(np.degrees(np.arctan2(pb[1], dx)))
     reach = outward_reach(ext, b)
     crit = _external_criteria(y, wm, half, row_max, j0, j_stop, exists, f_external, f_internal, reference)
-    crit.update(n_candidate_points=len(ext), n_accepted_points=len(accepted), theta_deg=theta,
-                point_b=None if pb is None else [float(pb[0]), float(pb[1])], outward_reach=reach)
-    return dict(zone=zone, w=wm, external=ext, external_accepted=accepted, external_rejected=rejected,
-                internal=intl, external_exists=exists, theta_deg=theta, point_b=pb, rows_stable=stable_rows,
-                outward_reach=reach, external_criteria=crit)
+    crit.update(
+        n_candidate_points=len(ext),
+        n_accepted_points=len(accepted),
+        theta_deg=theta,
+        point_b=None if pb is None else [float(pb[0]), float(pb[1])],
+        outward_reach=reach,
+    )
+    return dict(
+        zone=zone,
+        w=wm,
+        external=ext,
+        external_accepted=accepted,
+        external_rejected=rejected,
+        internal=intl,
+        external_exists=exists,
+        theta_deg=theta,
+        point_b=pb,
+        rows_stable=stable_rows,
+        outward_reach=reach,
+        external_criteria=crit,
+    )
 
 
 def _finite(v) -> float | None:
@@ -273,33 +321,52 @@ def _finite(v) -> float | None:
 
 def _external_criteria(y, wm, half, row_max, j0, j_stop, exists, f_external, f_internal, reference) -> dict:
     """The numbers of :func:`failure_surfaces`' criteria 1 and 2 and the reason of its verdict (text)."""
-    c = dict(accepted=bool(exists), reason="", reference=reference,
-             measure=("w_rel = (w - w_0) / (1 - w_0): settlement / delta relative to the pile column"
-                      if reference == "pile_column" else "w = settlement / delta"),
-             f_external=float(f_external), f_internal=float(f_internal), n_rows=int(len(y)),
-             moving_row_y=None, moving_row_w_max=None, rows_above_moving=0, rows_above_w_max_min=None,
-             rows_above_w_max_min_y=None, stable_row_y=None, stable_row_w_max=None,
-             top_row_w_max=_finite(row_max[-1]) if len(y) else None)
+    c = dict(
+        accepted=bool(exists),
+        reason="",
+        reference=reference,
+        measure=(
+            "w_rel = (w - w_0) / (1 - w_0): settlement / delta relative to the pile column"
+            if reference == "pile_column"
+            else "w = settlement / delta"
+        ),
+        f_external=float(f_external),
+        f_internal=float(f_internal),
+        n_rows=int(len(y)),
+        moving_row_y=None,
+        moving_row_w_max=None,
+        rows_above_moving=0,
+        rows_above_w_max_min=None,
+        rows_above_w_max_min_y=None,
+        stable_row_y=None,
+        stable_row_w_max=None,
+        top_row_w_max=_finite(row_max[-1]) if len(y) else None,
+    )
     fe = f"{f_external:g}"
     if j0 is None:
         c["reason"] = f"no moving zone: no cell reaches w >= f_external = {fe}"
         return c
-    above = row_max[j0 + 1:]
-    c.update(moving_row_y=float(y[j0]), moving_row_w_max=_finite(np.nanmax(wm[j0, half])),
-             rows_above_moving=int(len(above)))
+    above = row_max[j0 + 1 :]
+    c.update(
+        moving_row_y=float(y[j0]), moving_row_w_max=_finite(np.nanmax(wm[j0, half])), rows_above_moving=int(len(above))
+    )
     if len(above):
         k = int(np.argmin(above))
         c.update(rows_above_w_max_min=_finite(above[k]), rows_above_w_max_min_y=float(y[j0 + 1 + k]))
     if exists:
         c.update(stable_row_y=float(y[j_stop]), stable_row_w_max=_finite(row_max[j_stop]))
-        c["reason"] = (f"the row at y = {1e3 * y[j_stop]:.0f} mm above the moving zone (from y = "
-                       f"{1e3 * y[j0]:.0f} mm) is stable across the cell: max w = {row_max[j_stop]:.2f} < {fe}")
+        c["reason"] = (
+            f"the row at y = {1e3 * y[j_stop]:.0f} mm above the moving zone (from y = "
+            f"{1e3 * y[j0]:.0f} mm) is stable across the cell: max w = {row_max[j_stop]:.2f} < {fe}"
+        )
     elif not len(above):
         c["reason"] = f"the moving zone reaches the top row (y = {1e3 * y[j0]:.0f} mm): no row above it"
     else:
-        c["reason"] = (f"the moving zone reaches the surface: every row above y = {1e3 * y[j0]:.0f} mm has a "
-                       f"cell with w >= {fe} (smallest row max {c['rows_above_w_max_min']:.2f} at y = "
-                       f"{1e3 * c['rows_above_w_max_min_y']:.0f} mm)")
+        c["reason"] = (
+            f"the moving zone reaches the surface: every row above y = {1e3 * y[j0]:.0f} mm has a "
+            f"cell with w >= {fe} (smallest row max {c['rows_above_w_max_min']:.2f} at y = "
+            f"{1e3 * c['rows_above_w_max_min_y']:.0f} mm)"
+        )
     return c
 
 
@@ -309,8 +376,9 @@ def outward_reach(external: list, b: float) -> float | None:
     return float(0.5 * b - min(xs)) if xs else None
 
 
-def k_along(config: Config, state: State, params: Params, points: ArrayLike, s: float, top: float,
-            radius: float | None = None) -> tuple[float | None, np.ndarray]:
+def k_along(
+    config: Config, state: State, params: Params, points: ArrayLike, s: float, top: float, radius: float | None = None
+) -> tuple[float | None, np.ndarray]:
     """k = sum sigma_xx / sum sigma_zz over measurement circles at ``points`` and their mirror images.
 
     Circles (default radius 2.5 d_max) closer than R + d_max/2 to a side wall or the base, or than

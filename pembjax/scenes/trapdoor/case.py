@@ -14,6 +14,7 @@ The fields marked ``analysis`` (``grid_cell``, ``f_external``, ``f_internal``, `
 the failure-surface analysis only, after the trajectory: they are not in the key, so a finished
 checkpoint folder can be analysed again with other thresholds without stepping.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -57,6 +58,7 @@ class TrapdoorCase:
     (:class:`pembjax.dem.types.Config`; the sample is made in float64 either way).
     Invalid values raise ValueError naming the parameter (:meth:`validate`, on construction).
     """
+
     s: float = _opt(0.32, "float")
     b: float = _opt(PILE_WIDTH, "float")
     h: float = _opt(0.4, "float")
@@ -89,7 +91,7 @@ class TrapdoorCase:
     contact_dtype: Optional[str] = _opt(None, "precision")
 
     def __post_init__(self):
-        if self.sample_kwargs is not None:     # a private copy: the caller's dict may change later
+        if self.sample_kwargs is not None:  # a private copy: the caller's dict may change later
             object.__setattr__(self, "sample_kwargs", dict(self.sample_kwargs))
         self.validate()
 
@@ -99,8 +101,9 @@ class TrapdoorCase:
         TypeError naming it and listing the options."""
         unknown = sorted(set(options) - set(option_names()))
         if unknown:
-            raise TypeError(f"unknown trapdoor option(s) {unknown}; the options of a trapdoor case are "
-                            f"{list(option_names())}")
+            raise TypeError(
+                f"unknown trapdoor option(s) {unknown}; the options of a trapdoor case are {list(option_names())}"
+            )
         return cls(**options)
 
     def validate(self) -> None:
@@ -117,8 +120,9 @@ class TrapdoorCase:
         if self.reference not in REFERENCES:
             raise ValueError(f"reference must be 'pile_column' or 'absolute'; got {self.reference!r}")
         if self.contact_dtype not in CONTACT_DTYPES:
-            raise ValueError(f"contact_dtype must be None (float64) or 'float32' (mixed precision); got "
-                             f"{self.contact_dtype!r}")
+            raise ValueError(
+                f"contact_dtype must be None (float64) or 'float32' (mixed precision); got {self.contact_dtype!r}"
+            )
 
     def key(self, sample: tuple | None = None) -> dict:
         """JSON-ready key of the trajectory: every field but the analysis ones, float64 on/off (``x64``)
@@ -126,14 +130,21 @@ class TrapdoorCase:
         the caller, the checksum of those arrays. The content of ``case.json`` and of the sample file
         of a checkpoint folder (with :data:`CASE_VERSION`)."""
         import jax.numpy as jnp
+
         conv = dict(float=float, int=int, bool=bool, optional_float=lambda v: None if v is None else float(v))
-        case = {f.name: conv[f.metadata["kind"]](getattr(self, f.name)) for f in dataclasses.fields(self)
-                if f.metadata["kind"] in conv}
+        case = {
+            f.name: conv[f.metadata["kind"]](getattr(self, f.name))
+            for f in dataclasses.fields(self)
+            if f.metadata["kind"] in conv
+        }
         case["x64"] = bool(jnp.zeros(()).dtype == jnp.float64)
-        if self.contact_dtype is not None:   # only when set: keys of float64 runs stay as they were
+        if self.contact_dtype is not None:  # only when set: keys of float64 runs stay as they were
             case["contact_dtype"] = self.contact_dtype
-        case["sample"] = (dict(method=self.sample_method, seed=int(self.seed), kwargs=self.sample_kwargs or {})
-                          if sample is None else dict(given=checkpoints.fingerprint_arrays(*sample)))
+        case["sample"] = (
+            dict(method=self.sample_method, seed=int(self.seed), kwargs=self.sample_kwargs or {})
+            if sample is None
+            else dict(given=checkpoints.fingerprint_arrays(*sample))
+        )
         return json.loads(json.dumps(case, default=float))
 
 
@@ -171,8 +182,9 @@ def case_name(s: float, b: float, h: float, seed: int = 0) -> str:
 def open_checkpoint_dir(folder: str, key: dict) -> str:
     """Create ``folder`` (or check that it belongs to ``key``, a JSON-ready dict such as
     :meth:`TrapdoorCase.key`); returns its path (:func:`pembjax.checkpoints.open_case_folder`)."""
-    return checkpoints.open_case_folder(folder, dict(kind="pembjax.scenes.trapdoor.case", version=CASE_VERSION,
-                                                     case=key))
+    return checkpoints.open_case_folder(
+        folder, dict(kind="pembjax.scenes.trapdoor.case", version=CASE_VERSION, case=key)
+    )
 
 
 def sample_file_key(key: dict) -> dict:

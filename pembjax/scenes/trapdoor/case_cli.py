@@ -7,6 +7,7 @@ The options build one :class:`pembjax.scenes.trapdoor.case.TrapdoorCase` per (s,
 :func:`case_from_args` (:data:`CASE_FROM_ARGS`); the case's other fields keep their defaults
 (:data:`FIXED_BY_CLI`).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,19 +25,28 @@ DELTA_MAX = 0.1  # [m]: the study lowers by 17.25 mm; a larger --delta is a typo
 #: 10 m/s the door falls away from the fill (a free-fall lag of metres)
 SPEED_MIN, SPEED_MAX = 1e-5, 10.0
 INERTIAL_MIN, INERTIAL_MAX = 1e-6, 1e-2
-RECORDS_MAX = 100_000    # E(delta) records [-] (arrays of this length are kept for every record)
-CASES_MAX = 10_000       # cases of one grid (s x h x seeds) [-]
+RECORDS_MAX = 100_000  # E(delta) records [-] (arrays of this length are kept for every record)
+CASES_MAX = 10_000  # cases of one grid (s x h x seeds) [-]
 
 #: option checks shared by trapdoor and trapdoor-grid, applied before any work (exit status 2); every
 #: length has the finite upper bound of :func:`pembjax.cli_common.length`, checked before any arithmetic
-CHECKS = dict(b=length(), delta=float_in(0.0, DELTA_MAX, hi_open=False, unit="m"),
-              speed=float_in(SPEED_MIN, SPEED_MAX, lo_open=False, hi_open=False, unit="m/s"),
-              inertial_number=float_in(INERTIAL_MIN, INERTIAL_MAX, lo_open=False, hi_open=False),
-              seed=int_in(0, 2**32 - 1), records=int_in(1, RECORDS_MAX), stages=int_in(1, 1000),
-              checkpoint_every=int_in(1, 10**6), phi=float_in(0.0, 90.0, unit="deg"))
+CHECKS = dict(
+    b=length(),
+    delta=float_in(0.0, DELTA_MAX, hi_open=False, unit="m"),
+    speed=float_in(SPEED_MIN, SPEED_MAX, lo_open=False, hi_open=False, unit="m/s"),
+    inertial_number=float_in(INERTIAL_MIN, INERTIAL_MAX, lo_open=False, hi_open=False),
+    seed=int_in(0, 2**32 - 1),
+    records=int_in(1, RECORDS_MAX),
+    stages=int_in(1, 1000),
+    checkpoint_every=int_in(1, 10**6),
+    phi=float_in(0.0, 90.0, unit="deg"),
+)
 ONE_CASE = dict(s=length(), h=length())
-GRID = dict(s=float_list(length(), distinct=True), h=float_list(length(), distinct=True),
-            seed=float_list(int_in(0, 2**32 - 1), distinct=True))
+GRID = dict(
+    s=float_list(length(), distinct=True),
+    h=float_list(length(), distinct=True),
+    seed=float_list(int_in(0, 2**32 - 1), distinct=True),
+)
 
 #: how the command line sets each case field it reaches: ``field: f(args, s, h)`` (s, h: one case's values)
 CASE_FROM_ARGS = dict(
@@ -55,8 +65,25 @@ CASE_FROM_ARGS = dict(
     sample_kwargs=lambda a, s, h: _sample_options(a),
 )
 #: the case fields the command line leaves at their defaults (library options only)
-FIXED_BY_CLI = ("lag_fraction", "hold_tol", "hold_v_tol", "eq_tol", "v_tol", "max_settle_steps", "kn", "ks", "mu",
-                "density", "damping", "dt", "grid_cell", "f_external", "f_internal", "reference", "contact_dtype")
+FIXED_BY_CLI = (
+    "lag_fraction",
+    "hold_tol",
+    "hold_v_tol",
+    "eq_tol",
+    "v_tol",
+    "max_settle_steps",
+    "kn",
+    "ks",
+    "mu",
+    "density",
+    "damping",
+    "dt",
+    "grid_cell",
+    "f_external",
+    "f_internal",
+    "reference",
+    "contact_dtype",
+)
 
 
 def case_from_args(args: argparse.Namespace, s: float | None = None, h: float | None = None) -> TrapdoorCase:
@@ -71,6 +98,7 @@ def check_options(args: argparse.Namespace, table: dict) -> None:
     """Options (``table``: :data:`ONE_CASE` or :data:`GRID`, beside :data:`CHECKS`), geometry, sample options
     and memory of every case, before any work (one line naming the option, exit status 2)."""
     from pembjax.dem.memory import disks_in_area
+
     check_args(args, dict(CHECKS, **table))
     S = args.s if isinstance(args.s, list) else [args.s]
     H = args.h if isinstance(args.h, list) else [args.h]
@@ -90,6 +118,7 @@ def check_options(args: argparse.Namespace, table: dict) -> None:
 def case_disks(s: float, h: float) -> int:
     """Estimated disks of a case of s x h [m] (for the --cpus auto policy, before JAX starts)."""
     from pembjax.dem.memory import disks_in_area
+
     return round(disks_in_area(s * h))
 
 
@@ -97,35 +126,65 @@ def add_case_options(p: argparse.ArgumentParser, grid: bool = False) -> None:
     """The options of one case on the parser ``p`` of ``trapdoor``, or of ``trapdoor-grid`` (``grid``: ``--seed``
     a comma-separated list)."""
     p.add_argument("--b", type=float, default=0.1, help="pile cap width [m] (default 0.1)")
-    p.add_argument("--delta", type=float, default=0.01725,
-                   help="final trapdoor displacement [m] (default 0.01725)")
-    p.add_argument("--speed", type=float, default=None,
-                   help="trapdoor speed [m/s] (default: from --inertial-number)")
-    p.add_argument("--inertial-number", type=float, default=1e-4, dest="inertial_number",
-                   help="target inertial number I = (v/h) d / sqrt(gamma h / rho) [-] when --speed is not given "
-                        "(default 1e-4)")
-    p.add_argument("--sample", choices=["multilayer", "radius_expansion"], default="multilayer",
-                   help="sample preparation (default: the study's multilayer compaction, lifts of 0.1 m)")
+    p.add_argument("--delta", type=float, default=0.01725, help="final trapdoor displacement [m] (default 0.01725)")
+    p.add_argument("--speed", type=float, default=None, help="trapdoor speed [m/s] (default: from --inertial-number)")
+    p.add_argument(
+        "--inertial-number",
+        type=float,
+        default=1e-4,
+        dest="inertial_number",
+        help="target inertial number I = (v/h) d / sqrt(gamma h / rho) [-] when --speed is not given (default 1e-4)",
+    )
+    p.add_argument(
+        "--sample",
+        choices=["multilayer", "radius_expansion"],
+        default="multilayer",
+        help="sample preparation (default: the study's multilayer compaction, lifts of 0.1 m)",
+    )
     if grid:
-        p.add_argument("--seed", default="0",
-                       help="random seeds of the samples, comma-separated integers >= 0 (default 0); with several, "
-                            "each (s, h) runs once per seed (folders <case>_seed<n> for n > 0) and "
-                            "trapdoor_grid_seeds.csv gives each case's scatter over its seeds")
+        p.add_argument(
+            "--seed",
+            default="0",
+            help="random seeds of the samples, comma-separated integers >= 0 (default 0); with several, "
+            "each (s, h) runs once per seed (folders <case>_seed<n> for n > 0) and "
+            "trapdoor_grid_seeds.csv gives each case's scatter over its seeds",
+        )
     else:
         p.add_argument("--seed", type=int, default=0, help="random seed of the sample (integer >= 0)")
     p.add_argument("--records", type=int, default=50, help="number of E(delta) records [-] (default 50)")
-    p.add_argument("--stages", type=int, default=10,
-                   help="lowering stages [-]; the door is held to equilibrium after each (default 10)")
-    p.add_argument("--no-hold", action="store_true", dest="no_hold",
-                   help="lower continuously, without equilibrium holds (E is then the moving value)")
-    p.add_argument("--settle-frictionless", action="store_true", dest="settle_frictionless",
-                   help="settle under gravity with mu = 0 first, then switch friction on (slower)")
-    p.add_argument("--sample-options", default=None, dest="sample_options",
-                   help="JSON object of keyword options for the sample generator, e.g. "
-                        "'{\"stages\": 6, \"steps_per_stage\": 400}' for a quick radius expansion "
-                        "(default: none, the generator's defaults)")
-    p.add_argument("--checkpoint-every", type=int, default=10, dest="checkpoint_every",
-                   help="save a checkpoint every this many runner chunks of 1,000-2,000 steps [-] (default 10)")
+    p.add_argument(
+        "--stages",
+        type=int,
+        default=10,
+        help="lowering stages [-]; the door is held to equilibrium after each (default 10)",
+    )
+    p.add_argument(
+        "--no-hold",
+        action="store_true",
+        dest="no_hold",
+        help="lower continuously, without equilibrium holds (E is then the moving value)",
+    )
+    p.add_argument(
+        "--settle-frictionless",
+        action="store_true",
+        dest="settle_frictionless",
+        help="settle under gravity with mu = 0 first, then switch friction on (slower)",
+    )
+    p.add_argument(
+        "--sample-options",
+        default=None,
+        dest="sample_options",
+        help="JSON object of keyword options for the sample generator, e.g. "
+        '\'{"stages": 6, "steps_per_stage": 400}\' for a quick radius expansion '
+        "(default: none, the generator's defaults)",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=10,
+        dest="checkpoint_every",
+        help="save a checkpoint every this many runner chunks of 1,000-2,000 steps [-] (default 10)",
+    )
 
 
 #: the largest integer and number a --sample-options value may be (step counts, speeds, stiffnesses): finite
@@ -139,6 +198,7 @@ _SAMPLE_RESERVED = ("width", "height", "seed", "checkpoint", "progress")
 def _sample_keywords(method):
     """{keyword: default} that --sample-options may set for ``method``."""
     from pembjax.samples import multilayer_compaction, radius_expansion
+
     fn = multilayer_compaction if method == "multilayer" else radius_expansion
     kw = {k: p.default for k, p in inspect.signature(fn).parameters.items() if k not in _SAMPLE_RESERVED}
     if method == "multilayer":
@@ -160,8 +220,9 @@ def _sample_options(args):
     allowed = _sample_keywords(args.sample)
     bad = sorted(k for k in d if k not in allowed)
     if bad:
-        raise UsageError(f"--sample-options: unknown key(s) {bad} for --sample {args.sample}; allowed: "
-                         f"{sorted(allowed)}")
+        raise UsageError(
+            f"--sample-options: unknown key(s) {bad} for --sample {args.sample}; allowed: {sorted(allowed)}"
+        )
     for k, v in d.items():
         default = allowed[k]
         number = isinstance(v, (int, float)) and not isinstance(v, bool)
@@ -174,12 +235,21 @@ def _sample_options(args):
         elif isinstance(default, str):
             ok = isinstance(v, str)
         else:  # sequences (diameters, area_fractions)
-            ok = isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                             and math.isfinite(x) and 0 < x <= LENGTH_MAX for x in v)
+            ok = isinstance(v, list) and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and 0 < x <= LENGTH_MAX
+                for x in v
+            )
         if not ok:
-            kind = ("true/false" if isinstance(default, bool) else f"an integer in [0, {SAMPLE_INT_MAX:g}]"
-                    if isinstance(default, int) else f"a finite number in [0, {SAMPLE_FLOAT_MAX:g}]"
-                    if isinstance(default, float) or default is None
-                    else "a string" if isinstance(default, str) else f"a list of numbers in (0, {LENGTH_MAX:g}]")
+            kind = (
+                "true/false"
+                if isinstance(default, bool)
+                else f"an integer in [0, {SAMPLE_INT_MAX:g}]"
+                if isinstance(default, int)
+                else f"a finite number in [0, {SAMPLE_FLOAT_MAX:g}]"
+                if isinstance(default, float) or default is None
+                else "a string"
+                if isinstance(default, str)
+                else f"a list of numbers in (0, {LENGTH_MAX:g}]"
+            )
             raise UsageError(f"--sample-options: {k!r} must be {kind}; got {v!r}")
     return d

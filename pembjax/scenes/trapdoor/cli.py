@@ -19,6 +19,7 @@ numbers that decided ``external_failure_surface``, each beside its threshold, an
 The options of the case are those of :mod:`pembjax.scenes.trapdoor.case_cli`, which ``trapdoor-grid``
 (:mod:`pembjax.scenes.trapdoor.grid_cli`) shares.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,28 +41,38 @@ def cmd_trapdoor(args: argparse.Namespace) -> int:
 
     check_options(args, ONE_CASE)
     check_dump_options(args, "trapdoor")
-    trees = [("--out", args.out, _files(args))] + ([("--checkpoint-dir", args.checkpoint_dir, ["case.json"])]
-                                                   if args.checkpoint_dir else [])
-    for option, root, files in trees:        # both checked before either is made
+    trees = [("--out", args.out, _files(args))] + (
+        [("--checkpoint-dir", args.checkpoint_dir, ["case.json"])] if args.checkpoint_dir else []
+    )
+    for option, root, files in trees:  # both checked before either is made
         check_output_tree(option, root, files=files, create=False)
     for option, root, files in trees:
         check_output_tree(option, root, files=files)
     from pembjax.dem.runner import chunk_hook
+
     dumper = make_dumper(args)
     with chunk_hook(dumper, labels="trapdoor:") if dumper else contextlib.nullcontext():
-        res = T.trapdoor_test(case_from_args(args), progress=not args.json, checkpoint_dir=args.checkpoint_dir,
-                              checkpoint_every=args.checkpoint_every)
+        res = T.trapdoor_test(
+            case_from_args(args),
+            progress=not args.json,
+            checkpoint_dir=args.checkpoint_dir,
+            checkpoint_every=args.checkpoint_every,
+        )
     if dumper is not None:
         dumper.write_final(res.state)
     out = res.summary()
     if res.checkpoint:
-        out["checkpoint"] = res.checkpoint          # folder and the phases read back from it
+        out["checkpoint"] = res.checkpoint  # folder and the phases read back from it
     if not args.no_models:
         out["models"] = G.model_efficacies(args.s, args.b, args.h, args.phi, res.unit_weight)
         out["phi_deg_models"] = args.phi
     if dumper is not None:
-        out["frames"] = {"dir": dumper.directory, "formats": list(dumper.formats), "every": dumper.every,
-                         "count": dumper.frames}
+        out["frames"] = {
+            "dir": dumper.directory,
+            "formats": list(dumper.formats),
+            "every": dumper.every,
+            "count": dumper.frames,
+        }
 
     def write(folder):
         files = {}
@@ -84,16 +95,20 @@ def cmd_trapdoor(args: argparse.Namespace) -> int:
         print(f"trapdoor: s = {args.s} m, b = {args.b} m, h = {args.h} m, {out['n_particles']} disks")
         print(f"unit weight {out['unit_weight']:.5g} N/m^3 (slope), {out['unit_weight_mean']:.5g} (W / s h)")
         print(f"speed {out['speed']:.4g} m/s, inertial number {out['inertial_number']:.3g}")
-        print(f"E: {out['efficacy_initial']:.4f} (delta = 0, b/s = {out['area_ratio']:.4f}) -> "
-              f"{out['efficacy']:.4f} (delta = {out['delta_max'] * 1e3:.3g} mm)")
+        print(
+            f"E: {out['efficacy_initial']:.4f} (delta = 0, b/s = {out['area_ratio']:.4f}) -> "
+            f"{out['efficacy']:.4f} (delta = {out['delta_max'] * 1e3:.3g} mm)"
+        )
         print(f"files: {files}")
     return 0 if written else 1
 
 
 def _files(args):
     """The files ``trapdoor`` writes in --out (checked before the run)."""
-    return ([] if args.no_plots else ["trapdoor_displacement.png", "trapdoor_efficacy.png"]) + \
-        ["trapdoor_result.npz", "trapdoor_summary.json"]
+    return ([] if args.no_plots else ["trapdoor_displacement.png", "trapdoor_efficacy.png"]) + [
+        "trapdoor_result.npz",
+        "trapdoor_summary.json",
+    ]
 
 
 def register(sub: Any) -> None:
@@ -101,14 +116,23 @@ def register(sub: Any) -> None:
     p.add_argument("--s", type=float, default=0.32, help="pile spacing = cell width [m] (default 0.32)")
     p.add_argument("--h", type=float, default=0.4, help="embankment height [m] (default 0.4)")
     add_case_options(p)
-    p.add_argument("--phi", type=float, default=24.0,
-                   help="friction angle [deg] for the analytic-model comparison (default 24)")
-    p.add_argument("--no-models", action="store_true", dest="no_models",
-                   help="skip the analytic-model comparison (key 'models')")
+    p.add_argument(
+        "--phi", type=float, default=24.0, help="friction angle [deg] for the analytic-model comparison (default 24)"
+    )
+    p.add_argument(
+        "--no-models", action="store_true", dest="no_models", help="skip the analytic-model comparison (key 'models')"
+    )
     add_output_options(p, DEFAULT_OUT, plots_help="skip the PNG figures")
-    p.add_argument("--checkpoint-dir", default=None, dest="checkpoint_dir",
-                   help="folder for checkpoints: a run killed at any point resumes from it bit-for-bit "
-                        "when started again with the same folder and options (default: none, no checkpoints)")
+    p.add_argument(
+        "--checkpoint-dir",
+        default=None,
+        dest="checkpoint_dir",
+        help="folder for checkpoints: a run killed at any point resumes from it bit-for-bit "
+        "when started again with the same folder and options (default: none, no checkpoints)",
+    )
     add_dump_options(p)
-    p.set_defaults(func=cmd_trapdoor, cpu_policy=lambda a: case_disks(float(a.s), float(a.h)),
-                   resumes=lambda a: bool(a.checkpoint_dir))   # resumes from --checkpoint-dir
+    p.set_defaults(
+        func=cmd_trapdoor,
+        cpu_policy=lambda a: case_disks(float(a.s), float(a.h)),
+        resumes=lambda a: bool(a.checkpoint_dir),
+    )  # resumes from --checkpoint-dir

@@ -11,6 +11,7 @@ would compute alone. The cases go to the execution layer :mod:`pembjax.parallel`
 costliest first (:func:`estimated_cost`, counting for a case whose first lifts a taller case computes
 only its own last lift).
 """
+
 from __future__ import annotations
 
 import json
@@ -24,12 +25,26 @@ from pembjax import atomic
 from pembjax.errors import UsageError
 from pembjax.scenes.trapdoor.case import TrapdoorCase, case_name
 from pembjax.scenes.trapdoor.grid_tables import sigma_E, write_grid_outputs
+
 logger = logging.getLogger("pembjax.trapdoor")
 
 #: the case fields stored with a finished case's summary (``grid_parameters``): the fields the CLI sets;
 #: a summary written with other values is refused (the others are fixed by the CLI)
-GRID_KEY_FIELDS = ("s", "b", "h", "delta_max", "speed", "inertial_number_target", "sample_method", "seed",
-                   "n_records", "stages", "hold", "settle_frictionless", "sample_kwargs")
+GRID_KEY_FIELDS = (
+    "s",
+    "b",
+    "h",
+    "delta_max",
+    "speed",
+    "inertial_number_target",
+    "sample_method",
+    "seed",
+    "n_records",
+    "stages",
+    "hold",
+    "settle_frictionless",
+    "sample_kwargs",
+)
 
 
 class GridError(Exception):
@@ -45,15 +60,16 @@ def grid_key(case: TrapdoorCase) -> dict:
     return json.loads(json.dumps({k: getattr(case, k) for k in GRID_KEY_FIELDS}))
 
 
-def model_efficacies(s: float, b: float, h: float, phi_deg: float, gamma: float,
-                     models: Iterable[str] | None = None) -> dict:
+def model_efficacies(
+    s: float, b: float, h: float, phi_deg: float, gamma: float, models: Iterable[str] | None = None
+) -> dict:
     """E of the analytic models (pembjax.arching) for the same geometry; errors are reported, not raised."""
     out = {}
     try:
         from pembjax.arching import MODELS, evaluate
     except Exception as e:  # pragma: no cover - the arching module is optional here
         return {"error": str(e)}
-    for m in (MODELS if models is None else models):
+    for m in MODELS if models is None else models:
         try:
             out[m] = float(evaluate(m, s, b, h, math.radians(phi_deg), gamma).efficacy)
         except Exception as e:  # noqa: BLE001 - report, do not fail the DEM run
@@ -72,8 +88,9 @@ def read_summary(path: str) -> dict:
         if missing:
             raise ValueError(f"keys {missing} missing")
     except (OSError, ValueError) as e:
-        raise UsageError(f"{path} cannot be used ({e}); delete it (and result.npz beside it) to run the case "
-                         "again") from None
+        raise UsageError(
+            f"{path} cannot be used ({e}); delete it (and result.npz beside it) to run the case again"
+        ) from None
     return sm
 
 
@@ -89,11 +106,14 @@ def estimated_cost(case: TrapdoorCase, own_lifts: int | None = None) -> float:
     its first lifts come from a taller case of the grid (:func:`shares_lifts`; default all).
     """
     from pembjax.scenes.trapdoor.quasistatic import speed_for_inertial_number, speed_for_lag
+
     s, h = case.s, case.h
     speed = case.speed
     if speed is None:
-        speed = min(speed_for_inertial_number(case.inertial_number_target, h, 3.4e-3, 60e3),
-                    speed_for_lag(case.lag_fraction * case.delta_max))
+        speed = min(
+            speed_for_inertial_number(case.inertial_number_target, h, 3.4e-3, 60e3),
+            speed_for_lag(case.lag_fraction * case.delta_max),
+        )
     lifts = math.ceil(h / 0.1 - 1e-9) if case.sample_method == "multilayer" else 1
     if own_lifts is not None:
         lifts = min(lifts, own_lifts)
@@ -106,8 +126,9 @@ def sample_chain(case: TrapdoorCase) -> str | None:
     the lift store's own keys decide what is shared.)"""
     if case.sample_method != "multilayer":
         return None
-    return json.dumps(dict(s=float(case.s), seed=int(case.seed), kwargs=case.sample_kwargs or {}),
-                      sort_keys=True, default=float)
+    return json.dumps(
+        dict(s=float(case.s), seed=int(case.seed), kwargs=case.sample_kwargs or {}), sort_keys=True, default=float
+    )
 
 
 def shares_lifts(cases: list[TrapdoorCase]) -> list[bool]:
@@ -138,8 +159,11 @@ def planned_tree(cases: list[TrapdoorCase], *, report: bool = False, plots: bool
         for c in cases:
             case = os.path.join("cases", case_name(c.s, c.b, c.h, c.seed))
             folders += [case, os.path.join(case, "checkpoint")]
-            files += [os.path.join(case, "checkpoint", "case.json"), os.path.join(case, "summary.json"),
-                      os.path.join(case, "result.npz")]
+            files += [
+                os.path.join(case, "checkpoint", "case.json"),
+                os.path.join(case, "summary.json"),
+                os.path.join(case, "result.npz"),
+            ]
     files += list(GRID_FILES)
     if len({(c.s, c.b, c.h, c.seed) for c in cases}) > len({(c.s, c.b, c.h) for c in cases}):
         files += list(SEED_FILES)
@@ -157,7 +181,8 @@ def run_grid_case(spec: dict) -> tuple[dict, float]:
     this process, a pool worker or a dask worker.
     """
     import time
-    from pembjax.scenes import trapdoor as T       # looked up at call time (tests put a stand-in there)
+    from pembjax.scenes import trapdoor as T  # looked up at call time (tests put a stand-in there)
+
     case, folder = spec["case"], spec["folder"]
     s, b, h = case.s, case.b, case.h
     name = os.path.basename(folder)
@@ -165,11 +190,19 @@ def run_grid_case(spec: dict) -> tuple[dict, float]:
     how = "resuming from its checkpoint" if os.path.isdir(ck) and os.listdir(ck) else "starting"
     if spec.get("log"):
         cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "all"
-        print(f"[trapdoor-grid] {spec['label']} {name} (s = {s} m, h = {h} m): {how} "
-              f"[pid {os.getpid()}, cores {cores}]", file=sys.stderr, flush=True)
+        print(
+            f"[trapdoor-grid] {spec['label']} {name} (s = {s} m, h = {h} m): {how} [pid {os.getpid()}, cores {cores}]",
+            file=sys.stderr,
+            flush=True,
+        )
     t0 = time.perf_counter()
-    res = T.trapdoor_test(case, progress=spec.get("progress", False), checkpoint_dir=ck,
-                          checkpoint_every=spec["checkpoint_every"], lift_store=spec.get("lift_store"))
+    res = T.trapdoor_test(
+        case,
+        progress=spec.get("progress", False),
+        checkpoint_dir=ck,
+        checkpoint_every=spec["checkpoint_every"],
+        lift_store=spec.get("lift_store"),
+    )
     sm = res.summary()
     sm["sigma_E"] = sigma_E(res.held_efficacy)
     sm["models"] = model_efficacies(s, b, h, spec["phi"], res.unit_weight, models=("inclined", "terzaghi"))
@@ -181,9 +214,19 @@ def run_grid_case(spec: dict) -> tuple[dict, float]:
     return sm, time.perf_counter() - t0
 
 
-def run_grid(out: str, cases: list[TrapdoorCase], *, phi: float, checkpoint_every: int, report: bool = False,
-             quiet: bool = False, jobs: int | None = None, scheduler: str | None = None,
-             dask_local: int | None = None, backend_option: str = "--jobs") -> dict:
+def run_grid(
+    out: str,
+    cases: list[TrapdoorCase],
+    *,
+    phi: float,
+    checkpoint_every: int,
+    report: bool = False,
+    quiet: bool = False,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    dask_local: int | None = None,
+    backend_option: str = "--jobs",
+) -> dict:
     """Run the cases of a grid (a list of :class:`TrapdoorCase` in grid order) in ``out``/cases/.
 
     A case whose ``summary.json`` exists is skipped (refused, :class:`GridError`, when it was written
@@ -195,6 +238,7 @@ def run_grid(out: str, cases: list[TrapdoorCase], *, phi: float, checkpoint_ever
     missing, status: 0, or 2 when each failure was a ValueError, else 1).
     """
     from pembjax import parallel
+
     log = (lambda *a: None) if quiet else (lambda msg: logger.info("[trapdoor-grid] %s", msg))
     done, tasks, missing = {}, [], []
     sharing = shares_lifts(cases)
@@ -210,8 +254,9 @@ def run_grid(out: str, cases: list[TrapdoorCase], *, phi: float, checkpoint_ever
         if os.path.exists(summary_path):
             sm = read_summary(summary_path)
             if sm.get("grid_parameters") != key:
-                raise GridError(f"{summary_path} was written with other options ({sm.get('grid_parameters')}); "
-                                "use another --out")
+                raise GridError(
+                    f"{summary_path} was written with other options ({sm.get('grid_parameters')}); use another --out"
+                )
             sm["sigma_E"] = float(sm["sigma_E"]) if sm["sigma_E"] is not None else float("nan")
             done[i] = sm
             log(f"case {i + 1}/{len(cases)} {what}: finished before, skipped")
@@ -220,14 +265,28 @@ def run_grid(out: str, cases: list[TrapdoorCase], *, phi: float, checkpoint_ever
             missing.append(dict(s=s, h=h, seed=case.seed))
             log(f"case {i + 1}/{len(cases)} {what}: not finished, left out (--report)")
             continue
-        spec = dict(case=case, key=key, phi=phi, folder=folder, checkpoint_every=checkpoint_every,
-                    label=f"case {i + 1}/{len(cases)}", log=not quiet, lift_store=os.path.join(out, "lifts"))
-        tasks.append(parallel.Task(name, run_grid_case, (spec,),
-                                   cost=estimated_cost(case, own_lifts=2 if sharing[i] else None),
-                                   data=dict(index=i, s=s, h=h, seed=case.seed)))
+        spec = dict(
+            case=case,
+            key=key,
+            phi=phi,
+            folder=folder,
+            checkpoint_every=checkpoint_every,
+            label=f"case {i + 1}/{len(cases)}",
+            log=not quiet,
+            lift_store=os.path.join(out, "lifts"),
+        )
+        tasks.append(
+            parallel.Task(
+                name,
+                run_grid_case,
+                (spec,),
+                cost=estimated_cost(case, own_lifts=2 if sharing[i] else None),
+                data=dict(index=i, s=s, h=h, seed=case.seed),
+            )
+        )
     failed, errors, walls = [], [], []
     if tasks:
-        if jobs is None and scheduler is None and dask_local is None:    # one per core, <= cases
+        if jobs is None and scheduler is None and dask_local is None:  # one per core, <= cases
             jobs = min(len(parallel.usable_cores()), len(tasks))
         try:
             backend = parallel.open_backend(jobs=jobs, scheduler=scheduler, dask_local=dask_local)
@@ -235,28 +294,34 @@ def run_grid(out: str, cases: list[TrapdoorCase], *, phi: float, checkpoint_ever
             raise GridError(f"{backend_option}: {e}") from None
         with backend:
             info = backend.describe()
-            log(f"{len(tasks)} case(s) to run on {info}"
-                + ("; costliest first" if backend.workers > 1 else ""))
+            log(f"{len(tasks)} case(s) to run on {info}" + ("; costliest first" if backend.workers > 1 else ""))
             for task in tasks:
                 task.args[0]["progress"] = not quiet and backend.workers == 1
             for n_done, (task, value, err) in enumerate(parallel.run(backend, tasks), 1):
                 left = len(tasks) - n_done
                 d = task.data
                 if err is not None:
-                    failed.append(dict(s=d["s"], h=d["h"], seed=d["seed"], case=task.name,
-                                       error=f"{type(err).__name__}: {err}"))
+                    failed.append(
+                        dict(s=d["s"], h=d["h"], seed=d["seed"], case=task.name, error=f"{type(err).__name__}: {err}")
+                    )
                     errors.append(err)
-                    print(f"pembjax trapdoor-grid: error: case {task.name} (s = {d['s']}, h = {d['h']}) failed: "
-                          f"{type(err).__name__}: {err}; {left} left", file=sys.stderr, flush=True)
+                    print(
+                        f"pembjax trapdoor-grid: error: case {task.name} (s = {d['s']}, h = {d['h']}) failed: "
+                        f"{type(err).__name__}: {err}; {left} left",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                     continue
                 sm, wall = value
                 walls.append(wall)
                 done[d["index"]] = sm
                 write_grid_outputs(out, [done[j] for j in sorted(done)])
                 eta = left * sum(walls) / len(walls) / backend.workers
-                log(f"case {task.name} done in {wall:.0f} s: E = {sm['efficacy']:.4f}, external surface "
+                log(
+                    f"case {task.name} done in {wall:.0f} s: E = {sm['efficacy']:.4f}, external surface "
                     f"{sm['external_failure_surface']} (h > s - b: {sm['h_gt_s_minus_b']}), {sm['n_particles']} "
-                    f"disks; {left} left, eta ~{eta:.0f} s")
+                    f"disks; {left} left, eta ~{eta:.0f} s"
+                )
     # exit status with failed cases: 2 when each failure was a ValueError (bad options for that case), else 1
     status = (2 if all(isinstance(e, ValueError) for e in errors) else 1) if errors else 0
     return dict(cases=[done[j] for j in sorted(done)], failed=failed, missing=missing, status=status)

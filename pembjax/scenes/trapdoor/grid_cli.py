@@ -43,6 +43,7 @@ other options is refused).
 The options of each case are those of :mod:`pembjax.scenes.trapdoor.case_cli`, shared with ``trapdoor``
 (:mod:`pembjax.scenes.trapdoor.cli`).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -51,8 +52,17 @@ import sys
 from typing import Any
 
 from pembjax import atomic
-from pembjax.cli_common import (add_cluster_options, add_json_option, add_out_option, add_plots_option,
-                                check_cluster_options, check_output_tree, cluster_option, float_list, save_outputs)
+from pembjax.cli_common import (
+    add_cluster_options,
+    add_json_option,
+    add_out_option,
+    add_plots_option,
+    check_cluster_options,
+    check_output_tree,
+    cluster_option,
+    float_list,
+    save_outputs,
+)
 from pembjax.errors import UsageError
 from pembjax.scenes.trapdoor import grid as G
 from pembjax.scenes.trapdoor import grid_tables as GT
@@ -65,7 +75,7 @@ def _grid_disks(args):
     """--cpus auto for the grid: its parent runs no scene unless --jobs 1 (workers pin themselves)."""
     if args.jobs != 1:
         return "none"
-    values = float_list()       # the one list parser; a bad list is refused later by the command's checks
+    values = float_list()  # the one list parser; a bad list is refused later by the command's checks
     return max(case_disks(s, h) for s in values(args.s) for h in values(args.h))
 
 
@@ -74,20 +84,34 @@ def register(sub: Any) -> None:
     g.add_argument("--s", default="0.32", help="pile spacings [m], comma-separated (default 0.32)")
     g.add_argument("--h", default="0.4", help="embankment heights [m], comma-separated (default 0.4)")
     add_case_options(g, grid=True)
-    add_out_option(g, DEFAULT_OUT,
-                   help=f"output folder (default {DEFAULT_OUT}); holds the cases' checkpoints, so "
-                        "running the same command again skips finished cases and resumes an interrupted one")
-    g.add_argument("--phi", type=float, default=24.0,
-                   help="friction angle [deg] of the analytic models in the table and figure (default 24, "
-                        "the study's calibrated fill; pembjax's biaxial test measures its own)")
+    add_out_option(
+        g,
+        DEFAULT_OUT,
+        help=f"output folder (default {DEFAULT_OUT}); holds the cases' checkpoints, so "
+        "running the same command again skips finished cases and resumes an interrupted one",
+    )
+    g.add_argument(
+        "--phi",
+        type=float,
+        default=24.0,
+        help="friction angle [deg] of the analytic models in the table and figure (default 24, "
+        "the study's calibrated fill; pembjax's biaxial test measures its own)",
+    )
     add_plots_option(g, "skip the summary figure")
-    g.add_argument("--report", action="store_true",
-                   help="run nothing: write the table, CSV and figure from the cases already finished in "
-                        "--out (unfinished ones are listed under 'missing')")
+    g.add_argument(
+        "--report",
+        action="store_true",
+        help="run nothing: write the table, CSV and figure from the cases already finished in "
+        "--out (unfinished ones are listed under 'missing')",
+    )
     add_json_option(g)
-    add_cluster_options(g, "case", "cases run at once in worker processes [processes] on this machine, each pinned "
-                        "to (usable cores) // JOBS cores (default: one per usable core; 1 runs them here, one "
-                        "after the other)")
+    add_cluster_options(
+        g,
+        "case",
+        "cases run at once in worker processes [processes] on this machine, each pinned "
+        "to (usable cores) // JOBS cores (default: one per usable core; 1 runs them here, one "
+        "after the other)",
+    )
     # one core for this process only when it runs the cases itself (--jobs 1); worker processes pin themselves
     g.set_defaults(func=cmd_trapdoor_grid, cpu_policy=_grid_disks, resumes=True)
 
@@ -100,14 +124,27 @@ def cmd_trapdoor_grid(args: argparse.Namespace) -> int:
     if args.report and not os.path.isdir(args.out):
         raise UsageError(f"--out {args.out!r} is not a folder of a grid (--report runs nothing)")
     t_grid = time.perf_counter()
-    cases = [case_from_args(argparse.Namespace(**dict(vars(args), seed=seed)), s, h)
-             for s in args.s for h in args.h for seed in args.seed]
+    cases = [
+        case_from_args(argparse.Namespace(**dict(vars(args), seed=seed)), s, h)
+        for s in args.s
+        for h in args.h
+        for seed in args.seed
+    ]
     folders, files = G.planned_tree(cases, report=args.report, plots=not args.no_plots)
     check_output_tree("--out", args.out, folders, files, create=not args.report, must_exist=args.report)
     try:
-        run = G.run_grid(args.out, cases, phi=args.phi, checkpoint_every=args.checkpoint_every,
-                         report=args.report, quiet=args.json, jobs=args.jobs, scheduler=args.scheduler,
-                         dask_local=args.dask_local, backend_option=cluster_option(args))
+        run = G.run_grid(
+            args.out,
+            cases,
+            phi=args.phi,
+            checkpoint_every=args.checkpoint_every,
+            report=args.report,
+            quiet=args.json,
+            jobs=args.jobs,
+            scheduler=args.scheduler,
+            dask_local=args.dask_local,
+            backend_option=cluster_option(args),
+        )
     except G.GridError as e:
         print(f"pembjax trapdoor-grid: error: {e}", file=sys.stderr)
         return e.status
@@ -119,8 +156,9 @@ def cmd_trapdoor_grid(args: argparse.Namespace) -> int:
     def write(folder):
         files = GT.write_grid_outputs(folder, finished)
         if not args.no_plots:
-            files["figure"] = GT.plot_grid(finished, os.path.join(folder, "trapdoor_grid_efficacy.png"),
-                                          phi_deg=args.phi)
+            files["figure"] = GT.plot_grid(
+                finished, os.path.join(folder, "trapdoor_grid_efficacy.png"), phi_deg=args.phi
+            )
         return files
 
     _, files, written = save_outputs(args.out, write, "trapdoor-grid")
@@ -130,8 +168,7 @@ def cmd_trapdoor_grid(args: argparse.Namespace) -> int:
     scatter = GT.seed_scatter(finished)
     if GT.several_seeds(scatter):
         out["seed_scatter"] = scatter
-    out |= {"wall_time_s": time.perf_counter() - t_grid,
-            "case_wall_time_s": sum(r["wall_time_s"] or 0.0 for r in rows)}
+    out |= {"wall_time_s": time.perf_counter() - t_grid, "case_wall_time_s": sum(r["wall_time_s"] or 0.0 for r in rows)}
     if args.report:
         out["missing"] = run["missing"]
     if run["failed"]:

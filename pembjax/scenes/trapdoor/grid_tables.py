@@ -3,6 +3,7 @@ case (:func:`table_row`), the scatter of each case over its sample seeds (:func:
 beside ``cases/`` (:func:`write_grid_outputs`) and E(h) against the arching models (:func:`plot_grid`).
 The runner that produces the summaries: :mod:`pembjax.scenes.trapdoor.grid`.
 """
+
 from __future__ import annotations
 
 import os
@@ -16,18 +17,38 @@ if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
 
-TABLE_COLUMNS = ("s", "b", "h", "seed", "s_minus_b", "n_particles", "E", "sigma_E", "E_initial",
-                 "external_failure_surface", "theta_deg", "k_external", "h_gt_s_minus_b",
-                 "agrees_with_study", "unit_weight", "inertial_number", "speed", "steps", "lower_steps", "wall_time_s",
-                 "E_inclined", "E_terzaghi")
-
+TABLE_COLUMNS = (
+    "s",
+    "b",
+    "h",
+    "seed",
+    "s_minus_b",
+    "n_particles",
+    "E",
+    "sigma_E",
+    "E_initial",
+    "external_failure_surface",
+    "theta_deg",
+    "k_external",
+    "h_gt_s_minus_b",
+    "agrees_with_study",
+    "unit_weight",
+    "inertial_number",
+    "speed",
+    "steps",
+    "lower_steps",
+    "wall_time_s",
+    "E_inclined",
+    "E_terzaghi",
+)
 
 
 def sigma_E(held_efficacy: ArrayLike) -> float:
     """Standard deviation of the held E over the second half of the stages (nan with fewer than 2)."""
     import numpy as np
+
     held = np.asarray(held_efficacy[1:], float)
-    tail = held[len(held) // 2:]
+    tail = held[len(held) // 2 :]
     return float(np.std(tail, ddof=1)) if tail.size > 1 else float("nan")
 
 
@@ -41,28 +62,60 @@ def table_row(c: dict) -> dict:
     models = c.get("models") or {}
     m = lambda k: models.get(k) if isinstance(models.get(k), float) else None  # noqa: E731
     steps = c.get("steps") or {}
-    return dict(s=c["s"], b=c["b"], h=c["h"], seed=case_seed(c), s_minus_b=c["s"] - c["b"],
-                n_particles=c["n_particles"],
-                E=c["efficacy"], sigma_E=c["sigma_E"], E_initial=c["efficacy_initial"],
-                external_failure_surface=c["external_failure_surface"], theta_deg=c["theta_deg"],
-                k_external=c["k_external"], h_gt_s_minus_b=c["h_gt_s_minus_b"],
-                agrees_with_study=c["external_matches_study"], unit_weight=c["unit_weight"],
-                inertial_number=c["inertial_number"], speed=c["speed"],
-                steps=int(steps.get("settle", 0) + steps.get("lower", 0) + steps.get("hold", 0)),
-                lower_steps=int(steps.get("lower", 0)),
-                wall_time_s=(c.get("wall_time_s") or {}).get("total"),
-                E_inclined=m("inclined"), E_terzaghi=m("terzaghi"))
+    return dict(
+        s=c["s"],
+        b=c["b"],
+        h=c["h"],
+        seed=case_seed(c),
+        s_minus_b=c["s"] - c["b"],
+        n_particles=c["n_particles"],
+        E=c["efficacy"],
+        sigma_E=c["sigma_E"],
+        E_initial=c["efficacy_initial"],
+        external_failure_surface=c["external_failure_surface"],
+        theta_deg=c["theta_deg"],
+        k_external=c["k_external"],
+        h_gt_s_minus_b=c["h_gt_s_minus_b"],
+        agrees_with_study=c["external_matches_study"],
+        unit_weight=c["unit_weight"],
+        inertial_number=c["inertial_number"],
+        speed=c["speed"],
+        steps=int(steps.get("settle", 0) + steps.get("lower", 0) + steps.get("hold", 0)),
+        lower_steps=int(steps.get("lower", 0)),
+        wall_time_s=(c.get("wall_time_s") or {}).get("total"),
+        E_inclined=m("inclined"),
+        E_terzaghi=m("terzaghi"),
+    )
 
 
-SEED_COLUMNS = ("s", "b", "h", "s_minus_b", "h_gt_s_minus_b", "seeds", "n_seeds", "n_external",
-                "agrees_with_study", "E_mean", "E_std", "E_min", "E_max", "sigma_E_plateau_mean",
-                "theta_deg_mean", "theta_deg_std", "k_external_mean", "k_external_std", "E_inclined",
-                "E_terzaghi")
+SEED_COLUMNS = (
+    "s",
+    "b",
+    "h",
+    "s_minus_b",
+    "h_gt_s_minus_b",
+    "seeds",
+    "n_seeds",
+    "n_external",
+    "agrees_with_study",
+    "E_mean",
+    "E_std",
+    "E_min",
+    "E_max",
+    "sigma_E_plateau_mean",
+    "theta_deg_mean",
+    "theta_deg_std",
+    "k_external_mean",
+    "k_external_std",
+    "E_inclined",
+    "E_terzaghi",
+)
 
 
 def _mean_std(values):
     """(mean, sample std with ddof = 1) of the finite values; None where there are too few."""
     import numpy as np
+
     v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
     return (float(v.mean()) if v.size else None), (float(v.std(ddof=1)) if v.size > 1 else None)
 
@@ -88,14 +141,30 @@ def seed_scatter(cases: list[dict]) -> list[dict]:
         E_mean, E_std = _mean_std([r["E"] for r in rs])
         th_mean, th_std = _mean_std([r["theta_deg"] for r in ext])
         k_mean, k_std = _mean_std([r["k_external"] for r in ext])
-        rows.append(dict(s=s, b=b, h=h, s_minus_b=s - b, h_gt_s_minus_b=rs[0]["h_gt_s_minus_b"],
-                         seeds=" ".join(str(r["seed"]) for r in rs), n_seeds=len(rs), n_external=len(ext),
-                         agrees_with_study=sum(bool(r["agrees_with_study"]) for r in rs),
-                         E_mean=E_mean, E_std=E_std, E_min=min(r["E"] for r in rs), E_max=max(r["E"] for r in rs),
-                         sigma_E_plateau_mean=_mean_std([r["sigma_E"] for r in rs])[0],
-                         theta_deg_mean=th_mean, theta_deg_std=th_std, k_external_mean=k_mean, k_external_std=k_std,
-                         E_inclined=_mean_std([r["E_inclined"] for r in rs])[0],
-                         E_terzaghi=_mean_std([r["E_terzaghi"] for r in rs])[0]))
+        rows.append(
+            dict(
+                s=s,
+                b=b,
+                h=h,
+                s_minus_b=s - b,
+                h_gt_s_minus_b=rs[0]["h_gt_s_minus_b"],
+                seeds=" ".join(str(r["seed"]) for r in rs),
+                n_seeds=len(rs),
+                n_external=len(ext),
+                agrees_with_study=sum(bool(r["agrees_with_study"]) for r in rs),
+                E_mean=E_mean,
+                E_std=E_std,
+                E_min=min(r["E"] for r in rs),
+                E_max=max(r["E"] for r in rs),
+                sigma_E_plateau_mean=_mean_std([r["sigma_E"] for r in rs])[0],
+                theta_deg_mean=th_mean,
+                theta_deg_std=th_std,
+                k_external_mean=k_mean,
+                k_external_std=k_std,
+                E_inclined=_mean_std([r["E_inclined"] for r in rs])[0],
+                E_terzaghi=_mean_std([r["E_terzaghi"] for r in rs])[0],
+            )
+        )
     return rows
 
 
@@ -107,6 +176,7 @@ def several_seeds(rows: list[dict]) -> bool:
 def pooled_seed_std(rows: list[dict]) -> float | None:
     """The root-mean-square of the seed std of the cases with at least two seeds (None without any)."""
     import numpy as np
+
     v = [r["E_std"] for r in rows if r["E_std"] is not None and r["n_seeds"] > 1]
     return float(np.sqrt(np.mean(np.square(v)))) if v else None
 
@@ -114,6 +184,7 @@ def pooled_seed_std(rows: list[dict]) -> float | None:
 def _csv_text(columns, rows):
     import csv
     import io
+
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(columns)
@@ -134,14 +205,19 @@ def write_grid_outputs(out: str, cases: list[dict]) -> dict:
     alone; the per-case stds are in ``trapdoor_grid_seeds.csv``.
     """
     from pembjax.arching.data import write_efficacy_csv
+
     files = {}
     files["csv"] = os.path.join(out, "trapdoor_grid.csv")
     with atomic.atomic_path(files["csv"]) as tmp:
-        write_efficacy_csv(tmp, [c["s"] for c in cases], [c["b"] for c in cases],
-                           [c["h"] for c in cases], [c["efficacy"] for c in cases],
-                           sigma_E=[c["sigma_E"] for c in cases],
-                           comment="pembjax trapdoor-grid: in-silico DEM efficacy E = F_p / W at delta_max "
-                                   "(door held)")
+        write_efficacy_csv(
+            tmp,
+            [c["s"] for c in cases],
+            [c["b"] for c in cases],
+            [c["h"] for c in cases],
+            [c["efficacy"] for c in cases],
+            sigma_E=[c["sigma_E"] for c in cases],
+            comment="pembjax trapdoor-grid: in-silico DEM efficacy E = F_p / W at delta_max (door held)",
+        )
     files["table"] = os.path.join(out, "trapdoor_grid_table.csv")
     atomic.write_text(files["table"], _csv_text(TABLE_COLUMNS, [table_row(c) for c in cases]))
     files["json"] = os.path.join(out, "trapdoor_grid.json")
@@ -156,17 +232,29 @@ def write_grid_outputs(out: str, cases: list[dict]) -> dict:
         if pooled is not None and pooled > 0:
             files["seed_mean_csv"] = os.path.join(out, "trapdoor_grid_seed_mean.csv")
             with atomic.atomic_path(files["seed_mean_csv"]) as tmp:
-                write_efficacy_csv(tmp, [r["s"] for r in rows], [r["b"] for r in rows], [r["h"] for r in rows],
-                                   [r["E_mean"] for r in rows], sigma_E=[pooled] * len(rows),
-                                   comment="pembjax trapdoor-grid: in-silico DEM efficacy, the mean over each case's "
-                                           f"sample seeds; sigma_E = the pooled seed std {pooled:.4g} (rms of the "
-                                           f"sample std of the {several} case(s) with several seeds; per case: "
-                                           "trapdoor_grid_seeds.csv)")
+                write_efficacy_csv(
+                    tmp,
+                    [r["s"] for r in rows],
+                    [r["b"] for r in rows],
+                    [r["h"] for r in rows],
+                    [r["E_mean"] for r in rows],
+                    sigma_E=[pooled] * len(rows),
+                    comment="pembjax trapdoor-grid: in-silico DEM efficacy, the mean over each case's "
+                    f"sample seeds; sigma_E = the pooled seed std {pooled:.4g} (rms of the "
+                    f"sample std of the {several} case(s) with several seeds; per case: "
+                    "trapdoor_grid_seeds.csv)",
+                )
     return files
 
 
-def plot_grid(cases: list[dict], path: str, *, phi_deg: float = 24.0, gamma: float | None = None,
-              models: Iterable[str] = ("inclined", "terzaghi")) -> str:
+def plot_grid(
+    cases: list[dict],
+    path: str,
+    *,
+    phi_deg: float = 24.0,
+    gamma: float | None = None,
+    models: Iterable[str] = ("inclined", "terzaghi"),
+) -> str:
     """E(h) per spacing: DEM (filled marker = external surface found) beside the analytic models.
 
     With several seeds of a case the marker is their mean E and its bar their std (:func:`seed_scatter`),
@@ -179,6 +267,7 @@ def plot_grid(cases: list[dict], path: str, *, phi_deg: float = 24.0, gamma: flo
     from pembjax.arching import evaluate
     import matplotlib
     from pembjax.plotting import figure
+
     gamma = float(np.median([c["unit_weight"] for c in cases])) if gamma is None else float(gamma)
     fig, ax = figure(figsize=(10, 4.8))
     spacings = sorted({(c["s"], c["b"]) for c in cases})
@@ -189,7 +278,7 @@ def plot_grid(cases: list[dict], path: str, *, phi_deg: float = 24.0, gamma: flo
     styles = {"inclined": "-", "terzaghi": "--", "inclined-projected": "-.", "terzaghi-classical": ":"}
     for i, (s, b) in enumerate(spacings):
         col = colors[i % len(colors)]
-        if seeds:   # one marker per case: the seed mean, bars the seeds' std, filled when most seeds found one
+        if seeds:  # one marker per case: the seed mean, bars the seeds' std, filled when most seeds found one
             rs = sorted((r for r in scatter if (r["s"], r["b"]) == (s, b)), key=lambda r: r["h"])
             h = np.array([r["h"] for r in rs])
             E = np.array([r["E_mean"] for r in rs])
@@ -203,25 +292,45 @@ def plot_grid(cases: list[dict], path: str, *, phi_deg: float = 24.0, gamma: flo
             ext = np.array([bool(c["external_failure_surface"]) for c in cs])
             sig = np.array([c["sigma_E"] if np.isfinite(c["sigma_E"]) else 0.0 for c in cs])
             note = "\n(filled: external surface;\nbars: plateau std)"
-        ax.errorbar(h[ext] * 1e3, E[ext], yerr=sig[ext], fmt="o", color=col, ms=6, capsize=2,
-                    label=f"DEM s = {s * 1e3:.0f} mm" + (note if i == 0 else ""))
+        ax.errorbar(
+            h[ext] * 1e3,
+            E[ext],
+            yerr=sig[ext],
+            fmt="o",
+            color=col,
+            ms=6,
+            capsize=2,
+            label=f"DEM s = {s * 1e3:.0f} mm" + (note if i == 0 else ""),
+        )
         ax.errorbar(h[~ext] * 1e3, E[~ext], yerr=sig[~ext], fmt="o", mfc="none", color=col, ms=6, capsize=2)
         hh = np.linspace(0.5 * h_all.min(), 1.25 * h_all.max(), 60)
         for m in models:
             try:
-                Em = np.asarray(evaluate(m, np.full_like(hh, s), np.full_like(hh, b), hh, np.radians(phi_deg),
-                                         gamma, closed_form=m.startswith("inclined")).efficacy, float)
+                Em = np.asarray(
+                    evaluate(
+                        m,
+                        np.full_like(hh, s),
+                        np.full_like(hh, b),
+                        hh,
+                        np.radians(phi_deg),
+                        gamma,
+                        closed_form=m.startswith("inclined"),
+                    ).efficacy,
+                    float,
+                )
             except Exception as e:  # noqa: BLE001 - a model outside its validity: say so, plot the rest
                 print(f"[trapdoor-grid] model {m} not plotted for s = {s}: {e}", file=sys.stderr)
                 continue
-            ax.plot(hh * 1e3, Em, styles.get(m, "-"), color=col, lw=1,
-                    label=f"{m}, s = {s * 1e3:.0f} mm")
+            ax.plot(hh * 1e3, Em, styles.get(m, "-"), color=col, lw=1, label=f"{m}, s = {s * 1e3:.0f} mm")
         ax.axvline((s - b) * 1e3, color=col, lw=0.5, ls=":")
     ax.set_xlabel("embankment height h [mm] (dotted: h = s - b)")
     ax.set_ylabel("efficacy E at $\\delta_{max}$")
     ax.set_ylim(0, 1)
-    ax.set_title(f"trapdoor grid: DEM vs arching models ($\\varphi$ = {phi_deg:g}$^\\circ$, "
-                 f"$\\gamma$ = {gamma / 1e3:.1f} kN/m$^3$)", fontsize=10)
+    ax.set_title(
+        f"trapdoor grid: DEM vs arching models ($\\varphi$ = {phi_deg:g}$^\\circ$, "
+        f"$\\gamma$ = {gamma / 1e3:.1f} kN/m$^3$)",
+        fontsize=10,
+    )
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))  # beside the axes, off the data
     fig.savefig(path, dpi=130, bbox_inches="tight")
     return path

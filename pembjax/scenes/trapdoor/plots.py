@@ -3,6 +3,7 @@
 The figures come from :mod:`pembjax.plotting` (which never changes the user's matplotlib backend);
 pass ``path`` to save a PNG.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -17,8 +18,9 @@ if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
 
-def plot_displacement(result: TrapdoorResult, path: str | None = None, *, component: str = "magnitude",
-                      levels: ArrayLike | None = None) -> tuple[Figure, Axes]:
+def plot_displacement(
+    result: TrapdoorResult, path: str | None = None, *, component: str = "magnitude", levels: ArrayLike | None = None
+) -> tuple[Figure, Axes]:
     """Contours of the binned displacement since the start of lowering, normalised by delta_max.
 
     component: "magnitude", "vertical" (-u_y) or "horizontal" (u_x). Saves a PNG when ``path`` is given.
@@ -32,6 +34,7 @@ def plot_displacement(result: TrapdoorResult, path: str | None = None, *, compon
     say "no external failure surface (reason)". The legend is the figure's, below the axes.
     """
     from pembjax.plotting import colorbar, figure
+
     d = result.displacement
     dm = float(result.delta[-1])
     f = {"magnitude": np.hypot(d["ux"], d["uy"]), "vertical": -d["uy"], "horizontal": d["ux"]}[component]
@@ -39,8 +42,7 @@ def plot_displacement(result: TrapdoorResult, path: str | None = None, *, compon
     fig, ax = figure(figsize=(5.6, 5 * result.surface / result.s + 1.0))
     X, Y = np.meshgrid(d["x"] * 1e3, d["y"] * 1e3)
     xe = np.linspace(0.0, result.s, len(d["x"]) + 1) * 1e3
-    ye = np.linspace(0.0, 2 * d["y"][-1] - d["y"][-2] if len(d["y"]) > 1 else 2 * d["y"][0],
-                     len(d["y"]) + 1) * 1e3
+    ye = np.linspace(0.0, 2 * d["y"][-1] - d["y"][-2] if len(d["y"]) > 1 else 2 * d["y"][0], len(d["y"]) + 1) * 1e3
     if levels is None:
         levels = np.linspace(0, 1, 11) if component != "horizontal" else np.linspace(-0.5, 0.5, 11)
     fm = np.ma.masked_invalid(f)
@@ -61,8 +63,11 @@ def plot_displacement(result: TrapdoorResult, path: str | None = None, *, compon
     ax.set_aspect("equal")
     ax.set_xlabel("x (across the unit cell) [mm]")
     ax.set_ylabel("y (above the pile tops) [mm]")
-    ax.set_title(f"s = {s:.0f} mm, h = {result.h * 1e3:.0f} mm, $\\delta_{{max}}$ = {dm * 1e3:.2f} mm"
-                 + (f"\nverdict: {verdict}" if verdict else ""), fontsize=10)
+    ax.set_title(
+        f"s = {s:.0f} mm, h = {result.h * 1e3:.0f} mm, $\\delta_{{max}}$ = {dm * 1e3:.2f} mm"
+        + (f"\nverdict: {verdict}" if verdict else ""),
+        fontsize=10,
+    )
     if path:
         fig.savefig(path, dpi=130, bbox_inches="tight")
     return fig, ax
@@ -78,6 +83,7 @@ def legend_labels(ax: Axes | Figure) -> list[str]:
 
 def _wrap(text: str, width: int = 70) -> str:
     import textwrap
+
     return "\n".join(textwrap.wrap(text, width)) or text
 
 
@@ -121,22 +127,24 @@ def _draw_surfaces(ax: Axes, result: TrapdoorResult, sf: dict, b2: float, s: flo
         both(p, "^", label, ms=5, mfc="none", mec="0.85", mew=1.0, ls="none")
     if accepted and sf.get("point_b") is not None:
         xb, yb = (1e3 * v for v in sf["point_b"])
-        ax.plot([b2, xb], [0, yb], "r--", lw=1.2,
-                label=f"straight fit O-B, $\\theta$ = {sf['theta_deg']:.1f}$^\\circ$")
+        ax.plot([b2, xb], [0, yb], "r--", lw=1.2, label=f"straight fit O-B, $\\theta$ = {sf['theta_deg']:.1f}$^\\circ$")
         ax.plot([s - b2, s - xb], [0, yb], "r--", lw=1.2)
     if not accepted:
         ax.plot([], [], " ", label=_wrap(f"no external failure surface ({reason})"))
-    ax.figure.legend(*ax.get_legend_handles_labels(), loc="outside lower center", fontsize=7, facecolor="0.6",
-                     framealpha=0.9)
+    ax.figure.legend(
+        *ax.get_legend_handles_labels(), loc="outside lower center", fontsize=7, facecolor="0.6", framealpha=0.9
+    )
     if accepted:
-        return "external failure surface" + (f", $\\theta$ = {result.theta_deg:.1f}$^\\circ$"
-                                             if result.theta_deg is not None else "")
+        return "external failure surface" + (
+            f", $\\theta$ = {result.theta_deg:.1f}$^\\circ$" if result.theta_deg is not None else ""
+        )
     return "no external failure surface"
 
 
 def plot_efficacy(result: TrapdoorResult, path: str | None = None) -> tuple[Figure, Axes]:
     """E(delta) with the area ratio b / s (the geostatic value) for reference."""
     from pembjax.plotting import figure
+
     fig, ax = figure(figsize=(5.5, 3.8))
     ax.plot(result.delta * 1e3, result.efficacy, "-", lw=0.8, label="DEM, door moving")
     if len(result.held_delta) > 1:
@@ -146,8 +154,7 @@ def plot_efficacy(result: TrapdoorResult, path: str | None = None) -> tuple[Figu
     ax.set_ylabel("efficacy E = $F_p$ / W")
     ax.set_ylim(0, 1)
     ax.legend(fontsize=8)
-    ax.set_title(f"s = {result.s * 1e3:.0f} mm, b = {result.b * 1e3:.0f} mm, h = {result.h * 1e3:.0f} mm",
-                 fontsize=10)
+    ax.set_title(f"s = {result.s * 1e3:.0f} mm, b = {result.b * 1e3:.0f} mm, h = {result.h * 1e3:.0f} mm", fontsize=10)
     if path:
         fig.savefig(path, dpi=130, bbox_inches="tight")
     return fig, ax

@@ -6,6 +6,7 @@
 
 and the speeds that give a target I or L. Plain numbers (SI units), no DEM.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -20,7 +21,7 @@ def inertial_number(speed: float, h: float, d_mean: float, unit_weight: float, d
 
 def free_fall_lag(speed: float, damping: float = DAMPING, gravity: float = GRAVITY) -> float:
     """L = v^2 / (2 (1 - alpha) g) [m]: how far a disk released from rest trails a door moving at v."""
-    return float(speed ** 2 / (2.0 * (1.0 - damping) * gravity))
+    return float(speed**2 / (2.0 * (1.0 - damping) * gravity))
 
 
 def speed_for_lag(lag: float, damping: float = DAMPING, gravity: float = GRAVITY) -> float:
@@ -28,7 +29,6 @@ def speed_for_lag(lag: float, damping: float = DAMPING, gravity: float = GRAVITY
     return float(np.sqrt(2.0 * (1.0 - damping) * gravity * lag))
 
 
-def speed_for_inertial_number(I: float, h: float, d_mean: float, unit_weight: float,
-                              density: float = DENSITY) -> float:
+def speed_for_inertial_number(I: float, h: float, d_mean: float, unit_weight: float, density: float = DENSITY) -> float:
     """Trapdoor speed [m/s] that gives the inertial number ``I``."""
     return float(I * h * np.sqrt(unit_weight * h / density) / d_mean)

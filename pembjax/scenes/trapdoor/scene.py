@@ -21,6 +21,7 @@ stepping, an unfinished one continues from its last save with the same chunk sch
 trajectory -- and every number derived from it -- is bit-for-bit that of an uninterrupted run
 (tests/test_trapdoor_resume.py kills a run to check it).
 """
+
 from __future__ import annotations
 
 import logging
@@ -45,14 +46,16 @@ CAP_LEFT, CAP_RIGHT, TRAPDOOR, SIDE_LEFT, SIDE_RIGHT, SYM_LEFT, SYM_RIGHT = rang
 PILE_WALLS = (CAP_LEFT, CAP_RIGHT, SIDE_LEFT, SIDE_RIGHT)
 
 
-def trapdoor_sample(s: float, h: float, *, method: str = "multilayer", lift: float = 0.1, seed: int = 0,
-                    **kw: Any) -> tuple[np.ndarray, np.ndarray, dict]:
+def trapdoor_sample(
+    s: float, h: float, *, method: str = "multilayer", lift: float = 0.1, seed: int = 0, **kw: Any
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """Embankment sample of width ``s`` and height ``h`` [m]: ``(positions, radii, info)``.
 
     method: "multilayer" (the study's improved multilayer compaction in lifts of ``lift``, default 0.1 m)
     or "radius_expansion" (one closed box, faster; for tests and quick looks). Both with g = 0, mu = 0.
     """
     from pembjax.samples import multilayer_compaction, radius_expansion
+
     if method == "multilayer":
         return multilayer_compaction(s, h, lift, seed=seed, **kw)
     if method == "radius_expansion":
@@ -60,10 +63,23 @@ def trapdoor_sample(s: float, h: float, *, method: str = "multilayer", lift: flo
     raise ValueError(f"method must be 'multilayer' or 'radius_expansion'; got {method!r}")
 
 
-def build_trapdoor(pos: ArrayLike, radii: ArrayLike, s: float, b: float, *, delta_max: float = DELTA_MAX_1A,
-                   kn: float = KN, ks: float = KS, mu: float = MU, density: float = DENSITY,
-                   damping: float = DAMPING, dt: float = DT, gravity: float = GRAVITY,
-                   dtype: str = "float64", contact_dtype: str | None = None) -> tuple[Config, State, Params]:
+def build_trapdoor(
+    pos: ArrayLike,
+    radii: ArrayLike,
+    s: float,
+    b: float,
+    *,
+    delta_max: float = DELTA_MAX_1A,
+    kn: float = KN,
+    ks: float = KS,
+    mu: float = MU,
+    density: float = DENSITY,
+    damping: float = DAMPING,
+    dt: float = DT,
+    gravity: float = GRAVITY,
+    dtype: str = "float64",
+    contact_dtype: str | None = None,
+) -> tuple[Config, State, Params]:
     """Build ``(config, state, params)`` of the unit cell (walls as in the module docstring).
 
     contact_dtype: None, or ``"float32"`` for the mixed-precision mode (:class:`pembjax.dem.types.Config`).
@@ -85,17 +101,32 @@ def build_trapdoor(pos: ArrayLike, radii: ArrayLike, s: float, b: float, *, delt
     sc.add_wall((s, 0.0), (s, top), kind="plane", mu=0.0, name="symmetry_right")
     cell = 2 * float(radii.max()) + 0.5 * float(np.mean(radii))
     box = (-cell, s + cell, -depth - cell, top + cell)
-    return sc.build(kn=kn, ks=ks, mu=mu, damping=damping, gravity=(0.0, -gravity), dt=dt, box=box,
-                    dtype=dtype, max_overlap=0.5, contact_dtype=contact_dtype)
+    return sc.build(
+        kn=kn,
+        ks=ks,
+        mu=mu,
+        damping=damping,
+        gravity=(0.0, -gravity),
+        dt=dt,
+        box=box,
+        dtype=dtype,
+        max_overlap=0.5,
+        contact_dtype=contact_dtype,
+    )
 
 
 def observe(state: State) -> dict:
     """Per-step observables: vertical support of the piles, the trapdoor and all walls [N/m], door
     height [m], largest disk speed [m/s]."""
-    fy = -state.wall_force[:, 1]                     # upward support from each wall [N/m]
+    fy = -state.wall_force[:, 1]  # upward support from each wall [N/m]
     v2 = jnp.sum(state.vel * state.vel, axis=1)
-    return dict(pile=sum(fy[w] for w in PILE_WALLS), trapdoor=fy[TRAPDOOR], total=jnp.sum(fy),
-                door_y=state.wall_p0[TRAPDOOR, 1], vmax=jnp.sqrt(jnp.max(v2)))
+    return dict(
+        pile=sum(fy[w] for w in PILE_WALLS),
+        trapdoor=fy[TRAPDOOR],
+        total=jnp.sum(fy),
+        door_y=state.wall_p0[TRAPDOOR, 1],
+        vmax=jnp.sqrt(jnp.max(v2)),
+    )
 
 
 def weight(state: State, params: Params) -> float:
@@ -103,9 +134,20 @@ def weight(state: State, params: Params) -> float:
     return float(np.sum(np.asarray(state.mass))) * float(-np.asarray(params.gravity)[1])
 
 
-def settle(config: Config, state: State, params: Params, *, eq_tol: float = 1e-4, v_tol: float = 1e-4,
-           max_steps: int = 200_000, chunk: int = 1000, min_steps: int = 2000, progress: bool = False,
-           checkpoint: str | None = None, checkpoint_every: int = 10) -> tuple[Config, State, dict]:
+def settle(
+    config: Config,
+    state: State,
+    params: Params,
+    *,
+    eq_tol: float = 1e-4,
+    v_tol: float = 1e-4,
+    max_steps: int = 200_000,
+    chunk: int = 1000,
+    min_steps: int = 2000,
+    progress: bool = False,
+    checkpoint: str | None = None,
+    checkpoint_every: int = 10,
+) -> tuple[Config, State, dict]:
     """Cycle (trapdoor at rest) until |sum F_y - W| / W < eq_tol and max speed < v_tol.
 
     Returns ``(config, state, info)``; raises RuntimeError if not reached within ``max_steps``.
@@ -122,15 +164,27 @@ def settle(config: Config, state: State, params: Params, *, eq_tol: float = 1e-4
     t0 = time.perf_counter()
     key = None
     if checkpoint:
-        key = checkpoints.loop_key(config, state, params, kind="pembjax.scenes.trapdoor.settle", eq_tol=eq_tol,
-                                   v_tol=v_tol, max_steps=max_steps, chunk=chunk, min_steps=min_steps)
+        key = checkpoints.loop_key(
+            config,
+            state,
+            params,
+            kind="pembjax.scenes.trapdoor.settle",
+            eq_tol=eq_tol,
+            v_tol=v_tol,
+            max_steps=max_steps,
+            chunk=chunk,
+            min_steps=min_steps,
+        )
         found = checkpoints.load_loop(checkpoint, key)
     if checkpoint and found is not None:
         config, state, loop = found
         done, imb, vmax, spent, resumed = int(loop["done"]), loop["imb"], loop["vmax"], loop["spent"], True
         if loop["finished"]:
-            return config, state, dict(steps=done, imbalance=imb, vmax=vmax, wall_time_s=spent,
-                                       resumed=True, resumed_wall_time_s=spent)
+            return (
+                config,
+                state,
+                dict(steps=done, imbalance=imb, vmax=vmax, wall_time_s=spent, resumed=True, resumed_wall_time_s=spent),
+            )
     prior = spent
     n_chunks = 0
     while done < max_steps:
@@ -145,24 +199,51 @@ def settle(config: Config, state: State, params: Params, *, eq_tol: float = 1e-4
         if done >= min_steps and imb < eq_tol and vmax < v_tol:
             break
         if checkpoint and n_chunks % max(1, int(checkpoint_every)) == 0:
-            checkpoints.save_loop(checkpoint, key, config, state, done=done, imb=imb, vmax=vmax,
-                       spent=spent + time.perf_counter() - t0, finished=0)
+            checkpoints.save_loop(
+                checkpoint,
+                key,
+                config,
+                state,
+                done=done,
+                imb=imb,
+                vmax=vmax,
+                spent=spent + time.perf_counter() - t0,
+                finished=0,
+            )
     else:
-        raise RuntimeError(f"the embankment did not reach equilibrium in {max_steps} steps "
-                           f"(|sum F_y - W| / W = {imb:.3g}, v_max = {vmax:.3g} m/s); raise max_steps")
+        raise RuntimeError(
+            f"the embankment did not reach equilibrium in {max_steps} steps "
+            f"(|sum F_y - W| / W = {imb:.3g}, v_max = {vmax:.3g} m/s); raise max_steps"
+        )
     state = state.replace(vel=jnp.zeros_like(state.vel), omega=jnp.zeros_like(state.omega))
     spent += time.perf_counter() - t0
     if checkpoint:
         checkpoints.save_loop(checkpoint, key, config, state, done=done, imb=imb, vmax=vmax, spent=spent, finished=1)
-    return config, state, dict(steps=done, imbalance=imb, vmax=vmax, wall_time_s=spent, resumed=resumed,
-                               resumed_wall_time_s=prior)
+    return (
+        config,
+        state,
+        dict(steps=done, imbalance=imb, vmax=vmax, wall_time_s=spent, resumed=resumed, resumed_wall_time_s=prior),
+    )
 
 
-def lower_trapdoor(config: Config, state: State, params: Params, delta_max: float, speed: float, *,
-                   n_records: int = 50, stages: int = 1, hold: bool = True, eq_tol: float = 1e-4,
-                   v_tol: float = 1e-4, max_hold_steps: int = 200_000, chunk: int | None = None,
-                   progress: bool = False, checkpoint_dir: str | None = None,
-                   checkpoint_every: int = 10) -> tuple[Config, State, dict, dict, dict]:
+def lower_trapdoor(
+    config: Config,
+    state: State,
+    params: Params,
+    delta_max: float,
+    speed: float,
+    *,
+    n_records: int = 50,
+    stages: int = 1,
+    hold: bool = True,
+    eq_tol: float = 1e-4,
+    v_tol: float = 1e-4,
+    max_hold_steps: int = 200_000,
+    chunk: int | None = None,
+    progress: bool = False,
+    checkpoint_dir: str | None = None,
+    checkpoint_every: int = 10,
+) -> tuple[Config, State, dict, dict, dict]:
     """Lower the trapdoor at ``speed`` [m/s] by ``delta_max`` [m] in ``stages`` equal stages.
 
     Within a stage the forces are recorded ``n_records // stages`` times while the door moves (the step
@@ -207,15 +288,25 @@ def lower_trapdoor(config: Config, state: State, params: Params, delta_max: floa
     t0 = time.perf_counter()
     hold_steps = 0
     resumed = []
-    credited = 0.0          # wall time of the parts taken from checkpoints [s]
+    credited = 0.0  # wall time of the parts taken from checkpoints [s]
     ck = (lambda name: os.path.join(checkpoint_dir, name)) if checkpoint_dir else (lambda name: None)
     if checkpoint_dir:
         os.makedirs(checkpoint_dir, exist_ok=True)
     for k in range(int(stages)):
         path = ck(f"lower_{k}.npz")
-        res = dem.run(config, state, p_move, n, chunk=chunk, observe=observe, observe_every=every,
-                      progress=progress, label=f"trapdoor:lower {k + 1}/{stages}", checkpoint=path,
-                      checkpoint_every=checkpoint_every)
+        res = dem.run(
+            config,
+            state,
+            p_move,
+            n,
+            chunk=chunk,
+            observe=observe,
+            observe_every=every,
+            progress=progress,
+            label=f"trapdoor:lower {k + 1}/{stages}",
+            checkpoint=path,
+            checkpoint_every=checkpoint_every,
+        )
         config, state = res.config, res.state
         credited += res.resumed_wall_time_s
         if res.resumed:
@@ -224,23 +315,42 @@ def lower_trapdoor(config: Config, state: State, params: Params, delta_max: floa
         r["step"] = np.asarray(res.records["step"]) - step0
         moving.append(r)
         if hold:
-            config, state, eq = settle(config, state, params, eq_tol=eq_tol, v_tol=v_tol,
-                                       max_steps=max_hold_steps, min_steps=1000, progress=progress,
-                                       checkpoint=ck(f"hold_{k}.npz"), checkpoint_every=checkpoint_every)
+            config, state, eq = settle(
+                config,
+                state,
+                params,
+                eq_tol=eq_tol,
+                v_tol=v_tol,
+                max_steps=max_hold_steps,
+                min_steps=1000,
+                progress=progress,
+                checkpoint=ck(f"hold_{k}.npz"),
+                checkpoint_every=checkpoint_every,
+            )
             hold_steps += eq["steps"]
             credited += eq.get("resumed_wall_time_s", 0.0)
             h = {key: np.asarray(x)[None] for key, x in observe(state).items()}
             h["step"] = np.array([int(state.step) - step0])
             held.append(h)
     wall = time.perf_counter() - t0 + credited
-    cat = lambda recs: ({key: np.concatenate([r[key] for r in recs]) for key in recs[0]} if recs else {})  # noqa: E731
+    cat = lambda recs: {key: np.concatenate([r[key] for r in recs]) for key in recs[0]} if recs else {}  # noqa: E731
     moving, held = cat(moving), cat(held)
     for rec in (moving, held):
         if rec:
             rec["delta"] = y0 - rec["door_y"]
     state = state.replace(wall_vel=jnp.zeros_like(state.wall_vel))
-    return config, state, moving, held, dict(steps=n * stages, hold_steps=hold_steps, speed=v,
-                                             observe_every=every, wall_time_s=wall,
-                                             resumed_stages=resumed, resumed_wall_time_s=credited)
-
-
+    return (
+        config,
+        state,
+        moving,
+        held,
+        dict(
+            steps=n * stages,
+            hold_steps=hold_steps,
+            speed=v,
+            observe_every=every,
+            wall_time_s=wall,
+            resumed_stages=resumed,
+            resumed_wall_time_s=credited,
+        ),
+    )
