@@ -67,6 +67,11 @@ def test_loop_columns_round_trip(tmp_path):
             "the same at every sigma3",
         ),
         (HEAD + "20000,0,0,0,0.005,0.001,nan\n20000,0.01,1,0,0.005,0.001,nan\n", "not finite"),
+        (  # a loop the model could only run beyond the curves (the shortest stress ends at 0.004)
+            HEAD + "20000,0,0,0,0.005,0.001,0.4\n20000,0.01,1,0,0.005,0.001,0.4\n"
+            "40000,0,0,0,0.005,0.001,0.4\n40000,0.004,1,0,0.005,0.001,0.4\n",
+            r"unload_at 0.005\) must start inside the curves' strain range \(their last axial strain is 0.004",
+        ),
     ],
 )
 def test_bad_loop_columns_are_refused_with_the_line(tmp_path, text, match):

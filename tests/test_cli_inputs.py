@@ -265,6 +265,12 @@ def test_calibrate_gradient_options_are_refused_before_any_work(argv, option, tm
         ("bin.csv", b"\x00\xff\xfe\x80", "not a text"),
         ("missing.csv", None, "no such file"),
         ("neg.csv", b"sigma3,axial_strain,q\n20000,-1,0\n20000,0.01,1\n", "neg.csv:2: column 'axial_strain'"),
+        (  # a loop beyond the curves: refused before --out is made (it was found only after)
+            "late.csv",
+            b"sigma3,axial_strain,q,unload_at,unload_strain,unload_poisson\n"
+            b"20000,0,0,0.05,0.001,0.4\n20000,0.01,9000,0.05,0.001,0.4\n",
+            "must start inside the curves' strain range",
+        ),
     ],
 )
 def test_calibrate_unusable_targets_are_named(name, content, expect, tmp_path, capsys):

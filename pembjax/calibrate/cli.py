@@ -187,7 +187,7 @@ def _run(args: argparse.Namespace, tgt, theta0: np.ndarray, fix: dict) -> int:
     macro = isinstance(tgt, MacroTarget)
     name = args.target if args.target is not None else args.macro if args.macro is not None else f"--phi {args.phi:g}"
     _log(
-        f"target {name}: sigma3 = {list(tgt.confining)} Pa; model: the production biaxial test, "
+        f"target {name}: sigma3 = {[float(s) for s in tgt.confining]} Pa; model: the production biaxial test, "
         f"{model.size * 1e3:g} mm, packings {list(model.model_seeds)}, replicates {list(model.replicate_seeds)}"
     )
     backend = _backend(args)

@@ -257,6 +257,14 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
             f"{path}: unload_at and unload_strain must be the same at every sigma3 (one loop "
             f"of the test); got {sorted({(u['at'], u['strain']) for u in unload.values()})}"
         )
+    if unload:  # the model runs the loop where the target's curves are: it must start inside them
+        window = float(min(np.max(c[0]) for c in curves.values()))
+        at = next(iter(unload.values()))["at"]
+        if not at < window:
+            raise TargetError(
+                f"{path}: the unload-reload loop (unload_at {at:g}) must start inside the curves' strain range "
+                f"(their last axial strain is {window:g} at the shortest stress)"
+            )
     return Target(curves=curves, source=path, unload=unload)
 
 
