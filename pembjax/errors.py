@@ -22,7 +22,8 @@ class UsageError(ValueError):
 
 def read_text_file(path: str, error: type[Exception] = UsageError, what: str = "CSV file") -> str:
     """The text of a user's data file (UTF-8, a byte-order mark dropped), or ``error`` with one line
-    naming the file: missing, a folder, unreadable, or not UTF-8 text (the byte that is not)."""
+    naming the file: missing, a folder, unreadable, not UTF-8 text (the byte that is not) or holding a
+    control character other than tab, line feed and carriage return."""
     import pathlib
 
     try:
@@ -34,6 +35,10 @@ def read_text_file(path: str, error: type[Exception] = UsageError, what: str = "
     except OSError as e:
         raise error(f"{path}: cannot be read ({e.strerror or e})") from None
     try:
-        return raw.decode("utf-8-sig")  # a UTF-8 byte-order mark (spreadsheet export) is dropped
+        text = raw.decode("utf-8-sig")  # a UTF-8 byte-order mark (spreadsheet export) is dropped
     except UnicodeDecodeError as e:
         raise error(f"{path}: not a text (UTF-8) {what} (byte {e.start} cannot be decoded)") from None
+    bad = next((i for i, c in enumerate(text) if c < " " and c not in "\t\n\r"), None)
+    if bad is not None:  # NUL, vertical tab, ...: a binary file, or one no spreadsheet writes
+        raise error(f"{path}: not a text {what} (control character {text[bad]!r} at character {bad})")
+    return text

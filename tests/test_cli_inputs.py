@@ -188,6 +188,7 @@ ARCHING = [
     (["--gamma", "-1"], "--gamma"),
     (["--q", "nan"], "--q"),
     (["--phi", "31"], "phi must be in (0, 30)"),
+    (["--phi=5e-324"], "--phi must be a finite number in [1e-06, 90) deg"),  # 0 rad once converted
     (["--k", "0", "--model", "terzaghi"], "--k"),
 ]
 SWEEP = [
@@ -206,6 +207,7 @@ FIT_OPTIONS = [
     (["--init", "phi=abc"], "--init"),
     (["--init", "foo=3"], "--init"),
     (["--init", "phi=0"], "--init"),
+    (["--init", "phi=5e-324"], "--init phi"),
     (["--params", "phi,phi"], "--params"),
     (["--params", "K"], "--params"),
     (["--phi", "nan"], "--phi"),

@@ -36,18 +36,21 @@ DEFAULT_OUT = "pembjax-out/arching"
 # weights beyond 1 MN/m^3 and surcharges beyond 1 GPa are typos, not embankments (and gamma h of 1e305
 # overflows the stresses to inf)
 LENGTH = length()
+#: the smallest angle taken [deg]: a positive angle below it can vanish in the conversion to radians
+#: (5e-324 deg is 0 rad), which the models would then refuse or divide by
+ANGLE_MIN_DEG = 1e-6
 #: option checks shared by the three commands (angles in degrees; the models check their own ranges)
 CHECKS = dict(
     s=LENGTH,
     b=LENGTH,
     h=LENGTH,
-    phi=float_in(0.0, 90.0, unit="deg"),
+    phi=float_in(ANGLE_MIN_DEG, 90.0, lo_open=False, unit="deg"),
     gamma=positive_float("N/m^3", hi=1e6, hi_open=False),
     q=nonnegative_float("Pa", hi=1e9, hi_open=False),
     k=positive_float(),
     ka=positive_float(),
     ka_factor=positive_float(),
-    alpha=float_in(0.0, 90.0, unit="deg"),
+    alpha=float_in(ANGLE_MIN_DEG, 90.0, lo_open=False, unit="deg"),
 )
 
 
@@ -91,7 +94,7 @@ def _parse_init(text, names):
         if k in init:
             raise UsageError(f"--init: {k!r} given twice")
         if k in ("phi", "alpha"):
-            init[k] = math.radians(check_value(f"--init {k}", v, float_in(0.0, 90.0, unit="deg")))
+            init[k] = math.radians(check_value(f"--init {k}", v, CHECKS[k]))
         else:
             init[k] = check_value(f"--init {k}", v, positive_float())
     return init

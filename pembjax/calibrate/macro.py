@@ -199,7 +199,7 @@ def load_macro_csv(path: Union[str, os.PathLike], confining: Optional[Sequence[f
     path = str(path)
     lines, header = read_csv_table(path, "quantity,sigma3,value[,sd]")
     if header not in (["quantity", "sigma3", "value"], ["quantity", "sigma3", "value", "sd"]):
-        raise TargetError(f"{path}: the header must be quantity,sigma3,value[,sd]; got {','.join(header)}")
+        raise TargetError(f"{path}: the header must be quantity,sigma3,value[,sd]; got {header!r}")
     values, stresses, loop = [], [], {}
 
     def num(s, lineno, col, required=True):
