@@ -9,6 +9,8 @@ names the option or parameter, its allowed range (with units) and the value give
 
 from __future__ import annotations
 
+import re
+
 #: the largest length [m] a user may give (a spacing, width, height or sample side, on the command line or
 #: in a data file): lengths beyond a kilometre are typos, not embankments or samples, and areas, disk counts
 #: and stresses computed from larger ones overflow (``1e200 ** 2``). Commands with a smaller plausible
@@ -18,6 +20,10 @@ LENGTH_MAX = 1e3
 
 class UsageError(ValueError):
     """An input (option, parameter, data file) outside its allowed range; the message says which."""
+
+
+#: the control characters a text data file may not hold (all of C0 but tab, line feed and carriage return)
+_CONTROL = re.compile(r"[\x00-\x08\x0b\x0c\x0e-\x1f]")
 
 
 def read_text_file(path: str, error: type[Exception] = UsageError, what: str = "CSV file") -> str:
@@ -38,7 +44,7 @@ def read_text_file(path: str, error: type[Exception] = UsageError, what: str = "
         text = raw.decode("utf-8-sig")  # a UTF-8 byte-order mark (spreadsheet export) is dropped
     except UnicodeDecodeError as e:
         raise error(f"{path}: not a text (UTF-8) {what} (byte {e.start} cannot be decoded)") from None
-    bad = next((i for i, c in enumerate(text) if c < " " and c not in "\t\n\r"), None)
+    bad = _CONTROL.search(text)
     if bad is not None:  # NUL, vertical tab, ...: a binary file, or one no spreadsheet writes
-        raise error(f"{path}: not a text {what} (control character {text[bad]!r} at character {bad})")
+        raise error(f"{path}: not a text {what} (control character {bad.group()!r} at character {bad.start()})")
     return text

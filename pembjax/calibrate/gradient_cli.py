@@ -65,7 +65,7 @@ CHECKS = dict(
 def _replicate_curves(args, tgt):
     """--replicates: target-format CSVs of the same test on other packings -> curves dicts (per stress of
     the target), for :func:`pembjax.calibrate.loss.packing_whitening`; one line for a bad file."""
-    from pembjax.calibrate.target import TargetError, load_replicates
+    from pembjax.calibrate.target import TargetError, load_replicates, same_stress
 
     paths = [p.strip() for p in args.replicates.split(",")]
     if any(not p for p in paths):
@@ -80,7 +80,7 @@ def _replicate_curves(args, tgt):
         raise UsageError(f"--replicates: {e}") from None
     out = []
     for rep in reps:
-        rows = [rep.curves[next(k for k in rep.curves if abs(k - s3) <= 1e-6 * s3)] for s3 in tgt.confining]
+        rows = [rep.curves[next(k for k in rep.curves if same_stress(k, s3))] for s3 in tgt.confining]
         out.append(
             dict(
                 eps_a=[r[0] for r in rows],
@@ -167,7 +167,7 @@ def cmd_calibrate_gradient(args: argparse.Namespace) -> int:
         n_conf = len(tgt.confining)
         if args.replicates:
             reps = _replicate_curves(args, tgt)
-        t_max = float(min(np.max(c[0]) for c in tgt.curves.values()))
+        t_max = tgt.strain_window
         if args.peak_window is not None and args.peak_window > t_max * (1 + 1e-9):
             raise UsageError(
                 f"--peak-window must be in (0, {t_max:g}] (the target's strain range); got {args.peak_window:g}"

@@ -21,7 +21,7 @@ import numpy as np
 from pembjax.calibrate.loss import grid_residuals
 from pembjax.calibrate.macro import MacroTarget, macro_residuals, macro_values, peak_at_end, target_covariance
 from pembjax.calibrate.options import FitOptions
-from pembjax.calibrate.target import Target
+from pembjax.calibrate.target import Target, check_loop_inside
 
 #: the runs' final axial strain for a macro target [-]: past the peak of q at 200 mm (1.3-2 % at Table 1)
 MACRO_STRAIN = 0.03
@@ -46,7 +46,7 @@ class CurveResiduals:
     def __init__(self, target: Target, fit: FitOptions, strain: Optional[float] = None):
         self.target = target
         self.confining = target.confining
-        self.window = float(min(np.max(c[0]) for c in target.curves.values()))
+        self.window = target.strain_window
         self.run_strain = float(strain) if strain is not None else self.window * 1.02  # past the last point
         self.w_v = (
             fit.w_v if fit.w_v is not None else (1.0 if all(v[2] is not None for v in target.curves.values()) else 0.0)
@@ -54,12 +54,8 @@ class CurveResiduals:
         self.ucols = target.unload_values
         self.options = {}
         if self.ucols:  # the model runs the target's loop
+            check_loop_inside(target)
             u0 = target.unload[float(self.confining[0])]
-            if not u0["at"] < self.window:
-                raise ValueError(
-                    f"the target's unload-reload loop (at {u0['at']:g}) must start inside its "
-                    f"curves' strain range (to {self.window:g})"
-                )
             self.options["unload_reload"] = dict(at=u0["at"], strain=u0["strain"])
         self.w_unload = (
             fit.w_unload

@@ -71,6 +71,11 @@ class Target:
         """The confining stresses [Pa], ascending."""
         return np.array(sorted(self.curves))
 
+    @property
+    def strain_window(self) -> float:
+        """The largest axial strain every curve reaches [-] (the last point of the shortest curve)."""
+        return float(min(np.max(c[0]) for c in self.curves.values()))
+
     def to_csv(self, path: str, comment: str = "") -> None:
         """Write the curves in the format :func:`load_target_csv` reads (``comment`` as ``#`` lines; the
         volumetric_strain column only when every curve has eps_v; floats written exactly)."""
@@ -257,18 +262,26 @@ def load_target_csv(path: Union[str, os.PathLike]) -> Target:
             f"{path}: unload_at and unload_strain must be the same at every sigma3 (one loop "
             f"of the test); got {sorted({(u['at'], u['strain']) for u in unload.values()})}"
         )
-    if unload:  # the model runs the loop where the target's curves are: it must start inside them
-        window = float(min(np.max(c[0]) for c in curves.values()))
-        at = next(iter(unload.values()))["at"]
-        if not at < window:
-            raise TargetError(
-                f"{path}: the unload-reload loop (unload_at {at:g}) must start inside the curves' strain range "
-                f"(their last axial strain is {window:g} at the shortest stress)"
-            )
-    return Target(curves=curves, source=path, unload=unload)
+    target = Target(curves=curves, source=path, unload=unload)
+    check_loop_inside(target)
+    return target
 
 
-def _same_stress(a: float, b: float) -> bool:
+def check_loop_inside(target: Target) -> None:
+    """TargetError when the target's unload-reload loop starts at or past :attr:`Target.strain_window`
+    (the model runs the loop where the target's curves are); nothing without a loop."""
+    if not target.unload:
+        return
+    at, window = next(iter(target.unload.values()))["at"], target.strain_window
+    if not at < window:
+        raise TargetError(
+            f"{target.source or 'target'}: the unload-reload loop (unload_at {at:g}) must start inside the curves' "
+            f"strain range (their last axial strain is {window:g} at the shortest stress)"
+        )
+
+
+def same_stress(a: float, b: float) -> bool:
+    """Whether two confining stresses [Pa] are the same test's (equal to 1e-6 relative: CSV round-off)."""
     return abs(a - b) <= 1e-6 * max(abs(a), abs(b))
 
 
@@ -281,19 +294,19 @@ def check_replicate(rep: Target, target: Target, strain: Optional[float] = None)
     tc, rc = [float(x) for x in target.confining], [float(x) for x in rep.confining]
     where = f"at the target's confining stresses {[f'{x:g}' for x in tc]} Pa"
     for s3 in tc:
-        if not any(_same_stress(s3, r) for r in rc):
+        if not any(same_stress(s3, r) for r in rc):
             raise TargetError(
                 f"{rep.source}: no curve at sigma3 = {s3:g} Pa (a replicate is the target's test, {where})"
             )
     for r in rc:
-        if not any(_same_stress(r, s3) for s3 in tc):
+        if not any(same_stress(r, s3) for s3 in tc):
             raise TargetError(
                 f"{rep.source}: a curve at sigma3 = {r:g} Pa, which the target has not (a replicate "
                 f"is the target's test, {where})"
             )
     for s3 in tc:
         te, _, tv = target.curves[s3]
-        re_, _, rv = rep.curves[next(r for r in rc if _same_stress(s3, r))]
+        re_, _, rv = rep.curves[next(r for r in rc if same_stress(s3, r))]
         if tv is not None and rv is None:
             raise TargetError(f"{rep.source}: no volumetric_strain column (the target has one)")
         need = float(np.max(te)) if strain is None else min(float(strain), float(np.max(te)))

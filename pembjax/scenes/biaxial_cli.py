@@ -28,7 +28,7 @@ from pembjax.cli_common import (
     save_outputs,
 )
 from pembjax.output.cli_options import add_dump_options, check_dump_options, make_dumper
-from pembjax.scenes.biaxial_output import write_outputs
+from pembjax.scenes.biaxial_output import OUTPUT_FILES, write_outputs
 from pembjax.study import CONFINING_PA, DENSITY, DIAMETERS, DT, KN, KS, POROSITY
 
 # the biaxial test's time step and particles (pembjax.scenes.biaxial.biaxial_test defaults): stiffnesses
@@ -65,7 +65,8 @@ CHECKS = dict(
     seed=int_in(0, 2**32 - 1),
 )
 #: the files written in --out (checked before the sample is made)
-FILES = ("biaxial_curves.csv", "biaxial_curves.png", "biaxial_mohr.png", "biaxial_summary.json")
+SUMMARY = "biaxial_summary.json"
+FILES = (*OUTPUT_FILES.values(), SUMMARY)
 
 
 def _disks(args):
@@ -194,7 +195,7 @@ def cmd_biaxial(args: argparse.Namespace) -> int:
     def write(folder):
         write_outputs(res, folder)
         summary["out"] = folder
-        atomic.write_json(os.path.join(folder, "biaxial_summary.json"), summary)
+        atomic.write_json(os.path.join(folder, SUMMARY), summary)
 
     # JSON has no NaN: undefined values (e.g. a standard error from 2 points) are written as null
     _, _, written = save_outputs(args.out, write, "biaxial")

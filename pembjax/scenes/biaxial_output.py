@@ -19,9 +19,13 @@ if TYPE_CHECKING:
     from pembjax.scenes.biaxial_result import BiaxialResult
 
 
+#: the files :func:`write_outputs` writes, by role (the commands check these paths before they run)
+OUTPUT_FILES = dict(curves_png="biaxial_curves.png", mohr_png="biaxial_mohr.png", curves_csv="biaxial_curves.csv")
+
+
 def write_outputs(res: BiaxialResult, out: str) -> None:
     """CSV of the curves and two PNG figures (curves; Mohr circles with the fitted envelope)."""
-    with open(os.path.join(out, "biaxial_curves.csv"), "w", newline="") as f:
+    with open(os.path.join(out, OUTPUT_FILES["curves_csv"]), "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(
             [
@@ -47,8 +51,8 @@ def write_outputs(res: BiaxialResult, out: str) -> None:
                         res.sigma1_floor[k, j],
                     ]
                 )
-    plot_curves(res).savefig(os.path.join(out, "biaxial_curves.png"), dpi=130, bbox_inches="tight")
-    plot_mohr(res).savefig(os.path.join(out, "biaxial_mohr.png"), dpi=130, bbox_inches="tight")
+    plot_curves(res).savefig(os.path.join(out, OUTPUT_FILES["curves_png"]), dpi=130, bbox_inches="tight")
+    plot_mohr(res).savefig(os.path.join(out, OUTPUT_FILES["mohr_png"]), dpi=130, bbox_inches="tight")
 
 
 def plot_curves(res: BiaxialResult) -> Figure:

@@ -174,13 +174,14 @@ def planned_tree(out: str, scale: str = "default", **overrides: Any) -> tuple[li
     ``lifts/`` and each case's checkpoint folder (and its ``case.json``); a folder per trapdoor case with
     its files; the biaxial files, ``arching_vs_dem.png`` and the report -- what ``pembjax reproduce``
     checks before the first stage runs (:func:`pembjax.cli_common.check_output_tree`)."""
+    from pembjax.scenes.biaxial_output import OUTPUT_FILES
     from pembjax.scenes.trapdoor.case import TrapdoorCase
 
     cfgs = make_config(scale, **overrides)
     reg = registry(cfgs)
     folders = ["stages", os.path.join("stages", "lifts")]
     files = [os.path.relpath(stage_path(out, name), out) for name in reg]
-    files += [os.path.join("stages", stages.BIAXIAL_SAMPLE), *stages.BIAXIAL_FILES]
+    files += [os.path.join("stages", stages.BIAXIAL_SAMPLE), *OUTPUT_FILES.values()]
     for name, cfg in cfgs["cases"].items():
         ck = os.path.relpath(stages.checkpoint_folder(out, name, TrapdoorCase.from_options(**cfg)), out)
         folders += [name, ck]

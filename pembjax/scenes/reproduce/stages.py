@@ -48,7 +48,7 @@ def stage_biaxial(
     it); writes biaxial_curves.csv/.png and biaxial_mohr.png into ``out``; returns the stage's result.
     ``inner_progress``: the DEM runs' own progress (default: ``progress``)."""
     from pembjax.scenes.biaxial import biaxial_sample, biaxial_test
-    from pembjax.scenes.biaxial_output import write_outputs
+    from pembjax.scenes.biaxial_output import OUTPUT_FILES, write_outputs
 
     cache = os.path.join(out, "stages", BIAXIAL_SAMPLE)
     key = dict(
@@ -111,7 +111,7 @@ def stage_biaxial(
         platen_speed_m_s=res.platen_speed,
         inertial_number=res.inertial_number,
         steps=res.steps,
-        files=dict(curves_png="biaxial_curves.png", mohr_png="biaxial_mohr.png", curves_csv="biaxial_curves.csv"),
+        files=dict(OUTPUT_FILES),
     )
 
 
@@ -147,9 +147,8 @@ CASE_FILES = dict(
     stress_png="trapdoor_stress.png",
     npz="trapdoor_result.npz",
 )
-#: the biaxial stage's sample cache (in ``<out>/stages/``) and files (in ``<out>``)
+#: the biaxial stage's sample cache (in ``<out>/stages/``; its files in ``<out>``: biaxial_output.OUTPUT_FILES)
 BIAXIAL_SAMPLE = "biaxial_sample.npz"
-BIAXIAL_FILES = ("biaxial_curves.csv", "biaxial_curves.png", "biaxial_mohr.png")
 
 
 def stage_case(cfg: dict, out: str, name: str, progress: bool = True, inner_progress: bool | None = None) -> dict:

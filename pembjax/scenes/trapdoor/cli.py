@@ -41,7 +41,7 @@ def cmd_trapdoor(args: argparse.Namespace) -> int:
 
     check_options(args, ONE_CASE)
     check_dump_options(args, "trapdoor")
-    trees = [("--out", args.out, _files(args))] + (
+    trees = [("--out", args.out, list(_files(args).values()))] + (
         [("--checkpoint-dir", args.checkpoint_dir, ["case.json"])] if args.checkpoint_dir else []
     )
     for option, root, files in trees:  # both checked before either is made
@@ -75,15 +75,11 @@ def cmd_trapdoor(args: argparse.Namespace) -> int:
         }
 
     def write(folder):
-        files = {}
+        files = {k: os.path.join(folder, v) for k, v in _files(args).items()}
         if not args.no_plots:
-            files["displacement_png"] = os.path.join(folder, "trapdoor_displacement.png")
-            files["efficacy_png"] = os.path.join(folder, "trapdoor_efficacy.png")
             T.plot_displacement(res, files["displacement_png"])
             T.plot_efficacy(res, files["efficacy_png"])
-        files["npz"] = os.path.join(folder, "trapdoor_result.npz")
         T.result_to_npz(res, files["npz"])
-        files["json"] = os.path.join(folder, "trapdoor_summary.json")
         out["files"] = files
         atomic.write_json(files["json"], out)
         return files
@@ -103,12 +99,14 @@ def cmd_trapdoor(args: argparse.Namespace) -> int:
     return 0 if written else 1
 
 
-def _files(args):
-    """The files ``trapdoor`` writes in --out (checked before the run)."""
-    return ([] if args.no_plots else ["trapdoor_displacement.png", "trapdoor_efficacy.png"]) + [
-        "trapdoor_result.npz",
-        "trapdoor_summary.json",
-    ]
+def _files(args) -> dict:
+    """The files ``trapdoor`` writes in --out, by role (checked before the run, then written)."""
+    plots = (
+        {}
+        if args.no_plots
+        else dict(displacement_png="trapdoor_displacement.png", efficacy_png="trapdoor_efficacy.png")
+    )
+    return {**plots, "npz": "trapdoor_result.npz", "json": "trapdoor_summary.json"}
 
 
 def register(sub: Any) -> None:

@@ -24,7 +24,7 @@ from collections.abc import Iterable
 from pembjax import atomic
 from pembjax.errors import UsageError
 from pembjax.scenes.trapdoor.case import TrapdoorCase, case_name
-from pembjax.scenes.trapdoor.grid_tables import sigma_E, write_grid_outputs
+from pembjax.scenes.trapdoor.grid_tables import GRID_FILES, sigma_E, write_grid_outputs
 
 logger = logging.getLogger("pembjax.trapdoor")
 
@@ -142,12 +142,6 @@ def shares_lifts(cases: list[TrapdoorCase]) -> list[bool]:
     return [sample_chain(c) is not None and c.h < tallest[sample_chain(c)] for c in cases]
 
 
-#: the files a grid writes beside ``cases/`` (the seed files only with several seeds of one case)
-GRID_FILES = ("trapdoor_grid.csv", "trapdoor_grid_table.csv", "trapdoor_grid.json")
-SEED_FILES = ("trapdoor_grid_seeds.csv", "trapdoor_grid_seed_mean.csv")
-FIGURE = "trapdoor_grid_efficacy.png"
-
-
 def planned_tree(cases: list[TrapdoorCase], *, report: bool = False, plots: bool = True) -> tuple[list, list]:
     """``(folders, files)`` of a grid folder, relative to it, for the cases of :func:`run_grid` (``report``:
     only the files written beside ``cases/``; ``plots``: the figure too): ``cases/<case>/`` with
@@ -164,11 +158,11 @@ def planned_tree(cases: list[TrapdoorCase], *, report: bool = False, plots: bool
                 os.path.join(case, "summary.json"),
                 os.path.join(case, "result.npz"),
             ]
-    files += list(GRID_FILES)
+    files += [GRID_FILES[k] for k in ("csv", "table", "json")]
     if len({(c.s, c.b, c.h, c.seed) for c in cases}) > len({(c.s, c.b, c.h) for c in cases}):
-        files += list(SEED_FILES)
+        files += [GRID_FILES["seeds"], GRID_FILES["seed_mean_csv"]]
     if plots:
-        files.append(FIGURE)
+        files.append(GRID_FILES["figure"])
     return folders, files
 
 

@@ -156,9 +156,7 @@ def cmd_trapdoor_grid(args: argparse.Namespace) -> int:
     def write(folder):
         files = GT.write_grid_outputs(folder, finished)
         if not args.no_plots:
-            files["figure"] = GT.plot_grid(
-                finished, os.path.join(folder, "trapdoor_grid_efficacy.png"), phi_deg=args.phi
-            )
+            files["figure"] = GT.plot_grid(finished, os.path.join(folder, GT.GRID_FILES["figure"]), phi_deg=args.phi)
         return files
 
     _, files, written = save_outputs(args.out, write, "trapdoor-grid")

@@ -193,6 +193,18 @@ def _csv_text(columns, rows):
     return buf.getvalue()
 
 
+#: the files a grid writes beside ``cases/``, by the key :func:`write_grid_outputs` returns them under
+#: (``seeds`` and ``seed_mean_csv`` only with several seeds of one case; ``figure`` by :func:`plot_grid`)
+GRID_FILES = dict(
+    csv="trapdoor_grid.csv",
+    table="trapdoor_grid_table.csv",
+    json="trapdoor_grid.json",
+    seeds="trapdoor_grid_seeds.csv",
+    seed_mean_csv="trapdoor_grid_seed_mean.csv",
+    figure="trapdoor_grid_efficacy.png",
+)
+
+
 def write_grid_outputs(out: str, cases: list[dict]) -> dict:
     """(Re)write the grid files from the finished case summaries; returns their paths.
 
@@ -207,7 +219,7 @@ def write_grid_outputs(out: str, cases: list[dict]) -> dict:
     from pembjax.arching.data import write_efficacy_csv
 
     files = {}
-    files["csv"] = os.path.join(out, "trapdoor_grid.csv")
+    files["csv"] = os.path.join(out, GRID_FILES["csv"])
     with atomic.atomic_path(files["csv"]) as tmp:
         write_efficacy_csv(
             tmp,
@@ -218,19 +230,19 @@ def write_grid_outputs(out: str, cases: list[dict]) -> dict:
             sigma_E=[c["sigma_E"] for c in cases],
             comment="pembjax trapdoor-grid: in-silico DEM efficacy E = F_p / W at delta_max (door held)",
         )
-    files["table"] = os.path.join(out, "trapdoor_grid_table.csv")
+    files["table"] = os.path.join(out, GRID_FILES["table"])
     atomic.write_text(files["table"], _csv_text(TABLE_COLUMNS, [table_row(c) for c in cases]))
-    files["json"] = os.path.join(out, "trapdoor_grid.json")
+    files["json"] = os.path.join(out, GRID_FILES["json"])
     atomic.write_json(files["json"], cases)
     rows = seed_scatter(cases)
     if several_seeds(rows):
-        files["seeds"] = os.path.join(out, "trapdoor_grid_seeds.csv")
+        files["seeds"] = os.path.join(out, GRID_FILES["seeds"])
         atomic.write_text(files["seeds"], _csv_text(SEED_COLUMNS, rows))
         pooled = pooled_seed_std(rows)
         several = sum(r["n_seeds"] > 1 for r in rows)
         # a zero spread (identical seeds) cannot be the error of a chi2: no seed-mean CSV then
         if pooled is not None and pooled > 0:
-            files["seed_mean_csv"] = os.path.join(out, "trapdoor_grid_seed_mean.csv")
+            files["seed_mean_csv"] = os.path.join(out, GRID_FILES["seed_mean_csv"])
             with atomic.atomic_path(files["seed_mean_csv"]) as tmp:
                 write_efficacy_csv(
                     tmp,
